@@ -1,0 +1,228 @@
+"""Study configuration: loading, schema and semantic validation, the config-to-objects step.
+
+The JSON schema (``workflow/schemas/config.schema.yaml``) checks types, enums, signs and unknown
+keys; :func:`validate` then checks what a schema cannot express (interval order, region inside
+bounds, targets that are equilibria reachable with ``u`` in ``U``, ...). Every failure raises
+:class:`ConfigError` whose message is one line naming the offending field.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import numpy as np
+import yaml
+
+from ccmpc.models import Process, make_process
+
+SCHEMA_PATH = Path(__file__).resolve().parent.parent / "workflow" / "schemas" / "config.schema.yaml"
+
+
+class ConfigError(ValueError):
+    """An invalid study configuration; ``str(err)`` is one line naming the field."""
+
+    def __init__(self, field: str, message: str):
+        self.field = field
+        super().__init__(f"config error: {field}: {message}")
+
+
+def load_schema(path: str | Path = SCHEMA_PATH) -> dict:
+    """The study's JSON schema (YAML file)."""
+    return yaml.safe_load(Path(path).read_text())
+
+
+def load(path: str | Path) -> dict:
+    """Read a YAML config file and :func:`validate` it."""
+    path = Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(str(path), "file not found") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(str(path), f"not valid YAML ({str(exc).splitlines()[0]})") from None
+    return validate(raw)
+
+
+def _field(path) -> str:
+    out = ""
+    for part in path:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "<root>"
+
+
+def _resolve(schema: dict, root: dict) -> dict:
+    while "$ref" in schema:
+        ref = schema["$ref"]
+        node: Any = root
+        for key in ref.lstrip("#/").split("/"):
+            node = node[key]
+        schema = {**node, **{k: v for k, v in schema.items() if k != "$ref"}}
+    return schema
+
+
+def _fill_defaults(instance: Any, schema: dict, root: dict) -> None:
+    schema = _resolve(schema, root)
+    if isinstance(instance, dict):
+        for key, sub in schema.get("properties", {}).items():
+            sub_r = _resolve(sub, root)
+            if key not in instance and "default" in sub_r:
+                instance[key] = copy.deepcopy(sub_r["default"])
+            if key in instance:
+                _fill_defaults(instance[key], sub_r, root)
+    elif isinstance(instance, list) and isinstance(schema.get("items"), dict):
+        for item in instance:
+            _fill_defaults(item, schema["items"], root)
+
+
+def validate_schema(cfg: Any, schema: dict | None = None) -> dict:
+    """Check ``cfg`` against the JSON schema and fill defaults; raise :class:`ConfigError`."""
+    schema = load_schema() if schema is None else schema
+    if not isinstance(cfg, dict):
+        raise ConfigError("<root>", "the config must be a mapping")
+    validator = jsonschema.Draft202012Validator(schema)
+    errors = list(validator.iter_errors(cfg))
+    if errors:
+        err = min(errors, key=lambda e: (len(e.absolute_path), str(e.absolute_path)))
+        err = jsonschema.exceptions.best_match([err]) or err
+        message = err.message
+        if err.validator == "additionalProperties":
+            message = f"unknown key ({message})"
+        raise ConfigError(_field(err.absolute_path), message.splitlines()[0])
+    cfg = copy.deepcopy(cfg)
+    _fill_defaults(cfg, schema, schema)
+    return cfg
+
+
+def _check_box(field: str, box: list, n: int) -> np.ndarray:
+    if len(box) != n:
+        raise ConfigError(field, f"needs {n} intervals (one per component), got {len(box)}")
+    arr = np.asarray(box, float)
+    for i, (lo, hi) in enumerate(arr):
+        if not lo < hi:
+            raise ConfigError(f"{field}[{i}]", f"lower bound {lo:g} must be below upper {hi:g}")
+    return arr
+
+
+def _check_point(field: str, x: list, box: np.ndarray, what: str) -> np.ndarray:
+    if len(x) != len(box):
+        raise ConfigError(field, f"needs {len(box)} components, got {len(x)}")
+    arr = np.asarray(x, float)
+    for i, (v, (lo, hi)) in enumerate(zip(arr, box, strict=True)):
+        if not lo <= v <= hi:
+            raise ConfigError(f"{field}[{i}]", f"{v:g} is outside {what} [{lo:g}, {hi:g}]")
+    return arr
+
+
+def _check_tau(field: str, tau: float, dt: float) -> None:
+    ratio = tau / dt
+    if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
+        raise ConfigError(field, f"tau = {tau:g} must be a whole multiple of plant.dt = {dt:g}")
+
+
+def validate(cfg: Any) -> dict:
+    """Schema and semantic validation; returns a copy with defaults filled in."""
+    cfg = validate_schema(cfg)
+    plant = cfg["plant"]
+    try:
+        process = make_process(plant["model"], plant["params"], plant["discretisation"])
+    except (TypeError, ValueError) as exc:
+        raise ConfigError("plant", str(exc)) from None
+    n, m = process.n, process.m
+    xbox = _check_box("bounds.x", cfg["bounds"]["x"], n)
+    ubox = _check_box("bounds.u", cfg["bounds"]["u"], m)
+    rbox = _check_box("region.x", cfg["region"]["x"], n)
+    for i in range(n):
+        if rbox[i, 0] < xbox[i, 0] or rbox[i, 1] > xbox[i, 1]:
+            raise ConfigError(f"region.x[{i}]", "the contraction region must lie inside bounds.x")
+    scen = cfg["scenario"]
+    _check_point("scenario.x0", scen["x0"], xbox, "bounds.x")
+    targets = scen["targets"]
+    if targets[0]["t"] != 0:
+        raise ConfigError("scenario.targets[0].t", "the first target must take effect at t = 0")
+    for j, tgt in enumerate(targets):
+        f = f"scenario.targets[{j}]"
+        if j and not tgt["t"] > targets[j - 1]["t"]:
+            raise ConfigError(f"{f}.t", "target times must increase strictly")
+        if not tgt["t"] < scen["t_end"]:
+            raise ConfigError(f"{f}.t", f"must be before scenario.t_end = {scen['t_end']:g}")
+        x_star = _check_point(f"{f}.x", tgt["x"], rbox, "the contraction region region.x")
+        residual = process.equilibrium_residual(x_star)
+        if residual > 1e-9 * max(1.0, float(np.linalg.norm(x_star))):
+            raise ConfigError(f"{f}.x", f"not an equilibrium of {plant['model']} "
+                                        f"(residual {residual:.3g}); no constant u holds it")
+        u_star = process.equilibrium_input(x_star)
+        for i, (v, (lo, hi)) in enumerate(zip(u_star, ubox, strict=True)):
+            if not lo <= v <= hi:
+                raise ConfigError(f"{f}.x", f"needs u*[{i}] = {v:.4g}, outside bounds.u "
+                                            f"[{lo:g}, {hi:g}]")
+    dt = plant["dt"]
+    for j, seg in enumerate(cfg["mpc"]["segments"]):
+        _check_tau(f"mpc.segments[{j}].tau", seg["tau"], dt)
+    for key in ("tau1", "tau2"):
+        for j, tau in enumerate(cfg["sweep"].get(key, [])):
+            _check_tau(f"sweep.{key}[{j}]", tau, dt)
+    if len(cfg["mpc"]["segments"]) < 2 and ("N2" in cfg["sweep"] or "tau2" in cfg["sweep"]):
+        raise ConfigError("sweep", "sweeping N2/tau2 needs at least two mpc.segments")
+    return cfg
+
+
+def process_from(cfg: dict, which: str = "plant") -> Process:
+    """The plant (``which='plant'``) or the MPC prediction model (``which='mpc'``)."""
+    disc = cfg["plant"]["discretisation"] if which == "plant" else cfg["mpc"]["discretisation"]
+    return make_process(cfg["plant"]["model"], cfg["plant"]["params"], disc)
+
+
+def fmt(value: float) -> str:
+    """Canonical text of a number in file names: ``10.0 -> '10'``, ``0.3 -> '0.3'``."""
+    text = f"{float(value):.10g}"
+    return text
+
+
+def segments(cfg: dict) -> list[dict]:
+    """The MPC segments with each segment's ``beta`` filled in from ``mpc.beta``."""
+    return [{"tau": float(s["tau"]), "N": int(s["N"]), "beta": float(s.get("beta",
+             cfg["mpc"]["beta"]))} for s in cfg["mpc"]["segments"]]
+
+
+def sweep_points(cfg: dict) -> list[dict]:
+    """Every combination of the sweep lists, each as ``{id, beta, segments}``."""
+    base = segments(cfg)
+    sw = cfg["sweep"]
+    out = []
+    for beta in sw["beta"]:
+        for n1 in sw.get("N1", [base[0]["N"]]):
+            for tau1 in sw.get("tau1", [base[0]["tau"]]):
+                for n2 in sw.get("N2", [base[1]["N"]] if len(base) > 1 else [None]):
+                    for tau2 in sw.get("tau2", [base[1]["tau"]] if len(base) > 1 else [None]):
+                        segs = [{"tau": float(tau1), "N": int(n1), "beta": float(beta)}]
+                        if n2 is not None:
+                            segs.append({"tau": float(tau2), "N": int(n2), "beta": float(beta)})
+                        segs += [dict(s, beta=float(beta)) for s in base[2:]]
+                        pid = f"beta{fmt(beta)}_N1-{n1}_tau1-{fmt(tau1)}"
+                        if n2 is not None:
+                            pid += f"_N2-{n2}_tau2-{fmt(tau2)}"
+                        out.append({"id": pid, "beta": float(beta), "segments": segs})
+    return out
+
+
+def predicted_steps(segs: list[dict], dt: float) -> int:
+    """``k_hat = sum_i N_i tau_i / tau_Delta``, paper equation (tausteps)."""
+    return int(round(sum(s["N"] * s["tau"] for s in segs) / dt))
+
+
+def metric_pairs(cfg: dict) -> list[tuple[float, float]]:
+    """Every ``(tau, beta)`` the study needs a metric for: the MPC's, the baselines', the sweep's."""
+    pairs = {(s["tau"], s["beta"]) for s in segments(cfg)}
+    pairs.add((float(cfg["plant"]["dt"]), float(cfg["mpc"]["beta"])))
+    for point in sweep_points(cfg):
+        pairs.update((s["tau"], s["beta"]) for s in point["segments"])
+    return sorted(pairs)
+
+
+def is_close(a: float, b: float) -> bool:
+    """Float comparison for config values (wildcards round-trip through :func:`fmt`)."""
+    return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)

@@ -1,0 +1,25 @@
+# The paper's coupled-tank example (McCloy, Wei & Bao), validated by workflow/schemas/config.schema.yaml.
+plant:
+  model: coupled_tanks
+  params: {alpha1: 155.0, alpha2: 15.5, sigma1: 0.178, sigma2: 0.178, kp: 13.2, g: 980.0}
+  discretisation: euler        # euler, as in the paper | exact (integrate the ODE over tau)
+  dt: 1.0                      # tau_Delta, sampling period [s]
+bounds: {x: [[0.0, 10.0], [0.0, 10.0]], u: [[0.0, 10.0]]}
+# Contraction region for synthesis and verification. It excludes empty tanks: the Jacobian of
+# sqrt(x) is unbounded at x = 0, so no uniformly bounded metric can certify a region touching 0.
+region: {x: [[0.5, 10.0], [0.5, 10.0]]}
+scenario:
+  x0: [1.0, 1.0]
+  t_end: 120.0
+  targets: [{t: 0.0, x: [2.5, 2.5]}, {t: 40.0, x: [5.0, 5.0]}, {t: 80.0, x: [7.5, 7.5]}]
+mpc:
+  cost: input_energy           # l = ||u||^2, the paper's economic cost
+  beta: 0.3
+  segments: [{tau: 1.0, N: 1}, {tau: 10.0, N: 3}]
+  discretisation: euler        # prediction model
+synthesis:
+  W_degree: 2                  # W = W(x2): u does not move x2 in one step, so W(x+) is u-free
+  L_degree: 4
+  objective: condition_number  # condition_number | L_norm
+  margin: 1.0e-3               # Omega >= r I
+sweep: {beta: [0.1, 0.3, 0.5], N2: [1, 3, 5], tau2: [5.0, 10.0, 20.0]}

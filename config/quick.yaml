@@ -1,0 +1,20 @@
+# A small variant of config/config.yaml for the end-to-end test: one sweep point besides the
+# main run, coarse verification, a shorter scenario.
+plant:
+  model: coupled_tanks
+  params: {alpha1: 155.0, alpha2: 15.5, sigma1: 0.178, sigma2: 0.178, kp: 13.2, g: 980.0}
+  discretisation: euler
+  dt: 1.0
+bounds: {x: [[0.0, 10.0], [0.0, 10.0]], u: [[0.0, 10.0]]}
+region: {x: [[0.5, 10.0], [0.5, 10.0]]}
+scenario:
+  x0: [1.0, 1.0]
+  t_end: 40.0
+  targets: [{t: 0.0, x: [2.5, 2.5]}, {t: 20.0, x: [5.0, 5.0]}]
+mpc:
+  cost: input_energy
+  beta: 0.3
+  segments: [{tau: 1.0, N: 1}, {tau: 10.0, N: 3}]
+synthesis: {W_degree: 2, L_degree: 4, objective: condition_number, margin: 1.0e-3}
+verification: {grid: 20, random: 200, pairs: 100, u_grid: 101}
+sweep: {beta: [0.3], N2: [3], tau2: [10.0]}

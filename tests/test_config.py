@@ -1,0 +1,128 @@
+"""Config validation: the shipped configs pass; every bad case fails naming its field."""
+
+import copy
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ccmpc import config as cc
+
+ROOT = Path(__file__).resolve().parent.parent
+BASE = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+
+
+def _set(path, value):
+    def mutate(cfg):
+        node = cfg
+        for key in path[:-1]:
+            node = node[key]
+        if value is _DELETE:
+            del node[path[-1]]
+        else:
+            node[path[-1]] = value
+    return mutate
+
+
+_DELETE = object()
+
+BAD_CASES = [
+    (_set(["plant", "model"], "cstr"), "plant.model"),
+    (_set(["plant", "params", "kp"], -13.2), "plant.params.kp"),
+    (_set(["plant", "params", "g"], 0), "plant.params.g"),
+    (_set(["plant", "params", "alpha1"], "big"), "plant.params.alpha1"),
+    (_set(["plant", "params", "extra"], 1.0), "plant.params"),
+    (_set(["plant", "discretisation"], "rk45"), "plant.discretisation"),
+    (_set(["plant", "dt"], 0.0), "plant.dt"),
+    (_set(["mpc", "beta"], 0.0), "mpc.beta"),
+    (_set(["mpc", "beta"], 1.5), "mpc.beta"),
+    (_set(["mpc", "segments"], []), "mpc.segments"),
+    (_set(["mpc", "segments"], [{"tau": -1.0, "N": 1}]), "mpc.segments[0].tau"),
+    (_set(["mpc", "segments"], [{"tau": 1.0, "N": 0}, {"tau": 10.0, "N": 3}]),
+     "mpc.segments[0].N"),
+    (_set(["mpc", "segments"], [{"tau": 1.0, "N": 1.5}, {"tau": 10.0, "N": 3}]),
+     "mpc.segments[0].N"),
+    (_set(["mpc", "segments"], [{"tau": 1.0, "N": 1}, {"tau": 2.5, "N": 3}]),
+     "mpc.segments[1].tau"),
+    (_set(["mpc", "cost"], "profit"), "mpc.cost"),
+    (_set(["mpc", "horizon"], 10), "mpc"),
+    (_set(["unknown_section"], {}), "<root>"),
+    (_set(["sweep", "beta"], []), "sweep.beta"),
+    (_set(["sweep", "N2"], [0]), "sweep.N2[0]"),
+    (_set(["sweep", "tau2"], [2.5]), "sweep.tau2[0]"),
+    (_set(["sweep", "tau2"], _DELETE), "sweep"),
+    (_set(["bounds", "x"], [[0.0, 10.0], [10.0, 0.0]]), "bounds.x[1]"),
+    (_set(["bounds", "x"], [[0.0, 10.0]]), "bounds.x"),
+    (_set(["bounds", "u"], [[5.0, 10.0], [0.0, 1.0]]), "bounds.u"),
+    (_set(["region", "x"], [[0.5, 12.0], [0.5, 10.0]]), "region.x[0]"),
+    (_set(["scenario", "x0"], [11.0, 1.0]), "scenario.x0[0]"),
+    (_set(["scenario", "x0"], [1.0]), "scenario.x0"),
+    (_set(["scenario", "t_end"], -5.0), "scenario.t_end"),
+    (_set(["scenario", "targets"], [{"t": 5.0, "x": [2.5, 2.5]}]), "scenario.targets[0].t"),
+    (_set(["scenario", "targets"], [{"t": 0.0, "x": [2.5, 2.5]}, {"t": 0.0, "x": [5.0, 5.0]}]),
+     "scenario.targets[1].t"),
+    (_set(["scenario", "targets"], [{"t": 0.0, "x": [2.5, 2.5]}, {"t": 500.0, "x": [5, 5]}]),
+     "scenario.targets[1].t"),
+    (_set(["scenario", "targets"], [{"t": 0.0, "x": [5.0, 4.0]}]), "scenario.targets[0].x"),
+    (_set(["scenario", "targets"], [{"t": 0.0, "x": [0.2, 0.2]}]), "scenario.targets[0].x[0]"),
+    (_set(["synthesis", "objective"], "speed"), "synthesis.objective"),
+    (_set(["synthesis", "W_degree"], -1), "synthesis.W_degree"),
+]
+
+
+@pytest.mark.parametrize("name", ["config.yaml", "quick.yaml"])
+def test_shipped_configs_are_valid(name):
+    cfg = cc.load(ROOT / "config" / name)
+    assert cfg["mpc"]["penalty"] > 0 and cfg["synthesis"]["margin"] > 0
+
+
+@pytest.mark.parametrize(("mutate", "field"), BAD_CASES)
+def test_invalid_config_is_rejected_naming_its_field(mutate, field):
+    cfg = copy.deepcopy(BASE)
+    mutate(cfg)
+    with pytest.raises(cc.ConfigError) as info:
+        cc.validate(cfg)
+    assert info.value.field == field, str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_target_needing_input_outside_U_is_rejected():
+    cfg = copy.deepcopy(BASE)
+    cfg["bounds"]["u"] = [[0.0, 1.5]]  # 7.5 cm needs u* = 1.635 V
+    with pytest.raises(cc.ConfigError, match=r"scenario.targets\[2\].x: needs u\*"):
+        cc.validate(cfg)
+
+
+def test_defaults_are_filled_and_input_not_mutated():
+    cfg = copy.deepcopy(BASE)
+    out = cc.validate(cfg)
+    assert cfg == BASE
+    assert out["verification"]["u_grid"] >= 2
+    assert out["baselines"] == ["single_timescale", "unconstrained", "contraction_controller"]
+
+
+def test_study_helpers():
+    cfg = cc.validate(copy.deepcopy(BASE))
+    assert cc.predicted_steps(cc.segments(cfg), cfg["plant"]["dt"]) == 31  # paper: k_hat = 31
+    points = cc.sweep_points(cfg)
+    assert len(points) == 27 and len({p["id"] for p in points}) == 27
+    pairs = cc.metric_pairs(cfg)
+    assert (1.0, 0.3) in pairs and (10.0, 0.3) in pairs and (20.0, 0.5) in pairs
+    assert len(pairs) == len(set(pairs)) == 12
+    assert cc.fmt(10.0) == "10" and cc.fmt(0.3) == "0.3"
+
+
+def test_snakemake_dry_run_rejects_bad_config_in_one_line(tmp_path):
+    bad = copy.deepcopy(BASE)
+    bad["mpc"]["beta"] = 1.5
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(bad))
+    snakemake = Path(sys.executable).parent / "snakemake"
+    proc = subprocess.run([str(snakemake), "-n", "--cores", "1", "--configfile", str(path)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    lines = [ln for ln in (proc.stdout + proc.stderr).splitlines() if "config error" in ln]
+    assert lines == ["config error: mpc.beta: 1.5 is greater than the maximum of 1"]
+    assert "Traceback" not in proc.stdout + proc.stderr

@@ -1,0 +1,137 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+title: ccmpc study configuration
+description: >
+  The contraction-constrained multi-timescale MPC study (McCloy, Wei & Bao). Units are those of
+  the paper: levels in cm, time in s, pump voltage in V.
+type: object
+additionalProperties: false
+required: [plant, bounds, region, scenario, mpc, sweep]
+$defs:
+  posnum: {type: number, exclusiveMinimum: 0}
+  interval:
+    type: array
+    minItems: 2
+    maxItems: 2
+    items: {type: number}
+  box:
+    type: array
+    minItems: 1
+    items: {$ref: "#/$defs/interval"}
+  vector:
+    type: array
+    minItems: 1
+    items: {type: number}
+  beta: {type: number, exclusiveMinimum: 0, maximum: 1}
+  segment:
+    type: object
+    additionalProperties: false
+    required: [tau, N]
+    properties:
+      tau: {$ref: "#/$defs/posnum", description: "time interval tau_i [s]"}
+      N: {type: integer, minimum: 1, description: "number of predicted steps N_i"}
+      beta: {$ref: "#/$defs/beta", description: "contraction rate of this segment (default mpc.beta)"}
+properties:
+  plant:
+    type: object
+    additionalProperties: false
+    required: [model, params]
+    properties:
+      model: {type: string, enum: [coupled_tanks]}
+      params:
+        type: object
+        additionalProperties: false
+        required: [alpha1, alpha2, sigma1, sigma2, kp, g]
+        properties:
+          alpha1: {$ref: "#/$defs/posnum"}
+          alpha2: {$ref: "#/$defs/posnum"}
+          sigma1: {$ref: "#/$defs/posnum"}
+          sigma2: {$ref: "#/$defs/posnum"}
+          kp: {$ref: "#/$defs/posnum"}
+          g: {$ref: "#/$defs/posnum"}
+      discretisation: {type: string, enum: [euler, exact], default: euler}
+      dt: {$ref: "#/$defs/posnum", default: 1.0, description: "tau_Delta, sampling period [s]"}
+  bounds:
+    type: object
+    additionalProperties: false
+    required: [x, u]
+    properties:
+      x: {$ref: "#/$defs/box"}
+      u: {$ref: "#/$defs/box"}
+  region:
+    type: object
+    additionalProperties: false
+    required: [x]
+    properties:
+      x: {$ref: "#/$defs/box", description: "contraction region (synthesis and verification)"}
+  scenario:
+    type: object
+    additionalProperties: false
+    required: [x0, t_end, targets]
+    properties:
+      x0: {$ref: "#/$defs/vector"}
+      t_end: {$ref: "#/$defs/posnum"}
+      targets:
+        type: array
+        minItems: 1
+        items:
+          type: object
+          additionalProperties: false
+          required: [t, x]
+          properties:
+            t: {type: number, minimum: 0}
+            x: {$ref: "#/$defs/vector"}
+  mpc:
+    type: object
+    additionalProperties: false
+    required: [cost, beta, segments]
+    properties:
+      cost: {type: string, enum: [input_energy]}
+      beta: {$ref: "#/$defs/beta"}
+      segments: {type: array, minItems: 1, items: {$ref: "#/$defs/segment"}}
+      discretisation: {type: string, enum: [euler, exact], default: euler,
+                       description: "prediction model, chosen independently of the plant"}
+      geodesic_degree: {type: integer, minimum: 2, maximum: 32, default: 6}
+      penalty: {$ref: "#/$defs/posnum", default: 1.0e+4,
+                description: "exact-penalty weight on the contraction-constraint slack"}
+      max_iter: {type: integer, minimum: 1, default: 200}
+  baselines:
+    type: array
+    default: [single_timescale, unconstrained, contraction_controller]
+    items: {type: string, enum: [single_timescale, unconstrained, contraction_controller]}
+  synthesis:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      W_degree: {type: integer, minimum: 0, maximum: 6, default: 2,
+                 description: "degree of W in the lower-tank level x2"}
+      L_degree: {type: integer, minimum: 0, maximum: 8, default: 4,
+                 description: "degree of L in z = sqrt(x)"}
+      objective: {type: string, enum: [condition_number, L_norm], default: condition_number}
+      margin: {$ref: "#/$defs/posnum", default: 1.0e-3, description: "strictness margin r"}
+  verification:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      grid: {type: integer, minimum: 2, default: 80, description: "grid points per state axis"}
+      random: {type: integer, minimum: 0, default: 4000, description: "extra random states"}
+      pairs: {type: integer, minimum: 1, default: 2000, description: "sampled (x, x*) pairs"}
+      u_grid: {type: integer, minimum: 2, default: 401, description: "inputs searched in U"}
+      seed: {type: integer, minimum: 0, default: 0}
+  audit:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      geodesic_degree: {type: integer, minimum: 2, maximum: 48, default: 16}
+  sweep:
+    type: object
+    additionalProperties: false
+    required: [beta, N2, tau2]
+    properties:
+      beta: {type: array, minItems: 1, items: {$ref: "#/$defs/beta"}}
+      N1: {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+      N2: {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+      tau1: {type: array, minItems: 1, items: {$ref: "#/$defs/posnum"}}
+      tau2: {type: array, minItems: 1, items: {$ref: "#/$defs/posnum"}}
