@@ -226,3 +226,80 @@ def metric_pairs(cfg: dict) -> list[tuple[float, float]]:
 def is_close(a: float, b: float) -> bool:
     """Float comparison for config values (wildcards round-trip through :func:`fmt`)."""
     return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
+
+
+def runs(cfg: dict) -> list[dict]:
+    """Every closed-loop run of the study: ``main``, ``baseline-<name>``, ``sweep/<id>``.
+
+    Each run is ``{id, controller, segments}`` with ``controller`` one of ``mpc`` (constrained),
+    ``unconstrained`` (the economic MPC without contraction constraints) and
+    ``contraction_controller`` (equation (ctl int taus) alone). ``single_timescale`` is
+    ``MPC(tau_Delta)`` with the same number of predicted plant steps ``k_hat`` as the main MPC;
+    ``scaling/single-k{k}`` are ``MPC(tau_Delta)`` at other horizons (solve time against k_hat).
+    """
+    segs = segments(cfg)
+    dt = float(cfg["plant"]["dt"])
+    beta = float(cfg["mpc"]["beta"])
+    out = [{"id": "main", "controller": "mpc", "segments": segs}]
+    for name in cfg["baselines"]:
+        if name == "single_timescale":
+            k_hat = predicted_steps(segs, dt)
+            spec = {"controller": "mpc", "segments": [{"tau": dt, "N": k_hat, "beta": beta}]}
+        elif name == "unconstrained":
+            spec = {"controller": "unconstrained", "segments": segs}
+        else:
+            spec = {
+                "controller": "contraction_controller",
+                "segments": [{"tau": dt, "N": 1, "beta": beta}],
+            }
+        out.append({"id": f"baseline-{name}", **spec})
+    out += [
+        {"id": f"sweep/{p['id']}", "controller": "mpc", "segments": p["segments"]}
+        for p in sweep_points(cfg)
+    ]
+    k_main = predicted_steps(segs, dt)
+    out += [
+        {
+            "id": f"scaling/single-k{k}",
+            "controller": "mpc",
+            "segments": [{"tau": dt, "N": int(k), "beta": beta}],
+        }
+        for k in cfg["scaling"]["k_hat"]
+        if not (k == k_main and "single_timescale" in cfg["baselines"])
+    ]
+    return out
+
+
+def run_spec(cfg: dict, run_id: str) -> dict:
+    """The run with id ``run_id`` (see :func:`runs`); a clear error if there is none."""
+    for spec in runs(cfg):
+        if spec["id"] == run_id:
+            return {
+                **spec,
+                "metric_files": [metric_file(s["tau"], s["beta"]) for s in spec["segments"]],
+            }
+    raise ConfigError("run", f"no run {run_id!r} in this config")
+
+
+def metric_file(tau: float, beta: float) -> str:
+    """Path of the stage-1 artifact of ``(tau, beta)``."""
+    return f"results/metrics/tau{fmt(tau)}_beta{fmt(beta)}.json"
+
+
+def run_metric_files(spec: dict) -> list[str]:
+    """The metric artifacts a run needs (one per distinct segment ``(tau, beta)``; baselines
+    without constraints still use the first one for the distance column and the audit)."""
+    seen: list[str] = []
+    for s in spec["segments"]:
+        f = metric_file(s["tau"], s["beta"])
+        if f not in seen:
+            seen.append(f)
+    return seen
+
+
+def case_config(cfg: dict, run_id: str) -> dict:
+    """The config slice a closed-loop run depends on (its Snakemake ``params``): changing
+    another part of the config (e.g. the sweep lists) does not invalidate it."""
+    keys = ("plant", "bounds", "region", "scenario", "audit")
+    mpc = {k: v for k, v in cfg["mpc"].items() if k not in ("segments", "beta")}
+    return {**{k: copy.deepcopy(cfg[k]) for k in keys}, "mpc": mpc, "run": run_spec(cfg, run_id)}

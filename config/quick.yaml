@@ -18,3 +18,4 @@ mpc:
 synthesis: {W_degree: 2, L_degree: 4, objective: condition_number, margin: 1.0e-3}
 verification: {grid: 20, random: 200, pairs: 100, u_grid: 101}
 sweep: {beta: [0.3], N2: [3], tau2: [10.0]}
+scaling: {k_hat: [11]}

@@ -125,6 +125,13 @@ properties:
     default: {}
     properties:
       geodesic_degree: {type: integer, minimum: 2, maximum: 48, default: 16}
+  scaling:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: single-timescale MPC(tau_Delta) runs at these horizons (solve time vs k_hat)
+    properties:
+      k_hat: {type: array, default: [6, 11, 21, 31], items: {type: integer, minimum: 1}}
   sweep:
     type: object
     additionalProperties: false

@@ -1,0 +1,339 @@
+"""Tests of ccmpc.geodesic against independent truth (closed forms, quadrature, bounds)."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.polynomial import polynomial as npoly
+from scipy.integrate import quad
+
+from ccmpc.geodesic import (
+    DEFAULT_DEGREE,
+    GeodesicResult,
+    GeodesicSolver,
+    assemble_path,
+    cgl_nodes,
+    clenshaw_curtis_weights,
+    differentiation_matrix,
+    energy,
+    interpolation_matrix,
+    quadrature_rule,
+)
+
+LOW, HIGH = 0.5, 10.0  # tank-level box (cm)
+
+# --- test metrics ----------------------------------------------------------------------------
+P = np.array([[2.0, 0.6], [0.6, 1.0]])
+A_SH, B_SH, W_SH = 0.05, 0.5, 0.5
+
+
+def metric_const(x):
+    return ca.DM(P)
+
+
+def phi(x: np.ndarray) -> np.ndarray:
+    """Global diffeomorphism of R^2 (composition of two shears, Jacobian determinant 1)."""
+    v = x[1] + B_SH * np.sin(W_SH * x[0])
+    return np.array([x[0] + A_SH * v**2, v])
+
+
+def metric_shear(x):
+    """M = J^T J, J the Jacobian of phi: a flat metric with d(x, y) = |phi(x) - phi(y)|."""
+    v = x[1] + B_SH * ca.sin(W_SH * x[0])
+    J1 = ca.vertcat(ca.horzcat(1, 0), ca.horzcat(B_SH * W_SH * ca.cos(W_SH * x[0]), 1))
+    J2 = ca.vertcat(ca.horzcat(1, 2 * A_SH * v), ca.horzcat(0, 1))
+    J = ca.mtimes(J2, J1)
+    return ca.mtimes(J.T, J)
+
+
+def W_rational(x2: float) -> np.ndarray:
+    return np.array([[1.0 + 0.5 * x2, 0.3], [0.3, 1.0 + 0.1 * x2**2]])
+
+
+def metric_rational(x):
+    """M = W(x2)^{-1}, W an SPD polynomial matrix (the shape of an SOS metric)."""
+    w11 = 1.0 + 0.5 * x[1]
+    w22 = 1.0 + 0.1 * x[1] ** 2
+    return ca.vertcat(ca.horzcat(w22, -0.3), ca.horzcat(-0.3, w11)) / (w11 * w22 - 0.09)
+
+
+def rational_numpy(x: np.ndarray) -> np.ndarray:
+    return np.linalg.inv(W_rational(x[1]))
+
+
+def segment_length(x: np.ndarray, y: np.ndarray) -> float:
+    """Length of the straight segment in the rational metric, by adaptive quadrature."""
+    dx = y - x
+    value, _ = quad(
+        lambda s: math.sqrt(dx @ rational_numpy(x + s * dx) @ dx), 0, 1, epsabs=1e-12, epsrel=1e-12
+    )
+    return value
+
+
+@pytest.fixture(scope="module")
+def shear_solver() -> GeodesicSolver:
+    return GeodesicSolver(metric_shear, 2)
+
+
+@pytest.fixture(scope="module")
+def rational_solver() -> GeodesicSolver:
+    return GeodesicSolver(metric_rational, 2)
+
+
+def box_points(count: int, seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(LOW, HIGH, size=(count, 2))
+
+
+# --- spectral helpers ------------------------------------------------------------------------
+@pytest.mark.parametrize("D", [1, 2, 3, 4, 7, 8, 12, 16])
+def test_cgl_nodes(D: int) -> None:
+    s = cgl_nodes(D)
+    assert s.shape == (D + 1,)
+    assert s[0] == 0.0 and s[-1] == 1.0
+    assert np.all(np.diff(s) > 0)
+    np.testing.assert_allclose(s + s[::-1], 1.0, atol=1e-15)
+    np.testing.assert_allclose(s, (1 - np.cos(np.pi * np.arange(D + 1) / D)) / 2, atol=1e-15)
+
+
+@pytest.mark.parametrize("D", [1, 2, 3, 4, 5, 8, 11, 16])
+def test_clenshaw_curtis_exact_to_degree_D(D: int) -> None:
+    s, w = cgl_nodes(D), clenshaw_curtis_weights(D)
+    assert np.all(w > 0)
+    assert math.isclose(w.sum(), 1.0, rel_tol=1e-14)
+    for p in range(D + 1):
+        assert w @ s**p == pytest.approx(1.0 / (p + 1), rel=1e-13, abs=1e-15)
+    # A random polynomial of degree D against its exact antiderivative.
+    coef = np.random.default_rng(D).normal(size=D + 1)
+    exact = npoly.polyval(1.0, npoly.polyint(coef)) - npoly.polyval(0.0, npoly.polyint(coef))
+    assert w @ npoly.polyval(s, coef) == pytest.approx(exact, rel=1e-12, abs=1e-13)
+
+
+def test_clenshaw_curtis_not_exact_beyond_degree() -> None:
+    """Guards the exactness test: degree D + 2 (D even) is not integrated exactly."""
+    D = 6
+    s, w = cgl_nodes(D), clenshaw_curtis_weights(D)
+    assert abs(w @ s ** (D + 2) - 1.0 / (D + 3)) > 1e-6
+
+
+@pytest.mark.parametrize("D", [1, 2, 3, 6, 9, 16])
+def test_differentiation_matrix_exact_for_degree_D(D: int) -> None:
+    s, Dm = cgl_nodes(D), differentiation_matrix(D)
+    rng = np.random.default_rng(100 + D)
+    for deg in range(D + 1):
+        coef = rng.normal(size=deg + 1)
+        np.testing.assert_allclose(
+            Dm @ npoly.polyval(s, coef),
+            npoly.polyval(s, npoly.polyder(coef)),
+            rtol=1e-10,
+            atol=1e-10 * D**2,
+        )
+    np.testing.assert_allclose(Dm @ np.ones(D + 1), 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("D", [2, 5, 8])
+def test_interpolation_matrix_exact_for_degree_D(D: int) -> None:
+    coef = np.random.default_rng(D).normal(size=D + 1)
+    t = np.linspace(0.0, 1.0, 23)
+    P_int = interpolation_matrix(D, t)
+    np.testing.assert_allclose(
+        P_int @ npoly.polyval(cgl_nodes(D), coef), npoly.polyval(t, coef), atol=1e-12
+    )
+    np.testing.assert_allclose(interpolation_matrix(D, cgl_nodes(D)), np.eye(D + 1), atol=1e-14)
+
+
+def test_quadrature_rule_shapes_and_validation() -> None:
+    t, w, Pq, PD = quadrature_rule(6)
+    assert t.shape == (11,) and w.shape == (11,) and Pq.shape == (11, 7) and PD.shape == (11, 7)
+    t, w, Pq, PD = quadrature_rule(6, 6)
+    np.testing.assert_array_equal(Pq, np.eye(7))
+    with pytest.raises(ValueError, match="quadrature_degree"):
+        quadrature_rule(6, 5)
+    with pytest.raises(ValueError, match="degree"):
+        cgl_nodes(0)
+
+
+def test_energy_helper_on_sx_mx_and_numbers() -> None:
+    """energy() gives the same value for numeric, SX and MX node values."""
+    D = 5
+    C = np.column_stack([np.linspace(1, 4, D + 1) ** 1.5, np.linspace(2, 9, D + 1)])
+    value = energy(metric_rational, C)
+    Csx = ca.SX.sym("C", D + 1, 2)
+    Cmx = ca.MX.sym("C", D + 1, 2)
+    f_sx = ca.Function("f", [Csx], [energy(metric_rational, Csx)])
+    f_mx = ca.Function("f", [Cmx], [energy(metric_rational, Cmx)])
+    assert isinstance(value, float)
+    assert float(f_sx(C)) == pytest.approx(value, rel=1e-13)
+    assert float(f_mx(C)) == pytest.approx(value, rel=1e-13)
+    # Constant metric, straight line: E = |x - y|_P^2 exactly (any quadrature degree).
+    s = cgl_nodes(D)[:, None]
+    x, y = np.array([1.0, 2.0]), np.array([4.0, -1.0])
+    line = (1 - s) * x + s * y
+    for K in (D, 2 * D):
+        assert energy(metric_const, line, K) == pytest.approx((x - y) @ P @ (x - y), rel=1e-13)
+    assemble = assemble_path(ca.SX.sym("x", 2), ca.SX.sym("Z", D - 1, 2), ca.SX.sym("y", 2))
+    assert assemble.shape == (D + 1, 2)
+
+
+# --- distances against closed forms ----------------------------------------------------------
+def test_constant_metric_closed_form() -> None:
+    solver = GeodesicSolver(metric_const, 2)
+    pts = box_points(40, seed=1)
+    for x, y in zip(pts[::2], pts[1::2], strict=True):
+        exact = math.sqrt((x - y) @ P @ (x - y))
+        r = solver.solve(x, y)
+        assert r.converged
+        assert r.distance == pytest.approx(exact, rel=1e-12)
+        # The geodesic of a constant metric is the straight line.
+        np.testing.assert_allclose(r.path, (1 - r.s[:, None]) * x + r.s[:, None] * y, atol=1e-10)
+
+
+def test_shear_metric_closed_form_default_degree(shear_solver: GeodesicSolver) -> None:
+    assert shear_solver.degree == DEFAULT_DEGREE
+    pts = box_points(60, seed=2)
+    errors = []
+    for x, y in zip(pts[::2], pts[1::2], strict=True):
+        r = shear_solver.solve(x, y)
+        exact = float(np.linalg.norm(phi(x) - phi(y)))
+        assert r.converged
+        errors.append(abs(r.distance - exact) / exact)
+        # The nodes lie on the true (constant-speed) geodesic phi^{-1}(straight line).
+        image = np.array([phi(p) for p in r.path])
+        line = (1 - r.s[:, None]) * phi(x) + r.s[:, None] * phi(y)
+        assert np.abs(image - line).max() <= 1e-5 * exact
+    assert max(errors) <= 1e-6
+
+
+def test_shear_metric_low_degree_is_inaccurate() -> None:
+    """Guards the accuracy test: the metric is curved enough that D = 3 is visibly wrong."""
+    solver = GeodesicSolver(metric_shear, 2, degree=3)
+    x, y = np.array([1.0, 9.5]), np.array([9.0, 0.7])
+    exact = float(np.linalg.norm(phi(x) - phi(y)))
+    assert abs(solver.distance(x, y) - exact) / exact > 1e-5
+
+
+def test_energy_is_distance_squared_and_fields(shear_solver: GeodesicSolver) -> None:
+    x, y = np.array([2.0, 3.0]), np.array([8.0, 9.0])
+    r = shear_solver.solve(x, y)
+    assert isinstance(r, GeodesicResult)
+    assert r.energy == pytest.approx(r.distance**2, rel=1e-14)
+    assert r.path.shape == (DEFAULT_DEGREE + 1, 2) and r.s.shape == (DEFAULT_DEGREE + 1,)
+    np.testing.assert_array_equal(r.path[0], x)
+    np.testing.assert_array_equal(r.path[-1], y)
+    assert r.gradient_norm <= 1e-8 and r.iterations >= 1
+    assert shear_solver.distance(x, y) == pytest.approx(r.distance, rel=1e-12)
+    # The solver's path is a stationary point of the public energy() expression (KKT).
+    D = shear_solver.degree
+    Z = ca.SX.sym("Z", D - 1, 2)
+    E = energy(metric_shear, assemble_path(x, Z, y))
+    grad = ca.Function("g", [Z], [ca.gradient(E, Z)])(r.path[1:-1])
+    assert np.abs(np.asarray(grad)).max() <= 1e-8
+    assert float(ca.Function("E", [Z], [E])(r.path[1:-1])) == pytest.approx(r.energy, rel=1e-12)
+
+
+# --- a rational (SOS-shaped) metric: metric-space axioms and bounds --------------------------
+def test_rational_symmetry_triangle_and_bounds(rational_solver: GeodesicSolver) -> None:
+    x2_grid = np.linspace(0.0, 12.0, 241)
+    lam_min = min(1.0 / np.linalg.eigvalsh(W_rational(v)).max() for v in x2_grid)
+    pts = box_points(36, seed=3)
+    for x, y, z in zip(pts[0::3], pts[1::3], pts[2::3], strict=True):
+        r_xy = rational_solver.solve(x, y)
+        d_xy = r_xy.distance
+        d_yx = rational_solver.distance(y, x)
+        d_xz = rational_solver.distance(x, z)
+        d_yz = rational_solver.distance(y, z)
+        assert r_xy.converged
+        assert d_xy == pytest.approx(d_yx, rel=1e-9)
+        assert d_xz <= d_xy + d_yz + 1e-9 * d_xz
+        # Lower bound: the (densely sampled) geodesic stays in x2 in [0, 12].
+        dense = interpolation_matrix(rational_solver.degree, np.linspace(0, 1, 101)) @ r_xy.path
+        assert dense[:, 1].min() >= 0.0 and dense[:, 1].max() <= 12.0
+        assert d_xy >= math.sqrt(lam_min) * np.linalg.norm(x - y) * (1 - 1e-12)
+        # Upper bound: length of the straight segment, by adaptive quadrature (independent).
+        seg = segment_length(x, y)
+        assert d_xy <= seg * (1 + 1e-9)
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(st.lists(st.floats(LOW, HIGH), min_size=6, max_size=6))
+def test_rational_triangle_inequality_property(
+    rational_solver: GeodesicSolver, coords: list[float]
+) -> None:
+    x, y, z = np.reshape(coords, (3, 2))
+    d = rational_solver.distance
+    assert d(x, z) <= d(x, y) + d(y, z) + 1e-9 * (1 + d(x, z))
+    assert d(x, y) == pytest.approx(d(y, x), rel=1e-9, abs=1e-12)
+
+
+# --- warm start, degenerate and invalid input ------------------------------------------------
+def test_warm_start_equals_cold_start() -> None:
+    warm = GeodesicSolver(metric_shear, 2)
+    cold = GeodesicSolver(metric_shear, 2)
+    rng = np.random.default_rng(4)
+    x, y = np.array([2.0, 8.0]), np.array([9.0, 1.0])
+    for _ in range(15):  # a slowly moving pair, as in closed loop, plus some jumps
+        x = np.clip(x + rng.normal(scale=0.3, size=2), LOW, HIGH)
+        y = np.clip(y + rng.normal(scale=0.3, size=2), LOW, HIGH)
+        rw = warm.solve(x, y)
+        rc = cold.solve(x, y, warm_start=False)
+        assert rw.converged and rc.converged
+        assert rw.distance == pytest.approx(rc.distance, rel=1e-11)
+        np.testing.assert_allclose(rw.path, rc.path, atol=1e-7)
+    far = warm.solve(np.array([9.5, 0.6]), np.array([0.6, 9.5]))
+    assert far.distance == pytest.approx(
+        cold.distance(np.array([9.5, 0.6]), np.array([0.6, 9.5]), warm_start=False), rel=1e-11
+    )
+
+
+def test_equal_and_nearly_equal_endpoints(shear_solver: GeodesicSolver) -> None:
+    x = np.array([3.0, 4.0])
+    r = shear_solver.solve(x, x.copy())
+    assert r.distance == 0.0 and r.energy == 0.0 and r.converged
+    assert np.all(np.isfinite(r.path))
+    np.testing.assert_array_equal(r.path, np.tile(x, (DEFAULT_DEGREE + 1, 1)))
+    y = x + np.array([1e-9, -2e-9])
+    d = shear_solver.distance(x, y)
+    c = ca.SX.sym("c", 2)
+    Mx = np.array(ca.Function("M", [c], [metric_shear(c)])(x))
+    assert d == pytest.approx(math.sqrt((y - x) @ Mx @ (y - x)), rel=1e-6)
+    assert shear_solver.distance(np.array([[3.0], [4.0]]), x) == 0.0  # (n, 1) accepted
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        np.array([1.0, 2.0, 3.0]),
+        np.array([[1.0, 2.0]]),
+        np.array([1.0, np.nan]),
+        np.array([np.inf, 1.0]),
+        "ab",
+        [1.0],
+    ],
+)
+def test_invalid_points_raise(shear_solver: GeodesicSolver, bad) -> None:
+    with pytest.raises(ValueError):
+        shear_solver.solve(bad, np.array([1.0, 1.0]))
+    with pytest.raises(ValueError):
+        shear_solver.distance(np.array([1.0, 1.0]), bad)
+
+
+def test_invalid_construction_raises() -> None:
+    with pytest.raises(ValueError, match="degree"):
+        GeodesicSolver(metric_const, 2, degree=1)
+    with pytest.raises(ValueError, match="n must"):
+        GeodesicSolver(metric_const, 0)
+    with pytest.raises(ValueError, match="tol"):
+        GeodesicSolver(metric_const, 2, tol=-1.0)
+    with pytest.raises(ValueError, match="3 x 3"):
+        GeodesicSolver(metric_const, 3)
+
+
+def test_non_convergence_is_reported_not_raised() -> None:
+    solver = GeodesicSolver(metric_shear, 2, max_iter=1, tol=1e-14)
+    r = solver.solve(np.array([1.0, 9.5]), np.array([9.0, 0.7]))
+    assert not r.converged and r.iterations == 1
+    assert np.isfinite(r.distance) and r.gradient_norm > 0
