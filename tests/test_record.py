@@ -1,0 +1,243 @@
+"""Rerun recordings: written atomically, read back with ``rerun.chunk.RrdReader`` (rerun 0.41)."""
+
+import os
+import subprocess
+import sys
+import textwrap
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import rerun as rr
+import yaml
+from rerun.chunk import RrdReader
+
+from ccmpc import record
+
+ROOT = Path(__file__).resolve().parent.parent
+PLAN_T = np.array([0.0, 1.0, 11.0, 21.0, 31.0])  # tau_1 = 1 s x 1, tau_2 = 10 s x 3
+CONFIG = {"mpc": {"beta": 0.3, "segments": [{"tau": 1.0, "N": 1}, {"tau": 10.0, "N": 3}]},
+          "bounds": {"x": [[0.0, 10.0], [0.0, 10.0]], "u": [[0.0, 10.0]]}}
+
+
+def _run(n: int = 20, seed: int = 0) -> tuple[pd.DataFrame, dict, dict]:
+    """A coupled-tank run laid out like ``ccmpc.simulate``: n steps with an input and a plan
+    (levels approach 2.5 then 5 cm), then the final state (no input, no plan). Step 3 is an
+    infeasible solve handled by the fallback, so its plan is NaN."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n + 1, dtype=float)
+    ref = np.where(t < n / 2, 2.5, 5.0)
+    x1 = ref - 1.5 * np.exp(-t / 8.0)
+    x2 = ref - 1.0 * np.exp(-t / 6.0)
+    u = 3.0 + 0.5 * np.sin(t)
+    u[-1] = np.nan
+    status = np.array(["solved"] * n + ["n/a"], dtype=object)
+    status[3], status[5] = "infeasible", "acceptable"
+    d = np.hypot(x1 - ref, x2 - ref)
+    traj = pd.DataFrame({
+        "t": t, "x1": x1, "x2": x2, "ref_x1": ref, "ref_x2": ref, "u": u, "status": status,
+        "solve_time_s": 2e-3 + 1e-3 * rng.random(n + 1), "iterations": np.full(n + 1, 12),
+        "distance": d, "envelope": d[0] * np.sqrt(0.7) ** t, "slack": np.zeros(n + 1),
+        "fallback": status == "infeasible"})
+    grow = 1.0 - np.exp(-PLAN_T / 10.0)
+    plan_x = np.stack([np.column_stack([x1[k] + (ref[k] - x1[k]) * grow,
+                                        x2[k] + (ref[k] - x2[k]) * grow]) for k in range(n)])
+    plan_u = np.repeat(u[:n, None, None], 4, axis=1)
+    plan_x[3], plan_u[3] = np.nan, np.nan
+    plans = {"plan_t": PLAN_T, "plan_x": plan_x, "plan_u": plan_u}  # plan_x: (n, 5, 2)
+    meta = {"run_id": f"main-{seed}", "controller": "ccmpc", "beta": 0.3,
+            "x_bounds": [[0.0, 10.0], [0.0, 10.0]], "u_bounds": [[0.0, 10.0]], "config": CONFIG}
+    return traj, plans, meta
+
+
+def _read(path: Path) -> tuple[RrdReader, dict[str, list]]:
+    """Entity path -> record batches of the recording (``store()`` needs the RRD footer)."""
+    reader = RrdReader(path)
+    chunks: dict[str, list] = defaultdict(list)
+    for chunk in reader.store().stream():
+        chunks[chunk.entity_path.lstrip("/")].append(chunk.to_record_batch().to_pydict())
+    return reader, chunks
+
+
+def _temporal(chunks: dict, entity: str, component: str) -> tuple[np.ndarray, list]:
+    """(time in s, values) of one temporal component, sorted by time."""
+    times, values = [], []
+    for batch in chunks[entity]:
+        if "time" in batch and component in batch:
+            times += [v.value / 1e9 for v in batch["time"]]
+            values += batch[component]
+    order = np.argsort(times)
+    return np.asarray(times)[order], [values[i] for i in order]
+
+
+def test_recording_round_trips(tmp_path):
+    traj, plans, meta = _run()
+    path = tmp_path / "trajectory.rrd"
+    record.write_recording(path, traj, plans, meta)
+
+    reader, chunks = _read(path)
+    (rec,) = reader.recordings()
+    assert (rec.application_id, rec.recording_id) == ("ccmpc", meta["run_id"])
+    for entity in ("states/x1", "states/x2", "states/ref_x1", "states/ref_x2", "input/u",
+                   "input/u_min", "input/u_max", "distance/d", "distance/envelope",
+                   "distance/log10_d", "distance/log10_envelope", "solver/solve_time_ms",
+                   "solver/iterations", "solver/slack", "solver/status", "plan/x1", "plan/x2",
+                   "plan/u", "config"):
+        assert entity in chunks, entity
+
+    t, x1 = _temporal(chunks, "states/x1", "Scalars:scalars")
+    assert len(t) == len(traj)
+    np.testing.assert_allclose(t, traj["t"])
+    np.testing.assert_allclose([v[0] for v in x1], traj["x1"])
+    _, u_max = _temporal(chunks, "input/u_max", "Scalars:scalars")
+    assert {v[0] for v in u_max} == {10.0}
+    _, log_d = _temporal(chunks, "distance/log10_d", "Scalars:scalars")
+    np.testing.assert_allclose([v[0] for v in log_d], np.log10(traj["distance"]))
+    ts, ms = _temporal(chunks, "solver/solve_time_ms", "Scalars:scalars")
+    np.testing.assert_allclose([v[0] for v in ms], 1e3 * traj["solve_time_s"][:-1])
+    assert ts[-1] == traj["t"].iloc[-2]  # the final state has no input, hence no solve
+
+    _, status = _temporal(chunks, "solver/status", "TextLog:text")
+    assert len(status) == len(traj) - 1
+    assert "infeasible" in status[3][0] and "fallback" in status[3][0]
+    _, levels = _temporal(chunks, "solver/status", "TextLog:level")
+    assert levels[3] == ["ERROR"] and levels[5] == ["WARN"] and levels[0] == ["INFO"]
+
+    # The non-uniform plan: one strip per step through (time ahead, predicted level);
+    # the fallback step (NaN plan) and the final state have none.
+    tp, strips = _temporal(chunks, "plan/x1", "LineStrips2D:strips")
+    np.testing.assert_allclose(tp, np.delete(traj["t"].to_numpy()[:-1], 3))
+    np.testing.assert_allclose(strips[6][0], np.column_stack([PLAN_T, plans["plan_x"][7, :, 0]]),
+                               rtol=1e-6)
+    tn, nodes = _temporal(chunks, "plan/x2", "Points2D:positions")
+    assert tn[6] == 7.0
+    np.testing.assert_allclose(np.asarray(nodes[6])[:, 1], plans["plan_x"][7, :, 1], rtol=1e-6)
+    tu, _ = _temporal(chunks, "plan/u", "LineStrips2D:strips")
+    np.testing.assert_allclose(tu, tp)
+
+    # The config document carries the values that produced the recording.
+    (doc,) = chunks["config"]
+    text = doc["TextDocument:text"][0][0]
+    block = text.split("## Config")[1].split("```yaml\n")[1].split("```")[0]
+    assert yaml.safe_load(block) == CONFIG
+
+    # The blueprint is stored in the same file and lays out the expected views.
+    (blueprint,) = reader.blueprints()
+    assert blueprint.application_id == "ccmpc"
+    classes = set()
+    for chunk in reader.stream(store=blueprint):
+        batch = chunk.to_record_batch().to_pydict()
+        for value in batch.get("ViewBlueprint:class_identifier", []):
+            classes.update(value)
+    assert {"TimeSeries", "2D", "TextDocument", "TextLog"} <= classes
+
+
+def test_empty_plans_and_nan_distance(tmp_path):
+    traj, _, meta = _run(12)
+    traj["distance"] = np.nan
+    traj["envelope"] = np.nan
+    traj["status"] = "n/a"
+    traj["iterations"] = pd.array([pd.NA] * len(traj), dtype="Int64")
+    path = tmp_path / "baseline.rrd"
+    record.write_recording(path, traj, {}, {**meta, "beta": None})
+
+    _, chunks = _read(path)
+    assert not any(e.startswith(("plan/", "distance/")) for e in chunks)
+    assert "solver/iterations" not in chunks
+    t, _ = _temporal(chunks, "states/x2", "Scalars:scalars")
+    assert len(t) == len(traj) == 13
+
+
+def test_zero_steps(tmp_path):
+    traj, _, meta = _run(6)
+    path = tmp_path / "not_run.rrd"
+    record.write_recording(path, traj.iloc[:0], {}, meta)
+    _, chunks = _read(path)
+    assert "config" in chunks and "states/x1" not in chunks
+
+
+def test_write_is_atomic(tmp_path, monkeypatch):
+    traj, plans, meta = _run()
+    path = tmp_path / "trajectory.rrd"
+    record.write_recording(path, traj, plans, meta)
+    assert os.listdir(tmp_path) == [path.name]
+    before = path.read_bytes()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("disk on fire")
+
+    monkeypatch.setattr(rr.RecordingStream, "send_columns", broken)
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        record.write_recording(path, traj, plans, meta)
+    assert os.listdir(tmp_path) == [path.name]  # no temp file left behind
+    assert path.read_bytes() == before  # the old recording is untouched
+
+    fresh = tmp_path / "fresh.rrd"
+    with pytest.raises(RuntimeError):
+        record.write_recording(fresh, traj, plans, meta)
+    assert not fresh.exists()
+
+
+def test_bad_input_fails_before_writing(tmp_path):
+    traj, plans, meta = _run()
+    with pytest.raises(ValueError, match="slack"):
+        record.write_recording(tmp_path / "a.rrd", traj.drop(columns="slack"), plans, meta)
+    with pytest.raises(ValueError, match="plan_x"):
+        record.write_recording(tmp_path / "b.rrd", traj, {**plans, "plan_x": plans["plan_x"][1:]},
+                               meta)
+    assert os.listdir(tmp_path) == []
+
+
+def test_two_recordings_in_one_process(tmp_path):
+    (ta, pa, ma), (tb, pb, mb) = _run(20, seed=1), _run(30, seed=2)
+    tb["x1"] += 1.0
+    record.write_recording(tmp_path / "a.rrd", ta, pa, ma)
+    record.write_recording(tmp_path / "b.rrd", tb, pb, mb)
+    for path, traj, meta in ((tmp_path / "a.rrd", ta, ma), (tmp_path / "b.rrd", tb, mb)):
+        reader, chunks = _read(path)
+        assert [r.recording_id for r in reader.recordings()] == [meta["run_id"]]
+        _, x1 = _temporal(chunks, "states/x1", "Scalars:scalars")
+        np.testing.assert_allclose([v[0] for v in x1], traj["x1"])
+
+
+def test_120_steps_is_fast(tmp_path):
+    traj, plans, meta = _run(120)
+    record.write_recording(tmp_path / "warm.rrd", traj, plans, meta)
+    best = np.inf
+    for _ in range(2):
+        start = time.perf_counter()
+        record.write_recording(tmp_path / "main.rrd", traj, plans, meta)
+        best = min(best, time.perf_counter() - start)
+    assert best < 1.0
+
+
+def test_no_analytics_no_viewer(tmp_path):
+    """A fresh HOME stays empty: the SDK never initialised its analytics (nor a viewer)."""
+    home = tmp_path / "home"
+    home.mkdir()
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith(("XDG_", "RERUN", "FORCE_RERUN")) and k != "CI"}
+    env["HOME"] = str(home)
+    script = textwrap.dedent(f"""
+        import sys
+        import numpy as np
+        import pandas as pd
+        sys.path.insert(0, {str(ROOT)!r})
+        from ccmpc import record
+        n = 5
+        traj = pd.DataFrame({{c: np.ones(n) for c in record.REQUIRED_COLUMNS}})
+        traj["t"], traj["status"], traj["fallback"] = np.arange(n, dtype=float), "solved", False
+        plans = {{"plan_t": np.arange(3.0), "plan_x": np.ones((n, 3, 2)),
+                  "plan_u": np.ones((n, 2, 1))}}
+        meta = {{"run_id": "r", "x_bounds": [[0, 10], [0, 10]], "u_bounds": [[0, 10]]}}
+        record.write_recording({str(tmp_path / "r.rrd")!r}, traj, plans, meta)
+    """)
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "r.rrd").stat().st_size > 0
+    assert list(home.rglob("*")) == []  # no ~/.config/rerun/analytics.json, no data dir
+    assert "usage data" not in out.stderr  # the analytics first-run disclaimer
