@@ -215,7 +215,7 @@ def predicted_steps(segs: list[dict], dt: float) -> int:
 
 
 def metric_pairs(cfg: dict) -> list[tuple[float, float]]:
-    """Every ``(tau, beta)`` the study needs a metric for: the MPC's, the baselines', the sweep's."""
+    """Every ``(tau, beta)`` the study needs a metric for: MPC, baselines and sweep."""
     pairs = {(s["tau"], s["beta"]) for s in segments(cfg)}
     pairs.add((float(cfg["plant"]["dt"]), float(cfg["mpc"]["beta"])))
     for point in sweep_points(cfg):

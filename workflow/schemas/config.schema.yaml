@@ -92,7 +92,7 @@ properties:
                        description: "prediction model, chosen independently of the plant"}
       geodesic_degree: {type: integer, minimum: 2, maximum: 32, default: 6}
       penalty: {$ref: "#/$defs/posnum", default: 1.0e+4,
-                description: "exact-penalty weight on the contraction-constraint slack"}
+                description: "exact-penalty weight on the relative contraction-constraint slacks"}
       max_iter: {type: integer, minimum: 1, default: 200}
   baselines:
     type: array

@@ -1,0 +1,64 @@
+"""Benchmark: the paper's Table I side by side in one run (issue 5, item 7).
+
+Per-step solve time of MPC(tau_1, tau_2) and MPC(tau_Delta) at the same k_hat on the paper's
+closed-loop scenario, with their ratio. Uses the stage-1 metrics in results/metrics/ when they
+exist (run the pipeline first for the exact artifacts), otherwise synthesises them here.
+Run: python bench/bench_mpc.py [config.yaml]
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from ccmpc import config as cc
+from ccmpc import metrics as cm
+from ccmpc.simulate import run_case
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def load_or_synthesise(cfg: dict, tau: float, beta: float):
+    path = ROOT / cc.metric_file(tau, beta)
+    if path.exists():
+        return cm.load(path)
+    process = cc.process_from(cfg, "mpc")
+    doc = cm.synthesise(process, tau, beta, cfg["region"], cfg["synthesis"],
+                        bounds=cfg["bounds"], plant=cfg["plant"])
+    out = Path(tempfile.gettempdir()) / f"ccmpc_bench_tau{cc.fmt(tau)}_beta{cc.fmt(beta)}.json"
+    cm.write(out, doc)
+    return cm.load(out)
+
+
+def main() -> None:
+    cfg = cc.load(sys.argv[1] if len(sys.argv) > 1 else ROOT / "config" / "config.yaml")
+    cfg["baselines"] = ["single_timescale"]
+    rows = []
+    for run_id in ("main", "baseline-single_timescale"):
+        spec = cc.run_spec(cfg, run_id)
+        metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
+        t0 = time.perf_counter()
+        _, summary = run_case(spec, cc.case_config(cfg, run_id), metrics)
+        wall = time.perf_counter() - t0
+        st = summary["solve_time_s"]
+        segs = spec["segments"]
+        name = "MPC(" + ",".join(cc.fmt(s["tau"]) for s in segs) + ")"
+        rows.append((name, cc.predicted_steps(segs, cfg["plant"]["dt"]), st, summary, wall))
+    print(f"{'method':<12} {'k_hat':>5} {'mean ms':>9} {'median ms':>9} {'p95 ms':>9} "
+          f"{'max ms':>9} {'solved':>7} {'relaxed':>7} {'wall s':>7}")
+    for name, k, st, summary, wall in rows:
+        print(f"{name:<12} {k:>5} {1e3 * st['mean']:>9.2f} {1e3 * st['median']:>9.2f} "
+              f"{1e3 * st['p95']:>9.2f} {1e3 * st['max']:>9.2f} "
+              f"{summary['solved_fraction']:>7.3f} {summary['relaxed_steps']:>7d} {wall:>7.1f}")
+    ratio_mean = rows[1][2]["mean"] / rows[0][2]["mean"]
+    ratio_median = rows[1][2]["median"] / rows[0][2]["median"]
+    print(f"ratio MPC(tau_Delta) / MPC(tau_1,tau_2): mean {ratio_mean:.1f}, median "
+          f"{ratio_median:.1f}   (paper, Table I: 3.106 s / 0.425 s = 7.3)")
+    print(f"targets: MPC(1,10) median <= 5 ms: {1e3 * rows[0][2]['median']:.2f} ms; "
+          f"MPC(1) k_hat=31 median <= 100 ms: {1e3 * rows[1][2]['median']:.2f} ms")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,484 @@
+"""The contraction-constrained multi-timescale MPC, paper equations (EMPC) and (EMPCu).
+
+Formulation (one NLP per sampling instant, built once with CasADi SX and solved by IPOPT)
+-----------------------------------------------------------------------------------------
+Segments ``i = 1..p`` with interval ``tau_i``, ``N_i`` steps, metric ``M_i`` and rate ``beta_i``.
+Decision variables: inputs ``u_{i,j}`` and predicted states ``x_{i,j+1}`` (multiple shooting,
+``x_{1,0} = x_k`` and ``x_{i,0} = x_{i-1,N_{i-1}}``, equation (multi_stage_state)), and for every
+predicted state ``x_{i,j}`` but the measured one a path ``c_{i,j}`` from ``x_{i,j}`` to the target
+``x*`` given by its interior Chebyshev nodes (``ccmpc.geodesic``). With ``E(c)`` the discrete
+energy under ``M_i`` (``E = d^2`` on a geodesic), the contraction constraint (shrinking_Rdist)
+``d(x_{i,j+1}, x*) <= sqrt(1 - beta_i) d(x_{i,j}, x*)`` is imposed squared, as::
+
+    E_i(c_{i,j+1}) <= (1 - beta_i) E_i(c_{i,j}) + s_{i,j} E_ref,   s_{i,j} >= 0,
+
+with ``E_1(c_{1,0})`` replaced by ``d_1(x_k, x*)^2``, the distance at the measured state from an
+accurate geodesic solve (a parameter of the NLP).
+
+Why it is sound: any path over-estimates the distance, ``d(x_{i,j+1}, x*)^2 <= E(c_{i,j+1})``, so
+a free path is safe on the left-hand side. On the right-hand side an over-estimate would loosen
+the constraint, so every path whose energy appears there carries the first-order conditions of a
+geodesic, ``grad_c E_i(c_{i,j}) = 0`` (equality constraints): the path is then a critical point of
+the energy, the (discrete) geodesic, and ``E = d^2``. The last path of each segment only appears
+on the left and needs none. The target is constant over the horizon (it is revealed only when it
+takes effect) and an equilibrium, so ``x*_{k+1} = x*_k``.
+
+Infeasibility: right after a target change no ``u`` in ``U`` may satisfy the hard constraint
+(the issue measured ``d+/d = 0.89`` against ``0.837`` after a 2.5 cm rise). The slacks ``s`` enter
+the cost as an exact (L1) penalty ``rho (w_0 s_0 + sum_{j>0} s_j)``: for ``rho`` above the
+constraint multipliers the solution coincides with the hard-constrained one whenever that is
+feasible, and otherwise the violation is minimised, the applied step's first (``w_0 > 1``).
+The slacks are relative to ``E_ref = d_1(x_k, x*)^2``: in absolute energy units the multipliers
+of ``E+ <= (1 - beta) E`` grow like ``1/d`` as the state nears the target (input changes scale
+with ``d``, energies with ``d^2``), so no fixed ``rho`` would stay exact; relative slacks keep
+the multipliers bounded. ``slack`` (the first step's violation in distance units) is recorded.
+
+The cost is pluggable: ``cost(x, u, tau) -> CasADi scalar``; the default is the paper's
+``l = ||u||^2`` per predicted step.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ccmpc.geodesic import GeodesicSolver, assemble_path, energy
+from ccmpc.models import Process
+
+CostFn = Callable[[Any, Any, float], Any]
+
+
+def input_energy(x: Any, u: Any, tau: float) -> Any:
+    """The paper's economic cost ``l(x, u, tau) = ||u||^2``."""
+    return ca.sumsqr(u)
+
+
+COSTS: dict[str, CostFn] = {"input_energy": input_energy}
+
+STATUSES = ("solved", "acceptable", "infeasible", "max_iter", "solver_failed")
+"""Solve statuses: ``solved`` (IPOPT converged), ``acceptable`` (converged to IPOPT's acceptable
+tolerances), ``infeasible`` (locally infeasible, e.g. a state bound), ``max_iter`` (iteration
+limit), ``solver_failed`` (anything else: restoration failure, NaN, exception)."""
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One segment of the non-uniform horizon: ``N`` steps of ``tau`` under ``metric``."""
+
+    tau: float
+    N: int
+    beta: float
+    metric: Any = None  # has .M_casadi(x) -> n x n CasADi matrix; None if unconstrained
+
+
+@dataclass
+class MPCResult:
+    """Outcome of one MPC solve at a sampling instant."""
+
+    u: np.ndarray  # first input, (m,), clipped to U; NaN-free only when status is a success
+    status: str
+    solve_time_s: float
+    iterations: int
+    cost: float
+    slack: np.ndarray  # relative slacks of the constraints after the first step
+    distance0: float  # d_1(x_k, x*) from the accurate geodesic solve
+    distance1: float  # sqrt(E_1(c_{1,1})): predicted distance after the first step
+    plan_t: np.ndarray  # times of the predicted states relative to now, (N + 1,)
+    plan_x: np.ndarray  # predicted states, (N + 1, n)
+    plan_u: np.ndarray  # predicted inputs, (N, m)
+
+    @property
+    def success(self) -> bool:
+        return self.status in ("solved", "acceptable")
+
+    @property
+    def first_slack(self) -> float:
+        """Violation of the first step's contraction constraint in distance units."""
+        if not np.isfinite(self.distance1):
+            return 0.0
+        return max(0.0, self.distance1 - float(np.sqrt(max(0.0, self._rhs0))))
+
+    _rhs0: float = field(default=0.0, repr=False)
+
+
+class ContractionMPC:
+    """Contraction-constrained multi-timescale MPC (EMPC); baselines from the same code.
+
+    Parameters
+    ----------
+    process : Process
+        Prediction model (its own discretisation; independent of the plant's).
+    segments : list of Segment
+        The non-uniform horizon. One segment of ``N = k_hat`` steps of ``tau_Delta`` is the
+        single-timescale ``MPC(tau_Delta)``.
+    x_bounds, u_bounds : (n, 2), (m, 2) arrays
+        The sets ``X`` and ``U`` (boxes).
+    path_bounds : (n, 2) array, optional
+        Box for the interior path nodes; default unbounded. A box that cuts through a geodesic
+        makes its first-order conditions infeasible, so it must contain the geodesics (use the
+        set where every metric is positive definite, not the contraction region).
+    constrained : bool
+        ``False`` drops the contraction constraints: the purely economic MPC baseline.
+    cost : callable
+        ``l(x, u, tau)``.
+    geodesic_degree : int
+        Degree ``D`` of the paths inside the NLP.
+    penalty : float
+        Exact-penalty weight ``rho`` on the (relative) slacks.
+    energy_floor : float
+        Lower bound of the slack normalisation ``E_ref = max(d_1(x_k, x*)^2, floor)``.
+    """
+
+    def __init__(
+        self,
+        process: Process,
+        segments: list[Segment],
+        x_bounds: np.ndarray,
+        u_bounds: np.ndarray,
+        *,
+        path_bounds: np.ndarray | None = None,
+        constrained: bool = True,
+        cost: CostFn = input_energy,
+        geodesic_degree: int = 6,
+        distance_degree: int | None = None,
+        penalty: float = 1e4,
+        energy_floor: float = 1e-10,
+        max_iter: int = 200,
+        tol: float = 1e-8,
+        jit: bool = False,
+    ) -> None:
+        self.process = process
+        self.segments = list(segments)
+        self.n, self.m = process.n, process.m
+        self.x_bounds = np.asarray(x_bounds, float).reshape(self.n, 2)
+        self.u_bounds = np.asarray(u_bounds, float).reshape(self.m, 2)
+        self.path_bounds = (
+            self.x_bounds
+            if path_bounds is None
+            else np.asarray(path_bounds, float).reshape(self.n, 2)
+        )
+        self.constrained = constrained
+        self.D = int(geodesic_degree)
+        self.penalty = float(penalty)
+        self.energy_floor = float(energy_floor)
+        if constrained and any(s.metric is None for s in self.segments):
+            raise ValueError("every segment needs a metric when constrained=True")
+        self.N = sum(s.N for s in self.segments)
+        self._distance = (
+            GeodesicSolver(
+                self.segments[0].metric.M_casadi,
+                self.n,
+                **({} if distance_degree is None else {"degree": distance_degree}),
+            )
+            if constrained
+            else None
+        )
+        self.jit = jit
+        self.phase1_tol = 1e-6
+        self._p1_prev: np.ndarray | None = None
+        self._build(cost, max_iter, tol)
+        if constrained:
+            self._build_phase1()
+        self._warm: dict | None = None
+        self._last_target: np.ndarray | None = None
+
+    # ----------------------------------------------------------------------------------------
+    def _build(self, cost: CostFn, max_iter: int, tol: float) -> None:
+        n, m = self.n, self.m
+        xk = ca.SX.sym("x_k", n)
+        xs = ca.SX.sym("x_star", n)
+        E0 = ca.SX.sym("E0")  # d_1(x_k, x*)^2
+        E_ref = ca.SX.sym("E_ref")  # max(E0, floor): the slacks are relative to it
+        E1_rhs = ca.SX.sym("E1_rhs")  # max((1 - beta_1) E0, least achievable E_1) (phase 1)
+        w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
+        self._idx: dict[str, list] = {"u": [], "x": [], "path": [], "slack": []}
+        nw = 0
+
+        def add(var, lb, ub, kind):
+            nonlocal nw
+            w.append(var)
+            lbw.extend(np.broadcast_to(lb, var.shape[0] * var.shape[1]).ravel().tolist())
+            ubw.extend(np.broadcast_to(ub, var.shape[0] * var.shape[1]).ravel().tolist())
+            size = var.numel()
+            self._idx[kind].append(slice(nw, nw + size))
+            nw += size
+
+        J = 0
+        x = xk
+        t = 0.0
+        self._plan_t = [0.0]
+        slack_terms = []
+        self._E1_expr = None
+        for i, seg in enumerate(self.segments):
+            step = self.process.casadi_step(seg.tau)
+            M = seg.metric.M_casadi if self.constrained else None
+            E_prev = None
+            if self.constrained:
+                if i == 0:
+                    E_prev = E0
+                else:  # geodesic (with first-order conditions) from the segment's first state
+                    E_prev = self._path(x, xs, M, add, g, lbg, ubg, kkt=True)
+            for j in range(seg.N):
+                u = ca.SX.sym(f"u_{i}_{j}", m)
+                add(u, self.u_bounds[:, 0], self.u_bounds[:, 1], "u")
+                xn = ca.SX.sym(f"x_{i}_{j + 1}", n)
+                add(xn, self.x_bounds[:, 0], self.x_bounds[:, 1], "x")
+                g.append(step(x, u) - xn)
+                lbg.extend([0.0] * n)
+                ubg.extend([0.0] * n)
+                J = J + cost(x, u, seg.tau)
+                if self.constrained:
+                    last = j == seg.N - 1
+                    E_next = self._path(xn, xs, M, add, g, lbg, ubg, kkt=not last)
+                    if i == 0 and j == 0:
+                        # hard: E1_rhs is achievable by construction (phase 1)
+                        self._E1_expr = E_next
+                        g.append((E_next - E1_rhs) / E_ref)
+                    else:
+                        s = ca.SX.sym(f"s_{i}_{j}")
+                        add(s, 0.0, np.inf, "slack")
+                        slack_terms.append(s)
+                        g.append(E_next - (1.0 - seg.beta) * E_prev - s * E_ref)
+                    lbg.append(-np.inf)
+                    ubg.append(0.0)
+                    E_prev = E_next
+                x = xn
+                t += seg.tau
+                self._plan_t.append(t)
+        if slack_terms:
+            J = J + self.penalty * ca.sum1(ca.vertcat(*slack_terms))
+        wv = ca.vertcat(*[ca.vec(v) for v in w])
+        p = ca.vertcat(xk, xs, E0, E_ref, E1_rhs)
+        nlp = {"x": wv, "f": J, "g": ca.vertcat(*g), "p": p}
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": max_iter,
+            "ipopt.tol": tol,
+            "ipopt.mu_strategy": "adaptive",
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.warm_start_bound_push": 1e-9,
+            "ipopt.warm_start_mult_bound_push": 1e-9,
+            "ipopt.linear_solver": "mumps",
+            "error_on_fail": False,
+        }
+        if self.jit:
+            opts.update(
+                {
+                    "jit": True,
+                    "compiler": "shell",
+                    "jit_options": {"flags": ["-O1"], "verbose": False},
+                }
+            )
+        self.solver = ca.nlpsol("ccmpc", "ipopt", nlp, opts)
+        self._finish_build(lbw, ubw, lbg, ubg, nw, wv, p)
+
+    def _finish_build(self, lbw, ubw, lbg, ubg, nw, wv, p) -> None:
+        self._lbw, self._ubw = np.array(lbw), np.array(ubw)
+        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
+        self.nw, self.ng = nw, len(lbg)
+        self._E1 = (
+            ca.Function("E1", [wv, p], [self._E1_expr]) if self._E1_expr is not None else None
+        )
+        self._plan_t = np.array(self._plan_t)
+
+    def _path(self, x0, xs, M, add, g, lbg, ubg, kkt: bool):
+        n, D = self.n, self.D
+        z = ca.SX.sym("path", (D - 1) * n)
+        add(
+            z,
+            np.tile(self.path_bounds[:, 0], D - 1),
+            np.tile(self.path_bounds[:, 1], D - 1),
+            "path",
+        )
+        C = assemble_path(x0, ca.reshape(z, n, D - 1).T, xs)
+        E = energy(M, C)
+        if kkt:  # first-order conditions of a geodesic: grad_z E = 0
+            g.append(ca.gradient(E, z))
+            lbg.extend([0.0] * z.numel())
+            ubg.extend([0.0] * z.numel())
+        return E
+
+    # ----------------------------------------------------------------------------------------
+    def distance(self, x: np.ndarray, x_star: np.ndarray) -> float:
+        """``d_1(x, x*)`` under the first segment's metric (accurate geodesic solve)."""
+        if self._distance is None:
+            return float("nan")
+        return self._distance.distance(x, x_star)
+
+    def _initial_guess(self, x: np.ndarray, x_star: np.ndarray, u_guess: np.ndarray) -> np.ndarray:
+        w0 = np.zeros(self.nw)
+        for sl in self._idx["u"]:
+            w0[sl] = u_guess
+        # predicted states: simulate the guess input
+        xi = x.copy()
+        xs_pred = []
+        k = 0
+        for seg in self.segments:
+            for _ in range(seg.N):
+                xi = np.clip(
+                    self.process.step(xi, u_guess, seg.tau),
+                    self.x_bounds[:, 0],
+                    self.x_bounds[:, 1],
+                )
+                w0[self._idx["x"][k]] = xi
+                xs_pred.append(xi)
+                k += 1
+        s_int = np.sin(np.pi * np.arange(1, self.D) / (2 * self.D)) ** 2
+        starts = self._path_starts(x, xs_pred)
+        for sl, a in zip(self._idx["path"], starts, strict=True):
+            nodes = a[None, :] + s_int[:, None] * (x_star - a)[None, :]
+            w0[sl] = nodes.ravel()
+        return w0
+
+    def _path_starts(self, x: np.ndarray, xs_pred: list[np.ndarray]) -> list[np.ndarray]:
+        starts = []
+        k = 0
+        prev = x
+        for i, seg in enumerate(self.segments):
+            if i > 0:
+                starts.append(prev)
+            for _ in range(seg.N):
+                starts.append(xs_pred[k])
+                prev = xs_pred[k]
+                k += 1
+        return starts
+
+    def solve(
+        self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray | None = None
+    ) -> MPCResult:
+        """Solve (EMPC) at the measured state ``x`` for the target ``x*``; warm-started."""
+        x = np.asarray(x, float).reshape(self.n)
+        x_star = np.asarray(x_star, float).reshape(self.n)
+        u_star = (
+            np.asarray(u_star, float).reshape(self.m)
+            if u_star is not None
+            else self.process.equilibrium_input(x_star)
+        )
+        t0 = time.perf_counter()
+        d0 = self.distance(x, x_star) if self.constrained else float("nan")
+        E0 = d0 * d0 if self.constrained else 0.0
+        target_changed = self._last_target is None or not np.allclose(x_star, self._last_target)
+        if self._warm is None or target_changed:
+            w0 = self._initial_guess(x, x_star, u_star)
+            args = {}
+        else:
+            w0 = self._warm["x"]
+            args = {"lam_x0": self._warm["lam_x"], "lam_g0": self._warm["lam_g"]}
+        E1_rhs = (1.0 - self.segments[0].beta) * E0
+        E1_min = float("nan")
+        if self.constrained:
+            E1_min = self._least_first_energy(x, x_star, u_star)
+            E1_rhs = max(E1_rhs, E1_min * (1.0 + self.phase1_tol))
+        p = np.concatenate([x, x_star, [E0, max(E0, self.energy_floor), E1_rhs]])
+        sol, stats, status = self._run(w0, p, args)
+        iterations = int(stats.get("iter_count", 0))
+        elapsed = time.perf_counter() - t0
+        wopt = w0 if sol is None else np.array(sol["x"]).ravel()
+        if status in ("solved", "acceptable") and sol is not None:
+            self._warm = {
+                "x": wopt,
+                "lam_x": np.array(sol["lam_x"]).ravel(),
+                "lam_g": np.array(sol["lam_g"]).ravel(),
+            }
+            self._last_target = x_star.copy()
+        else:
+            self._warm = None
+        u_plan = np.array([wopt[sl] for sl in self._idx["u"]]).reshape(self.N, self.m)
+        x_plan = np.vstack([x] + [wopt[sl] for sl in self._idx["x"]])
+        slack = np.array([wopt[sl][0] for sl in self._idx["slack"]])
+        d1 = (
+            float(np.sqrt(max(0.0, float(self._E1(wopt, p)))))
+            if self._E1 is not None
+            else float("nan")
+        )
+        u0 = np.clip(u_plan[0], self.u_bounds[:, 0], self.u_bounds[:, 1])
+        res = MPCResult(
+            u=u0,
+            status=status,
+            solve_time_s=elapsed,
+            iterations=iterations,
+            cost=float(sol["f"]) if sol is not None else float("nan"),
+            slack=slack,
+            distance0=d0,
+            distance1=d1,
+            plan_t=self._plan_t.copy(),
+            plan_x=x_plan,
+            plan_u=u_plan,
+        )
+        res._rhs0 = (1.0 - self.segments[0].beta) * E0
+        return res
+
+    def _build_phase1(self) -> None:
+        """Phase 1: ``min_{u in U} d_1(F(x_k, u, tau_1), x*)^2`` with a free path (no KKT
+        needed: minimising over the path too gives the geodesic)."""
+        n, m, D = self.n, self.m, self.D
+        seg = self.segments[0]
+        xk, xs = ca.SX.sym("x_k", n), ca.SX.sym("x_star", n)
+        u = ca.SX.sym("u", m)
+        z = ca.SX.sym("path", (D - 1) * n)
+        xn = self.process.casadi_step(seg.tau)(xk, u)
+        E = energy(seg.metric.M_casadi, assemble_path(xn, ca.reshape(z, n, D - 1).T, xs))
+        nlp = {"x": ca.vertcat(u, z), "f": E, "p": ca.vertcat(xk, xs)}
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.tol": 1e-10, "ipopt.max_iter": 100, "error_on_fail": False}
+        self._phase1 = ca.nlpsol("ccmpc_phase1", "ipopt", nlp, opts)
+        self._p1_lb = np.concatenate([self.u_bounds[:, 0], np.tile(self.path_bounds[:, 0], D - 1)])
+        self._p1_ub = np.concatenate([self.u_bounds[:, 1], np.tile(self.path_bounds[:, 1], D - 1)])
+
+    def _least_first_energy(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray) -> float:
+        """Least achievable first-step energy over ``U`` (phase 1); from two starts, ``u*`` and
+        the previous optimum, the lower is kept."""
+        D = self.D
+        s_int = np.sin(np.pi * np.arange(1, D) / (2 * D)) ** 2
+        best = np.inf
+        starts = [u_star] if self._p1_prev is None else [u_star, self._p1_prev]
+        for u0 in starts:
+            u0 = np.clip(u0, self.u_bounds[:, 0], self.u_bounds[:, 1])
+            xn = np.asarray(self.process.step(x, u0, self.segments[0].tau), float).ravel()
+            z0 = (xn[None, :] + s_int[:, None] * (x_star - xn)[None, :]).ravel()
+            sol = self._phase1(x0=np.concatenate([u0, z0]), lbx=self._p1_lb, ubx=self._p1_ub,
+                               p=np.concatenate([x, x_star]))
+            if self._phase1.stats()["success"] and float(sol["f"]) < best:
+                best = float(sol["f"])
+                self._p1_prev = np.array(sol["x"]).ravel()[: self.m]
+        if not np.isfinite(best):  # phase 1 failed: fall back to the hard constraint
+            return 0.0
+        return best
+
+    def _run(self, w0: np.ndarray, p: np.ndarray, args: dict) -> tuple[Any, dict, str]:
+        try:
+            sol = self.solver(x0=w0, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
+                              ubg=self._ubg, p=p, **args)
+            stats = self.solver.stats()
+            return sol, stats, _status(stats)
+        except RuntimeError as exc:  # pragma: no cover - CasADi raises on NaN evaluations
+            return None, {"iter_count": 0, "error": str(exc)}, "solver_failed"
+
+    def reset(self) -> None:
+        """Forget warm starts (between closed-loop runs)."""
+        self._warm = None
+        self._last_target = None
+        self._p1_prev = None
+        if self._distance is not None:
+            self._distance.reset()
+
+
+def _status(stats: dict) -> str:
+    rs = stats.get("return_status", "")
+    if rs == "Solve_Succeeded":
+        return "solved"
+        return "solved"
+    if rs == "Solved_To_Acceptable_Level":
+        return "acceptable"
+    if rs in ("Infeasible_Problem_Detected",):
+        return "infeasible"
+    if rs == "Maximum_Iterations_Exceeded":
+        return "max_iter"
+    return "solver_failed"

@@ -1,0 +1,407 @@
+"""Receding-horizon closed loop, paper equation (EMPCu), with targets revealed in time.
+
+At every sampling instant ``t_k = k tau_Delta`` the controller sees the measured state and the
+target *in effect* (the last scenario target with ``t <= t_k``; later targets are unknown to it),
+returns an input, and the plant advances one ``tau_Delta`` with its own discretisation.
+
+Fallback: when the MPC's NLP does not succeed (status other than ``solved``/``acceptable``), the
+applied input is the saturated contraction controller (ctl int taus) of the first segment's
+metric, and the step is flagged ``fallback``. The applied input is always clipped to ``U`` and is
+never NaN (a non-finite input would raise).
+
+After the run, :func:`audit` recomputes ``d(x_k, x*_k)`` under the first segment's metric with an
+independent, higher-degree geodesic solve and checks ``d_{k+1} <= sqrt(1 - beta) d_k`` on the
+steps where the guarantee applies.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import pandas as pd
+
+from ccmpc.geodesic import GeodesicSolver
+from ccmpc.models import Process
+
+COLUMNS = [
+    "t",
+    "x1",
+    "x2",
+    "ref_x1",
+    "ref_x2",
+    "u",
+    "status",
+    "solve_time_s",
+    "iterations",
+    "distance",
+    "envelope",
+    "slack",
+    "fallback",
+    "target_index",
+]
+SUCCESS = ("solved", "acceptable")
+
+
+@dataclass
+class Action:
+    """What a policy returns at one sampling instant."""
+
+    u: np.ndarray
+    status: str = "n/a"
+    solve_time_s: float = 0.0
+    iterations: int = 0
+    slack: float = 0.0
+    fallback: bool = False
+    plan_x: np.ndarray | None = None
+    plan_u: np.ndarray | None = None
+
+
+class Policy(Protocol):
+    """A feedback policy: ``act(x, x_star, u_star) -> Action``; ``reset()`` between runs."""
+
+    name: str
+    plan_t: np.ndarray | None
+
+    def act(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray) -> Action: ...
+
+    def reset(self) -> None: ...
+
+
+@dataclass
+class MPCPolicy:
+    """The MPC of :mod:`ccmpc.mpc` applied in receding horizon, with a contraction fallback."""
+
+    mpc: Any
+    fallback: Any | None = None  # ContractionController; None -> hold u* on failure
+    name: str = "mpc"
+
+    @property
+    def plan_t(self) -> np.ndarray:
+        return self.mpc._plan_t
+
+    def act(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray) -> Action:
+        res = self.mpc.solve(x, x_star, u_star)
+        if res.success and np.all(np.isfinite(res.u)):
+            return Action(
+                u=res.u,
+                status=res.status,
+                solve_time_s=res.solve_time_s,
+                iterations=res.iterations,
+                slack=res.first_slack,
+                plan_x=res.plan_x,
+                plan_u=res.plan_u,
+            )
+        u = self.fallback.control(x, x_star).u if self.fallback is not None else u_star
+        return Action(
+            u=np.asarray(u, float),
+            status=res.status,
+            solve_time_s=res.solve_time_s,
+            iterations=res.iterations,
+            slack=float("nan"),
+            fallback=True,
+            plan_x=np.full_like(res.plan_x, np.nan),
+            plan_u=np.full_like(res.plan_u, np.nan),
+        )
+
+    def reset(self) -> None:
+        self.mpc.reset()
+
+
+@dataclass
+class ContractionPolicy:
+    """The contraction controller (ctl int taus) alone, saturated to ``U``: a baseline."""
+
+    controller: Any
+    name: str = "contraction_controller"
+    plan_t: np.ndarray | None = None
+
+    def act(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray) -> Action:
+        import time
+
+        t0 = time.perf_counter()
+        res = self.controller.control(x, x_star)
+        return Action(
+            u=np.asarray(res.u, float),
+            status="n/a",
+            solve_time_s=time.perf_counter() - t0,
+            iterations=0,
+        )
+
+    def reset(self) -> None:
+        if hasattr(self.controller, "reset"):
+            self.controller.reset()
+
+
+@dataclass
+class Scenario:
+    """Initial state, end time and the targets with the times they take effect."""
+
+    x0: np.ndarray
+    t_end: float
+    target_times: np.ndarray
+    targets: np.ndarray  # (n_targets, n)
+
+    @classmethod
+    def from_config(cls, scen: dict) -> Scenario:
+        return cls(
+            x0=np.asarray(scen["x0"], float),
+            t_end=float(scen["t_end"]),
+            target_times=np.array([t["t"] for t in scen["targets"]], float),
+            targets=np.array([t["x"] for t in scen["targets"]], float),
+        )
+
+    def target_index(self, t: float) -> int:
+        """Index of the target in effect at ``t`` (revealed only when it takes effect)."""
+        return int(np.searchsorted(self.target_times, t + 1e-9, side="right") - 1)
+
+
+@dataclass
+class SimResult:
+    """A closed-loop run: the trajectory table and the plans."""
+
+    trajectory: pd.DataFrame
+    plans: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def simulate(
+    plant: Process,
+    policy: Policy,
+    scenario: Scenario,
+    dt: float,
+    u_bounds: np.ndarray,
+    distance: GeodesicSolver | None = None,
+    beta: float | None = None,
+) -> SimResult:
+    """Run the closed loop from ``scenario.x0`` over ``[0, t_end]`` with period ``dt``.
+
+    ``distance`` (a geodesic solver of the first segment's metric) fills the ``distance``
+    column and, with ``beta``, the guaranteed envelope ``d_{k0} sqrt(1 - beta)^(k - k0)`` since
+    the last target change ``k0``.
+    """
+    u_bounds = np.asarray(u_bounds, float).reshape(plant.m, 2)
+    steps = int(math.floor(scenario.t_end / dt + 1e-9))
+    policy.reset()
+    if distance is not None:
+        distance.reset()
+    x = scenario.x0.astype(float).copy()
+    rows, plan_x, plan_u = [], [], []
+    k0, d_k0, last_j = 0, float("nan"), -1
+    for k in range(steps + 1):
+        t = k * dt
+        j = scenario.target_index(t)
+        x_star = scenario.targets[j]
+        u_star = plant.equilibrium_input(x_star)
+        d = distance.distance(x, x_star) if distance is not None else float("nan")
+        if j != last_j:
+            k0, d_k0, last_j = k, d, j
+        env = (
+            d_k0 * math.sqrt(1.0 - beta) ** (k - k0)
+            if beta is not None and math.isfinite(d_k0)
+            else float("nan")
+        )
+        if k == steps:  # the final state: recorded, no input applied
+            rows.append(_row(t, x, x_star, np.full(plant.m, np.nan), Action(u=np.nan), d, env, j))
+            break
+        act = policy.act(x, x_star, u_star)
+        u = np.clip(np.asarray(act.u, float).reshape(plant.m), u_bounds[:, 0], u_bounds[:, 1])
+        if not np.all(np.isfinite(u)):
+            raise RuntimeError(f"{policy.name}: non-finite input at t = {t:g} s")
+        rows.append(_row(t, x, x_star, u, act, d, env, j))
+        if act.plan_x is not None:
+            plan_x.append(act.plan_x)
+            plan_u.append(act.plan_u)
+        x = np.asarray(plant.step(x, u, dt), float).reshape(plant.n)
+    traj = pd.DataFrame(rows, columns=COLUMNS)
+    plans: dict[str, np.ndarray] = {}
+    if plan_x and policy.plan_t is not None:
+        plans = {
+            "plan_t": np.asarray(policy.plan_t, float),
+            "plan_x": np.stack(plan_x),
+            "plan_u": np.stack(plan_u),
+        }
+    return SimResult(trajectory=traj, plans=plans)
+
+
+def _row(t, x, x_star, u, act: Action, d, env, j) -> list:
+    return [
+        t,
+        x[0],
+        x[1],
+        x_star[0],
+        x_star[1],
+        float(np.asarray(u).ravel()[0]),
+        act.status,
+        act.solve_time_s,
+        act.iterations,
+        d,
+        env,
+        act.slack,
+        act.fallback,
+        j,
+    ]
+
+
+def audit(
+    trajectory: pd.DataFrame, solver: GeodesicSolver, beta: float, rtol: float = 1e-6
+) -> dict:
+    """Certificate audit of a run with an independent geodesic solver (higher degree).
+
+    Counts the steps ``k`` whose target is unchanged at ``k + 1``, whose solve succeeded with
+    zero slack, and checks ``d_{k+1} <= sqrt(1 - beta) d_k (1 + rtol)`` on them.
+    """
+    solver.reset()
+    xs = trajectory[["x1", "x2"]].to_numpy()
+    refs = trajectory[["ref_x1", "ref_x2"]].to_numpy()
+    d = np.array([solver.distance(a, b) for a, b in zip(xs, refs, strict=True)])
+    rate = math.sqrt(1.0 - beta)
+    eligible = held = relaxed = 0
+    worst = -np.inf
+    for k in range(len(trajectory) - 1):
+        row = trajectory.iloc[k]
+        if row["target_index"] != trajectory.iloc[k + 1]["target_index"]:
+            continue
+        if row["status"] not in SUCCESS or bool(row["fallback"]):
+            continue
+        if not row["slack"] <= 1e-9:
+            relaxed += 1
+            continue
+        eligible += 1
+        ok = d[k + 1] <= rate * d[k] * (1 + rtol) + 1e-12
+        held += int(ok)
+        if d[k] > 0:
+            worst = max(worst, d[k + 1] / d[k])
+    return {
+        "audit_distance": d.tolist(),
+        "eligible_steps": eligible,
+        "held_steps": held,
+        "audit_fraction": held / eligible if eligible else float("nan"),
+        "relaxed_steps": relaxed,
+        "worst_ratio": float(worst) if eligible else float("nan"),
+        "required_ratio": rate,
+        "audit_degree": solver.degree,
+        "rtol": rtol,
+    }
+
+
+def summarise(trajectory: pd.DataFrame, dt: float) -> dict:
+    """Statistics of a run: solve times, solved fraction, IAE per target interval, energy."""
+    applied = trajectory.iloc[:-1]
+    st = applied["solve_time_s"].to_numpy(float)
+    solved = applied["status"].isin(SUCCESS).to_numpy()
+    err = trajectory[["x1", "x2"]].to_numpy() - trajectory[["ref_x1", "ref_x2"]].to_numpy()
+    intervals = []
+    for j, grp in trajectory.groupby("target_index"):
+        e = err[grp.index.to_numpy()]
+        rel = np.abs(e) / np.abs(grp[["ref_x1", "ref_x2"]].to_numpy())
+        inside = np.all(rel <= 0.01, axis=1)
+        # first time after which the levels stay within 1% until the interval ends
+        settle = None
+        if inside[-1]:
+            last_out = np.where(~inside)[0]
+            first_in = 0 if last_out.size == 0 else int(last_out[-1]) + 1
+            settle = float(grp["t"].iloc[first_in] - grp["t"].iloc[0])
+        intervals.append(
+            {
+                "target_index": int(j),
+                "t_start": float(grp["t"].iloc[0]),
+                "target": grp[["ref_x1", "ref_x2"]].iloc[0].tolist(),
+                "iae": float(np.abs(e).sum() * dt),
+                "final_rel_error": float(rel[-1].max()),
+                "within_1pct_at_end": bool(inside[-1]),
+                "settling_time_s": settle,
+            }
+        )
+    return {
+        "steps": int(len(applied)),
+        "solve_time_s": {
+            "mean": float(np.mean(st)),
+            "median": float(np.median(st)),
+            "p95": float(np.percentile(st, 95)),
+            "max": float(np.max(st)),
+        },
+        "solved_fraction": float(solved.mean()),
+        "fallback_steps": int(applied["fallback"].sum()),
+        "relaxed_steps": int((applied["slack"].fillna(0) > 1e-9).sum()),
+        "status_counts": {str(k): int(v) for k, v in applied["status"].value_counts().items()},
+        "iae": float(sum(i["iae"] for i in intervals)),
+        "iae_per_target": intervals,
+        "control_energy": float((applied["u"].to_numpy() ** 2).sum() * dt),
+        "all_targets_within_1pct": bool(all(i["within_1pct_at_end"] for i in intervals)),
+    }
+
+
+def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
+    """The policy of a run (``ccmpc.config.runs``) from its certified metrics, in segment order.
+
+    ``metrics[i]`` is the metric of ``spec['segments'][i]`` (a list with one metric per segment;
+    the same object may repeat).
+    """
+    from ccmpc.config import process_from
+    from ccmpc.controllers import ContractionController
+    from ccmpc.mpc import COSTS, ContractionMPC, Segment
+
+    plant = process_from(cfg, "plant")
+    model = process_from(cfg, "mpc")
+    u_bounds = np.asarray(cfg["bounds"]["u"], float)
+    fallback = ContractionController(metrics[0], plant.equilibrium_input, u_bounds, n=plant.n)
+    if spec["controller"] == "contraction_controller":
+        return ContractionPolicy(fallback)
+    segs = [
+        Segment(s["tau"], s["N"], s["beta"], m)
+        for s, m in zip(spec["segments"], metrics, strict=True)
+    ]
+    mpc_cfg = cfg["mpc"]
+    mpc = ContractionMPC(
+        model,
+        segs,
+        cfg["bounds"]["x"],
+        u_bounds,
+        path_bounds=cfg["region"]["x"],
+        constrained=spec["controller"] == "mpc",
+        cost=COSTS[mpc_cfg["cost"]],
+        geodesic_degree=mpc_cfg["geodesic_degree"],
+        penalty=mpc_cfg["penalty"],
+        max_iter=mpc_cfg["max_iter"],
+    )
+    return MPCPolicy(mpc, fallback=fallback, name=spec["controller"])
+
+
+def _path_box(metrics: list[Any]) -> np.ndarray | None:
+    """Intersection of the boxes where the metrics are positive definite (``pd_box``), if any."""
+    boxes = [np.asarray(m.pd_box, float) for m in metrics if getattr(m, "pd_box", None) is not None]
+    if not boxes:
+        return None
+    return np.column_stack([np.max([b[:, 0] for b in boxes], axis=0),
+                            np.min([b[:, 1] for b in boxes], axis=0)])
+
+
+def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict]:
+    """Build, simulate, summarise and audit one run; returns the result and its summary."""
+    from ccmpc.config import process_from
+
+    plant = process_from(cfg, "plant")
+    policy = build_policy(spec, cfg, metrics)
+    beta = spec["segments"][0]["beta"]
+    dist = GeodesicSolver(metrics[0].M_casadi, plant.n)
+    scenario = Scenario.from_config(cfg["scenario"])
+    dt = float(cfg["plant"]["dt"])
+    result = simulate(plant, policy, scenario, dt, cfg["bounds"]["u"], distance=dist, beta=beta)
+    summary = summarise(result.trajectory, dt)
+    audit_solver = GeodesicSolver(
+        metrics[0].M_casadi, plant.n, degree=cfg["audit"]["geodesic_degree"]
+    )
+    aud = audit(result.trajectory, audit_solver, beta)
+    result.trajectory["audit_distance"] = aud.pop("audit_distance")
+    summary["audit"] = aud
+    summary["audit_fraction"] = aud["audit_fraction"]
+    return result, summary
+
+
+def empty_trajectory() -> pd.DataFrame:
+    """A trajectory table with the standard columns and no rows (a run that did not happen)."""
+    return pd.DataFrame(
+        {c: pd.Series(dtype="object" if c == "status" else "float64") for c in COLUMNS}
+    )
