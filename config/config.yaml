@@ -22,4 +22,5 @@ synthesis:
   L_degree: 4
   objective: condition_number  # condition_number | L_norm
   margin: 1.0e-3               # Omega >= r I
+  fallback_degrees: [[4, 6]]   # tried when W(x2) of degree 2 is infeasible (tau = 20, beta = 0.5 at tau = 10)
 sweep: {beta: [0.1, 0.3, 0.5], N2: [1, 3, 5], tau2: [5.0, 10.0, 20.0]}

@@ -17,5 +17,5 @@ mpc:
   segments: [{tau: 1.0, N: 1}, {tau: 10.0, N: 3}]
 synthesis: {W_degree: 2, L_degree: 4, objective: condition_number, margin: 1.0e-3}
 verification: {grid: 20, random: 200, pairs: 100, u_grid: 101}
-sweep: {beta: [0.3], N2: [3], tau2: [10.0]}
+sweep: {beta: [0.3], N2: [3], tau2: [10.0, 20.0]}   # tau2 = 20 has no degree-2 certificate: tests the infeasible path
 scaling: {k_hat: [11]}

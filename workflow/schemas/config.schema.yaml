@@ -109,6 +109,26 @@ properties:
                  description: "degree of L in z = sqrt(x)"}
       objective: {type: string, enum: [condition_number, L_norm], default: condition_number}
       margin: {$ref: "#/$defs/posnum", default: 1.0e-3, description: "strictness margin r"}
+      L_form: {type: string, enum: [polynomial, rational], default: polynomial,
+               description: "L(z) polynomial, or Lt(z) / (z1 z2) (keeps the 1/sqrt(x) of A)"}
+      basis: {type: string, enum: [newton, full], default: newton,
+              description: "Gram bases: block-wise Newton polytope (smaller) or full"}
+      w_lo: {$ref: "#/$defs/posnum", default: 1.0, description: "W >= w_lo I on the region"}
+      polish: {type: string, enum: [always, needed, never], default: always,
+               description: "re-solve with the objective relaxed for an interior certificate"}
+      objective_slack: {type: number, minimum: 0, exclusiveMaximum: 1, default: 0.01}
+      fallback_degrees:
+        type: array
+        default: []
+        description: "[W_degree, L_degree] pairs tried in order when the main degrees fail"
+        items:
+          type: array
+          minItems: 2
+          maxItems: 2
+          items: {type: integer, minimum: 0, maximum: 10}
+      bounds_grid: {type: integer, minimum: 3, default: 2001}
+      check_grid: {type: integer, minimum: 2, default: 101}
+      solver: {type: object, default: {}, description: "Clarabel settings passed through"}
   verification:
     type: object
     additionalProperties: false

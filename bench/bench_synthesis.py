@@ -1,0 +1,129 @@
+"""Stage-1 SOS synthesis (min:sos) of (tractable_con): time, problem size, margin and status.
+
+Run as ``python bench/bench_synthesis.py`` (``make bench``); prints a plain-text table for
+``tau`` in {1, 10} s, ``beta = 0.3`` and both objectives, with the default ``synthesis`` config
+(W_degree 2, L_degree 4, margin 1e-3). ``--sweep`` adds the sweep grid ``tau`` in {1, 5, 10, 20}
+x ``beta`` in {0.1, 0.3, 0.5}; ``--set KEY=VALUE`` overrides a synthesis key (JSON value), e.g.
+``--set W_degree=4 --set L_degree=6``. Target: each certificate within 10 s on 2 cores.
+Importing the module has no side effects.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script from anywhere: make ``ccmpc`` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from ccmpc import metrics  # noqa: E402
+from ccmpc.models import CoupledTanks  # noqa: E402
+
+REGION = {"x": [[0.5, 10.0], [0.5, 10.0]]}
+BASE = {"W_degree": 2, "L_degree": 4, "objective": "condition_number", "margin": 1.0e-3}
+TARGET_S = 10.0
+
+
+def run(tau: float, beta: float, synthesis: dict) -> dict:
+    """One synthesis with wall-clock timing; returns the row of the table."""
+    t0 = time.perf_counter()
+    doc = metrics.synthesise(CoupledTanks(), tau, beta, REGION, synthesis)
+    wall = time.perf_counter() - t0
+    size = doc["problem_size"]
+    grams = {k: list(v.values()) for k, v in size["gram_sizes"].items()}
+    mb = doc["m_bounds"]
+    return {
+        "tau": tau,
+        "beta": beta,
+        "objective": synthesis["objective"],
+        "status": doc["status"],
+        "wall_s": wall,
+        "solver_s": doc["solver"]["solve_time_s"],
+        "phases": "+".join(f"{p['phase'][:4]}:{p['status']}" for p in doc["solver"]["phases"]),
+        "iters": doc["solver"]["iterations"],
+        "grams": grams,
+        "n_vars": size["n_scalar_variables"],
+        "n_eq": size["n_equalities"],
+        "r": doc["margin"]["imposed"],
+        "r_cert": doc["margin"]["certified"],
+        "min_eig": doc["margin"]["sampled_min_eig_Omega"],
+        "m_lo": doc["m_lo"],
+        "m_hi": doc["m_hi"],
+        "cond": mb.get("cond_W"),
+        "obj": doc["objective"]["value"],
+        "max_K": doc["objective"].get("sampled", {}).get("max_norm_K"),
+    }
+
+
+def fmt(v: object) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sweep", action="store_true", help="also the sweep grid of (tau, beta)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a synthesis key (JSON value)",
+    )
+    args = ap.parse_args(argv)
+    base = dict(BASE)
+    for item in args.set:
+        key, _, value = item.partition("=")
+        base[key] = json.loads(value)
+    cases = [(tau, 0.3, obj) for tau in (1.0, 10.0) for obj in metrics.OBJECTIVES]
+    if args.sweep:
+        cases += [
+            (tau, beta, "condition_number")
+            for tau in (1.0, 5.0, 10.0, 20.0)
+            for beta in (0.1, 0.3, 0.5)
+            if (tau, beta) not in ((1.0, 0.3), (10.0, 0.3))
+        ]
+    print(f"synthesis config: {json.dumps(base)}  region: {REGION['x']}")
+    cols = [
+        "tau",
+        "beta",
+        "objective",
+        "status",
+        "wall_s",
+        "solver_s",
+        "iters",
+        "phases",
+        "n_vars",
+        "n_eq",
+        "r",
+        "r_cert",
+        "min_eig",
+        "m_lo",
+        "m_hi",
+        "cond",
+        "obj",
+        "max_K",
+        "grams",
+    ]
+    print("\t".join(cols))
+    slow = []
+    for tau, beta, obj in cases:
+        row = run(tau, beta, {**base, "objective": obj})
+        print("\t".join(fmt(row[c]) for c in cols), flush=True)
+        if tau in (1.0, 10.0) and beta == 0.3 and row["wall_s"] > TARGET_S:
+            slow.append(f"tau={tau:g} {obj}: {row['wall_s']:.1f} s")
+    print(
+        f"target <= {TARGET_S:g} s per certificate (tau in {{1, 10}}, beta = 0.3): "
+        + ("met" if not slow else "MISSED: " + "; ".join(slow))
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,134 @@
+"""The SOS layer (ccmpc.sos) against known mathematics; each test can fail."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ccmpc.sos import BoxScaling, Poly, PolyMat, SOSProgram, monomials
+
+INFEASIBLE = ("infeasible", "infeasible_inaccurate")
+
+
+def xy() -> tuple[Poly, Poly]:
+    return Poly.variable(2, 0), Poly.variable(2, 1)
+
+
+def certify(p: Poly | PolyMat, domain=(), basis: str = "full"):
+    prog = SOSProgram()
+    prog.add_sos(p, domain, name="p", basis=basis)
+    return prog.solve()
+
+
+def motzkin() -> Poly:
+    x, y = xy()
+    return x**4 * y**2 + x**2 * y**4 - 3 * x**2 * y**2 + 1
+
+
+def test_monomials_count_and_order():
+    e = monomials(2, 3)
+    assert e.shape == (10, 2)
+    assert e[:3].tolist() == [[0, 0], [1, 0], [0, 1]]
+    assert len({tuple(r) for r in e}) == 10
+    assert monomials(3, 2, min_degree=2).shape == (6, 3)
+
+
+def test_sos_polynomial_is_certified():
+    # Parrilo's example: 2x^4 + 2x^3y - x^2y^2 + 5y^4 is SOS
+    x, y = xy()
+    res = certify(2 * x**4 + 2 * x**3 * y - x**2 * y**2 + 5 * y**4)
+    assert res.status == "optimal" and res.certified
+    assert res.equality_residual < 1e-7
+    assert res.slack["p"] < 1e-6
+
+
+def test_motzkin_is_not_sos():
+    res = certify(motzkin())
+    assert res.status in INFEASIBLE
+    assert not res.certified and res.theta is None
+
+
+def test_motzkin_times_sum_of_squares_is_sos():
+    x, y = xy()
+    for basis in ("full", "newton"):
+        res = certify((x**2 + y**2 + 1) * motzkin(), basis=basis)
+        assert res.status == "optimal", basis
+
+
+def test_quartic_global_minimum_by_sos():
+    t = Poly.variable(1, 0)
+    p = t**4 - 3 * t**2 + t + 2
+    prog = SOSProgram()
+    gamma = prog.new_scalar(1)
+    prog.add_sos(p - gamma)
+    prog.minimize(-1.0 * gamma)
+    res = prog.solve()
+    assert res.certified
+    crit = np.roots([4.0, 0.0, -6.0, 1.0])
+    crit = crit[np.abs(crit.imag) < 1e-9].real
+    true_min = float(np.min(crit**4 - 3 * crit**2 + crit + 2))
+    assert gamma.coefficients(res.theta)[0] == pytest.approx(true_min, abs=1e-5)
+
+
+def test_putinar_interval_certificates():
+    t = Poly.variable(1, 0)
+    box = [1.0 - t**2]
+    assert certify(1.0 - t**2, box).status == "optimal"
+    res = certify(0.5 - t**2, box)  # negative at t = +-1
+    assert res.status in INFEASIBLE
+
+
+def test_matrix_sos_psd_and_not_psd():
+    t = Poly.variable(1, 0)
+    one = Poly.constant(1, 1.0)
+    psd = PolyMat([[t**2 + 1, t], [t, one]])  # det = 1
+    assert certify(psd).status == "optimal"
+    indefinite = PolyMat([[one, t], [t, one]])  # det = 1 - t^2 < 0 for |t| > 1
+    assert certify(indefinite).status in INFEASIBLE
+    assert certify(indefinite, [0.25 - t**2]).status == "optimal"  # PSD on [-0.5, 0.5]
+    assert certify(indefinite, [4.0 - t**2]).status in INFEASIBLE  # not PSD on [-2, 2]
+
+
+def test_scaling_maps_polynomials_in_closed_form():
+    box = BoxScaling((1.0,), (3.0,))  # z = 2 + s
+    z = Poly.variable(1, 0)
+    q = box.to_scaled(z**2)
+    coef = {int(e[0]): c for e, c in zip(q.exps, q.c0, strict=True)}
+    assert coef == pytest.approx({0: 4.0, 1: 4.0, 2: 1.0})
+    back = box.to_unscaled(q)
+    coef = {int(e[0]): c for e, c in zip(back.exps, back.c0, strict=True) if abs(c) > 1e-14}
+    assert coef == pytest.approx({2: 1.0})
+    g = box.scaled_box()[0]  # 1 - s^2 = (z - 1)(3 - z) / 1
+    zs = np.linspace(1, 3, 7)
+    assert g(((zs - 2.0) / 1.0)[:, None]) == pytest.approx((zs - 1) * (3 - zs))
+
+
+def test_scaling_two_variables_evaluates_identically():
+    rng = np.random.default_rng(0)
+    box = BoxScaling((0.5, 2.0), (3.0, 7.0))
+    p = Poly.from_terms(monomials(2, 4), rng.normal(size=15))
+    q = box.to_scaled(p)
+    S = rng.uniform(-1, 1, size=(50, 2))
+    Z = box.center + box.half * S
+    assert q(S) == pytest.approx(p(Z), rel=1e-10, abs=1e-10)
+
+
+def test_parametric_arithmetic():
+    prog = SOSProgram()
+    a = prog.new_poly(monomials(1, 1))  # a0 + a1 t
+    t = Poly.variable(1, 0)
+    p = (a * (t + 1.0)).compose([2.0 * t])  # (a0 + 2 a1 t)(2 t + 1)
+    theta = np.array([3.0, 5.0])
+    ts = np.linspace(-1, 1, 5)
+    assert p(ts[:, None], theta) == pytest.approx((3 + 10 * ts) * (2 * ts + 1))
+    with pytest.raises(ValueError, match="not affine"):
+        _ = a * a
+
+
+def test_solver_exception_is_a_status():
+    x, y = xy()
+    prog = SOSProgram()
+    prog.add_sos(x**2 + y**2)
+    res = prog.solve({"max_iter": "many"})
+    assert res.status == "solver_failed" and not res.certified
+    assert res.message

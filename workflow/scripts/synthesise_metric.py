@@ -1,0 +1,58 @@
+"""Stage 1: synthesise one metric by SOS (min:sos) -> results/metrics/tau{tau}_beta{beta}.json.
+
+Thin: parses the wildcards, builds the process from ``plant``, calls
+:func:`ccmpc.metrics.synthesise` and writes the artifact atomically. Infeasible or failed
+syntheses are artifacts with that status (the job succeeds); an invalid config (e.g. a non-Euler
+plant model, which the SOS route cannot use) fails the job with a one-line error in the log.
+"""
+
+import logging
+import time
+
+from ccmpc import metrics
+from ccmpc.models import make_process
+
+smk = snakemake  # noqa: F821 - injected by Snakemake
+logging.basicConfig(
+    filename=smk.log[0],
+    level=logging.INFO,
+    filemode="w",
+    format="%(asctime)s %(levelname)s %(message)s",
+)
+log = logging.getLogger("synthesise_metric")
+t_start = time.perf_counter()
+
+tau, beta = float(smk.wildcards.tau), float(smk.wildcards.beta)
+plant, region, bounds = smk.params.plant, smk.params.region, smk.params.bounds
+synthesis = dict(smk.params.synthesis)
+try:
+    process = make_process(plant["model"], plant["params"], plant.get("discretisation", "euler"))
+    doc = metrics.synthesise(
+        process, tau, beta, region, synthesis, bounds=bounds, plant=plant, threads=int(smk.threads)
+    )
+except ValueError as err:
+    log.error("%s", err)
+    raise
+
+metrics.write(smk.output[0], doc)
+sv, mg = doc["solver"], doc["margin"]
+log.info(
+    "tau=%g beta=%g status=%s (%s) solve=%.2fs wall=%.2fs iterations=%s margin imposed=%g "
+    "certified=%s sampled=%s m_lo=%s m_hi=%s objective %s=%s gram=%s",
+    tau,
+    beta,
+    doc["status"],
+    doc["reason"],
+    sv["solve_time_s"],
+    sv["wall_time_s"],
+    sv["iterations"],
+    mg["imposed"],
+    mg["certified"],
+    mg["sampled_min_eig_Omega"],
+    doc["m_lo"],
+    doc["m_hi"],
+    doc["objective"]["name"],
+    doc["objective"]["value"],
+    doc["problem_size"]["gram_sizes"],
+)
+log.info("wrote %s in %.2fs", smk.output[0], time.perf_counter() - t_start)
