@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 DISCRETISATIONS = ("euler", "exact")
+SQRT_FLOOR = 1e-10
 
 
 def _is_casadi(*xs: Any) -> bool:
@@ -33,9 +34,14 @@ def _is_casadi(*xs: Any) -> bool:
 
 
 def _sqrt_pos(v: Any) -> Any:
-    """``sqrt(max(v, 0))``: a level cannot be negative; the model is defined for ``x >= 0``."""
+    """``sqrt(max(v, 0))``: a level cannot be negative; the model is defined for ``x >= 0``.
+
+    Symbolically (CasADi) the argument is floored at ``SQRT_FLOOR`` instead of 0, so that the
+    derivative stays finite when a prediction reaches an empty tank (``sqrt'(0)`` is infinite and
+    would put NaN into an NLP's Jacobian); the value changes by at most ``sqrt(SQRT_FLOOR)``.
+    """
     if _is_casadi(v):
-        return ca.sqrt(ca.fmax(v, 0))
+        return ca.sqrt(ca.fmax(v, SQRT_FLOOR))
     return np.sqrt(np.maximum(v, 0.0))
 
 

@@ -96,12 +96,16 @@ class MPCResult:
     def success(self) -> bool:
         return self.status in ("solved", "acceptable")
 
+    relaxed: bool = False  # phase 1 found the hard first-step constraint infeasible in U
+
     @property
     def first_slack(self) -> float:
-        """Violation of the first step's contraction constraint in distance units."""
+        """Violation of the first step's contraction constraint in distance units (values
+        below ``1e-7 d_0``, within the solver's relative constraint tolerance, count as 0)."""
         if not np.isfinite(self.distance1):
             return 0.0
-        return max(0.0, self.distance1 - float(np.sqrt(max(0.0, self._rhs0))))
+        v = self.distance1 - float(np.sqrt(max(0.0, self._rhs0)))
+        return v if v > 1e-7 * self.distance0 + 1e-12 else 0.0
 
     _rhs0: float = field(default=0.0, repr=False)
 
@@ -331,7 +335,7 @@ class ContractionMPC:
                 xs_pred.append(xi)
                 k += 1
         s_int = np.sin(np.pi * np.arange(1, self.D) / (2 * self.D)) ** 2
-        starts = self._path_starts(x, xs_pred)
+        starts = self._path_starts(x, xs_pred) if self.constrained else []
         for sl, a in zip(self._idx["path"], starts, strict=True):
             nodes = a[None, :] + s_int[:, None] * (x_star - a)[None, :]
             w0[sl] = nodes.ravel()
@@ -372,9 +376,10 @@ class ContractionMPC:
             w0 = self._warm["x"]
             args = {"lam_x0": self._warm["lam_x"], "lam_g0": self._warm["lam_g"]}
         E1_rhs = (1.0 - self.segments[0].beta) * E0
-        E1_min = float("nan")
+        relaxed = False
         if self.constrained:
             E1_min = self._least_first_energy(x, x_star, u_star)
+            relaxed = E1_min * (1.0 + self.phase1_tol) > E1_rhs
             E1_rhs = max(E1_rhs, E1_min * (1.0 + self.phase1_tol))
         p = np.concatenate([x, x_star, [E0, max(E0, self.energy_floor), E1_rhs]])
         sol, stats, status = self._run(w0, p, args)
@@ -413,6 +418,7 @@ class ContractionMPC:
             plan_u=u_plan,
         )
         res._rhs0 = (1.0 - self.segments[0].beta) * E0
+        res.relaxed = relaxed
         return res
 
     def _build_phase1(self) -> None:

@@ -39,6 +39,7 @@ COLUMNS = [
     "distance",
     "envelope",
     "slack",
+    "relaxed",
     "fallback",
     "target_index",
 ]
@@ -54,6 +55,7 @@ class Action:
     solve_time_s: float = 0.0
     iterations: int = 0
     slack: float = 0.0
+    relaxed: bool = False
     fallback: bool = False
     plan_x: np.ndarray | None = None
     plan_u: np.ndarray | None = None
@@ -91,6 +93,7 @@ class MPCPolicy:
                 solve_time_s=res.solve_time_s,
                 iterations=res.iterations,
                 slack=res.first_slack,
+                relaxed=res.relaxed,
                 plan_x=res.plan_x,
                 plan_u=res.plan_u,
             )
@@ -239,6 +242,7 @@ def _row(t, x, x_star, u, act: Action, d, env, j) -> list:
         d,
         env,
         act.slack,
+        act.relaxed,
         act.fallback,
         j,
     ]
@@ -250,7 +254,8 @@ def audit(
     """Certificate audit of a run with an independent geodesic solver (higher degree).
 
     Counts the steps ``k`` whose target is unchanged at ``k + 1``, whose solve succeeded with
-    zero slack, and checks ``d_{k+1} <= sqrt(1 - beta) d_k (1 + rtol)`` on them.
+    the hard constraint (not relaxed, zero slack), and checks
+    ``d_{k+1} <= sqrt(1 - beta) d_k (1 + rtol)`` on them.
     """
     solver.reset()
     xs = trajectory[["x1", "x2"]].to_numpy()
@@ -265,7 +270,7 @@ def audit(
             continue
         if row["status"] not in SUCCESS or bool(row["fallback"]):
             continue
-        if not row["slack"] <= 1e-9:
+        if bool(row["relaxed"]) or not row["slack"] == 0.0:
             relaxed += 1
             continue
         eligible += 1
@@ -324,7 +329,7 @@ def summarise(trajectory: pd.DataFrame, dt: float) -> dict:
         },
         "solved_fraction": float(solved.mean()),
         "fallback_steps": int(applied["fallback"].sum()),
-        "relaxed_steps": int((applied["slack"].fillna(0) > 1e-9).sum()),
+        "relaxed_steps": int(applied["relaxed"].astype(bool).sum()),
         "status_counts": {str(k): int(v) for k, v in applied["status"].value_counts().items()},
         "iae": float(sum(i["iae"] for i in intervals)),
         "iae_per_target": intervals,

@@ -1,0 +1,32 @@
+"""Shared fixtures: the paper's config and its stage-1 metrics, synthesised once per session."""
+
+from pathlib import Path
+
+import pytest
+
+from ccmpc import config as cc
+from ccmpc import metrics as cm
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def paper_config() -> dict:
+    return cc.load(ROOT / "config" / "config.yaml")
+
+
+@pytest.fixture(scope="session")
+def paper_metrics(paper_config, tmp_path_factory) -> dict:
+    """Certified metrics ``{(tau, beta): Metric}`` for the main MPC's segments (SOS, Clarabel)."""
+    out = tmp_path_factory.mktemp("metrics")
+    process = cc.process_from(paper_config, "mpc")
+    metrics = {}
+    for tau, beta in [(1.0, 0.3), (10.0, 0.3)]:
+        doc = cm.synthesise(process, tau, beta, paper_config["region"],
+                            paper_config["synthesis"], bounds=paper_config["bounds"],
+                            plant=paper_config["plant"])
+        path = out / f"tau{cc.fmt(tau)}_beta{cc.fmt(beta)}.json"
+        cm.write(path, doc)
+        metrics[(tau, beta)] = cm.load(path)
+        assert metrics[(tau, beta)].certified, doc["status"]
+    return metrics

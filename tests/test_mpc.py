@@ -1,0 +1,101 @@
+"""The contraction-constrained MPC and the closed loop, checked independently of the NLP."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ccmpc import config as cc
+from ccmpc.geodesic import GeodesicSolver
+from ccmpc.mpc import ContractionMPC, Segment
+from ccmpc.simulate import run_case
+
+BETA = 0.3
+
+
+@pytest.fixture(scope="module")
+def setup(paper_config, paper_metrics):
+    plant = cc.process_from(paper_config)
+    m1, m10 = paper_metrics[(1.0, BETA)], paper_metrics[(10.0, BETA)]
+    mpc = ContractionMPC(plant, [Segment(1.0, 1, BETA, m1), Segment(10.0, 3, BETA, m10)],
+                         paper_config["bounds"]["x"], paper_config["bounds"]["u"])
+    audit = GeodesicSolver(m1.M_casadi, 2, degree=16)  # independent of the NLP's paths
+    return plant, mpc, audit
+
+
+def test_first_step_satisfies_contraction_constraint(setup):
+    plant, mpc, audit = setup
+    x_star = np.array([2.5, 2.5])
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(6):
+        x = x_star + rng.uniform(-0.3, 0.3, 2)
+        mpc.reset()
+        res = mpc.solve(x, x_star)
+        assert res.success, res.status
+        assert 0.0 <= res.u[0] <= 10.0
+        d0 = audit.distance(x, x_star)
+        d1 = audit.distance(plant.step(x, res.u, 1.0), x_star)
+        if not res.relaxed:
+            assert res.first_slack == 0.0
+            assert d1 <= math.sqrt(1 - BETA) * d0 * (1 + 1e-5)
+            checked += 1
+    assert checked >= 3  # near the target the hard constraint is feasible
+
+
+def test_infeasible_first_step_is_the_least_violation_in_U(setup):
+    """Right after a 2.5 cm rise no u in U contracts at beta = 0.3: the MPC applies the input
+    whose d+/d is least, found here by a fine independent search over U."""
+    plant, mpc, audit = setup
+    x, x_star = np.array([2.5, 2.5]), np.array([5.0, 5.0])
+    mpc.reset()
+    res = mpc.solve(x, x_star)
+    assert res.success
+    d0 = audit.distance(x, x_star)
+    grid = np.linspace(0.0, 10.0, 201)
+    ratios = [audit.distance(plant.step(x, np.array([u]), 1.0), x_star) / d0 for u in grid]
+    best = min(ratios)
+    assert best > math.sqrt(1 - BETA)  # the hard constraint is indeed infeasible here
+    got = audit.distance(plant.step(x, res.u, 1.0), x_star) / d0
+    assert got <= best + 1e-4
+    assert res.first_slack > 0 and res.relaxed
+
+
+def test_unconstrained_economic_mpc_does_not_track_but_constrained_does(paper_config,
+                                                                         paper_metrics):
+    cfg = {**paper_config, "scenario": {"x0": [1.0, 1.0], "t_end": 40.0,
+                                        "targets": [{"t": 0.0, "x": [2.5, 2.5]}]}}
+    metrics = [paper_metrics[(1.0, BETA)], paper_metrics[(10.0, BETA)]]
+    out = {}
+    for controller in ("unconstrained", "mpc"):
+        spec = {"id": controller, "controller": controller,
+                "segments": cc.segments(paper_config)}
+        result, summary = run_case(spec, cfg, metrics)
+        out[controller] = (result.trajectory, summary)
+    traj_u, summ_u = out["unconstrained"]
+    traj_c, summ_c = out["mpc"]
+    # l = ||u||^2 alone: the pump stays (nearly) off and the tanks drain. (The Euler tau = 10 s
+    # predictions of nearly empty tanks can leave X = [0, 10]^2 whatever u is; such a step is
+    # infeasible and gets the documented fallback.)
+    solved = traj_u["status"].iloc[:-1] == "solved"
+    assert solved.mean() > 0.8
+    assert np.allclose(traj_u["u"].iloc[:-1][solved].median(), 0.0, atol=1e-3)
+    assert traj_u["x1"].iloc[-1] < 1.0 and not summ_u["iae_per_target"][0]["within_1pct_at_end"]
+    assert summ_c["iae_per_target"][0]["within_1pct_at_end"]
+    assert abs(traj_c["x1"].iloc[-1] - 2.5) < 0.025
+
+
+def test_paper_scenario_tracks_every_target(paper_config, paper_metrics):
+    spec = cc.run_spec(paper_config, "main")
+    metrics = [paper_metrics[(s["tau"], s["beta"])] for s in spec["segments"]]
+    result, summary = run_case(spec, cc.case_config(paper_config, "main"), metrics)
+    traj = result.trajectory
+    u = traj["u"].iloc[:-1].to_numpy()
+    assert np.all(np.isfinite(u)) and np.all((u >= 0.0) & (u <= 10.0))
+    assert summary["all_targets_within_1pct"], summary["iae_per_target"]
+    assert summary["solved_fraction"] >= 0.95
+    # the certificate audit: wherever the constraint was imposed unrelaxed, it held
+    assert summary["audit"]["eligible_steps"] > 30
+    assert summary["audit_fraction"] == 1.0
+    assert set(result.plans) == {"plan_t", "plan_x", "plan_u"}
+    assert result.plans["plan_t"].tolist() == [0.0, 1.0, 11.0, 21.0, 31.0]
