@@ -127,8 +127,9 @@ class Process:
         if key not in self._fn_cache:
             x = ca.SX.sym("x", self.n)
             u = ca.SX.sym("u", self.m)
+            name = f"step_tau{int(round(tau * 1e6))}"
             self._fn_cache[key] = ca.Function(
-                f"step_tau{int(round(tau * 1e6))}", [x, u], [self.step(x, u, tau)], ["x", "u"], ["x_next"]
+                name, [x, u], [self.step(x, u, tau)], ["x", "u"], ["x_next"]
             )
         return self._fn_cache[key]
 
@@ -138,8 +139,9 @@ class Process:
             x = ca.SX.sym("x", self.n)
             u = ca.SX.sym("u", self.m)
             xn = self.step(x, u, tau)
+            name = f"jacobians_tau{int(round(tau * 1e6))}"
             self._fn_cache[key] = ca.Function(
-                f"jacobians_tau{int(round(tau * 1e6))}", [x, u], [ca.jacobian(xn, x), ca.jacobian(xn, u)]
+                name, [x, u], [ca.jacobian(xn, x), ca.jacobian(xn, u)]
             )
         return self._fn_cache[key]
 
