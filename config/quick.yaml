@@ -1,5 +1,7 @@
-# A small variant of config/config.yaml for the end-to-end test: one sweep point besides the
-# main run, coarse verification, a shorter scenario.
+# A small variant of config/config.yaml for the end-to-end test: two sweep points (one without a
+# degree-2 certificate), coarse verification, a shorter horizon and scenario.
+# Note: `snakemake --configfile config/quick.yaml` merges this file over config/config.yaml (the
+# Snakefile's `configfile:`), so every key that must differ from the default is set here.
 plant:
   model: coupled_tanks
   params: {alpha1: 155.0, alpha2: 15.5, sigma1: 0.178, sigma2: 0.178, kp: 13.2, g: 980.0}
@@ -14,8 +16,8 @@ scenario:
 mpc:
   cost: input_energy
   beta: 0.3
-  segments: [{tau: 1.0, N: 1}, {tau: 10.0, N: 3}]
-synthesis: {W_degree: 2, L_degree: 4, objective: condition_number, margin: 1.0e-3}
+  segments: [{tau: 1.0, N: 1}, {tau: 10.0, N: 1}]   # k_hat = 11 keeps MPC(1) quick
+synthesis: {W_degree: 2, L_degree: 4, objective: condition_number, margin: 1.0e-3, fallback_degrees: []}
 verification: {grid: 20, random: 200, pairs: 100, u_grid: 101}
-sweep: {beta: [0.3], N2: [3], tau2: [10.0, 20.0]}   # tau2 = 20 has no degree-2 certificate: tests the infeasible path
-scaling: {k_hat: [11]}
+sweep: {beta: [0.3], N2: [1], tau2: [10.0, 20.0]}   # tau2 = 20 has no degree-2 certificate: tests the infeasible path
+scaling: {k_hat: [6]}

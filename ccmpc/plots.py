@@ -1,0 +1,432 @@
+"""Stage 4 figures (matplotlib, object-oriented API: no pyplot state, Agg/SVG canvases only).
+
+* :func:`simulation_figure`: the paper's simulation figure, ``x1``, ``x2`` against the targets
+  and ``u`` with its bounds over ``[0, t_end]``, the main MPC with the baselines overlaid;
+* :func:`distance_figure`: ``d(x_k, x*_k)`` (log scale) against the guaranteed envelope
+  ``sqrt(1 - beta)^(k - k0) d(x_k0, x*_k0)`` of (shrinking_Rdist);
+* :func:`sweep_figure`: heat maps of IAE, control energy and median solve time over
+  ``N2 x tau2``, one panel row per ``beta``; infeasible / not-run cells hatched and labelled;
+* :func:`scaling_figure`: per-step solve time against ``k_hat`` (tausteps) for the multi- and
+  single-timescale MPC, with the control period ``tau_Delta`` as the real-time limit;
+* :func:`run_figure`: a small diagnostic figure of one closed-loop run (the sweep runs).
+
+:func:`save_figure` writes PNG and SVG atomically with the producing config in the metadata.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib as mpl
+import numpy as np
+import pandas as pd
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
+
+from ccmpc import __version__, io
+from ccmpc import config as cc
+
+# Print-readable defaults: 7 in wide (a two-column page), 8-9 pt text, PNG at 200 dpi.
+RC = {
+    "font.size": 9, "axes.titlesize": 9, "axes.labelsize": 9, "legend.fontsize": 8,
+    "xtick.labelsize": 8, "ytick.labelsize": 8, "lines.linewidth": 1.3,
+    "axes.grid": True, "grid.alpha": 0.3, "grid.linewidth": 0.5,
+    "svg.fonttype": "none", "svg.hashsalt": "ccmpc", "hatch.linewidth": 0.8,
+    "figure.dpi": 100, "savefig.dpi": 200, "pdf.fonttype": 42,
+}
+WIDTH = 7.0
+PNG_DPI = 200
+# Line styles: the main MPC stands out, baselines are thinner and dashed, colour-blind safe.
+STYLES = {
+    "main": {"color": "black", "lw": 1.8, "ls": "-", "zorder": 5},
+    "baseline-single_timescale": {"color": "#0072B2", "lw": 1.2, "ls": "--"},
+    "baseline-unconstrained": {"color": "#D55E00", "lw": 1.2, "ls": "-."},
+    "baseline-contraction_controller": {"color": "#009E73", "lw": 1.2, "ls": ":"},
+}
+TARGET_STYLE = {"color": "#CC79A7", "lw": 1.0, "ls": (0, (4, 2)), "zorder": 2}
+BOUND_STYLE = {"color": "0.35", "lw": 0.9, "ls": (0, (1, 1.5))}
+HEAT_METRICS = [("iae", "IAE [cm s]", 1.0), ("control_energy", "control energy [V² s]", 1.0),
+                ("median_s", "median solve time [ms]", 1e3)]
+
+
+def _style(run_id: str, index: int) -> dict:
+    cycle = ["#0072B2", "#D55E00", "#009E73", "#E69F00", "#56B4E9"]
+    return dict(STYLES.get(run_id, {"color": cycle[index % len(cycle)], "lw": 1.2, "ls": "--"}))
+
+
+def new_figure(height: float, width: float = WIDTH) -> Figure:
+    """A constrained-layout figure not tied to pyplot (garbage collected like any object)."""
+    with mpl.rc_context(RC):
+        return Figure(figsize=(width, height), layout="constrained")
+
+
+# ----------------------------------------------------------------------------- saving
+def figure_metadata(title: str, context: Mapping, sources: Sequence[str] = ()) -> dict:
+    """Metadata embedded in PNG (tEXt) and SVG (RDF): title, producer and the config slice."""
+    desc = json.dumps(io.to_jsonable({"config": context, "sources": sorted(map(str, sources))}),
+                      separators=(",", ":"), sort_keys=True)
+    return {"Title": title, "Description": desc, "Software": f"ccmpc {__version__} matplotlib"}
+
+
+def save_figure(fig: Figure, path: str | Path, metadata: Mapping[str, str]) -> None:
+    """Save ``fig`` to ``path`` (``.png`` or ``.svg``, ``format=`` explicit) atomically."""
+    path = Path(path)
+    fmt = path.suffix.lstrip(".").lower()
+    if fmt not in ("png", "svg"):
+        raise ValueError(f"{path}: unsupported figure format {fmt!r} (png or svg)")
+    meta = dict(metadata)
+    if fmt == "svg":  # SVG metadata uses Dublin Core keys; no date, so reruns are identical
+        meta = {"Title": meta.get("Title", ""), "Description": meta.get("Description", ""),
+                "Creator": meta.get("Software", f"ccmpc {__version__}"), "Date": None}
+
+    def _write(tmp: Path) -> None:
+        with mpl.rc_context(RC):
+            fig.savefig(tmp, format=fmt, dpi=PNG_DPI, metadata=meta)
+
+    io.write_atomic(path, _write)
+
+
+def save_all(fig: Figure, paths: Sequence[str | Path], metadata: Mapping[str, str]) -> None:
+    """:func:`save_figure` to every path (e.g. the PNG and the SVG)."""
+    for p in paths:
+        save_figure(fig, p, metadata)
+
+
+# ----------------------------------------------------------------------------- helpers
+def _targets_step(scenario: Mapping) -> tuple[np.ndarray, np.ndarray]:
+    """Step-function coordinates of the target levels ``(t, x*)`` over ``[0, t_end]``."""
+    ts = [float(t["t"]) for t in scenario["targets"]] + [float(scenario["t_end"])]
+    xs = np.array([t["x"] for t in scenario["targets"]], float)
+    return np.array(ts), np.vstack([xs, xs[-1:]])
+
+
+def _target_switches(scenario: Mapping) -> list[float]:
+    return [float(t["t"]) for t in scenario["targets"][1:]]
+
+
+def _completed(traj: pd.DataFrame | None) -> bool:
+    return traj is not None and len(traj) > 0
+
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def _pow10(value: float, _pos: Any = None) -> str:
+    """Tick label ``10⁻³`` in plain Unicode (mathtext parsing is slow and not needed)."""
+    if not value > 0:
+        return ""
+    exp = math.log10(value)
+    if abs(exp - round(exp)) < 1e-9:
+        return "10" + str(int(round(exp))).translate(_SUPERSCRIPT)
+    return f"{value:g}"
+
+
+def log_axis(ax: Any, axis: str = "y") -> None:
+    """Log scale with Unicode decade labels and unlabelled minor ticks."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    getattr(ax, f"set_{axis}scale")("log")
+    target = ax.yaxis if axis == "y" else ax.xaxis
+    target.set_major_locator(LogLocator(base=10, numticks=12))
+    target.set_major_formatter(FuncFormatter(_pow10))
+    target.set_minor_formatter(NullFormatter())
+
+
+def _positive(values: Any) -> np.ndarray:
+    v = np.asarray(values, float)
+    return np.where(v > 0, v, np.nan)
+
+
+# ----------------------------------------------------------------------------- figures
+def simulation_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
+                      context: Mapping) -> Figure:
+    """The paper's simulation figure: ``x1``, ``x2`` against the targets and ``u`` within
+    its bounds, over ``[0, t_end]``; ``runs`` is ``[(run_id, label, trajectory)]`` with the
+    main run first (a run that did not happen has ``None`` or an empty trajectory)."""
+    scen = context["scenario"]
+    t_end = float(scen["t_end"])
+    u_lo, u_hi = (float(v) for v in context["bounds"]["u"][0])
+    x_lo, x_hi = (float(v) for v in context["bounds"]["x"][0])
+    fig = new_figure(6.2)
+    with mpl.rc_context(RC):
+        axes = fig.subplots(3, 1, sharex=True, height_ratios=[1, 1, 1])
+        tt, xs = _targets_step(scen)
+        for i, (ax, name) in enumerate(zip(axes[:2], ("x₁", "x₂"), strict=True)):
+            ax.step(tt, xs[:, i], where="post", label="target x*", **TARGET_STYLE)
+            ax.set_ylabel(f"{name} [cm]")
+            ax.set_ylim(x_lo - 0.2, min(x_hi, float(np.nanmax(xs[:, i])) + 2.0) + 0.2)
+        axes[0].set_title("upper tank level x₁")
+        axes[1].set_title("lower tank level x₂")
+        axes[2].set_title("pump voltage u")
+        for j, (rid, label, traj) in enumerate(runs):
+            st = _style(rid, j)
+            if not _completed(traj):
+                axes[0].plot([], [], label=f"{label} (not run)", **st)
+                continue
+            axes[0].plot(traj["t"], traj["x1"], label=label, **st)
+            axes[1].plot(traj["t"], traj["x2"], **st)
+            applied = traj.iloc[:-1]
+            axes[2].step(applied["t"], applied["u"], where="post", **st)
+        for v in (u_lo, u_hi):
+            axes[2].axhline(v, **BOUND_STYLE)
+        axes[2].plot([], [], label="input bounds U", **BOUND_STYLE)
+        pad = 0.06 * (u_hi - u_lo)
+        axes[2].set_ylim(u_lo - pad, u_hi + pad)
+        axes[2].set_ylabel("u [V]")
+        axes[2].set_xlabel("time t [s]  (grey lines: target changes)")
+        for ax in axes:
+            ax.set_xlim(0.0, t_end)
+            for ts in _target_switches(scen):
+                ax.axvline(ts, color="0.7", lw=0.6, zorder=0)
+        handles, labels = [], []
+        for ax in (axes[0], axes[2]):
+            h, lab = ax.get_legend_handles_labels()
+            handles += h
+            labels += lab
+        fig.legend(handles, labels, loc="outside upper center", ncol=3, frameon=False)
+    return fig
+
+
+def distance_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
+                    context: Mapping) -> Figure:
+    """``d(x_k, x*_k)`` of each run (log scale) with the main run's guaranteed envelope
+    ``sqrt(1 - beta)^(k - k0) d_k0`` (shrinking_Rdist) and its independent audit distance."""
+    scen = context["scenario"]
+    beta = float(context["beta"])
+    fig = new_figure(4.0)
+    with mpl.rc_context(RC):
+        ax = fig.subplots()
+        for j, (rid, label, traj) in enumerate(runs):
+            st = _style(rid, j)
+            if not _completed(traj):
+                ax.plot([], [], label=f"{label} (not run)", **st)
+                continue
+            ax.plot(traj["t"], _positive(traj["distance"]), label=f"{label}: d(xₖ, x*ₖ)", **st)
+            if j == 0:
+                # drawn over the distance: an active constraint puts d exactly on the envelope
+                ax.plot(traj["t"], _positive(traj["envelope"]), color="#E69F00", lw=1.4,
+                        ls=(0, (4, 3)), zorder=6,
+                        label=f"guaranteed envelope √(1−β)^(k−k₀) · d(k₀)  (β = {cc.fmt(beta)})")
+                if "audit_distance" in traj.columns:
+                    ax.plot(traj["t"], _positive(traj["audit_distance"]), color="#CC79A7",
+                            ls="none", marker="x", ms=3.5, mew=0.8, zorder=7,
+                            label=f"{label}: audit distance (independent geodesic)")
+        for ts in _target_switches(scen):
+            ax.axvline(ts, color="0.7", lw=0.6, zorder=0)
+        log_axis(ax)
+        ax.set_xlim(0.0, float(scen["t_end"]))
+        ax.set_xlabel("time t [s]  (grey lines: target changes, where k₀ resets)")
+        ax.set_ylabel("Riemannian distance d(xₖ, x*ₖ)")
+        ax.set_title("distance to the target under the metric M(τ₁), log scale")
+        fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=2,
+                   fontsize=7, frameon=False)
+    return fig
+
+
+_SYMBOL = {"beta": "β", "N1": "N₁", "tau1": "τ₁", "N2": "N₂", "tau2": "τ₂"}
+
+
+def _facet_keys(df: pd.DataFrame) -> list[str]:
+    keys = ["beta"]
+    for col in ("N1", "tau1"):
+        if col in df.columns and df[col].nunique(dropna=True) > 1:
+            keys.append(col)
+    return keys
+
+
+def cell_state(row: Mapping) -> str:
+    """What a heat-map cell shows: ``value``, ``infeasible`` (synthesis not certified: the
+    metric status, e.g. ``infeasible`` / ``solver_failed``), ``not run`` or ``n/a``."""
+    syn = str(row.get("synthesis_status", "optimal"))
+    status = str(row.get("status", "completed"))
+    if syn not in ("optimal", "nan", ""):
+        return "infeasible" if syn == "infeasible" else f"not certified ({syn})"
+    if status != "completed":
+        return "not run"
+    return "value"
+
+
+def sweep_grid(df: pd.DataFrame, metric: str, facet: Mapping[str, Any]
+               ) -> tuple[list, list, np.ndarray, list[list[str]]]:
+    """``(N2 values, tau2 values, values[N2, tau2], states[N2][tau2])`` of one facet."""
+    n2s = sorted(df["N2"].dropna().unique().tolist())
+    tau2s = sorted(df["tau2"].dropna().unique().tolist())
+    sub = df
+    for k, v in facet.items():
+        sub = sub[np.isclose(sub[k].astype(float), float(v))]
+    vals = np.full((len(n2s), len(tau2s)), np.nan)
+    states = [["not run"] * len(tau2s) for _ in n2s]
+    for _, r in sub.iterrows():
+        i, j = n2s.index(r["N2"]), tau2s.index(r["tau2"])
+        state = cell_state(r)
+        v = float(r[metric]) if pd.notna(r[metric]) else math.nan
+        if state == "value" and not math.isfinite(v):
+            state = "n/a"
+        states[i][j] = state
+        vals[i, j] = v if state == "value" else np.nan
+    return n2s, tau2s, vals, states
+
+
+def sweep_figure(df: pd.DataFrame, context: Mapping) -> Figure:
+    """Heat maps over ``N2 x tau2``: columns IAE, control energy, median solve time; one row
+    per ``beta`` (and per ``N1``/``tau1`` if swept). One colour scale per column, so rows
+    compare; each cell is annotated; infeasible and not-run cells are hatched and labelled."""
+    keys = _facet_keys(df)
+    facets = df[keys].drop_duplicates().sort_values(keys).to_dict("records")
+    nrow, ncol = max(len(facets), 1), len(HEAT_METRICS)
+    n2n = max(df["N2"].nunique(), 1)
+    fig = new_figure(height=min(1.0 + nrow * (0.55 * n2n + 1.1), 9.5))
+    with mpl.rc_context(RC):
+        axes = np.atleast_2d(fig.subplots(nrow, ncol, squeeze=False))
+        for c, (metric, label, scale) in enumerate(HEAT_METRICS):
+            finite = df.loc[df.apply(cell_state, axis=1) == "value", metric].astype(float)
+            finite = finite[np.isfinite(finite)] * scale
+            vmin, vmax = (float(finite.min()), float(finite.max())) if len(finite) else (0, 1)
+            if vmin == vmax:
+                vmin, vmax = vmin - 0.5 * abs(vmin or 1), vmax + 0.5 * abs(vmax or 1)
+            norm, cmap = Normalize(vmin, vmax), mpl.colormaps["viridis"]
+            for r, facet in enumerate(facets):
+                ax = axes[r, c]
+                ax.grid(False)
+                n2s, tau2s, vals, states = sweep_grid(df, metric, facet)
+                ax.imshow(vals * scale, cmap=cmap, norm=norm, origin="lower", aspect="auto",
+                          extent=(-0.5, len(tau2s) - 0.5, -0.5, len(n2s) - 0.5))
+                for i in range(len(n2s)):
+                    for j in range(len(tau2s)):
+                        st = states[i][j]
+                        if st == "value":
+                            v = vals[i, j] * scale
+                            rgba = cmap(norm(v))
+                            lum = 0.299 * rgba[0] + 0.587 * rgba[1] + 0.114 * rgba[2]
+                            ax.text(j, i, f"{v:.3g}", ha="center", va="center", fontsize=7,
+                                    color="black" if lum > 0.5 else "white")
+                        else:
+                            ax.add_patch(mpl.patches.Rectangle(
+                                (j - 0.5, i - 0.5), 1, 1, facecolor="0.92", edgecolor="0.4",
+                                hatch="///", lw=0.5, zorder=2))
+                            ax.text(j, i, st.replace(" (", "\n("), ha="center", va="center",
+                                    fontsize=6.5, color="black", zorder=3,
+                                    bbox={"boxstyle": "round,pad=0.15", "fc": "white",
+                                          "ec": "none", "alpha": 0.85})
+                ax.set_xticks(range(len(tau2s)), [cc.fmt(v) for v in tau2s])
+                ax.set_yticks(range(len(n2s)), [str(int(v)) for v in n2s])
+                ax.set_xlabel("τ₂ [s]")
+                if c == 0:
+                    ax.set_ylabel("N₂")
+                facet_txt = ", ".join(f"{_SYMBOL.get(k, k)} = {cc.fmt(v)}"
+                                      for k, v in facet.items())
+                ax.set_title(f"{label}\n{facet_txt}" if r == 0 else facet_txt)
+            sm = mpl.cm.ScalarMappable(norm=norm, cmap=cmap)
+            fig.colorbar(sm, ax=axes[:, c], location="bottom", shrink=0.85, aspect=25,
+                         label=label)
+    return fig
+
+
+def scaling_figure(df: pd.DataFrame, context: Mapping) -> Figure:
+    """Per-step solve time (median, bar to the 95th percentile) against ``k_hat`` for the
+    multi-timescale MPC (sweep runs at the main ``beta``) and the single-timescale
+    ``MPC(tau_Delta)``; the horizontal line is the control period ``tau_Delta``."""
+    dt = float(context["dt"])
+    fig = new_figure(3.6)
+    series_style = {"multi-timescale": {"color": "black", "marker": "o"},
+                    "single-timescale": {"color": "#0072B2", "marker": "s"}}
+    with mpl.rc_context(RC):
+        ax = fig.subplots()
+        for series, st in series_style.items():
+            sub = df[(df["series"] == series)]
+            done = sub[(sub["status"] == "completed") & np.isfinite(sub["median_s"])]
+            label = ("multi-timescale MPC(τ₁,τ₂)" if series == "multi-timescale"
+                     else "single-timescale MPC(τ_Δ)")
+            if done.empty:
+                ax.plot([], [], ls="none", label=f"{label}: no completed runs", **st)
+                continue
+            x = done["predicted_steps"].to_numpy(float)
+            med = done["median_s"].to_numpy(float)
+            p95 = done["p95_s"].to_numpy(float)
+            ax.errorbar(x, med, yerr=[np.zeros_like(med), np.clip(p95 - med, 0, None)],
+                        ls="none", capsize=2.5, ms=4.5, lw=0.9, label=f"{label}: median, "
+                        "bar to 95th percentile", **st)
+            line = done.groupby("predicted_steps")["median_s"].median().sort_index()
+            ax.plot(line.index.to_numpy(float), line.to_numpy(float), color=st["color"],
+                    lw=0.9, alpha=0.7)
+            if series == "multi-timescale":
+                for _, r in done.iterrows():
+                    ax.annotate(r["segments"].replace("s", ""), (r["predicted_steps"],
+                                r["median_s"]), xytext=(3, -9), textcoords="offset points",
+                                fontsize=6, color="0.3")
+            not_done = sub[sub["status"] != "completed"]
+            for _, r in not_done.iterrows():
+                ax.axvline(r["predicted_steps"], color=st["color"], lw=0.6, ls=":")
+        ax.axhline(dt, color="#D55E00", lw=1.0, ls="--",
+                   label=f"control period τ_Δ = {cc.fmt(dt)} s (real-time limit)")
+        log_axis(ax)
+        ax.set_xlabel("predicted plant steps k_hat = Σᵢ Nᵢ τᵢ / τ_Δ")
+        ax.set_ylabel("per-step solve time [s]")
+        ax.set_title("how the MPC's cost grows with the prediction horizon")
+        ax.legend(loc="best", fontsize=7, frameon=False)
+    return fig
+
+
+def run_figure(traj: pd.DataFrame | None, summary: Mapping, context: Mapping) -> Figure:
+    """One closed-loop run: levels against targets, the input, and the distance (log)."""
+    run = summary.get("config", {}).get("run", {})
+    segs = run.get("segments", [])
+    title = f"{summary.get('run_id', '?')}"
+    if segs:
+        horizon = ", ".join(f"N={s['N']} tau={cc.fmt(s['tau'])}" for s in segs)
+        title += f"  ({horizon}, beta={cc.fmt(segs[0]['beta'])})"
+    fig = new_figure(4.2, width=6.0)
+    with mpl.rc_context(RC):
+        axes = fig.subplots(3, 1, sharex=True)
+        fig.suptitle(title, fontsize=8)
+        t_end = float(context["scenario"]["t_end"])
+        if not _completed(traj) or summary.get("status") != "completed":
+            for ax in axes:
+                ax.set_axis_off()
+            reason = str(summary.get("reason", "no trajectory"))
+            axes[1].text(0.5, 0.5, f"not run:\n{reason}", ha="center", va="center",
+                         wrap=True, fontsize=8, transform=axes[1].transAxes)
+            return fig
+        tt, xs = _targets_step(context["scenario"])
+        for i, c in enumerate(("#0072B2", "#D55E00")):
+            axes[0].step(tt, xs[:, i], where="post", color=c, lw=0.8, ls=":")
+            axes[0].plot(traj["t"], traj[f"x{i + 1}"], color=c, label="x₁" if i == 0 else "x₂")
+        axes[0].set_ylabel("level [cm]")
+        axes[0].legend(loc="lower right", frameon=False, ncol=2)
+        applied = traj.iloc[:-1]
+        axes[1].step(applied["t"], applied["u"], where="post", color="black")
+        for v in context["bounds"]["u"][0]:
+            axes[1].axhline(float(v), **BOUND_STYLE)
+        axes[1].set_ylabel("u [V]")
+        axes[2].plot(traj["t"], _positive(traj["distance"]), color="black", lw=1.0,
+                         label="d")
+        axes[2].plot(traj["t"], _positive(traj["envelope"]), color="#E69F00", ls="--",
+                         label="envelope")
+        log_axis(axes[2])
+        axes[2].set_ylabel("d(x, x*)")
+        axes[2].set_xlabel("time t [s]")
+        axes[2].legend(loc="upper right", frameon=False, ncol=2)
+        for ax in axes:
+            ax.set_xlim(0.0, t_end)
+    return fig
+
+
+def run_label(run_id: str, summary: Mapping | None) -> str:
+    """Legend label of a run in the paper's notation, e.g. ``MPC(1,10) (main)``,
+    ``MPC(1) single-timescale``, ``unconstrained MPC(1,10)``, ``contraction controller``."""
+    from ccmpc.tables import method_label, run_segments
+
+    segs = run_segments(summary or {})
+    controller = (summary or {}).get("controller", "mpc")
+    if controller == "contraction_controller" or run_id.endswith("contraction_controller"):
+        return "contraction controller"
+    method = method_label(segs, controller) if segs else run_id
+    if run_id == "main":
+        return f"{method} (main)"
+    if run_id == "baseline-single_timescale":
+        return f"{method} single-timescale"
+    return method

@@ -1,0 +1,754 @@
+"""Stage 4 tables: the paper's Table I, the parameter sweep and the baselines comparison.
+
+Every table is built from the artifacts of stages 1-3 (``results/metrics``,
+``results/verification``, ``results/sims/<run>/summary.json``) and written as
+
+* ``<name>.csv``: the data, full precision, one header row, no index;
+* ``<name>.meta.json``: a sidecar with the config slice that produced the table
+  (:func:`study_context`), the column descriptions with units and the source files;
+* ``<name>.html``: the same table rounded for reading (an HTML fragment, embedded in the
+  report's captions and workflow description).
+
+A run that did not happen (``status = "not_run"``, e.g. a sweep point whose metric synthesis was
+infeasible) stays in the tables with NaN numbers, its ``status`` and its ``reason``: it is a
+result, not an error.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from ccmpc import __version__, io
+from ccmpc import config as cc
+
+NAN = float("nan")
+
+COMPUTATION_TIME_COLUMNS = [
+    "method",
+    "segments",
+    "predicted_steps",
+    "mean_s",
+    "median_s",
+    "p95_s",
+    "max_s",
+    "solved_fraction",
+    "mean_ratio",
+    "status",
+]
+SWEEP_COLUMNS = [
+    "beta",
+    "N1",
+    "N2",
+    "tau1",
+    "tau2",
+    "predicted_steps",
+    "synthesis_status",
+    "verification_feasible_fraction",
+    "iae",
+    "control_energy",
+    "mean_s",
+    "median_s",
+    "p95_s",
+    "solved_fraction",
+    "audit_fraction",
+    "status",
+    "reason",
+    "run_id",
+]
+BASELINES_COLUMNS = [
+    "controller",
+    "method",
+    "run_id",
+    "predicted_steps",
+    "iae",
+    "control_energy",
+    "mean_s",
+    "median_s",
+    "p95_s",
+    "max_s",
+    "solved_fraction",
+    "relaxed_steps",
+    "fallback_steps",
+    "audit_fraction",
+    "all_targets_within_1pct",
+    "iae_vs_main",
+    "control_energy_vs_main",
+    "median_s_vs_main",
+    "status",
+    "reason",
+]
+SCALING_COLUMNS = [
+    "series",
+    "method",
+    "run_id",
+    "beta",
+    "segments",
+    "predicted_steps",
+    "mean_s",
+    "median_s",
+    "p95_s",
+    "max_s",
+    "solved_fraction",
+    "status",
+]
+
+DESCRIPTIONS = {
+    "method": "controller in the paper's notation: MPC(tau_1,tau_2) multi-timescale, "
+    "MPC(tau_Delta) single-timescale (taus in s)",
+    "segments": "prediction horizon, N_i x tau_i per segment",
+    "predicted_steps": "k_hat = sum_i N_i tau_i / tau_Delta, plant steps predicted (tausteps)",
+    "mean_s": "mean per-step solve time [s]",
+    "median_s": "median per-step solve time [s]",
+    "p95_s": "95th percentile per-step solve time [s]",
+    "max_s": "largest per-step solve time [s]",
+    "solved_fraction": "fraction of steps whose NLP ended solved/acceptable (empty for a "
+                       "controller without an NLP)",
+    "mean_ratio": "mean_s divided by the mean_s of MPC(tau_1,tau_2)",
+    "status": "completed | not_run (the run did not happen; see reason)",
+    "reason": "why the run did not happen (empty when completed)",
+    "beta": "contraction rate of every segment",
+    "N1": "steps of the first (fast) segment",
+    "N2": "steps of the second (slow) segment",
+    "tau1": "time interval of the first segment [s]",
+    "tau2": "time interval of the second segment [s]",
+    "synthesis_status": "stage-1 status over the point's metrics: optimal when every metric "
+    "is certified, otherwise the first non-certified status",
+    "verification_feasible_fraction": "stage-2 fraction of sampled (x, x*) pairs where the "
+    "contraction constraint is feasible (min over segments)",
+    "iae": "integral of |x - x*| over both levels and the whole scenario [cm s]",
+    "control_energy": "sum of u^2 tau_Delta over the scenario [V^2 s]",
+    "audit_fraction": "fraction of eligible steps where the independent audit confirms "
+    "d(x_k+1, x*) <= sqrt(1 - beta) d(x_k, x*)",
+    "run_id": "closed-loop run (results/sims/<run_id>/)",
+    "controller": "role in the study: main or the baseline's name",
+    "relaxed_steps": "steps whose contraction constraint needed slack",
+    "fallback_steps": "steps where the contraction controller replaced a failed NLP",
+    "all_targets_within_1pct": "both levels within 1 % of every target at the end of its interval",
+    "iae_vs_main": "iae divided by the main MPC's iae",
+    "control_energy_vs_main": "control_energy divided by the main MPC's",
+    "median_s_vs_main": "median_s divided by the main MPC's",
+    "series": "multi-timescale (sweep runs at the main beta) or single-timescale MPC(tau_Delta)",
+}
+
+_ROLE_DESCRIPTION = {
+    "main": "contraction-constrained multi-timescale MPC (the paper's)",
+    "single_timescale": "single-timescale MPC(tau_Delta), same k_hat",
+    "unconstrained": "economic MPC without contraction constraints",
+    "contraction_controller": "contraction controller (ctl int taus) alone",
+}
+
+# Where stage 2 (workflow/scripts/verify_metric.py) stores the fraction of sampled (x, x*)
+# pairs for which some u in U satisfies the contraction constraint (shrinking_Rdist):
+# ``{"feasibility": {"fraction_feasible": ...}}``; the other keys are accepted fallbacks.
+VERIFICATION_FRACTION_PATH = ("feasibility", "fraction_feasible")
+VERIFICATION_FRACTION_KEYS = ("constraint_feasible_fraction", "fraction_feasible",
+                              "feasible_fraction")
+_CERTIFIED = "optimal"
+
+
+# ----------------------------------------------------------------------------- helpers
+def _num(value: Any) -> float:
+    """A summary number as float (JSON ``null`` and missing values become NaN)."""
+    if value is None or isinstance(value, bool):
+        return NAN if value is None else float(value)
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return NAN
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if math.isfinite(a) and math.isfinite(b) and b != 0 else NAN
+
+
+def method_label(segments: list[dict], controller: str = "mpc") -> str:
+    """The paper's name of a controller: ``MPC(1,10)`` for segments tau = 1, 10; ``MPC(1)``."""
+    taus = ",".join(cc.fmt(s["tau"]) for s in segments)
+    if controller == "unconstrained":
+        return f"unconstrained MPC({taus})"
+    if controller == "contraction_controller":
+        return f"contraction controller (tau={cc.fmt(segments[0]['tau'])})"
+    return f"MPC({taus})"
+
+
+def segments_label(segments: list[dict]) -> str:
+    """``N_i x tau_i`` per segment, e.g. ``1x1s + 3x10s``."""
+    return " + ".join(f"{int(s['N'])}x{cc.fmt(s['tau'])}s" for s in segments)
+
+
+def run_segments(summary: Mapping) -> list[dict]:
+    """The segments of a run, from its summary's ``config.run``."""
+    return list(summary.get("config", {}).get("run", {}).get("segments", []))
+
+
+def solve_times(summary: Mapping) -> dict[str, float]:
+    """``mean_s, median_s, p95_s, max_s`` of a summary (NaN when the run did not happen)."""
+    st = summary.get("solve_time_s") or {}
+    return {f"{k}_s": _num(st.get(k)) for k in ("mean", "median", "p95", "max")}
+
+
+def solved_fraction(summary: Mapping) -> float:
+    """The summary's ``solved_fraction``; NaN for a run without any NLP (every step's status
+    is ``n/a``, e.g. the contraction controller alone), where it is undefined, not 0."""
+    counts = summary.get("status_counts") or {}
+    if counts and set(counts) <= {"n/a"}:
+        return NAN
+    return _num(summary.get("solved_fraction"))
+
+
+def run_status(summary: Mapping | None) -> tuple[str, str]:
+    """``(status, reason)``; a missing summary is ``("missing", ...)``."""
+    if summary is None:
+        return "missing", "no summary.json for this run"
+    status = str(summary.get("status", "missing"))
+    reason = "" if status == "completed" else str(summary.get("reason", "") or "")
+    return status, reason
+
+
+def parse_tau_beta(path: str | Path) -> tuple[float, float] | None:
+    """``(tau, beta)`` from an artifact name ``tau{tau}_beta{beta}.json``; None otherwise."""
+    m = re.fullmatch(r"tau([0-9.eE+\-]+)_beta([0-9.eE+\-]+)\.json", Path(path).name)
+    return (float(m.group(1)), float(m.group(2))) if m else None
+
+
+def key_by_tau_beta(artifacts: Mapping[str, Mapping]) -> dict[tuple[str, str], Mapping]:
+    """Artifacts ``{path: json}`` keyed by ``(fmt(tau), fmt(beta))`` parsed from the path."""
+    out = {}
+    for path, obj in artifacts.items():
+        tb = parse_tau_beta(path)
+        if tb is not None:
+            out[(cc.fmt(tb[0]), cc.fmt(tb[1]))] = obj
+    return out
+
+
+def verification_fraction(ver: Mapping | None) -> float:
+    """Stage 2's fraction of sampled ``(x, x*)`` pairs where the contraction constraint is
+    feasible (:data:`VERIFICATION_FRACTION_PATH`); NaN when not verified or absent."""
+    if not ver or ver.get("status") == "not_verified":
+        return NAN
+    section, key = VERIFICATION_FRACTION_PATH
+    if isinstance(ver.get(section), Mapping) and key in ver[section]:
+        return _num(ver[section][key])
+    for key in VERIFICATION_FRACTION_KEYS:
+        if key in ver and not isinstance(ver[key], Mapping):
+            return _num(ver[key])
+    return NAN
+
+
+def synthesis_status(
+    segments: list[dict], metrics: Mapping[tuple[str, str], Mapping]
+) -> tuple[str, str]:
+    """``(status, reason)`` of the metrics a sweep point needs: ``optimal`` when all are
+    certified; otherwise the first non-certified status and which ``(tau, beta)`` it is."""
+    seen = []
+    for s in segments:
+        key = (cc.fmt(s["tau"]), cc.fmt(s["beta"]))
+        if key in seen:
+            continue
+        seen.append(key)
+        m = metrics.get(key)
+        status = "missing" if m is None else str(m.get("status", "missing"))
+        if status != _CERTIFIED:
+            reason = f"metric tau={key[0]}, beta={key[1]}: {status}"
+            detail = None if m is None else (m.get("reason") or m.get("message"))
+            if detail:
+                reason += f" ({detail})"
+            return status, reason
+    return _CERTIFIED, ""
+
+
+# ----------------------------------------------------------------------------- context
+def single_timescale_run_id(cfg: Mapping) -> str | None:
+    """The run that is ``MPC(tau_Delta)`` at the main MPC's ``k_hat`` (Table I's second row):
+    ``baseline-single_timescale`` when configured, else ``scaling/single-k{k_hat}``."""
+    ids = [r["id"] for r in cc.runs(cfg)]
+    k_main = cc.predicted_steps(cc.segments(cfg), float(cfg["plant"]["dt"]))
+    for rid in ("baseline-single_timescale", f"scaling/single-k{k_main}"):
+        if rid in ids:
+            return rid
+    return None
+
+
+def study_context(cfg: Mapping) -> dict:
+    """The config slice the stage-4 tables and figures depend on (their Snakemake ``params``
+    and the ``config`` of every sidecar / figure metadata)."""
+    return {
+        "dt": float(cfg["plant"]["dt"]),
+        "beta": float(cfg["mpc"]["beta"]),
+        "segments": cc.segments(cfg),
+        "predicted_steps": cc.predicted_steps(cc.segments(cfg), float(cfg["plant"]["dt"])),
+        "baselines": list(cfg.get("baselines", [])),
+        "sweep": dict(cfg["sweep"]),
+        "sweep_points": cc.sweep_points(cfg),
+        "scaling": dict(cfg.get("scaling", {})),
+        "single_timescale_run": single_timescale_run_id(cfg),
+        "scenario": dict(cfg["scenario"]),
+        "bounds": dict(cfg["bounds"]),
+        "runs": [r["id"] for r in cc.runs(cfg)],
+    }
+
+
+# Names of the stage-4 artifacts (the workflow's rules and the report use these).
+TABLES = {"computation_time": "Table I: computation time",
+          "baselines": "main MPC against the baselines",
+          "sweep": "parameter sweep",
+          "solve_time_scaling": "solve time against k_hat"}
+FIGURES = {"simulation": "simulation (the paper's figure)",
+           "distance": "distance against the envelope",
+           "sweep_heatmaps": "sweep heat maps",
+           "solve_time_scaling": "solve time against k_hat"}
+HEADLINE_FILE = "results/tables/headline.html"
+SWEPT_PARAMETERS = ("beta", "N1", "tau1", "N2", "tau2")
+
+
+def table_file(name: str, ext: str = "csv") -> str:
+    """``results/tables/<name>.<ext>`` (``csv``, ``meta.json`` or ``html``)."""
+    return f"results/tables/{name}.{ext}"
+
+
+def figure_file(name: str, ext: str = "png") -> str:
+    """``results/figures/<name>.<ext>`` (``png`` or ``svg``)."""
+    return f"results/figures/{name}.{ext}"
+
+
+def sweep_run_figure(point_id: str) -> str:
+    """The diagnostic figure of one sweep run."""
+    return f"results/figures/sweep_runs/{point_id}.png"
+
+
+def verification_file(tau: float, beta: float) -> str:
+    """Path of the stage-2 summary of ``(tau, beta)``."""
+    return cc.metric_file(tau, beta).replace("results/metrics/", "results/verification/")
+
+
+def sweep_point_labels(point: Mapping, sweep: Mapping) -> dict[str, str]:
+    """Report labels of a sweep point: one per parameter listed in the config's ``sweep``."""
+    segs = point["segments"]
+    values = {"beta": point["beta"], "N1": segs[0]["N"], "tau1": segs[0]["tau"]}
+    if len(segs) > 1:
+        values.update(N2=segs[1]["N"], tau2=segs[1]["tau"])
+    return {k: cc.fmt(values[k]) if k.startswith(("beta", "tau")) else str(int(values[k]))
+            for k in SWEPT_PARAMETERS if k in sweep and k in values}
+
+
+def stage4_outputs(cfg: Mapping) -> list[str]:
+    """Every final output of stage 4 for ``cfg`` (the workflow's ``STAGE4_OUTPUTS``)."""
+    return ([table_file(n, e) for n in TABLES for e in ("csv", "meta.json", "html")]
+            + [HEADLINE_FILE]
+            + [figure_file(n, e) for n in FIGURES for e in ("png", "svg")]
+            + [sweep_run_figure(p["id"]) for p in cc.sweep_points(cfg)])
+
+
+def load_json_files(paths: Iterable[str | Path]) -> dict[str, Any]:
+    """``{path: json}`` for every path (each validated as JSON by :func:`ccmpc.io.read_json`)."""
+    return {str(p): io.read_json(p) for p in paths}
+
+
+def summaries_by_run(summaries: Iterable[Mapping]) -> dict[str, Mapping]:
+    """Summaries keyed by their ``run_id``."""
+    return {str(s["run_id"]): s for s in summaries}
+
+
+# ----------------------------------------------------------------------------- tables
+def computation_time_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
+    """The paper's Table I: ``MPC(tau_1,tau_2)`` (the main run) and ``MPC(tau_Delta)`` at the
+    same ``k_hat``, per-step solve-time statistics from the closed-loop runs.
+
+    Raises ``ValueError`` when the two runs do not predict the same number of plant steps.
+    """
+    dt = float(ctx["dt"])
+    rows = []
+    ids = ["main"] + ([ctx["single_timescale_run"]] if ctx.get("single_timescale_run") else [])
+    for rid in ids:
+        summ = summaries.get(rid)
+        segs = run_segments(summ) if summ else []
+        if not segs:
+            segs = (
+                ctx["segments"]
+                if rid == "main"
+                else [{"tau": dt, "N": int(ctx["predicted_steps"]), "beta": ctx["beta"]}]
+            )
+        status, _ = run_status(summ)
+        rows.append(
+            {
+                "method": method_label(segs),
+                "segments": segments_label(segs),
+                "predicted_steps": cc.predicted_steps(segs, dt),
+                **solve_times(summ or {}),
+                "solved_fraction": solved_fraction(summ or {}),
+                "status": status,
+            }
+        )
+    if len({r["predicted_steps"] for r in rows}) > 1:
+        raise ValueError(
+            "Table I: the runs predict different numbers of plant steps "
+            f"({', '.join(str(r['predicted_steps']) for r in rows)})"
+        )
+    ref = rows[0]["mean_s"]
+    for r in rows:
+        r["mean_ratio"] = _ratio(r["mean_s"], ref)
+    return pd.DataFrame(rows, columns=COMPUTATION_TIME_COLUMNS)
+
+
+def sweep_table(
+    ctx: Mapping,
+    summaries: Mapping[str, Mapping],
+    metrics: Mapping[str, Mapping],
+    verifications: Mapping[str, Mapping],
+) -> pd.DataFrame:
+    """One row per sweep point (every combination of the sweep lists), in config order.
+
+    ``metrics`` / ``verifications`` are ``{path: json}`` of ``tau{tau}_beta{beta}.json`` files.
+    A point whose synthesis was not certified shows ``synthesis_status`` and ``reason``.
+    """
+    dt = float(ctx["dt"])
+    met = key_by_tau_beta(metrics)
+    ver = key_by_tau_beta(verifications)
+    rows = []
+    for point in ctx["sweep_points"]:
+        segs = point["segments"]
+        rid = f"sweep/{point['id']}"
+        summ = summaries.get(rid)
+        status, reason = run_status(summ)
+        syn, syn_reason = synthesis_status(segs, met)
+        if status != "completed" and syn != _CERTIFIED:
+            reason = syn_reason  # the stage-1 status and detail: more specific than stage 3's
+        fracs = [
+            verification_fraction(ver.get((cc.fmt(s["tau"]), cc.fmt(s["beta"])))) for s in segs
+        ]
+        frac = min(fracs) if fracs and all(math.isfinite(f) for f in fracs) else NAN
+        s2 = segs[1] if len(segs) > 1 else {"N": None, "tau": NAN}
+        summ = summ or {}
+        rows.append(
+            {
+                "beta": float(point["beta"]),
+                "N1": int(segs[0]["N"]),
+                "N2": None if s2["N"] is None else int(s2["N"]),
+                "tau1": float(segs[0]["tau"]),
+                "tau2": float(s2["tau"]),
+                "predicted_steps": cc.predicted_steps(segs, dt),
+                "synthesis_status": syn,
+                "verification_feasible_fraction": frac,
+                "iae": _num(summ.get("iae")),
+                "control_energy": _num(summ.get("control_energy")),
+                **{k: v for k, v in solve_times(summ).items() if k != "max_s"},
+                "solved_fraction": solved_fraction(summ),
+                "audit_fraction": _num(summ.get("audit_fraction")),
+                "status": status,
+                "reason": reason,
+                "run_id": rid,
+            }
+        )
+    df = pd.DataFrame(rows, columns=SWEEP_COLUMNS)
+    df["N2"] = df["N2"].astype("Int64")
+    return df
+
+
+def baselines_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
+    """The main MPC against each configured baseline on the same scenario."""
+    dt = float(ctx["dt"])
+    rows = []
+    for role in ["main"] + list(ctx["baselines"]):
+        rid = "main" if role == "main" else f"baseline-{role}"
+        summ = summaries.get(rid)
+        status, reason = run_status(summ)
+        s = summ or {}
+        segs = run_segments(s)
+        controller = s.get("controller") or (
+            "mpc" if role in ("main", "single_timescale") else role
+        )
+        within = s.get("all_targets_within_1pct")
+        rows.append(
+            {
+                "controller": role,
+                "method": method_label(segs, controller) if segs else "",
+                "run_id": rid,
+                "predicted_steps": cc.predicted_steps(segs, dt) if segs else None,
+                "iae": _num(s.get("iae")),
+                "control_energy": _num(s.get("control_energy")),
+                **solve_times(s),
+                "solved_fraction": solved_fraction(s),
+                "relaxed_steps": s.get("relaxed_steps"),
+                "fallback_steps": s.get("fallback_steps"),
+                "audit_fraction": _num(s.get("audit_fraction")),
+                "all_targets_within_1pct": None if within is None else bool(within),
+                "status": status,
+                "reason": reason,
+            }
+        )
+    main = rows[0]
+    for r in rows:
+        r["iae_vs_main"] = _ratio(r["iae"], main["iae"])
+        r["control_energy_vs_main"] = _ratio(r["control_energy"], main["control_energy"])
+        r["median_s_vs_main"] = _ratio(r["median_s"], main["median_s"])
+    df = pd.DataFrame(rows, columns=BASELINES_COLUMNS)
+    for col in ("predicted_steps", "relaxed_steps", "fallback_steps"):
+        df[col] = df[col].astype("Int64")
+    df["all_targets_within_1pct"] = df["all_targets_within_1pct"].astype("boolean")
+    return df
+
+
+def scaling_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
+    """Per-step solve time against ``k_hat``: multi-timescale points are the sweep runs at the
+    main ``beta`` (and the main run when it is not one of them); single-timescale points are
+    ``baseline-single_timescale`` and the ``scaling/single-k{k}`` runs."""
+    dt, beta = float(ctx["dt"]), float(ctx["beta"])
+    multi = [f"sweep/{p['id']}" for p in ctx["sweep_points"] if cc.is_close(p["beta"], beta)]
+    main_segs = [(s["tau"], s["N"]) for s in ctx["segments"]]
+    if not any(
+        [(s["tau"], s["N"]) for s in p["segments"]] == main_segs
+        for p in ctx["sweep_points"]
+        if cc.is_close(p["beta"], beta)
+    ):
+        multi.insert(0, "main")
+    single = [
+        r
+        for r in ctx["runs"]
+        if r == "baseline-single_timescale" or r.startswith("scaling/single-k")
+    ]
+    rows = []
+    for series, ids in (("multi-timescale", multi), ("single-timescale", single)):
+        for rid in ids:
+            summ = summaries.get(rid)
+            segs = run_segments(summ) if summ else []
+            if not segs:
+                if rid == "main":
+                    segs = ctx["segments"]
+                elif rid.startswith("scaling/single-k"):
+                    segs = [{"tau": dt, "N": int(rid.rsplit("k", 1)[1]), "beta": beta}]
+                elif rid.startswith("sweep/"):
+                    segs = next(
+                        p["segments"] for p in ctx["sweep_points"] if f"sweep/{p['id']}" == rid
+                    )
+                else:
+                    segs = [{"tau": dt, "N": int(ctx["predicted_steps"]), "beta": beta}]
+            status, _ = run_status(summ)
+            rows.append(
+                {
+                    "series": series,
+                    "method": method_label(segs),
+                    "run_id": rid,
+                    "beta": float(segs[0].get("beta", beta)),
+                    "segments": segments_label(segs),
+                    "predicted_steps": cc.predicted_steps(segs, dt),
+                    **solve_times(summ or {}),
+                    "solved_fraction": solved_fraction(summ or {}),
+                    "status": status,
+                }
+            )
+    df = pd.DataFrame(rows, columns=SCALING_COLUMNS)
+    return df.sort_values(["series", "predicted_steps", "run_id"], kind="stable", ignore_index=True)
+
+
+# ----------------------------------------------------------------------------- output
+_TITLES = {
+    "computation_time": "Table I: computation time per step",
+    "sweep": "Parameter sweep (beta x N2 x tau2)",
+    "baselines": "Main MPC against the baselines",
+    "solve_time_scaling": "Per-step solve time against predicted steps k_hat",
+}
+
+# columns shown (rounded) in the HTML rendering; seconds are shown in ms
+_HTML_COLUMNS = {
+    "computation_time": [
+        "method",
+        "segments",
+        "predicted_steps",
+        "mean_s",
+        "median_s",
+        "p95_s",
+        "max_s",
+        "solved_fraction",
+        "mean_ratio",
+        "status",
+    ],
+    "sweep": [
+        "beta",
+        "N1",
+        "tau1",
+        "N2",
+        "tau2",
+        "predicted_steps",
+        "synthesis_status",
+        "verification_feasible_fraction",
+        "iae",
+        "control_energy",
+        "median_s",
+        "solved_fraction",
+        "audit_fraction",
+        "status",
+        "reason",
+    ],
+    "baselines": [
+        "controller",
+        "method",
+        "iae",
+        "control_energy",
+        "median_s",
+        "p95_s",
+        "solved_fraction",
+        "relaxed_steps",
+        "fallback_steps",
+        "audit_fraction",
+        "all_targets_within_1pct",
+        "status",
+    ],
+    "solve_time_scaling": [
+        "series",
+        "method",
+        "segments",
+        "predicted_steps",
+        "median_s",
+        "p95_s",
+        "solved_fraction",
+        "status",
+    ],
+}
+_SHORT = {
+    "predicted_steps": "k_hat",
+    "verification_feasible_fraction": "verified feasible",
+    "synthesis_status": "synthesis",
+    "solved_fraction": "solved",
+    "audit_fraction": "audit held",
+    "all_targets_within_1pct": "within 1 %",
+    "control_energy": "energy [V²s]",
+    "iae": "IAE [cm s]",
+    "mean_ratio": "× MPC(τ1,τ2)",
+    "relaxed_steps": "relaxed",
+    "fallback_steps": "fallback",
+}
+
+
+def _cell(col: str, value: Any) -> str:
+    if value is None or value is pd.NA or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    if col.endswith("_s") and isinstance(value, (int, float)):
+        return f"{1e3 * value:.3g}"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        if col.endswith("fraction"):
+            return f"{value:.3f}"
+        if col.endswith(("ratio", "_vs_main")):
+            return f"{value:.2f}"
+        return f"{value:.4g}"
+    return str(value)
+
+
+_TH = "padding:2px 6px;border-bottom:1px solid #888;text-align:left;white-space:nowrap"
+_TD = "padding:2px 6px;border-bottom:1px solid #ccc;white-space:nowrap"
+
+
+def to_html(name: str, df: pd.DataFrame, columns: Sequence[str] | None = None,
+            title: str | None = None) -> str:
+    """A rounded HTML table of ``df`` (solve times in ms), inline-styled, UTF-8.
+
+    The text is both a standalone page (it starts with ``<meta charset>``; the report shows it
+    full width) and a fragment embedded in the report's captions.
+    """
+    cols = [c for c in (columns or _HTML_COLUMNS.get(name, list(df.columns))) if c in df.columns]
+    head = "".join(
+        f'<th style="{_TH}">'
+        f"{html.escape(_SHORT.get(c, c[:-2] + ' [ms]' if c.endswith('_s') else c))}</th>"
+        for c in cols)
+    body = []
+    for rec in df[cols].astype(object).to_dict("records"):
+        cells = "".join(f'<td style="{_TD}">{html.escape(_cell(c, rec[c]))}</td>' for c in cols)
+        done = rec.get("status", "completed") in ("completed", None)
+        attrs = "" if done else ' class="not-run" style="font-style:italic"'
+        body.append(f"<tr{attrs}>{cells}</tr>")
+    title = title or f"{_TITLES.get(name, name)} (results/tables/{name}.csv)"
+    return ('<meta charset="utf-8">\n'
+            f"<!-- ccmpc.tables {__version__}: {html.escape(name)}, rounded; data in "
+            f"results/tables/{html.escape(name)}.csv, config in {html.escape(name)}.meta.json -->\n"
+            f'<div class="ccmpc-table" data-table="{html.escape(name)}" '
+            'style="overflow-x:auto;max-width:100%;margin:0.5em 0;font-family:sans-serif">\n'
+            '<table style="border-collapse:collapse;font-size:0.8em">\n'
+            f'<caption style="text-align:left;font-weight:bold">{html.escape(title)}</caption>\n'
+            f"<thead><tr>{head}</tr></thead>\n<tbody>\n" + "\n".join(body) +
+            "\n</tbody>\n</table>\n</div>\n")
+
+
+def headline_html(built: Mapping[str, pd.DataFrame]) -> str:
+    """Compact Table I and baselines tables for the report's workflow description."""
+    parts = [to_html("computation_time", built["computation_time"],
+                     ["method", "predicted_steps", "mean_s", "median_s", "solved_fraction",
+                      "mean_ratio", "status"], "Table I: per-step solve time (ms)"),
+             to_html("baselines", built["baselines"],
+                     ["controller", "iae", "control_energy", "median_s", "solved_fraction",
+                      "audit_fraction", "status"], "Main MPC against the baselines")]
+    return parts[0] + "\n".join(p.removeprefix('<meta charset="utf-8">\n') for p in parts[1:])
+
+
+def write_table(
+    df: pd.DataFrame,
+    csv_path: str | Path,
+    *,
+    name: str,
+    context: Mapping,
+    sources: Iterable[str] = (),
+    meta_path: str | Path | None = None,
+    html_path: str | Path | None = None,
+) -> None:
+    """Write ``df`` as CSV plus its ``.meta.json`` sidecar (and HTML rendering), atomically."""
+    csv_path = Path(csv_path)
+    io.write_atomic(csv_path, lambda tmp: df.to_csv(tmp, index=False))
+    meta = {
+        "table": name,
+        "title": _TITLES.get(name, name),
+        "csv": csv_path.name,
+        "columns": {c: DESCRIPTIONS.get(c, "") for c in df.columns},
+        "rows": int(len(df)),
+        "generated_by": f"ccmpc.tables {__version__}",
+        "config": context,
+        "sources": sorted(str(s) for s in sources),
+    }
+    meta_path = meta_path or csv_path.with_suffix(".meta.json")
+    io.write_json_atomic(meta_path, meta)
+    if html_path is not None:
+        text = to_html(name, df)
+        io.write_atomic(html_path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+
+
+def read_table(csv_path: str | Path) -> pd.DataFrame:
+    """Read a table written by :func:`write_table` (``reason`` empty strings stay strings)."""
+    df = pd.read_csv(csv_path, keep_default_na=True)
+    if "reason" in df.columns:
+        df["reason"] = df["reason"].fillna("").astype(str)
+    return df
+
+
+def read_meta(csv_path: str | Path) -> dict:
+    """The sidecar of a table."""
+    return io.read_json(Path(csv_path).with_suffix(".meta.json"))
+
+
+def build_all(
+    ctx: Mapping,
+    summary_files: Iterable[str],
+    metric_files: Iterable[str],
+    verification_files: Iterable[str],
+) -> dict[str, pd.DataFrame]:
+    """All stage-4 tables from the artifact files of stages 1-3."""
+    summaries = summaries_by_run(load_json_files(summary_files).values())
+    metrics = load_json_files(metric_files)
+    verifications = load_json_files(verification_files)
+    return {
+        "computation_time": computation_time_table(ctx, summaries),
+        "sweep": sweep_table(ctx, summaries, metrics, verifications),
+        "baselines": baselines_table(ctx, summaries),
+        "solve_time_scaling": scaling_table(ctx, summaries),
+    }
+
+
+def json_dumps(obj: Any) -> str:
+    """Compact JSON of a context (figure metadata)."""
+    return json.dumps(io.to_jsonable(obj), separators=(",", ":"), sort_keys=True)

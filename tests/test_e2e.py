@@ -1,0 +1,108 @@
+"""End to end: the whole pipeline on config/quick.yaml in a scratch copy of the workflow.
+
+Checks every stage's artifacts, that a second run has nothing to do (caching), the HTML report,
+and (when Chromium is there) that the report renders in a real headless browser.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
+
+pytestmark = pytest.mark.e2e
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory) -> Path:
+    work = tmp_path_factory.mktemp("study")
+    shutil.copy(ROOT / "Snakefile", work / "Snakefile")
+    for folder in ("workflow", "config"):
+        shutil.copytree(ROOT / folder, work / folder,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+    (work / "reports").mkdir()
+    proc = subprocess.run([SNAKEMAKE, "--cores", "2", "--configfile", "config/quick.yaml"],
+                          cwd=work, capture_output=True, text=True, timeout=1500)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return work
+
+
+def _json(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+def test_stage1_and_2_artifacts(study):
+    certified = _json(study / "results/metrics/tau1_beta0.3.json")
+    assert certified["status"] == "optimal" and certified["margin"]["certified"] > 0
+    assert certified["config"]["synthesis"]["W_degree"] == 2  # carries its config
+    infeasible = _json(study / "results/metrics/tau20_beta0.3.json")
+    assert infeasible["status"] != "optimal" and infeasible["reason"]
+    ver = _json(study / "results/verification/tau1_beta0.3.json")
+    assert ver["status"] != "not_verified"
+    assert _json(study / "results/verification/tau20_beta0.3.json")["status"] == "not_verified"
+    assert (study / "results/verification/tau1_beta0.3.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_stage3_runs(study):
+    from rerun.chunk import RrdReader
+
+    for run in ("main", "baseline-single_timescale", "baseline-unconstrained",
+                "baseline-contraction_controller", "scaling/single-k6",
+                "sweep/beta0.3_N1-1_tau1-1_N2-1_tau2-10"):
+        folder = study / "results/sims" / run
+        summary = _json(folder / "summary.json")
+        assert summary["status"] == "completed", run
+        assert summary["config"]["run"]["id"] == run
+        traj = pd.read_parquet(folder / "trajectory.parquet")
+        assert len(traj) == 41 and {"t", "x1", "x2", "u", "status", "slack"} <= set(traj)
+        u = traj["u"].iloc[:-1].to_numpy()
+        assert np.all(np.isfinite(u)) and np.all((u >= 0) & (u <= 10))
+        paths = {c.entity_path for c in RrdReader(folder / "trajectory.rrd").store().stream()}
+        assert "/states/x1" in paths and "/input/u" in paths
+    main = _json(study / "results/sims/main/summary.json")
+    assert main["solved_fraction"] >= 0.9 and main["audit_fraction"] == 1.0
+    skipped = _json(study / "results/sims/sweep/beta0.3_N1-1_tau1-1_N2-1_tau2-20/summary.json")
+    assert skipped["status"] == "not_run" and "tau20_beta0.3" in skipped["reason"]
+
+
+def test_stage4_tables_and_figures(study):
+    table = pd.read_csv(study / "results/tables/computation_time.csv")
+    assert list(table["method"]) == ["MPC(1,10)", "MPC(1)"]
+    assert set(table["predicted_steps"]) == {11}
+    main = _json(study / "results/sims/main/summary.json")
+    assert table["median_s"].iloc[0] == pytest.approx(main["solve_time_s"]["median"])
+    sweep = pd.read_csv(study / "results/tables/sweep.csv")
+    assert len(sweep) == 2 and set(sweep["status"]) == {"completed", "not_run"}
+    for name in ("simulation", "distance", "sweep_heatmaps", "solve_time_scaling"):
+        assert (study / f"results/figures/{name}.png").read_bytes()[:4] == b"\x89PNG"
+        assert b"<svg" in (study / f"results/figures/{name}.svg").read_bytes()[:2000]
+
+
+def test_second_run_does_nothing(study):
+    proc = subprocess.run([SNAKEMAKE, "-n", "--cores", "2", "--configfile", "config/quick.yaml"],
+                          cwd=study, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0
+    assert "Nothing to be done" in proc.stdout + proc.stderr
+
+
+def test_report_renders(study):
+    report = study / "reports/report.html"
+    proc = subprocess.run([SNAKEMAKE, "--cores", "2", "--configfile", "config/quick.yaml",
+                           "--report", str(report)], cwd=study, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert report.stat().st_size > 100_000
+    from report_browser import SKIP_MESSAGE, check_report_in_browser, find_chromium
+
+    if find_chromium() is None:
+        pytest.skip(SKIP_MESSAGE)
+    os.environ.setdefault("CCMPC_REPORT", str(report))
+    check_report_in_browser(report)

@@ -1,0 +1,179 @@
+"""Stage-4 figures on a synthetic study: valid PNG/SVG with metadata, marked not-run cells."""
+
+import json
+import xml.etree.ElementTree as ET
+
+import matplotlib as mpl
+import numpy as np
+import pandas as pd
+import pytest
+from PIL import Image
+from report_browser import SYNTHETIC_INFEASIBLE, synthetic_config, write_synthetic_study
+
+from ccmpc import io, plots, tables
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    root = tmp_path_factory.mktemp("study")
+    cfg = synthetic_config()
+    written = write_synthetic_study(root, cfg, infeasible=SYNTHETIC_INFEASIBLE)
+    paths = {k: [str(root / p) for p in v] for k, v in written.items()}
+    ctx = tables.study_context(cfg)
+    built = tables.build_all(ctx, paths["summaries"], paths["metrics"], paths["verifications"])
+
+    def run(rid):
+        summ = io.read_json(root / f"results/sims/{rid}/summary.json")
+        traj = pd.read_parquet(root / f"results/sims/{rid}/trajectory.parquet")
+        return summ, traj
+
+    return {"root": root, "ctx": ctx, "built": built, "run": run}
+
+
+def _compared(study):
+    out = []
+    for rid in ["main"] + [f"baseline-{b}" for b in study["ctx"]["baselines"]]:
+        summ, traj = study["run"](rid)
+        out.append((rid, plots.run_label(rid, summ), traj))
+    return out
+
+
+def _check_png_svg(png, svg, fig, title):
+    data = png.read_bytes()
+    assert data[:8] == PNG_MAGIC
+    with Image.open(png) as im:
+        w, h = im.size
+        text = dict(im.text)
+    fw, fh = fig.get_size_inches()
+    assert (w, h) == (round(fw * plots.PNG_DPI), round(fh * plots.PNG_DPI))
+    assert w >= 1200  # 7 in at 200 dpi: print resolution
+    assert text["Title"] == title
+    desc = json.loads(text["Description"])
+    assert desc["config"]["beta"] == 0.3 and desc["config"]["dt"] == 1.0
+    root = ET.fromstring(svg.read_bytes())
+    assert root.tag.endswith("svg")
+    svg_text = svg.read_text()
+    assert "&quot;beta&quot;:0.3" in svg_text or '"beta":0.3' in svg_text  # metadata
+    return svg_text
+
+
+def test_simulation_figure_png_and_svg(study, tmp_path):
+    runs = _compared(study)
+    fig = plots.simulation_figure(runs, study["ctx"])
+    axes = fig.axes
+    assert len(axes) == 3
+    # the main run is drawn first, with the baselines overlaid on x1
+    labels = [line.get_label() for line in axes[0].get_lines()
+              if not line.get_label().startswith("_")]
+    assert labels[0] == "target x*"
+    assert labels[1:] == [r[1] for r in runs]
+    assert labels[1] == "MPC(1,10) (main)"
+    # u panel: the bounds are drawn and the limits include them
+    lo, hi = axes[2].get_ylim()
+    assert lo < 0.0 and hi > 10.0
+    assert axes[0].get_xlim() == (0.0, study["ctx"]["scenario"]["t_end"])
+    meta = plots.figure_metadata("simulation", study["ctx"], ["a", "b"])
+    png, svg = tmp_path / "sim.png", tmp_path / "sim.svg"
+    plots.save_all(fig, [png, svg], meta)
+    svg_text = _check_png_svg(png, svg, fig, "simulation")
+    assert "upper tank level" in svg_text  # text kept as text (svg.fonttype none)
+
+
+def test_a_baseline_that_did_not_run_is_named_in_the_legend(study):
+    runs = _compared(study)
+    runs[1] = (runs[1][0], runs[1][1], None)
+    fig = plots.simulation_figure(runs, study["ctx"])
+    assert any("(not run)" in t.get_text() for t in fig.legends[0].get_texts())
+
+
+def test_distance_figure_is_log_with_envelope(study, tmp_path):
+    fig = plots.distance_figure(_compared(study), study["ctx"])
+    ax = fig.axes[0]
+    assert ax.get_yscale() == "log"
+    labels = [line.get_label() for line in ax.get_lines()]
+    assert any(lab.startswith("guaranteed envelope") for lab in labels)
+    env = next(line for line in ax.get_lines() if line.get_label().startswith("guaranteed"))
+    _, traj = study["run"]("main")
+    np.testing.assert_allclose(np.asarray(env.get_ydata(), float), traj["envelope"])
+    png, svg = tmp_path / "d.png", tmp_path / "d.svg"
+    plots.save_all(fig, [png, svg], plots.figure_metadata("distance", study["ctx"]))
+    _check_png_svg(png, svg, fig, "distance")
+
+
+def test_cell_state():
+    assert plots.cell_state({"synthesis_status": "optimal", "status": "completed"}) == "value"
+    assert plots.cell_state({"synthesis_status": "infeasible", "status": "not_run"}) \
+        == "infeasible"
+    assert plots.cell_state({"synthesis_status": "optimal", "status": "not_run"}) == "not run"
+    assert plots.cell_state({"synthesis_status": "solver_failed", "status": "not_run"}) \
+        .startswith("not certified")
+
+
+def test_sweep_heatmaps_mark_infeasible_and_not_run_cells(study, tmp_path):
+    df = study["built"]["sweep"].copy()
+    # one completed point that did not happen for another reason: a plain "not run" cell
+    i = df.index[(df["beta"] == 0.3) & (df["N2"] == 1) & (df["tau2"] == 5.0)][0]
+    df.loc[i, ["status", "reason", "iae", "control_energy", "median_s"]] = \
+        ["not_run", "killed", np.nan, np.nan, np.nan]
+    fig = plots.sweep_figure(df, study["ctx"])
+    heat_axes = [ax for ax in fig.axes if ax.images]
+    assert len(heat_axes) == 2 * 3  # one row per beta, one column per metric
+    hatched = [p for ax in heat_axes for p in ax.patches if p.get_hatch() == "///"]
+    assert len(hatched) == 3 * 3  # (2 infeasible + 1 not run) cells x 3 metrics
+    texts = [t.get_text() for ax in heat_axes for t in ax.texts]
+    assert texts.count("infeasible") == 2 * 3 and texts.count("not run") == 3
+    # the value cells are annotated and coloured; hatched cells are NaN in the image
+    arr = heat_axes[3].images[0].get_array()  # beta = 0.5, IAE
+    assert np.ma.count_masked(arr) + np.isnan(np.ma.filled(arr, np.nan)).sum() >= 2
+    n2s, tau2s, vals, states = plots.sweep_grid(df, "iae", {"beta": 0.5})
+    assert states[0][1] == states[1][1] == "infeasible"  # tau2 = 10 column
+    row = df[(df["beta"] == 0.5) & (df["N2"] == 1) & (df["tau2"] == 5.0)].iloc[0]
+    assert vals[0][0] == row["iae"]
+    png, svg = tmp_path / "s.png", tmp_path / "s.svg"
+    plots.save_all(fig, [png, svg], plots.figure_metadata("sweep", study["ctx"]))
+    svg_text = _check_png_svg(png, svg, fig, "sweep")
+    assert svg_text.count(">infeasible<") == 6 and svg_text.count(">not run<") == 3
+
+
+def test_scaling_figure(study, tmp_path):
+    df = study["built"]["solve_time_scaling"]
+    fig = plots.scaling_figure(df, study["ctx"])
+    ax = fig.axes[0]
+    assert ax.get_yscale() == "log"
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any(lab.startswith("multi-timescale") for lab in labels)
+    assert any(lab.startswith("single-timescale") for lab in labels)
+    assert any("control period" in lab for lab in labels)
+    png, svg = tmp_path / "k.png", tmp_path / "k.svg"
+    plots.save_all(fig, [png, svg], plots.figure_metadata("scaling", study["ctx"]))
+    _check_png_svg(png, svg, fig, "scaling")
+
+
+def test_run_figure_of_a_run_that_did_not_happen_shows_the_reason(study):
+    summ, _ = study["run"]("sweep/beta0.5_N1-1_tau1-1_N2-3_tau2-10")
+    assert summ["status"] == "not_run"
+    fig = plots.run_figure(None, summ, study["ctx"])
+    texts = [t.get_text() for ax in fig.axes for t in ax.texts]
+    assert any(t.startswith("not run") and "infeasible" in t for t in texts)
+    summ, traj = study["run"]("main")
+    fig = plots.run_figure(traj, summ, study["ctx"])
+    assert fig.axes[2].get_yscale() == "log" and len(fig.axes[0].get_lines()) == 4
+
+
+def test_save_figure_rejects_other_formats_and_leaves_no_temp_file(study, tmp_path):
+    fig = plots.new_figure(2.0)
+    with pytest.raises(ValueError, match="unsupported figure format"):
+        plots.save_figure(fig, tmp_path / "x.jpg", {})
+    plots.save_figure(fig, tmp_path / "x.png", plots.figure_metadata("t", study["ctx"]))
+    assert [p.name for p in tmp_path.iterdir()] == ["x.png"]
+
+
+def test_figures_do_not_touch_pyplot_state():
+    import matplotlib.pyplot as plt
+
+    before = plt.get_fignums()
+    plots.new_figure(2.0)
+    assert plt.get_fignums() == before
+    assert mpl.rcParams["svg.fonttype"] == mpl.rcParamsDefault["svg.fonttype"]

@@ -1,0 +1,131 @@
+"""The HTML report in a real headless browser (Chromium).
+
+* ``test_report_from_env``: when ``CCMPC_REPORT`` names a report (the lead's end-to-end test
+  sets it after ``snakemake --configfile config/quick.yaml --report ...``), check it renders the
+  quick config's tables and figures, the verification maps included.
+* ``test_stage4_report_renders``: builds a report itself: the stage-4 rules
+  (workflow/rules/figures.smk, the real scripts and captions) on synthetic stage 1-3 artifacts
+  in a temporary directory, then ``--report``; checks it in the browser, and checks that the
+  check fails on a broken report.
+
+Both skip when Chromium is missing (``apt-get install -y chromium``).
+"""
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from report_browser import (
+    ROOT,
+    SKIP_MESSAGE,
+    SYNTHETIC_INFEASIBLE,
+    check_report_in_browser,
+    find_chromium,
+    synthetic_config,
+    synthetic_raw_config,
+    write_synthetic_study,
+)
+
+pytestmark = pytest.mark.browser
+
+MINI_SNAKEFILE = """\
+# Stage 4 alone, on pre-made stage 1-3 artifacts (tests/test_report_browser.py).
+from ccmpc import config as ccmpc_config
+
+configfile: "config/test.yaml"
+config = ccmpc_config.validate(config)
+
+report: "workflow/report/workflow.rst"
+
+include: "workflow/rules/figures.smk"
+
+
+rule all:
+    input:
+        STAGE4_OUTPUTS,
+"""
+
+
+def test_report_from_env():
+    path = os.environ.get("CCMPC_REPORT")
+    if not path:
+        pytest.skip("set CCMPC_REPORT to a report built from config/quick.yaml")
+    check_report_in_browser(Path(path))
+
+
+def _snakemake(repo: Path, *args: str) -> None:
+    cmd = [sys.executable, "-m", "snakemake", "--cores", "2", "--quiet", "all", *args]
+    res = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=600,
+                         check=False)
+    assert res.returncode == 0, f"{' '.join(cmd)} failed:\n{res.stdout[-3000:]}\n" \
+                                f"{res.stderr[-5000:]}"
+
+
+@pytest.fixture(scope="module")
+def stage4_report(tmp_path_factory):
+    if find_chromium() is None:
+        pytest.skip(SKIP_MESSAGE)
+    repo = tmp_path_factory.mktemp("repo")
+    for rel in ("workflow/rules/figures.smk", "workflow/scripts/tabulate.py",
+                "workflow/scripts/plot_figures.py"):
+        (repo / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(ROOT / rel, repo / rel)
+    shutil.copytree(ROOT / "workflow" / "report", repo / "workflow" / "report")
+    (repo / "config").mkdir()
+    (repo / "config" / "test.yaml").write_text(yaml.safe_dump(synthetic_raw_config()))
+    (repo / "Snakefile").write_text(MINI_SNAKEFILE)
+    write_synthetic_study(repo, synthetic_config(), infeasible=SYNTHETIC_INFEASIBLE)
+    _snakemake(repo)
+    _snakemake(repo, "--report", "report.html")
+    return repo, repo / "report.html"
+
+
+def test_stage4_report_renders(stage4_report):
+    repo, report = stage4_report
+    # stage-4 items only: the verification maps come from stage 2, not run here
+    check_report_in_browser(report, patterns=())
+    # the sweep table in the report shows the infeasible points with their reason
+    html = (repo / "results" / "tables" / "sweep.html").read_text(encoding="utf-8")
+    assert html.count('class="not-run"') == 2 and "infeasible" in html
+    # every stage-4 output exists, logs and benchmarks included
+    for rule in ("tabulate", "plot_simulation", "plot_distance", "plot_sweep",
+                 "plot_solve_time_scaling", "plot_sweep_runs"):
+        assert list((repo / "logs" / rule).glob("*.log")), rule
+        assert list((repo / "benchmarks" / rule).glob("*.tsv")), rule
+
+
+def _broken(report: Path, tmp_path: Path, edit) -> Path:
+    out = tmp_path / "broken.html"
+    out.write_text(edit(report.read_text(encoding="utf-8")), encoding="utf-8")
+    return out
+
+
+def test_check_fails_when_a_figure_is_missing(stage4_report, tmp_path):
+    _, report = stage4_report
+
+    def drop_figure(text):
+        m = re.search(r'(<script id="results">\s*var results = )(.*?)(;?\s*</script>)', text,
+                      flags=re.S)
+        results = json.loads(m.group(2))
+        results = {k: v for k, v in results.items() if v["name"] != "distance.png"}
+        return text[:m.start(2)] + json.dumps(results) + text[m.end(2):]
+
+    with pytest.raises(AssertionError, match="distance.png"):
+        check_report_in_browser(_broken(report, tmp_path, drop_figure), patterns=())
+
+
+def test_check_fails_when_the_page_does_not_render(stage4_report, tmp_path):
+    _, report = stage4_report
+
+    def break_app(text):  # the app's entry point throws: nothing renders
+        return text.replace("const root = ReactDOM.createRoot",
+                            "throw new Error('broken'); const root = ReactDOM.createRoot", 1)
+
+    with pytest.raises(AssertionError, match="did not mount|JavaScript errors|not shown"):
+        check_report_in_browser(_broken(report, tmp_path, break_app), patterns=())

@@ -1,0 +1,172 @@
+"""Stage-4 tables on a synthetic study: Table I, sweep, baselines, solve-time scaling."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from report_browser import SYNTHETIC_INFEASIBLE, synthetic_config, write_synthetic_study
+
+from ccmpc import config as cc
+from ccmpc import io, tables
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    root = tmp_path_factory.mktemp("study")
+    cfg = synthetic_config()
+    written = write_synthetic_study(root, cfg, infeasible=SYNTHETIC_INFEASIBLE)
+    paths = {k: [str(root / p) for p in v] for k, v in written.items()}
+    ctx = tables.study_context(cfg)
+    built = tables.build_all(ctx, paths["summaries"], paths["metrics"], paths["verifications"])
+    summaries = {s["run_id"]: s for s in map(io.read_json, paths["summaries"])}
+    return {"root": root, "cfg": cfg, "ctx": ctx, "built": built, "summaries": summaries,
+            "paths": paths}
+
+
+def test_table_one_rows_are_the_summary_numbers(study):
+    df = study["built"]["computation_time"]
+    assert list(df.columns[:8]) == ["method", "segments", "predicted_steps", "mean_s",
+                                    "median_s", "p95_s", "max_s", "solved_fraction"]
+    assert df["method"].tolist() == ["MPC(1,10)", "MPC(1)"]
+    assert df["predicted_steps"].tolist() == [31, 31]  # 1*1 + 3*10, and N = 31 steps of 1 s
+    for (_, row), rid in zip(df.iterrows(), ["main", "baseline-single_timescale"], strict=True):
+        st = study["summaries"][rid]["solve_time_s"]
+        for key in ("mean", "median", "p95", "max"):
+            assert row[f"{key}_s"] == pytest.approx(st[key], rel=1e-12)
+        assert row["solved_fraction"] == study["summaries"][rid]["solved_fraction"]
+    ratio = (study["summaries"]["baseline-single_timescale"]["solve_time_s"]["mean"]
+             / study["summaries"]["main"]["solve_time_s"]["mean"])
+    assert df["mean_ratio"].tolist() == pytest.approx([1.0, ratio])
+    assert ratio > 1  # the synthetic single-timescale MPC is slower, as in the paper
+
+
+def test_table_one_uses_the_scaling_run_without_the_baseline(study):
+    cfg = dict(study["cfg"], baselines=["unconstrained"], scaling={"k_hat": [11, 31]})
+    ctx = tables.study_context(cfg)
+    assert ctx["single_timescale_run"] == "scaling/single-k31"
+    summ = {"main": study["summaries"]["main"],
+            "scaling/single-k31": dict(study["summaries"]["baseline-single_timescale"],
+                                       run_id="scaling/single-k31")}
+    df = tables.computation_time_table(ctx, summ)
+    assert df["method"].tolist() == ["MPC(1,10)", "MPC(1)"]
+
+
+def test_table_one_refuses_different_horizons(study):
+    ctx = dict(study["ctx"])
+    summ = dict(study["summaries"])
+    single = dict(summ["baseline-single_timescale"])
+    single["config"] = {"run": {"segments": [{"tau": 1.0, "N": 11, "beta": 0.3}]}}
+    summ["baseline-single_timescale"] = single
+    with pytest.raises(ValueError, match="different numbers of plant steps"):
+        tables.computation_time_table(ctx, summ)
+
+
+def test_sweep_has_one_row_per_combination_in_config_order(study):
+    df = study["built"]["sweep"]
+    points = cc.sweep_points(study["cfg"])
+    assert len(df) == len(points) == 8
+    assert df["run_id"].tolist() == [f"sweep/{p['id']}" for p in points]
+    assert set(map(tuple, df[["beta", "N2", "tau2"]].to_numpy().tolist())) == {
+        (b, n, t) for b in (0.3, 0.5) for n in (1, 3) for t in (5.0, 10.0)}
+    np.testing.assert_array_equal(df["predicted_steps"], df["N1"] * df["tau1"]
+                                  + df["N2"] * df["tau2"])
+    assert list(df.columns[:15]) == [
+        "beta", "N1", "N2", "tau1", "tau2", "predicted_steps", "synthesis_status",
+        "verification_feasible_fraction", "iae", "control_energy", "mean_s", "median_s",
+        "p95_s", "solved_fraction", "audit_fraction"]
+
+
+def test_infeasible_sweep_point_appears_with_its_reason(study):
+    df = study["built"]["sweep"]
+    bad = df[(df["beta"] == 0.5) & (df["tau2"] == 10.0)]
+    assert len(bad) == 2  # N2 = 1 and N2 = 3 both need the infeasible (10, 0.5) metric
+    assert (bad["synthesis_status"] == "infeasible").all()
+    assert (bad["status"] == "not_run").all()
+    assert bad["reason"].str.contains("tau=10, beta=0.5: infeasible").all()
+    assert bad[["iae", "control_energy", "median_s", "verification_feasible_fraction"]] \
+        .isna().all().all()
+    good = df.drop(bad.index)
+    assert (good["status"] == "completed").all() and (good["reason"] == "").all()
+    assert (good["synthesis_status"] == "optimal").all()
+
+
+def test_sweep_numbers_are_the_run_summaries(study):
+    df = study["built"]["sweep"]
+    row = df[df["status"] == "completed"].iloc[0]
+    summ = study["summaries"][row["run_id"]]
+    assert row["iae"] == summ["iae"]
+    assert row["control_energy"] == summ["control_energy"]
+    assert row["median_s"] == summ["solve_time_s"]["median"]
+    assert row["audit_fraction"] == summ["audit_fraction"]
+    # verification: the smaller fraction of the point's two metrics (tau1 = 1, tau2)
+    ver = {tau: io.read_json(study["root"] / cc.metric_file(tau, row["beta"]).replace(
+        "metrics", "verification"))["feasibility"]["fraction_feasible"]
+        for tau in (row["tau1"], row["tau2"])}
+    assert row["verification_feasible_fraction"] == min(ver.values())
+
+
+def test_baselines_table(study):
+    df = study["built"]["baselines"]
+    assert df["controller"].tolist() == ["main", "single_timescale", "unconstrained",
+                                         "contraction_controller"]
+    for col in ("controller", "iae", "control_energy", "mean_s", "median_s", "p95_s",
+                "solved_fraction", "relaxed_steps", "fallback_steps", "audit_fraction",
+                "all_targets_within_1pct"):
+        assert col in df.columns
+    for _, row in df.iterrows():
+        summ = study["summaries"][row["run_id"]]
+        assert row["iae"] == summ["iae"] and row["fallback_steps"] == summ["fallback_steps"]
+        assert row["iae_vs_main"] == pytest.approx(summ["iae"]
+                                                   / study["summaries"]["main"]["iae"])
+    assert df.loc[0, "iae_vs_main"] == 1.0
+    # the contraction controller solves no NLP: its solved fraction is undefined, not 0
+    assert pd.isna(df.loc[3, "solved_fraction"]) and df.loc[0, "solved_fraction"] == 1.0
+    assert df["method"].tolist()[:3] == ["MPC(1,10)", "MPC(1)", "unconstrained MPC(1,10)"]
+
+
+def test_scaling_table_series(study):
+    df = study["built"]["solve_time_scaling"]
+    multi = df[df["series"] == "multi-timescale"]
+    single = df[df["series"] == "single-timescale"]
+    # multi-timescale: the sweep points at the main beta (0.3), which include the main MPC
+    assert sorted(multi["predicted_steps"]) == [6, 11, 16, 31]
+    assert (multi["beta"] == 0.3).all() and "main" not in multi["run_id"].tolist()
+    assert sorted(single["run_id"]) == ["baseline-single_timescale", "scaling/single-k11",
+                                        "scaling/single-k6"]
+    assert sorted(single["predicted_steps"]) == [6, 11, 31]
+
+
+def test_written_table_round_trips_with_sidecar_and_html(study, tmp_path):
+    df = study["built"]["sweep"]
+    csv = tmp_path / "tables" / "sweep.csv"
+    tables.write_table(df, csv, name="sweep", context=study["ctx"], sources=["a.json"],
+                       html_path=tmp_path / "tables" / "sweep.html")
+    back = tables.read_table(csv)
+    assert back.shape == df.shape and list(back.columns) == list(df.columns)
+    np.testing.assert_allclose(back["iae"], df["iae"].astype(float))
+    assert back.loc[df["status"] == "not_run", "reason"].str.contains("infeasible").all()
+    meta = tables.read_meta(csv)
+    assert meta["config"]["sweep"] == {"beta": [0.3, 0.5], "N2": [1, 3], "tau2": [5.0, 10.0]}
+    assert meta["config"]["beta"] == 0.3 and meta["sources"] == ["a.json"]
+    assert set(meta["columns"]) == set(df.columns) and meta["columns"]["iae"]
+    page = (tmp_path / "tables" / "sweep.html").read_text(encoding="utf-8")
+    assert page.count("<tr") == len(df) + 1 and "not-run" in page
+    assert sorted(p.name for p in (tmp_path / "tables").iterdir()) == [
+        "sweep.csv", "sweep.html", "sweep.meta.json"]  # no temporary files left
+
+
+def test_verification_fraction_reads_stage_two_and_not_verified():
+    assert tables.verification_fraction(
+        {"status": "completed", "lmi": {"fraction_pd": 0.5},
+         "feasibility": {"fraction_feasible": 0.75, "controller": {"fraction_feasible": 0.1}}}
+    ) == 0.75
+    assert math.isnan(tables.verification_fraction({"status": "not_verified"}))
+    assert math.isnan(tables.verification_fraction(None))
+
+
+def test_missing_summary_is_reported_not_crashed(study):
+    summ = {k: v for k, v in study["summaries"].items() if k != "baseline-unconstrained"}
+    df = tables.baselines_table(study["ctx"], summ)
+    row = df[df["controller"] == "unconstrained"].iloc[0]
+    assert row["status"] == "missing" and pd.isna(row["iae"])

@@ -1,0 +1,337 @@
+"""Sampling-based verification (ccmpc.verify) against direct computation and known answers."""
+
+import math
+from types import SimpleNamespace
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from ccmpc import verify
+from ccmpc.models import CoupledTanks
+
+REGION = [[0.5, 10.0], [0.5, 10.0]]
+X_BOUNDS = [[0.0, 10.0], [0.0, 10.0]]
+U_BOUNDS = [[0.0, 10.0]]
+
+# A constant (W, L) for tau = 1, beta = 0.3 with Omega >= 1e-3 I at the four corners of the
+# region, found offline with cvxpy (and re-checked in the test below). For the Euler tanks,
+# A(x) = I + tau J(p, q) is affine in (p, q) = (1/sqrt(x1), 1/sqrt(x2)), and each corner of the
+# region is a corner of the (p, q) box, so with constant W and L Omega is affine on that box and
+# positive at its corners: positive definite on the whole region, for every u. A certified
+# metric with a known answer.
+W_CERT = [[6.09841965, -2.20209943], [-2.20209943, 1.95112898]]
+L_CERT = [[-56.17247307, 4.68773337]]
+
+
+class ConstantMetric:
+    """Duck-typed stand-in of ccmpc.metrics.Metric with constant W and L."""
+
+    n = 2
+
+    def __init__(self, W, L, tau=1.0, beta=0.3, margin=1e-3):
+        self.W0 = np.asarray(W, float)
+        self.L0 = np.asarray(L, float).reshape(1, -1)
+        self.M0 = np.linalg.inv(self.W0)
+        self.K0 = self.L0 @ self.M0
+        self.tau, self.beta, self.margin = tau, beta, margin
+        ev = np.linalg.eigvalsh(self.M0)
+        self.m_lo, self.m_hi = float(ev[0]), float(ev[-1])
+        self.status, self.certified = "optimal", True
+
+    def W(self, x):
+        return self.W0.copy()
+
+    def M(self, x):
+        return self.M0.copy()
+
+    def K(self, x):
+        return self.K0.copy()
+
+    def L(self, x):
+        return self.L0.copy()
+
+    def W_casadi(self, x):
+        return ca.DM(self.W0)
+
+    def M_casadi(self, x):
+        return ca.DM(self.M0)
+
+    def K_casadi(self, x):
+        return ca.DM(self.K0)
+
+
+class PolyMetric(ConstantMetric):
+    """State-dependent stand-in: W = W0 + x2 W1 + x2^2 W2, L = L0 + x1 L1 (not certified)."""
+
+    W1 = np.array([[0.2, 0.05], [0.05, 0.1]])
+    W2 = np.array([[0.01, 0.0], [0.0, 0.02]])
+    L1 = np.array([[0.5, -0.3]])
+
+    def W(self, x):
+        return self.W0 + x[1] * self.W1 + x[1] ** 2 * self.W2
+
+    def L(self, x):
+        return self.L0 + x[0] * self.L1
+
+    def M(self, x):
+        return np.linalg.inv(self.W(x))
+
+    def K(self, x):
+        return self.L(x) @ self.M(x)
+
+    def W_casadi(self, x):
+        return ca.DM(self.W0) + x[1] * ca.DM(self.W1) + x[1] ** 2 * ca.DM(self.W2)
+
+    def M_casadi(self, x):
+        return ca.inv(self.W_casadi(x))
+
+    def K_casadi(self, x):
+        return ca.mtimes(ca.DM(self.L0) + x[0] * ca.DM(self.L1), self.M_casadi(x))
+
+
+class LinearController:
+    """u = clip(u* + K (x - x*)): (ctl int taus) for a constant metric and gain."""
+
+    def __init__(self, K, u_star, u_bounds):
+        self.K, self.u_star, self.ub = np.asarray(K, float), u_star, np.asarray(u_bounds, float)
+
+    def control(self, x, x_star):
+        uu = self.u_star(x_star) + self.K @ (np.asarray(x) - x_star)
+        u = np.clip(uu, self.ub[:, 0], self.ub[:, 1])
+        return SimpleNamespace(u=u, u_unsat=uu, saturated=bool(np.any(u != uu)),
+                               distance=float(np.linalg.norm(np.asarray(x) - x_star)))
+
+
+SMALL = verify.Settings(grid=12, random=150, pairs=40, u_grid=41, seed=3, check_pairs=2)
+
+
+@pytest.fixture(scope="module")
+def tanks():
+    return CoupledTanks()
+
+
+def test_batch_jacobians_equal_process_jacobians(tanks):
+    rng = np.random.default_rng(0)
+    X = rng.uniform(0.5, 10.0, size=(4, 2))
+    U = rng.uniform(0.0, 10.0, size=(4, 1))
+    for disc, taus in (("euler", (1.0, 10.0)), ("exact", (1.0, 3.0))):
+        p = CoupledTanks(discretisation=disc)
+        for tau in taus:
+            for method in ("closed_form", "casadi"):
+                xn, A, B = verify.batch_dynamics(p, X, U, tau, method=method)
+                for k in range(4):
+                    np.testing.assert_allclose(xn[k], p.step(X[k], U[k], tau), rtol=1e-12)
+                    np.testing.assert_allclose(A[k], p.A(X[k], tau, U[k]), rtol=1e-10,
+                                               atol=1e-13)
+                    np.testing.assert_allclose(B[k], p.B_jac(X[k], tau, U[k]), rtol=1e-10,
+                                               atol=1e-13)
+                    if disc == "euler":
+                        np.testing.assert_allclose(A[k], p.A_euler(X[k], tau), rtol=1e-13)
+
+
+def test_lmi_eigenvalues_agree_with_direct_per_point_computation(tanks):
+    metric = PolyMetric(W_CERT, L_CERT)
+    rng = np.random.default_rng(1)
+    X = rng.uniform(0.5, 10.0, size=(6, 2))
+    U = rng.uniform(0.0, 10.0, size=(6, 1))
+    for tau in (1.0, 10.0):
+        eig, Xn, _, _ = verify.lmi_min_eigenvalues(metric, tanks, X, U, tau, 0.3)
+        for k in range(6):
+            x, u = X[k], U[k]
+            xp = tanks.step(x, u, tau)
+            A, B = tanks.A(x, tau, u), tanks.B_jac(x, tau, u)
+            W, L = metric.W(x), metric.L(x)
+            G = A @ W + B @ L
+            Om = np.block([[metric.W(xp), G], [G.T, 0.7 * W]])
+            np.testing.assert_allclose(Xn[k], xp, rtol=1e-13)
+            assert eig[k] == pytest.approx(np.linalg.eigvalsh(Om)[0], rel=1e-9, abs=1e-9)
+    # the reported worst point is a real point whose direct Omega has that eigenvalue
+    res = verify.check_lmi(metric, tanks, REGION, U_BOUNDS, SMALL)
+    w = res.worst
+    G = tanks.A(w["x"], 1.0, w["u"]) @ metric.W(w["x"]) + tanks.B_jac(w["x"], 1.0) @ metric.L(
+        w["x"])
+    Om = np.block([[metric.W(tanks.step(w["x"], w["u"], 1.0)), G], [G.T, 0.7 * metric.W(w["x"])]])
+    assert w["min_eig"] == pytest.approx(np.linalg.eigvalsh(Om)[0], rel=1e-9)
+    assert res.min_eig == pytest.approx(res.eig.min())
+    assert res.numpy_casadi_max_diff < 1e-10
+    assert res.n_points == 12 * 12 * 5 + 150
+
+
+def test_certified_constant_metric_passes_on_true_model(tanks):
+    metric = ConstantMetric(W_CERT, L_CERT)
+    # the certificate itself: Omega >= ~1e-3 I at the corners of the (p, q) box
+    for x1 in (0.5, 10.0):
+        for x2 in (0.5, 10.0):
+            G = tanks.A_euler(np.array([x1, x2]), 1.0) @ metric.W0 + tanks.B(1.0) @ metric.L0
+            Om = np.block([[metric.W0, G], [G.T, 0.7 * metric.W0]])
+            assert np.linalg.eigvalsh(Om)[0] > 9.9e-4
+    res = verify.check_lmi(metric, tanks, REGION, U_BOUNDS, SMALL)
+    assert res.fraction_pd == 1.0
+    assert res.min_eig > 9.9e-4
+    assert res.bounds["fraction_ok"] == 1.0
+    assert res.bounds["min_eig_M"] == pytest.approx(metric.m_lo)
+
+
+def test_broken_metric_is_flagged(tanks):
+    metric = ConstantMetric(W_CERT, L_CERT)
+    broken = verify.broken_metric(metric, factor=5.0, axis=1)
+    np.testing.assert_allclose(broken.W(np.ones(2)), np.diag([1, 5]) @ metric.W0 @ np.diag([1, 5]))
+    np.testing.assert_allclose(broken.M(np.ones(2)) @ broken.W(np.ones(2)), np.eye(2), atol=1e-12)
+    res = verify.check_lmi(broken, tanks, REGION, U_BOUNDS, SMALL)
+    assert res.fraction_pd < 1.0 and res.min_eig < 0.0
+    assert res.bounds["fraction_ok"] < 1.0  # its eigenvalues break the original's m_lo claim
+
+
+def test_energy_derivative_in_u_matches_finite_difference(tanks):
+    metric = PolyMetric(W_CERT, L_CERT)
+    phi = verify._NextDistance(metric, tanks, 10.0, 8)
+    x, xs = np.array([3.0, 6.0]), np.array([5.0, 5.0])
+    for u in (1.0, 4.5):
+        _, g, _ = phi(x, u, xs)
+        h = 1e-5
+        fd = (phi(x, u + h, xs)[0] - phi(x, u - h, xs)[0]) / (2 * h)
+        assert g == pytest.approx(fd, rel=1e-5)
+
+
+@pytest.mark.parametrize("tau", [1.0, 10.0])
+def test_feasibility_matches_closed_form_for_euclidean_metric(tanks, tau):
+    # M = I: d is Euclidean and x+ = f(x) + B u is affine in u, so
+    # argmin_u |x+ - x*| over [lo, hi] is clip(B^T (x* - f) / |B|^2, lo, hi), exactly.
+    K = np.array([[-0.4, 0.1]])
+    metric = ConstantMetric(np.eye(2), K, tau=tau, beta=0.3)
+    ctrl = LinearController(K, tanks.equilibrium_input, U_BOUNDS)
+    res = verify.check_feasibility(metric, tanks, REGION, U_BOUNDS, SMALL, x_bounds=X_BOUNDS,
+                                   controller=ctrl)
+    P = res.pairs
+    X = np.c_[P["x1"], P["x2"]]
+    Xs = np.c_[P["xs1"], P["xs2"]]
+    B = tanks.B(tau)[:, 0]
+    rate = math.sqrt(0.7)
+    for k in range(X.shape[0]):
+        f = tanks.f(X[k], tau)
+        u_opt = float(np.clip(B @ (Xs[k] - f) / (B @ B), 0.0, 10.0))
+        d_opt = float(np.linalg.norm(f + B * u_opt - Xs[k]))
+        d0 = float(np.linalg.norm(X[k] - Xs[k]))
+        assert P["d"][k] == pytest.approx(d0, rel=1e-9)
+        assert P["u_min"][k] == pytest.approx(u_opt, abs=1e-5)
+        assert P["d_next_min"][k] == pytest.approx(d_opt, rel=1e-8, abs=1e-10)
+        assert bool(P["feasible"][k]) == (d_opt <= rate * d0)
+        u_c = float(np.clip(tanks.equilibrium_input(Xs[k]) + K @ (X[k] - Xs[k]), 0.0, 10.0)[0])
+        d_c = float(np.linalg.norm(f + B * u_c - Xs[k]))
+        assert P["d_next_ctrl"][k] == pytest.approx(d_c, rel=1e-8, abs=1e-10)
+    feasible = P["feasible"] == 1
+    assert res.fraction_feasible == pytest.approx(feasible.mean())
+    assert res.worst_margin == pytest.approx(np.min(rate * P["d"] - P["d_next_min"]))
+    # the brute-force grid never beats the continuous search (it can only tie or lose)
+    assert res.grid_check["n_pairs"] == 4
+    assert res.grid_check["max_improvement"] <= 1e-9
+
+
+def test_settings_from_config():
+    s = verify.Settings.from_config({"grid": 20, "random": 200, "pairs": 100, "u_grid": 101,
+                                     "seed": 4})
+    assert (s.grid, s.random, s.pairs, s.u_grid, s.seed) == (20, 200, 100, 101, 4)
+    assert verify.Settings.from_config(None) == verify.Settings()
+
+
+@pytest.fixture(scope="module")
+def real_metric(tanks):
+    metrics = pytest.importorskip("ccmpc.metrics")
+    doc = metrics.synthesise(tanks, 1.0, 0.3, {"x": REGION},
+                             {"W_degree": 2, "L_degree": 4, "margin": 1e-3})
+    return metrics.Metric.from_dict(doc)
+
+
+def test_real_metric_passes_on_true_model_and_its_mutation_fails(tanks, real_metric):
+    assert real_metric.certified
+    res = verify.check_lmi(real_metric, tanks, REGION, U_BOUNDS, SMALL)
+    assert res.fraction_pd == 1.0 and res.min_eig > 0
+    # the imposed Omega >= r I holds on the true model too, up to the certificate's accuracy
+    assert res.min_eig >= 0.999 * real_metric.margin
+    assert res.bounds["fraction_ok"] == 1.0
+    assert res.numpy_casadi_max_diff < 1e-9
+    bad = verify.check_lmi(verify.broken_metric(real_metric), tanks, REGION, U_BOUNDS, SMALL)
+    assert bad.fraction_pd < 1.0 and bad.min_eig < 0
+
+
+def test_unsaturated_contraction_controller_contracts_for_certified_metric(tanks):
+    # With the LMI true on the whole region for every u (constant certified metric: straight
+    # geodesics stay in the convex region), the unsaturated law (ctl int taus) satisfies
+    # (shrinking_Rdist) at every pair; only saturation can break it.
+    pytest.importorskip("ccmpc.controllers")
+    metric = ConstantMetric(W_CERT, L_CERT)
+    res = verify.check_feasibility(metric, tanks, REGION, U_BOUNDS, SMALL, x_bounds=X_BOUNDS)
+    ctrl = res.controller
+    assert ctrl["available"]
+    assert ctrl["fraction_unsaturated_law_feasible"] == 1.0
+    assert ctrl["fraction_feasible_when_unsaturated"] in (None, 1.0)
+    # feasibility of the constraint is at least that of the controller's input
+    assert res.fraction_feasible >= ctrl["fraction_feasible"]
+    assert np.all(res.pairs["d_next_min"] <= res.pairs["d_next_ctrl"] + 1e-9)
+
+
+class BowlMetric(ConstantMetric):
+    """W = (1 + x2^2) I: travel is cheap at large x2, so free geodesics bulge upwards."""
+
+    def __init__(self):
+        super().__init__(np.eye(2), [[0.0, 0.0]])
+
+    def W(self, x):
+        return (1.0 + x[1] ** 2) * np.eye(2)
+
+    def M(self, x):
+        return np.eye(2) / (1.0 + x[1] ** 2)
+
+    def W_casadi(self, x):
+        return (1 + x[1] ** 2) * ca.DM.eye(2)
+
+    def M_casadi(self, x):
+        return ca.DM.eye(2) / (1 + x[1] ** 2)
+
+
+def test_box_geodesic_equals_free_one_inside_and_stays_in_the_region():
+    from ccmpc.geodesic import GeodesicSolver
+
+    metric = PolyMetric(W_CERT, L_CERT)
+    box = verify.BoxGeodesicSolver(metric.M_casadi, 2, 8, REGION)
+    free = GeodesicSolver(metric.M_casadi, 2, degree=8)
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        x, y = rng.uniform(0.5, 10.0, 2), rng.uniform(0.5, 10.0, 2)
+        rf, rb = free.solve(x, y, warm_start=False), box.solve(x, y, warm_start=False)
+        assert rb.converged
+        if np.all((rf.path >= 0.5) & (rf.path <= 10.0)):
+            assert rb.distance == pytest.approx(rf.distance, rel=1e-9)
+        assert rb.distance >= rf.distance * (1 - 1e-12)
+    # a metric whose free geodesics leave the region: the box keeps the path inside
+    bowl = BowlMetric()
+    # (close to the hyperbolic half plane, whose geodesics are semicircles about x2 = 0: here
+    # of radius ~10.6 through the two points)
+    x, y = np.array([0.5, 9.5]), np.array([10.0, 9.5])
+    rf = GeodesicSolver(bowl.M_casadi, 2, degree=8).solve(x, y)
+    rb = verify.BoxGeodesicSolver(bowl.M_casadi, 2, 8, REGION).solve(x, y)
+    assert rf.path[:, 1].max() > 10.3  # the free path bulges out of the region
+    assert rb.converged and rb.path[:, 1].max() <= 10.0 + 1e-12
+    assert rb.distance > rf.distance
+    # no longer than the straight segment at x2 = 9.5
+    assert rb.distance <= 9.5 / math.sqrt(1 + 9.5**2)
+    # an endpoint outside the region widens the box to it
+    rb2 = verify.BoxGeodesicSolver(bowl.M_casadi, 2, 8, REGION).solve(np.array([5.0, 12.0]), y)
+    assert rb2.converged and rb2.path[:, 1].max() <= 12.0 + 1e-12
+
+
+def test_admissible_inputs_keep_the_next_state_in_X(tanks):
+    xb = np.array(X_BOUNDS)
+    # tau = 10 from a low upper tank and a high lower tank: the Euler step drives x2 below 0
+    x = np.array([0.6, 4.7])
+    assert tanks.step(x, np.array([0.0]), 10.0)[1] < 0
+    a, b = verify.admissible_inputs(tanks, x, 10.0, 0.0, 10.0, xb)
+    assert a > b  # empty: no u keeps x+ in X
+    # near a full upper tank the large inputs overflow it: the interval is cut at x1+ = 10
+    x = np.array([9.5, 9.5])
+    a, b = verify.admissible_inputs(tanks, x, 1.0, 0.0, 10.0, xb)
+    assert a == 0.0 and b < 10.0
+    assert tanks.step(x, np.array([b]), 1.0)[0] == pytest.approx(10.0)
+    assert verify.admissible_inputs(CoupledTanks(discretisation="exact"), x, 1.0, 0.0, 10.0,
+                                    xb) is None

@@ -1,0 +1,164 @@
+# Stage 4: tables and figures from the artifacts of stages 1-3, flagged for the HTML report
+# (`snakemake --report reports/report.html`; captions in workflow/report/*.rst).
+#
+# Needs from the Snakefile: `config` (validated) and `ccmpc_config` (the module). Provides
+# STAGE4_OUTPUTS, every final output of this stage, for `rule all`.
+#
+# Tables: `<name>.csv` (data, full precision), `<name>.html` (the same rounded, shown full width
+# in the report and embedded in its caption), `headline.html` (Table I and the baselines,
+# compact, embedded in the workflow description).
+# Provenance: every CSV has a sidecar `<name>.meta.json` (the config slice that produced it,
+# column descriptions with units, the source files); every PNG/SVG carries the same config
+# slice as JSON in its metadata ("Description": PNG tEXt chunk, SVG <dc:description>).
+
+from ccmpc import tables as ccmpc_tables
+
+STAGE4_CONTEXT = ccmpc_tables.study_context(config)
+STAGE4_OUTPUTS = ccmpc_tables.stage4_outputs(config)
+STAGE4_RESULTS = "4. Results"
+STAGE4_COMPARED = ["main"] + [f"baseline-{b}" for b in config["baselines"]]
+STAGE4_SWEEP = ccmpc_config.sweep_points(config)
+
+
+rule tabulate:
+    input:
+        summaries=expand("results/sims/{run}/summary.json", run=STAGE4_CONTEXT["runs"]),
+        metrics=[ccmpc_config.metric_file(t, b) for t, b in ccmpc_config.metric_pairs(config)],
+        verifications=[ccmpc_tables.verification_file(t, b)
+                       for t, b in ccmpc_config.metric_pairs(config)],
+    output:
+        **{name: report(ccmpc_tables.table_file(name, "csv"), caption=f"../report/{name}.rst",
+                        category=STAGE4_RESULTS, subcategory="Tables",
+                        labels={"table": title, "file": f"{name}.csv"})
+           for name, title in ccmpc_tables.TABLES.items()},
+        **{f"{name}_html": report(ccmpc_tables.table_file(name, "html"),
+                                  caption=f"../report/{name}.rst", category=STAGE4_RESULTS,
+                                  subcategory="Tables",
+                                  labels={"table": title, "file": f"{name}.html"})
+           for name, title in ccmpc_tables.TABLES.items()},
+        **{f"{name}_meta": ccmpc_tables.table_file(name, "meta.json")
+           for name in ccmpc_tables.TABLES},
+        headline=ccmpc_tables.HEADLINE_FILE,
+    params:
+        context=STAGE4_CONTEXT,
+    log:
+        "logs/tabulate/tabulate.log",
+    benchmark:
+        "benchmarks/tabulate/tabulate.tsv"
+    threads: 1
+    script:
+        "../scripts/tabulate.py"
+
+
+rule plot_simulation:
+    input:
+        summaries=expand("results/sims/{run}/summary.json", run=STAGE4_COMPARED),
+        trajectories=expand("results/sims/{run}/trajectory.parquet", run=STAGE4_COMPARED),
+    output:
+        png=report(ccmpc_tables.figure_file("simulation", "png"),
+                   caption="../report/simulation.rst", category=STAGE4_RESULTS,
+                   subcategory="Figures",
+                   labels={"figure": ccmpc_tables.FIGURES["simulation"],
+                           "file": "simulation.png"}),
+        svg=ccmpc_tables.figure_file("simulation", "svg"),
+    params:
+        figure="simulation",
+        runs=STAGE4_COMPARED,
+        context=STAGE4_CONTEXT,
+    log:
+        "logs/plot_simulation/plot_simulation.log",
+    benchmark:
+        "benchmarks/plot_simulation/plot_simulation.tsv"
+    threads: 1
+    script:
+        "../scripts/plot_figures.py"
+
+
+rule plot_distance:
+    input:
+        summaries=expand("results/sims/{run}/summary.json", run=STAGE4_COMPARED),
+        trajectories=expand("results/sims/{run}/trajectory.parquet", run=STAGE4_COMPARED),
+    output:
+        png=report(ccmpc_tables.figure_file("distance", "png"),
+                   caption="../report/distance.rst", category=STAGE4_RESULTS,
+                   subcategory="Figures",
+                   labels={"figure": ccmpc_tables.FIGURES["distance"], "file": "distance.png"}),
+        svg=ccmpc_tables.figure_file("distance", "svg"),
+    params:
+        figure="distance",
+        runs=STAGE4_COMPARED,
+        context=STAGE4_CONTEXT,
+    log:
+        "logs/plot_distance/plot_distance.log",
+    benchmark:
+        "benchmarks/plot_distance/plot_distance.tsv"
+    threads: 1
+    script:
+        "../scripts/plot_figures.py"
+
+
+rule plot_sweep:
+    input:
+        table=ccmpc_tables.table_file("sweep", "csv"),
+    output:
+        png=report(ccmpc_tables.figure_file("sweep_heatmaps", "png"),
+                   caption="../report/sweep_heatmaps.rst", category=STAGE4_RESULTS,
+                   subcategory="Figures",
+                   labels={"figure": ccmpc_tables.FIGURES["sweep_heatmaps"],
+                           "file": "sweep_heatmaps.png"}),
+        svg=ccmpc_tables.figure_file("sweep_heatmaps", "svg"),
+    params:
+        figure="sweep_heatmaps",
+        context=STAGE4_CONTEXT,
+    log:
+        "logs/plot_sweep/plot_sweep.log",
+    benchmark:
+        "benchmarks/plot_sweep/plot_sweep.tsv"
+    threads: 1
+    script:
+        "../scripts/plot_figures.py"
+
+
+rule plot_solve_time_scaling:
+    input:
+        table=ccmpc_tables.table_file("solve_time_scaling", "csv"),
+    output:
+        png=report(ccmpc_tables.figure_file("solve_time_scaling", "png"),
+                   caption="../report/solve_time_scaling_figure.rst", category=STAGE4_RESULTS,
+                   subcategory="Figures",
+                   labels={"figure": ccmpc_tables.FIGURES["solve_time_scaling"],
+                           "file": "solve_time_scaling.png"}),
+        svg=ccmpc_tables.figure_file("solve_time_scaling", "svg"),
+    params:
+        figure="solve_time_scaling",
+        context=STAGE4_CONTEXT,
+    log:
+        "logs/plot_solve_time_scaling/plot_solve_time_scaling.log",
+    benchmark:
+        "benchmarks/plot_solve_time_scaling/plot_solve_time_scaling.tsv"
+    threads: 1
+    script:
+        "../scripts/plot_figures.py"
+
+
+# One job draws every sweep run (one matplotlib start-up instead of one per run); each PNG is
+# its own report item, labelled by the swept parameters.
+rule plot_sweep_runs:
+    input:
+        summaries=[f"results/sims/sweep/{p['id']}/summary.json" for p in STAGE4_SWEEP],
+        trajectories=[f"results/sims/sweep/{p['id']}/trajectory.parquet" for p in STAGE4_SWEEP],
+    output:
+        figures=[report(ccmpc_tables.sweep_run_figure(p["id"]), caption="../report/sweep_run.rst",
+                        category="3. Closed loop", subcategory="Sweep runs (figures)",
+                        labels=ccmpc_tables.sweep_point_labels(p, config["sweep"]))
+                 for p in STAGE4_SWEEP],
+    params:
+        figure="sweep_runs",
+        context=STAGE4_CONTEXT,
+    log:
+        "logs/plot_sweep_runs/plot_sweep_runs.log",
+    benchmark:
+        "benchmarks/plot_sweep_runs/plot_sweep_runs.tsv"
+    threads: 1
+    script:
+        "../scripts/plot_figures.py"

@@ -1,0 +1,63 @@
+"""Stage 4 figures: one script for the rules plot_simulation, plot_distance, plot_sweep,
+plot_solve_time_scaling and plot_sweep_runs (``params.figure`` says which).
+
+All drawing is in :mod:`ccmpc.plots`; this script reads the inputs and saves PNG + SVG
+atomically, with the config slice in the figure metadata.
+"""
+
+import logging
+import sys
+
+import pandas as pd
+
+from ccmpc import io, plots, tables
+
+smk = snakemake  # noqa: F821 - injected by Snakemake
+logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
+                    format="%(asctime)s %(levelname)s %(message)s")
+log = logging.getLogger("plot_figures")
+ctx = smk.params.context
+which = smk.params.figure
+sources = [str(p) for p in smk.input]
+TITLES = {"simulation": "Closed-loop simulation: levels, targets and pump voltage",
+          "distance": "Distance d(x_k, x*_k) against the guaranteed envelope",
+          "sweep_heatmaps": "Sweep heat maps over N2 x tau2",
+          "solve_time_scaling": "Per-step solve time against predicted steps k_hat"}
+
+
+def load_runs(summary_paths, trajectory_paths):
+    """``[(summary, trajectory or None)]`` in input order."""
+    out = []
+    for sp, tp in zip(summary_paths, trajectory_paths, strict=True):
+        summ = io.read_json(sp)
+        traj = pd.read_parquet(tp) if summ.get("status") == "completed" else None
+        out.append((summ, traj))
+    return out
+
+
+if which in ("simulation", "distance"):
+    loaded = load_runs(smk.input.summaries, smk.input.trajectories)
+    runs = [(rid, plots.run_label(rid, summ), traj)
+            for rid, (summ, traj) in zip(smk.params.runs, loaded, strict=True)]
+    draw = plots.simulation_figure if which == "simulation" else plots.distance_figure
+    fig = draw(runs, ctx)
+    plots.save_all(fig, [smk.output.png, smk.output.svg],
+                   plots.figure_metadata(TITLES[which], ctx, sources))
+elif which in ("sweep_heatmaps", "solve_time_scaling"):
+    df = tables.read_table(smk.input.table)
+    draw = plots.sweep_figure if which == "sweep_heatmaps" else plots.scaling_figure
+    fig = draw(df, ctx)
+    plots.save_all(fig, [smk.output.png, smk.output.svg],
+                   plots.figure_metadata(TITLES[which], ctx, sources))
+elif which == "sweep_runs":
+    loaded = load_runs(smk.input.summaries, smk.input.trajectories)
+    for (summ, traj), out, sp in zip(loaded, smk.output.figures, smk.input.summaries,
+                                     strict=True):
+        fig = plots.run_figure(traj, summ, ctx)
+        plots.save_figure(fig, out, plots.figure_metadata(
+            f"Closed-loop run {summ.get('run_id')}", ctx, [sp]))
+        log.info("%s (%s) -> %s", summ.get("run_id"), summ.get("status"), out)
+else:
+    raise ValueError(f"plot_figures: unknown figure {which!r}")
+log.info("%s: wrote %s", which, ", ".join(map(str, smk.output)))
+sys.exit(0)

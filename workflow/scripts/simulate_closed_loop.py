@@ -1,0 +1,51 @@
+"""Stage 3: one closed-loop run -> trajectory.parquet, summary.json, trajectory.rrd, plan.npz."""
+
+import logging
+import sys
+import time
+from pathlib import Path
+
+from ccmpc import io, metrics, record, simulate
+
+smk = snakemake  # noqa: F821 - injected by Snakemake
+logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
+                    format="%(asctime)s %(levelname)s %(message)s")
+log = logging.getLogger("simulate_closed_loop")
+case = smk.params.case
+spec = case["run"]
+out_summary, out_traj, out_rrd, out_plan = (smk.output.summary, smk.output.trajectory,
+                                            smk.output.recording, smk.output.plan)
+
+loaded = {path: metrics.load(path) for path in smk.input.metrics}
+by_segment = [loaded[path] for path in spec["metric_files"]]
+uncertified = [m for m in loaded.values() if not m.certified]
+meta = {"run_id": spec["id"], "controller": spec["controller"],
+        "beta": spec["segments"][0]["beta"], "x_bounds": case["bounds"]["x"],
+        "u_bounds": case["bounds"]["u"], "config": case}
+
+t0 = time.perf_counter()
+if uncertified:
+    reasons = "; ".join(f"{Path(p).name}: {m.status}" for p, m in loaded.items()
+                        if not m.certified)
+    log.info("not run: %s", reasons)
+    summary = {"run_id": spec["id"], "controller": spec["controller"], "status": "not_run",
+               "reason": f"no certified metric ({reasons})", "config": case}
+    traj = simulate.empty_trajectory()
+    plans = {}
+else:
+    result, stats = simulate.run_case(spec, case, by_segment)
+    traj, plans = result.trajectory, result.plans
+    summary = {"run_id": spec["id"], "controller": spec["controller"], "status": "completed",
+               "config": case, "metrics": {p: {"status": m.status, "margin": m.margin}
+                                           for p, m in loaded.items()},
+               **stats}
+    log.info("%s: median solve %.2f ms, solved %.3f, IAE %.2f, audit %s",
+             spec["id"], 1e3 * stats["solve_time_s"]["median"], stats["solved_fraction"],
+             stats["iae"], stats["audit_fraction"])
+summary["wall_time_s"] = time.perf_counter() - t0
+
+io.write_atomic(out_traj, lambda tmp: traj.to_parquet(tmp, index=False))
+io.write_npz_atomic(out_plan, **plans)
+record.write_recording(out_rrd, traj, plans, meta)
+io.write_json_atomic(out_summary, summary)
+sys.exit(0)

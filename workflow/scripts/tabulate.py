@@ -1,0 +1,28 @@
+"""Stage 4: Table I, the sweep, the baselines and the solve-time scaling -> CSV + sidecar + HTML.
+
+All logic is in :mod:`ccmpc.tables`; this script reads the Snakemake job and writes atomically.
+"""
+
+import logging
+import sys
+
+from ccmpc import io, tables
+
+smk = snakemake  # noqa: F821 - injected by Snakemake
+logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
+                    format="%(asctime)s %(levelname)s %(message)s")
+log = logging.getLogger("tabulate")
+
+ctx = smk.params.context
+summaries, metrics, verifications = (list(smk.input.summaries), list(smk.input.metrics),
+                                     list(smk.input.verifications))
+built = tables.build_all(ctx, summaries, metrics, verifications)
+sources = summaries + metrics + verifications
+for name, df in built.items():
+    tables.write_table(df, smk.output[name], name=name, context=ctx, sources=sources,
+                       meta_path=smk.output[f"{name}_meta"], html_path=smk.output[f"{name}_html"])
+    not_done = int((df["status"] != "completed").sum()) if "status" in df.columns else 0
+    log.info("%s: %d rows (%d not completed) -> %s", name, len(df), not_done, smk.output[name])
+text = tables.headline_html(built)
+io.write_atomic(smk.output.headline, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+sys.exit(0)
