@@ -148,7 +148,7 @@ class ContractionMPC:
         path_bounds: np.ndarray | None = None,
         constrained: bool = True,
         cost: CostFn = input_energy,
-        geodesic_degree: int = 6,
+        geodesic_degree: int = 4,
         distance_degree: int | None = None,
         penalty: float = 1e4,
         energy_floor: float = 1e-10,
@@ -184,7 +184,7 @@ class ContractionMPC:
         )
         self.jit = jit
         self.phase1_tol = 1e-6
-        self._p1_prev: np.ndarray | None = None
+        self._p1_prev: tuple[np.ndarray, np.ndarray] | None = None
         self._build(cost, max_iter, tol)
         if constrained:
             self._build_phase1()
@@ -439,24 +439,24 @@ class ContractionMPC:
         self._p1_ub = np.concatenate([self.u_bounds[:, 1], np.tile(self.path_bounds[:, 1], D - 1)])
 
     def _least_first_energy(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray) -> float:
-        """Least achievable first-step energy over ``U`` (phase 1); from two starts, ``u*`` and
-        the previous optimum, the lower is kept."""
+        """Least achievable first-step energy over ``U`` (phase 1), warm-started from the
+        previous phase-1 solution (input and path) while the target is unchanged, else from
+        ``u*`` and a straight path."""
         D = self.D
-        s_int = np.sin(np.pi * np.arange(1, D) / (2 * D)) ** 2
-        best = np.inf
-        starts = [u_star] if self._p1_prev is None else [u_star, self._p1_prev]
-        for u0 in starts:
-            u0 = np.clip(u0, self.u_bounds[:, 0], self.u_bounds[:, 1])
+        if self._p1_prev is not None and np.allclose(self._p1_prev[1], x_star):
+            w0 = self._p1_prev[0]
+        else:
+            s_int = np.sin(np.pi * np.arange(1, D) / (2 * D)) ** 2
+            u0 = np.clip(u_star, self.u_bounds[:, 0], self.u_bounds[:, 1])
             xn = np.asarray(self.process.step(x, u0, self.segments[0].tau), float).ravel()
             z0 = (xn[None, :] + s_int[:, None] * (x_star - xn)[None, :]).ravel()
-            sol = self._phase1(x0=np.concatenate([u0, z0]), lbx=self._p1_lb, ubx=self._p1_ub,
-                               p=np.concatenate([x, x_star]))
-            if self._phase1.stats()["success"] and float(sol["f"]) < best:
-                best = float(sol["f"])
-                self._p1_prev = np.array(sol["x"]).ravel()[: self.m]
-        if not np.isfinite(best):  # phase 1 failed: fall back to the hard constraint
+            w0 = np.concatenate([u0, z0])
+        sol = self._phase1(x0=w0, lbx=self._p1_lb, ubx=self._p1_ub, p=np.concatenate([x, x_star]))
+        if not self._phase1.stats()["success"]:  # phase 1 failed: keep the hard constraint
+            self._p1_prev = None
             return 0.0
-        return best
+        self._p1_prev = (np.array(sol["x"]).ravel(), x_star.copy())
+        return float(sol["f"])
 
     def _run(self, w0: np.ndarray, p: np.ndarray, args: dict) -> tuple[Any, dict, str]:
         try:

@@ -691,11 +691,6 @@ def multistart_solve(solver: BoxGeodesicSolver, x: np.ndarray, y: np.ndarray,
     return best
 
 
-def multistart_distance(solver: BoxGeodesicSolver, x: np.ndarray, y: np.ndarray) -> float:
-    """The least distance over the straight-line and the L-shaped starting paths."""
-    return multistart_solve(solver, x, y).distance
-
-
 class MultiStartDistance:
     """Geodesic distances robust to the local minima of the discrete energy.
 
@@ -755,7 +750,6 @@ class _NextDistance:
                  box: Any | None = None):
         self.process, self.tau, self.metric = process, tau, metric
         self.geo = MultiStartDistance(metric, process.n, degree, box)
-        self.fresh_starts: int | None = None
         z = ca.SX.sym("z", (self.geo.degree - 1) * process.n)
         x = ca.SX.sym("x", process.n)
         y = ca.SX.sym("y", process.n)
@@ -772,8 +766,7 @@ class _NextDistance:
         see :meth:`MultiStartDistance.fresh`)."""
         xn, _, B = batch_dynamics(self.process, x[None], np.array([[u]]), self.tau)
         xn, B = xn[0], B[0, :, 0]
-        res = (self.geo.fresh(xn, x_star, hint, k=self.fresh_starts) if fresh
-               else self.geo.follow(xn, x_star))
+        res = self.geo.fresh(xn, x_star, hint) if fresh else self.geo.follow(xn, x_star)
         g = 0.0
         if res.distance > 0:
             dEdx = np.array(self._grad(res.path[1:-1].ravel(), xn, x_star)).ravel()

@@ -10,7 +10,8 @@ rule simulate_closed_loop:
         summary="results/sims/{run}/summary.json",
         trajectory="results/sims/{run}/trajectory.parquet",
         recording=report("results/sims/{run}/trajectory.rrd", caption="../report/recording.rst",
-                         category="3. Closed loop", labels={"run": "{run}", "file": "recording"}),
+                         category="3. Closed loop", subcategory="Recordings",
+                         labels={"run": "{run}", "file": "recording"}),
         plan="results/sims/{run}/plan.npz",
     params:
         case=lambda w: ccmpc_config.case_config(config, w.run),

@@ -90,7 +90,8 @@ properties:
       segments: {type: array, minItems: 1, items: {$ref: "#/$defs/segment"}}
       discretisation: {type: string, enum: [euler, exact], default: euler,
                        description: "prediction model, chosen independently of the plant"}
-      geodesic_degree: {type: integer, minimum: 2, maximum: 32, default: 6}
+      geodesic_degree: {type: integer, minimum: 2, maximum: 32, default: 4,
+                        description: "degree of the paths inside the NLP (audit: audit.geodesic_degree)"}
       penalty: {$ref: "#/$defs/posnum", default: 1.0e+4,
                 description: "exact-penalty weight on the relative contraction-constraint slacks"}
       max_iter: {type: integer, minimum: 1, default: 200}

@@ -6,13 +6,20 @@ the JSON says ``not_verified`` with the synthesis status, the CSV has only its h
 says so in text; the job still succeeds.
 """
 
-import logging
-import math
-import sys
-import time
-from pathlib import Path
+import os
 
-import matplotlib
+# One job, one core (threads: 1): the linear algebra is on tiny matrices, where a threaded BLAS
+# only adds overhead (3-5x slower eigh on a loaded machine). Snakemake's own setting wins.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import logging  # noqa: E402
+import math  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 
