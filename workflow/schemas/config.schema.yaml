@@ -137,7 +137,7 @@ properties:
     properties:
       grid: {type: integer, minimum: 2, default: 80, description: "grid points per state axis"}
       random: {type: integer, minimum: 0, default: 4000, description: "extra random states"}
-      pairs: {type: integer, minimum: 1, default: 2000, description: "sampled (x, x*) pairs"}
+      pairs: {type: integer, minimum: 1, default: 1000, description: "sampled (x, x*) pairs"}
       u_grid: {type: integer, minimum: 2, default: 401, description: "inputs searched in U"}
       seed: {type: integer, minimum: 0, default: 0}
   audit:
