@@ -186,8 +186,11 @@ class ContractionMPC:
         self.phase1_tol = 1e-6
         self._p1_prev: tuple[np.ndarray, np.ndarray] | None = None
         self._build(cost, max_iter, tol)
+        self._last_u: np.ndarray | None = None
         if constrained:
             self._build_phase1()
+            self._check = GeodesicSolver(self.segments[0].metric.M_casadi, self.n,
+                                         degree=self.D)
         self._warm: dict | None = None
         self._last_target: np.ndarray | None = None
 
@@ -377,7 +380,7 @@ class ContractionMPC:
             args = {"lam_x0": self._warm["lam_x"], "lam_g0": self._warm["lam_g"]}
         E1_rhs = (1.0 - self.segments[0].beta) * E0
         relaxed = False
-        if self.constrained:
+        if self.constrained and not self._hard_feasible(x, x_star, u_star, E1_rhs):
             E1_min = self._least_first_energy(x, x_star, u_star)
             relaxed = E1_min * (1.0 + self.phase1_tol) > E1_rhs
             E1_rhs = max(E1_rhs, E1_min * (1.0 + self.phase1_tol))
@@ -419,6 +422,7 @@ class ContractionMPC:
         )
         res._rhs0 = (1.0 - self.segments[0].beta) * E0
         res.relaxed = relaxed
+        self._last_u = u0.copy() if res.success else None
         return res
 
     def _build_phase1(self) -> None:
@@ -437,6 +441,20 @@ class ContractionMPC:
         self._phase1 = ca.nlpsol("ccmpc_phase1", "ipopt", nlp, opts)
         self._p1_lb = np.concatenate([self.u_bounds[:, 0], np.tile(self.path_bounds[:, 0], D - 1)])
         self._p1_ub = np.concatenate([self.u_bounds[:, 1], np.tile(self.path_bounds[:, 1], D - 1)])
+
+    def _hard_feasible(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray,
+                       E1_rhs: float) -> bool:
+        """Cheap sufficient test that the hard first-step constraint is feasible: some candidate
+        input (the last applied one, ``u*``) already meets it with the NLP's own discretisation
+        (degree ``D`` paths), so phase 1 can be skipped."""
+        candidates = [u_star] if self._last_u is None else [self._last_u, u_star]
+        for u in candidates:
+            u = np.clip(u, self.u_bounds[:, 0], self.u_bounds[:, 1])
+            xn = np.asarray(self.process.step(x, u, self.segments[0].tau), float).ravel()
+            res = self._check.solve(xn, x_star)
+            if res.converged and res.energy <= E1_rhs * (1.0 - self.phase1_tol):
+                return True
+        return False
 
     def _least_first_energy(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray) -> float:
         """Least achievable first-step energy over ``U`` (phase 1), warm-started from the
@@ -472,6 +490,9 @@ class ContractionMPC:
         self._warm = None
         self._last_target = None
         self._p1_prev = None
+        self._last_u = None
+        if self.constrained:
+            self._check.reset()
         if self._distance is not None:
             self._distance.reset()
 
