@@ -175,5 +175,35 @@ def main(count: int = 50, repeats: int = 5) -> None:
         print(f"{'shear':<10} {D:>3} {D:>3} {err:>12.2e} {med * 1e6:>10.0f} {p95 * 1e6:>8.0f}")
 
 
+def stage1_metrics(repeats: int = 5) -> None:
+    """Per-distance time at the default degree for the stage-1 metrics (tau 1 and 10, beta 0.3):
+    from ``results/metrics/`` when the pipeline has run, else synthesised here (about 2 s)."""
+    import tempfile
+    from pathlib import Path
+
+    from ccmpc import config as cc
+    from ccmpc import metrics as cm
+    from ccmpc.geodesic import DEFAULT_DEGREE
+
+    root = Path(__file__).resolve().parent.parent
+    cfg = cc.load(root / "config" / "config.yaml")
+    rng = np.random.default_rng(7)
+    lo, hi = np.asarray(cfg["region"]["x"], float).T
+    pairs = np.stack([rng.uniform(lo, hi, (50, 2)), rng.uniform(lo, hi, (50, 2))], axis=1)
+    print(f"\nstage-1 metrics, default degree D = {DEFAULT_DEGREE}, 50 random pairs in the region")
+    for tau in (1.0, 10.0):
+        path = root / cc.metric_file(tau, 0.3)
+        if not path.exists():
+            doc = cm.synthesise(cc.process_from(cfg, "mpc"), tau, 0.3, cfg["region"],
+                                cfg["synthesis"], bounds=cfg["bounds"], plant=cfg["plant"])
+            path = Path(tempfile.gettempdir()) / f"ccmpc_bench_geo_tau{cc.fmt(tau)}.json"
+            cm.write(path, doc)
+        metric = cm.load(path)
+        med, p95 = bench_metric(metric.M_casadi, 2, pairs, DEFAULT_DEGREE, repeats=repeats)
+        print(f"tau = {tau:>4g} s, beta = 0.3: median {med * 1e6:.0f} us, p95 {p95 * 1e6:.0f} us "
+              f"per distance (target: 1000 us)")
+
+
 if __name__ == "__main__":
     main()
+    stage1_metrics()
