@@ -41,9 +41,14 @@ browser:
 bench: $(STAMP)
 	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
+# snakemake --lint always asks for a conda environment per rule; the study deliberately runs in
+# the pinned .venv, so that one notice is accepted and any other lint fails the target.
 lint: $(STAMP)
 	$(BIN)/ruff check ccmpc tests workflow/scripts bench
-	$(BIN)/snakemake --lint --cores 1
+	@out=$$($(BIN)/snakemake --lint --cores 1 2>&1); \
+	if echo "$$out" | grep -E '^ +\* ' | grep -vq 'conda environment or container'; then \
+	  echo "$$out"; exit 1; \
+	else echo "snakemake --lint: clean (apart from the conda/container notice: the study uses .venv)"; fi
 
 clean:
 	rm -rf results logs benchmarks .snakemake reports/report.html

@@ -501,7 +501,6 @@ def _status(stats: dict) -> str:
     rs = stats.get("return_status", "")
     if rs == "Solve_Succeeded":
         return "solved"
-        return "solved"
     if rs == "Solved_To_Acceptable_Level":
         return "acceptable"
     if rs in ("Infeasible_Problem_Detected",):
