@@ -61,27 +61,15 @@ import yaml
 from rerun.error_utils import catch_and_log_exceptions
 
 from ccmpc.io import atomic_path, to_jsonable
+from ccmpc.simulate import COLUMNS as TRAJECTORY_COLUMNS
 
 __all__ = ["APPLICATION_ID", "TIMELINE", "write_recording"]
 
 APPLICATION_ID = "ccmpc"
 TIMELINE = "time"
 
-REQUIRED_COLUMNS = (
-    "t",
-    "x1",
-    "x2",
-    "ref_x1",
-    "ref_x2",
-    "u",
-    "status",
-    "solve_time_s",
-    "iterations",
-    "distance",
-    "envelope",
-    "slack",
-    "fallback",
-)
+# the trajectory table of ccmpc.simulate, less the columns the recording does not show
+REQUIRED_COLUMNS = tuple(c for c in TRAJECTORY_COLUMNS if c not in ("relaxed", "target_index"))
 
 _C_X1 = (31, 119, 180)
 _C_X2 = (255, 127, 14)

@@ -558,18 +558,7 @@ _TITLES = {
 
 # columns shown (rounded) in the HTML rendering; seconds are shown in ms
 _HTML_COLUMNS = {
-    "computation_time": [
-        "method",
-        "segments",
-        "predicted_steps",
-        "mean_s",
-        "median_s",
-        "p95_s",
-        "max_s",
-        "solved_fraction",
-        "mean_ratio",
-        "status",
-    ],
+    "computation_time": COMPUTATION_TIME_COLUMNS,
     "sweep": [
         "beta",
         "N1",
