@@ -136,6 +136,11 @@ class ContractionMPC:
         Exact-penalty weight ``rho`` on the (relative) slacks.
     energy_floor : float
         Lower bound of the slack normalisation ``E_ref = max(d_1(x_k, x*)^2, floor)``.
+    max_iter, tol : int, float
+        IPOPT's iteration limit and tolerance.
+    jit : bool
+        Compile the NLP's functions to C (CasADi JIT with the system compiler): evaluations
+        about 3x faster, but compiling takes on the order of a minute per NLP; off by default.
     """
 
     def __init__(
