@@ -62,6 +62,9 @@ def test_stage3_runs(study):
         assert summary["status"] == "completed", run
         assert summary["config"]["run"]["id"] == run
         traj = pd.read_parquet(folder / "trajectory.parquet")
+        assert json.loads(traj.attrs["ccmpc_config"])["run"]["id"] == run  # carries its config
+        with np.load(folder / "plan.npz", allow_pickle=False) as plan:
+            assert json.loads(bytes(plan["config_json"]).decode())["run"]["id"] == run
         assert len(traj) == 41 and {"t", "x1", "x2", "u", "status", "slack"} <= set(traj)
         u = traj["u"].iloc[:-1].to_numpy()
         assert np.all(np.isfinite(u)) and np.all((u >= 0) & (u <= 10))

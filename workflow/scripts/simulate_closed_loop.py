@@ -1,9 +1,12 @@
 """Stage 3: one closed-loop run -> trajectory.parquet, summary.json, trajectory.rrd, plan.npz."""
 
+import json
 import logging
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 from ccmpc import io, metrics, record, simulate
 
@@ -44,8 +47,13 @@ else:
              stats["iae"], stats["audit_fraction"])
 summary["wall_time_s"] = time.perf_counter() - t0
 
+# every artifact carries the config that produced it: Parquet file metadata (pandas attrs) and,
+# in the NPZ, the JSON text as a uint8 array (no pickle needed to read it back)
+config_json = json.dumps(io.to_jsonable(case), sort_keys=True)
+traj.attrs["ccmpc_config"] = config_json
 io.write_atomic(out_traj, lambda tmp: traj.to_parquet(tmp, index=False))
-io.write_npz_atomic(out_plan, **plans)
+io.write_npz_atomic(out_plan, **plans,
+                    config_json=np.frombuffer(config_json.encode(), dtype=np.uint8))
 record.write_recording(out_rrd, traj, plans, meta)
 io.write_json_atomic(out_summary, summary)
 sys.exit(0)
