@@ -109,3 +109,22 @@ def test_report_renders(study):
         pytest.skip(SKIP_MESSAGE)
     os.environ.setdefault("CCMPC_REPORT", str(report))
     check_report_in_browser(report)
+
+
+def test_malformed_artifact_fails_with_one_line_naming_the_file(tmp_path):
+    work = tmp_path / "bad"
+    work.mkdir()
+    shutil.copy(ROOT / "Snakefile", work / "Snakefile")
+    for folder in ("workflow", "config"):
+        shutil.copytree(ROOT / folder, work / folder, ignore=shutil.ignore_patterns("__pycache__"))
+    bad = work / "results/metrics/tau1_beta0.3.json"
+    bad.parent.mkdir(parents=True)
+    bad.write_text('{"schema_version": 1, "status": "optimal", "tau": "one"}')
+    proc = subprocess.run([SNAKEMAKE, "results/verification/tau1_beta0.3.json", "--cores", "1",
+                           "--configfile", "config/quick.yaml", "--allowed-rules", "verify_metric"],
+                          cwd=work, capture_output=True, text=True, timeout=300)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode != 0
+    lines = [ln for ln in out.splitlines() if ln.startswith("verify_metric: ")]
+    assert len(lines) == 1 and "tau1_beta0.3.json" in lines[0], out[-2000:]
+    assert "Traceback" not in out

@@ -19,7 +19,11 @@ spec = case["run"]
 out_summary, out_traj, out_rrd, out_plan = (smk.output.summary, smk.output.trajectory,
                                             smk.output.recording, smk.output.plan)
 
-loaded = {path: metrics.load(path) for path in smk.input.metrics}
+try:
+    loaded = {path: metrics.load(path) for path in smk.input.metrics}
+except ValueError as err:  # a malformed artifact: one line naming the file and field
+    log.error("%s", err)
+    sys.exit(f"simulate_closed_loop: {err}")
 by_segment = [loaded[path] for path in spec["metric_files"]]
 uncertified = [m for m in loaded.values() if not m.certified]
 meta = {"run_id": spec["id"], "controller": spec["controller"],

@@ -7,6 +7,7 @@ plant model, which the SOS route cannot use) fails the job with a one-line error
 """
 
 import logging
+import sys
 import time
 
 from ccmpc import metrics
@@ -30,9 +31,9 @@ try:
     doc = metrics.synthesise(
         process, tau, beta, region, synthesis, bounds=bounds, plant=plant, threads=int(smk.threads)
     )
-except ValueError as err:
+except ValueError as err:  # invalid config (e.g. a non-Euler model): one line, no traceback
     log.error("%s", err)
-    raise
+    sys.exit(f"synthesise_metric: {err}")
 
 metrics.write(smk.output[0], doc)
 sv, mg = doc["solver"], doc["margin"]

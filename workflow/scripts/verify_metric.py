@@ -44,7 +44,11 @@ config_used = {"plant": plant, "region": region, "bounds": bounds,
                "verification": smk.params.verification, "settings": vars(settings)}
 out_json, out_png, out_csv = smk.output.summary, smk.output.figure, smk.output.pairs
 
-metric = metrics.load(metric_path)
+try:
+    metric = metrics.load(metric_path)
+except ValueError as err:  # a malformed artifact: one line naming the file and field
+    log.error("%s", err)
+    sys.exit(f"verify_metric: {err}")
 meta_metric = {"file": metric_path.name, "status": metric.status,
                "certified": bool(metric.certified), "margin": getattr(metric, "margin", None),
                "m_lo": getattr(metric, "m_lo", None), "m_hi": getattr(metric, "m_hi", None),
@@ -77,8 +81,8 @@ if not metric.certified:
 
 process = make_process(plant["model"], plant["params"], plant.get("discretisation", "euler"))
 if not (math.isclose(metric.tau, tau) and math.isclose(metric.beta, beta)):
-    raise ValueError(f"{metric_path}: metric has tau={metric.tau}, beta={metric.beta}, "
-                     f"the file name says tau={tau}, beta={beta}")
+    sys.exit(f"verify_metric: {metric_path}: metric has tau={metric.tau}, beta={metric.beta}, "
+             f"the file name says tau={tau}, beta={beta}")
 result = verify.verify(metric, process, region["x"], bounds["x"], bounds["u"], settings)
 lmi, feas = result["lmi"], result["feasibility"]
 
