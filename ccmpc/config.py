@@ -162,6 +162,14 @@ def validate(cfg: Any) -> dict:
     dt = plant["dt"]
     for j, seg in enumerate(cfg["mpc"]["segments"]):
         _check_tau(f"mpc.segments[{j}].tau", seg["tau"], dt)
+    # The first segment's interval is the sampling period (the paper's tau_1 = tau_Delta): the
+    # hard first-step constraint, the envelope and the audit all count plant steps of dt.
+    same = f"must equal plant.dt = {dt:g} (tau_1 = tau_Delta)"
+    if not is_close(cfg["mpc"]["segments"][0]["tau"], dt):
+        raise ConfigError("mpc.segments[0].tau", same)
+    for j, tau in enumerate(cfg["sweep"].get("tau1", [])):
+        if not is_close(tau, dt):
+            raise ConfigError(f"sweep.tau1[{j}]", same)
     for key in ("tau1", "tau2"):
         for j, tau in enumerate(cfg["sweep"].get(key, [])):
             _check_tau(f"sweep.{key}[{j}]", tau, dt)

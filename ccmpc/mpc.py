@@ -15,13 +15,19 @@ energy under ``M_i`` (``E = d^2`` on a geodesic), the contraction constraint (sh
 with ``E_1(c_{1,0})`` replaced by ``d_1(x_k, x*)^2``, the distance at the measured state from an
 accurate geodesic solve (a parameter of the NLP).
 
-Why it is sound: any path over-estimates the distance, ``d(x_{i,j+1}, x*)^2 <= E(c_{i,j+1})``, so
-a free path is safe on the left-hand side. On the right-hand side an over-estimate would loosen
+Why it is sound (for the applied step): any path over-estimates the distance,
+``d(x_{i,j+1}, x*)^2 <= E(c_{i,j+1})``, so a free path is safe on the left-hand side. On the
+right-hand side an over-estimate would loosen
 the constraint, so every path whose energy appears there carries the first-order conditions of a
-geodesic, ``grad_c E_i(c_{i,j}) = 0`` (equality constraints): the path is then a critical point of
-the energy, the (discrete) geodesic, and ``E = d^2``. The last path of each segment only appears
-on the left and needs none. The target is constant over the horizon (it is revealed only when it
-takes effect) and an equilibrium, so ``x*_{k+1} = x*_k``.
+geodesic, ``grad_c E_i(c_{i,j}) = 0`` (equality constraints), so that the path is a critical
+point of the energy. The minimising geodesic is one such point, but not the only one: the NLP may
+settle on a longer critical path, whose energy over-estimates ``d^2`` and loosens that later
+constraint. The first step, the one applied, is immune (its right-hand side is the accurate
+``d_1(x_k, x*)`` and its left-hand side a free path); for the rest of the plan,
+:meth:`ContractionMPC.plan_excess` measures ``E/d^2 - 1`` of every right-hand-side path against an
+accurate geodesic solve after each step, and the closed loop records it. The last path of each
+segment only appears on the left and needs none. The target is constant over the horizon (it
+is revealed only when it takes effect) and an equilibrium, so ``x*_{k+1} = x*_k``.
 
 Infeasibility: right after a target change no ``u`` in ``U`` may satisfy the hard constraint
 (the issue measured ``d+/d = 0.89`` against ``0.837`` after a 2.5 cm rise). The slacks ``s`` enter
@@ -192,6 +198,9 @@ class ContractionMPC:
         self._p1_prev: tuple[np.ndarray, np.ndarray] | None = None
         self._build(cost, max_iter, tol)
         self._last_u: np.ndarray | None = None
+        self._last_sol: tuple[np.ndarray, np.ndarray] | None = None
+        self._accurate = ([GeodesicSolver(sg.metric.M_casadi, self.n) for sg in self.segments]
+                          if constrained else [])
         if constrained:
             self._build_phase1()
             self._check = GeodesicSolver(self.segments[0].metric.M_casadi, self.n,
@@ -226,6 +235,9 @@ class ContractionMPC:
         self._plan_t = [0.0]
         slack_terms = []
         self._E1_expr = None
+        self._rhs_paths: list[tuple[int, int]] = []  # (segment, index of the start in plan_x)
+        rhs_energies = []
+        k_state = 0
         for i, seg in enumerate(self.segments):
             step = self.process.casadi_step(seg.tau)
             M = seg.metric.M_casadi if self.constrained else None
@@ -235,6 +247,8 @@ class ContractionMPC:
                     E_prev = E0
                 else:  # geodesic (with first-order conditions) from the segment's first state
                     E_prev = self._path(x, xs, M, add, g, lbg, ubg, kkt=True)
+                    self._rhs_paths.append((i, k_state))
+                    rhs_energies.append(E_prev)
             for j in range(seg.N):
                 u = ca.SX.sym(f"u_{i}_{j}", m)
                 add(u, self.u_bounds[:, 0], self.u_bounds[:, 1], "u")
@@ -247,6 +261,9 @@ class ContractionMPC:
                 if self.constrained:
                     last = j == seg.N - 1
                     E_next = self._path(xn, xs, M, add, g, lbg, ubg, kkt=not last)
+                    if not last:
+                        self._rhs_paths.append((i, k_state + 1))
+                        rhs_energies.append(E_next)
                     if i == 0 and j == 0:
                         # hard: E1_rhs is achievable by construction (phase 1)
                         self._E1_expr = E_next
@@ -260,6 +277,7 @@ class ContractionMPC:
                     ubg.append(0.0)
                     E_prev = E_next
                 x = xn
+                k_state += 1
                 t += seg.tau
                 self._plan_t.append(t)
         if slack_terms:
@@ -289,6 +307,12 @@ class ContractionMPC:
                 }
             )
         self.solver = ca.nlpsol("ccmpc", "ipopt", nlp, opts)
+        # cold starts (first step, target change, after a relaxed or failed step) must not use
+        # IPOPT's warm-start initialisation: with zero multipliers it costs 3-4x the iterations
+        cold = {k: v for k, v in opts.items() if not k.startswith("ipopt.warm_start")}
+        self.solver_cold = ca.nlpsol("ccmpc_cold", "ipopt", nlp, cold)
+        self._E_rhs = ca.Function("E_rhs", [wv, p], [ca.vertcat(*rhs_energies)
+                                                      if rhs_energies else ca.SX(0, 1)])
         self._finish_build(lbw, ubw, lbg, ubg, nw, wv, p)
 
     def _finish_build(self, lbw, ubw, lbg, ubg, nw, wv, p) -> None:
@@ -392,9 +416,19 @@ class ContractionMPC:
         p = np.concatenate([x, x_star, [E0, max(E0, self.energy_floor), E1_rhs]])
         sol, stats, status = self._run(w0, p, args)
         iterations = int(stats.get("iter_count", 0))
+        if args and self.constrained and not self._clean(sol, status):
+            # The warm start can sit in a local solution that relaxes later constraints a lot
+            # (a review found the cost growing 1e3-fold over steps): solve cold as well and keep
+            # the cheaper of the two.
+            alt = self._run(self._initial_guess(x, x_star, u_star), p, {})
+            iterations += int(alt[1].get("iter_count", 0))
+            if alt[2] in ("solved", "acceptable") and (
+                status not in ("solved", "acceptable") or float(alt[0]["f"]) < float(sol["f"])
+            ):
+                sol, stats, status = alt
         elapsed = time.perf_counter() - t0
         wopt = w0 if sol is None else np.array(sol["x"]).ravel()
-        if status in ("solved", "acceptable") and sol is not None:
+        if self._clean(sol, status) and not relaxed:
             self._warm = {
                 "x": wopt,
                 "lam_x": np.array(sol["lam_x"]).ravel(),
@@ -412,6 +446,7 @@ class ContractionMPC:
             else float("nan")
         )
         u0 = np.clip(u_plan[0], self.u_bounds[:, 0], self.u_bounds[:, 1])
+        self._last_sol = (wopt, p) if sol is not None else None
         res = MPCResult(
             u=u0,
             status=status,
@@ -481,11 +516,35 @@ class ContractionMPC:
         self._p1_prev = (np.array(sol["x"]).ravel(), x_star.copy())
         return float(sol["f"])
 
+    def _clean(self, sol: Any, status: str) -> bool:
+        """Success with every later slack (relative) below 1e-6: a solution worth warm-starting
+        from."""
+        if sol is None or status not in ("solved", "acceptable"):
+            return False
+        w = np.array(sol["x"]).ravel()
+        return all(float(w[sl][0]) <= 1e-6 for sl in self._idx["slack"])
+
+    def plan_excess(self, res: MPCResult, x_star: np.ndarray) -> float:
+        """Largest ``E(c)/d^2 - 1`` over the plan's right-hand-side paths: 0 when each is the
+        minimising geodesic; positive when the NLP settled on a non-minimal critical path (the
+        first-order conditions admit those), which loosens that later constraint. The first step
+        is not affected (its right-hand side is the accurate ``d_1(x_k, x*)``)."""
+        if not self.constrained or not self._rhs_paths or self._last_sol is None:
+            return 0.0
+        energies = np.array(self._E_rhs(*self._last_sol)).ravel()
+        worst = 0.0
+        for (i, k), E in zip(self._rhs_paths, energies, strict=True):
+            d = self._accurate[i].distance(res.plan_x[k], x_star)
+            if d > 1e-9:
+                worst = max(worst, float(E) / (d * d) - 1.0)
+        return worst
+
     def _run(self, w0: np.ndarray, p: np.ndarray, args: dict) -> tuple[Any, dict, str]:
+        solver = self.solver if args else self.solver_cold
         try:
-            sol = self.solver(x0=w0, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
+            sol = solver(x0=w0, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
                               ubg=self._ubg, p=p, **args)
-            stats = self.solver.stats()
+            stats = solver.stats()
             return sol, stats, _status(stats)
         except RuntimeError as exc:  # pragma: no cover - CasADi raises on NaN evaluations
             return None, {"iter_count": 0, "error": str(exc)}, "solver_failed"
@@ -496,6 +555,9 @@ class ContractionMPC:
         self._last_target = None
         self._p1_prev = None
         self._last_u = None
+        self._last_sol = None
+        for solver in self._accurate:
+            solver.reset()
         if self.constrained:
             self._check.reset()
         if self._distance is not None:

@@ -40,6 +40,8 @@ COLUMNS = [
     "envelope",
     "slack",
     "relaxed",
+    "plan_slack",
+    "plan_excess",
     "fallback",
     "target_index",
 ]
@@ -56,6 +58,8 @@ class Action:
     iterations: int = 0
     slack: float = 0.0
     relaxed: bool = False
+    plan_slack: float = 0.0  # largest relative slack of the constraints after the first step
+    plan_excess: float = float("nan")  # largest E(c)/d^2 - 1 of the right-hand-side paths
     fallback: bool = False
     plan_x: np.ndarray | None = None
     plan_u: np.ndarray | None = None
@@ -77,8 +81,9 @@ class MPCPolicy:
     """The MPC of :mod:`ccmpc.mpc` applied in receding horizon, with a contraction fallback."""
 
     mpc: Any
-    fallback: Any | None = None  # ContractionController; None -> hold u* on failure
+    fallback: Any | None = None  # ContractionController; None -> hold the last applied input
     name: str = "mpc"
+    _last_u: np.ndarray | None = None
 
     @property
     def plan_t(self) -> np.ndarray:
@@ -86,7 +91,10 @@ class MPCPolicy:
 
     def act(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray) -> Action:
         res = self.mpc.solve(x, x_star, u_star)
+        # after the timing: how far the plan's right-hand-side paths are from geodesics
+        excess = self.mpc.plan_excess(res, x_star) if res.success else float("nan")
         if res.success and np.all(np.isfinite(res.u)):
+            self._last_u = np.asarray(res.u, float)
             return Action(
                 u=res.u,
                 status=res.status,
@@ -94,16 +102,22 @@ class MPCPolicy:
                 iterations=res.iterations,
                 slack=res.first_slack,
                 relaxed=res.relaxed,
+                plan_slack=float(np.max(res.slack, initial=0.0)),
+                plan_excess=excess,
                 plan_x=res.plan_x,
                 plan_u=res.plan_u,
             )
-        u = self.fallback.control(x, x_star).u if self.fallback is not None else u_star
+        if self.fallback is not None:
+            u = self.fallback.control(x, x_star).u
+        else:  # the economic baseline has no contraction law to fall back on: hold the input
+            u = self._last_u if self._last_u is not None else u_star
         return Action(
             u=np.asarray(u, float),
             status=res.status,
             solve_time_s=res.solve_time_s,
             iterations=res.iterations,
             slack=float("nan"),
+            relaxed=res.relaxed,
             fallback=True,
             plan_x=np.full_like(res.plan_x, np.nan),
             plan_u=np.full_like(res.plan_u, np.nan),
@@ -111,6 +125,7 @@ class MPCPolicy:
 
     def reset(self) -> None:
         self.mpc.reset()
+        self._last_u = None
 
 
 @dataclass
@@ -243,6 +258,8 @@ def _row(t, x, x_star, u, act: Action, d, env, j) -> list:
         env,
         act.slack,
         act.relaxed,
+        act.plan_slack,
+        act.plan_excess,
         act.fallback,
         j,
     ]
@@ -330,6 +347,8 @@ def summarise(trajectory: pd.DataFrame, dt: float) -> dict:
         "solved_fraction": float(solved.mean()),
         "fallback_steps": int(applied["fallback"].sum()),
         "relaxed_steps": int(applied["relaxed"].astype(bool).sum()),
+        "plan_relaxed_steps": int((applied["plan_slack"].fillna(0) > 1e-6).sum()),
+        "plan_excess_max": float(np.nanmax(applied["plan_excess"].to_numpy(float), initial=0.0)),
         "status_counts": {str(k): int(v) for k, v in applied["status"].value_counts().items()},
         "iae": float(sum(i["iae"] for i in intervals)),
         "iae_per_target": intervals,
@@ -354,6 +373,8 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
     fallback = ContractionController(metrics[0], plant.equilibrium_input, u_bounds, n=plant.n)
     if spec["controller"] == "contraction_controller":
         return ContractionPolicy(fallback)
+    if spec["controller"] == "unconstrained":
+        fallback = None  # the economic baseline holds its last input instead
     segs = [
         Segment(s["tau"], s["N"], s["beta"], m)
         for s, m in zip(spec["segments"], metrics, strict=True)
