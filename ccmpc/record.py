@@ -69,7 +69,10 @@ APPLICATION_ID = "ccmpc"
 TIMELINE = "time"
 
 # the trajectory table of ccmpc.simulate, less the columns the recording does not show
-REQUIRED_COLUMNS = tuple(c for c in TRAJECTORY_COLUMNS if c not in ("relaxed", "target_index"))
+REQUIRED_COLUMNS = tuple(
+    c for c in TRAJECTORY_COLUMNS
+    if c not in ("relaxed", "plan_slack", "plan_excess", "target_index")
+)
 
 _C_X1 = (31, 119, 180)
 _C_X2 = (255, 127, 14)
