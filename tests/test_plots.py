@@ -8,9 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 from PIL import Image
-from report_browser import SYNTHETIC_INFEASIBLE, synthetic_config, write_synthetic_study
+from report_browser import build_synthetic_tables
 
-from ccmpc import io, plots, tables
+from ccmpc import io, plots
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -18,11 +18,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     root = tmp_path_factory.mktemp("study")
-    cfg = synthetic_config()
-    written = write_synthetic_study(root, cfg, infeasible=SYNTHETIC_INFEASIBLE)
-    paths = {k: [str(root / p) for p in v] for k, v in written.items()}
-    ctx = tables.study_context(cfg)
-    built = tables.build_all(ctx, paths["summaries"], paths["metrics"], paths["verifications"])
+    cfg, ctx, built, paths = build_synthetic_tables(root)
 
     def run(rid):
         summ = io.read_json(root / f"results/sims/{rid}/summary.json")

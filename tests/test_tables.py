@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
-from report_browser import SYNTHETIC_INFEASIBLE, synthetic_config, write_synthetic_study
+from report_browser import build_synthetic_tables
 
 from ccmpc import config as cc
 from ccmpc import io, tables
@@ -14,11 +14,7 @@ from ccmpc import io, tables
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     root = tmp_path_factory.mktemp("study")
-    cfg = synthetic_config()
-    written = write_synthetic_study(root, cfg, infeasible=SYNTHETIC_INFEASIBLE)
-    paths = {k: [str(root / p) for p in v] for k, v in written.items()}
-    ctx = tables.study_context(cfg)
-    built = tables.build_all(ctx, paths["summaries"], paths["metrics"], paths["verifications"])
+    cfg, ctx, built, paths = build_synthetic_tables(root)
     summaries = {s["run_id"]: s for s in map(io.read_json, paths["summaries"])}
     return {"root": root, "cfg": cfg, "ctx": ctx, "built": built, "summaries": summaries,
             "paths": paths}
