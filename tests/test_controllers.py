@@ -6,13 +6,13 @@ import casadi as ca
 import numpy as np
 import pytest
 from scipy.integrate import quad
+from shear_metric import jac_phi, metric_shear, phi, phi_inv
 
 from ccmpc.controllers import ContractionController, ControlResult
 
 P = np.array([[2.0, 0.6], [0.6, 1.0]])
 K_CONST = np.array([[-0.8, -0.3]])
 U_BOUNDS = np.array([[0.0, 10.0]])
-A_SH, B_SH, W_SH = 0.05, 0.5, 0.5
 
 
 def metric_const(x):
@@ -31,31 +31,7 @@ def K_state(x: np.ndarray) -> np.ndarray:
     )
 
 
-# Curved metric with a closed-form geodesic: pull-back of the Euclidean metric by phi.
-def phi(x: np.ndarray) -> np.ndarray:
-    v = x[1] + B_SH * np.sin(W_SH * x[0])
-    return np.array([x[0] + A_SH * v**2, v])
-
-
-def phi_inv(p: np.ndarray) -> np.ndarray:
-    v = p[1]
-    x1 = p[0] - A_SH * v**2
-    return np.array([x1, v - B_SH * np.sin(W_SH * x1)])
-
-
-def jac_phi(x: np.ndarray) -> np.ndarray:
-    v = x[1] + B_SH * np.sin(W_SH * x[0])
-    J1 = np.array([[1.0, 0.0], [B_SH * W_SH * np.cos(W_SH * x[0]), 1.0]])
-    J2 = np.array([[1.0, 2 * A_SH * v], [0.0, 1.0]])
-    return J2 @ J1
-
-
-def metric_shear(x):
-    v = x[1] + B_SH * ca.sin(W_SH * x[0])
-    J1 = ca.vertcat(ca.horzcat(1, 0), ca.horzcat(B_SH * W_SH * ca.cos(W_SH * x[0]), 1))
-    J2 = ca.vertcat(ca.horzcat(1, 2 * A_SH * v), ca.horzcat(0, 1))
-    J = ca.mtimes(J2, J1)
-    return ca.mtimes(J.T, J)
+# Curved metric with a closed-form geodesic: tests/shear_metric.py.
 
 
 def quad_vec(f, m: int) -> np.ndarray:

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.polynomial import polynomial as npoly
 from scipy.integrate import quad
+from shear_metric import metric_shear, phi
 
 from ccmpc.geodesic import (
     DEFAULT_DEGREE,
@@ -29,26 +30,10 @@ LOW, HIGH = 0.5, 10.0  # tank-level box (cm)
 
 # --- test metrics ----------------------------------------------------------------------------
 P = np.array([[2.0, 0.6], [0.6, 1.0]])
-A_SH, B_SH, W_SH = 0.05, 0.5, 0.5
 
 
 def metric_const(x):
     return ca.DM(P)
-
-
-def phi(x: np.ndarray) -> np.ndarray:
-    """Global diffeomorphism of R^2 (composition of two shears, Jacobian determinant 1)."""
-    v = x[1] + B_SH * np.sin(W_SH * x[0])
-    return np.array([x[0] + A_SH * v**2, v])
-
-
-def metric_shear(x):
-    """M = J^T J, J the Jacobian of phi: a flat metric with d(x, y) = |phi(x) - phi(y)|."""
-    v = x[1] + B_SH * ca.sin(W_SH * x[0])
-    J1 = ca.vertcat(ca.horzcat(1, 0), ca.horzcat(B_SH * W_SH * ca.cos(W_SH * x[0]), 1))
-    J2 = ca.vertcat(ca.horzcat(1, 2 * A_SH * v), ca.horzcat(0, 1))
-    J = ca.mtimes(J2, J1)
-    return ca.mtimes(J.T, J)
 
 
 def W_rational(x2: float) -> np.ndarray:
