@@ -54,6 +54,7 @@ import casadi as ca
 import numpy as np
 
 from ccmpc.geodesic import GeodesicSolver, assemble_path, energy
+from ccmpc.kkt import ActiveSetNewton
 from ccmpc.models import Process
 
 CostFn = Callable[[Any, Any, float], Any]
@@ -103,6 +104,7 @@ class MPCResult:
         return self.status in ("solved", "acceptable")
 
     relaxed: bool = False  # phase 1 found the hard first-step constraint infeasible in U
+    newton: bool = False  # solved by the verified Newton step (ccmpc.kkt), not by IPOPT
 
     @property
     def first_slack(self) -> float:
@@ -147,6 +149,10 @@ class ContractionMPC:
     jit : bool
         Compile the NLP's functions to C (CasADi JIT with the system compiler): evaluations
         about 3x faster, but compiling takes on the order of a minute per NLP; off by default.
+    newton : bool
+        On warm steps, first solve the KKT equations by Newton's method with the previous
+        solution's active set (:class:`ccmpc.kkt.ActiveSetNewton`), accepted only when it
+        verifies as a strict local minimiser of this NLP; otherwise, and on cold steps, IPOPT.
     """
 
     def __init__(
@@ -166,6 +172,7 @@ class ContractionMPC:
         max_iter: int = 200,
         tol: float = 1e-8,
         jit: bool = False,
+        newton: bool = True,
     ) -> None:
         self.process = process
         self.segments = list(segments)
@@ -194,6 +201,7 @@ class ContractionMPC:
             else None
         )
         self.jit = jit
+        self.use_newton = bool(newton)
         self.phase1_tol = 1e-6
         self._p1_prev: tuple[np.ndarray, np.ndarray] | None = None
         self._build(cost, max_iter, tol)
@@ -218,6 +226,7 @@ class ContractionMPC:
         E1_rhs = ca.SX.sym("E1_rhs")  # max((1 - beta_1) E0, least achievable E_1) (phase 1)
         w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
         self._idx: dict[str, list] = {"u": [], "x": [], "path": [], "slack": []}
+        self._steps: list[dict] = []  # per predicted step: its variables and constraint rows
         nw = 0
 
         def add(var, lb, ub, kind):
@@ -250,6 +259,8 @@ class ContractionMPC:
                     self._rhs_paths.append((i, k_state))
                     rhs_energies.append(E_prev)
             for j in range(seg.N):
+                w_mark = {k: len(v) for k, v in self._idx.items()}
+                g_mark = len(lbg)
                 u = ca.SX.sym(f"u_{i}_{j}", m)
                 add(u, self.u_bounds[:, 0], self.u_bounds[:, 1], "u")
                 xn = ca.SX.sym(f"x_{i}_{j + 1}", n)
@@ -276,6 +287,10 @@ class ContractionMPC:
                     lbg.append(-np.inf)
                     ubg.append(0.0)
                     E_prev = E_next
+                self._steps.append({
+                    "w": {k: [sl for sl in v[w_mark[k]:]] for k, v in self._idx.items()},
+                    "g": (g_mark, len(lbg)),
+                })
                 x = xn
                 k_state += 1
                 t += seg.tau
@@ -314,6 +329,8 @@ class ContractionMPC:
         self._E_rhs = ca.Function("E_rhs", [wv, p], [ca.vertcat(*rhs_energies)
                                                       if rhs_energies else ca.SX(0, 1)])
         self._finish_build(lbw, ubw, lbg, ubg, nw, wv, p)
+        self._newton = (ActiveSetNewton(nlp, self._lbw, self._ubw, self._lbg, self._ubg)
+                        if self.use_newton else None)
 
     def _finish_build(self, lbw, ubw, lbg, ubg, nw, wv, p) -> None:
         self._lbw, self._ubw = np.array(lbw), np.array(ubw)
@@ -405,10 +422,21 @@ class ContractionMPC:
             w0 = self._initial_guess(x, x_star, u_star)
             args = {}
         else:
-            w0 = self._warm["x"]
-            args = {"lam_x0": self._warm["lam_x"], "lam_g0": self._warm["lam_g"]}
+            warm = self._shifted(self._warm)
+            w0 = warm["x"]
+            args = {"lam_x0": warm["lam_x"], "lam_g0": warm["lam_g"]}
         E1_rhs = (1.0 - self.segments[0].beta) * E0
         relaxed = False
+        if args and self._newton is not None:
+            # Fast path: Newton on the KKT system with the previous active set and the hard
+            # first-step bound; a verified result is a strict local minimiser of this NLP (and
+            # proves the hard constraint feasible, so phase 1 is not needed).
+            p = np.concatenate([x, x_star, [E0, max(E0, self.energy_floor), E1_rhs]])
+            nr = self._newton.solve(w0, args["lam_x0"], args["lam_g0"], p)
+            if nr.success:
+                sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
+                return self._finish(x, x_star, E0, d0, p, w0, sol, "solved", nr.iterations,
+                                    t0, relaxed=False, newton=True)
         if self.constrained and not self._hard_feasible(x, x_star, u_star, E1_rhs):
             E1_min = self._least_first_energy(x, x_star, u_star)
             relaxed = E1_min * (1.0 + self.phase1_tol) > E1_rhs
@@ -426,6 +454,12 @@ class ContractionMPC:
                 status not in ("solved", "acceptable") or float(alt[0]["f"]) < float(sol["f"])
             ):
                 sol, stats, status = alt
+        return self._finish(x, x_star, E0, d0, p, w0, sol, status, iterations, t0,
+                            relaxed=relaxed, newton=False)
+
+    def _finish(self, x, x_star, E0, d0, p, w0, sol, status, iterations, t0, *, relaxed,
+                newton) -> MPCResult:
+        """Keep the warm start and assemble the :class:`MPCResult` of a solve."""
         elapsed = time.perf_counter() - t0
         wopt = w0 if sol is None else np.array(sol["x"]).ravel()
         if self._clean(sol, status) and not relaxed:
@@ -462,8 +496,33 @@ class ContractionMPC:
         )
         res._rhs0 = (1.0 - self.segments[0].beta) * E0
         res.relaxed = relaxed
+        res.newton = newton
         self._last_u = u0.copy() if res.success else None
         return res
+
+    def _shifted(self, warm: dict) -> dict:
+        """The previous solution shifted one step along a uniform horizon (every step ``tau_1``,
+        the sampling interval): step ``k`` takes the values and multipliers of step ``k + 1``,
+        the last step keeps its own. The textbook receding-horizon warm start: the active set
+        moves with the plan. Non-uniform horizons are not shifted (a step of ``tau_2`` does not
+        move by ``tau_1``); blocks that differ in shape between neighbours (the hard first step
+        has no slack, the last path no first-order conditions) keep their values."""
+        if len({sg.tau for sg in self.segments}) != 1:
+            return warm
+        x, lx, lg = warm["x"].copy(), warm["lam_x"].copy(), warm["lam_g"].copy()
+        steps = self._steps
+        for k in range(len(steps) - 1):
+            new, old = steps[k], steps[k + 1]
+            for kind, sls in new["w"].items():
+                olds = old["w"].get(kind, [])
+                for a, b in zip(sls, olds):
+                    if a.stop - a.start == b.stop - b.start:
+                        x[a] = warm["x"][b]
+                        lx[a] = warm["lam_x"][b]
+            (a0, a1), (b0, b1) = new["g"], old["g"]
+            if a1 - a0 == b1 - b0:
+                lg[a0:a1] = warm["lam_g"][b0:b1]
+        return {"x": x, "lam_x": lx, "lam_g": lg}
 
     def _build_phase1(self) -> None:
         """Phase 1: ``min_{u in U} d_1(F(x_k, u, tau_1), x*)^2`` with a free path (no KKT

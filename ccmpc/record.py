@@ -71,7 +71,7 @@ TIMELINE = "time"
 # the trajectory table of ccmpc.simulate, less the columns the recording does not show
 REQUIRED_COLUMNS = tuple(
     c for c in TRAJECTORY_COLUMNS
-    if c not in ("relaxed", "plan_slack", "plan_excess", "target_index")
+    if c not in ("relaxed", "plan_slack", "plan_excess", "newton", "target_index")
 )
 
 _C_X1 = (31, 119, 180)

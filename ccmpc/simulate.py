@@ -42,6 +42,7 @@ COLUMNS = [
     "relaxed",
     "plan_slack",
     "plan_excess",
+    "newton",
     "fallback",
     "target_index",
 ]
@@ -60,6 +61,7 @@ class Action:
     relaxed: bool = False
     plan_slack: float = 0.0  # largest relative slack of the constraints after the first step
     plan_excess: float = float("nan")  # largest E(c)/d^2 - 1 of the right-hand-side paths
+    newton: bool = False  # solved by the verified Newton step (ccmpc.kkt) rather than IPOPT
     fallback: bool = False
     plan_x: np.ndarray | None = None
     plan_u: np.ndarray | None = None
@@ -104,6 +106,7 @@ class MPCPolicy:
                 relaxed=res.relaxed,
                 plan_slack=float(np.max(res.slack, initial=0.0)),
                 plan_excess=excess,
+                newton=res.newton,
                 plan_x=res.plan_x,
                 plan_u=res.plan_u,
             )
@@ -260,6 +263,7 @@ def _row(t, x, x_star, u, act: Action, d, env, j) -> list:
         act.relaxed,
         act.plan_slack,
         act.plan_excess,
+        act.newton,
         act.fallback,
         j,
     ]
@@ -349,6 +353,7 @@ def summarise(trajectory: pd.DataFrame, dt: float) -> dict:
         "relaxed_steps": int(applied["relaxed"].astype(bool).sum()),
         "plan_relaxed_steps": int((applied["plan_slack"].fillna(0) > 1e-6).sum()),
         "plan_excess_max": float(np.nanmax(applied["plan_excess"].to_numpy(float), initial=0.0)),
+        "newton_steps": int(applied["newton"].astype(bool).sum()) if "newton" in applied else 0,
         "status_counts": {str(k): int(v) for k, v in applied["status"].value_counts().items()},
         "iae": float(sum(i["iae"] for i in intervals)),
         "iae_per_target": intervals,
@@ -391,6 +396,7 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
         geodesic_degree=mpc_cfg["geodesic_degree"],
         penalty=mpc_cfg["penalty"],
         max_iter=mpc_cfg["max_iter"],
+        newton=mpc_cfg["newton"],
     )
     return MPCPolicy(mpc, fallback=fallback, name=spec["controller"])
 

@@ -95,6 +95,8 @@ properties:
       penalty: {$ref: "#/$defs/posnum", default: 1.0e+4,
                 description: "exact-penalty weight on the relative contraction-constraint slacks"}
       max_iter: {type: integer, minimum: 1, default: 200}
+      newton: {type: boolean, default: true,
+               description: "warm steps: Newton on the KKT system with the previous active set, verified, else IPOPT (ccmpc.kkt)"}
   baselines:
     type: array
     default: [single_timescale, unconstrained, contraction_controller]
