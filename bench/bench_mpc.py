@@ -47,11 +47,12 @@ def main() -> None:
         name = "MPC(" + ",".join(cc.fmt(s["tau"]) for s in segs) + ")"
         rows.append((name, cc.predicted_steps(segs, cfg["plant"]["dt"]), st, summary, wall))
     print(f"{'method':<12} {'k_hat':>5} {'mean ms':>9} {'median ms':>9} {'p95 ms':>9} "
-          f"{'max ms':>9} {'solved':>7} {'relaxed':>7} {'wall s':>7}")
+          f"{'max ms':>9} {'solved':>7} {'relaxed':>7} {'newton':>7} {'wall s':>7}")
     for name, k, st, summary, wall in rows:
         print(f"{name:<12} {k:>5} {1e3 * st['mean']:>9.2f} {1e3 * st['median']:>9.2f} "
               f"{1e3 * st['p95']:>9.2f} {1e3 * st['max']:>9.2f} "
-              f"{summary['solved_fraction']:>7.3f} {summary['relaxed_steps']:>7d} {wall:>7.1f}")
+              f"{summary['solved_fraction']:>7.3f} {summary['relaxed_steps']:>7d} "
+              f"{summary.get('newton_steps', 0):>7d} {wall:>7.1f}")
     ratio_mean = rows[1][2]["mean"] / rows[0][2]["mean"]
     ratio_median = rows[1][2]["median"] / rows[0][2]["median"]
     print(f"ratio MPC(tau_Delta) / MPC(tau_1,tau_2): mean {ratio_mean:.1f}, median "

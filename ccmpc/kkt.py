@@ -106,8 +106,8 @@ class ActiveSetNewton:
                                 [self._Hdata, self._Jdata, self._g, self._gf, self._f])
         hs, js = H.sparsity(), Jg.sparsity()
         # CasADi's compressed column storage is SciPy's CSC: (data, row indices, column pointers)
-        self._Hidx = (np.array(hs.row()), np.array(hs.colind()))
-        self._Jidx = (np.array(js.row()), np.array(js.colind()))
+        self._Hidx = (np.array(hs.row(), int), np.array(hs.colind(), int))
+        self._Jidx = (np.array(js.row(), int), np.array(js.colind(), int))
         self.dense = self.nw + self.ng <= DENSE_MAX
         if self.dense:  # flat positions of the nonzeros in row-major dense arrays
             hc = np.repeat(np.arange(self.nw), np.diff(self._Hidx[1]))

@@ -41,6 +41,17 @@ the multipliers bounded. ``slack`` (the first step's violation in distance units
 
 The cost is pluggable: ``cost(x, u, tau) -> CasADi scalar``; the default is the paper's
 ``l = ||u||^2`` per predicted step.
+
+Solving (speed). A cold step (first step, new target, after a relaxed or failed step) is solved
+by IPOPT. A warm step first tries :class:`ccmpc.kkt.ActiveSetNewton`: Newton's method on the KKT
+equations with the active set of the previous solution (updated at most twice when it proves
+wrong), with the hard first-step bound ``(1 - beta_1) d_1(x_k, x*)^2``. Its result is accepted
+only when it verifies as a strict local minimiser of this same NLP (all constraints and bounds
+hold, multipliers have the right signs, the reduced Hessian is positive definite), which also
+proves the hard first step feasible (no phase 1); otherwise the step goes to IPOPT as before.
+Newton solves the constraints exactly, whereas IPOPT relaxes bounds by ``1e-8`` (its
+``bound_relax_factor``); the two agree to about ``1e-5`` in ``u``. On a uniform horizon (a single
+timescale, every step ``tau_1``) the warm start is the previous solution shifted one step.
 """
 
 from __future__ import annotations

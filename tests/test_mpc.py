@@ -101,3 +101,31 @@ def test_paper_scenario_tracks_every_target(paper_config, paper_metrics):
     assert summary["audit_fraction"] == 1.0
     assert set(result.plans) == {"plan_t", "plan_x", "plan_u"}
     assert result.plans["plan_t"].tolist() == [0.0, 1.0, 11.0, 21.0, 31.0]
+
+
+def test_newton_warm_steps_agree_with_ipopt_and_contract(setup, paper_config, paper_metrics):
+    """Warm steps solved by the verified active-set Newton step (ccmpc.kkt) give the input
+    IPOPT gives on the same NLP, and the applied step meets the contraction constraint by an
+    independent geodesic check."""
+    plant, mpc, audit = setup
+    m1, m10 = paper_metrics[(1.0, BETA)], paper_metrics[(10.0, BETA)]
+    ipopt_only = ContractionMPC(plant, [Segment(1.0, 1, BETA, m1), Segment(10.0, 3, BETA, m10)],
+                                paper_config["bounds"]["x"], paper_config["bounds"]["u"],
+                                newton=False)
+    x, x_star = np.array([4.2, 4.6]), np.array([5.0, 5.0])
+    mpc.reset()
+    newton_steps = 0
+    for _ in range(15):
+        res = mpc.solve(x, x_star)
+        ref = ipopt_only.solve(x, x_star)
+        assert res.success and ref.success
+        assert not ref.newton
+        if res.newton:
+            newton_steps += 1
+            assert abs(res.u[0] - ref.u[0]) <= 1e-3 * max(1.0, abs(ref.u[0]))
+            d0 = audit.distance(x, x_star)
+            d1 = audit.distance(plant.step(x, res.u, 1.0), x_star)
+            if not res.relaxed:
+                assert d1 <= math.sqrt(1 - BETA) * d0 * (1 + 1e-5)
+        x = plant.step(x, res.u, 1.0)
+    assert newton_steps >= 10
