@@ -526,7 +526,7 @@ class ContractionMPC:
             new, old = steps[k], steps[k + 1]
             for kind, sls in new["w"].items():
                 olds = old["w"].get(kind, [])
-                for a, b in zip(sls, olds):
+                for a, b in zip(sls, olds, strict=False):
                     if a.stop - a.start == b.stop - b.start:
                         x[a] = warm["x"][b]
                         lx[a] = warm["lam_x"][b]
