@@ -50,8 +50,9 @@ only when it verifies as a strict local minimiser of this same NLP (all constrai
 hold, multipliers have the right signs, the reduced Hessian is positive definite), which also
 proves the hard first step feasible (no phase 1); otherwise the step goes to IPOPT as before.
 Newton solves the constraints exactly, whereas IPOPT relaxes bounds by ``1e-8`` (its
-``bound_relax_factor``); the two agree to about ``1e-5`` in ``u``. On a uniform horizon (a single
-timescale, every step ``tau_1``) the warm start is the previous solution shifted one step.
+``bound_relax_factor``); the two agree to about ``1e-5`` in ``u``. The warm start is the previous
+solution as it is, not shifted: on the single-timescale ``MPC(1)`` a one-step shift made both
+Newton and IPOPT slower (median 119 / 103 ms against 65 / 96 ms unshifted, one run each).
 """
 
 from __future__ import annotations
@@ -237,7 +238,6 @@ class ContractionMPC:
         E1_rhs = ca.SX.sym("E1_rhs")  # max((1 - beta_1) E0, least achievable E_1) (phase 1)
         w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
         self._idx: dict[str, list] = {"u": [], "x": [], "path": [], "slack": []}
-        self._steps: list[dict] = []  # per predicted step: its variables and constraint rows
         nw = 0
 
         def add(var, lb, ub, kind):
@@ -270,8 +270,6 @@ class ContractionMPC:
                     self._rhs_paths.append((i, k_state))
                     rhs_energies.append(E_prev)
             for j in range(seg.N):
-                w_mark = {k: len(v) for k, v in self._idx.items()}
-                g_mark = len(lbg)
                 u = ca.SX.sym(f"u_{i}_{j}", m)
                 add(u, self.u_bounds[:, 0], self.u_bounds[:, 1], "u")
                 xn = ca.SX.sym(f"x_{i}_{j + 1}", n)
@@ -298,10 +296,6 @@ class ContractionMPC:
                     lbg.append(-np.inf)
                     ubg.append(0.0)
                     E_prev = E_next
-                self._steps.append({
-                    "w": {k: [sl for sl in v[w_mark[k]:]] for k, v in self._idx.items()},
-                    "g": (g_mark, len(lbg)),
-                })
                 x = xn
                 k_state += 1
                 t += seg.tau
@@ -433,9 +427,8 @@ class ContractionMPC:
             w0 = self._initial_guess(x, x_star, u_star)
             args = {}
         else:
-            warm = self._shifted(self._warm)
-            w0 = warm["x"]
-            args = {"lam_x0": warm["lam_x"], "lam_g0": warm["lam_g"]}
+            w0 = self._warm["x"]
+            args = {"lam_x0": self._warm["lam_x"], "lam_g0": self._warm["lam_g"]}
         E1_rhs = (1.0 - self.segments[0].beta) * E0
         relaxed = False
         if args and self._newton is not None:
@@ -510,30 +503,6 @@ class ContractionMPC:
         res.newton = newton
         self._last_u = u0.copy() if res.success else None
         return res
-
-    def _shifted(self, warm: dict) -> dict:
-        """The previous solution shifted one step along a uniform horizon (every step ``tau_1``,
-        the sampling interval): step ``k`` takes the values and multipliers of step ``k + 1``,
-        the last step keeps its own. The textbook receding-horizon warm start: the active set
-        moves with the plan. Non-uniform horizons are not shifted (a step of ``tau_2`` does not
-        move by ``tau_1``); blocks that differ in shape between neighbours (the hard first step
-        has no slack, the last path no first-order conditions) keep their values."""
-        if len({sg.tau for sg in self.segments}) != 1:
-            return warm
-        x, lx, lg = warm["x"].copy(), warm["lam_x"].copy(), warm["lam_g"].copy()
-        steps = self._steps
-        for k in range(len(steps) - 1):
-            new, old = steps[k], steps[k + 1]
-            for kind, sls in new["w"].items():
-                olds = old["w"].get(kind, [])
-                for a, b in zip(sls, olds, strict=False):
-                    if a.stop - a.start == b.stop - b.start:
-                        x[a] = warm["x"][b]
-                        lx[a] = warm["lam_x"][b]
-            (a0, a1), (b0, b1) = new["g"], old["g"]
-            if a1 - a0 == b1 - b0:
-                lg[a0:a1] = warm["lam_g"][b0:b1]
-        return {"x": x, "lam_x": lx, "lam_g": lg}
 
     def _build_phase1(self) -> None:
         """Phase 1: ``min_{u in U} d_1(F(x_k, u, tau_1), x*)^2`` with a free path (no KKT

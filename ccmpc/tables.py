@@ -40,6 +40,7 @@ COMPUTATION_TIME_COLUMNS = [
     "p95_s",
     "max_s",
     "solved_fraction",
+    "newton_fraction",
     "mean_ratio",
     "status",
 ]
@@ -111,6 +112,8 @@ DESCRIPTIONS = {
     "max_s": "largest per-step solve time [s]",
     "solved_fraction": "fraction of steps whose NLP ended solved/acceptable (empty for a "
                        "controller without an NLP)",
+    "newton_fraction": "fraction of steps solved by the verified Newton step on the KKT "
+                       "system with the previous active set (ccmpc.kkt), the rest by IPOPT",
     "mean_ratio": "mean_s divided by the mean_s of MPC(tau_1,tau_2)",
     "status": "completed | not_run (the run did not happen; see reason)",
     "reason": "why the run did not happen (empty when completed)",
@@ -193,6 +196,15 @@ def solve_times(summary: Mapping) -> dict[str, float]:
     """``mean_s, median_s, p95_s, max_s`` of a summary (NaN when the run did not happen)."""
     st = summary.get("solve_time_s") or {}
     return {f"{k}_s": _num(st.get(k)) for k in ("mean", "median", "p95", "max")}
+
+
+def newton_fraction(summary: Mapping) -> float:
+    """Share of steps solved by the verified Newton step (``ccmpc.kkt``) rather than IPOPT; NaN
+    when the summary predates that record or has no steps."""
+    steps, newton = summary.get("steps"), summary.get("newton_steps")
+    if not steps or newton is None:
+        return NAN
+    return float(newton) / float(steps)
 
 
 def solved_fraction(summary: Mapping) -> float:
@@ -384,6 +396,7 @@ def computation_time_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd
                 "predicted_steps": cc.predicted_steps(segs, dt),
                 **solve_times(summ or {}),
                 "solved_fraction": solved_fraction(summ or {}),
+                "newton_fraction": newton_fraction(summ or {}),
                 "status": status,
             }
         )
