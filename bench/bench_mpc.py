@@ -36,7 +36,12 @@ def main() -> None:
     cfg = cc.load(sys.argv[1] if len(sys.argv) > 1 else ROOT / "config" / "config.yaml")
     cfg["baselines"] = ["single_timescale"]
     rows = []
-    for run_id in ("main", "baseline-single_timescale"):
+    newton = cfg["mpc"]["newton"]
+    # Table I's two rows, then the same two with IPOPT on every step (mpc.newton: false) for
+    # the effect of the Newton fast path (ccmpc.kkt)
+    for run_id, use_newton in (("main", newton), ("baseline-single_timescale", newton),
+                               ("main", False), ("baseline-single_timescale", False)):
+        cfg["mpc"]["newton"] = use_newton
         spec = cc.run_spec(cfg, run_id)
         metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
         t0 = time.perf_counter()
@@ -45,18 +50,22 @@ def main() -> None:
         st = summary["solve_time_s"]
         segs = spec["segments"]
         name = "MPC(" + ",".join(cc.fmt(s["tau"]) for s in segs) + ")"
+        name += "" if use_newton else " ipopt"
         rows.append((name, cc.predicted_steps(segs, cfg["plant"]["dt"]), st, summary, wall))
-    print(f"{'method':<12} {'k_hat':>5} {'mean ms':>9} {'median ms':>9} {'p95 ms':>9} "
+    cfg["mpc"]["newton"] = newton
+    print(f"{'method':<16} {'k_hat':>5} {'mean ms':>9} {'median ms':>9} {'p95 ms':>9} "
           f"{'max ms':>9} {'solved':>7} {'relaxed':>7} {'newton':>7} {'wall s':>7}")
     for name, k, st, summary, wall in rows:
-        print(f"{name:<12} {k:>5} {1e3 * st['mean']:>9.2f} {1e3 * st['median']:>9.2f} "
+        print(f"{name:<16} {k:>5} {1e3 * st['mean']:>9.2f} {1e3 * st['median']:>9.2f} "
               f"{1e3 * st['p95']:>9.2f} {1e3 * st['max']:>9.2f} "
               f"{summary['solved_fraction']:>7.3f} {summary['relaxed_steps']:>7d} "
               f"{summary.get('newton_steps', 0):>7d} {wall:>7.1f}")
     ratio_mean = rows[1][2]["mean"] / rows[0][2]["mean"]
     ratio_median = rows[1][2]["median"] / rows[0][2]["median"]
+    ip_mean = rows[3][2]["mean"] / rows[2][2]["mean"]
     print(f"ratio MPC(tau_Delta) / MPC(tau_1,tau_2): mean {ratio_mean:.1f}, median "
-          f"{ratio_median:.1f}   (paper, Table I: 3.106 s / 0.425 s = 7.3)")
+          f"{ratio_median:.1f}   (paper, Table I: 3.106 s / 0.425 s = 7.3); IPOPT only: mean "
+          f"{ip_mean:.1f}")
     print(f"targets: MPC(1,10) median <= 5 ms: {1e3 * rows[0][2]['median']:.2f} ms; "
           f"MPC(1) k_hat=31 median <= 100 ms: {1e3 * rows[1][2]['median']:.2f} ms")
 
