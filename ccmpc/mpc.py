@@ -25,14 +25,13 @@ settle on a longer critical path, whose energy over-estimates ``d^2`` and loosen
 constraint. The first step, the one applied, is immune (its right-hand side is the accurate
 ``d_1(x_k, x*)`` and its left-hand side a free path); for the rest of the plan,
 :meth:`ContractionMPC.plan_excess` measures ``E/d^2 - 1`` of every right-hand-side path against an
-accurate geodesic solve after each step, and the closed loop records it. Where it is large
-(0.2 to 0.5 after the rise to 7.5 cm in the paper's scenario) the cause is the box on the path
-nodes (``path_bounds``, the contraction region): the minimising geodesic under the ``tau = 10``
-metric leaves it, no path inside has a zero gradient near it, and the NLP takes another critical
-path. Unboxed right-hand-side paths are worse (they run to where the metric is an uncertified
-extrapolation); the complementarity conditions of the boxed geodesic would be the fix. The last
-path of each segment only appears on the left and needs none. The target is constant over the
-horizon (it is revealed only when it takes effect) and an equilibrium, so ``x*_{k+1} = x*_k``.
+accurate geodesic solve after each step, and the closed loop records it. It is large (0.2 to 0.5)
+after the rise to 7.5 cm in the paper's scenario, on the slow segment's first path, whose free
+minimising geodesic leaves the region that boxes the path nodes (``path_bounds``); widening the
+box does not remove it, removing it lets paths run to where the metric is an uncertified
+extrapolation. The last path of each segment only appears on the left and needs none. The target
+is constant over the horizon (it is revealed only when it takes effect) and an equilibrium, so
+``x*_{k+1} = x*_k``.
 
 Infeasibility: right after a target change no ``u`` in ``U`` may satisfy the hard constraint
 (the issue measured ``d+/d = 0.89`` against ``0.837`` after a 2.5 cm rise). The slacks ``s`` enter
