@@ -71,9 +71,8 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.linalg.lapack import dpotrf, dpotrs
 
-from ccmpc.geodesic import DEFAULT_DEGREE, GeodesicResult, GeodesicSolver, quadrature_rule
+from ccmpc.geodesic import DEFAULT_DEGREE, GeodesicResult, GeodesicSolver
 from ccmpc.models import CoupledTanks, Process
 
 PAIR_COLUMNS = [
@@ -460,22 +459,6 @@ def sample_pairs(process: Process, region: Any, u_bounds: Any, n_pairs: int,
     raise ValueError("no equilibrium in the region has its input u* in U")
 
 
-class _Buffered:
-    """A CasADi Function evaluated in place on NumPy buffers (``Function.buffer``)."""
-
-    def __init__(self, f: ca.Function, args: list[np.ndarray], res: list[np.ndarray]):
-        self._f, self.args, self.res = f, args, res
-        self._buf, self._trigger = f.buffer()
-        for i, a in enumerate(args):
-            self._buf.set_arg(i, memoryview(a))
-        for i, r in enumerate(res):
-            self._buf.set_res(i, memoryview(r))
-
-    def __call__(self) -> list[np.ndarray]:
-        self._trigger()
-        return self.res
-
-
 class BoxGeodesicSolver:
     """Minimum-energy geodesics whose interior nodes stay in a box (the contraction region).
 
@@ -506,48 +489,17 @@ class BoxGeodesicSolver:
         self.box = box
         self.lo = np.tile(box[:, 0], D - 1)
         self.hi = np.tile(box[:, 1], D - 1)
-        # As in GeodesicSolver: the integrand f(c, v) = v^T M(c) v with its gradient and
-        # Hessian in (v, c), mapped over the quadrature nodes, assembled by the chain rule.
-        _, w, P, PD = quadrature_rule(D, base.quadrature_degree)
-        K1 = w.size
-        c = ca.SX.sym("c", n)
-        v = ca.SX.sym("v", n)
-        f = ca.bilin(ca.SX(M(c)), v, v)
-        Hf, gf = ca.hessian(f, ca.vertcat(v, c))
-        self._w, self._PQ = w, np.vstack([P, PD])
-        self._cv = np.zeros((2 * K1, n))  # [c_q; v_q] (C order = CasADi's n x (K+1))
-        self._f_out = [np.zeros(K1), np.zeros((K1, 2 * n)), np.zeros((K1, 2 * n, 2 * n))]
-        self._e_out = [np.zeros(K1)]
-        args = [self._cv[:K1], self._cv[K1:]]
-        self._full = _Buffered(ca.Function("box_point", [c, v], [f, ca.densify(gf),
-                                                                ca.densify(Hf)]).map(K1),
-                               args, self._f_out)
-        self._fe = _Buffered(ca.Function("box_point_e", [c, v], [f]).map(K1), args, self._e_out)
-        eye = np.eye(n)
-        self._L = np.stack([np.vstack([np.kron(PD[j, 1:-1], eye), np.kron(P[j, 1:-1], eye)])
-                            for j in range(K1)])  # (K+1, 2n, N)
-        self._WLt = (w[:, None, None] * self._L).reshape(-1, (D - 1) * n).T.copy()
-        self._C = np.zeros((D + 1, n))
-        self._s_int = self.s[1:-1, None]
+        # the evaluation core (energy, gradient, Hessian in the interior nodes) is the
+        # unconstrained solver's; its node array holds this solver's endpoints too
+        self._base = base
+        self._C = base._C
+        self._s_int = base._s_int
+        self._E = base._energy
+        self._EgH = base._evaluate
         self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def reset(self) -> None:
         self._prev = None
-
-    def _set(self, z: np.ndarray) -> None:
-        self._C[1:-1] = z.reshape(self.degree - 1, self.n)
-        np.matmul(self._PQ, self._C, out=self._cv)
-
-    def _E(self, z: np.ndarray) -> float:
-        self._set(z)
-        return float(self._w @ self._fe()[0])
-
-    def _EgH(self, z: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        self._set(z)
-        f, gf, Hf = self._full()
-        N = z.size
-        return (float(self._w @ f), self._WLt @ gf.reshape(-1),
-                self._WLt @ np.matmul(Hf, self._L).reshape(-1, N))
 
     def corner_start(self, x: np.ndarray, y: np.ndarray, axis: int) -> np.ndarray:
         """Interior nodes of the L-shaped path ``x -> corner -> y`` moving ``axis`` first."""
@@ -626,13 +578,7 @@ class BoxGeodesicSolver:
             it += 1
             Hf = H if all_free else H[np.ix_(free, free)]
             gf = g if all_free else g[free]
-            chol, info = dpotrf(Hf)
-            if info == 0:
-                step_f = -dpotrs(chol, gf)[0]
-            else:
-                lam, V = np.linalg.eigh(Hf)
-                lam = np.maximum(np.abs(lam), 1e-12 * max(float(np.abs(lam).max()), 1e-300))
-                step_f = -V @ ((V.T @ gf) / lam)
+            step_f = GeodesicSolver._newton_step(Hf, gf)
             if all_free:
                 step = step_f
             else:
