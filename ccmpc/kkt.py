@@ -143,7 +143,7 @@ class ActiveSetNewton:
         """Newton's method from the primal-dual point ``(w0, lam_x0, lam_g0)`` for parameters
         ``p``; the active set is read from that point by complementarity (a constraint is active
         when its multiplier exceeds its distance to the bound)."""
-        w = np.array(w0, float).ravel().copy()
+        w = np.array(w0, float).ravel()  # a copy
         lam_x0 = np.asarray(lam_x0, float).ravel()
         lam_g0 = np.asarray(lam_g0, float).ravel()
         self._p[:] = np.asarray(p, float).ravel()
@@ -229,15 +229,13 @@ class ActiveSetNewton:
             prev_err = err
             rhs[:nf] = -self._gf[fi]
             rhs[nf:] = -r_c
+            Hff = self._sub(self.H, fi, fi)
             try:
                 if self.dense:
-                    K = np.zeros((nf + na, nf + na))
-                    K[:nf, :nf] = self.H[np.ix_(fi, fi)]
-                    K[:nf, nf:] = JA.T
-                    K[nf:, :nf] = JA
+                    K = np.block([[Hff, JA.T], [JA, np.zeros((na, na))]])
                     step = np.linalg.solve(K, rhs)
                 else:
-                    K = sp.bmat([[self.H[fi][:, fi], JA.T], [JA, None]], format="csc")
+                    K = sp.bmat([[Hff, JA.T], [JA, None]], format="csc")
                     step = spla.splu(K).solve(rhs)
             except (np.linalg.LinAlgError, RuntimeError):
                 return w, lam, it, "singular KKT matrix"

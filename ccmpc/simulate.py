@@ -353,7 +353,7 @@ def summarise(trajectory: pd.DataFrame, dt: float) -> dict:
         "relaxed_steps": int(applied["relaxed"].astype(bool).sum()),
         "plan_relaxed_steps": int((applied["plan_slack"].fillna(0) > 1e-6).sum()),
         "plan_excess_max": float(np.nanmax(applied["plan_excess"].to_numpy(float), initial=0.0)),
-        "newton_steps": int(applied["newton"].astype(bool).sum()) if "newton" in applied else 0,
+        "newton_steps": int(applied["newton"].astype(bool).sum()),
         "status_counts": {str(k): int(v) for k, v in applied["status"].value_counts().items()},
         "iae": float(sum(i["iae"] for i in intervals)),
         "iae_per_target": intervals,
