@@ -1,24 +1,38 @@
-"""Multi-timescale process models ``x+ = F(x, u, tau)``, paper equation (sys_dist_nom).
+"""The plant interface: multi-timescale process models ``x+ = F(x, u, tau)``, paper (sys_dist_nom).
 
-One definition serves NumPy (simulation, verification) and CasADi (MPC prediction, geodesics):
-every model method accepts either a NumPy array or a CasADi symbol and returns the same kind.
+A process is a continuous-time, control-affine model ``x' = f_c(x) + B_c u`` defined once, in its
+own module under :mod:`ccmpc.processes`, by subclassing :class:`Process`. Everything else in
+``ccmpc`` (synthesis, verification, MPC, simulation, tables, plots, config validation) takes a
+process through this interface only.
 
-Two discretisations of the continuous-time process ``x' = f_c(x) + B_c u``:
+What a process module provides
+------------------------------
+* ``name``, ``n``, ``m``, :attr:`Process.states` and :attr:`Process.inputs` (names, labels,
+  units), :attr:`Process.time_unit`; ``PARAMS_SCHEMA``, the JSON schema of its ``plant.params``
+  (validated, defaults filled, by :func:`ccmpc.processes.make_process`).
+* :meth:`Process.rhs_drift` (NumPy or CasADi) and :attr:`Process.B_c`; the Euler and exact
+  (RK4) discretisations, CasADi Jacobians and equilibrium inputs follow from these generically.
+* :meth:`Process.rhs_batch`: ``f_c`` and ``df_c/dx`` at many points in closed form (NumPy); the
+  batched discrete Jacobians (:meth:`Process.batch_step`, Euler or RK4 with its variational
+  equations) are built on it.
+* :meth:`Process.complete_target` and :meth:`Process.sample_equilibria`: the equilibria.
+* :meth:`Process.sos_route`: the process's polynomial model of (tractable_con) for the SOS
+  programme (:class:`SOSRoute`): an exact substitution (the tanks' ``z = sqrt(x)``) or a
+  polynomial approximation with its stated error (the CSTR's Arrhenius fit).
 
-* ``euler``: ``x+ = x + tau (f_c(x) + B_c u) = f(x, tau) + B(tau) u``, exactly the paper's
-  equation (coupledTanks); control affine with constant ``B(tau) = tau B_c``.
+Two discretisations of the continuous-time process:
+
+* ``euler``: ``x+ = x + tau (f_c(x) + B_c u) = f(x, tau) + B(tau) u``, control affine with
+  constant ``B(tau) = tau B_c`` (the paper's models).
 * ``exact``: the ODE integrated over ``tau`` by fixed-step classical Runge-Kutta (RK4) with
   ``substeps`` steps; converges to the true flow map as ``substeps`` grows. It is not control
-  affine in general, so controllers use :meth:`Process.step` and the Jacobians, never ``f + B u``
-  unless :attr:`Process.control_affine` is true.
-
-A second process is added by subclassing :class:`Process` (``n``, ``m``, ``rhs``,
-``equilibrium_input``) and registering it in :data:`MODELS`; no controller changes.
+  affine in general, so controllers use :meth:`Process.step` and the Jacobians.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -29,39 +43,90 @@ DISCRETISATIONS = ("euler", "exact")
 SQRT_FLOOR = 1e-10
 
 
-def _is_casadi(*xs: Any) -> bool:
+def is_casadi(*xs: Any) -> bool:
+    """True if any argument is a CasADi SX / MX / DM."""
     return any(isinstance(x, (ca.SX, ca.MX, ca.DM)) for x in xs)
 
 
-def _sqrt_pos(v: Any) -> Any:
-    """``sqrt(max(v, 0))``: a level cannot be negative; the model is defined for ``x >= 0``.
-
-    Symbolically (CasADi) the argument is floored at ``SQRT_FLOOR`` instead of 0, so that the
-    derivative stays finite when a prediction reaches an empty tank (``sqrt'(0)`` is infinite and
-    would put NaN into an NLP's Jacobian); the value changes by at most ``sqrt(SQRT_FLOOR)``.
-    """
-    if _is_casadi(v):
-        return ca.sqrt(ca.fmax(v, SQRT_FLOOR))
-    return np.sqrt(np.maximum(v, 0.0))
-
-
-def _vec(parts: list, like: Any) -> Any:
-    if _is_casadi(like, *parts):
+def vec(parts: list, like: Any) -> Any:
+    """A column of ``parts``: CasADi if any part (or ``like``) is symbolic, else NumPy ``(n,)``."""
+    if is_casadi(like, *parts):
         return ca.vertcat(*parts)
     return np.array(parts, dtype=float).reshape(-1)
+
+
+@dataclass(frozen=True)
+class Variable:
+    """A state or input of a process: its symbol, a human label and its unit."""
+
+    name: str
+    label: str
+    unit: str
+
+
+@dataclass
+class SOSRoute:
+    """A process's polynomial model of (tractable_con) at one ``tau`` (Euler), for SOS.
+
+    The SOS variables ``z`` range over the box ``[z_lo, z_hi]`` (the image of the contraction
+    region); each is a map of one state, ``z_i = (g_i(x_{state_i}) - center_i) / scale_i`` with
+    ``g_i`` one of :data:`ccmpc.metric.COORDINATE_MAPS` (``coordinates``, one dict per ``z_i``).
+    ``W`` is a polynomial of the states ``w_states``, which ``u`` does not move in one step, so
+    that ``W(x+)`` is free of ``u``; ``w_next_range`` bounds those states at ``x+`` over the region.
+    ``build(z)``, given ``z`` as :class:`ccmpc.sos.Poly` (in the programme's scaled variables),
+    returns a :class:`RoutePolys`. The congruence ``T = diag(a I, b I)`` makes
+    ``T (Omega - r I) T`` polynomial; ``congruence_min_sq`` is a lower bound of ``min(a, b)^2`` on
+    the box (an SOS residual ``e`` in ``T Omega T`` is at most ``e / congruence_min_sq`` in
+    ``Omega``). ``model`` and ``approximation`` describe the polynomial model for the artifact
+    (``approximation`` is None when the model is exact, else it states the maximum error).
+    """
+
+    z_lo: np.ndarray
+    z_hi: np.ndarray
+    coordinates: list[dict]
+    w_states: tuple[int, ...]
+    w_next_range: np.ndarray
+    build: Callable[[list], RoutePolys]
+    congruence_min_sq: float
+    model: dict
+    approximation: dict | None = None
+
+
+@dataclass
+class RoutePolys:
+    """The polynomial pieces of (tractable_con) from :meth:`SOSRoute.build`.
+
+    ``w_now``, ``w_next``: the ``w_states`` at ``x`` and at ``x+`` (polynomials in ``z``);
+    ``a``, ``b``: the congruence factors (positive on the box); ``abA``: ``a b A(z)``, ``n x n``
+    polynomial; ``B``: ``B(tau)``, a constant ``(n, m)`` array.
+    """
+
+    w_now: list
+    w_next: list
+    a: Any
+    b: Any
+    abA: Any
+    B: np.ndarray
 
 
 @dataclass
 class Process:
     """A continuous-time process ``x' = f_c(x) + B_c u`` with a chosen discretisation.
 
-    Subclasses define :meth:`rhs_drift`, :attr:`B_c` and :meth:`equilibrium_input`.
+    Subclasses set ``name``, ``n``, ``m``, ``states``, ``inputs``, ``time_unit`` and
+    ``PARAMS_SCHEMA``, and define :meth:`rhs_drift`, :attr:`B_c`, :meth:`rhs_batch`,
+    :meth:`sample_equilibria` and :meth:`sos_route` (see the module docstring).
     """
 
     discretisation: str = "euler"
     substeps_per_second: float = 20.0
+    name: ClassVar[str] = ""
     n: ClassVar[int] = 0
     m: ClassVar[int] = 0
+    states: ClassVar[tuple[Variable, ...]] = ()
+    inputs: ClassVar[tuple[Variable, ...]] = ()
+    time_unit: ClassVar[str] = "s"
+    PARAMS_SCHEMA: ClassVar[dict] = {"type": "object"}
     _fn_cache: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -72,7 +137,7 @@ class Process:
 
     # --- continuous time -------------------------------------------------------------------
     def rhs_drift(self, x: Any) -> Any:  # pragma: no cover - abstract
-        """Drift ``f_c(x)`` of the continuous-time model."""
+        """Drift ``f_c(x)`` of the continuous-time model (NumPy ``(n,)`` or a CasADi column)."""
         raise NotImplementedError
 
     @property
@@ -80,13 +145,37 @@ class Process:
         """Constant input matrix ``B_c`` of the continuous-time model, shape ``(n, m)``."""
         raise NotImplementedError
 
+    def rhs_batch(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``f_c`` and ``df_c/dx`` at the rows of ``X (N, n)``: ``((N, n), (N, n, n))``.
+
+        The default maps the CasADi Jacobian of :meth:`rhs_drift` over the points; a process
+        module overrides it with its closed form (faster, and an independent check).
+        """
+        key = ("rhs_batch",)
+        if key not in self._fn_cache:
+            x = ca.SX.sym("x", self.n)
+            f = self.rhs_drift(x)
+            self._fn_cache[key] = ca.Function("rhs_jac", [x], [f, ca.jacobian(f, x)])
+        X = np.atleast_2d(np.asarray(X, float))
+        N = X.shape[0]
+        f, J = self._fn_cache[key].map(N)(X.T)
+        return np.array(f).T, np.array(J).reshape(self.n, N, self.n).transpose(1, 0, 2)
+
     def rhs(self, x: Any, u: Any) -> Any:
         """Continuous-time vector field ``f_c(x) + B_c u``."""
-        if _is_casadi(x, u):
+        if is_casadi(x, u):
             return self.rhs_drift(x) + ca.DM(self.B_c) @ u
         return self.rhs_drift(np.asarray(x, float)) + self.B_c @ np.atleast_1d(
             np.asarray(u, float)
         )
+
+    @property
+    def u_free_states(self) -> tuple[int, ...]:
+        """States that ``u`` does not move in one Euler step (zero rows of ``B_c``).
+
+        ``W`` of these states makes ``W(x+)`` independent of ``u`` in (tractable_con).
+        """
+        return tuple(int(i) for i in np.where(~np.any(self.B_c != 0, axis=1))[0])
 
     # --- discrete time ---------------------------------------------------------------------
     @property
@@ -121,6 +210,43 @@ class Process:
             x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         return x
 
+    def batch_step(self, X: Any, U: Any, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``x+ = F(x, u, tau)``, ``A = dF/dx``, ``B = dF/du`` at many points, (sys_dist_nom).
+
+        ``X (N, n)``, ``U (N, m)`` -> ``(x+ (N, n), A (N, n, n), B (N, n, m))`` from
+        :meth:`rhs_batch`: Euler directly; RK4 with its variational equations (``Phi = dx/dx0``,
+        ``Psi = dx/du``), which for an explicit Runge-Kutta method *is* the derivative of the
+        discrete map.
+        """
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        N, n, m = X.shape[0], self.n, self.m
+        U = np.asarray(U, dtype=float).reshape(N, m)
+        Bc = np.broadcast_to(self.B_c, (N, n, m))
+
+        def field_(Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            f, J = self.rhs_batch(Xs)
+            return f + U @ self.B_c.T, J
+
+        if self.discretisation == "euler":
+            f, J = field_(X)
+            return X + tau * f, np.eye(n) + tau * J, tau * np.array(Bc)
+        steps = self.substeps(tau)
+        h = tau / steps
+        x, Phi, Psi = X.copy(), np.broadcast_to(np.eye(n), (N, n, n)).copy(), np.zeros((N, n, m))
+        for _ in range(steps):
+            k = []
+            xs, Ps, Qs = x, Phi, Psi
+            for c in (0.0, 0.5, 0.5, 1.0):
+                if k:
+                    kx, kP, kQ = k[-1]
+                    xs, Ps, Qs = x + c * h * kx, Phi + c * h * kP, Psi + c * h * kQ
+                f, J = field_(xs)
+                k.append((f, J @ Ps, J @ Qs + Bc))
+            x = x + (h / 6) * (k[0][0] + 2 * k[1][0] + 2 * k[2][0] + k[3][0])
+            Phi = Phi + (h / 6) * (k[0][1] + 2 * k[1][1] + 2 * k[2][1] + k[3][1])
+            Psi = Psi + (h / 6) * (k[0][2] + 2 * k[1][2] + 2 * k[2][2] + k[3][2])
+        return x, Phi, Psi
+
     def casadi_step(self, tau: float) -> ca.Function:
         """A cached CasADi Function ``(x, u) -> x+`` built from :meth:`step` on SX symbols."""
         key = ("step", float(tau))
@@ -133,7 +259,8 @@ class Process:
             )
         return self._fn_cache[key]
 
-    def _jacobians(self, tau: float) -> ca.Function:
+    def casadi_jacobians(self, tau: float) -> ca.Function:
+        """A cached CasADi Function ``(x, u) -> (x+, dF/dx, dF/du)``."""
         key = ("jac", float(tau))
         if key not in self._fn_cache:
             x = ca.SX.sym("x", self.n)
@@ -141,19 +268,19 @@ class Process:
             xn = self.step(x, u, tau)
             name = f"jacobians_tau{int(round(tau * 1e6))}"
             self._fn_cache[key] = ca.Function(
-                name, [x, u], [ca.jacobian(xn, x), ca.jacobian(xn, u)]
+                name, [x, u], [xn, ca.jacobian(xn, x), ca.jacobian(xn, u)]
             )
         return self._fn_cache[key]
 
     def A(self, x: Any, tau: float, u: Any | None = None) -> np.ndarray:
         """Jacobian ``A = dF/dx`` at ``(x, u)`` (for ``euler`` independent of ``u``)."""
         u = np.zeros(self.m) if u is None else u
-        return np.array(self._jacobians(tau)(x, u)[0])
+        return np.array(self.casadi_jacobians(tau)(x, u)[1])
 
     def B_jac(self, x: Any, tau: float, u: Any | None = None) -> np.ndarray:
         """Jacobian ``dF/du`` at ``(x, u)``; equals ``B(tau)`` for ``euler``."""
         u = np.zeros(self.m) if u is None else u
-        return np.array(self._jacobians(tau)(x, u)[1])
+        return np.array(self.casadi_jacobians(tau)(x, u)[2])
 
     # --- equilibria ------------------------------------------------------------------------
     def equilibrium_input(self, x_star: Any) -> np.ndarray:
@@ -171,6 +298,39 @@ class Process:
         x_star = np.asarray(x_star, float)
         return float(np.linalg.norm(self.rhs(x_star, self.equilibrium_input(x_star))))
 
+    def complete_target(self, x: list) -> np.ndarray:
+        """The equilibrium ``x*`` from a partial target (``None`` where the process fills in).
+
+        The default accepts only complete targets; a process whose equilibria are a curve
+        (one state determines the rest) overrides it, so that a user can give, say, the
+        concentration and let the process compute the matching temperature.
+        """
+        if any(v is None for v in x):
+            raise ValueError(f"{self.name} needs every component of a target (no nulls)")
+        return np.asarray(x, float)
+
+    def sample_equilibria(self, region: np.ndarray, n: int,
+                          rng: np.random.Generator) -> np.ndarray:  # pragma: no cover
+        """``n`` equilibria ``x*`` in the box ``region`` (uniform along the equilibrium set)."""
+        raise NotImplementedError
+
+    # --- polynomial route for the SOS programme ---------------------------------------------
+    def sos_route(self, tau: float, region: np.ndarray) -> SOSRoute:  # pragma: no cover
+        """The polynomial model of (tractable_con) at ``tau`` on ``region`` (Euler); see
+        :class:`SOSRoute`."""
+        raise NotImplementedError
+
+    def describe(self) -> dict:
+        """Names, labels and units for tables, plots and recordings."""
+        return {
+            "model": self.name,
+            "n": self.n,
+            "m": self.m,
+            "states": [vars(s) for s in self.states],
+            "inputs": [vars(s) for s in self.inputs],
+            "time_unit": self.time_unit,
+        }
+
     def _require_affine(self) -> None:
         if not self.control_affine:
             raise ValueError(
@@ -179,77 +339,20 @@ class Process:
             )
 
 
-@dataclass
-class CoupledTanks(Process):
-    """The coupled-tank process, paper equation (coupledTanks).
-
-    ``x1`` (upper tank) and ``x2`` (lower tank) are liquid levels in cm, ``u`` the pump voltage
-    in V::
-
-        x1' = -(sigma1/alpha1) sqrt(2 g x1) + (kp/alpha1) u
-        x2' =  (sigma2/alpha2) sqrt(2 g x1) - (sigma2/alpha2) sqrt(2 g x2)
-
-    whose Euler discretisation with interval ``tau`` is the paper's model exactly.
-    """
-
-    alpha1: float = 155.0
-    alpha2: float = 15.5
-    sigma1: float = 0.178
-    sigma2: float = 0.178
-    kp: float = 13.2
-    g: float = 980.0
-    n: ClassVar[int] = 2
-    m: ClassVar[int] = 1
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        for name in ("alpha1", "alpha2", "sigma1", "sigma2", "kp", "g"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-                raise ValueError(f"plant.params.{name}: must be a positive number, got {value!r}")
-
-    # Coefficients of the model in square-root form, used by the exact SOS route:
-    # x1' = -c1 sqrt(x1) + b u,  x2' = c2 (sqrt(x1) - sqrt(x2)).
-    @property
-    def c1(self) -> float:
-        """``sigma1 sqrt(2 g) / alpha1`` [cm^0.5 / s]."""
-        return self.sigma1 * math.sqrt(2.0 * self.g) / self.alpha1
-
-    @property
-    def c2(self) -> float:
-        """``sigma2 sqrt(2 g) / alpha2`` [cm^0.5 / s]."""
-        return self.sigma2 * math.sqrt(2.0 * self.g) / self.alpha2
-
-    @property
-    def b(self) -> float:
-        """``kp / alpha1`` [cm / (V s)]."""
-        return self.kp / self.alpha1
-
-    def rhs_drift(self, x: Any) -> Any:
-        q1 = _sqrt_pos(x[0])
-        q2 = _sqrt_pos(x[1])
-        return _vec([-self.c1 * q1, self.c2 * (q1 - q2)], x)
-
-    @property
-    def B_c(self) -> np.ndarray:
-        return np.array([[self.b], [0.0]])
-
-    def A_euler(self, x: np.ndarray, tau: float) -> np.ndarray:
-        """Closed-form Jacobian of the Euler model (for ``x > 0``), for tests and synthesis."""
-        q1, q2 = math.sqrt(x[0]), math.sqrt(x[1])
-        return np.array(
-            [
-                [1.0 - tau * self.c1 / (2 * q1), 0.0],
-                [tau * self.c2 / (2 * q1), 1.0 - tau * self.c2 / (2 * q2)],
-            ]
-        )
-
-
-MODELS: dict[str, type[Process]] = {"coupled_tanks": CoupledTanks}
-
-
 def make_process(model: str, params: dict, discretisation: str = "euler") -> Process:
-    """Build a process from its config: ``plant.model``, ``plant.params``, a discretisation."""
-    if model not in MODELS:
-        raise ValueError(f"plant.model: unknown model {model!r}; known: {sorted(MODELS)}")
-    return MODELS[model](discretisation=discretisation, **params)
+    """Build a process from its config: ``plant.model``, ``plant.params``, a discretisation.
+
+    See :func:`ccmpc.processes.make_process` (the registry).
+    """
+    from ccmpc.processes import make_process as _make
+
+    return _make(model, params, discretisation)
+
+
+def __getattr__(name: str) -> Any:
+    # Backwards-compatible names: the process classes live in ccmpc.processes.
+    if name in ("CoupledTanks", "CSTR", "MODELS"):
+        import ccmpc.processes as procs
+
+        return getattr(procs, name)
+    raise AttributeError(name)
