@@ -1,5 +1,10 @@
 # ccmpc: contraction-constrained multi-timescale MPC study. The workflow wires; ccmpc computes.
 # Stages (one rule file each): 1 synthesis, 2 verification, 3 simulation, 4 tables/figures.
+#
+# A study is one config file: `snakemake --cores 2` runs config/config.yaml (the paper's coupled
+# tanks), `snakemake --cores 2 --configfile config/cstr.yaml` the CSTR study. A --configfile
+# *replaces* config/config.yaml (a study names every section it needs; schema defaults fill the
+# rest); `--config key=value` still overrides on top. Each study writes under its own `workdir`.
 import sys
 
 from snakemake.utils import validate
@@ -8,6 +13,10 @@ from ccmpc import config as ccmpc_config
 
 configfile: "config/config.yaml"
 
+
+if workflow.overwrite_configfiles:
+    config.clear()
+    config.update(ccmpc_config.copy_tree(workflow.config_settings.overwrite_config))
 
 try:
     config = ccmpc_config.validate(config)
@@ -18,6 +27,9 @@ except ccmpc_config.ConfigError as err:
 # The schema check again through Snakemake's own validator (the workflow convention); the
 # library's validator above has already given any error its one-line form.
 validate(config, "workflow/schemas/config.schema.yaml")
+
+workdir: config["workdir"]
+
 
 report: "workflow/report/workflow.rst"
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +18,8 @@ import jsonschema
 import numpy as np
 import yaml
 
-from ccmpc.models import Process, make_process
+from ccmpc.models import Process
+from ccmpc.processes import MODELS, make_process, params_with_defaults
 
 SCHEMA_PATH = Path(__file__).resolve().parent.parent / "workflow" / "schemas" / "config.schema.yaml"
 
@@ -28,6 +30,15 @@ class ConfigError(ValueError):
     def __init__(self, field: str, message: str):
         self.field = field
         super().__init__(f"config error: {field}: {message}")
+
+
+def copy_tree(obj: Any) -> Any:
+    """A deep copy of a config tree as plain dicts and lists (Snakemake hands in Mappings)."""
+    if isinstance(obj, Mapping):
+        return {str(k): copy_tree(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [copy_tree(v) for v in obj]
+    return obj
 
 
 def load_schema(path: str | Path = SCHEMA_PATH) -> dict:
@@ -123,14 +134,32 @@ def _check_tau(field: str, tau: float, dt: float) -> None:
         raise ConfigError(field, f"tau = {tau:g} must be a whole multiple of plant.dt = {dt:g}")
 
 
+def _one_line_error(exc: Exception, default_field: str) -> ConfigError:
+    """A ``ValueError`` of the form ``field: message`` as a :class:`ConfigError`."""
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    head, sep, rest = text.partition(": ")
+    if sep and " " not in head:
+        return ConfigError(head, rest)
+    return ConfigError(default_field, text)
+
+
 def validate(cfg: Any) -> dict:
-    """Schema and semantic validation; returns a copy with defaults filled in."""
+    """Schema and semantic validation; returns a copy with defaults filled in.
+
+    The process (``plant.model``) validates its own ``plant.params`` (its ``PARAMS_SCHEMA``,
+    defaults filled in the returned copy) and completes partial targets (``null`` components,
+    :meth:`ccmpc.models.Process.complete_target`), so every later stage sees full equilibria.
+    """
     cfg = validate_schema(cfg)
     plant = cfg["plant"]
+    if plant["model"] not in MODELS:
+        raise ConfigError("plant.model", f"unknown model {plant['model']!r}; known: "
+                                         f"{sorted(MODELS)}")
     try:
+        plant["params"] = params_with_defaults(plant["model"], plant["params"])
         process = make_process(plant["model"], plant["params"], plant["discretisation"])
     except (TypeError, ValueError) as exc:
-        raise ConfigError("plant", str(exc)) from None
+        raise _one_line_error(exc, "plant.params") from None
     n, m = process.n, process.m
     xbox = _check_box("bounds.x", cfg["bounds"]["x"], n)
     ubox = _check_box("bounds.u", cfg["bounds"]["u"], m)
@@ -149,6 +178,16 @@ def validate(cfg: Any) -> dict:
             raise ConfigError(f"{f}.t", "target times must increase strictly")
         if not tgt["t"] < scen["t_end"]:
             raise ConfigError(f"{f}.t", f"must be before scenario.t_end = {scen['t_end']:g}")
+        if len(tgt["x"]) != n:
+            raise ConfigError(f"{f}.x", f"needs {n} components, got {len(tgt['x'])}")
+        try:
+            full = process.complete_target(list(tgt["x"]))
+        except (TypeError, ValueError, ZeroDivisionError, FloatingPointError) as exc:
+            raise ConfigError(f"{f}.x", str(exc).splitlines()[0]) from None
+        if not np.all(np.isfinite(full)):
+            raise ConfigError(f"{f}.x", f"{plant['model']} has no equilibrium matching "
+                                        f"{tgt['x']}")
+        tgt["x"] = [float(v) for v in full]
         x_star = _check_point(f"{f}.x", tgt["x"], rbox, "the contraction region region.x")
         residual = process.equilibrium_residual(x_star)
         if residual > 1e-9 * max(1.0, float(np.linalg.norm(x_star))):
@@ -159,6 +198,11 @@ def validate(cfg: Any) -> dict:
             if not lo <= v <= hi:
                 raise ConfigError(f"{f}.x", f"needs u*[{i}] = {v:.4g}, outside bounds.u "
                                             f"[{lo:g}, {hi:g}]")
+    for key in ("u_ref", "u_scale"):
+        vals = cfg["mpc"].get(key)
+        if vals is not None and len(vals) != m:
+            raise ConfigError(f"mpc.{key}", f"needs {m} components (one per input), "
+                                            f"got {len(vals)}")
     dt = plant["dt"]
     for j, seg in enumerate(cfg["mpc"]["segments"]):
         _check_tau(f"mpc.segments[{j}].tau", seg["tau"], dt)

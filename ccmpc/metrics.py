@@ -178,6 +178,13 @@ class _Programme:
     ab: Poly  # a b in s (the rational L's denominator)
 
 
+def _scaled(W: PolyMat, scale: Any) -> PolyMat:
+    """``S W S`` with ``S = diag(scale)``, entry by entry (``s_i s_j W_ij``: exactly symmetric)."""
+    sc = np.asarray(scale, float)
+    n = W.shape[0]
+    return PolyMat([[W[i, j] * float(sc[i] * sc[j]) for j in range(n)] for i in range(n)])
+
+
 def _build(route: SOSRoute, n: int, m: int, beta: float, lo: np.ndarray, hi: np.ndarray,
            s: SynthesisSettings) -> _Programme:
     """Assemble the SOS programme (min:sos) for (tractable_con); see the module docstring."""
@@ -198,6 +205,8 @@ def _build(route: SOSRoute, n: int, m: int, beta: float, lo: np.ndarray, hi: np.
                                                                      strict=True)]
     W = Wq.compose(q_of_s)  # W(w(z)) in s
     Wn = Wq.compose(qn_of_s)  # W(w+(z)) in s
+    if route.state_scale is not None:  # W = S Wt S
+        W, Wn = _scaled(W, route.state_scale), _scaled(Wn, route.state_scale)
     ab = rp.a * rp.b
     BL = PolyMat.constant(nz, np.asarray(rp.B, float)) @ L
     off = rp.abA @ W + (BL if s.L_form == "rational" else BL * ab)
@@ -262,6 +271,8 @@ def _matrix_terms(P: PolyMat, exps: np.ndarray) -> list[dict]:
 def _extract(pg: _Programme, theta: np.ndarray, s: SynthesisSettings) -> tuple[list, list]:
     """``W`` terms in the W-states and ``L`` terms in ``z`` (unscaled) from the parameter values."""
     W_w = pg.Wq.value(theta).compose(pg.xscale.s_of_z())
+    if pg.route.state_scale is not None:
+        W_w = _scaled(W_w, pg.route.state_scale)
     L_z = pg.L.value(theta).compose(pg.zscale.s_of_z())
     wexp = monomials(len(pg.route.w_states), s.W_degree)
     lexp = monomials(len(pg.route.z_lo), s.L_degree)
@@ -563,6 +574,8 @@ def synthesise(
             },
             "w_next_range_over_region": wnr.tolist(),
             "congruence_min_sq": float(route.congruence_min_sq),
+            "state_scale": (None if route.state_scale is None
+                            else [float(v) for v in route.state_scale]),
             "w_lo": s.w_lo,
             "basis": s.basis,
             "u_free": f"W = W({w_names}) and these do not depend on u at x+, so (tractable_con) "
@@ -620,6 +633,11 @@ def synthesise(
         if lam_lo > 0:
             doc["m_lo"], doc["m_hi"] = 1.0 / lam_hi, 1.0 / lam_lo
         cert_lo = s.w_lo - slack_lo if slack_lo is not None else None
+        if route.state_scale is not None and cert_lo is not None:  # W = S Wt S
+            sc = np.asarray(route.state_scale, float) ** 2
+            cert_lo = cert_lo * float(sc.min())
+            w_hi = w_hi * float(sc.max())
+            slack_hi = None if slack_hi is None else slack_hi * float(sc.max())
         m_info.update(
             {
                 "method": f"extreme eigenvalues of W on the region's box of ({w_names}): grid of "
@@ -646,6 +664,8 @@ def synthesise(
         if s.objective == "condition_number":
             objective["meaning"] = (
                 "w_hi: w_lo I <= W <= w_hi I on the region, cond W <= w_hi/w_lo"
+                if route.state_scale is None else
+                "w_hi: w_lo I <= S^-1 W S^-1 <= w_hi I on the region (S = state_scale)"
             )
         else:
             objective["meaning"] = (

@@ -79,6 +79,9 @@ class SOSRoute:
     the box (an SOS residual ``e`` in ``T Omega T`` is at most ``e / congruence_min_sq`` in
     ``Omega``). ``model`` and ``approximation`` describe the polynomial model for the artifact
     (``approximation`` is None when the model is exact, else it states the maximum error).
+    ``state_scale`` (optional, ``(n,)``): typical magnitudes ``S`` of the states; the programme
+    then searches ``W = S Wt S`` with ``Wt`` normalised (``w_lo I <= Wt <= w_hi I``), so that the
+    metric weighs states of different units alike (``None``: ``W`` itself is normalised).
     """
 
     z_lo: np.ndarray
@@ -90,6 +93,7 @@ class SOSRoute:
     congruence_min_sq: float
     model: dict
     approximation: dict | None = None
+    state_scale: np.ndarray | None = None
 
 
 @dataclass

@@ -83,6 +83,25 @@ def input_energy(x: Any, u: Any, tau: float) -> Any:
 
 COSTS: dict[str, CostFn] = {"input_energy": input_energy}
 
+
+def make_cost(name: str, u_ref: Any = None, u_scale: Any = None) -> CostFn:
+    """The economic cost ``l = |(u - u_ref) / u_scale|^2`` of ``mpc.cost`` (``input_energy``).
+
+    With neither ``u_ref`` nor ``u_scale`` it is the paper's ``||u||^2`` (:func:`input_energy`).
+    Works on CasADi symbols and on NumPy arrays alike.
+    """
+    if name not in COSTS:
+        raise ValueError(f"mpc.cost: unknown cost {name!r}; known: {sorted(COSTS)}")
+    if u_ref is None and u_scale is None:
+        return COSTS[name]
+    ref = np.zeros(1) if u_ref is None else np.asarray(u_ref, float).ravel()
+    scale = np.ones(1) if u_scale is None else np.asarray(u_scale, float).ravel()
+
+    def cost(x: Any, u: Any, tau: float) -> Any:
+        return COSTS[name](x, (u - ca.DM(ref)) / ca.DM(scale), tau)
+
+    return cost
+
 STATUSES = ("solved", "acceptable", "infeasible", "max_iter", "solver_failed")
 """Solve statuses: ``solved`` (IPOPT converged), ``acceptable`` (converged to IPOPT's acceptable
 tolerances), ``infeasible`` (locally infeasible, e.g. a state bound), ``max_iter`` (iteration

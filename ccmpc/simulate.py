@@ -26,13 +26,7 @@ import pandas as pd
 from ccmpc.geodesic import GeodesicSolver
 from ccmpc.models import Process
 
-COLUMNS = [
-    "t",
-    "x1",
-    "x2",
-    "ref_x1",
-    "ref_x2",
-    "u",
+SOLVER_COLUMNS = [
     "status",
     "solve_time_s",
     "iterations",
@@ -46,6 +40,42 @@ COLUMNS = [
     "fallback",
     "target_index",
 ]
+
+
+def state_columns(n: int) -> list[str]:
+    """``x1 .. xn``: the state columns of a trajectory table."""
+    return [f"x{i + 1}" for i in range(n)]
+
+
+def input_columns(m: int) -> list[str]:
+    """``u`` for one input, else ``u1 .. um``."""
+    return ["u"] if m == 1 else [f"u{i + 1}" for i in range(m)]
+
+
+def trajectory_columns(n: int = 2, m: int = 1) -> list[str]:
+    """Columns of a trajectory: ``t, x1..xn, ref_x1..ref_xn, u (or u1..um)``, solver fields."""
+    xs = state_columns(n)
+    return ["t", *xs, *[f"ref_{c}" for c in xs], *input_columns(m), *SOLVER_COLUMNS]
+
+
+def _state_names(trajectory: pd.DataFrame) -> list[str]:
+    n = 0
+    while f"x{n + 1}" in trajectory.columns:
+        n += 1
+    return state_columns(n)
+
+
+def _input_names(trajectory: pd.DataFrame) -> list[str]:
+    if "u" in trajectory.columns:
+        return ["u"]
+    m = 0
+    while f"u{m + 1}" in trajectory.columns:
+        m += 1
+    return input_columns(m) if m else []
+
+
+COLUMNS = trajectory_columns(2, 1)
+"""The columns of a two-state, one-input process (the coupled tanks, the CSTR)."""
 SUCCESS = ("solved", "acceptable")
 
 
@@ -224,7 +254,8 @@ def simulate(
             else float("nan")
         )
         if k == steps:  # the final state: recorded, no input applied
-            rows.append(_row(t, x, x_star, np.full(plant.m, np.nan), Action(u=np.nan), d, env, j))
+            rows.append(_row(t, x, x_star, np.full(plant.m, np.nan), Action(u=np.nan), d, env,
+                             j))
             break
         act = policy.act(x, x_star, u_star)
         u = np.clip(np.asarray(act.u, float).reshape(plant.m), u_bounds[:, 0], u_bounds[:, 1])
@@ -235,7 +266,7 @@ def simulate(
             plan_x.append(act.plan_x)
             plan_u.append(act.plan_u)
         x = np.asarray(plant.step(x, u, dt), float).reshape(plant.n)
-    traj = pd.DataFrame(rows, columns=COLUMNS)
+    traj = pd.DataFrame(rows, columns=trajectory_columns(plant.n, plant.m))
     plans: dict[str, np.ndarray] = {}
     if plan_x and policy.plan_t is not None:
         plans = {
@@ -249,11 +280,9 @@ def simulate(
 def _row(t, x, x_star, u, act: Action, d, env, j) -> list:
     return [
         t,
-        x[0],
-        x[1],
-        x_star[0],
-        x_star[1],
-        float(np.asarray(u).ravel()[0]),
+        *[float(v) for v in x],
+        *[float(v) for v in x_star],
+        *[float(v) for v in np.asarray(u, float).ravel()],
         act.status,
         act.solve_time_s,
         act.iterations,
@@ -279,8 +308,9 @@ def audit(
     ``d_{k+1} <= sqrt(1 - beta) d_k (1 + rtol)`` on them.
     """
     solver.reset()
-    xs = trajectory[["x1", "x2"]].to_numpy()
-    refs = trajectory[["ref_x1", "ref_x2"]].to_numpy()
+    names = _state_names(trajectory)
+    xs = trajectory[names].to_numpy()
+    refs = trajectory[[f"ref_{c}" for c in names]].to_numpy()
     d = np.array([solver.distance(a, b) for a, b in zip(xs, refs, strict=True)])
     rate = math.sqrt(1.0 - beta)
     eligible = held = relaxed = 0
@@ -312,18 +342,26 @@ def audit(
     }
 
 
-def summarise(trajectory: pd.DataFrame, dt: float) -> dict:
-    """Statistics of a run: solve times, solved fraction, IAE per target interval, energy."""
+def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None) -> dict:
+    """Statistics of a run: solve times, solved fraction, IAE per target interval, energy.
+
+    ``iae`` is ``sum_i int |x_i - x_i*| dt`` over the states (and ``iae_per_state`` each term);
+    ``control_energy`` is ``sum |u|^2 dt``; ``economic_cost`` is ``sum l(x, u, dt) dt`` with
+    ``cost`` the MPC's economic cost (equal to ``control_energy`` for the paper's ``||u||^2``).
+    """
     applied = trajectory.iloc[:-1]
+    names = _state_names(trajectory)
+    refs = [f"ref_{c}" for c in names]
+    unames = _input_names(trajectory)
     st = applied["solve_time_s"].to_numpy(float)
     solved = applied["status"].isin(SUCCESS).to_numpy()
-    err = trajectory[["x1", "x2"]].to_numpy() - trajectory[["ref_x1", "ref_x2"]].to_numpy()
+    err = trajectory[names].to_numpy() - trajectory[refs].to_numpy()
     intervals = []
     for j, grp in trajectory.groupby("target_index"):
         e = err[grp.index.to_numpy()]
-        rel = np.abs(e) / np.abs(grp[["ref_x1", "ref_x2"]].to_numpy())
+        rel = np.abs(e) / np.abs(grp[refs].to_numpy())
         inside = np.all(rel <= 0.01, axis=1)
-        # first time after which the levels stay within 1% until the interval ends
+        # first time after which the states stay within 1% until the interval ends
         settle = None
         if inside[-1]:
             last_out = np.where(~inside)[0]
@@ -333,13 +371,18 @@ def summarise(trajectory: pd.DataFrame, dt: float) -> dict:
             {
                 "target_index": int(j),
                 "t_start": float(grp["t"].iloc[0]),
-                "target": grp[["ref_x1", "ref_x2"]].iloc[0].tolist(),
+                "target": grp[refs].iloc[0].tolist(),
                 "iae": float(np.abs(e).sum() * dt),
                 "final_rel_error": float(rel[-1].max()),
                 "within_1pct_at_end": bool(inside[-1]),
                 "settling_time_s": settle,
             }
         )
+    U = applied[unames].to_numpy(float)
+    X = applied[names].to_numpy(float)
+    energy = float((U**2).sum() * dt)
+    economic = energy if cost is None else float(
+        sum(float(cost(x, u, dt)) for x, u in zip(X, U, strict=True)) * dt)
     return {
         "steps": int(len(applied)),
         "solve_time_s": {
@@ -356,10 +399,21 @@ def summarise(trajectory: pd.DataFrame, dt: float) -> dict:
         "newton_steps": int(applied["newton"].astype(bool).sum()),
         "status_counts": {str(k): int(v) for k, v in applied["status"].value_counts().items()},
         "iae": float(sum(i["iae"] for i in intervals)),
+        "iae_per_state": [float(np.abs(err[:, i]).sum() * dt) for i in range(len(names))],
         "iae_per_target": intervals,
-        "control_energy": float((applied["u"].to_numpy() ** 2).sum() * dt),
+        "control_energy": energy,
+        "economic_cost": economic,
         "all_targets_within_1pct": bool(all(i["within_1pct_at_end"] for i in intervals)),
     }
+
+
+def cost_from(cfg: dict) -> Any:
+    """The MPC's economic cost ``l(x, u, tau)`` of the config (``mpc.cost``, ``u_ref``,
+    ``u_scale``)."""
+    from ccmpc.mpc import make_cost
+
+    mpc_cfg = cfg["mpc"]
+    return make_cost(mpc_cfg["cost"], mpc_cfg.get("u_ref"), mpc_cfg.get("u_scale"))
 
 
 def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
@@ -370,7 +424,7 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
     """
     from ccmpc.config import process_from
     from ccmpc.controllers import ContractionController
-    from ccmpc.mpc import COSTS, ContractionMPC, Segment
+    from ccmpc.mpc import ContractionMPC, Segment
 
     plant = process_from(cfg, "plant")
     model = process_from(cfg, "mpc")
@@ -392,7 +446,7 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
         u_bounds,
         path_bounds=cfg["region"]["x"],
         constrained=spec["controller"] == "mpc",
-        cost=COSTS[mpc_cfg["cost"]],
+        cost=cost_from(cfg),
         geodesic_degree=mpc_cfg["geodesic_degree"],
         penalty=mpc_cfg["penalty"],
         max_iter=mpc_cfg["max_iter"],
@@ -421,7 +475,7 @@ def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict
     scenario = Scenario.from_config(cfg["scenario"])
     dt = float(cfg["plant"]["dt"])
     result = simulate(plant, policy, scenario, dt, cfg["bounds"]["u"], distance=dist, beta=beta)
-    summary = summarise(result.trajectory, dt)
+    summary = summarise(result.trajectory, dt, cost_from(cfg))
     audit_solver = GeodesicSolver(
         metrics[0].M_casadi, plant.n, degree=cfg["audit"]["geodesic_degree"]
     )
@@ -432,8 +486,9 @@ def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict
     return result, summary
 
 
-def empty_trajectory() -> pd.DataFrame:
+def empty_trajectory(n: int = 2, m: int = 1) -> pd.DataFrame:
     """A trajectory table with the standard columns and no rows (a run that did not happen)."""
     return pd.DataFrame(
-        {c: pd.Series(dtype="object" if c == "status" else "float64") for c in COLUMNS}
+        {c: pd.Series(dtype="object" if c == "status" else "float64")
+         for c in trajectory_columns(n, m)}
     )

@@ -10,7 +10,10 @@ The coolant moves only ``T``, so ``W = W(c_A)`` keeps ``W(x+)`` free of ``u``. T
 curve: ``c_A`` fixes ``k(T) = q/V (c_Af - c_A) / c_A`` and so ``T``; the nominal point
 ``(0.5, 350)`` with ``T_c = 300 K`` is open-loop unstable.
 
-Polynomial route: the Arrhenius term is not polynomial. The SOS programme uses its Chebyshev
+Polynomial route: the metric is searched as ``W = S Wt S`` with ``S`` the region's half-widths
+(0.3 mol/L, 20 K for the default region), so the distance weighs a concentration error against a
+temperature error by their operating ranges, not by their units. The Arrhenius term is not
+polynomial. The SOS programme uses its Chebyshev
 interpolant ``p(T)`` of degree ``arrhenius_degree`` on the region's temperatures (and ``p'`` for
 ``dk/dT``) in the scaled coordinates ``z = ((c_A - c) / h, (T - c') / h')`` of the region box;
 the maximum errors of ``p`` and ``p'`` are recorded in the artifact. Verification then runs on
@@ -45,7 +48,7 @@ PARAMS_SCHEMA = {
         "E_over_R": {**_POS, "default": 8750.0, "description": "activation temperature E/R [K]"},
         "k0": {**_POS, "default": 7.2e10, "description": "pre-exponential factor [1/min]"},
         "UA": {**_POS, "default": 5.0e4, "description": "heat transfer [J/(min K)]"},
-        "arrhenius_degree": {"type": "integer", "minimum": 1, "maximum": 10, "default": 4,
+        "arrhenius_degree": {"type": "integer", "minimum": 1, "maximum": 10, "default": 5,
                              "description": "degree of the Chebyshev model of k(T) in the SOS "
                                             "programme"},
     },
@@ -66,7 +69,7 @@ class CSTR(Process):
     E_over_R: float = 8750.0
     k0: float = 7.2e10
     UA: float = 5.0e4
-    arrhenius_degree: int = 4
+    arrhenius_degree: int = 5
     substeps_per_second: float = 400.0  # RK4 steps per minute of the exact discretisation
     name: ClassVar[str] = "cstr"
     n: ClassVar[int] = 2
@@ -259,4 +262,5 @@ class CSTR(Process):
                 "s": f"(T - {center[1]:g}) / {half[1]:g}",
             },
             approximation=info,
+            state_scale=half,
         )

@@ -2,7 +2,8 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 title: ccmpc study configuration
 description: >
   The contraction-constrained multi-timescale MPC study (McCloy, Wei & Bao). Units are those of
-  the paper: levels in cm, time in s, pump voltage in V.
+  the process (plant.model): for the paper's coupled tanks levels in cm, time in s, pump voltage
+  in V; for the CSTR concentration in mol/L, temperatures in K, time in min.
 type: object
 additionalProperties: false
 required: [plant, bounds, region, scenario, mpc, sweep]
@@ -21,35 +22,37 @@ $defs:
     type: array
     minItems: 1
     items: {type: number}
+  target_vector:
+    type: array
+    minItems: 1
+    items: {type: [number, "null"]}
+    description: "an equilibrium; null components are completed by the process (complete_target)"
   beta: {type: number, exclusiveMinimum: 0, maximum: 1}
   segment:
     type: object
     additionalProperties: false
     required: [tau, N]
     properties:
-      tau: {$ref: "#/$defs/posnum", description: "time interval tau_i [s]"}
+      tau: {$ref: "#/$defs/posnum", description: "time interval tau_i (process time unit)"}
       N: {type: integer, minimum: 1, description: "number of predicted steps N_i"}
       beta: {$ref: "#/$defs/beta", description: "contraction rate of this segment (default mpc.beta)"}
 properties:
+  workdir:
+    type: string
+    default: "."
+    description: >
+      the study's own directory (Snakemake workdir): results/, logs/, benchmarks/ and .snakemake/
+      live under it, so studies of different processes share a checkout without overwriting
   plant:
     type: object
     additionalProperties: false
-    required: [model, params]
+    required: [model]
     properties:
-      model: {type: string, enum: [coupled_tanks]}
-      params:
-        type: object
-        additionalProperties: false
-        required: [alpha1, alpha2, sigma1, sigma2, kp, g]
-        properties:
-          alpha1: {$ref: "#/$defs/posnum"}
-          alpha2: {$ref: "#/$defs/posnum"}
-          sigma1: {$ref: "#/$defs/posnum"}
-          sigma2: {$ref: "#/$defs/posnum"}
-          kp: {$ref: "#/$defs/posnum"}
-          g: {$ref: "#/$defs/posnum"}
+      model: {type: string, description: "process module (ccmpc.processes.MODELS): coupled_tanks | cstr"}
+      params: {type: object, default: {},
+               description: "process parameters, validated by the process's own PARAMS_SCHEMA"}
       discretisation: {type: string, enum: [euler, exact], default: euler}
-      dt: {$ref: "#/$defs/posnum", default: 1.0, description: "tau_Delta, sampling period [s]"}
+      dt: {$ref: "#/$defs/posnum", default: 1.0, description: "tau_Delta, sampling period (process time unit)"}
   bounds:
     type: object
     additionalProperties: false
@@ -79,13 +82,17 @@ properties:
           required: [t, x]
           properties:
             t: {type: number, minimum: 0}
-            x: {$ref: "#/$defs/vector"}
+            x: {$ref: "#/$defs/target_vector"}
   mpc:
     type: object
     additionalProperties: false
     required: [cost, beta, segments]
     properties:
-      cost: {type: string, enum: [input_energy]}
+      cost: {type: string, enum: [input_energy],
+             description: "l = |(u - u_ref) / u_scale|^2 per predicted step (the paper: ||u||^2)"}
+      u_ref: {$ref: "#/$defs/vector", description: "reference input of the cost (default 0)"}
+      u_scale: {type: array, minItems: 1, items: {$ref: "#/$defs/posnum"},
+                description: "scale of the input in the cost (default 1)"}
       beta: {$ref: "#/$defs/beta"}
       segments: {type: array, minItems: 1, items: {$ref: "#/$defs/segment"}}
       discretisation: {type: string, enum: [euler, exact], default: euler,
@@ -107,13 +114,13 @@ properties:
     default: {}
     properties:
       W_degree: {type: integer, minimum: 0, maximum: 6, default: 2,
-                 description: "degree of W in the lower-tank level x2"}
+                 description: "degree of W in the states u does not move (tanks: x2; CSTR: c_A)"}
       L_degree: {type: integer, minimum: 0, maximum: 8, default: 4,
-                 description: "degree of L in z = sqrt(x)"}
+                 description: "degree of L in the route coordinates z (tanks: sqrt(x))"}
       objective: {type: string, enum: [condition_number, L_norm], default: condition_number}
       margin: {$ref: "#/$defs/posnum", default: 1.0e-3, description: "strictness margin r"}
       L_form: {type: string, enum: [polynomial, rational], default: polynomial,
-               description: "L(z) polynomial, or Lt(z) / (z1 z2) (keeps the 1/sqrt(x) of A)"}
+               description: "L(z) polynomial, or Lt(z) / (a b), the congruence factors (tanks: z1 z2)"}
       basis: {type: string, enum: [newton, full], default: newton,
               description: "Gram bases: block-wise Newton polytope (smaller) or full"}
       w_lo: {$ref: "#/$defs/posnum", default: 1.0, description: "W >= w_lo I on the region"}

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ccmpc import io, metrics, record, simulate
+from ccmpc import config, io, metric, record, simulate
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
@@ -20,13 +20,14 @@ out_summary, out_traj, out_rrd, out_plan = (smk.output.summary, smk.output.traje
                                             smk.output.recording, smk.output.plan)
 
 try:
-    loaded = {path: metrics.load(path) for path in smk.input.metrics}
+    loaded = {path: metric.load(path) for path in smk.input.metrics}
 except ValueError as err:  # a malformed artifact: one line naming the file and field
     log.error("%s", err)
     sys.exit(f"simulate_closed_loop: {err}")
 by_segment = [loaded[path] for path in spec["metric_files"]]
 uncertified = [m for m in loaded.values() if not m.certified]
-meta = {"run_id": spec["id"], "controller": spec["controller"],
+process = config.process_from(case, "plant")
+meta = {"run_id": spec["id"], "controller": spec["controller"], "process": process.describe(),
         "beta": spec["segments"][0]["beta"], "x_bounds": case["bounds"]["x"],
         "u_bounds": case["bounds"]["u"], "config": case}
 
@@ -37,7 +38,7 @@ if uncertified:
     log.info("not run: %s", reasons)
     summary = {"run_id": spec["id"], "controller": spec["controller"], "status": "not_run",
                "reason": f"no certified metric ({reasons})", "config": case}
-    traj = simulate.empty_trajectory()
+    traj = simulate.empty_trajectory(process.n, process.m)
     plans = {}
 else:
     result, stats = simulate.run_case(spec, case, by_segment)

@@ -1,0 +1,38 @@
+# The exothermic CSTR of Henson & Seborg through the same pipeline:
+#   snakemake --cores 2 --configfile config/cstr.yaml
+# A --configfile replaces config/config.yaml; this study writes under studies/cstr/.
+# Units: concentration mol/L, temperatures K, time min. Validated by workflow/schemas/ and by the
+# process's own parameter schema (ccmpc/processes/cstr.py).
+workdir: studies/cstr
+plant:
+  model: cstr
+  params: {q: 100.0, V: 100.0, c_Af: 1.0, T_f: 350.0, rho: 1000.0, C_p: 0.239, dH: -5.0e+4,
+           E_over_R: 8750.0, k0: 7.2e+10, UA: 5.0e+4,
+           arrhenius_degree: 5}   # Chebyshev model of k(T) in the SOS programme (error recorded)
+  discretisation: euler
+  dt: 0.05                     # tau_Delta = 3 s: the heat-exchange time constant is 0.48 min
+bounds: {x: [[0.0, 1.0], [300.0, 400.0]], u: [[280.0, 320.0]]}   # coolant 280-320 K
+# Contraction region: the equilibrium curve from c_A = 0.21 (T = 370 K) to 0.79 (T = 332 K),
+# which crosses the open-loop unstable operating points (c_A 0.27-0.72 at these parameters).
+region: {x: [[0.2, 0.8], [330.0, 370.0]]}
+scenario:
+  x0: [0.78, 333.0]
+  t_end: 6.0
+  # Targets are equilibria: the process completes T from c_A (null). Low conversion on the
+  # stable branch, then the open-loop unstable nominal point, then high conversion.
+  targets: [{t: 0.0, x: [0.75, null]}, {t: 2.0, x: [0.5, null]}, {t: 4.0, x: [0.3, null]}]
+mpc:
+  cost: input_energy           # l = ((T_c - 300 K) / 10 K)^2: coolant away from its supply
+  u_ref: [300.0]               # temperature costs chilling or heating energy
+  u_scale: [10.0]
+  beta: 0.1
+  # tau_1 = 3 s sees the fast heat exchange; tau_2 = 15 s the slower composition dynamics
+  # (residence time V/q = 1 min); k_hat = 2 + 4 * 5 = 22 steps = 1.1 min. beta per segment:
+  # tau = 0.05 min is certified at beta = 0.1 (not 0.3), tau = 0.25 min at beta = 0.3.
+  segments: [{tau: 0.05, N: 2, beta: 0.1}, {tau: 0.25, N: 4, beta: 0.3}]
+  discretisation: euler
+synthesis: {W_degree: 2, L_degree: 4, objective: condition_number, margin: 1.0e-3,
+            fallback_degrees: [[4, 6]]}
+verification: {grid: 60, random: 2000, pairs: 500, u_grid: 401}
+scaling: {k_hat: [6, 11]}
+sweep: {beta: [0.1], N2: [2, 4], tau2: [0.1, 0.25]}
