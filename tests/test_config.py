@@ -29,7 +29,7 @@ def _set(path, value):
 _DELETE = object()
 
 BAD_CASES = [
-    (_set(["plant", "model"], "cstr"), "plant.model"),
+    (_set(["plant", "model"], "no_such_model"), "plant.model"),
     (_set(["plant", "params", "kp"], -13.2), "plant.params.kp"),
     (_set(["plant", "params", "g"], 0), "plant.params.g"),
     (_set(["plant", "params", "alpha1"], "big"), "plant.params.alpha1"),
@@ -129,3 +129,34 @@ def test_snakemake_dry_run_rejects_bad_config_in_one_line(tmp_path):
     lines = [ln for ln in (proc.stdout + proc.stderr).splitlines() if "config error" in ln]
     assert lines == ["config error: mpc.beta: 1.5 is greater than the maximum of 1"]
     assert "Traceback" not in proc.stdout + proc.stderr
+
+
+def test_cstr_study_config_and_its_completed_targets():
+    cfg = cc.load(ROOT / "config" / "cstr.yaml")
+    p = cc.process_from(cfg)
+    assert p.name == "cstr" and cfg["workdir"] == "studies/cstr"
+    assert cfg["plant"]["params"]["arrhenius_degree"] == 5
+    for tgt in cfg["scenario"]["targets"]:
+        assert None not in tgt["x"] and p.equilibrium_residual(tgt["x"]) < 1e-9
+    assert cfg["scenario"]["targets"][1]["x"][1] == pytest.approx(350.0, abs=2e-3)
+    assert [s["beta"] for s in cc.segments(cfg)] == [0.1, 0.3]
+
+
+@pytest.mark.parametrize("mutate, field", [
+    (lambda c: c["plant"]["params"].update(dH=1.0), "plant.params.dH"),
+    (lambda c: c["plant"]["params"].update(arrhenius_degree=0), "plant.params.arrhenius_degree"),
+    (lambda c: c["scenario"]["targets"][1].update(x=[0.05, None]), "scenario.targets[1].x[0]"),
+    (lambda c: c["scenario"]["targets"][1].update(x=[0.2, None]), "scenario.targets[1].x[1]"),
+    (lambda c: c["scenario"]["targets"][1].update(x=[None, None]), "scenario.targets[1].x"),
+    (lambda c: c["scenario"]["targets"][1].update(x=[0.5, 340.0]), "scenario.targets[1].x"),
+    (lambda c: c["scenario"]["targets"][1].update(x=[0.5]), "scenario.targets[1].x"),
+    (lambda c: c["mpc"].update(u_ref=[300.0, 1.0]), "mpc.u_ref"),
+    (lambda c: c["mpc"].update(u_scale=[0.0]), "mpc.u_scale[0]"),
+])
+def test_invalid_cstr_config_is_rejected_naming_its_field(mutate, field):
+
+    cfg = yaml.safe_load((ROOT / "config" / "cstr.yaml").read_text())
+    mutate(cfg)
+    with pytest.raises(cc.ConfigError) as info:
+        cc.validate(cfg)
+    assert info.value.field == field, str(info.value)

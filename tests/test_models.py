@@ -106,7 +106,7 @@ def test_casadi_and_numpy_agree():
 def test_registry_and_bad_parameters():
     assert isinstance(make_process("coupled_tanks", PARAMS), CoupledTanks)
     with pytest.raises(ValueError, match="plant.model"):
-        make_process("cstr", PARAMS)
+        make_process("no_such_model", PARAMS)
     with pytest.raises(ValueError, match="plant.params.kp"):
         CoupledTanks(**{**PARAMS, "kp": -1.0})
     with pytest.raises(ValueError, match="discretisation"):

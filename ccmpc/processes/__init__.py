@@ -60,4 +60,5 @@ def params_with_defaults(model: str, params: Any) -> dict:
 
 def make_process(model: str, params: Any, discretisation: str = "euler") -> Process:
     """Build a process from its config: ``plant.model``, ``plant.params``, a discretisation."""
-    return MODELS[model](discretisation=discretisation, **params_with_defaults(model, params))
+    full = params_with_defaults(model, params)  # names an unknown model first
+    return MODELS[model](discretisation=discretisation, **full)
