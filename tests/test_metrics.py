@@ -227,3 +227,59 @@ def test_solver_failure_is_an_artifact(process, tmp_path):
     path = tmp_path / "failed.json"
     metrics.write(path, d)
     assert not metrics.load(path).certified
+
+
+# ---- the CSTR through the same driver (its route approximates the Arrhenius term) ------------
+CSTR_REGION = {"x": [[0.2, 0.8], [330.0, 370.0]]}
+
+
+@pytest.fixture(scope="module")
+def cstr_doc() -> dict:
+    from ccmpc.processes import make_process
+
+    return metrics.synthesise(make_process("cstr", {}), 0.25, 0.3, CSTR_REGION, SYNTH)
+
+
+def test_cstr_is_certified_and_states_its_approximation(cstr_doc):
+    d = cstr_doc
+    assert d["status"] == "optimal" and d["dimensions"] == {"n": 2, "m": 1}
+    assert d["W"]["variables"] == [0] and d["W"]["names"] == ["c_A"]  # W(c_A): u-free
+    ap = d["approximation"]
+    assert ap["max_rel_error"] < 1e-3 and "Chebyshev" in ap["model"]
+    assert d["formulation"]["state_scale"] == pytest.approx([0.3, 20.0])
+    # the certificate of the polynomial model also holds on the true Euler model (grid)
+    assert d["margin"]["sampled_min_eig_Omega"] >= d["margin"]["imposed"]
+
+
+def test_cstr_metric_numpy_casadi_and_lmi_on_the_true_model(cstr_doc):
+    from ccmpc.metric import Metric
+    from ccmpc.processes import make_process
+
+    m = Metric.from_dict(cstr_doc)
+    p = make_process("cstr", {})
+    rng = np.random.default_rng(2)
+    X = rng.uniform([0.2, 330.0], [0.8, 370.0], size=(30, 2))
+    xs = ca.SX.sym("x", 2)
+    fM = ca.Function("M", [xs], [m.M_casadi(xs)])
+    fK = ca.Function("K", [xs], [m.K_casadi(xs)])
+    for x in X:
+        np.testing.assert_allclose(np.array(fM(x)), m.M(x), rtol=1e-10)
+        np.testing.assert_allclose(np.array(fK(x)), m.K(x), rtol=1e-9, atol=1e-12)
+    # an independent LMI assembly on the true model, per point, with the CasADi Jacobians
+    for x in X[:10]:
+        A = p.A(x, 0.25)
+        B = p.B(0.25)
+        xn = p.step(x, np.zeros(1), 0.25)
+        G = A @ m.W(x) + B @ m.L(x)
+        Om = np.block([[m.W(xn), G], [G.T, 0.7 * m.W(x)]])
+        assert np.linalg.eigvalsh(Om)[0] >= 1e-3 * 0.99
+    assert 0 < m.m_lo <= m.m_hi
+
+
+def test_loader_rejects_an_unknown_coordinate_map(cstr_doc):
+    from ccmpc.metric import Metric
+
+    bad = copy.deepcopy(cstr_doc)
+    bad["L"]["coordinates"][1]["map"] = "log"
+    with pytest.raises(ValueError, match=r"L.coordinates\[1\].map"):
+        Metric.from_dict(bad, "x.json")
