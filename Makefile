@@ -6,8 +6,10 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 CORES ?= 2
 CONFIG ?= config/config.yaml
+# the report of a study: reports/report.html for the paper's tanks, reports/<config name>.html else
+REPORT ?= $(if $(filter config/config.yaml,$(CONFIG)),reports/report.html,reports/$(basename $(notdir $(CONFIG))).html)
 
-.PHONY: setup study report test browser bench lint clean
+.PHONY: setup study study-cstr studies report test browser bench lint clean
 
 setup: $(STAMP)
 
@@ -19,10 +21,16 @@ $(STAMP): pyproject.toml
 
 study: $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG)
-	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report reports/report.html
+	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report $(abspath $(REPORT))
+
+# the second process, the exothermic CSTR (writes under studies/cstr/, report reports/cstr.html)
+study-cstr:
+	$(MAKE) study CONFIG=config/cstr.yaml
+
+studies: study study-cstr
 
 report: $(STAMP)
-	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report reports/report.html
+	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report $(abspath $(REPORT))
 
 test: $(STAMP) browser
 	$(BIN)/python -m pytest -q
@@ -51,4 +59,4 @@ lint: $(STAMP)
 	else echo "snakemake --lint: clean (apart from the conda/container notice: the study uses .venv)"; fi
 
 clean:
-	rm -rf results logs benchmarks .snakemake reports/report.html
+	rm -rf results logs benchmarks .snakemake reports/*.html studies
