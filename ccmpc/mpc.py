@@ -25,16 +25,14 @@ settle on a longer critical path, whose energy over-estimates ``d^2`` and loosen
 constraint. The first step, the one applied, is immune (its right-hand side is the accurate
 ``d_1(x_k, x*)`` and its left-hand side a free path); for the rest of the plan,
 :meth:`ContractionMPC.plan_excess` measures ``E/d^2 - 1`` of every right-hand-side path against an
-accurate geodesic solve after each step, and the closed loop records it. It is large (0.2 to 0.5)
-after the rise to 7.5 cm in the paper's scenario, on the slow segment's first path, whose free
-minimising geodesic leaves the region that boxes the path nodes (``path_bounds``); widening the
-box does not remove it, removing it lets paths run to where the metric is an uncertified
-extrapolation. The last path of each segment only appears on the left and needs none. The target
+accurate geodesic solve after each step, and the closed loop records it (it can be large where the
+free minimising geodesic leaves the region that boxes the path nodes, ``path_bounds``; see the
+README for the measured cases). The last path of each segment only appears on the left and needs none. The target
 is constant over the horizon (it is revealed only when it takes effect) and an equilibrium, so
 ``x*_{k+1} = x*_k``.
 
 Infeasibility: right after a target change no ``u`` in ``U`` may satisfy the hard constraint
-(the issue measured ``d+/d = 0.89`` against ``0.837`` after a 2.5 cm rise). The slacks ``s`` enter
+(a large step of the target with a bounded input). The slacks ``s`` enter
 the cost as an exact (L1) penalty ``rho (w_0 s_0 + sum_{j>0} s_j)``: for ``rho`` above the
 constraint multipliers the solution coincides with the hard-constrained one whenever that is
 feasible, and otherwise the violation is minimised, the applied step's first (``w_0 > 1``).
