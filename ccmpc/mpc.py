@@ -27,9 +27,9 @@ constraint. The first step, the one applied, is immune (its right-hand side is t
 :meth:`ContractionMPC.plan_excess` measures ``E/d^2 - 1`` of every right-hand-side path against an
 accurate geodesic solve after each step, and the closed loop records it (it can be large where the
 free minimising geodesic leaves the region that boxes the path nodes, ``path_bounds``; see the
-README for the measured cases). The last path of each segment only appears on the left and needs none. The target
-is constant over the horizon (it is revealed only when it takes effect) and an equilibrium, so
-``x*_{k+1} = x*_k``.
+README for the measured cases). The last path of each segment only appears on the left and
+needs none. The target is constant over the horizon (it is revealed only when it takes effect)
+and an equilibrium, so ``x*_{k+1} = x*_k``.
 
 Infeasibility: right after a target change no ``u`` in ``U`` may satisfy the hard constraint
 (a large step of the target with a bounded input). The slacks ``s`` enter
