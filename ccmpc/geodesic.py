@@ -16,6 +16,13 @@ aliasing, the discrete energy undershoots ``d^2`` and the error decays only alge
 node values minimise the discrete energy by a damped Newton method in NumPy around CasADi SX
 functions.
 
+The one distance module of the project. :class:`GeodesicSolver` is the free solver (warm
+started from its last path); :class:`BoxGeodesicSolver` keeps the path nodes in a box (the
+contraction region, where the metric is certified) by a projected Newton method;
+:func:`multistart_solve` and :class:`MultiStartDistance` solve from several starting paths
+(straight line, L-shaped paths, the shifted last path) against the local minima of the discrete
+energy, and then continue (warm start) along a family of nearby problems.
+
 The helpers :func:`cgl_nodes`, :func:`differentiation_matrix`, :func:`clenshaw_curtis_weights`,
 :func:`interpolation_matrix`, :func:`quadrature_rule`, :func:`assemble_path` and :func:`energy`
 work on CasADi ``SX``/``MX``/``DM`` as well as numbers, so an NLP (the MPC) can build the same
@@ -451,6 +458,39 @@ class GeodesicSolver:
         """Forget the warm-start path."""
         self._prev = None
 
+    @property
+    def interior_s(self) -> np.ndarray:
+        """The interior CGL nodes ``s_1 .. s_{D-1}`` as a column ``(D - 1, 1)``."""
+        return self._s_int
+
+    def line_interior(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Interior node values ``(D - 1, n)`` of the straight line from ``x`` to ``y``."""
+        return (1.0 - self._s_int) * x + self._s_int * y
+
+    def shifted_interior(self, path: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Interior nodes of ``path`` (``(D + 1, n)``) shifted to the endpoints ``x``, ``y``.
+
+        The linear interpolation of the endpoint changes is added, as in the warm start.
+        """
+        return self._shift(path[1:-1], path[0], path[-1], x, y)
+
+    def warm_interior(self, x: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+        """The last converged path shifted to the endpoints ``x``, ``y`` (None if none)."""
+        if self._prev is None:
+            return None
+        px, py, pz = self._prev
+        return self._shift(pz, px, py, x, y)
+
+    def set_warm(self, result: GeodesicResult) -> None:
+        """Make ``result`` (a converged path) the next warm start."""
+        if result.converged:
+            path = result.path
+            self._prev = (path[0].copy(), path[-1].copy(), path[1:-1].copy())
+
+    def _shift(self, pz: np.ndarray, px: np.ndarray, py: np.ndarray, x: np.ndarray,
+               y: np.ndarray) -> np.ndarray:
+        return pz + (1.0 - self._s_int) * (x - px) + self._s_int * (y - py)
+
     def _validate(self, v: Any, name: str) -> np.ndarray:
         try:
             a = np.array(v, dtype=float)
@@ -527,10 +567,9 @@ class GeodesicSolver:
 
         self._C[0] = x
         self._C[-1] = y
-        z = ((1.0 - self._s_int) * x + self._s_int * y).ravel()
+        z = self.line_interior(x, y).ravel()
         if warm_start and self._prev is not None:
-            px, py, pZ = self._prev
-            zw = (pZ + (1.0 - self._s_int) * (x - px) + self._s_int * (y - py)).ravel()
+            zw = self.warm_interior(x, y).ravel()
             if self._energy(zw) < self._energy(z):
                 z = zw
         E, g, H = self._evaluate(z)
@@ -596,3 +635,233 @@ class GeodesicSolver:
         # The derivative annihilates constants: subtracting path[0] makes it exactly 0 for x == y.
         dc = self.quad_diff @ (path - path[0])
         return self.quad_interp @ path, dc, self.quad_weights.copy()
+
+
+# --------------------------------------------------------------------------------------------
+# Geodesics in a box, and multi-start
+# --------------------------------------------------------------------------------------------
+def _check_box(box: Any, n: int) -> np.ndarray:
+    try:
+        arr = np.asarray(box, dtype=float)
+    except (TypeError, ValueError):
+        arr = np.zeros(0)
+    if arr.shape != (n, 2) or not np.all(arr[:, 0] < arr[:, 1]):
+        raise ValueError(f"box must be {n} intervals [lo, hi] with lo < hi, got {box!r}")
+    return arr
+
+
+class BoxGeodesicSolver(GeodesicSolver):
+    """Minimum-energy geodesics whose interior nodes stay in a box (the contraction region).
+
+    The discretisation of :class:`GeodesicSolver` (CGL nodes, Clenshaw-Curtis quadrature, the
+    same energy, gradient and Hessian), minimised by a projected Newton method (Bertsekas 1982)
+    over the box: variables at a bound with the gradient pushing outwards are fixed, a Newton
+    step (eigenvalue-modified Hessian if not positive definite) on the others, a projected
+    Armijo backtracking. Without active bounds it is the unconstrained solver.
+
+    Why a box: outside the contraction region the metric is an extrapolated polynomial,
+    certified nowhere, and unconstrained geodesics can exploit it (for the coupled tanks'
+    tau = 10 metric one went to ``x2 = 27``, where ``W`` is large and ``M`` small, halving the
+    length). The certified distance of (Riemannian distance and energy) is therefore the one
+    over paths in the region; the MPC imposes the same box on its path nodes. An endpoint
+    outside the region (``x+`` may leave it) widens the box to it: the smallest box holding
+    the region and both endpoints (else the path would have to jump into the region between
+    two nodes, an artefact of the degree). Warm starts as in :class:`GeodesicSolver` (the last
+    converged path shifted to the new endpoints, projected, kept only if its energy beats the
+    projected straight line's).
+
+    Parameters
+    ----------
+    M, n, degree : as :class:`GeodesicSolver`.
+    box : array-like ``(n, 2)``
+        ``[lo, hi]`` per state.
+    tol, max_iter : float, int
+        Stop when the projected gradient ``|g_free|_inf <= tol * max(1, sqrt(E))``; at most
+        ``max_iter`` Newton iterations.
+    """
+
+    def __init__(self, M: MetricFn, n: int, degree: int, box: Any, tol: float = DEFAULT_TOL,
+                 max_iter: int = 60) -> None:
+        super().__init__(M, n, degree=degree, tol=tol, max_iter=max_iter)
+        self.box = _check_box(box, self.n)
+        self.lo = np.tile(self.box[:, 0], self.degree - 1)
+        self.hi = np.tile(self.box[:, 1], self.degree - 1)
+
+    def corner_start(self, x: np.ndarray, y: np.ndarray, axis: int) -> np.ndarray:
+        """Interior nodes of the L-shaped path ``x -> corner -> y`` moving ``axis`` first."""
+        corner = np.array(x, dtype=float)
+        corner[axis] = y[axis]
+        s = self._s_int
+        return np.where(s <= 0.5, x + 2 * s * (corner - x), corner + (2 * s - 1) * (y - corner))
+
+    def _set_box(self, x: np.ndarray, y: np.ndarray) -> None:
+        # the region, widened to the endpoints if they lie outside it
+        D = self.degree
+        self._C[0], self._C[-1] = x, y
+        self.lo = np.tile(np.minimum(self.box[:, 0], np.minimum(x, y)), D - 1)
+        self.hi = np.tile(np.maximum(self.box[:, 1], np.maximum(x, y)), D - 1)
+
+    def initial_energy(self, x: np.ndarray, y: np.ndarray, init: np.ndarray) -> float:
+        """Energy of the starting path ``init`` (interior nodes), projected onto the box."""
+        self._set_box(np.asarray(x, float), np.asarray(y, float))
+        return self._energy(np.clip(np.asarray(init, float).ravel(), self.lo, self.hi))
+
+    def solve(self, x: Any, y: Any, warm_start: bool = True,
+              init: np.ndarray | None = None) -> GeodesicResult:
+        """The box-constrained minimum-energy path from ``x`` to ``y``, (geodesic) in the box.
+
+        ``init``: interior node values ``(D - 1, n)`` to start from instead of the straight
+        line (and the warm start). Non-convergence is reported by ``converged=False``.
+        """
+        x = np.asarray(x, dtype=float).reshape(self.n)
+        y = np.asarray(y, dtype=float).reshape(self.n)
+        D, n = self.degree, self.n
+        self._set_box(x, y)
+        if init is not None:
+            warm_start = False
+            line = np.asarray(init, dtype=float).ravel()
+        else:
+            line = self.line_interior(x, y).ravel()
+        lo, hi = self.lo, self.hi
+        mini, maxi = np.minimum, np.maximum
+        z = mini(maxi(line, lo), hi)
+        E = self._energy(z)
+        if warm_start and self._prev is not None:
+            zw = mini(maxi(self.warm_interior(x, y).ravel(), lo), hi)
+            Ew = self._energy(zw)
+            if Ew < E:
+                z, E = zw, Ew
+        converged, it, pgn = False, 0, np.inf
+        eps = 1e-12 * (hi - lo)
+        lo_e, hi_e = lo + eps, hi - eps
+        while True:
+            E, g, H = self._evaluate(z)
+            bound = ((z <= lo_e) & (g > 0)) | ((z >= hi_e) & (g < 0))
+            all_free = not bound.any()
+            if all_free:
+                pgn = float(np.abs(g).max())
+            else:
+                free = ~bound
+                pgn = float(np.abs(g[free]).max()) if free.any() else 0.0
+            if pgn <= self.tol * max(1.0, math.sqrt(max(E, 0.0))):
+                converged = True
+                break
+            if it >= self.max_iter or not math.isfinite(E):
+                break
+            it += 1
+            Hf = H if all_free else H[np.ix_(free, free)]
+            gf = g if all_free else g[free]
+            step_f = self._newton_step(Hf, gf)
+            if all_free:
+                step = step_f
+            else:
+                step = np.zeros_like(z)
+                step[free] = step_f
+            t = 1.0
+            for _ in range(40):
+                z_t = mini(maxi(z + t * step, lo), hi)
+                E_t = self._energy(z_t)
+                if math.isfinite(E_t) and E_t <= E + 1e-4 * float(g @ (z_t - z)) + 1e-14 * abs(E):
+                    break
+                t *= 0.5
+            else:
+                converged = pgn <= 1e-6 * max(1.0, math.sqrt(max(E, 0.0)))
+                break
+            z = z_t
+        path = np.empty((D + 1, n))
+        path[0], path[-1] = x, y
+        path[1:-1] = z.reshape(D - 1, n)
+        self._prev = (x.copy(), y.copy(), path[1:-1].copy()) if converged else None
+        return GeodesicResult(math.sqrt(max(E, 0.0)), E, self.s.copy(), path, it, converged,
+                              pgn)
+
+
+def make_geodesic_solver(metric: Any, n: int, degree: int, box: Any | None) -> GeodesicSolver:
+    """:class:`BoxGeodesicSolver` of ``metric.M_casadi`` on ``box``, or the free
+    :class:`GeodesicSolver` if ``box`` is None."""
+    if box is None:
+        return GeodesicSolver(metric.M_casadi, n, degree=degree)
+    return BoxGeodesicSolver(metric.M_casadi, n, degree, box)
+
+
+def multistart_solve(solver: BoxGeodesicSolver, x: np.ndarray, y: np.ndarray,
+                     k: int | None = None, warm: np.ndarray | None = None) -> GeodesicResult:
+    """The best geodesic from several starting paths, equation (geodesic).
+
+    The starts are the straight line, the L-shaped paths (one per axis) and ``warm`` (interior
+    nodes) if given; Newton runs from the ``k`` of lowest initial energy (all if None); the
+    result of least energy is returned and becomes the solver's warm start.
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    starts = [solver.line_interior(x, y)] + [solver.corner_start(x, y, a)
+                                             for a in range(solver.n)]
+    if warm is not None:
+        starts.append(np.asarray(warm, dtype=float).reshape(solver.degree - 1, solver.n))
+    if k is not None and k < len(starts):
+        E0 = [solver.initial_energy(x, y, z0) for z0 in starts]
+        starts = [starts[j] for j in np.argsort(E0)[:k]]
+    best = None
+    for z0 in starts:
+        r = solver.solve(x, y, init=z0)
+        if best is None or r.energy < best.energy or (r.converged and not best.converged and
+                                                      r.energy <= best.energy * (1 + 1e-9)):
+            best = r
+    solver.set_warm(best)
+    return best
+
+
+class MultiStartDistance:
+    """Geodesic distances robust to the local minima of the discrete energy.
+
+    The energy can have several local minima over paths: for the coupled tanks' tau = 10
+    metric (condition number ~1e3, ``W`` growing with ``x2``) a solve from one starting path
+    was up to 14% too long at a quarter of 300 sampled pairs. A *fresh* solve therefore runs
+    Newton from several starting paths and keeps the least energy; it becomes the warm start of
+    the next solves, which *follow* it (continuation: small moves of an endpoint, e.g.
+    ``x+(u)`` as ``u`` moves). With a box (:class:`BoxGeodesicSolver`) the starts are the last
+    path shifted to the new endpoints, the straight line and the ``n`` L-shaped paths
+    (:func:`multistart_solve`); on 300 pairs of that metric no other combination tried found a
+    shorter path. Without a box (the free :class:`GeodesicSolver`) they are the warm start and
+    the straight line, one solver each, whose roles swap when the line wins.
+
+    Attributes
+    ----------
+    n_solves : int
+        Newton runs so far (one per starting path).
+    """
+
+    def __init__(self, metric: Any, n: int, degree: int, box: Any | None):
+        self.box = box
+        self._follow = make_geodesic_solver(metric, n, degree, box)
+        self._spare = make_geodesic_solver(metric, n, degree, box) if box is None else None
+        self.degree = self._follow.degree
+        self.energy_function = self._follow.energy_function
+        self.n_solves = 0
+
+    def fresh(self, x: np.ndarray, y: np.ndarray, hint: GeodesicResult | None = None,
+              k: int | None = None) -> GeodesicResult:
+        """The best of several starting paths (see the class docstring); ``hint``, a
+        geodesic of a nearby problem, replaces the last path as the shifted start; ``k``
+        limits Newton to the ``k`` starts of least initial energy."""
+        if self.box is not None:
+            if hint is not None and hint.converged:
+                warm = self._follow.shifted_interior(hint.path, x, y)
+            else:
+                warm = self._follow.warm_interior(x, y)
+            n_starts = 1 + self._follow.n + (warm is not None)
+            self.n_solves += n_starts if k is None else min(k, n_starts)
+            return multistart_solve(self._follow, x, y, k=k, warm=warm)
+        a = self._follow.solve(x, y)
+        b = self._spare.solve(x, y, warm_start=False)
+        self.n_solves += 2
+        if b.energy < a.energy or (b.converged and not a.converged and
+                                   b.energy <= a.energy * (1 + 1e-9)):
+            self._follow, self._spare = self._spare, self._follow
+            return b
+        return a
+
+    def follow(self, x: np.ndarray, y: np.ndarray) -> GeodesicResult:
+        """One solve warm-started from the last (continuation)."""
+        self.n_solves += 1
+        return self._follow.solve(x, y)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -15,14 +16,17 @@ from shear_metric import metric_shear, phi
 
 from ccmpc.geodesic import (
     DEFAULT_DEGREE,
+    BoxGeodesicSolver,
     GeodesicResult,
     GeodesicSolver,
+    MultiStartDistance,
     assemble_path,
     cgl_nodes,
     clenshaw_curtis_weights,
     differentiation_matrix,
     energy,
     interpolation_matrix,
+    make_geodesic_solver,
     quadrature_rule,
 )
 
@@ -322,3 +326,74 @@ def test_non_convergence_is_reported_not_raised() -> None:
     r = solver.solve(np.array([1.0, 9.5]), np.array([9.0, 0.7]))
     assert not r.converged and r.iterations == 1
     assert np.isfinite(r.distance) and r.gradient_norm > 0
+
+
+# --- the box solver and multi-start ----------------------------------------------------------
+REGION = [[LOW, HIGH], [LOW, HIGH]]
+
+
+def metric_bowl(x):
+    """M = I / (1 + x2^2): travel is cheap at large x2, so free geodesics bulge upwards."""
+    return ca.DM.eye(2) / (1 + x[1] ** 2)
+
+
+def test_box_geodesic_equals_free_one_inside_and_stays_in_the_region() -> None:
+    box = BoxGeodesicSolver(metric_rational, 2, 8, REGION)
+    free = GeodesicSolver(metric_rational, 2, degree=8)
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        x, y = rng.uniform(LOW, HIGH, 2), rng.uniform(LOW, HIGH, 2)
+        rf, rb = free.solve(x, y, warm_start=False), box.solve(x, y, warm_start=False)
+        assert rb.converged
+        if np.all((rf.path >= LOW) & (rf.path <= HIGH)):
+            assert rb.distance == pytest.approx(rf.distance, rel=1e-9)
+        assert rb.distance >= rf.distance * (1 - 1e-12)
+    # a metric whose free geodesics leave the region: the box keeps the path inside (close to
+    # the hyperbolic half plane, whose geodesics are semicircles about x2 = 0: here of radius
+    # ~10.6 through the two points)
+    x, y = np.array([0.5, 9.5]), np.array([10.0, 9.5])
+    rf = GeodesicSolver(metric_bowl, 2, degree=8).solve(x, y)
+    rb = BoxGeodesicSolver(metric_bowl, 2, 8, REGION).solve(x, y)
+    assert rf.path[:, 1].max() > 10.3  # the free path bulges out of the region
+    assert rb.converged and rb.path[:, 1].max() <= HIGH + 1e-12
+    assert rb.distance > rf.distance
+    assert rb.distance <= 9.5 / math.sqrt(1 + 9.5**2)  # no longer than the segment x2 = 9.5
+    # an endpoint outside the region widens the box to it
+    rb2 = BoxGeodesicSolver(metric_bowl, 2, 8, REGION).solve(np.array([5.0, 12.0]), y)
+    assert rb2.converged and rb2.path[:, 1].max() <= 12.0 + 1e-12
+    with pytest.raises(ValueError, match="box must be 2 intervals"):
+        BoxGeodesicSolver(metric_bowl, 2, 8, [[1.0, 0.0], [0.0, 1.0]])
+
+
+def test_warm_start_api_shifts_the_last_path() -> None:
+    solver = GeodesicSolver(metric_rational, 2, degree=6)
+    x, y = np.array([1.0, 2.0]), np.array([8.0, 7.0])
+    assert solver.warm_interior(x, y) is None
+    np.testing.assert_allclose(solver.line_interior(x, y)[0],
+                               x + solver.interior_s[0, 0] * (y - x), rtol=1e-15)
+    r = solver.solve(x, y)
+    np.testing.assert_array_equal(solver.warm_interior(x, y), r.path[1:-1])
+    x2, y2 = x + 0.5, y - 0.25
+    np.testing.assert_array_equal(solver.warm_interior(x2, y2),
+                                  solver.shifted_interior(r.path, x2, y2))
+    solver.reset()
+    solver.set_warm(r)
+    np.testing.assert_array_equal(solver.warm_interior(x, y), r.path[1:-1])
+
+
+def test_multistart_distance_never_worse_than_one_start() -> None:
+    metric = SimpleNamespace(M_casadi=metric_rational)
+    assert isinstance(make_geodesic_solver(metric, 2, 8, REGION), BoxGeodesicSolver)
+    assert type(make_geodesic_solver(metric, 2, 8, None)) is GeodesicSolver
+    pts = box_points(12, seed=7)
+    for box in (REGION, None):
+        multi = MultiStartDistance(metric, 2, 8, box)
+        single = make_geodesic_solver(metric, 2, 8, box)
+        for x, y in zip(pts[::2], pts[1::2], strict=True):
+            rm = multi.fresh(x, y)
+            assert rm.converged
+            assert rm.energy <= single.solve(x, y, warm_start=False).energy * (1 + 1e-12)
+            rf = multi.follow(x + 0.01, y)  # continuation from the fresh path
+            assert rf.converged
+        # with a box: line + 2 L-shaped starts, + the shifted last path once there is one
+        assert multi.n_solves == (3 + 5 * 4 if box is not None else 6 * 2) + 6

@@ -6,9 +6,11 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 import pytest
+from broken_metric import broken_metric
 
 from ccmpc import verify
-from ccmpc.models import CoupledTanks
+from ccmpc.processes import CSTR, CoupledTanks
+from ccmpc.verify.feasibility import NextDistance
 
 REGION = [[0.5, 10.0], [0.5, 10.0]]
 X_BOUNDS = [[0.0, 10.0], [0.0, 10.0]]
@@ -175,7 +177,7 @@ def test_certified_constant_metric_passes_on_true_model(tanks):
 
 def test_broken_metric_is_flagged(tanks):
     metric = ConstantMetric(W_CERT, L_CERT)
-    broken = verify.broken_metric(metric, factor=5.0, axis=1)
+    broken = broken_metric(metric, factor=5.0, axis=1)
     np.testing.assert_allclose(broken.W(np.ones(2)), np.diag([1, 5]) @ metric.W0 @ np.diag([1, 5]))
     np.testing.assert_allclose(broken.M(np.ones(2)) @ broken.W(np.ones(2)), np.eye(2), atol=1e-12)
     res = verify.check_lmi(broken, tanks, REGION, U_BOUNDS, SMALL)
@@ -185,7 +187,7 @@ def test_broken_metric_is_flagged(tanks):
 
 def test_energy_derivative_in_u_matches_finite_difference(tanks):
     metric = PolyMetric(W_CERT, L_CERT)
-    phi = verify._NextDistance(metric, tanks, 10.0, 8)
+    phi = NextDistance(metric, tanks, 10.0, 8)
     x, xs = np.array([3.0, 6.0]), np.array([5.0, 5.0])
     for u in (1.0, 4.5):
         _, g, _ = phi(x, u, xs)
@@ -251,7 +253,7 @@ def test_real_metric_passes_on_true_model_and_its_mutation_fails(tanks, real_met
     assert res.min_eig >= 0.999 * real_metric.margin
     assert res.bounds["fraction_ok"] == 1.0
     assert res.numpy_casadi_max_diff < 1e-9
-    bad = verify.check_lmi(verify.broken_metric(real_metric), tanks, REGION, U_BOUNDS, SMALL)
+    bad = verify.check_lmi(broken_metric(real_metric), tanks, REGION, U_BOUNDS, SMALL)
     assert bad.fraction_pd < 1.0 and bad.min_eig < 0
 
 
@@ -271,56 +273,6 @@ def test_unsaturated_contraction_controller_contracts_for_certified_metric(tanks
     assert np.all(res.pairs["d_next_min"] <= res.pairs["d_next_ctrl"] + 1e-9)
 
 
-class BowlMetric(ConstantMetric):
-    """W = (1 + x2^2) I: travel is cheap at large x2, so free geodesics bulge upwards."""
-
-    def __init__(self):
-        super().__init__(np.eye(2), [[0.0, 0.0]])
-
-    def W(self, x):
-        return (1.0 + x[1] ** 2) * np.eye(2)
-
-    def M(self, x):
-        return np.eye(2) / (1.0 + x[1] ** 2)
-
-    def W_casadi(self, x):
-        return (1 + x[1] ** 2) * ca.DM.eye(2)
-
-    def M_casadi(self, x):
-        return ca.DM.eye(2) / (1 + x[1] ** 2)
-
-
-def test_box_geodesic_equals_free_one_inside_and_stays_in_the_region():
-    from ccmpc.geodesic import GeodesicSolver
-
-    metric = PolyMetric(W_CERT, L_CERT)
-    box = verify.BoxGeodesicSolver(metric.M_casadi, 2, 8, REGION)
-    free = GeodesicSolver(metric.M_casadi, 2, degree=8)
-    rng = np.random.default_rng(2)
-    for _ in range(5):
-        x, y = rng.uniform(0.5, 10.0, 2), rng.uniform(0.5, 10.0, 2)
-        rf, rb = free.solve(x, y, warm_start=False), box.solve(x, y, warm_start=False)
-        assert rb.converged
-        if np.all((rf.path >= 0.5) & (rf.path <= 10.0)):
-            assert rb.distance == pytest.approx(rf.distance, rel=1e-9)
-        assert rb.distance >= rf.distance * (1 - 1e-12)
-    # a metric whose free geodesics leave the region: the box keeps the path inside
-    bowl = BowlMetric()
-    # (close to the hyperbolic half plane, whose geodesics are semicircles about x2 = 0: here
-    # of radius ~10.6 through the two points)
-    x, y = np.array([0.5, 9.5]), np.array([10.0, 9.5])
-    rf = GeodesicSolver(bowl.M_casadi, 2, degree=8).solve(x, y)
-    rb = verify.BoxGeodesicSolver(bowl.M_casadi, 2, 8, REGION).solve(x, y)
-    assert rf.path[:, 1].max() > 10.3  # the free path bulges out of the region
-    assert rb.converged and rb.path[:, 1].max() <= 10.0 + 1e-12
-    assert rb.distance > rf.distance
-    # no longer than the straight segment at x2 = 9.5
-    assert rb.distance <= 9.5 / math.sqrt(1 + 9.5**2)
-    # an endpoint outside the region widens the box to it
-    rb2 = verify.BoxGeodesicSolver(bowl.M_casadi, 2, 8, REGION).solve(np.array([5.0, 12.0]), y)
-    assert rb2.converged and rb2.path[:, 1].max() <= 12.0 + 1e-12
-
-
 def test_admissible_inputs_keep_the_next_state_in_X(tanks):
     xb = np.array(X_BOUNDS)
     # tau = 10 from a low upper tank and a high lower tank: the Euler step drives x2 below 0
@@ -335,3 +287,79 @@ def test_admissible_inputs_keep_the_next_state_in_X(tanks):
     assert tanks.step(x, np.array([b]), 1.0)[0] == pytest.approx(10.0)
     assert verify.admissible_inputs(CoupledTanks(discretisation="exact"), x, 1.0, 0.0, 10.0,
                                     xb) is None
+
+
+# --- the CSTR: the verification is process-agnostic -----------------------------------------
+CSTR_REGION = [[0.2, 0.8], [330.0, 370.0]]
+CSTR_X_BOUNDS = [[0.0, 1.0], [300.0, 400.0]]
+CSTR_U_BOUNDS = [[280.0, 320.0]]
+
+
+@pytest.mark.parametrize("disc, taus", [("euler", (0.05, 0.25)), ("exact", (0.05,))])
+def test_cstr_casadi_and_closed_form_jacobians_agree(disc, taus):
+    p = CSTR(discretisation=disc)
+    rng = np.random.default_rng(5)
+    X = rng.uniform([0.2, 330.0], [0.8, 370.0], size=(6, 2))
+    U = rng.uniform(280.0, 320.0, size=(6, 1))
+    for tau in taus:
+        cf = verify.batch_dynamics(p, X, U, tau, method="closed_form")
+        cs = verify.batch_dynamics(p, X, U, tau, method="casadi")
+        for a, b in zip(cf, cs, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(cf[0][2], p.step(X[2], U[2], tau), rtol=1e-12)
+
+
+def test_cstr_sample_pairs_gives_equilibria_in_region_with_u_in_U():
+    p = CSTR()
+    X, Xs, Us = verify.sample_pairs(p, CSTR_REGION, CSTR_U_BOUNDS, 50,
+                                    np.random.default_rng(0))
+    assert X.shape == Xs.shape == (50, 2) and Us.shape == (50, 1)
+    reg, ub = np.array(CSTR_REGION), np.array(CSTR_U_BOUNDS)
+    assert np.all((X >= reg[:, 0]) & (X <= reg[:, 1]))
+    assert np.all((Xs >= reg[:, 0] - 1e-12) & (Xs <= reg[:, 1] + 1e-12))
+    assert np.all((Us >= ub[:, 0]) & (Us <= ub[:, 1]))
+    for xs, us in zip(Xs, Us, strict=True):
+        assert np.abs(p.rhs(xs, us)).max() < 1e-9 * max(1.0, np.abs(xs).max())
+    # same seed, same pairs
+    again = verify.sample_pairs(p, CSTR_REGION, CSTR_U_BOUNDS, 50, np.random.default_rng(0))
+    np.testing.assert_array_equal(again[1], Xs)
+    # too narrow an input box: no target has u* in U, a one-line error
+    with pytest.raises(ValueError, match="u\\* in U"):
+        verify.sample_pairs(p, CSTR_REGION, [[0.0, 1.0]], 5, np.random.default_rng(0))
+
+
+def test_cstr_verify_runs_with_generic_columns_units_and_figure():
+    p = CSTR()
+    K = np.array([[-20.0, -1.0]])
+    metric = ConstantMetric(np.diag([1e-2, 1.0]), K @ np.diag([1e-2, 1.0]), tau=0.05, beta=0.1)
+    ctrl = LinearController(K, p.equilibrium_input, CSTR_U_BOUNDS)
+    small = verify.Settings(grid=6, random=40, pairs=12, u_grid=21, seed=1, check_pairs=1,
+                            check_geodesic_pairs=3)
+    out = verify.verify(metric, p, CSTR_REGION, CSTR_X_BOUNDS, CSTR_U_BOUNDS, small,
+                        controller=ctrl)
+    feas = out["feasibility"]
+    assert set(feas.pairs) == set(verify.pair_columns(2))
+    assert feas.n_pairs == 12 and out["lmi"].n_points == 6 * 6 * 5 + 40
+    assert set(out["verdict"]) >= {"lmi_holds", "constraint_always_feasible",
+                                   "paper_claim_holds"}
+    assert "true euler model" in out["findings"][0]
+    if feas.infeasible_nearest["n_infeasible"]:  # mixed units: per state, never "cm"
+        assert "mol/L" in out["findings"][2] and "cm" not in out["findings"][2]
+    frame = verify.pairs_frame(feas, 2)
+    assert list(frame.columns) == verify.pair_columns(2)
+    assert str(frame["feasible"].dtype) == "Int64"
+    from ccmpc.verify import figure
+
+    fig = figure.verification_figure(out["lmi"], feas, p, 0.05, 0.1)
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "$c_A$ [mol/L]" and ax.get_ylabel() == "$T$ [K]"
+    assert "min" in fig.get_suptitle()
+
+
+def test_pair_columns_are_generic_in_n():
+    cols = verify.pair_columns(3)
+    assert cols[:6] == ["x1", "x2", "x3", "xs1", "xs2", "xs3"]
+    assert {"x_next1", "x_next2", "x_next3"} <= set(cols)
+    assert verify.pair_columns(2) == verify.PAIR_COLUMNS
+    with pytest.raises(ValueError, match="metric has n = 3"):
+        verify.check_dimensions(SimpleNamespace(n=3, m=1, source="metric"), CSTR())

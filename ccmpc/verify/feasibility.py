@@ -1,0 +1,537 @@
+"""Check 3 of stage 2: feasibility of the contraction constraint (shrinking_Rdist) with u in U.
+
+For sampled pairs ``(x, x*)``, ``x*`` an equilibrium of the process in the region with ``u*``
+in ``U`` (:meth:`~ccmpc.models.Process.sample_equilibria`): is
+``min_{u in U} d(F(x, u), x*) <= sqrt(1 - beta) d(x, x*)``? Also with ``u`` restricted to the
+inputs keeping ``x+`` in ``X`` (the MPC's state bounds), and for the saturated and the
+unsaturated contraction controller (ctl int taus).
+
+Which distance
+--------------
+``d`` is the length of the shortest path *inside the contraction region* (widened to an
+endpoint outside it, e.g. ``x+``), the distance the MPC constrains (its path nodes are bounded
+by ``region.x``), computed by :class:`ccmpc.geodesic.BoxGeodesicSolver`; outside the region the
+metric is an uncertified extrapolation. ``Settings.geodesic_box = "none"`` gives the free
+distance instead. The energy has local minima over paths, so each new problem is solved from
+several starting paths (:class:`ccmpc.geodesic.MultiStartDistance`), and the margins of a
+sample of pairs are recomputed at a higher degree (``geodesic_check``).
+
+The search over ``u`` (scalar input)
+------------------------------------
+Sampling ``u_grid`` inputs per pair costs ``pairs x u_grid`` geodesics. Instead, per pair,
+``phi(u) = d(F(x, u), x*)^2`` (the geodesic energy) is minimised over ``U = [lo, hi]`` by a
+*safeguarded projected Newton* iteration that uses, from every geodesic solve, both ``phi`` and
+its exact derivative: by the envelope theorem ``dphi/du = (dE/dx)(z*, x+, x*) dF/du`` with
+``E`` the discrete energy at the converged interior nodes ``z*`` (``grad_z E = 0``). The
+curvature is the secant of ``phi'`` once two points are known, and first the constant-metric
+value ``2 B^T M(x+) B`` (exact when ``M`` is constant and ``x+`` affine in ``u``). A bracket
+``[a, b]`` is shrunk with the sign of ``phi'``; steps leaving it are replaced by bisection (or
+by a not yet visited bound of ``U``); the iteration stops at a KKT point (``phi' = 0`` inside,
+or ``phi'`` pointing out of ``U`` at a bound) to ``u_tol = 1e-4 (hi - lo) / (u_grid - 1)``.
+Started at the controller's saturated input, it takes a few geodesic solves per pair after a
+multi-start first one; the later solves continue (warm start) from the previous ``u``.
+
+It returns a KKT point over the *continuous* interval, at least as good as the best of
+``u_grid`` sampled values whenever ``phi`` is unimodal on ``U``. Unimodality is not assumed
+blindly: the ``check_pairs`` pairs with the smallest margin (the infeasibility claims) and as
+many random ones are re-searched by brute force over all ``u_grid`` inputs (continuation in both
+directions), and the largest amount by which the grid beat the Newton search is reported
+(``grid_check.max_improvement``; ``<= 0`` up to the geodesic tolerance: the search was exact).
+
+``m > 1`` inputs are not supported (``NotImplementedError``).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import casadi as ca
+import numpy as np
+
+from ccmpc.geodesic import DEFAULT_DEGREE, GeodesicResult, MultiStartDistance
+from ccmpc.models import Process
+from ccmpc.verify.common import as_box, batch_dynamics, inside, nanmean
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from ccmpc.verify import Settings
+
+BOOLEAN_COLUMNS = ("feasible", "next_in_bounds", "next_in_region", "saturated", "ctrl_feasible",
+                   "unsat_feasible", "converged", "grid_checked", "admissible", "feasible_in_X",
+                   "ctrl_geodesic_leaves_region")
+"""Per-pair columns holding 0/1 (NaN where not computed)."""
+
+
+def pair_columns(n: int) -> list[str]:
+    """Columns of the per-pair table (``feasibility.pairs``) for ``n`` states.
+
+    ``x1..xn`` (the state), ``xs1..xsn`` (the target ``x*``), ``x_next1..x_nextn`` (``x+`` at the
+    minimising ``u``), then scalars; booleans as 0/1 (:data:`BOOLEAN_COLUMNS`).
+    """
+    def vec(prefix: str) -> list[str]:
+        return [f"{prefix}{i + 1}" for i in range(n)]
+
+    return [
+        *vec("x"), *vec("xs"), "u_star", "d", "u_min", "d_next_min", "ratio_min", "margin",
+        "feasible", *vec("x_next"), "next_in_bounds", "next_in_region", "u_ctrl",
+        "u_ctrl_unsat", "saturated", "d_controller", "ctrl_geodesic_leaves_region",
+        "d_next_ctrl", "ratio_ctrl", "ctrl_feasible", "d_next_unsat", "unsat_feasible",
+        "n_solves", "converged", "grid_checked", "u_grid_best", "d_next_grid", "admissible",
+        "d_next_min_in_X", "margin_in_X", "feasible_in_X",
+    ]
+
+
+PAIR_COLUMNS = pair_columns(2)
+"""The per-pair columns of a two-state process (:func:`pair_columns` for any ``n``)."""
+
+
+def _count(n: int) -> str:
+    words = ("no", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine")
+    return words[n] if 0 <= n < len(words) else str(n)
+
+
+def _stack(cols: dict, prefix: str, n: int) -> np.ndarray:
+    return np.column_stack([cols[f"{prefix}{i + 1}"] for i in range(n)])
+
+
+# --------------------------------------------------------------------------------------------
+# pairs and the distance after one step
+# --------------------------------------------------------------------------------------------
+def sample_pairs(process: Process, region: Any, u_bounds: Any, n_pairs: int,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs ``(x, x*)``: ``x`` uniform in the region, ``x*`` an equilibrium in it with ``u*`` in U.
+
+    ``X`` is drawn first; then batches of ``n_pairs`` equilibria
+    (:meth:`~ccmpc.models.Process.sample_equilibria`) until ``n_pairs`` of them have their
+    input ``u*`` (:meth:`~ccmpc.models.Process.equilibrium_input`) in ``U``.
+
+    Returns ``(X (P, n), X_star (P, n), U_star (P, m))``.
+    """
+    region, u_bounds = as_box(region, "region"), as_box(u_bounds, "u_bounds")
+    X = rng.uniform(region[:, 0], region[:, 1], size=(n_pairs, process.n))
+    Xs = np.empty_like(X)
+    Us = np.empty((n_pairs, process.m))
+    k = 0
+    for _ in range(1000):
+        for xs in process.sample_equilibria(region, n_pairs, rng):
+            us = process.equilibrium_input(xs)
+            if inside(us[None], u_bounds)[0]:
+                Xs[k], Us[k] = xs, us
+                k += 1
+                if k == n_pairs:
+                    return X, Xs, Us
+    raise ValueError(f"no equilibrium of {process.name} in the region has its input u* in U")
+
+
+def visiting_order(X: np.ndarray, Xs: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """An order of the pairs in which consecutive problems are close (for warm starts).
+
+    Sorted by the target's first state, then the state's last .. second states, each rounded to
+    a bucket of the leading decimal digit of the region's width (``10^floor(log10 width)``),
+    then the state's first component.
+    """
+    unit = 10.0 ** np.floor(np.log10(region[:, 1] - region[:, 0]))
+    keys = [X[:, 0]] + [np.round(X[:, i] / unit[i]) for i in range(1, X.shape[1])]
+    return np.lexsort((*keys, np.round(Xs[:, 0] / unit[0])))
+
+
+class NextDistance:
+    """``phi(u) = d(F(x, u), x*)^2`` and ``dphi/du`` through
+    :class:`~ccmpc.geodesic.MultiStartDistance` (the envelope theorem, see the module
+    docstring)."""
+
+    def __init__(self, metric: Any, process: Process, tau: float, degree: int,
+                 box: Any | None = None):
+        self.process, self.tau, self.metric = process, tau, metric
+        self.geo = MultiStartDistance(metric, process.n, degree, box)
+        z = ca.SX.sym("z", (self.geo.degree - 1) * process.n)
+        x = ca.SX.sym("x", process.n)
+        y = ca.SX.sym("y", process.n)
+        E = self.geo.energy_function(z, x, y)
+        self._grad = ca.Function("dE_dx", [z, x, y], [ca.gradient(E, x)])
+
+    @property
+    def n_solves(self) -> int:
+        """Newton runs of the geodesic solvers so far."""
+        return self.geo.n_solves
+
+    def __call__(self, x: np.ndarray, u: float, x_star: np.ndarray, fresh: bool = False,
+                 hint: GeodesicResult | None = None) -> tuple[float, float, dict]:
+        """``(phi, dphi/du, info)`` at ``u``; ``fresh`` starts a new continuation (``hint``:
+        see :meth:`~ccmpc.geodesic.MultiStartDistance.fresh`)."""
+        xn, _, B = batch_dynamics(self.process, x[None], np.array([[u]]), self.tau)
+        xn, B = xn[0], B[0, :, 0]
+        res = self.geo.fresh(xn, x_star, hint) if fresh else self.geo.follow(xn, x_star)
+        g = 0.0
+        if res.distance > 0:
+            dEdx = np.array(self._grad(res.path[1:-1].ravel(), xn, x_star)).ravel()
+            g = float(dEdx @ B)
+        return float(res.energy), g, {"x_next": xn, "B": B, "converged": bool(res.converged)}
+
+    def curvature(self, x_next: np.ndarray, B: np.ndarray) -> float:
+        """``2 B^T M(x+) B``: ``phi''`` for a constant metric (``x+`` affine in ``u``)."""
+        return float(2.0 * B @ np.asarray(self.metric.M(x_next), float) @ B)
+
+
+def minimise_next_distance(phi: NextDistance, x: np.ndarray, x_star: np.ndarray, lo: float,
+                           hi: float, u0: float, u_tol: float, max_iter: int = 20,
+                           confirm: bool = False, hint: GeodesicResult | None = None) -> dict:
+    """Minimise ``d(F(x, u), x*)`` over ``u in [lo, hi]`` (safeguarded projected Newton).
+
+    See the module docstring. The first solve is a fresh multi-start one (with ``hint``, e.g.
+    the geodesic of ``d(x, x*)``), the others continue from it; ``confirm`` re-solves fresh at
+    the minimiser. Returns ``{u, energy, distance, x_next, converged, n_evaluations, cache}``
+    with ``cache`` every evaluated ``u -> (energy, derivative)``.
+    """
+    cache: dict[float, tuple[float, float]] = {}
+    info_of: dict[float, dict] = {}
+
+    def ev(u: float, fresh: bool = False) -> tuple[float, float]:
+        if u not in cache or fresh:
+            E, g, info = phi(x, u, x_star, fresh=fresh or not cache, hint=hint)
+            if u not in cache or E < cache[u][0]:
+                cache[u], info_of[u] = (E, g), info
+        return cache[u]
+
+    a, b = lo, hi
+    u = float(np.clip(u0, lo, hi))
+    E, g = ev(u)
+    prev: tuple[float, float] | None = None
+    for _ in range(max_iter):
+        if (u <= lo and g >= 0) or (u >= hi and g <= 0) or g == 0:
+            break  # KKT point
+        if g > 0:
+            b = min(b, u)
+        else:
+            a = max(a, u)
+        if b - a <= u_tol:
+            break
+        h = None
+        if prev is not None and prev[0] != u:
+            s = (g - prev[1]) / (u - prev[0])
+            if s > 0:
+                h = s
+        if h is None:
+            h = phi.curvature(info_of[u]["x_next"], info_of[u]["B"])
+        u_new = u - g / h if h > 0 else (b if g < 0 else a)
+        if not a < u_new < b:
+            edge = b if g < 0 else a
+            if edge in (lo, hi) and edge not in cache:
+                u_new = edge  # an unvisited bound of U: the minimiser may sit on it
+            else:
+                u_new = 0.5 * (u + edge)
+        if abs(u_new - u) <= u_tol:
+            ev(u_new)  # converged: one last evaluation at the Newton point
+            break
+        prev = (u, g)
+        u = u_new
+        E, g = ev(u)
+    u_best = min(cache, key=lambda k: cache[k][0])
+    if confirm:  # a fresh multi-start solve at the minimiser, in case the continuation drifted
+        ev(u_best, fresh=True)
+        u_best = min(cache, key=lambda k: cache[k][0])
+    E_best = cache[u_best][0]
+    return {"u": u_best, "energy": E_best, "distance": math.sqrt(max(E_best, 0.0)),
+            "x_next": info_of[u_best]["x_next"], "n_evaluations": len(cache), "cache": cache,
+            "converged": all(info_of[k]["converged"] for k in cache)}
+
+
+def admissible_inputs(process: Process, x: np.ndarray, tau: float, lo: float, hi: float,
+                      x_box: np.ndarray) -> tuple[float, float] | None:
+    """``{u in [lo, hi] : F(x, u) in X}`` as ``(a, b)`` (empty if ``a > b``), control-affine
+    scalar-input models only (``x+ = f + B u``: an interval); None otherwise."""
+    if not getattr(process, "control_affine", False) or process.m != 1:
+        return None
+    f = np.asarray(process.f(x, tau), float)
+    B = np.asarray(process.B(tau), float)[:, 0]
+    a, b = lo, hi
+    for fi, Bi, (xl, xh) in zip(f, B, x_box, strict=True):
+        if Bi == 0:
+            if not xl <= fi <= xh:
+                return (1.0, 0.0)
+            continue
+        u1, u2 = sorted(((xl - fi) / Bi, (xh - fi) / Bi))
+        a, b = max(a, u1), min(b, u2)
+    return (a, b) if a <= b else (1.0, 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# the check
+# --------------------------------------------------------------------------------------------
+@dataclass
+class FeasibilityResult:
+    """Outcome of the feasibility check of (shrinking_Rdist); ``pairs`` holds one row per pair
+    (columns :func:`pair_columns`)."""
+
+    n_pairs: int
+    beta: float
+    rate: float
+    fraction_feasible: float
+    worst_margin: float
+    worst_pair: dict
+    infeasible_nearest: dict
+    best_ratio: float
+    worst_ratio: float
+    median_ratio: float
+    fraction_next_in_bounds: float
+    state_bounds: dict
+    controller: dict
+    grid_check: dict
+    geodesic_check: dict
+    search: dict
+    pairs: dict = field(repr=False, default_factory=dict)
+
+    def summary(self) -> dict:
+        """The JSON-ready fields (no per-pair table)."""
+        out = asdict(self)
+        out.pop("pairs")
+        return out
+
+
+def pairs_frame(feas: FeasibilityResult, n: int) -> pd.DataFrame:
+    """The per-pair table as a DataFrame (booleans and counts as nullable ``Int64``)."""
+    import pandas as pd
+
+    frame = pd.DataFrame(feas.pairs, columns=pair_columns(n))
+    for col in (*BOOLEAN_COLUMNS, "n_solves"):
+        frame[col] = frame[col].astype("Int64")
+    return frame
+
+
+def _nearest_infeasible(cols: dict, n: int) -> dict:
+    """How close to its target an infeasible pair can be: the least ``d(x, x*)`` and the least
+    ``|x - x*|`` over the infeasible pairs (None if there are none)."""
+    bad = cols["feasible"] == 0
+    if not bad.any():
+        return {"n_infeasible": 0, "min_d": None, "min_euclidean": None}
+    eu = functools.reduce(np.hypot, [cols[f"x{i + 1}"] - cols[f"xs{i + 1}"] for i in range(n)])
+    return {"n_infeasible": int(bad.sum()), "min_d": float(cols["d"][bad].min()),
+            "min_euclidean": float(np.abs(eu)[bad].min())}
+
+
+def default_controller(metric: Any, process: Process, u_bounds: Any,
+                       degree: int | None = None) -> Any | None:
+    """The contraction controller (ctl int taus) of ``ccmpc.controllers``, or None if absent."""
+    try:
+        from ccmpc.controllers import ContractionController
+    except ImportError:
+        return None
+    return ContractionController(metric, process.equilibrium_input, np.asarray(u_bounds, float),
+                                 n=process.n, degree=degree or DEFAULT_DEGREE)
+
+
+def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
+                      settings: Settings, x_bounds: Any | None = None, controller: Any = "auto",
+                      tau: float | None = None, beta: float | None = None) -> FeasibilityResult:
+    """Is (shrinking_Rdist) feasible with ``u`` in ``U`` at sampled pairs ``(x, x*)``?
+
+    For each pair: ``d = d(x, x*)``; ``min_u d(F(x, u), x*)`` (:func:`minimise_next_distance`);
+    the controller's saturated ``u`` and unsaturated ``u`` and the distances they reach.
+    ``margin = sqrt(1 - beta) d - min_u d+`` (negative: infeasible). ``controller`` is an object
+    with ``.control(x, x_star)`` returning ``.u, .u_unsat, .saturated``; ``"auto"`` builds the
+    contraction controller if ``ccmpc.controllers`` exists; ``None`` skips it.
+    """
+    tau = float(metric.tau if tau is None else tau)
+    beta = float(metric.beta if beta is None else beta)
+    if process.m != 1:
+        raise NotImplementedError("the u search handles scalar inputs only (m = 1)")
+    if settings.geodesic_box not in ("region", "none"):
+        raise ValueError(f"geodesic_box must be 'region' or 'none', got {settings.geodesic_box!r}")
+    n = process.n
+    region_a, u_box = as_box(region, "region"), as_box(u_bounds, "u_bounds")
+    x_box = as_box(x_bounds, "x_bounds") if x_bounds is not None else region_a
+    lo, hi = float(u_box[0, 0]), float(u_box[0, 1])
+    rate = math.sqrt(1.0 - beta)
+    u_tol = 1e-4 * (hi - lo) / (settings.u_grid - 1)
+    if isinstance(controller, str) and controller == "auto":
+        controller = default_controller(metric, process, u_box, settings.geodesic_degree)
+    rng = np.random.default_rng(settings.seed + 1)
+    X, Xs, Us = sample_pairs(process, region_a, u_box, settings.pairs, rng)
+    P = X.shape[0]
+    cols: dict[str, np.ndarray] = {c: np.full(P, np.nan) for c in pair_columns(n)}
+    for j in range(n):
+        cols[f"x{j + 1}"], cols[f"xs{j + 1}"] = X[:, j], Xs[:, j]
+    cols["u_star"] = Us[:, 0]
+
+    box = region_a if settings.geodesic_box == "region" else None
+    dist = MultiStartDistance(metric, n, settings.geodesic_degree, box)
+    phi = NextDistance(metric, process, tau, settings.geodesic_degree, box)
+    t0 = time.perf_counter()
+    t_ctrl = 0.0
+    n_unconv = 0
+    for i in visiting_order(X, Xs, region_a):
+        x, xs = X[i], Xs[i]
+        n0 = phi.n_solves + dist.n_solves
+        r0 = dist.fresh(x, xs)
+        d0, conv = r0.distance, bool(r0.converged)
+        u0 = float(np.clip(Us[i, 0], lo, hi))
+        if controller is not None:
+            tc = time.perf_counter()
+            c = controller.control(x, xs)
+            t_ctrl += time.perf_counter() - tc
+            d_c = getattr(c, "distance", None)
+            if d_c is not None:  # the controller's own (free) geodesic x* -> x
+                cols["d_controller"][i] = float(d_c)
+            geo = getattr(c, "geodesic", None)
+            if geo is not None:
+                cols["ctrl_geodesic_leaves_region"][i] = float(
+                    not np.all(inside(np.asarray(geo.path), region_a, tol=1e-9)))
+            u_c = float(np.asarray(c.u, float).ravel()[0])
+            u_un = float(np.asarray(c.u_unsat, float).ravel()[0])
+            cols["u_ctrl"][i], cols["u_ctrl_unsat"][i] = u_c, u_un
+            cols["saturated"][i] = float(bool(c.saturated))
+            u0 = float(np.clip(u_c, lo, hi))
+        res = minimise_next_distance(phi, x, xs, lo, hi, u0, u_tol, settings.max_iter,
+                                     confirm=settings.confirm, hint=r0)
+        conv &= res["converged"]
+        # the same search restricted to the inputs whose x+ stays in X (the MPC's state bounds)
+        adm = admissible_inputs(process, x, tau, lo, hi, x_box)
+        if adm is not None:
+            cols["admissible"][i] = float(adm[0] <= adm[1])
+            if adm[0] > adm[1]:
+                cols["d_next_min_in_X"][i] = np.inf
+            elif adm[0] <= res["u"] <= adm[1]:
+                cols["d_next_min_in_X"][i] = res["distance"]
+            else:
+                res_x = minimise_next_distance(phi, x, xs, adm[0], adm[1],
+                                               float(np.clip(res["u"], *adm)), u_tol,
+                                               settings.max_iter, confirm=settings.confirm,
+                                               hint=r0)
+                cols["d_next_min_in_X"][i] = res_x["distance"]
+        if controller is not None:
+            E_c = res["cache"][u0][0] if u0 in res["cache"] else phi(x, u0, xs, fresh=True)[0]
+            cols["d_next_ctrl"][i] = math.sqrt(max(E_c, 0.0))
+            if u_un == u0:
+                cols["d_next_unsat"][i] = cols["d_next_ctrl"][i]
+            else:
+                xn_un = batch_dynamics(process, x[None], np.array([[u_un]]), tau)[0][0]
+                cols["d_next_unsat"][i] = phi.geo.follow(xn_un, xs).distance
+        cols["d"][i] = d0
+        cols["u_min"][i] = res["u"]
+        cols["d_next_min"][i] = res["distance"]
+        for j in range(n):
+            cols[f"x_next{j + 1}"][i] = res["x_next"][j]
+        cols["next_in_bounds"][i] = float(inside(res["x_next"][None], x_box)[0])
+        cols["next_in_region"][i] = float(inside(res["x_next"][None], region_a)[0])
+        cols["n_solves"][i] = phi.n_solves + dist.n_solves - n0
+        cols["converged"][i] = float(conv)
+        n_unconv += not conv
+    t_search = time.perf_counter() - t0
+
+    d = cols["d"]
+    tol = settings.feasibility_tol * np.maximum(1.0, d)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cols["ratio_min"] = np.where(d > 0, cols["d_next_min"] / d, 0.0)
+        cols["margin"] = rate * d - cols["d_next_min"]
+        cols["feasible"] = (cols["margin"] >= -tol).astype(float)
+        cols["margin_in_X"] = rate * d - cols["d_next_min_in_X"]
+        cols["feasible_in_X"] = np.where(np.isnan(cols["admissible"]), np.nan,
+                                         (cols["margin_in_X"] >= -tol).astype(float))
+        if controller is not None:
+            cols["ratio_ctrl"] = np.where(d > 0, cols["d_next_ctrl"] / d, 0.0)
+            cols["ctrl_feasible"] = (cols["d_next_ctrl"] <= rate * d + tol).astype(float)
+            cols["unsat_feasible"] = (cols["d_next_unsat"] <= rate * d + tol).astype(float)
+
+    # Brute-force cross-check of the u search on the worst and on random pairs: all u_grid
+    # inputs, by continuation in both directions (fresh at each sweep's start), the lower
+    # energy per u.
+    cols["grid_checked"] = np.zeros(P)
+    n_check = min(settings.check_pairs, P)
+    worst_idx = list(np.argsort(cols["margin"])[:n_check])
+    rest = np.setdiff1d(np.arange(P), worst_idx)
+    rand_idx = list(rng.choice(rest, size=min(n_check, rest.size), replace=False))
+    u_all = np.linspace(lo, hi, settings.u_grid)
+    improvements = []
+    t1 = time.perf_counter()
+    for i in worst_idx + rand_idx:
+        E = np.full(u_all.size, np.inf)
+        for sweep in (range(u_all.size), range(u_all.size - 1, -1, -1)):
+            for n_u, j in enumerate(sweep):
+                E[j] = min(E[j], phi(X[i], float(u_all[j]), Xs[i], fresh=n_u == 0)[0])
+        j = int(np.argmin(E))
+        cols["grid_checked"][i] = 1.0
+        cols["u_grid_best"][i] = u_all[j]
+        cols["d_next_grid"][i] = math.sqrt(max(E[j], 0.0))
+        improvements.append(cols["d_next_min"][i] - cols["d_next_grid"][i])
+    t_check = time.perf_counter() - t1
+
+    # Geodesic check: d and d+ (at u_min) again at a higher degree, from the multi-start
+    # starting paths, on the worst pairs and random ones.
+    t2 = time.perf_counter()
+    n_geo = min(settings.check_geodesic_pairs, P)
+    geo_idx = list(dict.fromkeys(worst_idx + list(rng.choice(P, size=n_geo, replace=False))))
+    fine = MultiStartDistance(metric, n, settings.check_degree, box)
+    X_next = _stack(cols, "x_next", n)
+    margin_diff, flips, d_drop = [], 0, []
+    for i in geo_idx:
+        d_f = fine.fresh(X[i], Xs[i]).distance
+        m_f = rate * d_f - fine.fresh(X_next[i], Xs[i]).distance
+        margin_diff.append(abs(m_f - cols["margin"][i]))
+        flips += (m_f >= -tol[i]) != bool(cols["feasible"][i])
+        d_drop.append((cols["d"][i] - d_f) / max(cols["d"][i], 1e-300))
+    t_geo = time.perf_counter() - t2
+
+    k = int(np.argmin(cols["margin"]))
+    ctrl: dict[str, Any] = {"available": controller is not None}
+    if controller is not None:
+        sat = cols["saturated"] == 1
+        ctrl.update(
+            fraction_feasible=float(np.mean(cols["ctrl_feasible"])),
+            fraction_saturated=float(np.mean(sat)),
+            fraction_feasible_when_saturated=(float(np.mean(cols["ctrl_feasible"][sat]))
+                                              if sat.any() else None),
+            fraction_feasible_when_unsaturated=(float(np.mean(cols["ctrl_feasible"][~sat]))
+                                                if (~sat).any() else None),
+            fraction_unsaturated_law_feasible=float(np.mean(cols["unsat_feasible"])),
+            worst_ratio=float(np.max(cols["ratio_ctrl"])),
+            fraction_geodesic_leaves_region=nanmean(cols["ctrl_geodesic_leaves_region"]),
+            time_s=t_ctrl,
+        )
+    worst_keys = ([f"x{j + 1}" for j in range(n)] + [f"xs{j + 1}" for j in range(n)]
+                  + ["d", "u_min", "d_next_min", "ratio_min", "margin"])
+    return FeasibilityResult(
+        n_pairs=P,
+        beta=beta,
+        rate=rate,
+        fraction_feasible=float(np.mean(cols["feasible"])),
+        worst_margin=float(cols["margin"][k]),
+        worst_pair={c: cols[c][k] for c in worst_keys},
+        infeasible_nearest=_nearest_infeasible(cols, n),
+        best_ratio=float(np.min(cols["ratio_min"])),
+        worst_ratio=float(np.max(cols["ratio_min"])),
+        median_ratio=float(np.median(cols["ratio_min"])),
+        fraction_next_in_bounds=float(np.mean(cols["next_in_bounds"])),
+        state_bounds={
+            "computed": bool(not np.all(np.isnan(cols["admissible"]))),
+            "fraction_admissible": nanmean(cols["admissible"]),
+            "fraction_feasible_in_X": nanmean(cols["feasible_in_X"]),
+            "worst_margin_in_X_admissible": (
+                float(np.min(cols["margin_in_X"][cols["admissible"] == 1]))
+                if np.any(cols["admissible"] == 1) else None),
+            "note": "u restricted to {u in U : F(x, u) in X}; not admissible: x+ leaves X for "
+                    "every u in U, so no input is feasible for the MPC whatever the metric",
+        },
+        controller=ctrl,
+        grid_check={"n_pairs": len(improvements), "u_grid": settings.u_grid,
+                    "max_improvement": float(max(improvements)) if improvements else None,
+                    "time_s": t_check},
+        geodesic_check={"n_pairs": len(geo_idx), "degree": settings.check_degree,
+                        "starts": (f"warm, line, {_count(n)} L-shaped paths"
+                                   if box is not None else "warm, line"),
+                        "max_margin_change": float(max(margin_diff)) if margin_diff else None,
+                        "feasibility_flips": int(flips),
+                        "max_relative_d_overestimate": float(max(d_drop)) if d_drop else None,
+                        "time_s": t_geo},
+        search={"method": "safeguarded projected Newton on d(F(x,u),x*)^2 over U",
+                "u_tol": u_tol, "mean_solves_per_pair": float(np.mean(cols["n_solves"])),
+                "max_solves_per_pair": int(np.max(cols["n_solves"])),
+                "pairs_with_unconverged_geodesic": int(n_unconv),
+                "geodesic_degree": settings.geodesic_degree,
+                "geodesic_box": settings.geodesic_box, "time_s": t_search},
+        pairs=cols,
+    )
