@@ -84,9 +84,11 @@ def test_sos_route_is_the_euler_model_up_to_the_stated_error(degree):
     cA_next = pieces.w_next[0](S)
     assert np.max(np.abs(cA_next - xn[:, 0])) <= tau * err * 0.8 * (1 + 1e-9)
     assert np.max(np.abs(pieces.w_now[0](S) - X[:, 0])) < 1e-12
-    A_poly = np.array([[pieces.abA[i, j](S) for j in range(2)] for i in range(2)]).transpose(2, 0, 1)
+    A_poly = np.array([[pieces.abA[i, j](S) for j in range(2)] for i in range(2)])
+    A_poly = A_poly.transpose(2, 0, 1)
     assert np.max(np.abs(A_poly[:, 0, 0] - A[:, 0, 0])) <= tau * err * (1 + 1e-9)
-    assert route.w_next_range[0, 0] <= xn[:, 0].min() and xn[:, 0].max() <= route.w_next_range[0, 1]
+    lo, hi = route.w_next_range[0]
+    assert lo <= xn[:, 0].min() and xn[:, 0].max() <= hi
 
 
 def test_params_schema_and_registry():

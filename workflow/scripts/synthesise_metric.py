@@ -1,4 +1,4 @@
-"""Stage 1: synthesise one metric by SOS (min:sos) -> <workdir>/results/metrics/tau{tau}_beta{beta}.json.
+"""Stage 1: synthesise one metric by SOS (min:sos) -> results/metrics/tau{tau}_beta{beta}.json.
 
 Thin: parses the wildcards, builds the process from ``plant``, calls
 :func:`ccmpc.metrics.synthesise` and writes the artifact atomically. Infeasible or failed
