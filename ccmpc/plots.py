@@ -1,7 +1,7 @@
 """Stage 4 figures (matplotlib, object-oriented API: no pyplot state, Agg/SVG canvases only).
 
-* :func:`simulation_figure`: the paper's simulation figure, ``x1``, ``x2`` against the targets
-  and ``u`` with its bounds over ``[0, t_end]``, the main MPC with the baselines overlaid;
+* :func:`simulation_figure`: the paper's simulation figure, each state against its target and
+  each input with its bounds over ``[0, t_end]``, the main MPC with the baselines overlaid;
 * :func:`distance_figure`: ``d(x_k, x*_k)`` (log scale) against the guaranteed envelope
   ``sqrt(1 - beta)^(k - k0) d(x_k0, x*_k0)`` of (shrinking_Rdist);
 * :func:`sweep_figure`: heat maps of IAE, control energy and median solve time over
@@ -10,6 +10,11 @@
   single-timescale MPC, with the control period ``tau_Delta`` as the real-time limit;
 * :func:`run_figure`: a small diagnostic figure of one closed-loop run (the sweep runs).
 
+Every name, label and unit comes from the process description in the context
+(``context["process"]``, :func:`ccmpc.tables.process_of`); trajectories have the generic
+columns ``x1..xn``, ``ref_x1..ref_xn``, ``u`` (or ``u1..um``). Solve times are wall-clock
+seconds whatever the process's time unit.
+
 :func:`save_figure` writes PNG and SVG atomically with the producing config in the metadata.
 """
 
@@ -17,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -29,6 +35,7 @@ from matplotlib.figure import Figure
 
 from ccmpc import __version__, io
 from ccmpc import config as cc
+from ccmpc import tables as ct
 
 # Print-readable defaults: 7 in wide (a two-column page), 8-9 pt text, PNG at 200 dpi.
 RC = {
@@ -49,8 +56,50 @@ STYLES = {
 }
 TARGET_STYLE = {"color": "#CC79A7", "lw": 1.0, "ls": (0, (4, 2)), "zorder": 2}
 BOUND_STYLE = {"color": "0.35", "lw": 0.9, "ls": (0, (1, 1.5))}
-HEAT_METRICS = [("iae", "IAE [cm s]", 1.0), ("control_energy", "control energy [V² s]", 1.0),
-                ("median_s", "median solve time [ms]", 1e3)]
+STATE_COLORS = ["#0072B2", "#D55E00", "#009E73", "#E69F00", "#56B4E9", "#CC79A7"]
+
+
+def heat_metrics(df: pd.DataFrame, context: Mapping) -> list[tuple[str, str, float]]:
+    """``[(column, label, scale)]`` of the sweep heat maps (:func:`ccmpc.tables.heat_columns`):
+    the IAE (one panel per state when the states' units differ), the control energy (the
+    economic cost instead when the MPC's cost is not ``||u||^2``), the median solve time. A
+    table without numbers in the per-state IAE (or economic cost) columns, e.g. from summaries
+    that predate them, shows the summed IAE, marked as mixed units (or the control energy)."""
+    proc = ct.process_of(context)
+
+    def has(col: str) -> bool:  # a column with at least one number
+        return col in df.columns and bool(np.isfinite(
+            pd.to_numeric(df[col], errors="coerce").to_numpy(float)).any())
+
+    cols = ct.heat_columns(context, proc)
+    if any(c.startswith("iae_") and not has(c) for c, _, _ in cols) and has("iae"):
+        cols = [("iae", "IAE", ct.iae_unit_text(proc))] + [
+            c for c in cols if not c[0].startswith("iae_")]
+    if any(c == "economic_cost" for c, _, _ in cols) and not has("economic_cost") \
+            and has("control_energy"):
+        cols = [("control_energy", "control energy", ct.energy_unit_text(proc))
+                if c[0] == "economic_cost" else c for c in cols]
+    out = []
+    for col, title, unit in cols:
+        if col.startswith("iae_"):
+            title = "IAE of " + symbol(title.removeprefix("IAE of "))
+        if col == "economic_cost":
+            title = "economic cost Σ l τ_Δ"
+        scale = 1e3 if col.endswith("_s") else 1.0
+        label = f"{title} [{unit}]" if unit and not unit.startswith("mixed") else (
+            f"{title} ({unit})" if unit else title)
+        out.append((col, label, scale))
+    return out
+
+
+def symbol(name: str) -> str:
+    """A variable's symbol for figures (``x1`` -> ``x₁``)."""
+    return ct.symbol(name)
+
+
+def _time_label(proc: Mapping, note: str = "") -> str:
+    label = f"time t{ct.brackets(ct.time_unit(proc))}"
+    return f"{label}  ({note})" if note else label
 
 
 def _style(run_id: str, index: int) -> dict:
@@ -98,7 +147,7 @@ def save_all(fig: Figure, paths: Sequence[str | Path], metadata: Mapping[str, st
 
 # ----------------------------------------------------------------------------- helpers
 def _targets_step(scenario: Mapping) -> tuple[np.ndarray, np.ndarray]:
-    """Step-function coordinates of the target levels ``(t, x*)`` over ``[0, t_end]``."""
+    """Step-function coordinates of the targets ``(t, x*)`` over ``[0, t_end]``."""
     ts = [float(t["t"]) for t in scenario["targets"]] + [float(scenario["t_end"])]
     xs = np.array([t["x"] for t in scenario["targets"]], float)
     return np.array(ts), np.vstack([xs, xs[-1:]])
@@ -142,48 +191,78 @@ def _positive(values: Any) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- figures
+def _state_limits(lo: float, hi: float, values: Sequence[np.ndarray]) -> tuple[float, float]:
+    """y limits of a state panel: the data (targets and trajectories) with 20 % of the bound
+    span as headroom, clipped to the bounds, plus a 2 % margin (the bounds when not finite)."""
+    vals = np.concatenate([np.asarray(v, float).ravel() for v in values] or [np.array([])])
+    vals = vals[np.isfinite(vals)]
+    span = hi - lo if math.isfinite(hi - lo) and hi > lo else (
+        float(np.ptp(vals)) if vals.size else 1.0) or 1.0
+    if vals.size:
+        low = max(lo, float(vals.min()) - 0.2 * span) if math.isfinite(lo) else \
+            float(vals.min()) - 0.2 * span
+        high = min(hi, float(vals.max()) + 0.2 * span) if math.isfinite(hi) else \
+            float(vals.max()) + 0.2 * span
+    else:
+        low, high = lo, hi
+    return low - 0.02 * span, high + 0.02 * span
+
+
 def simulation_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
                       context: Mapping) -> Figure:
-    """The paper's simulation figure: ``x1``, ``x2`` against the targets and ``u`` within
-    its bounds, over ``[0, t_end]``; ``runs`` is ``[(run_id, label, trajectory)]`` with the
-    main run first (a run that did not happen has ``None`` or an empty trajectory)."""
+    """The paper's simulation figure: one panel per state against its target and one per input
+    within its bounds, over ``[0, t_end]``; ``runs`` is ``[(run_id, label, trajectory)]`` with
+    the main run first (a run that did not happen has ``None`` or an empty trajectory)."""
     scen = context["scenario"]
+    proc = ct.process_of(context)
+    xs_cols, us_cols = ct.state_columns(proc), ct.input_columns(proc)
+    n, m = len(xs_cols), len(us_cols)
     t_end = float(scen["t_end"])
-    u_lo, u_hi = (float(v) for v in context["bounds"]["u"][0])
-    x_lo, x_hi = (float(v) for v in context["bounds"]["x"][0])
-    fig = new_figure(6.2)
+    x_bounds = [(float(a), float(b)) for a, b in context["bounds"]["x"]]
+    u_bounds = [(float(a), float(b)) for a, b in context["bounds"]["u"]]
+    fig = new_figure(min(6.2 / 3 * (n + m), 9.5))
+    done = [traj for _, _, traj in runs if _completed(traj)]
     with mpl.rc_context(RC):
-        axes = fig.subplots(3, 1, sharex=True, height_ratios=[1, 1, 1])
+        axes = fig.subplots(n + m, 1, sharex=True)
+        axes = np.atleast_1d(axes)
         tt, xs = _targets_step(scen)
-        for i, (ax, name) in enumerate(zip(axes[:2], ("x₁", "x₂"), strict=True)):
+        x0 = np.asarray(scen.get("x0", []), float)
+        for i, (ax, st) in enumerate(zip(axes[:n], proc["states"], strict=True)):
+            sym = symbol(st["name"])
             ax.step(tt, xs[:, i], where="post", label="target x*", **TARGET_STYLE)
-            ax.set_ylabel(f"{name} [cm]")
-            ax.set_ylim(x_lo - 0.2, min(x_hi, float(np.nanmax(xs[:, i])) + 2.0) + 0.2)
-        axes[0].set_title("upper tank level x₁")
-        axes[1].set_title("lower tank level x₂")
-        axes[2].set_title("pump voltage u")
-        for j, (rid, label, traj) in enumerate(runs):
-            st = _style(rid, j)
+            ax.set_ylabel(f"{sym}{ct.brackets(st['unit'])}")
+            ax.set_title(f"{st['label']} {sym}")
+            data = [xs[:, i]] + ([x0[i:i + 1]] if x0.size == n else [])
+            data += [traj[xs_cols[i]].to_numpy(float) for traj in done]
+            ax.set_ylim(*_state_limits(*x_bounds[i], data))
+        for j, (ax, var) in enumerate(zip(axes[n:], proc["inputs"], strict=True)):
+            sym = symbol(var["name"])
+            ax.set_title(f"{var['label']} {sym}")
+            ax.set_ylabel(f"{sym}{ct.brackets(var['unit'])}")
+            u_lo, u_hi = u_bounds[j]
+            for v in (u_lo, u_hi):
+                ax.axhline(v, **BOUND_STYLE)
+            pad = 0.06 * (u_hi - u_lo)
+            ax.set_ylim(u_lo - pad, u_hi + pad)
+        axes[n].plot([], [], label="input bounds U", **BOUND_STYLE)
+        for k, (rid, label, traj) in enumerate(runs):
+            st = _style(rid, k)
             if not _completed(traj):
                 axes[0].plot([], [], label=f"{label} (not run)", **st)
                 continue
-            axes[0].plot(traj["t"], traj["x1"], label=label, **st)
-            axes[1].plot(traj["t"], traj["x2"], **st)
+            for i, col in enumerate(xs_cols):
+                axes[i].plot(traj["t"], traj[col], label=label if i == 0 else "_nolegend_",
+                             **st)
             applied = traj.iloc[:-1]
-            axes[2].step(applied["t"], applied["u"], where="post", **st)
-        for v in (u_lo, u_hi):
-            axes[2].axhline(v, **BOUND_STYLE)
-        axes[2].plot([], [], label="input bounds U", **BOUND_STYLE)
-        pad = 0.06 * (u_hi - u_lo)
-        axes[2].set_ylim(u_lo - pad, u_hi + pad)
-        axes[2].set_ylabel("u [V]")
-        axes[2].set_xlabel("time t [s]  (grey lines: target changes)")
+            for j, col in enumerate(us_cols):
+                axes[n + j].step(applied["t"], applied[col], where="post", **st)
+        axes[-1].set_xlabel(_time_label(proc, "grey lines: target changes"))
         for ax in axes:
             ax.set_xlim(0.0, t_end)
             for ts in _target_switches(scen):
                 ax.axvline(ts, color="0.7", lw=0.6, zorder=0)
         handles, labels = [], []
-        for ax in (axes[0], axes[2]):
+        for ax in (axes[0], axes[n]):
             h, lab = ax.get_legend_handles_labels()
             handles += h
             labels += lab
@@ -219,7 +298,8 @@ def distance_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
             ax.axvline(ts, color="0.7", lw=0.6, zorder=0)
         log_axis(ax)
         ax.set_xlim(0.0, float(scen["t_end"]))
-        ax.set_xlabel("time t [s]  (grey lines: target changes, where k₀ resets)")
+        ax.set_xlabel(_time_label(ct.process_of(context),
+                                  "grey lines: target changes, where k₀ resets"))
         ax.set_ylabel("Riemannian distance d(xₖ, x*ₖ)")
         ax.set_title("distance to the target under the metric M(τ₁), log scale")
         fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=2,
@@ -272,17 +352,21 @@ def sweep_grid(df: pd.DataFrame, metric: str, facet: Mapping[str, Any]
 
 
 def sweep_figure(df: pd.DataFrame, context: Mapping) -> Figure:
-    """Heat maps over ``N2 x tau2``: columns IAE, control energy, median solve time; one row
-    per ``beta`` (and per ``N1``/``tau1`` if swept). One colour scale per column, so rows
-    compare; each cell is annotated; infeasible and not-run cells are hatched and labelled."""
+    """Heat maps over ``N2 x tau2``: columns IAE, control energy, median solve time
+    (:func:`heat_metrics`); one row per ``beta`` (and per ``N1``/``tau1`` if swept). One colour
+    scale per column, so rows compare; each cell is annotated; infeasible and not-run cells are
+    hatched and labelled."""
     keys = _facet_keys(df)
     facets = df[keys].drop_duplicates().sort_values(keys).to_dict("records")
-    nrow, ncol = max(len(facets), 1), len(HEAT_METRICS)
+    metrics = heat_metrics(df, context)
+    tu = ct.time_unit(ct.process_of(context))
+    nrow, ncol = max(len(facets), 1), len(metrics)
     n2n = max(df["N2"].nunique(), 1)
-    fig = new_figure(height=min(1.0 + nrow * (0.55 * n2n + 1.1), 9.5))
+    fig = new_figure(height=min(1.0 + nrow * (0.55 * n2n + 1.1), 9.5),
+                     width=max(WIDTH, 2.35 * ncol))
     with mpl.rc_context(RC):
         axes = np.atleast_2d(fig.subplots(nrow, ncol, squeeze=False))
-        for c, (metric, label, scale) in enumerate(HEAT_METRICS):
+        for c, (metric, label, scale) in enumerate(metrics):
             finite = df.loc[df.apply(cell_state, axis=1) == "value", metric].astype(float)
             finite = finite[np.isfinite(finite)] * scale
             vmin, vmax = (float(finite.min()), float(finite.max())) if len(finite) else (0, 1)
@@ -314,7 +398,7 @@ def sweep_figure(df: pd.DataFrame, context: Mapping) -> Figure:
                                           "ec": "none", "alpha": 0.85})
                 ax.set_xticks(range(len(tau2s)), [cc.fmt(v) for v in tau2s])
                 ax.set_yticks(range(len(n2s)), [str(int(v)) for v in n2s])
-                ax.set_xlabel("τ₂ [s]")
+                ax.set_xlabel(f"τ₂{ct.brackets(tu)}")
                 if c == 0:
                     ax.set_ylabel("N₂")
                 facet_txt = ", ".join(f"{_SYMBOL.get(k, k)} = {cc.fmt(v)}"
@@ -326,11 +410,20 @@ def sweep_figure(df: pd.DataFrame, context: Mapping) -> Figure:
     return fig
 
 
+def _strip_unit(text: str, unit: str) -> str:
+    """``1x1s + 3x10s`` -> ``1x1 + 3x10``: the time unit after each number removed."""
+    return re.sub(rf"(?<=[0-9]){re.escape(unit)}(?![A-Za-z])", "", text) if unit else text
+
+
 def scaling_figure(df: pd.DataFrame, context: Mapping) -> Figure:
     """Per-step solve time (median, bar to the 95th percentile) against ``k_hat`` for the
     multi-timescale MPC (sweep runs at the main ``beta``) and the single-timescale
-    ``MPC(tau_Delta)``; the horizontal line is the control period ``tau_Delta``."""
+    ``MPC(tau_Delta)``; the horizontal line is the control period ``tau_Delta`` converted to
+    wall-clock seconds (:data:`ccmpc.tables.SECONDS_PER_UNIT`)."""
     dt = float(context["dt"])
+    proc = ct.process_of(context)
+    tu = ct.time_unit(proc)
+    per_unit = ct.seconds_per_time_unit(proc)
     fig = new_figure(3.6)
     series_style = {"multi-timescale": {"color": "black", "marker": "o"},
                     "single-timescale": {"color": "#0072B2", "marker": "s"}}
@@ -355,14 +448,21 @@ def scaling_figure(df: pd.DataFrame, context: Mapping) -> Figure:
                     lw=0.9, alpha=0.7)
             if series == "multi-timescale":
                 for _, r in done.iterrows():
-                    ax.annotate(r["segments"].replace("s", ""), (r["predicted_steps"],
+                    ax.annotate(_strip_unit(str(r["segments"]), tu), (r["predicted_steps"],
                                 r["median_s"]), xytext=(3, -9), textcoords="offset points",
                                 fontsize=6, color="0.3")
             not_done = sub[sub["status"] != "completed"]
             for _, r in not_done.iterrows():
                 ax.axvline(r["predicted_steps"], color=st["color"], lw=0.6, ls=":")
-        ax.axhline(dt, color="#D55E00", lw=1.0, ls="--",
-                   label=f"control period τ_Δ = {cc.fmt(dt)} s (real-time limit)")
+        period = f"control period τ_Δ = {cc.fmt(dt)}{' ' + tu if tu else ''}"
+        if per_unit is not None:
+            if tu != "s":
+                period += f" = {cc.fmt(dt * per_unit)} s"
+            ax.axhline(dt * per_unit, color="#D55E00", lw=1.0, ls="--",
+                       label=f"{period} (real-time limit)")
+        else:  # a time unit not convertible to seconds: no wall-clock limit can be drawn
+            ax.plot([], [], color="#D55E00", lw=1.0, ls="--",
+                    label=f"{period} (unit not convertible to s: no real-time limit drawn)")
         log_axis(ax)
         ax.set_xlabel("predicted plant steps k_hat = Σᵢ Nᵢ τᵢ / τ_Δ")
         ax.set_ylabel("per-step solve time [s]")
@@ -372,44 +472,60 @@ def scaling_figure(df: pd.DataFrame, context: Mapping) -> Figure:
 
 
 def run_figure(traj: pd.DataFrame | None, summary: Mapping, context: Mapping) -> Figure:
-    """One closed-loop run: levels against targets, the input, and the distance (log)."""
+    """One closed-loop run: the states against their targets (one panel when they share a
+    unit, else one per state), the inputs, and the distance (log)."""
     run = summary.get("config", {}).get("run", {})
     segs = run.get("segments", [])
     title = f"{summary.get('run_id', '?')}"
     if segs:
         horizon = ", ".join(f"N={s['N']} tau={cc.fmt(s['tau'])}" for s in segs)
         title += f"  ({horizon}, beta={cc.fmt(segs[0]['beta'])})"
-    fig = new_figure(4.2, width=6.0)
+    proc = ct.process_of(context)
+    xs_cols, us_cols = ct.state_columns(proc), ct.input_columns(proc)
+    shared = ct.common_unit(proc["states"])
+    state_groups = ([list(range(len(xs_cols)))] if shared is not None
+                    else [[i] for i in range(len(xs_cols))])
+    nax = len(state_groups) + len(us_cols) + 1
+    fig = new_figure(4.2 / 3 * nax, width=6.0)
     with mpl.rc_context(RC):
-        axes = fig.subplots(3, 1, sharex=True)
+        axes = np.atleast_1d(fig.subplots(nax, 1, sharex=True))
         fig.suptitle(title, fontsize=8)
         t_end = float(context["scenario"]["t_end"])
         if not _completed(traj) or summary.get("status") != "completed":
             for ax in axes:
                 ax.set_axis_off()
             reason = str(summary.get("reason", "no trajectory"))
-            axes[1].text(0.5, 0.5, f"not run:\n{reason}", ha="center", va="center",
-                         wrap=True, fontsize=8, transform=axes[1].transAxes)
+            mid = axes[len(axes) // 2]
+            mid.text(0.5, 0.5, f"not run:\n{reason}", ha="center", va="center",
+                     wrap=True, fontsize=8, transform=mid.transAxes)
             return fig
         tt, xs = _targets_step(context["scenario"])
-        for i, c in enumerate(("#0072B2", "#D55E00")):
-            axes[0].step(tt, xs[:, i], where="post", color=c, lw=0.8, ls=":")
-            axes[0].plot(traj["t"], traj[f"x{i + 1}"], color=c, label="x₁" if i == 0 else "x₂")
-        axes[0].set_ylabel("level [cm]")
-        axes[0].legend(loc="lower right", frameon=False, ncol=2)
+        for ax, group in zip(axes, state_groups, strict=False):
+            for i in group:
+                c = STATE_COLORS[i % len(STATE_COLORS)]
+                ax.step(tt, xs[:, i], where="post", color=c, lw=0.8, ls=":")
+                ax.plot(traj["t"], traj[xs_cols[i]], color=c,
+                        label=symbol(proc["states"][i]["name"]))
+            names = ", ".join(symbol(proc["states"][i]["name"]) for i in group)
+            unit = proc["states"][group[0]]["unit"]
+            ax.set_ylabel(f"{names}{ct.brackets(unit)}")
+            if len(group) > 1:
+                ax.legend(loc="lower right", frameon=False, ncol=len(group))
         applied = traj.iloc[:-1]
-        axes[1].step(applied["t"], applied["u"], where="post", color="black")
-        for v in context["bounds"]["u"][0]:
-            axes[1].axhline(float(v), **BOUND_STYLE)
-        axes[1].set_ylabel("u [V]")
-        axes[2].plot(traj["t"], _positive(traj["distance"]), color="black", lw=1.0,
-                         label="d")
-        axes[2].plot(traj["t"], _positive(traj["envelope"]), color="#E69F00", ls="--",
-                         label="envelope")
-        log_axis(axes[2])
-        axes[2].set_ylabel("d(x, x*)")
-        axes[2].set_xlabel("time t [s]")
-        axes[2].legend(loc="upper right", frameon=False, ncol=2)
+        for j, (col, var) in enumerate(zip(us_cols, proc["inputs"], strict=True)):
+            ax = axes[len(state_groups) + j]
+            ax.step(applied["t"], applied[col], where="post", color="black")
+            for v in context["bounds"]["u"][j]:
+                ax.axhline(float(v), **BOUND_STYLE)
+            ax.set_ylabel(f"{symbol(var['name'])}{ct.brackets(var['unit'])}")
+        axd = axes[-1]
+        axd.plot(traj["t"], _positive(traj["distance"]), color="black", lw=1.0, label="d")
+        axd.plot(traj["t"], _positive(traj["envelope"]), color="#E69F00", ls="--",
+                 label="envelope")
+        log_axis(axd)
+        axd.set_ylabel("d(x, x*)")
+        axd.set_xlabel(_time_label(proc))
+        axd.legend(loc="upper right", frameon=False, ncol=2)
         for ax in axes:
             ax.set_xlim(0.0, t_end)
     return fig

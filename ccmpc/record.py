@@ -6,7 +6,9 @@ Written against the installed rerun-sdk 0.41 API:
   ``recording_id=run_id``), never the global recording, so several recordings can be written in
   one process;
 * time series go through :meth:`RecordingStream.send_columns` with one
-  :class:`rerun.TimeColumn` ``time`` (a *duration* timeline in seconds, one tick per step);
+  :class:`rerun.TimeColumn` ``time`` (a *duration* timeline, one tick per step: the process's
+  time converted to seconds when its unit is one of :data:`ccmpc.tables.SECONDS_PER_UNIT`, e.g.
+  minutes, else its values taken as seconds);
 * the blueprint is stored in the same file with
   ``RecordingStream.send_blueprint(bp, make_active=True, make_default=True)`` right after
   ``RecordingStream.save(tmp)``: it becomes the default of the ``ccmpc`` application *and* is
@@ -15,26 +17,34 @@ Written against the installed rerun-sdk 0.41 API:
   disconnected (which closes the file and writes the RRD footer) and then :func:`os.replace`-d
   onto ``path``.
 
-Entity paths::
+Names, labels and units come from ``meta["process"]`` (:meth:`ccmpc.models.Process.describe`);
+without it the states are ``x1..xn``, the input ``u`` (``u1..um``), with no units. Entity paths
+use the trajectory's generic column names (``x1..xn``, ``u`` or ``u1..um``)::
 
-    states/{x1,x2,ref_x1,ref_x2}        levels and targets [cm]
-    input/{u,u_min,u_max}               applied pump voltage and its bounds [V]
+    states/{x1..xn,ref_x1..ref_xn}      states and targets (series named by the process)
+    input/{u,u_min,u_max}               applied input and its bounds (``u1, u1_min, ...``
+                                        when m > 1)
     distance/{d,envelope}               Riemannian distance d(x_k, x*_k) and its guaranteed bound
     distance/{log10_d,log10_envelope}   the same in log10: Rerun 0.41 has no log axis for plots
     solver/{solve_time_ms,iterations,slack,fallback}
     solver/status                       TextLog, one line per step (level by status)
     solver/status_lane                  StateChange, a colour lane per status
-    plan/{x1,x2,u}                      predicted horizon at each step (LineStrips2D + Points2D)
-    plan/past/{x1,x2,u}, plan/ref/...   measured history and target for the same 2D views
+    plan/{x1..xn,u}                     predicted horizon at each step (LineStrips2D + Points2D)
+    plan/past/..., plan/ref/...         measured history and target for the same 2D views
+    plan/guides, plan/u_guides          axes of the plan views (``plan/guides_x1`` ... when the
+                                        states' units differ: one plan view per state)
     config                              TextDocument (Markdown with the run's config as YAML)
 
-The plan views use *time ahead* (``plan_t``, s) on the horizontal axis: a Spatial2DView has no
-axes of its own, points +y down and keeps a 1:1 aspect, so each plan entity carries a static
-:class:`rerun.Transform3D` that flips y and rescales time for display only (the logged positions
-stay in seconds and cm / V), and ``plan/guides`` / ``plan/u_guides`` draw the bounds, "now" and
-labelled ticks at the non-uniform horizon knots. The last ``plan_t[-1]`` seconds of measured data
-are drawn to the left of "now" so the prediction is seen against what happened (absolute time
-would not fit: the view cannot follow the time cursor).
+States that share a unit share one time-series view and one plan view; states of different
+units (e.g. a concentration and a temperature) get one of each per state.
+
+The plan views use *time ahead* (``plan_t``, in the process's time unit) on the horizontal axis:
+a Spatial2DView has no axes of its own, points +y down and keeps a 1:1 aspect, so each plan
+entity carries a static :class:`rerun.Transform3D` that flips y and rescales time for display
+only (the logged positions stay in the process's units), and the guides entities draw the
+bounds, "now" and labelled ticks at the non-uniform horizon knots. The last ``plan_t[-1]`` of
+measured data are drawn to the left of "now" so the prediction is seen against what happened
+(absolute time would not fit: the view cannot follow the time cursor).
 
 Analytics and network: the SDK collects usage analytics only in viewer/catalog code paths
 (``re_analytics``, switched off by ``rerun analytics disable``, which writes
@@ -60,23 +70,34 @@ import rerun.blueprint as rrb
 import yaml
 from rerun.error_utils import catch_and_log_exceptions
 
+from ccmpc import tables as ct
 from ccmpc.io import atomic_path, to_jsonable
-from ccmpc.simulate import COLUMNS as TRAJECTORY_COLUMNS
 
-__all__ = ["APPLICATION_ID", "TIMELINE", "write_recording"]
+__all__ = ["APPLICATION_ID", "REQUIRED_COLUMNS", "TIMELINE", "required_columns",
+           "write_recording"]
 
 APPLICATION_ID = "ccmpc"
 TIMELINE = "time"
 
-# the trajectory table of ccmpc.simulate, less the columns the recording does not show
-REQUIRED_COLUMNS = tuple(
-    c for c in TRAJECTORY_COLUMNS
-    if c not in ("relaxed", "plan_slack", "plan_excess", "newton", "target_index")
-)
+# the solver columns of a ccmpc.simulate trajectory that the recording shows
+SOLVER_COLUMNS = ("status", "solve_time_s", "iterations", "distance", "envelope", "slack",
+                  "fallback")
 
-_C_X1 = (31, 119, 180)
-_C_X2 = (255, 127, 14)
-_C_U = (44, 160, 44)
+
+def required_columns(n: int = 2, m: int = 1) -> tuple[str, ...]:
+    """The trajectory columns a recording needs: ``t, x1..xn, ref_x1..ref_xn, u`` (``u1..um``)
+    and the solver columns."""
+    xs = ct.state_columns(n)
+    return ("t", *xs, *[f"ref_{c}" for c in xs], *ct.input_columns(m), *SOLVER_COLUMNS)
+
+
+REQUIRED_COLUMNS = required_columns(2, 1)  # two states, one input
+
+_STATE_COLORS = ((31, 119, 180), (255, 127, 14), (148, 103, 189), (140, 86, 75),
+                 (227, 119, 194), (23, 190, 207))
+_INPUT_COLORS = ((44, 160, 44), (188, 189, 34), (127, 127, 127))
+_C_X1 = _STATE_COLORS[0]
+_C_U = _INPUT_COLORS[0]
 _C_D = (148, 103, 189)
 _C_ENV = (214, 39, 40)
 _C_GREY = (150, 150, 150)
@@ -117,18 +138,22 @@ def write_recording(
     path
         Destination ``.rrd``; it appears only once complete (temp file + :func:`os.replace`).
     trajectory
-        One row per sampling step with the columns of :data:`REQUIRED_COLUMNS`; ``t`` strictly
-        increasing seconds. ``distance``/``envelope`` may be NaN (non-finite or non-positive
-        values are left out of the series, also of the log10 ones). Rows with no applied input
-        (``u`` NaN, e.g. the final state) carry no solver data. May have zero rows.
+        One row per sampling step with the columns of :func:`required_columns` (``n`` states,
+        ``m`` inputs); ``t`` strictly increasing, in the process's time unit.
+        ``distance``/``envelope`` may be NaN (non-finite or non-positive values are left out of
+        the series, also of the log10 ones). Rows with no applied input (inputs NaN, e.g. the
+        final state) carry no solver data. May have zero rows.
     plans
-        ``plan_t`` (H+1,) times ahead of the predicted states, ``plan_x`` (T, H+1, 2) and
-        ``plan_u`` (T, H, 1) or (T, H), one per applied input: T is the number of rows, or one
-        less when the last row is the final state with no input. May be empty. Steps whose plan
-        has non-finite values (fallback steps) are skipped.
+        ``plan_t`` (H+1,) times ahead of the predicted states, ``plan_x`` (T, H+1, n) and
+        ``plan_u`` (T, H, m), or (T, H) for one input, one per applied input: T is the number of
+        rows, or one less when the last row is the final state with no input. May be empty.
+        Steps whose plan has non-finite values (fallback steps) are skipped.
     meta
-        ``run_id``, ``controller``, ``beta`` (float or None), ``x_bounds`` [[lo, hi], [lo, hi]],
-        ``u_bounds`` [[lo, hi]] and ``config`` (logged as a text document).
+        ``run_id``, ``controller``, ``beta`` (float or None), ``x_bounds`` (n pairs
+        ``[lo, hi]``), ``u_bounds`` (m pairs), ``config`` (logged as a text document) and,
+        optionally, ``process``: the :meth:`ccmpc.models.Process.describe` dict that names the
+        states, inputs, units and time unit (generic ``x1..xn`` / ``u`` without units when
+        absent).
 
     Raises
     ------
@@ -140,12 +165,13 @@ def write_recording(
     missing = [k for k in ("run_id", "x_bounds", "u_bounds") if k not in meta]
     if missing:
         raise ValueError(f"meta: missing key(s) {missing}")
-    data = _columns(trajectory)
-    plan = _plans(plans, len(data["t"]))
+    x_bounds = _bounds(meta["x_bounds"], "x_bounds")
+    u_bounds = _bounds(meta["u_bounds"], "u_bounds")
+    proc = _process(meta.get("process"), len(x_bounds), len(u_bounds))
+    data = _columns(trajectory, proc)
+    plan = _plans(plans, len(data["t"]), proc)
     run_id = str(meta["run_id"])
-    x_bounds = np.asarray(meta["x_bounds"], dtype=float).reshape(2, 2)
-    u_bounds = np.asarray(meta["u_bounds"], dtype=float).reshape(-1, 2)[0]
-    blueprint = _blueprint(data, plan, x_bounds, u_bounds)
+    blueprint = _blueprint(data, plan, proc, x_bounds, u_bounds)
 
     rec = rr.RecordingStream(application_id=APPLICATION_ID, recording_id=run_id)
     if not rec.is_enabled():
@@ -157,11 +183,11 @@ def write_recording(
                 rec.save(tmp)
                 rec.send_blueprint(blueprint, make_active=True, make_default=True)
                 rec.send_recording_name(f"{run_id} ({meta.get('controller', '?')})")
-                _log_config(rec, meta)
-                _log_series(rec, data, u_bounds)
-                _log_solver(rec, data)
+                _log_config(rec, meta, proc)
+                _log_series(rec, data, proc, u_bounds)
+                _log_solver(rec, data, proc)
                 if plan:
-                    _log_plan(rec, data, plan, x_bounds, u_bounds)
+                    _log_plan(rec, data, plan, proc, x_bounds, u_bounds)
             rec.flush(timeout_sec=60.0)
         finally:
             rec.disconnect()  # closes the file sink (footer included) before the rename
@@ -170,13 +196,44 @@ def write_recording(
 # ----------------------------------------------------------------------------- inputs
 
 
-def _columns(trajectory: pd.DataFrame) -> dict[str, np.ndarray]:
-    """Validate the trajectory and return its columns as NumPy arrays (float/str/bool)."""
-    missing = [c for c in REQUIRED_COLUMNS if c not in trajectory.columns]
+def _bounds(value: Any, key: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] == 0:
+        raise ValueError(f"meta: {key} must be a list of [lo, hi] pairs, got {value!r}")
+    return arr
+
+
+def _process(desc: Mapping[str, Any] | None, n: int, m: int) -> dict[str, Any]:
+    """The process description (checked against the bounds), or generic names without units."""
+    if not desc:
+        proc = ct.generic_process(n, m)
+        for v in proc["states"] + proc["inputs"]:
+            v["label"] = v["name"]
+        return proc
+    proc = {"model": str(desc.get("model", "")), "time_unit": str(desc.get("time_unit", "")),
+            "states": [dict(v) for v in desc.get("states", [])],
+            "inputs": [dict(v) for v in desc.get("inputs", [])]}
+    if len(proc["states"]) != n or len(proc["inputs"]) != m:
+        raise ValueError(
+            f"meta: process {proc['model']!r} has {len(proc['states'])} states and "
+            f"{len(proc['inputs'])} inputs, but x_bounds / u_bounds give {n} and {m}"
+        )
+    for v in proc["states"] + proc["inputs"]:
+        v.setdefault("label", v["name"])
+        v["unit"] = str(v.get("unit") or "")
+    proc["n"], proc["m"] = n, m
+    return proc
+
+
+def _columns(trajectory: pd.DataFrame, proc: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """Validate the trajectory and return its columns as NumPy arrays (float/str/bool), plus
+    ``clock``: the time in seconds for the timeline."""
+    required = required_columns(proc["n"], proc["m"])
+    missing = [c for c in required if c not in trajectory.columns]
     if missing:
         raise ValueError(f"trajectory: missing column(s) {missing}")
     out: dict[str, np.ndarray] = {}
-    for name in REQUIRED_COLUMNS:
+    for name in required:
         col = trajectory[name]
         if name == "status":
             out[name] = np.array(["n/a" if pd.isna(s) else str(s) for s in col], dtype=object)
@@ -188,47 +245,89 @@ def _columns(trajectory: pd.DataFrame) -> dict[str, np.ndarray]:
     t = out["t"]
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise ValueError("trajectory: 't' must be finite and strictly increasing")
+    out["clock"] = t * (ct.seconds_per_time_unit(proc) or 1.0)
+    us = np.column_stack([out[c] for c in ct.input_columns(proc["m"])]) if len(t) else \
+        np.zeros((0, proc["m"]))
+    out["applied"] = np.all(np.isfinite(us), axis=1)
     return out
 
 
-def _plans(plans: Mapping[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
-    """Validate the plan arrays; return {} when there is nothing to draw."""
-    if not plans or "plan_x" not in plans or n == 0:
+def _plans(plans: Mapping[str, np.ndarray], rows: int, proc: Mapping[str, Any]
+           ) -> dict[str, np.ndarray]:
+    """Validate the plan arrays; return {} when there is nothing to draw.
+
+    ``plan_u`` is returned as ``(steps, H, m)``."""
+    if not plans or "plan_x" not in plans or rows == 0:
         return {}
     if "plan_t" not in plans:
         raise ValueError("plans: 'plan_x' given without 'plan_t'")
+    n, m = proc["n"], proc["m"]
     plan_t = np.asarray(plans["plan_t"], dtype=float).reshape(-1)
     plan_x = np.asarray(plans["plan_x"], dtype=float)
     steps = plan_x.shape[0] if plan_x.ndim == 3 else -1
-    if steps not in (n, n - 1) or plan_x.shape[1:] != (plan_t.size, 2):
+    if steps not in (rows, rows - 1) or plan_x.shape[1:] != (plan_t.size, n):
         raise ValueError(
-            f"plans: plan_x has shape {plan_x.shape}, expected ({n} or {n - 1}, {plan_t.size}, 2)"
+            f"plans: plan_x has shape {plan_x.shape}, expected "
+            f"({rows} or {rows - 1}, {plan_t.size}, {n})"
         )
     out = {"plan_t": plan_t, "plan_x": plan_x}
     if "plan_u" in plans and np.size(plans["plan_u"]):
         plan_u = np.asarray(plans["plan_u"], dtype=float)
-        plan_u = plan_u.reshape(plan_u.shape[0], -1) if plan_u.ndim == 3 else plan_u
-        if plan_u.shape != (steps, plan_t.size - 1):
+        if plan_u.ndim == 2 and m == 1:
+            plan_u = plan_u[:, :, None]
+        if plan_u.shape != (steps, plan_t.size - 1, m):
             raise ValueError(
                 f"plans: plan_u has shape {np.shape(plans['plan_u'])}, expected "
-                f"{(steps, plan_t.size - 1, 1)}"
+                f"{(steps, plan_t.size - 1, m)}"
             )
         out["plan_u"] = plan_u
     return out
 
 
+# ----------------------------------------------------------------------------- naming
+
+
+def _with_unit(name: str, unit: str) -> str:
+    return f"{name} [{unit}]" if unit else name
+
+
+def _state_groups(proc: Mapping[str, Any], x_bounds: np.ndarray) -> list[dict[str, Any]]:
+    """States drawn together: all of them when they share a unit, else one group per state.
+
+    Each group: ``cols`` (trajectory columns), ``idx``, ``unit``, ``range`` (bounds), ``title``
+    and ``guides`` (entity of its plan-view axes)."""
+    cols = ct.state_columns(proc["n"])
+    states = proc["states"]
+    if ct.common_unit(states) is not None:
+        idx = list(range(len(cols)))
+        names = ", ".join(s["name"] for s in states)
+        return [{"cols": cols, "idx": idx, "unit": states[0]["unit"],
+                 "range": (float(x_bounds[:, 0].min()), float(x_bounds[:, 1].max())),
+                 "title": f"States {names}", "guides": "plan/guides"}]
+    return [{"cols": [c], "idx": [i], "unit": s["unit"],
+             "range": (float(x_bounds[i, 0]), float(x_bounds[i, 1])),
+             "title": f"{s['label'][:1].upper()}{s['label'][1:]} {s['name']}",
+             "guides": f"plan/guides_{c}"}
+            for i, (c, s) in enumerate(zip(cols, states, strict=True))]
+
+
+def _input_entity(col: str, suffix: str) -> str:
+    return f"input/{col}_{suffix}"
+
+
 # ----------------------------------------------------------------------------- logging
 
 
-def _times(t: np.ndarray) -> rr.TimeColumn:
-    """Duration column in seconds, rounded to whole nanoseconds (no float truncation)."""
-    return rr.TimeColumn(TIMELINE, duration=np.rint(t * 1e9).astype(np.int64).view("m8[ns]"))
+def _times(seconds: np.ndarray) -> rr.TimeColumn:
+    """Duration column from seconds, rounded to whole nanoseconds (no float truncation)."""
+    return rr.TimeColumn(TIMELINE,
+                         duration=np.rint(seconds * 1e9).astype(np.int64).view("m8[ns]"))
 
 
 def _scalars(
     rec: rr.RecordingStream,
     entity: str,
-    t: np.ndarray,
+    clock: np.ndarray,
     values: np.ndarray,
     name: str,
     color: Sequence[int],
@@ -242,7 +341,7 @@ def _scalars(
         return
     rec.send_columns(
         entity,
-        indexes=[_times(t[keep])],
+        indexes=[_times(clock[keep])],
         columns=rr.Scalars.columns(scalars=values[keep]),
         strict=True,
     )
@@ -260,10 +359,23 @@ def _log10(values: np.ndarray) -> np.ndarray:
         return np.where(values > 0, np.log10(values), np.nan)
 
 
-def _log_config(rec: rr.RecordingStream, meta: Mapping[str, Any]) -> None:
+def _log_config(rec: rr.RecordingStream, meta: Mapping[str, Any],
+                proc: Mapping[str, Any]) -> None:
     head = {k: meta.get(k) for k in ("run_id", "controller", "beta", "x_bounds", "u_bounds")}
+    head["process"] = proc.get("model") or "(not given: generic names, no units)"
+    tu = proc.get("time_unit", "")
+    states = ", ".join(_with_unit(f"{s['name']} ({s['label']})", s["unit"])
+                       for s in proc["states"])
+    inputs = ", ".join(_with_unit(f"{v['name']} ({v['label']})", v["unit"])
+                       for v in proc["inputs"])
+    if ct.seconds_per_time_unit(proc) is not None:
+        clock = f"the `time` timeline is the run's time t [{tu}] as a duration"
+    else:
+        clock = (f"the `time` timeline shows the run's time t{' [' + tu + ']' if tu else ''} "
+                 "as if it were seconds")
     text = (
         f"# Run `{meta['run_id']}`\n\n"
+        f"States: {states}. Inputs: {inputs}. Time unit: {tu or 'not given'}; {clock}.\n\n"
         f"```yaml\n{_yaml(head)}```\n\n## Config\n\n"
         f"```yaml\n{_yaml(meta.get('config', {}))}```\n"
     )
@@ -272,28 +384,39 @@ def _log_config(rec: rr.RecordingStream, meta: Mapping[str, Any]) -> None:
 
 def _yaml(obj: Any) -> str:
     plain = json.loads(json.dumps(to_jsonable(obj), default=str))  # plain JSON types only
-    return yaml.safe_dump(plain, sort_keys=False, default_flow_style=None, width=100)
+    return yaml.safe_dump(plain, sort_keys=False, default_flow_style=None, width=100,
+                          allow_unicode=True)
 
 
-def _log_series(rec: rr.RecordingStream, d: dict[str, np.ndarray], u_bounds: np.ndarray) -> None:
-    t = d["t"]
+def _log_series(rec: rr.RecordingStream, d: dict[str, np.ndarray], proc: Mapping[str, Any],
+                u_bounds: np.ndarray) -> None:
+    t, clock = d["t"], d["clock"]
     if t.size == 0:
         return
-    _scalars(rec, "states/x1", t, d["x1"], "x1 [cm]", _C_X1, width=2.0)
-    _scalars(rec, "states/x2", t, d["x2"], "x2 [cm]", _C_X2, width=2.0)
-    _scalars(rec, "states/ref_x1", t, d["ref_x1"], "x1* [cm]", _C_X1, width=1.0, step=True)
-    _scalars(rec, "states/ref_x2", t, d["ref_x2"], "x2* [cm]", _C_X2, width=1.0, step=True)
-    _scalars(rec, "input/u", t, d["u"], "u [V]", _C_U, width=2.0, step=True)
+    for i, (col, st) in enumerate(zip(ct.state_columns(proc["n"]), proc["states"], strict=True)):
+        color = _STATE_COLORS[i % len(_STATE_COLORS)]
+        _scalars(rec, f"states/{col}", clock, d[col], _with_unit(st["name"], st["unit"]), color,
+                 width=2.0)
+        _scalars(rec, f"states/ref_{col}", clock, d[f"ref_{col}"],
+                 _with_unit(f"{st['name']}*", st["unit"]), color, width=1.0, step=True)
     ones = np.ones_like(t)
-    _scalars(rec, "input/u_min", t, u_bounds[0] * ones, "u_min", _C_GREY, width=1.0)
-    _scalars(rec, "input/u_max", t, u_bounds[1] * ones, "u_max", _C_GREY, width=1.0)
-    _scalars(rec, "distance/d", t, d["distance"], "d(x, x*)", _C_D, width=2.0)
-    _scalars(rec, "distance/envelope", t, d["envelope"], "envelope", _C_ENV, width=1.0)
-    _scalars(rec, "distance/log10_d", t, _log10(d["distance"]), "log10 d(x, x*)", _C_D, width=2.0)
+    for j, (col, var) in enumerate(zip(ct.input_columns(proc["m"]), proc["inputs"],
+                                       strict=True)):
+        color = _INPUT_COLORS[j % len(_INPUT_COLORS)]
+        _scalars(rec, f"input/{col}", clock, d[col], _with_unit(var["name"], var["unit"]), color,
+                 width=2.0, step=True)
+        _scalars(rec, _input_entity(col, "min"), clock, u_bounds[j, 0] * ones,
+                 f"{var['name']}_min", _C_GREY, width=1.0)
+        _scalars(rec, _input_entity(col, "max"), clock, u_bounds[j, 1] * ones,
+                 f"{var['name']}_max", _C_GREY, width=1.0)
+    _scalars(rec, "distance/d", clock, d["distance"], "d(x, x*)", _C_D, width=2.0)
+    _scalars(rec, "distance/envelope", clock, d["envelope"], "envelope", _C_ENV, width=1.0)
+    _scalars(rec, "distance/log10_d", clock, _log10(d["distance"]), "log10 d(x, x*)", _C_D,
+             width=2.0)
     _scalars(
         rec,
         "distance/log10_envelope",
-        t,
+        clock,
         _log10(d["envelope"]),
         "log10 envelope",
         _C_ENV,
@@ -301,16 +424,20 @@ def _log_series(rec: rr.RecordingStream, d: dict[str, np.ndarray], u_bounds: np.
     )
 
 
-def _log_solver(rec: rr.RecordingStream, d: dict[str, np.ndarray]) -> None:
-    applied = np.isfinite(d["u"])  # the final recorded state has no input, hence no solve
+def _log_solver(rec: rr.RecordingStream, d: dict[str, np.ndarray],
+                proc: Mapping[str, Any]) -> None:
+    applied = d["applied"]  # the final recorded state has no input, hence no solve
     if not applied.any():
         return
+    tu = proc.get("time_unit", "")
     d = {k: v[applied] for k, v in d.items()}
-    t, steps = d["t"], np.flatnonzero(applied)
-    _scalars(rec, "solver/solve_time_ms", t, 1e3 * d["solve_time_s"], "solve time [ms]", _C_D)
-    _scalars(rec, "solver/iterations", t, d["iterations"], "iterations", _C_X1, step=True)
-    _scalars(rec, "solver/slack", t, d["slack"], "slack", _C_ENV)
-    _scalars(rec, "solver/fallback", t, d["fallback"].astype(float), "fallback", _C_GREY, step=True)
+    t, clock, steps = d["t"], d["clock"], np.flatnonzero(applied)
+    _scalars(rec, "solver/solve_time_ms", clock, 1e3 * d["solve_time_s"], "solve time [ms]",
+             _C_D)
+    _scalars(rec, "solver/iterations", clock, d["iterations"], "iterations", _C_X1, step=True)
+    _scalars(rec, "solver/slack", clock, d["slack"], "slack", _C_ENV)
+    _scalars(rec, "solver/fallback", clock, d["fallback"].astype(float), "fallback", _C_GREY,
+             step=True)
     status = d["status"]
     lines, levels = [], []
     for k, (s, fb) in enumerate(zip(status, d["fallback"], strict=True)):
@@ -320,14 +447,15 @@ def _log_solver(rec: rr.RecordingStream, d: dict[str, np.ndarray]) -> None:
             extra.append(f"{1e3 * d['solve_time_s'][k]:.2f} ms")
         if d["slack"][k] > 0:
             extra.append(f"slack {d['slack'][k]:.3g}")
-        text = f"k={steps[k]} t={t[k]:g} s: {s}" + (f" ({', '.join(extra)})" if extra else "")
+        when = f"t={t[k]:g}{' ' + tu if tu else ''}"
+        text = f"k={steps[k]} {when}: {s}" + (f" ({', '.join(extra)})" if extra else "")
         level = _STATUS_LEVEL.get(s, "WARN")
         if fb:
             text += " -> fallback applied"
             level = "ERROR" if level == "ERROR" else "WARN"
         lines.append(text)
         levels.append(level)
-    times = [_times(t)]
+    times = [_times(clock)]
     rec.send_columns(
         "solver/status",
         indexes=times,
@@ -352,7 +480,7 @@ def _log_solver(rec: rr.RecordingStream, d: dict[str, np.ndarray]) -> None:
 
 
 def _plan_window(plan_t: np.ndarray) -> tuple[float, float]:
-    """Horizontal extent (time ahead, s) of the plan views: [-horizon, horizon]."""
+    """Horizontal extent (time ahead) of the plan views: [-horizon, horizon]."""
     end = float(plan_t[-1]) if plan_t[-1] > 0 else 10.0
     return -end, end
 
@@ -374,98 +502,101 @@ def _log_plan(
     rec: rr.RecordingStream,
     d: dict[str, np.ndarray],
     plan: dict[str, np.ndarray],
+    proc: Mapping[str, Any],
     x_bounds: np.ndarray,
     u_bounds: np.ndarray,
 ) -> None:
-    t, plan_t, plan_x = d["t"], plan["plan_t"], plan["plan_x"]
+    t, clock, plan_t, plan_x = d["t"], d["clock"], plan["plan_t"], plan["plan_x"]
+    tu = proc.get("time_unit", "")
     x_lo, x_hi = _plan_window(plan_t)
-    lo, hi = float(x_bounds[:, 0].min()), float(x_bounds[:, 1].max())
-    state_tf = _display(lo, hi, x_lo, x_hi)
-    input_tf = _display(float(u_bounds[0]), float(u_bounds[1]), x_lo, x_hi)
     ok = np.all(np.isfinite(plan_x), axis=(1, 2))
     rows = np.flatnonzero(ok)
     n_nodes = plan_t.size
     past_start = np.searchsorted(t, t + x_lo, side="left")
 
-    for j, (name, color) in enumerate((("x1", _C_X1), ("x2", _C_X2))):
-        entity = f"plan/{name}"
-        if rows.size:
-            strips = np.stack(
-                [np.broadcast_to(plan_t, (rows.size, n_nodes)), plan_x[rows, :, j]], axis=-1
-            )
-            rec.send_columns(
+    for group in _state_groups(proc, x_bounds):
+        lo, hi = group["range"]
+        state_tf = _display(lo, hi, x_lo, x_hi)
+        for j, name in zip(group["idx"], group["cols"], strict=True):
+            color = _STATE_COLORS[j % len(_STATE_COLORS)]
+            entity = f"plan/{name}"
+            if rows.size:
+                strips = np.stack(
+                    [np.broadcast_to(plan_t, (rows.size, n_nodes)), plan_x[rows, :, j]], axis=-1
+                )
+                rec.send_columns(
+                    entity,
+                    indexes=[_times(clock[rows])],
+                    columns=rr.LineStrips2D.columns(strips=strips),
+                    strict=True,
+                )
+                rec.send_columns(
+                    entity,
+                    indexes=[_times(clock[rows])],
+                    columns=rr.Points2D.columns(positions=strips.reshape(-1, 2)).partition(
+                        [n_nodes] * rows.size
+                    ),
+                    strict=True,
+                )
+            rec.log(
                 entity,
-                indexes=[_times(t[rows])],
-                columns=rr.LineStrips2D.columns(strips=strips),
+                state_tf,
+                rr.LineStrips2D.from_fields(colors=[color], radii=_LINE),
+                rr.Points2D.from_fields(colors=[color], radii=_NODE),
+                static=True,
                 strict=True,
             )
-            rec.send_columns(
-                entity,
-                indexes=[_times(t[rows])],
-                columns=rr.Points2D.columns(positions=strips.reshape(-1, 2)).partition(
-                    [n_nodes] * rows.size
-                ),
-                strict=True,
-            )
-        rec.log(
-            entity,
-            state_tf,
-            rr.LineStrips2D.from_fields(colors=[color], radii=_LINE),
-            rr.Points2D.from_fields(colors=[color], radii=_NODE),
-            static=True,
-            strict=True,
-        )
 
-        values = d[name]
-        past = [
-            np.column_stack([t[s : k + 1] - t[k], values[s : k + 1]])
-            for k, s in enumerate(past_start)
-        ]
-        _strips(rec, f"plan/past/{name}", t, past, color, _THIN, state_tf)
-        ref = d[f"ref_{name}"]
-        ref_strips = [np.array([[0.0, r], [x_hi, r]]) for r in ref]
-        _strips(rec, f"plan/ref/{name}", t, ref_strips, color, _THIN, state_tf)
+            values = d[name]
+            past = [
+                np.column_stack([t[s : k + 1] - t[k], values[s : k + 1]])
+                for k, s in enumerate(past_start)
+            ]
+            _strips(rec, f"plan/past/{name}", clock, past, color, _THIN, state_tf)
+            ref = d[f"ref_{name}"]
+            ref_strips = [np.array([[0.0, r], [x_hi, r]]) for r in ref]
+            _strips(rec, f"plan/ref/{name}", clock, ref_strips, color, _THIN, state_tf)
+        _guides(rec, group["guides"], plan_t, (x_lo, x_hi), (lo, hi), group["unit"], tu,
+                state_tf)
 
-    _guides(rec, "plan/guides", plan_t, (x_lo, x_hi), (lo, hi), "cm", state_tf)
-
-    if "plan_u" in plan:
-        plan_u = plan["plan_u"]
+    if "plan_u" not in plan:
+        return
+    for j, (col, var) in enumerate(zip(ct.input_columns(proc["m"]), proc["inputs"],
+                                       strict=True)):
+        color = _INPUT_COLORS[j % len(_INPUT_COLORS)]
+        u_lo, u_hi = float(u_bounds[j, 0]), float(u_bounds[j, 1])
+        input_tf = _display(u_lo, u_hi, x_lo, x_hi)
+        plan_u = plan["plan_u"][:, :, j]
         urows = np.flatnonzero(np.all(np.isfinite(plan_u), axis=1))
         stairs = [_staircase(plan_t, plan_u[k]) for k in urows]
-        _strips(rec, "plan/u", t[urows], stairs, _C_U, _LINE, input_tf)
+        _strips(rec, f"plan/{col}", clock[urows], stairs, color, _LINE, input_tf)
         if urows.size:
             nodes = np.stack(
                 [np.broadcast_to(plan_t[:-1], (urows.size, n_nodes - 1)), plan_u[urows]], axis=-1
             )
             rec.send_columns(
-                "plan/u",
-                indexes=[_times(t[urows])],
+                f"plan/{col}",
+                indexes=[_times(clock[urows])],
                 columns=rr.Points2D.columns(positions=nodes.reshape(-1, 2)).partition(
                     [n_nodes - 1] * urows.size
                 ),
                 strict=True,
             )
         rec.log(
-            "plan/u", rr.Points2D.from_fields(colors=[_C_U], radii=_NODE), static=True, strict=True
+            f"plan/{col}", rr.Points2D.from_fields(colors=[color], radii=_NODE), static=True,
+            strict=True,
         )
-        u = d["u"]
+        u = d[col]
         past_u = [_staircase(t[s : k + 1] - t[k], u[s:k]) for k, s in enumerate(past_start)]
-        _strips(rec, "plan/past/u", t, past_u, _C_U, _THIN, input_tf)
-        _guides(
-            rec,
-            "plan/u_guides",
-            plan_t,
-            (x_lo, x_hi),
-            (float(u_bounds[0]), float(u_bounds[1])),
-            "V",
-            input_tf,
-        )
+        _strips(rec, f"plan/past/{col}", clock, past_u, color, _THIN, input_tf)
+        _guides(rec, f"plan/{col}_guides", plan_t, (x_lo, x_hi), (u_lo, u_hi), var["unit"], tu,
+                input_tf)
 
 
 def _strips(
     rec: rr.RecordingStream,
     entity: str,
-    t: np.ndarray,
+    clock: np.ndarray,
     strips: list[np.ndarray],
     color: Sequence[int],
     radius: Any,
@@ -476,7 +607,7 @@ def _strips(
     if keep:
         rec.send_columns(
             entity,
-            indexes=[_times(t[keep])],
+            indexes=[_times(clock[keep])],
             columns=rr.LineStrips2D.columns(strips=[strips[k] for k in keep]),
             strict=True,
         )
@@ -496,15 +627,17 @@ def _guides(
     xr: tuple[float, float],
     yr: tuple[float, float],
     unit: str,
+    time_unit: str,
     transform: rr.Transform3D,
 ) -> None:
     """Static axes for a plan view: bounds, "now" and the non-uniform horizon knots."""
     (x_lo, x_hi), (lo, hi) = xr, yr
     strips = [[[x_lo, lo], [x_hi, lo]], [[x_lo, hi], [x_hi, hi]], [[0.0, lo], [0.0, hi]]]
-    labels = [f"{lo:g} {unit}", f"{hi:g} {unit}", "now"]
+    sep_u, sep_t = (" " if unit else ""), (" " if time_unit else "")
+    labels = [f"{lo:g}{sep_u}{unit}", f"{hi:g}{sep_u}{unit}", "now"]
     for tk in plan_t[1:]:
         strips.append([[float(tk), lo], [float(tk), lo + 0.04 * (hi - lo)]])
-        labels.append(f"+{tk:g} s")
+        labels.append(f"+{tk:g}{sep_t}{time_unit}")
     colors = [_C_GREY, _C_GREY, _C_NOW] + [_C_GREY] * (len(strips) - 3)
     rec.log(
         entity,
@@ -518,28 +651,39 @@ def _guides(
 # ----------------------------------------------------------------------------- blueprint
 
 
+def _padded(lo: float, hi: float) -> tuple[float, float]:
+    pad = 0.05 * (hi - lo)
+    return lo - pad, hi + pad
+
+
 def _blueprint(
     d: dict[str, np.ndarray],
     plan: dict[str, np.ndarray],
+    proc: Mapping[str, Any],
     x_bounds: np.ndarray,
     u_bounds: np.ndarray,
 ) -> rrb.Blueprint:
     """Two columns: time series on the left; plan, solver status and config on the right."""
-    lo, hi = float(x_bounds[:, 0].min()), float(x_bounds[:, 1].max())
-    u_lo, u_hi = float(u_bounds[0]), float(u_bounds[1])
-    pad, u_pad = 0.05 * (hi - lo), 0.05 * (u_hi - u_lo)
-    left: list[rrb.Container | rrb.View] = [
-        rrb.TimeSeriesView(
+    tu = proc.get("time_unit", "")
+    groups = _state_groups(proc, x_bounds)
+    left: list[rrb.Container | rrb.View] = []
+    for g in groups:
+        contents = [f"$origin/{c}" for c in g["cols"]] + [f"$origin/ref_{c}" for c in g["cols"]]
+        left.append(rrb.TimeSeriesView(
             origin="states",
-            name="Levels vs targets [cm]",
-            axis_y=rrb.ScalarAxis(range=(lo - pad, hi + pad)),
-        ),
-        rrb.TimeSeriesView(
+            name=_with_unit(f"{g['title']} vs targets", g["unit"]),
+            contents=contents,
+            axis_y=rrb.ScalarAxis(range=_padded(*g["range"])),
+        ))
+    for j, (col, var) in enumerate(zip(ct.input_columns(proc["m"]), proc["inputs"],
+                                       strict=True)):
+        label = f"{var['label'][:1].upper()}{var['label'][1:]} {var['name']}"
+        left.append(rrb.TimeSeriesView(
             origin="input",
-            name="Pump voltage u [V]",
-            axis_y=rrb.ScalarAxis(range=(u_lo - u_pad, u_hi + u_pad)),
-        ),
-    ]
+            name=_with_unit(label, var["unit"]),
+            contents=[f"$origin/{col}", f"$origin/{col}_min", f"$origin/{col}_max"],
+            axis_y=rrb.ScalarAxis(range=_padded(float(u_bounds[j, 0]), float(u_bounds[j, 1]))),
+        ))
     if np.isfinite(d["distance"]).any() or np.isfinite(d["envelope"]).any():
         left.append(
             rrb.Tabs(
@@ -568,24 +712,23 @@ def _blueprint(
 
     right: list[rrb.Container | rrb.View] = []
     if plan:
-        x_lo, x_hi = _plan_window(plan["plan_t"])
-        right.append(
-            _plan_view(
-                "Plan: levels (time ahead [s], cm)",
-                ["+ plan/**", "- plan/u", "- plan/u_guides", "- plan/past/u"],
-                (x_lo, x_hi),
-                (lo, hi),
-            )
-        )
+        window = _plan_window(plan["plan_t"])
+        ahead = f"time ahead{' [' + tu + ']' if tu else ''}"
+        for g in groups:
+            unit = f", {g['unit']}" if g["unit"] else ""
+            names = ", ".join(proc["states"][i]["name"] for i in g["idx"])
+            contents = [f"+ plan/{p}{c}" for c in g["cols"] for p in ("", "past/", "ref/")]
+            right.append(_plan_view(f"Plan: {names} ({ahead}{unit})",
+                                    contents + [f"+ {g['guides']}"], window, g["range"]))
         if "plan_u" in plan:
-            right.append(
-                _plan_view(
-                    "Plan: input (time ahead [s], V)",
-                    ["+ plan/u", "+ plan/u_guides", "+ plan/past/u"],
-                    (x_lo, x_hi),
-                    (u_lo, u_hi),
-                )
-            )
+            for j, (col, var) in enumerate(zip(ct.input_columns(proc["m"]), proc["inputs"],
+                                               strict=True)):
+                unit = f", {var['unit']}" if var["unit"] else ""
+                right.append(_plan_view(
+                    f"Plan: {var['name']} ({ahead}{unit})",
+                    [f"+ plan/{col}", f"+ plan/{col}_guides", f"+ plan/past/{col}"],
+                    window, (float(u_bounds[j, 0]), float(u_bounds[j, 1])),
+                ))
     right.append(
         rrb.Tabs(
             rrb.TextLogView(origin="solver/status", name="Solver status"),

@@ -12,6 +12,13 @@ Every table is built from the artifacts of stages 1-3 (``results/metrics``,
 A run that did not happen (``status = "not_run"``, e.g. a sweep point whose metric synthesis was
 infeasible) stays in the tables with NaN numbers, its ``status`` and its ``reason``: it is a
 result, not an error.
+
+Nothing here knows which process it is: :func:`study_context` puts the plant's
+:meth:`ccmpc.models.Process.describe` into the context (``context["process"]``), and the column
+descriptions (:func:`column_descriptions`), HTML headers (:func:`short_headers`) and the report
+captions' phrases (:func:`wording`, ``context["labels"]``) take every name, label and unit from
+it. The IAE is summed over the states; when their units differ the sum is flagged as mixed units
+and the per-state columns ``iae_x1 .. iae_xn`` (one unit each) are shown beside it.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ import pandas as pd
 
 from ccmpc import __version__, io
 from ccmpc import config as cc
+from ccmpc.processes import make_process
 
 NAN = float("nan")
 
@@ -55,6 +63,7 @@ SWEEP_COLUMNS = [
     "verification_feasible_fraction",
     "iae",
     "control_energy",
+    "economic_cost",
     "mean_s",
     "median_s",
     "p95_s",
@@ -71,6 +80,7 @@ BASELINES_COLUMNS = [
     "predicted_steps",
     "iae",
     "control_energy",
+    "economic_cost",
     "mean_s",
     "median_s",
     "p95_s",
@@ -101,15 +111,17 @@ SCALING_COLUMNS = [
     "status",
 ]
 
+# Descriptions that do not depend on the process; :func:`column_descriptions` adds the names and
+# units of the process (IAE, energy, time intervals). Solve times are wall-clock seconds.
 DESCRIPTIONS = {
     "method": "controller in the paper's notation: MPC(tau_1,tau_2) multi-timescale, "
-    "MPC(tau_Delta) single-timescale (taus in s)",
+    "MPC(tau_Delta) single-timescale",
     "segments": "prediction horizon, N_i x tau_i per segment",
     "predicted_steps": "k_hat = sum_i N_i tau_i / tau_Delta, plant steps predicted (tausteps)",
-    "mean_s": "mean per-step solve time [s]",
-    "median_s": "median per-step solve time [s]",
-    "p95_s": "95th percentile per-step solve time [s]",
-    "max_s": "largest per-step solve time [s]",
+    "mean_s": "mean per-step solve time (wall clock) [s]",
+    "median_s": "median per-step solve time (wall clock) [s]",
+    "p95_s": "95th percentile per-step solve time (wall clock) [s]",
+    "max_s": "largest per-step solve time (wall clock) [s]",
     "solved_fraction": "fraction of steps whose NLP ended solved/acceptable (empty for a "
                        "controller without an NLP)",
     "newton_fraction": "fraction of steps solved by the verified Newton step on the KKT "
@@ -120,21 +132,23 @@ DESCRIPTIONS = {
     "beta": "contraction rate of every segment",
     "N1": "steps of the first (fast) segment",
     "N2": "steps of the second (slow) segment",
-    "tau1": "time interval of the first segment [s]",
-    "tau2": "time interval of the second segment [s]",
+    "tau1": "time interval of the first segment",
+    "tau2": "time interval of the second segment",
     "synthesis_status": "stage-1 status over the point's metrics: optimal when every metric "
     "is certified, otherwise the first non-certified status",
     "verification_feasible_fraction": "stage-2 fraction of sampled (x, x*) pairs where the "
     "contraction constraint is feasible (min over segments)",
-    "iae": "integral of |x - x*| over both levels and the whole scenario [cm s]",
-    "control_energy": "sum of u^2 tau_Delta over the scenario [V^2 s]",
+    "iae": "sum over the states of the integral of |x_i - x_i*| over the whole scenario",
+    "control_energy": "sum of |u|^2 tau_Delta over the scenario",
+    "economic_cost": "sum of the MPC's economic cost l times tau_Delta over the scenario",
     "audit_fraction": "fraction of eligible steps where the independent audit confirms "
     "d(x_k+1, x*) <= sqrt(1 - beta) d(x_k, x*)",
     "run_id": "closed-loop run (results/sims/<run_id>/)",
     "controller": "role in the study: main or the baseline's name",
     "relaxed_steps": "steps whose contraction constraint needed slack",
     "fallback_steps": "steps where the contraction controller replaced a failed NLP",
-    "all_targets_within_1pct": "both levels within 1 % of every target at the end of its interval",
+    "all_targets_within_1pct": "every state within 1 % of every target at the end of its "
+                               "interval",
     "iae_vs_main": "iae divided by the main MPC's iae",
     "control_energy_vs_main": "control_energy divided by the main MPC's",
     "median_s_vs_main": "median_s divided by the main MPC's",
@@ -182,9 +196,9 @@ def method_label(segments: list[dict], controller: str = "mpc") -> str:
     return f"MPC({taus})"
 
 
-def segments_label(segments: list[dict]) -> str:
-    """``N_i x tau_i`` per segment, e.g. ``1x1s + 3x10s``."""
-    return " + ".join(f"{int(s['N'])}x{cc.fmt(s['tau'])}s" for s in segments)
+def segments_label(segments: list[dict], unit: str = "") -> str:
+    """``N_i x tau_i`` per segment with the time unit, e.g. ``1x1s + 3x10s`` (unit ``s``)."""
+    return " + ".join(f"{int(s['N'])}x{cc.fmt(s['tau'])}{unit}" for s in segments)
 
 
 def run_segments(summary: Mapping) -> list[dict]:
@@ -277,6 +291,283 @@ def synthesis_status(
     return _CERTIFIED, ""
 
 
+# ----------------------------------------------------------------------------- process wording
+# Every name, label and unit of the stage-4 outputs comes from the process description
+# (:meth:`ccmpc.models.Process.describe`, ``context["process"]``); nothing here knows which
+# process it is. Trajectory and table columns keep the generic names x1..xn, u / u1..um.
+SECONDS_PER_UNIT = {"ms": 1e-3, "s": 1.0, "sec": 1.0, "min": 60.0, "h": 3600.0, "hr": 3600.0,
+                    "d": 86400.0}
+_SUBSCRIPT = str.maketrans("0123456789", "₀₁₂₃₄₅₆₇₈₉")
+
+
+def generic_process(n: int, m: int) -> dict:
+    """A description with generic names (``x1..xn``, ``u`` or ``u1..um``) and no units."""
+    return {"model": "", "n": int(n), "m": int(m),
+            "states": [{"name": c, "label": f"state {c}", "unit": ""} for c in state_columns(n)],
+            "inputs": [{"name": c, "label": f"input {c}", "unit": ""} for c in input_columns(m)],
+            "time_unit": ""}
+
+
+def process_of(ctx: Mapping) -> dict:
+    """``ctx["process"]`` (the describe() dict); generic names from the bounds when absent."""
+    proc = ctx.get("process")
+    if proc:
+        return dict(proc)
+    bounds = ctx.get("bounds", {})
+    return generic_process(len(bounds.get("x", [[0, 1]] * 2)), len(bounds.get("u", [[0, 1]])))
+
+
+def state_columns(n: int | Mapping) -> list[str]:
+    """``x1 .. xn``, the state columns of trajectories (``n`` or a process description)."""
+    n = int(n["n"]) if isinstance(n, Mapping) else int(n)
+    return [f"x{i + 1}" for i in range(n)]
+
+
+def input_columns(m: int | Mapping) -> list[str]:
+    """``u`` for one input, else ``u1 .. um`` (``m`` or a process description)."""
+    m = int(m["m"]) if isinstance(m, Mapping) else int(m)
+    return ["u"] if m == 1 else [f"u{j + 1}" for j in range(m)]
+
+
+def iae_state_columns(proc: Mapping) -> list[str]:
+    """``iae_x1 .. iae_xn``: the per-state IAE columns of the sweep and baselines tables."""
+    return [f"iae_{c}" for c in state_columns(proc)]
+
+
+def symbol(name: str) -> str:
+    """A variable name for figures: trailing digits as subscripts (``x1`` -> ``x₁``)."""
+    m = re.fullmatch(r"(.*?[^0-9_])_?([0-9]+)", name)
+    return m.group(1) + m.group(2).translate(_SUBSCRIPT) if m else name
+
+
+def brackets(unit: str) -> str:
+    """`` [unit]`` or nothing for a dimensionless / unknown unit."""
+    return f" [{unit}]" if unit else ""
+
+
+def times_unit(*units: str) -> str:
+    """The product of units as text, e.g. ``cm s``; empty factors are left out."""
+    return " ".join(u for u in units if u)
+
+
+def common_unit(variables: Sequence[Mapping]) -> str | None:
+    """The unit shared by every variable, or None when they differ."""
+    units = {str(v.get("unit", "")) for v in variables}
+    return units.pop() if len(units) == 1 else None
+
+
+def time_unit(proc: Mapping) -> str:
+    """The process's time unit (empty when unknown)."""
+    return str(proc.get("time_unit", "") or "")
+
+
+def seconds_per_time_unit(proc: Mapping) -> float | None:
+    """Seconds in one time unit of the process (None when the unit is not known here)."""
+    return SECONDS_PER_UNIT.get(time_unit(proc))
+
+
+def _join(items: Sequence[str]) -> str:
+    items = list(items)
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def iae_unit(proc: Mapping) -> str | None:
+    """The unit of the summed IAE (``cm s``), or None when the states' units differ."""
+    unit = common_unit(proc["states"])
+    return None if unit is None else times_unit(unit, time_unit(proc))
+
+
+def iae_unit_text(proc: Mapping) -> str:
+    """The IAE's unit for prose: ``cm s``, or ``mixed units: c_A mol/L min + T K min``."""
+    unit = iae_unit(proc)
+    if unit is not None:
+        return unit or "dimensionless"
+    terms = [f"{s['name']} {times_unit(s['unit'], time_unit(proc))}".strip()
+             for s in proc["states"]]
+    return "mixed units: " + " + ".join(terms)
+
+
+def energy_unit(proc: Mapping) -> str | None:
+    """The unit of ``sum u^2 tau_Delta`` (``V² s``), or None when the inputs' units differ."""
+    unit = common_unit(proc["inputs"])
+    if unit is None:
+        return None
+    return times_unit(f"{unit}²" if unit else "", time_unit(proc))
+
+
+def energy_unit_text(proc: Mapping) -> str:
+    unit = energy_unit(proc)
+    if unit is not None:
+        return unit or "dimensionless"
+    terms = [f"{v['name']} {times_unit(v['unit'] + '²', time_unit(proc))}"
+             for v in proc["inputs"]]
+    return "mixed units: " + " + ".join(terms)
+
+
+def cost_is_input_energy(ctx: Mapping) -> bool:
+    """True when the MPC's economic cost is ``||u||^2`` (no ``u_ref`` / ``u_scale``), so that
+    ``economic_cost`` equals ``control_energy``."""
+    cost = ctx.get("cost") or {}
+    ref, scale = cost.get("u_ref"), cost.get("u_scale")
+    return (cost.get("cost", "input_energy") == "input_energy"
+            and (ref is None or all(float(v) == 0.0 for v in ref))
+            and (scale is None or all(float(v) == 1.0 for v in scale)))
+
+
+def economic_cost_unit(ctx: Mapping, proc: Mapping | None = None) -> str | None:
+    """The unit of ``economic_cost`` (None when unknown: a cost other than input energy)."""
+    proc = proc or process_of(ctx)
+    cost = ctx.get("cost") or {}
+    if cost.get("cost", "input_energy") != "input_energy":
+        return None
+    if cost.get("u_scale") is not None:  # l is dimensionless, scaled by u_scale
+        return time_unit(proc) or "dimensionless"
+    return energy_unit_text(proc)
+
+
+def cost_formula(ctx: Mapping) -> str:
+    """The MPC's stage cost as a formula, e.g. ``l = |u|^2`` or
+    ``l = |(u - u_ref) / u_scale|^2, u_ref = [300.0], u_scale = [10.0]``."""
+    cost = ctx.get("cost") or {}
+    if cost.get("cost", "input_energy") != "input_energy":
+        return f"l = {cost.get('cost')}"
+    inner = "u" if cost.get("u_ref") is None else "u - u_ref"
+    text = f"l = |({inner}) / u_scale|^2" if cost.get("u_scale") is not None else f"l = |{inner}|^2"
+    extra = [f"{k} = {cost[k]}" for k in ("u_ref", "u_scale") if cost.get(k) is not None]
+    return ", ".join([text, *extra])
+
+
+def economic_cost_text(ctx: Mapping, proc: Mapping | None = None) -> str:
+    """What ``economic_cost`` is, with its unit, from the MPC's cost in the context."""
+    proc = proc or process_of(ctx)
+    cost = ctx.get("cost") or {}
+    unit = economic_cost_unit(ctx, proc)
+    if unit is None:
+        return (f"sum of the MPC's stage cost l ({cost.get('cost')}) times tau_Delta over the "
+                f"scenario{brackets(times_unit('units of l', time_unit(proc)))}")
+    inner = "u" if cost.get("u_ref") is None else "u - u_ref"
+    if cost.get("u_scale") is not None:
+        l_text = f"|({inner}) / u_scale|^2 (dimensionless)"
+    else:
+        l_text = f"|{inner}|^2"
+    extra = [f"{k} = {cost[k]}" for k in ("u_ref", "u_scale") if cost.get(k) is not None]
+    note = f"; {', '.join(extra)}" if extra else " (equal to control_energy)"
+    return (f"sum of the MPC's economic cost l = {l_text} times tau_Delta over the scenario "
+            f"[{unit}]{note}")
+
+
+def column_descriptions(ctx: Mapping) -> dict[str, str]:
+    """Descriptions with units of every table column, from the process in ``ctx``."""
+    proc = process_of(ctx)
+    tu = time_unit(proc)
+    names = [s["name"] for s in proc["states"]]
+    inputs = [v["name"] for v in proc["inputs"]]
+    out = dict(DESCRIPTIONS)
+    out["method"] = ("controller in the paper's notation: MPC(tau_1,tau_2) multi-timescale, "
+                     f"MPC(tau_Delta) single-timescale (taus in {tu or 'the time unit'})")
+    out["segments"] = ("prediction horizon, N_i x tau_i per segment "
+                       f"(tau in {tu or 'the time unit'})")
+    out["tau1"] = f"time interval of the first segment{brackets(tu)}"
+    out["tau2"] = f"time interval of the second segment{brackets(tu)}"
+    unit = iae_unit(proc)
+    if unit is not None:
+        out["iae"] = (f"sum over the states {', '.join(names)} of the integral of "
+                      f"|x_i - x_i*| over the whole scenario{brackets(unit)}")
+    else:
+        out["iae"] = ("sum over the states of the integral of |x_i - x_i*| over the whole "
+                      f"scenario ({iae_unit_text(proc)}; the per-state columns "
+                      f"{', '.join(iae_state_columns(proc))} have one unit each)")
+    for col, s in zip(iae_state_columns(proc), proc["states"], strict=True):
+        out[col] = (f"integral of |{s['name']} - {s['name']}*| ({s['label']}) over the whole "
+                    f"scenario{brackets(times_unit(s['unit'], tu))}")
+    energy = energy_unit(proc)
+    what = "u^2" if len(inputs) == 1 else f"|u|^2 = {' + '.join(f'{v}^2' for v in inputs)}"
+    out["control_energy"] = (f"sum {what} tau_Delta over the scenario "
+                             f"[{energy or energy_unit_text(proc)}]")
+    if energy == "":
+        out["control_energy"] = f"sum {what} tau_Delta over the scenario (dimensionless)"
+    out["economic_cost"] = economic_cost_text(ctx, proc)
+    out["all_targets_within_1pct"] = ("every state within 1 % of every target at the end of "
+                                      "its interval")
+    return out
+
+
+def heat_columns(ctx: Mapping, proc: Mapping | None = None) -> list[tuple[str, str, str]]:
+    """``[(column, title, unit)]`` of the sweep heat maps: the IAE (one per state when the
+    states' units differ, their sum being only indicative), the control energy (the economic
+    cost instead when the MPC's cost is not ``||u||^2``) and the median solve time."""
+    proc = proc or process_of(ctx)
+    tu = time_unit(proc)
+    out = []
+    if iae_unit(proc) is None:
+        out += [(c, f"IAE of {s['name']}", times_unit(s["unit"], tu))
+                for c, s in zip(iae_state_columns(proc), proc["states"], strict=True)]
+    else:
+        out.append(("iae", "IAE", iae_unit(proc)))
+    if cost_is_input_energy(ctx):
+        out.append(("control_energy", "control energy", energy_unit_text(proc)))
+    else:
+        out.append(("economic_cost", "economic cost", economic_cost_unit(ctx, proc) or ""))
+    out.append(("median_s", "median solve time", "ms"))
+    return out
+
+
+def wording(proc: Mapping, ctx: Mapping) -> dict[str, Any]:
+    """Phrases for the report captions (``context["labels"]``), all from the process and the
+    MPC's cost; a few flags (``iae_mixed``, ``economic_is_energy``, ``real_time_line``) let a
+    caption say what the figures and tables show."""
+    tu = time_unit(proc)
+    states = [f"{s['label']} {s['name']}" for s in proc["states"]]
+    inputs = [f"{v['label']} {v['name']}" for v in proc["inputs"]]
+    panels = states + inputs
+    if len(panels) == 3:
+        where = ["top", "middle", "bottom"]
+        panel_text = _join([f"{p} ({w})" for p, w in zip(panels, where, strict=True)])
+    else:
+        panel_text = "from top to bottom: " + ", ".join(panels)
+    bounds = ctx.get("bounds", {}).get("u", [])
+    u_bounds = _join([f"{v['name']} in [{cc.fmt(b[0])}, {cc.fmt(b[1])}]"
+                      + (f" {v['unit']}" if v["unit"] else "")
+                      for v, b in zip(proc["inputs"], bounds, strict=False)]) if bounds else ""
+    su = common_unit(proc["states"])
+    heat = heat_columns(ctx, proc)
+    if len(heat) == 3:
+        heat_text = _join([f"{title} ({unit}, {w})" if unit else f"{title} ({w})"
+                           for (_, title, unit), w in zip(heat, ["left", "middle", "right"],
+                                                          strict=True)])
+    else:
+        heat_text = "from left to right: " + ", ".join(
+            f"{title} ({unit})" if unit else title for _, title, unit in heat)
+    dt = float(ctx.get("dt", float("nan")))
+    per = seconds_per_time_unit(proc)
+    period = f"{cc.fmt(dt)} {tu}".strip()
+    if per is not None and tu != "s":
+        period += f" = {cc.fmt(dt * per)} s"
+    return {
+        "model": str(proc.get("model", "")),
+        "time_unit": tu or "time units",
+        "states": _join(states),
+        "state_names": ", ".join(s["name"] for s in proc["states"]),
+        "state_units": su if su is not None else ", ".join(
+            f"{s['name']} in {s['unit'] or '1'}" for s in proc["states"]),
+        "inputs": _join(inputs),
+        "input_names": ", ".join(v["name"] for v in proc["inputs"]),
+        "input_bounds": u_bounds,
+        "panels": panel_text,
+        "iae_unit": iae_unit_text(proc),
+        "iae_mixed": iae_unit(proc) is None,
+        "iae_columns": ", ".join(iae_state_columns(proc)),
+        "energy_unit": energy_unit_text(proc),
+        "economic_cost": economic_cost_text(ctx, proc),
+        "economic_unit": economic_cost_unit(ctx, proc) or "units of l times the time unit",
+        "cost_formula": cost_formula(ctx),
+        "economic_is_energy": cost_is_input_energy(ctx),
+        "heat_panels": heat_text,
+        "control_period": period,
+        "real_time_line": per is not None,
+    }
+
+
 # ----------------------------------------------------------------------------- context
 def single_timescale_run_id(cfg: Mapping) -> str | None:
     """The run that is ``MPC(tau_Delta)`` at the main MPC's ``k_hat`` (Table I's second row):
@@ -291,8 +582,18 @@ def single_timescale_run_id(cfg: Mapping) -> str | None:
 
 def study_context(cfg: Mapping) -> dict:
     """The config slice the stage-4 tables and figures depend on (their Snakemake ``params``
-    and the ``config`` of every sidecar / figure metadata)."""
-    return {
+    and the ``config`` of every sidecar / figure metadata).
+
+    ``process`` is the plant's :meth:`ccmpc.models.Process.describe` (names, labels, units),
+    ``cost`` the MPC's economic cost, ``labels`` the phrases of the report captions
+    (:func:`wording`).
+    """
+    plant = cfg["plant"]
+    process = make_process(plant["model"], plant.get("params"),
+                           plant.get("discretisation", "euler")).describe()
+    cost = {k: cfg["mpc"][k] for k in ("cost", "u_ref", "u_scale")
+            if cfg["mpc"].get(k) is not None}
+    ctx = {
         "dt": float(cfg["plant"]["dt"]),
         "beta": float(cfg["mpc"]["beta"]),
         "segments": cc.segments(cfg),
@@ -305,7 +606,11 @@ def study_context(cfg: Mapping) -> dict:
         "scenario": dict(cfg["scenario"]),
         "bounds": dict(cfg["bounds"]),
         "runs": [r["id"] for r in cc.runs(cfg)],
+        "process": process,
+        "cost": cost,
     }
+    ctx["labels"] = wording(process, ctx)
+    return ctx
 
 
 # Names of the stage-4 artifacts (the workflow's rules and the report use these).
@@ -370,6 +675,25 @@ def summaries_by_run(summaries: Iterable[Mapping]) -> dict[str, Mapping]:
 
 
 # ----------------------------------------------------------------------------- tables
+def with_state_iae(columns: Sequence[str], proc: Mapping) -> list[str]:
+    """``columns`` with the per-state IAE columns ``iae_x1 .. iae_xn`` right after ``iae``."""
+    out = []
+    for c in columns:
+        out.append(c)
+        if c == "iae":
+            out += iae_state_columns(proc)
+    return out
+
+
+def iae_per_state(summary: Mapping, proc: Mapping) -> dict[str, float]:
+    """``{iae_x1: ..., iae_xn: ...}`` from the summary's ``iae_per_state`` (NaN if absent)."""
+    values = summary.get("iae_per_state") or []
+    cols = iae_state_columns(proc)
+    if len(values) != len(cols):
+        values = [None] * len(cols)
+    return {c: _num(v) for c, v in zip(cols, values, strict=True)}
+
+
 def computation_time_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
     """The paper's Table I: ``MPC(tau_1,tau_2)`` (the main run) and ``MPC(tau_Delta)`` at the
     same ``k_hat``, per-step solve-time statistics from the closed-loop runs.
@@ -377,6 +701,7 @@ def computation_time_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd
     Raises ``ValueError`` when the two runs do not predict the same number of plant steps.
     """
     dt = float(ctx["dt"])
+    tu = time_unit(process_of(ctx))
     rows = []
     ids = ["main"] + ([ctx["single_timescale_run"]] if ctx.get("single_timescale_run") else [])
     for rid in ids:
@@ -392,7 +717,7 @@ def computation_time_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd
         rows.append(
             {
                 "method": method_label(segs),
-                "segments": segments_label(segs),
+                "segments": segments_label(segs, tu),
                 "predicted_steps": cc.predicted_steps(segs, dt),
                 **solve_times(summ or {}),
                 "solved_fraction": solved_fraction(summ or {}),
@@ -423,6 +748,7 @@ def sweep_table(
     A point whose synthesis was not certified shows ``synthesis_status`` and ``reason``.
     """
     dt = float(ctx["dt"])
+    proc = process_of(ctx)
     met = key_by_tau_beta(metrics)
     ver = key_by_tau_beta(verifications)
     rows = []
@@ -451,7 +777,9 @@ def sweep_table(
                 "synthesis_status": syn,
                 "verification_feasible_fraction": frac,
                 "iae": _num(summ.get("iae")),
+                **iae_per_state(summ, proc),
                 "control_energy": _num(summ.get("control_energy")),
+                "economic_cost": _num(summ.get("economic_cost")),
                 **{k: v for k, v in solve_times(summ).items() if k != "max_s"},
                 "solved_fraction": solved_fraction(summ),
                 "audit_fraction": _num(summ.get("audit_fraction")),
@@ -460,7 +788,7 @@ def sweep_table(
                 "run_id": rid,
             }
         )
-    df = pd.DataFrame(rows, columns=SWEEP_COLUMNS)
+    df = pd.DataFrame(rows, columns=with_state_iae(SWEEP_COLUMNS, proc))
     df["N2"] = df["N2"].astype("Int64")
     return df
 
@@ -468,6 +796,7 @@ def sweep_table(
 def baselines_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
     """The main MPC against each configured baseline on the same scenario."""
     dt = float(ctx["dt"])
+    proc = process_of(ctx)
     rows = []
     for role in ["main"] + list(ctx["baselines"]):
         rid = "main" if role == "main" else f"baseline-{role}"
@@ -486,7 +815,9 @@ def baselines_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
                 "run_id": rid,
                 "predicted_steps": cc.predicted_steps(segs, dt) if segs else None,
                 "iae": _num(s.get("iae")),
+                **iae_per_state(s, proc),
                 "control_energy": _num(s.get("control_energy")),
+                "economic_cost": _num(s.get("economic_cost")),
                 **solve_times(s),
                 "solved_fraction": solved_fraction(s),
                 "relaxed_steps": s.get("relaxed_steps"),
@@ -502,7 +833,7 @@ def baselines_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
         r["iae_vs_main"] = _ratio(r["iae"], main["iae"])
         r["control_energy_vs_main"] = _ratio(r["control_energy"], main["control_energy"])
         r["median_s_vs_main"] = _ratio(r["median_s"], main["median_s"])
-    df = pd.DataFrame(rows, columns=BASELINES_COLUMNS)
+    df = pd.DataFrame(rows, columns=with_state_iae(BASELINES_COLUMNS, proc))
     for col in ("predicted_steps", "relaxed_steps", "fallback_steps"):
         df[col] = df[col].astype("Int64")
     df["all_targets_within_1pct"] = df["all_targets_within_1pct"].astype("boolean")
@@ -514,6 +845,7 @@ def scaling_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFram
     main ``beta`` (and the main run when it is not one of them); single-timescale points are
     ``baseline-single_timescale`` and the ``scaling/single-k{k}`` runs."""
     dt, beta = float(ctx["dt"]), float(ctx["beta"])
+    tu = time_unit(process_of(ctx))
     multi = [f"sweep/{p['id']}" for p in ctx["sweep_points"] if cc.is_close(p["beta"], beta)]
     main_segs = [(s["tau"], s["N"]) for s in ctx["segments"]]
     if not any(
@@ -550,7 +882,7 @@ def scaling_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFram
                     "method": method_label(segs),
                     "run_id": rid,
                     "beta": float(segs[0].get("beta", beta)),
-                    "segments": segments_label(segs),
+                    "segments": segments_label(segs, tu),
                     "predicted_steps": cc.predicted_steps(segs, dt),
                     **solve_times(summ or {}),
                     "solved_fraction": solved_fraction(summ or {}),
@@ -621,12 +953,48 @@ _SHORT = {
     "solved_fraction": "solved",
     "audit_fraction": "audit held",
     "all_targets_within_1pct": "within 1 %",
-    "control_energy": "energy [V²s]",
-    "iae": "IAE [cm s]",
     "mean_ratio": "× MPC(τ1,τ2)",
     "relaxed_steps": "relaxed",
     "fallback_steps": "fallback",
 }
+
+
+def short_headers(ctx: Mapping | None) -> dict[str, str]:
+    """HTML column headers; those with units come from the process in ``ctx``."""
+    out = dict(_SHORT)
+    if ctx is None:
+        return out
+    proc = process_of(ctx)
+    unit = iae_unit(proc)
+    out["iae"] = "IAE" + (brackets(unit) if unit is not None else " (Σ, mixed units)")
+    for col, st in zip(iae_state_columns(proc), proc["states"], strict=True):
+        out[col] = f"IAE {st['name']}{brackets(times_unit(st['unit'], time_unit(proc)))}"
+    energy = energy_unit(proc)
+    out["control_energy"] = "energy" + (brackets(energy) if energy is not None
+                                        else " (mixed units)")
+    eco = economic_cost_unit(ctx, proc)
+    out["economic_cost"] = "economic cost" + (brackets(eco) if eco else "")
+    out["tau1"] = f"tau1{brackets(time_unit(proc))}"
+    out["tau2"] = f"tau2{brackets(time_unit(proc))}"
+    return out
+
+
+def html_columns(name: str, ctx: Mapping | None, columns: Sequence[str] | None = None
+                 ) -> list[str]:
+    """The columns of the HTML rendering: per-state IAE when the states' units differ (their
+    sum is then only indicative) and the economic cost when it is not the control energy."""
+    cols = list(columns or _HTML_COLUMNS.get(name, []))
+    if ctx is None:
+        return cols
+    proc = process_of(ctx)
+    out = []
+    for c in cols:
+        out.append(c)
+        if c == "iae" and iae_unit(proc) is None:
+            out += iae_state_columns(proc)
+        if c == "control_energy" and not cost_is_input_energy(ctx):
+            out.append("economic_cost")
+    return out
 
 
 def _cell(col: str, value: Any) -> str:
@@ -650,16 +1018,20 @@ _TD = "padding:2px 6px;border-bottom:1px solid #ccc;white-space:nowrap"
 
 
 def to_html(name: str, df: pd.DataFrame, columns: Sequence[str] | None = None,
-            title: str | None = None) -> str:
+            title: str | None = None, context: Mapping | None = None) -> str:
     """A rounded HTML table of ``df`` (solve times in ms), inline-styled, UTF-8.
 
     The text is both a standalone page (it starts with ``<meta charset>``; the report shows it
-    full width) and a fragment embedded in the report's captions.
+    full width) and a fragment embedded in the report's captions. ``context`` (the study
+    context) gives the headers their units and picks the process-dependent columns
+    (:func:`html_columns`).
     """
-    cols = [c for c in (columns or _HTML_COLUMNS.get(name, list(df.columns))) if c in df.columns]
+    cols = html_columns(name, context, columns) or list(df.columns)
+    cols = [c for c in cols if c in df.columns]
+    short = short_headers(context)
     head = "".join(
         f'<th style="{_TH}">'
-        f"{html.escape(_SHORT.get(c, c[:-2] + ' [ms]' if c.endswith('_s') else c))}</th>"
+        f"{html.escape(short.get(c, c[:-2] + ' [ms]' if c.endswith('_s') else c))}</th>"
         for c in cols)
     body = []
     for rec in df[cols].astype(object).to_dict("records"):
@@ -679,14 +1051,14 @@ def to_html(name: str, df: pd.DataFrame, columns: Sequence[str] | None = None,
             "\n</tbody>\n</table>\n</div>\n")
 
 
-def headline_html(built: Mapping[str, pd.DataFrame]) -> str:
+def headline_html(built: Mapping[str, pd.DataFrame], context: Mapping | None = None) -> str:
     """Compact Table I and baselines tables for the report's workflow description."""
     parts = [to_html("computation_time", built["computation_time"],
                      ["method", "predicted_steps", "mean_s", "median_s", "solved_fraction",
-                      "mean_ratio", "status"], "Table I: per-step solve time (ms)"),
+                      "mean_ratio", "status"], "Table I: per-step solve time (ms)", context),
              to_html("baselines", built["baselines"],
                      ["controller", "iae", "control_energy", "median_s", "solved_fraction",
-                      "audit_fraction", "status"], "Main MPC against the baselines")]
+                      "audit_fraction", "status"], "Main MPC against the baselines", context)]
     return parts[0] + "\n".join(p.removeprefix('<meta charset="utf-8">\n') for p in parts[1:])
 
 
@@ -700,14 +1072,18 @@ def write_table(
     meta_path: str | Path | None = None,
     html_path: str | Path | None = None,
 ) -> None:
-    """Write ``df`` as CSV plus its ``.meta.json`` sidecar (and HTML rendering), atomically."""
+    """Write ``df`` as CSV plus its ``.meta.json`` sidecar (and HTML rendering), atomically.
+
+    The sidecar's column descriptions carry the names and units of the process in ``context``
+    (:func:`column_descriptions`)."""
     csv_path = Path(csv_path)
+    descriptions = column_descriptions(context)
     io.write_atomic(csv_path, lambda tmp: df.to_csv(tmp, index=False))
     meta = {
         "table": name,
         "title": _TITLES.get(name, name),
         "csv": csv_path.name,
-        "columns": {c: DESCRIPTIONS.get(c, "") for c in df.columns},
+        "columns": {c: descriptions.get(c, "") for c in df.columns},
         "rows": int(len(df)),
         "generated_by": f"ccmpc.tables {__version__}",
         "config": context,
@@ -716,7 +1092,7 @@ def write_table(
     meta_path = meta_path or csv_path.with_suffix(".meta.json")
     io.write_json_atomic(meta_path, meta)
     if html_path is not None:
-        text = to_html(name, df)
+        text = to_html(name, df, context=context)
         io.write_atomic(html_path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 
 

@@ -10,7 +10,8 @@ import pytest
 from PIL import Image
 from report_browser import build_synthetic_tables
 
-from ccmpc import io, plots
+from ccmpc import io, plots, tables
+from ccmpc.processes import make_process
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -25,7 +26,7 @@ def study(tmp_path_factory):
         traj = pd.read_parquet(root / f"results/sims/{rid}/trajectory.parquet")
         return summ, traj
 
-    return {"root": root, "ctx": ctx, "built": built, "run": run}
+    return {"root": root, "cfg": cfg, "ctx": ctx, "built": built, "run": run, "paths": paths}
 
 
 def _compared(study):
@@ -75,6 +76,11 @@ def test_simulation_figure_png_and_svg(study, tmp_path):
     plots.save_all(fig, [png, svg], meta)
     svg_text = _check_png_svg(png, svg, fig, "simulation")
     assert "upper tank level" in svg_text  # text kept as text (svg.fonttype none)
+    # names and units from the process description of the context
+    assert [ax.get_ylabel() for ax in axes] == ["x₁ [cm]", "x₂ [cm]", "u [V]"]
+    assert [ax.get_title() for ax in axes] == ["upper tank level x₁", "lower tank level x₂",
+                                               "pump voltage u"]
+    assert axes[2].get_xlabel().startswith("time t [s]")
 
 
 def test_a_baseline_that_did_not_run_is_named_in_the_legend(study):
@@ -173,3 +179,112 @@ def test_figures_do_not_touch_pyplot_state():
     plots.new_figure(2.0)
     assert plt.get_fignums() == before
     assert mpl.rcParams["svg.fonttype"] == mpl.rcParamsDefault["svg.fonttype"]
+
+
+# ----------------------------------------------------------------------------- another process
+def _cstr_context(cfg):
+    cfg = dict(cfg, plant={"model": "cstr", "params": {}, "discretisation": "euler", "dt": 1.0},
+               bounds={"x": [[0.05, 0.95], [310.0, 390.0]], "u": [[280.0, 320.0]]},
+               scenario={"x0": [0.9, 321.7], "t_end": 40.0,
+                         "targets": [{"t": 0.0, "x": [0.5, 350.0]},
+                                     {"t": 20.0, "x": [0.4, 355.77]}]},
+               mpc=dict(cfg["mpc"], u_ref=[300.0], u_scale=[10.0]))
+    return tables.study_context(cfg)
+
+
+def _cstr_trajectory(ctx, gain: float, wobble: float) -> pd.DataFrame:
+    """A made-up CSTR closed loop in minutes: c_A and T approach each target geometrically,
+    the coolant temperature T_c around its equilibrium value, within its bounds."""
+    proc = make_process("cstr", {})
+    scen = ctx["scenario"]
+    x = np.array(scen["x0"], float)
+    rows = []
+    steps = int(scen["t_end"])
+    for k in range(steps + 1):
+        j = 1 if k >= 20 else 0
+        ref = np.array(scen["targets"][j]["x"], float)
+        u_star = float(proc.equilibrium_input(ref)[0])
+        u = np.nan if k == steps else float(np.clip(u_star + 0.4 * (ref[1] - x[1])
+                                                    + wobble * np.sin(k), 280.0, 320.0))
+        d = float(np.hypot((x[0] - ref[0]) / 0.1, (x[1] - ref[1]) / 10.0))
+        rows.append({"t": float(k), "x1": x[0], "x2": x[1], "ref_x1": ref[0], "ref_x2": ref[1],
+                     "u": u, "status": "solved" if k < steps else "n/a", "solve_time_s": 3e-3,
+                     "iterations": 8, "distance": d, "envelope": 1.2 * d + 1e-3, "slack": 0.0,
+                     "fallback": False, "target_index": j})
+        x = ref + (x - ref) * gain
+    return pd.DataFrame(rows)
+
+
+@pytest.fixture(scope="module")
+def cstr(study):
+    ctx = _cstr_context(study["cfg"])
+    runs = [("main", "MPC(1,10) (main)", _cstr_trajectory(ctx, 0.75, 0.5)),
+            ("baseline-single_timescale", "MPC(1) single-timescale",
+             _cstr_trajectory(ctx, 0.8, 1.0)),
+            ("baseline-unconstrained", "unconstrained MPC(1,10)", None)]
+    return {"ctx": ctx, "runs": runs}
+
+
+def test_cstr_simulation_figure_has_the_cstr_names_and_units(cstr, tmp_path):
+    fig = plots.simulation_figure(cstr["runs"], cstr["ctx"])
+    axes = fig.axes
+    assert [ax.get_ylabel() for ax in axes] == ["c_A [mol/L]", "T [K]", "T_c [K]"]
+    assert [ax.get_title() for ax in axes] == ["concentration of A c_A", "reactor temperature T",
+                                               "coolant temperature T_c"]
+    assert axes[-1].get_xlabel().startswith("time t [min]")
+    lo, hi = axes[1].get_ylim()
+    assert 310.0 - 1.6 <= lo < 321.7 and 355.77 < hi < 390.0  # the data, near the bounds
+    lo, hi = axes[2].get_ylim()
+    assert lo < 280.0 and hi > 320.0
+    png, svg = tmp_path / "cstr_sim.png", tmp_path / "cstr_sim.svg"
+    plots.save_all(fig, [png, svg], plots.figure_metadata("simulation", cstr["ctx"]))
+    assert "mol/L" in svg.read_text() and "[min]" in svg.read_text()
+    words = " ".join(t.get_text() for t in fig.findobj(mpl.text.Text))
+    assert "[cm]" not in words and "[V]" not in words and "[s]" not in words
+    assert "level" not in words and "pump" not in words
+
+
+def test_cstr_distance_run_and_scaling_figures(cstr, study):
+    fig = plots.distance_figure(cstr["runs"], cstr["ctx"])
+    assert "[min]" in fig.axes[0].get_xlabel()
+    summ = {"run_id": "main", "status": "completed",
+            "config": {"run": {"segments": [{"tau": 1.0, "N": 1, "beta": 0.3}]}}}
+    fig = plots.run_figure(cstr["runs"][0][2], summ, cstr["ctx"])
+    # c_A and T have different units: one panel each, then T_c and the distance
+    assert [ax.get_ylabel() for ax in fig.axes] == ["c_A [mol/L]", "T [K]", "T_c [K]",
+                                                    "d(x, x*)"]
+    assert fig.axes[-1].get_xlabel() == "time t [min]"
+    df = study["built"]["solve_time_scaling"].copy()
+    df["segments"] = df["segments"].str.replace("s", "min")
+    fig = plots.scaling_figure(df, cstr["ctx"])
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert any("τ_Δ = 1 min = 60 s" in lab for lab in labels)
+    notes = [t.get_text() for t in fig.axes[0].texts]
+    assert notes and not any("min" in t for t in notes)
+    limit = [line for line in fig.axes[0].get_lines() if "real-time" in line.get_label()]
+    assert np.asarray(limit[0].get_ydata(), float)[0] == 60.0  # wall-clock seconds
+
+
+def test_cstr_sweep_heatmaps_show_one_iae_panel_per_state(cstr, study):
+    df = study["built"]["sweep"].copy()
+    df["iae_x1"], df["iae_x2"] = 0.01 * df["iae"], df["iae"]
+    df["economic_cost"] = 0.1 * df["control_energy"]
+    metrics = plots.heat_metrics(df, cstr["ctx"])
+    assert [m[0] for m in metrics] == ["iae_x1", "iae_x2", "economic_cost", "median_s"]
+    assert metrics[0][1] == "IAE of c_A [mol/L min]" and metrics[1][1] == "IAE of T [K min]"
+    fig = plots.sweep_figure(df, cstr["ctx"])
+    heat_axes = [ax for ax in fig.axes if ax.images]
+    assert len(heat_axes) == 2 * 4
+    assert {ax.get_xlabel() for ax in heat_axes} == {"τ₂ [min]"}
+    # the tanks: the summed IAE in cm s and the control energy
+    assert [m[1] for m in plots.heat_metrics(df, study["ctx"])] == [
+        "IAE [cm s]", "control energy [V² s]", "median solve time [ms]"]
+
+
+def test_heat_maps_fall_back_to_the_summed_iae_for_older_summaries(cstr, study):
+    df = study["built"]["sweep"]  # summaries without iae_per_state / economic_cost
+    assert df["iae_x1"].isna().all() and df["economic_cost"].isna().all()
+    metrics = plots.heat_metrics(df, cstr["ctx"])
+    assert [m[0] for m in metrics] == ["iae", "control_energy", "median_s"]
+    assert metrics[0][1] == "IAE (mixed units: c_A mol/L min + T K min)"
+    assert metrics[1][1] == "control energy [K² min]"

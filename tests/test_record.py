@@ -241,3 +241,123 @@ def test_no_analytics_no_viewer(tmp_path):
     assert (tmp_path / "r.rrd").stat().st_size > 0
     assert list(home.rglob("*")) == []  # no ~/.config/rerun/analytics.json, no data dir
     assert "usage data" not in out.stderr  # the analytics first-run disclaimer
+
+
+# ----------------------------------------------------------------------------- other processes
+CSTR = {"model": "cstr", "n": 2, "m": 1,
+        "states": [{"name": "c_A", "label": "concentration of A", "unit": "mol/L"},
+                   {"name": "T", "label": "reactor temperature", "unit": "K"}],
+        "inputs": [{"name": "T_c", "label": "coolant temperature", "unit": "K"}],
+        "time_unit": "min"}
+
+
+def _cstr_run(n: int = 12) -> tuple[pd.DataFrame, dict, dict]:
+    """A CSTR-like run in minutes: c_A [mol/L] and T [K] approach (0.5, 350), T_c near 300 K."""
+    traj, plans, meta = _run(n)
+    t = traj["t"].to_numpy()
+    traj["x1"] = 0.5 + 0.4 * np.exp(-t / 4.0)
+    traj["x2"] = 350.0 - 28.0 * np.exp(-t / 4.0)
+    traj["ref_x1"], traj["ref_x2"] = 0.5, 350.0
+    traj["u"] = 300.0 + 5.0 * np.exp(-t / 4.0)
+    traj.loc[len(traj) - 1, "u"] = np.nan
+    plan_x = np.stack([np.column_stack([np.full(5, traj["x1"][k]), np.full(5, traj["x2"][k])])
+                       for k in range(n)])
+    plans = {"plan_t": PLAN_T, "plan_x": plan_x, "plan_u": np.full((n, 4), 300.0)}
+    meta = {**meta, "run_id": "cstr-main", "x_bounds": [[0.05, 0.95], [310.0, 390.0]],
+            "u_bounds": [[280.0, 320.0]], "process": CSTR}
+    return traj, plans, meta
+
+
+def _blueprint_names(reader: RrdReader) -> set[str]:
+    (blueprint,) = reader.blueprints()
+    names = set()
+    for chunk in reader.stream(store=blueprint):
+        for value in chunk.to_record_batch().to_pydict().get("ViewBlueprint:display_name", []):
+            names.update(value)
+    return names
+
+
+def _static(chunks: dict, entity: str, component: str) -> list:
+    return [v for b in chunks[entity] if component in b for v in b[component]]
+
+
+def test_cstr_recording_takes_names_units_and_time_from_the_process(tmp_path):
+    traj, plans, meta = _cstr_run()
+    path = tmp_path / "cstr.rrd"
+    record.write_recording(path, traj, plans, meta)
+    reader, chunks = _read(path)
+    assert _static(chunks, "states/x1", "SeriesLines:names") == [["c_A [mol/L]"]]
+    assert _static(chunks, "states/ref_x2", "SeriesLines:names") == [["T* [K]"]]
+    assert _static(chunks, "input/u", "SeriesLines:names") == [["T_c [K]"]]
+    t, _ = _temporal(chunks, "states/x1", "Scalars:scalars")
+    np.testing.assert_allclose(t, 60.0 * traj["t"])  # minutes on a duration timeline
+    _, status = _temporal(chunks, "solver/status", "TextLog:text")
+    assert status[2][0].startswith("k=2 t=2 min:")
+    # c_A and T have different units: one plan view (and guides) per state
+    (g1,) = _static(chunks, "plan/guides_x1", "LineStrips2D:labels")
+    (g2,) = _static(chunks, "plan/guides_x2", "LineStrips2D:labels")
+    assert g1[:2] == ["0.05 mol/L", "0.95 mol/L"] and g2[:2] == ["310 K", "390 K"]
+    assert g1[3:] == ["+1 min", "+11 min", "+21 min", "+31 min"]
+    (gu,) = _static(chunks, "plan/u_guides", "LineStrips2D:labels")
+    assert gu[:2] == ["280 K", "320 K"]
+    assert "plan/guides" not in chunks
+    names = _blueprint_names(reader)
+    assert {"Concentration of A c_A vs targets [mol/L]", "Reactor temperature T vs targets [K]",
+            "Coolant temperature T_c [K]", "Plan: c_A (time ahead [min], mol/L)",
+            "Plan: T (time ahead [min], K)", "Plan: T_c (time ahead [min], K)"} <= names
+    assert not any("cm" in n or "Pump" in n or "level" in n.lower() for n in names)
+    (doc,) = chunks["config"]
+    assert "Time unit: min" in doc["TextDocument:text"][0][0]
+
+
+def test_tank_recording_names(tmp_path):
+    traj, plans, meta = _run()
+    tanks = {**CSTR, "model": "coupled_tanks", "time_unit": "s",
+             "states": [{"name": "x1", "label": "upper tank level", "unit": "cm"},
+                        {"name": "x2", "label": "lower tank level", "unit": "cm"}],
+             "inputs": [{"name": "u", "label": "pump voltage", "unit": "V"}]}
+    record.write_recording(tmp_path / "t.rrd", traj, plans, {**meta, "process": tanks})
+    reader, chunks = _read(tmp_path / "t.rrd")
+    assert _static(chunks, "states/x1", "SeriesLines:names") == [["x1 [cm]"]]
+    assert _static(chunks, "input/u", "SeriesLines:names") == [["u [V]"]]
+    (labels,) = _static(chunks, "plan/guides", "LineStrips2D:labels")
+    assert labels[:2] == ["0 cm", "10 cm"] and labels[3] == "+1 s"
+    assert {"States x1, x2 vs targets [cm]", "Pump voltage u [V]",
+            "Plan: x1, x2 (time ahead [s], cm)", "Plan: u (time ahead [s], V)"} \
+        <= _blueprint_names(reader)
+
+
+def test_without_a_process_names_are_generic_and_unitless(tmp_path):
+    traj, plans, meta = _run(8)
+    record.write_recording(tmp_path / "g.rrd", traj, plans, meta)  # meta has no "process"
+    reader, chunks = _read(tmp_path / "g.rrd")
+    assert _static(chunks, "states/x1", "SeriesLines:names") == [["x1"]]
+    assert _static(chunks, "input/u", "SeriesLines:names") == [["u"]]
+    (labels,) = _static(chunks, "plan/guides", "LineStrips2D:labels")
+    assert labels[:3] == ["0", "10", "now"] and labels[3] == "+1"
+    t, _ = _temporal(chunks, "states/x1", "Scalars:scalars")
+    np.testing.assert_allclose(t, traj["t"])
+    assert "States x1, x2 vs targets" in _blueprint_names(reader)
+
+
+def test_three_states_two_inputs(tmp_path):
+    n = 6
+    t = np.arange(n + 1, dtype=float)
+    traj = pd.DataFrame({c: np.linspace(1.0, 2.0, n + 1)
+                         for c in record.required_columns(3, 2) if c != "t"})
+    traj["t"], traj["status"], traj["fallback"] = t, "solved", False
+    traj.loc[n, ["u1", "u2"]] = np.nan
+    plans = {"plan_t": np.arange(3.0), "plan_x": np.ones((n, 3, 3)),
+             "plan_u": np.ones((n, 2, 2))}
+    meta = {"run_id": "r3", "x_bounds": [[0, 10]] * 3, "u_bounds": [[0, 5], [-1, 1]]}
+    record.write_recording(tmp_path / "r3.rrd", traj, plans, meta)
+    _, chunks = _read(tmp_path / "r3.rrd")
+    for entity in ("states/x3", "states/ref_x3", "input/u1", "input/u2", "input/u2_min",
+                   "input/u2_max", "plan/x3", "plan/u1", "plan/u2", "plan/u2_guides"):
+        assert entity in chunks, entity
+    _, u2_min = _temporal(chunks, "input/u2_min", "Scalars:scalars")
+    assert {v[0] for v in u2_min} == {-1.0}
+    with pytest.raises(ValueError, match="2 states and 1 inputs, but .* give 3 and 2"):
+        record.write_recording(tmp_path / "bad.rrd", traj, plans, {**meta, "process": CSTR})
+    with pytest.raises(ValueError, match="x3"):
+        record.write_recording(tmp_path / "bad.rrd", traj.drop(columns="x3"), plans, meta)

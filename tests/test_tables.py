@@ -67,10 +67,10 @@ def test_sweep_has_one_row_per_combination_in_config_order(study):
         (b, n, t) for b in (0.3, 0.5) for n in (1, 3) for t in (5.0, 10.0)}
     np.testing.assert_array_equal(df["predicted_steps"], df["N1"] * df["tau1"]
                                   + df["N2"] * df["tau2"])
-    assert list(df.columns[:15]) == [
+    assert list(df.columns[:18]) == [
         "beta", "N1", "N2", "tau1", "tau2", "predicted_steps", "synthesis_status",
-        "verification_feasible_fraction", "iae", "control_energy", "mean_s", "median_s",
-        "p95_s", "solved_fraction", "audit_fraction"]
+        "verification_feasible_fraction", "iae", "iae_x1", "iae_x2", "control_energy",
+        "economic_cost", "mean_s", "median_s", "p95_s", "solved_fraction", "audit_fraction"]
 
 
 def test_infeasible_sweep_point_appears_with_its_reason(study):
@@ -166,3 +166,91 @@ def test_missing_summary_is_reported_not_crashed(study):
     df = tables.baselines_table(study["ctx"], summ)
     row = df[df["controller"] == "unconstrained"].iloc[0]
     assert row["status"] == "missing" and pd.isna(row["iae"])
+
+
+# ----------------------------------------------------------------------------- process wording
+def cstr_config(cfg: dict) -> dict:
+    """The synthetic study's config with the CSTR as plant (only what stage 4 reads)."""
+    return dict(cfg, plant={"model": "cstr", "params": {}, "discretisation": "euler", "dt": 1.0},
+                bounds={"x": [[0.05, 0.95], [310.0, 390.0]], "u": [[280.0, 320.0]]},
+                scenario={"x0": [0.9, 321.7], "t_end": 40.0,
+                          "targets": [{"t": 0.0, "x": [0.5, 350.0]},
+                                      {"t": 20.0, "x": [0.4, 355.77]}]},
+                mpc=dict(cfg["mpc"], u_ref=[300.0], u_scale=[10.0]))
+
+
+def with_state_iae(summaries: dict) -> dict:
+    """Summaries as ccmpc.simulate writes them now: ``iae_per_state`` and ``economic_cost``."""
+    out = {}
+    for rid, s in summaries.items():
+        s = dict(s)
+        if s.get("status") == "completed":
+            s["iae_per_state"] = [0.25 * s["iae"], 0.75 * s["iae"]]
+            s["economic_cost"] = 0.5 * s["control_energy"]
+        out[rid] = s
+    return out
+
+
+def test_study_context_describes_the_process(study):
+    ctx = study["ctx"]
+    assert ctx["process"]["model"] == "coupled_tanks"
+    assert [s["unit"] for s in ctx["process"]["states"]] == ["cm", "cm"]
+    assert ctx["labels"]["iae_unit"] == "cm s" and ctx["labels"]["energy_unit"] == "V² s"
+    assert ctx["labels"]["time_unit"] == "s" and ctx["cost"] == {"cost": "input_energy"}
+    cctx = tables.study_context(cstr_config(study["cfg"]))
+    assert cctx["process"]["model"] == "cstr" and cctx["process"]["time_unit"] == "min"
+    assert cctx["labels"]["iae_unit"] == "mixed units: c_A mol/L min + T K min"
+    assert cctx["labels"]["input_bounds"] == "T_c in [280, 320] K"
+
+
+def test_tank_descriptions_and_headers_keep_their_units(study, tmp_path):
+    desc = tables.column_descriptions(study["ctx"])
+    assert desc["iae"].endswith("[cm s]") and "x1, x2" in desc["iae"]
+    assert desc["control_energy"] == "sum u^2 tau_Delta over the scenario [V² s]"
+    assert desc["tau2"].endswith("[s]") and desc["iae_x2"].endswith("[cm s]")
+    assert "equal to control_energy" in desc["economic_cost"]
+    assert study["built"]["computation_time"]["segments"].tolist()[0] == "1x1s + 3x10s"
+    page = tables.to_html("baselines", study["built"]["baselines"], context=study["ctx"])
+    assert "IAE [cm s]" in page and "energy [V² s]" in page
+    assert "economic cost" not in page and "iae_x1" not in page  # same as control_energy
+
+
+def test_cstr_tables_take_names_and_units_from_the_process(study, tmp_path):
+    ctx = tables.study_context(cstr_config(study["cfg"]))
+    summaries = with_state_iae(study["summaries"])
+    paths = study["paths"]
+    df = tables.baselines_table(ctx, summaries)
+    main = summaries["main"]
+    assert df.loc[0, "iae_x1"] == main["iae_per_state"][0]
+    assert df.loc[0, "iae_x2"] == main["iae_per_state"][1]
+    assert df.loc[0, "economic_cost"] == main["economic_cost"]
+    ct = tables.computation_time_table(ctx, summaries)
+    assert ct["segments"].tolist()[0] == "1x1min + 3x10min"
+    sweep = tables.sweep_table(ctx, summaries, tables.load_json_files(paths["metrics"]),
+                               tables.load_json_files(paths["verifications"]))
+    csv = tmp_path / "baselines.csv"
+    tables.write_table(df, csv, name="baselines", context=ctx, html_path=tmp_path / "b.html")
+    cols = tables.read_meta(csv)["columns"]
+    assert "mixed units: c_A mol/L min + T K min" in cols["iae"]
+    assert cols["iae_x1"].endswith("[mol/L min]") and "c_A" in cols["iae_x1"]
+    assert cols["iae_x2"].endswith("[K min]")
+    assert cols["control_energy"].endswith("[K² min]")
+    assert "u_scale = [10.0]" in cols["economic_cost"] and "[min]" in cols["economic_cost"]
+    assert not any("cm" in v or "level" in v for v in cols.values())
+    page = (tmp_path / "b.html").read_text(encoding="utf-8")
+    assert "IAE c_A [mol/L min]" in page and "IAE T [K min]" in page
+    assert "economic cost" in page and "[cm" not in page
+    page = tables.to_html("sweep", sweep, context=ctx)
+    assert "tau2 [min]" in page and "IAE c_A [mol/L min]" in page
+    head = tables.headline_html({"computation_time": ct, "baselines": df}, ctx)
+    assert "IAE (Σ, mixed units)" in head and "energy [K² min]" in head
+
+
+def test_process_helpers():
+    proc = tables.generic_process(3, 2)
+    assert tables.state_columns(proc) == ["x1", "x2", "x3"]
+    assert tables.input_columns(proc) == ["u1", "u2"] and tables.input_columns(1) == ["u"]
+    assert tables.iae_unit(proc) == "" and tables.time_unit(proc) == ""
+    assert tables.symbol("x1") == "x₁" and tables.symbol("c_A") == "c_A"
+    assert tables.symbol("T_c") == "T_c" and tables.symbol("x_12") == "x₁₂"
+    assert tables.process_of({"bounds": {"x": [[0, 1]], "u": [[0, 1]]}})["n"] == 1

@@ -2,7 +2,8 @@
 plot_solve_time_scaling and plot_sweep_runs (``params.figure`` says which).
 
 All drawing is in :mod:`ccmpc.plots`; this script reads the inputs and saves PNG + SVG
-atomically, with the config slice in the figure metadata.
+atomically, with the config slice in the figure metadata. Names, labels and units come from the
+process description in the context (``context["process"]``).
 """
 
 import logging
@@ -19,7 +20,10 @@ log = logging.getLogger("plot_figures")
 ctx = smk.params.context
 which = smk.params.figure
 sources = [str(p) for p in smk.input]
-TITLES = {"simulation": "Closed-loop simulation: levels, targets and pump voltage",
+proc = tables.process_of(ctx)  # names and labels from the process description
+states = ", ".join(s["label"] for s in proc["states"])
+inputs = ", ".join(v["label"] for v in proc["inputs"])
+TITLES = {"simulation": f"Closed-loop simulation: {states} against the targets, {inputs}",
           "distance": "Distance d(x_k, x*_k) against the guaranteed envelope",
           "sweep_heatmaps": "Sweep heat maps over N2 x tau2",
           "solve_time_scaling": "Per-step solve time against predicted steps k_hat"}
