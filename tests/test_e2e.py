@@ -128,3 +128,50 @@ def test_malformed_artifact_fails_with_one_line_naming_the_file(tmp_path):
     lines = [ln for ln in out.splitlines() if ln.startswith("verify_metric: ")]
     assert len(lines) == 1 and "tau1_beta0.3.json" in lines[0], out[-2000:]
     assert "Traceback" not in out
+
+
+# ---- a second process through the same pipeline, in the same checkout ------------------------
+def _digests(folder: Path) -> dict[str, bytes]:
+    import hashlib
+
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).digest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.suffix in (".json", ".csv")}
+
+
+@pytest.fixture(scope="module")
+def cstr_study(study) -> Path:
+    """config/cstr_quick.yaml run in the tank study's own checkout (after it): the CSTR study
+    writes under studies/cstr_quick/ and leaves the tank study's artifacts untouched."""
+    before = _digests(study / "results")
+    proc = subprocess.run([SNAKEMAKE, "--cores", "2", "--configfile", "config/cstr_quick.yaml"],
+                          cwd=study, capture_output=True, text=True, timeout=1500)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert _digests(study / "results") == before
+    return study / "studies" / "cstr_quick"
+
+
+def test_cstr_study_end_to_end(cstr_study):
+    res = cstr_study / "results"
+    for name in ("tau0.05_beta0.1", "tau0.25_beta0.3"):
+        metric = _json(res / f"metrics/{name}.json")
+        assert metric["status"] == "optimal" and metric["model"]["name"] == "cstr"
+        assert metric["approximation"]["max_rel_error"] < 1e-3  # the Arrhenius model's error
+        ver = _json(res / f"verification/{name}.json")
+        assert ver["status"] == "completed" and ver["verdict"]["lmi_holds"]  # true model
+    main = _json(res / "sims/main/summary.json")
+    assert main["solved_fraction"] == 1.0 and main["audit_fraction"] == 1.0
+    assert main["config"]["plant"]["model"] == "cstr"
+    traj = pd.read_parquet(res / "sims/main/trajectory.parquet")
+    assert {"t", "x1", "x2", "ref_x1", "ref_x2", "u"} <= set(traj)
+    u = traj["u"].iloc[:-1].to_numpy()
+    assert np.all((u >= 280) & (u <= 320))
+    assert traj["ref_x2"].iloc[-1] == pytest.approx(350.0, abs=2e-3)  # T completed from c_A
+    table = pd.read_csv(res / "tables/computation_time.csv")
+    assert len(table) == 2 and set(table["predicted_steps"]) == {11}
+    assert len(pd.read_csv(res / "tables/sweep.csv")) == 1
+    for name in ("simulation", "distance", "sweep_heatmaps", "solve_time_scaling"):
+        assert (res / f"figures/{name}.png").read_bytes()[:4] == b"\x89PNG"
+    proc = subprocess.run([SNAKEMAKE, "-n", "--cores", "2", "--configfile",
+                           "config/cstr_quick.yaml"], cwd=cstr_study.parent.parent,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and "Nothing to be done" in proc.stdout + proc.stderr
