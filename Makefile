@@ -6,8 +6,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 CORES ?= 2
 CONFIG ?= config/config.yaml
-# the report of a study: reports/report.html for the paper's tanks, reports/<config name>.html else
-REPORT ?= $(if $(filter config/config.yaml,$(CONFIG)),reports/report.html,reports/$(basename $(notdir $(CONFIG))).html)
+# a study's report, relative to its workdir: reports/report.html (tanks), studies/cstr/reports/...
+REPORT ?= reports/report.html
 
 .PHONY: setup study study-cstr studies report test browser bench lint clean
 
@@ -21,16 +21,16 @@ $(STAMP): pyproject.toml
 
 study: $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG)
-	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report $(abspath $(REPORT))
+	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report $(REPORT)
 
-# the second process, the exothermic CSTR (writes under studies/cstr/, report reports/cstr.html)
+# the second process, the exothermic CSTR (writes everything under studies/cstr/)
 study-cstr:
 	$(MAKE) study CONFIG=config/cstr.yaml
 
 studies: study study-cstr
 
 report: $(STAMP)
-	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report $(abspath $(REPORT))
+	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report $(REPORT)
 
 test: $(STAMP) browser
 	$(BIN)/python -m pytest -q

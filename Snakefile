@@ -5,18 +5,25 @@
 # tanks), `snakemake --cores 2 --configfile config/cstr.yaml` the CSTR study. A --configfile
 # *replaces* config/config.yaml (a study names every section it needs; schema defaults fill the
 # rest); `--config key=value` still overrides on top. Each study writes under its own `workdir`.
+import os
 import sys
 
 from snakemake.utils import validate
 
 from ccmpc import config as ccmpc_config
 
-configfile: "config/config.yaml"
+DEFAULT_CONFIG = os.path.join(workflow.basedir, "config", "config.yaml")  # absolute: see workdir
+
+
+configfile: DEFAULT_CONFIG
 
 
 if workflow.overwrite_configfiles:
     config.clear()
     config.update(ccmpc_config.copy_tree(workflow.config_settings.overwrite_config))
+    # the report lists the study's own config files, not the default they replaced
+    workflow.configfiles[:] = [f for f in workflow.configfiles
+                               if os.path.abspath(f) != DEFAULT_CONFIG]
 
 try:
     config = ccmpc_config.validate(config)
@@ -29,6 +36,10 @@ except ccmpc_config.ConfigError as err:
 validate(config, "workflow/schemas/config.schema.yaml")
 
 workdir: config["workdir"]
+
+
+# `--report reports/report.html` is relative to the workdir too: each study has its own reports/
+os.makedirs("reports", exist_ok=True)
 
 
 report: "workflow/report/workflow.rst"
