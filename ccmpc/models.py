@@ -352,11 +352,3 @@ def make_process(model: str, params: dict, discretisation: str = "euler") -> Pro
 
     return _make(model, params, discretisation)
 
-
-def __getattr__(name: str) -> Any:
-    # Backwards-compatible names: the process classes live in ccmpc.processes.
-    if name in ("CoupledTanks", "CSTR", "MODELS"):
-        import ccmpc.processes as procs
-
-        return getattr(procs, name)
-    raise AttributeError(name)

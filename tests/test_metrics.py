@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ccmpc import metrics
-from ccmpc.models import CoupledTanks
+from ccmpc.processes import CoupledTanks
 
 REGION = {"x": [[0.5, 10.0], [0.5, 10.0]]}
 SYNTH = {"W_degree": 2, "L_degree": 4, "objective": "condition_number", "margin": 1.0e-3}

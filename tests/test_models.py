@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from ccmpc.models import CoupledTanks, make_process
+from ccmpc.processes import CoupledTanks, make_process
 
 PARAMS = dict(alpha1=155.0, alpha2=15.5, sigma1=0.178, sigma2=0.178, kp=13.2, g=980.0)
 
