@@ -219,7 +219,41 @@ def validate(cfg: Any) -> dict:
             _check_tau(f"sweep.{key}[{j}]", tau, dt)
     if len(cfg["mpc"]["segments"]) < 2 and ("N2" in cfg["sweep"] or "tau2" in cfg["sweep"]):
         raise ConfigError("sweep", "sweeping N2/tau2 needs at least two mpc.segments")
+    _validate_scaling(cfg)
     return cfg
+
+
+def _validate_scaling(cfg: dict) -> None:
+    """``scaling``: ``N_last`` needs a multi-timescale main MPC; every ``timescales`` list starts
+    at ``tau_1 = plant.dt``, has whole multiples of ``dt`` increasing strictly, and all lists
+    predict the same ``k_hat`` (the series compares ``p`` at a fixed horizon)."""
+    sc = cfg.get("scaling", {})
+    dt = float(cfg["plant"]["dt"])
+    if sc.get("N_last") and len(cfg["mpc"]["segments"]) < 2:
+        raise ConfigError("scaling.N_last", "varying the last segment's N needs at least two "
+                                            "mpc.segments (a multi-timescale MPC)")
+    first_k, seen = None, {}
+    for j, lst in enumerate(sc.get("timescales", [])):
+        f = f"scaling.timescales[{j}]"
+        for i, seg in enumerate(lst):
+            _check_tau(f"{f}[{i}].tau", seg["tau"], dt)
+            if i and not seg["tau"] > lst[i - 1]["tau"]:
+                raise ConfigError(f"{f}[{i}].tau", f"tau = {seg['tau']:g} must exceed the "
+                                                   f"previous segment's {lst[i - 1]['tau']:g} "
+                                                   "(p counts distinct timescales)")
+        if not is_close(lst[0]["tau"], dt):
+            raise ConfigError(f"{f}[0].tau", f"must equal plant.dt = {dt:g} (tau_1 = tau_Delta)")
+        k = predicted_steps(lst, dt)
+        if first_k is None:
+            first_k = k
+        elif k != first_k:
+            raise ConfigError(f, f"predicts k_hat = {k} plant steps, scaling.timescales[0] "
+                                 f"{first_k}: every list needs the same k_hat")
+        horizon = tuple((fmt(s["tau"]), int(s["N"])) for s in lst)
+        if horizon in seen:
+            raise ConfigError(f, f"the same segments N x tau as scaling.timescales"
+                                 f"[{seen[horizon]}] (one run id per horizon)")
+        seen[horizon] = j
 
 
 def process_from(cfg: dict, which: str = "plant") -> Process:
@@ -267,10 +301,12 @@ def predicted_steps(segs: list[dict], dt: float) -> int:
 
 
 def metric_pairs(cfg: dict) -> list[tuple[float, float]]:
-    """Every ``(tau, beta)`` the study needs a metric for: MPC, baselines and sweep."""
+    """Every ``(tau, beta)`` the study needs a metric for: MPC, baselines, sweep, scaling."""
     pairs = {(s["tau"], s["beta"]) for s in segments(cfg)}
     pairs.add((float(cfg["plant"]["dt"]), float(cfg["mpc"]["beta"])))
     for point in sweep_points(cfg):
+        pairs.update((s["tau"], s["beta"]) for s in point["segments"])
+    for point in scaling_points(cfg):
         pairs.update((s["tau"], s["beta"]) for s in point["segments"])
     return sorted(pairs)
 
@@ -280,15 +316,8 @@ def is_close(a: float, b: float) -> bool:
     return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
 
 
-def runs(cfg: dict) -> list[dict]:
-    """Every closed-loop run of the study: ``main``, ``baseline-<name>``, ``sweep/<id>``.
-
-    Each run is ``{id, controller, segments}`` with ``controller`` one of ``mpc`` (constrained),
-    ``unconstrained`` (the economic MPC without contraction constraints) and
-    ``contraction_controller`` (equation (ctl int taus) alone). ``single_timescale`` is
-    ``MPC(tau_Delta)`` with the same number of predicted plant steps ``k_hat`` as the main MPC;
-    ``scaling/single-k{k}`` are ``MPC(tau_Delta)`` at other horizons (solve time against k_hat).
-    """
+def _base_runs(cfg: dict) -> list[dict]:
+    """``main``, the baselines and the sweep runs (see :func:`runs`)."""
     segs = segments(cfg)
     dt = float(cfg["plant"]["dt"])
     beta = float(cfg["mpc"]["beta"])
@@ -309,16 +338,99 @@ def runs(cfg: dict) -> list[dict]:
         {"id": f"sweep/{p['id']}", "controller": "mpc", "segments": p["segments"]}
         for p in sweep_points(cfg)
     ]
+    return out
+
+
+def run_key(spec: dict) -> tuple:
+    """What makes two runs the same closed loop: the controller and its segments
+    ``(tau, N, beta)`` (the plant, scenario and MPC settings are shared by every run)."""
+    return (spec["controller"],
+            tuple((fmt(s["tau"]), int(s["N"]), fmt(s["beta"])) for s in spec["segments"]))
+
+
+SCALING_SERIES = ("single-timescale", "multi-timescale", "timescales")
+
+
+def _timescale_segments(cfg: dict, segs: list[dict]) -> list[dict]:
+    beta = float(cfg["mpc"]["beta"])
+    return [{"tau": float(s["tau"]), "N": int(s["N"]), "beta": float(s.get("beta", beta))}
+            for s in segs]
+
+
+def _scaling_candidates(cfg: dict) -> list[dict]:
+    """The points of the solve-time scaling study, each with its own run id (before reuse)."""
+    segs = segments(cfg)
+    dt = float(cfg["plant"]["dt"])
+    beta = float(cfg["mpc"]["beta"])
+    sc = cfg.get("scaling", {})
     k_main = predicted_steps(segs, dt)
-    out += [
-        {
-            "id": f"scaling/single-k{k}",
-            "controller": "mpc",
-            "segments": [{"tau": dt, "N": int(k), "beta": beta}],
-        }
-        for k in cfg["scaling"]["k_hat"]
-        if not (k == k_main and "single_timescale" in cfg["baselines"])
-    ]
+    out = []
+    ks = [int(k) for k in sc.get("k_hat", [])]
+    if "single_timescale" in cfg.get("baselines", []) and k_main not in ks:
+        ks.append(k_main)  # the baseline is measured anyway: a free point of the series
+    for k in sorted(set(ks)):
+        out.append({"series": "single-timescale", "id": f"scaling/single-k{k}",
+                    "segments": [{"tau": dt, "N": k, "beta": beta}]})
+    if len(segs) > 1:
+        ns = {int(n) for n in sc.get("N_last", [])}
+        if ns:
+            ns.add(segs[-1]["N"])  # the main MPC is on this line
+        for n in sorted(ns):
+            s = [dict(x) for x in segs[:-1]] + [dict(segs[-1], N=n)]
+            out.append({"series": "multi-timescale",
+                        "id": f"scaling/multi-k{predicted_steps(s, dt)}", "segments": s})
+    for lst in sc.get("timescales", []):
+        s = _timescale_segments(cfg, lst)
+        horizon = "_".join(f"{x['N']}x{fmt(x['tau'])}" for x in s)
+        out.append({"series": "timescales",
+                    "id": f"scaling/p{len(s)}-k{predicted_steps(s, dt)}-{horizon}",
+                    "segments": s})
+    return out
+
+
+def scaling_points(cfg: dict) -> list[dict]:
+    """The solve-time scaling study (``scaling:``), one point per series and horizon.
+
+    Series: ``single-timescale`` (``MPC(tau_Delta)`` with ``N = k_hat`` for every
+    ``scaling.k_hat``, and the ``single_timescale`` baseline's ``k_hat``), ``multi-timescale``
+    (the main segments with the last segment's ``N`` set to each ``scaling.N_last``, and the
+    main MPC itself) and ``timescales`` (each list of ``scaling.timescales``: ``p`` segments at
+    one fixed ``k_hat``). Each point is ``{series, p, k_hat, decisions, segments, run_id}``
+    (``decisions = sum_i N_i``, the steps the NLP predicts). A point that is the same closed loop
+    as another run (:func:`run_key`: ``main``, a baseline, a sweep run or an earlier scaling
+    point) reuses that run's id: nothing is simulated twice.
+    """
+    dt = float(cfg["plant"]["dt"])
+    known = {run_key(r): r["id"] for r in reversed(_base_runs(cfg))}  # the first run wins
+    out = []
+    for cand in _scaling_candidates(cfg):
+        key = run_key({"controller": "mpc", "segments": cand["segments"]})
+        rid = known.setdefault(key, cand["id"])
+        out.append({"series": cand["series"], "p": len(cand["segments"]),
+                    "k_hat": predicted_steps(cand["segments"], dt),
+                    "decisions": sum(int(s["N"]) for s in cand["segments"]),
+                    "segments": cand["segments"], "run_id": rid})
+    return out
+
+
+def runs(cfg: dict) -> list[dict]:
+    """Every closed-loop run of the study: ``main``, ``baseline-<name>``, ``sweep/<id>`` and the
+    scaling runs ``scaling/single-k<k>``, ``scaling/multi-k<k>``, ``scaling/p<p>-k<k>-<NxTau>_..``.
+
+    Each run is ``{id, controller, segments}`` with ``controller`` one of ``mpc`` (constrained),
+    ``unconstrained`` (the economic MPC without contraction constraints) and
+    ``contraction_controller`` (equation (ctl int taus) alone). ``single_timescale`` is
+    ``MPC(tau_Delta)`` with the same number of predicted plant steps ``k_hat`` as the main MPC.
+    The scaling runs (:func:`scaling_points`) are listed only when no other run is the same
+    closed loop.
+    """
+    out = _base_runs(cfg)
+    seen = {r["id"] for r in out}
+    for point in scaling_points(cfg):
+        if point["run_id"] not in seen:
+            seen.add(point["run_id"])
+            out.append({"id": point["run_id"], "controller": "mpc",
+                        "segments": point["segments"]})
     return out
 
 

@@ -6,8 +6,10 @@
   ``sqrt(1 - beta)^(k - k0) d(x_k0, x*_k0)`` of (shrinking_Rdist);
 * :func:`sweep_figure`: heat maps of IAE, control energy and median solve time over
   ``N2 x tau2``, one panel row per ``beta``; infeasible / not-run cells hatched and labelled;
-* :func:`scaling_figure`: per-step solve time against ``k_hat`` (tausteps) for the multi- and
-  single-timescale MPC, with the control period ``tau_Delta`` as the real-time limit;
+* :func:`scaling_figure`: per-step solve time against ``k_hat`` (tausteps, log-log) for the
+  multi- and single-timescale MPC with their fitted power laws, and against the number of
+  timescales ``p`` at a fixed ``k_hat``; the control period ``tau_Delta`` is the real-time
+  limit;
 * :func:`run_figure`: a small diagnostic figure of one closed-loop run (the sweep runs).
 
 Every name, label and unit comes from the process description in the context
@@ -415,59 +417,142 @@ def _strip_unit(text: str, unit: str) -> str:
     return re.sub(rf"(?<=[0-9]){re.escape(unit)}(?![A-Za-z])", "", text) if unit else text
 
 
-def scaling_figure(df: pd.DataFrame, context: Mapping) -> Figure:
-    """Per-step solve time (median, bar to the 95th percentile) against ``k_hat`` for the
-    multi-timescale MPC (sweep runs at the main ``beta``) and the single-timescale
-    ``MPC(tau_Delta)``; the horizontal line is the control period ``tau_Delta`` converted to
-    wall-clock seconds (:data:`ccmpc.tables.SECONDS_PER_UNIT`)."""
+SERIES_STYLE = {
+    "single-timescale": {"color": "#0072B2", "marker": "s"},
+    "multi-timescale": {"color": "black", "marker": "o"},
+    "timescales": {"color": "#009E73", "marker": "D"},
+}
+
+
+def _completed_rows(df: pd.DataFrame, series: str) -> pd.DataFrame:
+    sub = df[df["series"] == series]
+    med = pd.to_numeric(sub["median_s"], errors="coerce")
+    return sub[(sub["status"] == "completed") & np.isfinite(med) & (med > 0)]
+
+
+def _series_method(df: pd.DataFrame, series: str) -> str:
+    methods = list(dict.fromkeys(df.loc[df["series"] == series, "method"].astype(str)))
+    return methods[0] if len(methods) == 1 else ", ".join(methods)
+
+
+def _real_time_line(ax: Any, context: Mapping) -> None:
+    """The control period ``tau_Delta`` in wall-clock seconds (the real-time limit), or a
+    legend note when the process's time unit is not convertible to seconds."""
     dt = float(context["dt"])
     proc = ct.process_of(context)
     tu = ct.time_unit(proc)
     per_unit = ct.seconds_per_time_unit(proc)
-    fig = new_figure(3.6)
-    series_style = {"multi-timescale": {"color": "black", "marker": "o"},
-                    "single-timescale": {"color": "#0072B2", "marker": "s"}}
+    period = f"control period τ_Δ = {cc.fmt(dt)}{' ' + tu if tu else ''}"
+    if per_unit is not None:
+        if tu != "s":
+            period += f" = {cc.fmt(dt * per_unit)} s"
+        ax.axhline(dt * per_unit, color="#D55E00", lw=1.0, ls="--",
+                   label=f"{period} (real-time limit)")
+    else:  # a time unit not convertible to seconds: no wall-clock limit can be drawn
+        ax.plot([], [], color="#D55E00", lw=1.0, ls="--",
+                label=f"{period} (unit not convertible to s: no real-time limit drawn)")
+
+
+def scaling_figure(df: pd.DataFrame, context: Mapping) -> Figure:
+    """The solve-time scaling study (the table of :func:`ccmpc.tables.scaling_table`).
+
+    Left, log-log: median per-step solve time against ``k_hat`` for the single-timescale
+    ``MPC(tau_Delta)`` and the multi-timescale MPC (the main segments with the last ``N``
+    varied), a band from the median to the 95th percentile, and each series' fitted power law
+    ``t = c k_hat^b`` (:func:`ccmpc.tables.scaling_growth`) in the legend; the horizontal line
+    is the control period ``tau_Delta`` in wall-clock seconds. Right (when the study has a
+    ``timescales`` series): the solve time against the number of timescales ``p`` at the fixed
+    ``k_hat``, median with a bar to the 95th percentile, each point labelled with its horizon.
+    """
+    proc = ct.process_of(context)
+    tu = ct.time_unit(proc)
+    growth = {(g["series"], g["against"]): g for g in ct.scaling_growth(df)}
+    has_p = bool((df["series"] == "timescales").any())
+    fig = new_figure(4.1)
     with mpl.rc_context(RC):
-        ax = fig.subplots()
-        for series, st in series_style.items():
-            sub = df[(df["series"] == series)]
-            done = sub[(sub["status"] == "completed") & np.isfinite(sub["median_s"])]
-            label = ("multi-timescale MPC(τ₁,τ₂)" if series == "multi-timescale"
-                     else "single-timescale MPC(τ_Δ)")
+        if has_p:
+            ax, axp = fig.subplots(1, 2, sharey=True, gridspec_kw={"width_ratios": [1.7, 1]})
+        else:
+            ax, axp = fig.subplots(), None
+        ks: set[int] = set()
+        for series in ("single-timescale", "multi-timescale"):
+            st = SERIES_STYLE[series]
+            sub = df[df["series"] == series]
+            if sub.empty:
+                continue
+            name = f"{series} {_series_method(df, series)}"
+            done = _completed_rows(df, series).sort_values("predicted_steps")
+            for _, r in sub[sub["status"] != "completed"].iterrows():
+                ax.axvline(float(r["predicted_steps"]), color=st["color"], lw=0.6, ls=":")
             if done.empty:
-                ax.plot([], [], ls="none", label=f"{label}: no completed runs", **st)
+                ax.plot([], [], ls="none", label=f"{name}: no completed runs", **st)
                 continue
             x = done["predicted_steps"].to_numpy(float)
             med = done["median_s"].to_numpy(float)
-            p95 = done["p95_s"].to_numpy(float)
-            ax.errorbar(x, med, yerr=[np.zeros_like(med), np.clip(p95 - med, 0, None)],
-                        ls="none", capsize=2.5, ms=4.5, lw=0.9, label=f"{label}: median, "
-                        "bar to 95th percentile", **st)
-            line = done.groupby("predicted_steps")["median_s"].median().sort_index()
-            ax.plot(line.index.to_numpy(float), line.to_numpy(float), color=st["color"],
-                    lw=0.9, alpha=0.7)
+            p95 = np.maximum(done["p95_s"].to_numpy(float), med)
+            ks.update(int(v) for v in x)
+            ax.plot(x, med, ls="-", lw=0.8, ms=4.5, label=f"{name}: median", **st)
+            ax.fill_between(x, med, p95, color=st["color"], alpha=0.15, lw=0,
+                            label="  band: median to 95th percentile")
+            fit = growth.get((series, "k_hat"))
+            if fit and math.isfinite(fit["exponent"]):
+                xx = np.geomspace(x.min(), x.max(), 50)
+                ax.plot(xx, fit["prefactor_s"] * xx ** fit["exponent"], color=st["color"],
+                        lw=1.0, ls=(0, (5, 3)), alpha=0.8,
+                        label=f"  fit t ≈ {ct.fit_label(fit, 'k̂')} (R² {fit['r2']:.2f})")
             if series == "multi-timescale":
+                for xv, mv, n in zip(x, med, done["decisions"], strict=True):
+                    ax.annotate(f"N={int(n)}", (xv, mv), xytext=(2, -10),
+                                textcoords="offset points", fontsize=6, color="0.3")
+        _real_time_line(ax, context)
+        ax.set_xscale("log")
+        ax.margins(x=0.08)
+        log_axis(ax, "y")
+        if ks:
+            from matplotlib.ticker import FixedLocator, NullFormatter, NullLocator
+
+            ax.xaxis.set_major_locator(FixedLocator(sorted(ks)))
+            ax.xaxis.set_major_formatter(mpl.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.xaxis.set_minor_locator(NullLocator())
+            ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xlabel("predicted plant steps k̂ = Σᵢ Nᵢ τᵢ / τ_Δ (log scale)")
+        ax.set_ylabel("per-step solve time [s] (log scale)")
+        ax.set_title("against the horizon k̂ (N = Σᵢ Nᵢ decisions labelled)")
+        handles, labels = ax.get_legend_handles_labels()
+        if axp is not None:
+            st = SERIES_STYLE["timescales"]
+            sub = df[df["series"] == "timescales"]
+            done = _completed_rows(df, "timescales").sort_values(["p", "predicted_steps"])
+            k_fixed = ", ".join(str(int(k)) for k in sorted(set(sub["predicted_steps"])))
+            for _, r in sub[sub["status"] != "completed"].iterrows():
+                axp.axvline(float(r["p"]), color=st["color"], lw=0.6, ls=":")
+            if not done.empty:
+                x = done["p"].to_numpy(float)
+                med = done["median_s"].to_numpy(float)
+                p95 = np.maximum(done["p95_s"].to_numpy(float), med)
+                axp.errorbar(x, med, yerr=[np.zeros_like(med), p95 - med], ls="-", lw=0.8,
+                             capsize=2.5, ms=5, label=f"p timescales at k̂ = {k_fixed}: "
+                             "median,\n  bar to 95th percentile", **st)
                 for _, r in done.iterrows():
-                    ax.annotate(_strip_unit(str(r["segments"]), tu), (r["predicted_steps"],
-                                r["median_s"]), xytext=(3, -9), textcoords="offset points",
-                                fontsize=6, color="0.3")
-            not_done = sub[sub["status"] != "completed"]
-            for _, r in not_done.iterrows():
-                ax.axvline(r["predicted_steps"], color=st["color"], lw=0.6, ls=":")
-        period = f"control period τ_Δ = {cc.fmt(dt)}{' ' + tu if tu else ''}"
-        if per_unit is not None:
-            if tu != "s":
-                period += f" = {cc.fmt(dt * per_unit)} s"
-            ax.axhline(dt * per_unit, color="#D55E00", lw=1.0, ls="--",
-                       label=f"{period} (real-time limit)")
-        else:  # a time unit not convertible to seconds: no wall-clock limit can be drawn
-            ax.plot([], [], color="#D55E00", lw=1.0, ls="--",
-                    label=f"{period} (unit not convertible to s: no real-time limit drawn)")
-        log_axis(ax)
-        ax.set_xlabel("predicted plant steps k_hat = Σᵢ Nᵢ τᵢ / τ_Δ")
-        ax.set_ylabel("per-step solve time [s]")
-        ax.set_title("how the MPC's cost grows with the prediction horizon")
-        ax.legend(loc="best", fontsize=7, frameon=False)
+                    horizon = _strip_unit(str(r["segments"]), tu).replace(" + ", "+")
+                    axp.annotate(f"{r['method']}\n{horizon}\nN={int(r['decisions'])}",
+                                 (float(r["p"]), float(r["median_s"])), xytext=(5, 4),
+                                 textcoords="offset points", fontsize=6, color="0.25")
+            else:
+                axp.plot([], [], ls="none", label="timescales: no completed runs", **st)
+            _real_time_line(axp, context)
+            ps = sorted({int(v) for v in sub["p"]})
+            axp.set_xticks(ps, [str(v) for v in ps])
+            axp.set_xlim(min(ps) - 0.4, max(ps) + 1.1)
+            axp.set_xlabel("number of timescales p (segments)")
+            axp.set_title(f"against p at fixed k̂ = {k_fixed}")
+            axp.tick_params(labelleft=True)
+            for h, lab in zip(*axp.get_legend_handles_labels(), strict=True):
+                if not lab.startswith("control period"):  # already in the left panel's
+                    handles.append(h)
+                    labels.append(lab)
+        fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize=6.5,
+                   frameon=False)
     return fig
 
 

@@ -31,6 +31,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from ccmpc import __version__, io
@@ -98,18 +99,30 @@ BASELINES_COLUMNS = [
 ]
 SCALING_COLUMNS = [
     "series",
+    "p",
     "method",
     "run_id",
-    "beta",
     "segments",
+    "betas",
     "predicted_steps",
+    "decisions",
     "mean_s",
     "median_s",
     "p95_s",
     "max_s",
     "solved_fraction",
+    "newton_fraction",
     "status",
 ]
+# The series of the scaling study (:func:`ccmpc.config.scaling_points`) and what each one's
+# growth is fitted against: log(median solve time) on log(k_hat) (and, for the multi-timescale
+# MPC, on log of its decisions N = sum_i N_i); the timescale count on log(p).
+SCALING_FITS = {
+    "single-timescale": ("predicted_steps",),
+    "multi-timescale": ("predicted_steps", "decisions"),
+    "timescales": ("p",),
+}
+FIT_VARIABLE = {"predicted_steps": "k_hat", "decisions": "N", "p": "p"}
 
 # Descriptions that do not depend on the process; :func:`column_descriptions` adds the names and
 # units of the process (IAE, energy, time intervals). Solve times are wall-clock seconds.
@@ -152,7 +165,13 @@ DESCRIPTIONS = {
     "iae_vs_main": "iae divided by the main MPC's iae",
     "control_energy_vs_main": "control_energy divided by the main MPC's",
     "median_s_vs_main": "median_s divided by the main MPC's",
-    "series": "multi-timescale (sweep runs at the main beta) or single-timescale MPC(tau_Delta)",
+    "series": "single-timescale: MPC(tau_Delta) with N = k_hat steps (scaling.k_hat); "
+              "multi-timescale: the main segments with the last N varied (scaling.N_last); "
+              "timescales: p segments at one fixed k_hat (scaling.timescales)",
+    "p": "number of timescales (segments) of the MPC",
+    "decisions": "N = sum_i N_i, the steps the NLP predicts (each an input, a state and a "
+                 "path): the size of the NLP",
+    "betas": "contraction rate beta_i of each segment",
 }
 
 _ROLE_DESCRIPTION = {
@@ -602,6 +621,7 @@ def study_context(cfg: Mapping) -> dict:
         "sweep": dict(cfg["sweep"]),
         "sweep_points": cc.sweep_points(cfg),
         "scaling": dict(cfg.get("scaling", {})),
+        "scaling_points": cc.scaling_points(cfg),
         "single_timescale_run": single_timescale_run_id(cfg),
         "scenario": dict(cfg["scenario"]),
         "bounds": dict(cfg["bounds"]),
@@ -617,11 +637,11 @@ def study_context(cfg: Mapping) -> dict:
 TABLES = {"computation_time": "Table I: computation time",
           "baselines": "main MPC against the baselines",
           "sweep": "parameter sweep",
-          "solve_time_scaling": "solve time against k_hat"}
+          "solve_time_scaling": "solve time against k_hat and p"}
 FIGURES = {"simulation": "simulation (the paper's figure)",
            "distance": "distance against the envelope",
            "sweep_heatmaps": "sweep heat maps",
-           "solve_time_scaling": "solve time against k_hat"}
+           "solve_time_scaling": "solve time against k_hat and p"}
 HEADLINE_FILE = "results/tables/headline.html"
 SWEPT_PARAMETERS = ("beta", "N1", "tau1", "N2", "tau2")
 
@@ -629,6 +649,11 @@ SWEPT_PARAMETERS = ("beta", "N1", "tau1", "N2", "tau2")
 def table_file(name: str, ext: str = "csv") -> str:
     """``results/tables/<name>.<ext>`` (``csv``, ``meta.json`` or ``html``)."""
     return f"results/tables/{name}.{ext}"
+
+
+def growth_file() -> str:
+    """The measured growth of the scaling study as an HTML fragment (:func:`write_table`)."""
+    return table_file("solve_time_scaling_growth", "html")
 
 
 def figure_file(name: str, ext: str = "png") -> str:
@@ -659,7 +684,7 @@ def sweep_point_labels(point: Mapping, sweep: Mapping) -> dict[str, str]:
 def stage4_outputs(cfg: Mapping) -> list[str]:
     """Every final output of stage 4 for ``cfg`` (the workflow's ``STAGE4_OUTPUTS``)."""
     return ([table_file(n, e) for n in TABLES for e in ("csv", "meta.json", "html")]
-            + [HEADLINE_FILE]
+            + [HEADLINE_FILE, growth_file()]
             + [figure_file(n, e) for n in FIGURES for e in ("png", "svg")]
             + [sweep_run_figure(p["id"]) for p in cc.sweep_points(cfg)])
 
@@ -841,56 +866,152 @@ def baselines_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
 
 
 def scaling_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
-    """Per-step solve time against ``k_hat``: multi-timescale points are the sweep runs at the
-    main ``beta`` (and the main run when it is not one of them); single-timescale points are
-    ``baseline-single_timescale`` and the ``scaling/single-k{k}`` runs."""
-    dt, beta = float(ctx["dt"]), float(ctx["beta"])
+    """Per-step solve time of every point of the scaling study (``ctx["scaling_points"]``,
+    :func:`ccmpc.config.scaling_points`), one row per series and horizon: ``single-timescale``
+    (``MPC(tau_Delta)`` against ``k_hat``), ``multi-timescale`` (the main segments with the last
+    ``N`` varied) and ``timescales`` (``p`` segments at one ``k_hat``). A point that reuses
+    another run (``main``, a baseline, a sweep run) shows that run's id. The fitted growth of
+    each series is :func:`scaling_growth` of this table."""
+    dt = float(ctx["dt"])
     tu = time_unit(process_of(ctx))
-    multi = [f"sweep/{p['id']}" for p in ctx["sweep_points"] if cc.is_close(p["beta"], beta)]
-    main_segs = [(s["tau"], s["N"]) for s in ctx["segments"]]
-    if not any(
-        [(s["tau"], s["N"]) for s in p["segments"]] == main_segs
-        for p in ctx["sweep_points"]
-        if cc.is_close(p["beta"], beta)
-    ):
-        multi.insert(0, "main")
-    single = [
-        r
-        for r in ctx["runs"]
-        if r == "baseline-single_timescale" or r.startswith("scaling/single-k")
-    ]
     rows = []
-    for series, ids in (("multi-timescale", multi), ("single-timescale", single)):
-        for rid in ids:
-            summ = summaries.get(rid)
-            segs = run_segments(summ) if summ else []
-            if not segs:
-                if rid == "main":
-                    segs = ctx["segments"]
-                elif rid.startswith("scaling/single-k"):
-                    segs = [{"tau": dt, "N": int(rid.rsplit("k", 1)[1]), "beta": beta}]
-                elif rid.startswith("sweep/"):
-                    segs = next(
-                        p["segments"] for p in ctx["sweep_points"] if f"sweep/{p['id']}" == rid
-                    )
-                else:
-                    segs = [{"tau": dt, "N": int(ctx["predicted_steps"]), "beta": beta}]
-            status, _ = run_status(summ)
-            rows.append(
-                {
-                    "series": series,
-                    "method": method_label(segs),
-                    "run_id": rid,
-                    "beta": float(segs[0].get("beta", beta)),
-                    "segments": segments_label(segs, tu),
-                    "predicted_steps": cc.predicted_steps(segs, dt),
-                    **solve_times(summ or {}),
-                    "solved_fraction": solved_fraction(summ or {}),
-                    "status": status,
-                }
-            )
+    for point in ctx.get("scaling_points", []):
+        rid = point["run_id"]
+        summ = summaries.get(rid)
+        segs = point["segments"]
+        status, _ = run_status(summ)
+        rows.append(
+            {
+                "series": point["series"],
+                "p": int(point["p"]),
+                "method": method_label(segs),
+                "run_id": rid,
+                "segments": segments_label(segs, tu),
+                "betas": ", ".join(cc.fmt(seg["beta"]) for seg in segs),
+                "predicted_steps": cc.predicted_steps(segs, dt),
+                "decisions": int(sum(int(seg["N"]) for seg in segs)),
+                **solve_times(summ or {}),
+                "solved_fraction": solved_fraction(summ or {}),
+                "newton_fraction": newton_fraction(summ or {}),
+                "status": status,
+            }
+        )
     df = pd.DataFrame(rows, columns=SCALING_COLUMNS)
-    return df.sort_values(["series", "predicted_steps", "run_id"], kind="stable", ignore_index=True)
+    order = {name: i for i, name in enumerate(cc.SCALING_SERIES)}
+    df = df.assign(_order=df["series"].map(order)).sort_values(
+        ["_order", "p", "predicted_steps", "run_id"], kind="stable", ignore_index=True)
+    return df.drop(columns="_order")
+
+
+def power_law_fit(x: Sequence[float], y: Sequence[float]) -> dict[str, Any]:
+    """Least squares of ``log y = log c + b log x``: ``{exponent b, prefactor c, r2, points}``
+    (NaN exponent and prefactor with fewer than two distinct positive ``x``)."""
+    xa, ya = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(xa) & np.isfinite(ya) & (xa > 0) & (ya > 0)
+    xa, ya = xa[ok], ya[ok]
+    out: dict[str, Any] = {"exponent": NAN, "prefactor": NAN, "r2": NAN, "points": int(xa.size),
+                           "x_min": float(xa.min()) if xa.size else NAN,
+                           "x_max": float(xa.max()) if xa.size else NAN}
+    if np.unique(xa).size < 2:
+        return out
+    lx, ly = np.log(xa), np.log(ya)
+    b, a = np.polyfit(lx, ly, 1)
+    resid = ly - (a + b * lx)
+    ss = float(((ly - ly.mean()) ** 2).sum())
+    out.update(exponent=float(b), prefactor=float(math.exp(a)),
+               r2=float(1.0 - float((resid ** 2).sum()) / ss) if ss > 0 else NAN)
+    return out
+
+
+def scaling_growth(df: pd.DataFrame) -> list[dict[str, Any]]:
+    """The measured growth of each series of the scaling table: median solve time
+    ``t = c x^b`` fitted by least squares in log-log (:func:`power_law_fit`) over the completed
+    runs, ``x`` the series' variable (:data:`SCALING_FITS`: ``k_hat``, the decisions ``N``, or
+    ``p``). Each entry: ``{series, method, against, column, exponent, prefactor_s, r2, points,
+    x_min, x_max}``; ``prefactor_s`` is ``c`` in seconds (the time at ``x = 1``)."""
+    out = []
+    for series, columns in SCALING_FITS.items():
+        sub = df[df["series"] == series]
+        if sub.empty:
+            continue
+        done = sub[(sub["status"] == "completed")]
+        methods = list(dict.fromkeys(sub["method"]))
+        for col in columns:
+            fit = power_law_fit(done[col].to_numpy(float), done["median_s"].to_numpy(float))
+            out.append({"series": series, "method": ", ".join(methods),
+                        "against": FIT_VARIABLE[col], "column": col,
+                        "statistic": "median_s", "exponent": fit["exponent"],
+                        "prefactor_s": fit["prefactor"], "r2": fit["r2"],
+                        "points": fit["points"], "x_min": fit["x_min"], "x_max": fit["x_max"]})
+    return out
+
+
+def fit_label(fit: Mapping[str, Any], symbol: str | None = None) -> str:
+    """``0.91 ms · k_hat^1.42`` (``symbol`` replaces the variable's name); ``no fit`` when the
+    series has fewer than two distinct points."""
+    b, c = _num(fit.get("exponent")), _num(fit.get("prefactor_s"))
+    if not (math.isfinite(b) and math.isfinite(c)):
+        return "no fit (fewer than two completed runs)"
+    return f"{1e3 * c:.3g} ms · {symbol or fit['against']}^{b:.2f}"
+
+
+def _fmt_range(lo: float, hi: float) -> str:
+    return f"{lo:g}" if lo == hi else f"{lo:g}–{hi:g}"
+
+
+def growth_sentences(df: pd.DataFrame, growth: Sequence[Mapping] | None = None) -> list[str]:
+    """The measured growth in words, one sentence per series (plain text, for the report):
+    the fitted power law, its R² and range, and the ratio of the series at their largest
+    common ``k_hat``."""
+    growth = scaling_growth(df) if growth is None else growth
+    out = []
+    for fit in growth:
+        series, against = fit["series"], fit["against"]
+        what = {"single-timescale": "single-timescale", "multi-timescale": "multi-timescale",
+                "timescales": "timescales"}.get(series, series)
+        if series == "timescales":
+            ks = sorted(set(df.loc[df["series"] == series, "predicted_steps"].astype(int)))
+            what = f"number of timescales p at k_hat = {', '.join(map(str, ks))}"
+        else:
+            what = f"{what} {fit['method']}"
+        if against == "N":
+            what += ", against its decisions N = Σ N_i"
+        values = ""
+        if series == "timescales":  # three points or so: the values say more than a fit
+            done = df[(df["series"] == series) & (df["status"] == "completed")]
+            values = ", ".join(f"{1e3 * float(r['median_s']):.3g} ms ({r['method']}, p = "
+                               f"{int(r['p'])}, N = {int(r['decisions'])})"
+                               for _, r in done.sort_values("p").iterrows()
+                               if math.isfinite(_num(r["median_s"])))
+            values = f"median {values}; " if values else ""
+        if not math.isfinite(_num(fit["exponent"])):
+            out.append(f"{what}: {values}no fit ({fit['points']} completed run(s)).")
+            continue
+        r2 = _num(fit["r2"])
+        fit_text = "log-log fit t ≈" if values else "median t ≈"
+        out.append(f"{what}: {values}{fit_text} {fit_label(fit)} (R² = {r2:.3f}, "
+                   f"{fit['points']} runs, {against} = "
+                   f"{_fmt_range(fit['x_min'], fit['x_max'])}).")
+    done = df[(df["status"] == "completed") & df["median_s"].notna()]
+    single = done[done["series"] == "single-timescale"].set_index("predicted_steps")["median_s"]
+    multi = done[done["series"] == "multi-timescale"].set_index("predicted_steps")["median_s"]
+    common = sorted(set(single.index) & set(multi.index))
+    if common:
+        k = common[-1]
+        ratio = _ratio(float(single.loc[k]), float(multi.loc[k]))
+        out.append(f"At k_hat = {k} the single-timescale median is {ratio:.3g} times the "
+                   f"multi-timescale one ({1e3 * float(single.loc[k]):.3g} ms against "
+                   f"{1e3 * float(multi.loc[k]):.3g} ms).")
+    return out
+
+
+def growth_html(df: pd.DataFrame, growth: Sequence[Mapping] | None = None) -> str:
+    """An HTML fragment stating the measured growth (:func:`growth_sentences`), for the
+    report captions of the scaling table and figure."""
+    items = "".join(f"<li>{html.escape(t)}</li>" for t in growth_sentences(df, growth))
+    return ('<div class="ccmpc-growth" style="font-family:sans-serif;font-size:0.9em">'
+            "<b>Measured growth</b> (least squares of log median solve time on log k_hat, "
+            f"per series; data in solve_time_scaling.csv):<ul>{items}</ul></div>\n")
 
 
 # ----------------------------------------------------------------------------- output
@@ -898,7 +1019,7 @@ _TITLES = {
     "computation_time": "Table I: computation time per step",
     "sweep": "Parameter sweep (beta x N2 x tau2)",
     "baselines": "Main MPC against the baselines",
-    "solve_time_scaling": "Per-step solve time against predicted steps k_hat",
+    "solve_time_scaling": "Per-step solve time against predicted steps k_hat and timescales p",
 }
 
 # columns shown (rounded) in the HTML rendering; seconds are shown in ms
@@ -937,12 +1058,18 @@ _HTML_COLUMNS = {
     ],
     "solve_time_scaling": [
         "series",
+        "p",
         "method",
         "segments",
+        "betas",
         "predicted_steps",
+        "decisions",
+        "mean_s",
         "median_s",
         "p95_s",
         "solved_fraction",
+        "newton_fraction",
+        "run_id",
         "status",
     ],
 }
@@ -956,6 +1083,8 @@ _SHORT = {
     "mean_ratio": "× MPC(τ1,τ2)",
     "relaxed_steps": "relaxed",
     "fallback_steps": "fallback",
+    "decisions": "N = Σ Nᵢ",
+    "newton_fraction": "Newton",
 }
 
 
@@ -1018,13 +1147,15 @@ _TD = "padding:2px 6px;border-bottom:1px solid #ccc;white-space:nowrap"
 
 
 def to_html(name: str, df: pd.DataFrame, columns: Sequence[str] | None = None,
-            title: str | None = None, context: Mapping | None = None) -> str:
+            title: str | None = None, context: Mapping | None = None,
+            note: str = "") -> str:
     """A rounded HTML table of ``df`` (solve times in ms), inline-styled, UTF-8.
 
     The text is both a standalone page (it starts with ``<meta charset>``; the report shows it
     full width) and a fragment embedded in the report's captions. ``context`` (the study
     context) gives the headers their units and picks the process-dependent columns
-    (:func:`html_columns`).
+    (:func:`html_columns`). ``note`` is an HTML fragment shown above the table (the scaling
+    table's measured growth, :func:`growth_html`).
     """
     cols = html_columns(name, context, columns) or list(df.columns)
     cols = [c for c in cols if c in df.columns]
@@ -1045,6 +1176,7 @@ def to_html(name: str, df: pd.DataFrame, columns: Sequence[str] | None = None,
             f"results/tables/{html.escape(name)}.csv, config in {html.escape(name)}.meta.json -->\n"
             f'<div class="ccmpc-table" data-table="{html.escape(name)}" '
             'style="overflow-x:auto;max-width:100%;margin:0.5em 0;font-family:sans-serif">\n'
+            + note +
             '<table style="border-collapse:collapse;font-size:0.8em">\n'
             f'<caption style="text-align:left;font-weight:bold">{html.escape(title)}</caption>\n'
             f"<thead><tr>{head}</tr></thead>\n<tbody>\n" + "\n".join(body) +
@@ -1075,7 +1207,10 @@ def write_table(
     """Write ``df`` as CSV plus its ``.meta.json`` sidecar (and HTML rendering), atomically.
 
     The sidecar's column descriptions carry the names and units of the process in ``context``
-    (:func:`column_descriptions`)."""
+    (:func:`column_descriptions`). The scaling table (``solve_time_scaling``) also stores its
+    measured growth (:func:`scaling_growth`) in the sidecar under ``growth``, states it above
+    its HTML table and, beside the HTML, in ``solve_time_scaling_growth.html``
+    (:func:`growth_file`, embedded in the figure's report caption)."""
     csv_path = Path(csv_path)
     descriptions = column_descriptions(context)
     io.write_atomic(csv_path, lambda tmp: df.to_csv(tmp, index=False))
@@ -1089,11 +1224,26 @@ def write_table(
         "config": context,
         "sources": sorted(str(s) for s in sources),
     }
+    note = ""
+    if name == "solve_time_scaling":
+        growth = scaling_growth(df)
+        meta["growth"] = growth
+        meta["growth_text"] = growth_sentences(df, growth)
+        meta["columns"]["growth"] = (
+            "per series, median solve time t = prefactor_s * x^exponent fitted by least "
+            "squares of log t on log x over the completed runs; x = k_hat (against = k_hat), "
+            "the decisions N = sum_i N_i (N) or the number of timescales (p); prefactor_s in "
+            "s, r2 of the log-log fit")
+        note = growth_html(df, growth)
     meta_path = meta_path or csv_path.with_suffix(".meta.json")
     io.write_json_atomic(meta_path, meta)
     if html_path is not None:
-        text = to_html(name, df, context=context)
+        text = to_html(name, df, context=context, note=note)
         io.write_atomic(html_path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+        if note:
+            page = '<meta charset="utf-8">\n' + note
+            io.write_atomic(Path(html_path).with_name(f"{name}_growth.html"),
+                            lambda tmp: Path(tmp).write_text(page, encoding="utf-8"))
 
 
 def read_table(csv_path: str | Path) -> pd.DataFrame:

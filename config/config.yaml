@@ -24,3 +24,13 @@ synthesis:
   margin: 1.0e-3               # Omega >= r I
   fallback_degrees: [[4, 6]]   # tried when W(x2) of degree 2 is infeasible (tau = 20, beta = 0.5 at tau = 10)
 sweep: {beta: [0.1, 0.3, 0.5], N2: [1, 3, 5], tau2: [5.0, 10.0, 20.0]}
+# Solve time against the horizon: MPC(1) with N = k_hat; MPC(1,10) with N_2 = N_last, i.e.
+# k_hat = 1 + 10 N_2 = 11..101; and p = 1, 2, 3 timescales at k_hat = 31. Runs that are the same
+# closed loop as the main run, a baseline or a sweep run are not repeated.
+scaling:
+  k_hat: [6, 11, 21, 31, 51, 101]
+  N_last: [1, 2, 3, 5, 10]
+  timescales:
+    - [{tau: 1.0, N: 31}]                                   # p = 1: MPC(1), the baseline
+    - [{tau: 1.0, N: 1}, {tau: 10.0, N: 3}]                 # p = 2: the main MPC(1,10)
+    - [{tau: 1.0, N: 1}, {tau: 5.0, N: 2}, {tau: 10.0, N: 2}]   # p = 3: MPC(1,5,10)

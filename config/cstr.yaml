@@ -34,5 +34,14 @@ mpc:
 synthesis: {W_degree: 2, L_degree: 4, objective: condition_number, margin: 1.0e-3,
             fallback_degrees: [[4, 6]]}
 verification: {grid: 60, random: 2000, pairs: 500, u_grid: 401}
-scaling: {k_hat: [6, 11]}
+# Solve time against the horizon: MPC(0.05) with N = k_hat; MPC(0.05,0.25) with N_2 = N_last,
+# k_hat = 2 + 5 N_2 = 7..42; p = 1, 2, 3 timescales at k_hat = 22 (the middle tau = 0.1 min is
+# certified at beta = 0.1, like tau_1). Runs equal to the main run or a baseline are reused.
+scaling:
+  k_hat: [7, 12, 22, 32, 42]
+  N_last: [1, 2, 4, 6, 8]
+  timescales:
+    - [{tau: 0.05, N: 22, beta: 0.1}]                                           # p = 1: baseline
+    - [{tau: 0.05, N: 2, beta: 0.1}, {tau: 0.25, N: 4, beta: 0.3}]               # p = 2: main
+    - [{tau: 0.05, N: 2, beta: 0.1}, {tau: 0.1, N: 5, beta: 0.1}, {tau: 0.25, N: 2, beta: 0.3}]
 sweep: {beta: [0.1], N2: [2, 4], tau2: [0.1, 0.25]}

@@ -21,5 +21,5 @@ mpc:
 synthesis: {W_degree: 2, L_degree: 4, objective: condition_number, margin: 1.0e-3,
             fallback_degrees: []}
 verification: {grid: 20, random: 200, pairs: 60, u_grid: 101}
-scaling: {k_hat: [6]}
+scaling: {k_hat: [6], N_last: [2], timescales: []}   # N_last = 2 is the main run
 sweep: {beta: [0.1], N2: [2], tau2: [0.25]}

@@ -20,4 +20,4 @@ mpc:
 synthesis: {W_degree: 2, L_degree: 4, objective: condition_number, margin: 1.0e-3, fallback_degrees: []}
 verification: {grid: 20, random: 200, pairs: 100, u_grid: 101}
 sweep: {beta: [0.3], N2: [1], tau2: [10.0, 20.0]}   # tau2 = 20 has no degree-2 certificate: tests the infeasible path
-scaling: {k_hat: [6]}
+scaling: {k_hat: [6], N_last: [1], timescales: []}   # N_last = 1 is the main run

@@ -72,10 +72,34 @@ BAD_CASES = [
     (_set(["scenario", "targets"], [{"t": 0.0, "x": [0.2, 0.2]}]), "scenario.targets[0].x[0]"),
     (_set(["synthesis", "objective"], "speed"), "synthesis.objective"),
     (_set(["synthesis", "W_degree"], -1), "synthesis.W_degree"),
+    (_set(["scaling", "k_hat"], [0]), "scaling.k_hat[0]"),
+    (_set(["scaling", "k_hat"], [6, 6]), "scaling.k_hat"),
+    (_set(["scaling", "N_last"], [1.5]), "scaling.N_last[0]"),
+    (_set(["scaling", "N_last"], [0]), "scaling.N_last[0]"),
+    (_set(["scaling", "horizons"], [3]), "scaling"),
+    (_set(["scaling", "timescales"], [[]]), "scaling.timescales[0]"),
+    (_set(["scaling", "timescales"], [[{"tau": 1.0}]]), "scaling.timescales[0][0]"),
+    (_set(["scaling", "timescales"], [[{"tau": 1.0, "N": 31, "rate": 1}]]),
+     "scaling.timescales[0][0]"),
+    (_set(["scaling", "timescales"], [[{"tau": 1.0, "N": 31, "beta": 2.0}]]),
+     "scaling.timescales[0][0].beta"),
+    (_set(["scaling", "timescales"], [[{"tau": 1.0, "N": 1}, {"tau": 2.5, "N": 12}]]),
+     "scaling.timescales[0][1].tau"),
+    (_set(["scaling", "timescales"], [[{"tau": 2.0, "N": 1}, {"tau": 10.0, "N": 3}]]),
+     "scaling.timescales[0][0].tau"),
+    (_set(["scaling", "timescales"], [[{"tau": 1.0, "N": 1}, {"tau": 10.0, "N": 3}],
+                                      [{"tau": 1.0, "N": 1}, {"tau": 1.0, "N": 30}]]),
+     "scaling.timescales[1][1].tau"),
+    (_set(["scaling", "timescales"], [[{"tau": 1.0, "N": 31}],
+                                      [{"tau": 1.0, "N": 1}, {"tau": 10.0, "N": 4}]]),
+     "scaling.timescales[1]"),
+    (_set(["scaling", "timescales"], [[{"tau": 1.0, "N": 31}],
+                                      [{"tau": 1.0, "N": 31, "beta": 0.5}]]),
+     "scaling.timescales[1]"),
 ]
 
 
-@pytest.mark.parametrize("name", ["config.yaml", "quick.yaml"])
+@pytest.mark.parametrize("name", ["config.yaml", "quick.yaml", "cstr.yaml", "cstr_quick.yaml"])
 def test_shipped_configs_are_valid(name):
     cfg = cc.load(ROOT / "config" / name)
     assert cfg["mpc"]["penalty"] > 0 and cfg["synthesis"]["margin"] > 0
@@ -115,6 +139,82 @@ def test_study_helpers():
     assert (1.0, 0.3) in pairs and (10.0, 0.3) in pairs and (20.0, 0.5) in pairs
     assert len(pairs) == len(set(pairs)) == 12
     assert cc.fmt(10.0) == "10" and cc.fmt(0.3) == "0.3"
+
+
+def test_scaling_series_of_the_tank_study_reuse_existing_runs():
+    cfg = cc.validate(copy.deepcopy(BASE))
+    points = cc.scaling_points(cfg)
+    by = {}
+    for p in points:
+        by.setdefault(p["series"], []).append(p)
+    assert [p["k_hat"] for p in by["single-timescale"]] == [6, 11, 21, 31, 51, 101]
+    assert [p["k_hat"] for p in by["multi-timescale"]] == [11, 21, 31, 51, 101]  # 1 + 10 N2
+    assert [p["decisions"] for p in by["multi-timescale"]] == [2, 3, 4, 6, 11]
+    assert [(p["p"], p["k_hat"]) for p in by["timescales"]] == [(1, 31), (2, 31), (3, 31)]
+    rid = {(p["series"], p["k_hat"], p["p"]): p["run_id"] for p in points}
+    # the same closed loop is one run: the main run, the baseline and the sweep runs are reused
+    assert rid[("single-timescale", 31, 1)] == rid[("timescales", 31, 1)] \
+        == "baseline-single_timescale"
+    assert rid[("multi-timescale", 31, 2)] == rid[("timescales", 31, 2)] == "main"
+    assert rid[("multi-timescale", 11, 2)] == "sweep/beta0.3_N1-1_tau1-1_N2-1_tau2-10"
+    assert rid[("multi-timescale", 51, 2)] == "sweep/beta0.3_N1-1_tau1-1_N2-5_tau2-10"
+    assert rid[("timescales", 31, 3)] == "scaling/p3-k31-1x1_2x5_2x10"
+    ids = [r["id"] for r in cc.runs(cfg)]
+    assert len(ids) == len(set(ids))
+    assert [i for i in ids if i.startswith("scaling/")] == [
+        "scaling/single-k6", "scaling/single-k11", "scaling/single-k21", "scaling/single-k51",
+        "scaling/single-k101", "scaling/multi-k21", "scaling/multi-k101",
+        "scaling/p3-k31-1x1_2x5_2x10"]
+    assert "scaling/single-k31" not in ids and "scaling/multi-k31" not in ids
+    spec = cc.run_spec(cfg, "scaling/p3-k31-1x1_2x5_2x10")
+    assert [(s["tau"], s["N"], s["beta"]) for s in spec["segments"]] == [
+        (1.0, 1, 0.3), (5.0, 2, 0.3), (10.0, 2, 0.3)]
+    assert spec["metric_files"][1] == "results/metrics/tau5_beta0.3.json"
+
+
+def test_scaling_metrics_are_synthesised_and_defaults_filled():
+    cfg = copy.deepcopy(BASE)
+    cfg["sweep"] = {"beta": [0.3], "N2": [3], "tau2": [10.0]}
+    cfg["scaling"] = {"timescales": [[{"tau": 1.0, "N": 1}, {"tau": 4.0, "N": 5},
+                                      {"tau": 10.0, "N": 1, "beta": 0.5}]]}
+    out = cc.validate(cfg)
+    assert out["scaling"]["k_hat"] == [6, 11, 21, 31, 51, 101]  # schema defaults
+    assert out["scaling"]["N_last"] == [1, 2, 3, 5, 10]
+    pairs = cc.metric_pairs(out)
+    assert (4.0, 0.3) in pairs and (10.0, 0.5) in pairs  # only the scaling runs need these
+    assert pairs == [(1.0, 0.3), (4.0, 0.3), (10.0, 0.3), (10.0, 0.5)]
+    # without the single_timescale baseline, MPC(1) at the main k_hat is a scaling run of its own
+    cfg = copy.deepcopy(BASE)
+    cfg["baselines"] = ["unconstrained"]
+    cfg["scaling"] = {"k_hat": [31], "N_last": [], "timescales": [[{"tau": 1.0, "N": 31}]]}
+    out = cc.validate(cfg)
+    points = cc.scaling_points(out)
+    assert [p["run_id"] for p in points] == ["scaling/single-k31"] * 2
+    assert [r["id"] for r in cc.runs(out)].count("scaling/single-k31") == 1
+
+
+def test_cstr_scaling_series_use_segment_betas():
+    cfg = cc.load(ROOT / "config" / "cstr.yaml")
+    points = cc.scaling_points(cfg)
+    multi = [p for p in points if p["series"] == "multi-timescale"]
+    assert [p["k_hat"] for p in multi] == [7, 12, 22, 32, 42]  # 2 + 5 N2
+    assert all([s["beta"] for s in p["segments"]] == [0.1, 0.3] for p in multi)
+    assert {p["k_hat"] for p in points if p["series"] == "timescales"} == {22}
+    assert (0.1, 0.1) in cc.metric_pairs(cfg)  # the middle timescale of p = 3
+    assert [p["run_id"] for p in points if p["series"] == "timescales"][:2] == [
+        "baseline-single_timescale", "main"]
+
+
+def test_N_last_needs_a_multi_timescale_main_mpc():
+    # unreachable through validate() today (the sweep's N2/tau2 need two segments first), so
+    # the scaling check is exercised on its own
+    cfg = cc.validate(copy.deepcopy(BASE))
+    cfg["mpc"]["segments"] = [{"tau": 1.0, "N": 31}]
+    with pytest.raises(cc.ConfigError) as info:
+        cc._validate_scaling(cfg)
+    assert info.value.field == "scaling.N_last" and "two mpc.segments" in str(info.value)
+    cfg["scaling"]["N_last"] = []
+    cc._validate_scaling(cfg)
 
 
 def test_snakemake_dry_run_rejects_bad_config_in_one_line(tmp_path):

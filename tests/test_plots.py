@@ -139,18 +139,74 @@ def test_sweep_heatmaps_mark_infeasible_and_not_run_cells(study, tmp_path):
     assert svg_text.count(">infeasible<") == 6 and svg_text.count(">not run<") == 3
 
 
+def _scaling_study():
+    """A synthetic scaling table with all three series, single-timescale t = 1 ms k^1.5 and
+    multi-timescale t = 3 ms N^1.2 (N = sum_i N_i decisions)."""
+    from report_browser import synthetic_raw_config
+
+    from ccmpc import config as cc
+
+    raw = synthetic_raw_config()
+    raw["scaling"] = {"k_hat": [6, 11, 21, 51, 101], "N_last": [1, 2, 5, 10],
+                      "timescales": [[{"tau": 1.0, "N": 31}],
+                                     [{"tau": 1.0, "N": 1}, {"tau": 10.0, "N": 3}],
+                                     [{"tau": 1.0, "N": 1}, {"tau": 5.0, "N": 2},
+                                      {"tau": 10.0, "N": 2}]]}
+    ctx = tables.study_context(cc.validate(raw))
+    summaries = {}
+    for pt in ctx["scaling_points"]:
+        t = 1e-3 * pt["k_hat"] ** 1.5 if pt["p"] == 1 else 3e-3 * pt["decisions"] ** 1.2
+        summaries[pt["run_id"]] = {
+            "run_id": pt["run_id"], "status": "completed", "solved_fraction": 1.0,
+            "solve_time_s": {"mean": 1.2 * t, "median": t, "p95": 2.5 * t, "max": 4 * t}}
+    return ctx, tables.scaling_table(ctx, summaries)
+
+
 def test_scaling_figure(study, tmp_path):
-    df = study["built"]["solve_time_scaling"]
+    ctx, df = _scaling_study()
+    fig = plots.scaling_figure(df, ctx)
+    ax, axp = fig.axes
+    assert ax.get_xscale() == ax.get_yscale() == "log" and axp.get_yscale() == "log"
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "single-timescale MPC(1): median" in labels
+    assert "multi-timescale MPC(1,10): median" in labels
+    fits = [lab for lab in labels if lab.strip().startswith("fit")]
+    assert fits == ["  fit t ≈ 1 ms · k̂^1.50 (R² 1.00)", fits[1]]  # the known exponent
+    assert fits[1].startswith("  fit t ≈ ") and "k̂^0." in fits[1]
+    assert sum("control period" in lab for lab in labels) == 1
+    assert any(lab.startswith("p timescales at k̂ = 31") for lab in labels)
+    # the fitted line of the single-timescale series is c k^b over its k_hat range
+    fit_line = next(ln for ln in ax.get_lines() if ln.get_label().startswith("  fit t ≈ 1 ms"))
+    xs, ys = (np.asarray(v, float) for v in fit_line.get_data())
+    np.testing.assert_allclose(ys, 1e-3 * xs ** 1.5, rtol=1e-9)
+    assert (xs.min(), xs.max()) == (6.0, 101.0)
+    # the band reaches from the median to the 95th percentile
+    assert len(ax.collections) == 2
+    # right: p = 1, 2, 3 at k_hat = 31, each labelled with its horizon
+    assert [t.get_text() for t in axp.get_xticklabels()] == ["1", "2", "3"]
+    notes = [t.get_text() for t in axp.texts]
+    assert notes[2] == "MPC(1,5,10)\n1x1+2x5+2x10\nN=5"
+    assert "31" in axp.get_title()
+    png, svg = tmp_path / "k.png", tmp_path / "k.svg"
+    plots.save_all(fig, [png, svg], plots.figure_metadata("scaling", ctx))
+    _check_png_svg(png, svg, fig, "scaling")
+    # the synthetic study has no timescales series: one panel
+    fig = plots.scaling_figure(study["built"]["solve_time_scaling"], study["ctx"])
+    assert len(fig.axes) == 1
+
+
+def test_scaling_figure_marks_runs_that_did_not_happen(study):
+    df = study["built"]["solve_time_scaling"].copy()
+    i = df.index[df["run_id"] == "scaling/multi-k101"][0]
+    df.loc[i, ["status", "median_s", "p95_s"]] = ["not_run", np.nan, np.nan]
     fig = plots.scaling_figure(df, study["ctx"])
     ax = fig.axes[0]
-    assert ax.get_yscale() == "log"
-    labels = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert any(lab.startswith("multi-timescale") for lab in labels)
-    assert any(lab.startswith("single-timescale") for lab in labels)
-    assert any("control period" in lab for lab in labels)
-    png, svg = tmp_path / "k.png", tmp_path / "k.svg"
-    plots.save_all(fig, [png, svg], plots.figure_metadata("scaling", study["ctx"]))
-    _check_png_svg(png, svg, fig, "scaling")
+    dotted = [ln for ln in ax.get_lines() if ln.get_linestyle() == ":"]
+    assert len(dotted) == 1 and np.asarray(dotted[0].get_xdata(), float)[0] == 101.0
+    df["status"] = "not_run"
+    fig = plots.scaling_figure(df, study["ctx"])
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "multi-timescale MPC(1,10): no completed runs" in labels
 
 
 def test_run_figure_of_a_run_that_did_not_happen_shows_the_reason(study):
@@ -254,15 +310,16 @@ def test_cstr_distance_run_and_scaling_figures(cstr, study):
     assert [ax.get_ylabel() for ax in fig.axes] == ["c_A [mol/L]", "T [K]", "T_c [K]",
                                                     "d(x, x*)"]
     assert fig.axes[-1].get_xlabel() == "time t [min]"
-    df = study["built"]["solve_time_scaling"].copy()
+    _, df = _scaling_study()
     df["segments"] = df["segments"].str.replace("s", "min")
     fig = plots.scaling_figure(df, cstr["ctx"])
-    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert any("τ_Δ = 1 min = 60 s" in lab for lab in labels)
-    notes = [t.get_text() for t in fig.axes[0].texts]
-    assert notes and not any("min" in t for t in notes)
-    limit = [line for line in fig.axes[0].get_lines() if "real-time" in line.get_label()]
-    assert np.asarray(limit[0].get_ydata(), float)[0] == 60.0  # wall-clock seconds
+    notes = [t.get_text() for t in fig.axes[1].texts]
+    assert notes and not any("min" in t for t in notes)  # horizons without the time unit
+    for ax in fig.axes:
+        limit = [line for line in ax.get_lines() if "real-time" in line.get_label()]
+        assert np.asarray(limit[0].get_ydata(), float)[0] == 60.0  # wall-clock seconds
 
 
 def test_cstr_sweep_heatmaps_show_one_iae_panel_per_state(cstr, study):

@@ -1,5 +1,6 @@
 """Stage-4 tables on a synthetic study: Table I, sweep, baselines, solve-time scaling."""
 
+import json
 import math
 
 import numpy as np
@@ -123,14 +124,124 @@ def test_baselines_table(study):
 
 def test_scaling_table_series(study):
     df = study["built"]["solve_time_scaling"]
-    multi = df[df["series"] == "multi-timescale"]
+    assert list(df.columns) == tables.SCALING_COLUMNS
+    assert df["series"].tolist() == ["single-timescale"] * 3 + ["multi-timescale"] * 5
     single = df[df["series"] == "single-timescale"]
-    # multi-timescale: the sweep points at the main beta (0.3), which include the main MPC
-    assert sorted(multi["predicted_steps"]) == [6, 11, 16, 31]
-    assert (multi["beta"] == 0.3).all() and "main" not in multi["run_id"].tolist()
-    assert sorted(single["run_id"]) == ["baseline-single_timescale", "scaling/single-k11",
-                                        "scaling/single-k6"]
-    assert sorted(single["predicted_steps"]) == [6, 11, 31]
+    assert single["predicted_steps"].tolist() == [6, 11, 31]
+    assert single["run_id"].tolist() == ["scaling/single-k6", "scaling/single-k11",
+                                         "baseline-single_timescale"]  # k_main: the baseline
+    assert (single["decisions"] == single["predicted_steps"]).all() and (single["p"] == 1).all()
+    multi = df[df["series"] == "multi-timescale"]
+    # the main segments 1 x 1 s + N2 x 10 s, N2 from the schema default N_last = 1, 2, 3, 5, 10
+    assert multi["predicted_steps"].tolist() == [11, 21, 31, 51, 101]
+    assert multi["decisions"].tolist() == [2, 3, 4, 6, 11] and (multi["p"] == 2).all()
+    assert multi["run_id"].tolist() == ["sweep/beta0.3_N1-1_tau1-1_N2-1_tau2-10",
+                                        "scaling/multi-k21", "main", "scaling/multi-k51",
+                                        "scaling/multi-k101"]  # reused where they coincide
+    assert multi["segments"].tolist()[2] == "1x1s + 3x10s"
+    assert (multi["betas"] == "0.3, 0.3").all() and (multi["method"] == "MPC(1,10)").all()
+    for _, row in df.iterrows():
+        st = study["summaries"][row["run_id"]]["solve_time_s"]
+        assert row["median_s"] == st["median"] and row["p95_s"] == st["p95"]
+    assert (df["status"] == "completed").all()
+
+
+def _timed_summaries(ctx, time_of):
+    """Summaries of every scaling point with median solve time ``time_of(point)``."""
+    out = {}
+    for p in ctx["scaling_points"]:
+        t = time_of(p)
+        out[p["run_id"]] = {"run_id": p["run_id"], "status": "completed", "steps": 40,
+                            "newton_steps": 30, "solved_fraction": 1.0,
+                            "status_counts": {"solved": 40},
+                            "solve_time_s": {"mean": 1.1 * t, "median": t, "p95": 2 * t,
+                                             "max": 3 * t}}
+    return out
+
+
+def test_power_law_fit_recovers_a_known_exponent():
+    rng = np.random.default_rng(0)
+    k = np.array([6, 11, 21, 31, 51, 101], float)
+    t = 2.0e-4 * k ** 1.7 * np.exp(rng.normal(0.0, 0.01, k.size))
+    fit = tables.power_law_fit(k, t)
+    assert fit["exponent"] == pytest.approx(1.7, abs=0.03)
+    assert fit["prefactor"] == pytest.approx(2.0e-4, rel=0.1)
+    assert fit["r2"] > 0.999 and fit["points"] == 6 and (fit["x_min"], fit["x_max"]) == (6, 101)
+    exact = tables.power_law_fit([2, 4, 8], [3.0, 12.0, 48.0])
+    assert exact["exponent"] == pytest.approx(2.0) and exact["prefactor"] == pytest.approx(0.75)
+    for x, y in (([31], [0.1]), ([31, 31], [0.1, 0.2]), ([5, 10], [np.nan, 0.1]), ([], [])):
+        fit = tables.power_law_fit(x, y)
+        assert math.isnan(fit["exponent"]) and math.isnan(fit["prefactor"])
+
+
+def test_scaling_growth_of_each_series(study):
+    from report_browser import synthetic_raw_config
+
+    raw = synthetic_raw_config()
+    raw["scaling"] = {"k_hat": [6, 11, 21, 51, 101], "N_last": [1, 2, 5, 10],
+                      "timescales": [[{"tau": 1.0, "N": 31}],
+                                     [{"tau": 1.0, "N": 1}, {"tau": 10.0, "N": 3}],
+                                     [{"tau": 1.0, "N": 1}, {"tau": 5.0, "N": 2},
+                                      {"tau": 10.0, "N": 2}]]}
+    ctx = tables.study_context(cc.validate(raw))
+
+    def time_of(p):  # single: 1 ms k^1.5; multi: 3 ms N^1.2 (decisions N), so in k_hat less
+        return 1e-3 * p["k_hat"] ** 1.5 if p["p"] == 1 else 3e-3 * p["decisions"] ** 1.2
+
+    df = tables.scaling_table(ctx, _timed_summaries(ctx, time_of))
+    assert df.groupby("series", sort=False).size().to_dict() == {
+        "single-timescale": 6, "multi-timescale": 5, "timescales": 3}
+    tsc = df[df["series"] == "timescales"]
+    assert tsc["p"].tolist() == [1, 2, 3] and set(tsc["predicted_steps"]) == {31}
+    assert tsc["run_id"].tolist() == ["baseline-single_timescale", "main",
+                                      "scaling/p3-k31-1x1_2x5_2x10"]
+    assert tsc["method"].tolist() == ["MPC(1)", "MPC(1,10)", "MPC(1,5,10)"]
+    growth = {(g["series"], g["against"]): g for g in tables.scaling_growth(df)}
+    assert set(growth) == {("single-timescale", "k_hat"), ("multi-timescale", "k_hat"),
+                           ("multi-timescale", "N"), ("timescales", "p")}
+    single = growth[("single-timescale", "k_hat")]
+    assert single["exponent"] == pytest.approx(1.5) and single["prefactor_s"] == \
+        pytest.approx(1e-3) and single["points"] == 6 and single["r2"] == pytest.approx(1.0)
+    assert single["method"] == "MPC(1)" and (single["x_min"], single["x_max"]) == (6, 101)
+    assert growth[("multi-timescale", "N")]["exponent"] == pytest.approx(1.2)
+    assert growth[("multi-timescale", "N")]["prefactor_s"] == pytest.approx(3e-3)
+    assert 0.5 < growth[("multi-timescale", "k_hat")]["exponent"] < 1.2
+    assert growth[("timescales", "p")]["points"] == 3
+    text = " ".join(tables.growth_sentences(df))
+    assert "single-timescale MPC(1): median t ≈ 1 ms · k_hat^1.50 (R² = 1.000, 6 runs" in text
+    assert "N^1.20" in text and "p = 3, N = 5" in text
+    assert "At k_hat = 101 the single-timescale median is" in text
+    # a run that did not happen stays in the table and out of the fit
+    summ = _timed_summaries(ctx, time_of)
+    summ["scaling/single-k101"] = {"run_id": "scaling/single-k101", "status": "not_run",
+                                   "reason": "killed"}
+    df = tables.scaling_table(ctx, summ)
+    row = df[df["run_id"] == "scaling/single-k101"].iloc[0]
+    assert row["status"] == "not_run" and math.isnan(row["median_s"])
+    fit = next(g for g in tables.scaling_growth(df) if g["series"] == "single-timescale")
+    assert fit["points"] == 5 and fit["x_max"] == 51 and fit["exponent"] == pytest.approx(1.5)
+
+
+def test_scaling_table_written_with_its_growth(study, tmp_path):
+    df = study["built"]["solve_time_scaling"]
+    csv = tmp_path / "tables" / "solve_time_scaling.csv"
+    html_path = tmp_path / "tables" / "solve_time_scaling.html"
+    tables.write_table(df, csv, name="solve_time_scaling", context=study["ctx"],
+                       html_path=html_path)
+    meta = tables.read_meta(csv)
+    assert [(g["series"], g["against"]) for g in meta["growth"]] == [
+        ("single-timescale", "k_hat"), ("multi-timescale", "k_hat"), ("multi-timescale", "N")]
+    assert meta["growth"] == json.loads(json.dumps(io.to_jsonable(tables.scaling_growth(df))))
+    assert meta["growth_text"][0].startswith("single-timescale MPC(1): median t ≈")
+    assert {"series", "p", "decisions", "predicted_steps", "median_s"} <= set(meta["columns"])
+    assert meta["columns"]["decisions"].startswith("N = sum_i N_i")
+    page = html_path.read_text(encoding="utf-8")
+    assert "Measured growth" in page and "k_hat^" in page and page.count("<tr") == len(df) + 1
+    growth = (tmp_path / "tables" / "solve_time_scaling_growth.html").read_text("utf-8")
+    assert "Measured growth" in growth and "<table" not in growth
+    assert tables.growth_file() in tables.stage4_outputs(study["cfg"])
+    back = tables.read_table(csv)
+    assert back["decisions"].tolist() == df["decisions"].tolist()
 
 
 def test_written_table_round_trips_with_sidecar_and_html(study, tmp_path):

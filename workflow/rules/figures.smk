@@ -39,6 +39,9 @@ rule tabulate:
         **{f"{name}_meta": ccmpc_tables.table_file(name, "meta.json")
            for name in ccmpc_tables.TABLES},
         headline=ccmpc_tables.HEADLINE_FILE,
+        # written by ccmpc.tables.write_table beside solve_time_scaling.html: the measured
+        # growth alone, for the figure's caption
+        solve_time_scaling_growth=ccmpc_tables.growth_file(),
     params:
         context=STAGE4_CONTEXT,
     log:
@@ -122,6 +125,7 @@ rule plot_sweep:
 rule plot_solve_time_scaling:
     input:
         table=ccmpc_tables.table_file("solve_time_scaling", "csv"),
+        growth=ccmpc_tables.growth_file(),  # not drawn: embedded in the report caption
     output:
         png=report(ccmpc_tables.figure_file("solve_time_scaling", "png"),
                    caption="../report/solve_time_scaling_figure.rst", category=STAGE4_RESULTS,

@@ -159,9 +159,37 @@ properties:
     type: object
     additionalProperties: false
     default: {}
-    description: single-timescale MPC(tau_Delta) runs at these horizons (solve time vs k_hat)
+    description: >
+      the solve-time scaling study (results/tables/solve_time_scaling.csv and .png): solve time
+      against k_hat for the single- and multi-timescale MPC, and against the number of
+      timescales p at a fixed k_hat. A point that is the same closed loop as another run (main,
+      a baseline, a sweep run) reuses that run.
     properties:
-      k_hat: {type: array, default: [6, 11, 21, 31], items: {type: integer, minimum: 1}}
+      k_hat:
+        type: array
+        default: [6, 11, 21, 31, 51, 101]
+        uniqueItems: true
+        items: {type: integer, minimum: 1}
+        description: >
+          horizons of the single-timescale MPC(tau_Delta), N = k_hat steps of plant.dt (runs
+          scaling/single-k<k>; the single_timescale baseline's k_hat is added when configured)
+      N_last:
+        type: array
+        default: [1, 2, 3, 5, 10]
+        uniqueItems: true
+        items: {type: integer, minimum: 1}
+        description: >
+          the multi-timescale series: mpc.segments with the last segment's N set to each value,
+          k_hat = sum_i N_i tau_i / tau_Delta (runs scaling/multi-k<k>; the main MPC is added);
+          needs at least two mpc.segments
+      timescales:
+        type: array
+        default: []
+        description: >
+          the timescale-count series: lists of segments (tau_1 = plant.dt, taus increasing,
+          whole multiples of plant.dt; beta defaults to mpc.beta), all with the same k_hat, one
+          point at p = the list's length each (runs scaling/p<p>-k<k>-<N>x<tau>_...)
+        items: {type: array, minItems: 1, items: {$ref: "#/$defs/segment"}}
   sweep:
     type: object
     additionalProperties: false
