@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ccmpc.geodesic import DEFAULT_DEGREE, GeodesicResult, GeodesicSolver
+from ccmpc.geodesic import DEFAULT_DEGREE, BoxGeodesicSolver, GeodesicResult, GeodesicSolver
 
 
 @dataclass(frozen=True)
@@ -64,6 +64,10 @@ class ContractionController:
         Explicit metric and gain, overriding those of ``metric``.
     n : int, optional
         State dimension; required unless ``metric.n`` exists.
+    box : array-like ``(n, 2)``, optional
+        The region whose paths define the distance (the metric's certified region): the
+        geodesic is the region-boxed one (:class:`ccmpc.geodesic.BoxGeodesicSolver`); None
+        gives the free geodesic.
     degree : int
         Geodesic path degree.
     **solver_kwargs
@@ -88,6 +92,7 @@ class ContractionController:
         K: Callable[[np.ndarray], Any] | None = None,
         n: int | None = None,
         degree: int = DEFAULT_DEGREE,
+        box: Any = None,
         **solver_kwargs: Any,
     ) -> None:
         M = M if M is not None else getattr(metric, "M_casadi", None)
@@ -112,7 +117,8 @@ class ContractionController:
         self.u_bounds = bounds
         self.K = K
         self._u_star = u_star
-        self.solver = GeodesicSolver(M, int(n), degree=degree, **solver_kwargs)
+        self.solver = (GeodesicSolver(M, int(n), degree=degree, **solver_kwargs) if box is None
+                       else BoxGeodesicSolver(M, int(n), degree, box, **solver_kwargs))
         self.n = self.solver.n
 
     def u_star(self, x_star: np.ndarray) -> np.ndarray:

@@ -865,3 +865,13 @@ class MultiStartDistance:
         """One solve warm-started from the last (continuation)."""
         self.n_solves += 1
         return self._follow.solve(x, y)
+
+    def distance(self, x: Any, y: Any, k: int | None = None) -> float:
+        """``d(x, y)`` from a fresh multi-start solve (``k``: see :meth:`fresh`)."""
+        return self.fresh(np.asarray(x, float), np.asarray(y, float), k=k).distance
+
+    def reset(self) -> None:
+        """Forget the warm start."""
+        self._follow.reset()
+        if self._spare is not None:
+            self._spare.reset()

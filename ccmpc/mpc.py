@@ -67,7 +67,13 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ccmpc.geodesic import GeodesicSolver, assemble_path, energy
+from ccmpc.geodesic import (
+    DEFAULT_DEGREE,
+    BoxGeodesicSolver,
+    MultiStartDistance,
+    assemble_path,
+    energy,
+)
 from ccmpc.kkt import ActiveSetNewton
 from ccmpc.models import Process
 
@@ -99,6 +105,10 @@ def make_cost(name: str, u_ref: Any = None, u_scale: Any = None) -> CostFn:
         return COSTS[name](x, (u - ca.DM(ref)) / ca.DM(scale), tau)
 
     return cost
+
+PLAN_CONSTRAINTS = ("absolute", "relative")
+"""How the later (planned) contraction constraints are imposed: ``E+ - (1 - beta) E <= s E_ref``
+in energy units (``absolute``), or divided by ``E_ref = d_1(x_k, x*)^2`` (``relative``)."""
 
 STATUSES = ("solved", "acceptable", "infeasible", "max_iter", "solver_failed")
 """Solve statuses: ``solved`` (IPOPT converged), ``acceptable`` (converged to IPOPT's acceptable
@@ -182,6 +192,9 @@ class ContractionMPC:
     jit : bool
         Compile the NLP's functions to C (CasADi JIT with the system compiler): evaluations
         about 3x faster, but compiling takes on the order of a minute per NLP; off by default.
+    plan_constraints : str
+        ``absolute`` (default) or ``relative`` (:data:`PLAN_CONSTRAINTS`): the later steps'
+        constraints scaled by ``d_1(x_k, x*)^2`` so the solver's tolerance is relative.
     newton : bool
         On warm steps, first solve the KKT equations by Newton's method with the previous
         solution's active set (:class:`ccmpc.kkt.ActiveSetNewton`), accepted only when it
@@ -206,6 +219,7 @@ class ContractionMPC:
         tol: float = 1e-8,
         jit: bool = False,
         newton: bool = True,
+        plan_constraints: str = "absolute",
     ) -> None:
         self.process = process
         self.segments = list(segments)
@@ -224,28 +238,35 @@ class ContractionMPC:
         if constrained and any(s.metric is None for s in self.segments):
             raise ValueError("every segment needs a metric when constrained=True")
         self.N = sum(s.N for s in self.segments)
+        # One distance: geodesics over paths inside the region that boxes the NLP's path nodes
+        # (the metrics' certified region), for the measured state's d_1 and every check.
         self._distance = (
-            GeodesicSolver(
+            BoxGeodesicSolver(
                 self.segments[0].metric.M_casadi,
                 self.n,
-                **({} if distance_degree is None else {"degree": distance_degree}),
+                DEFAULT_DEGREE if distance_degree is None else distance_degree,
+                self.path_bounds,
             )
             if constrained
             else None
         )
         self.jit = jit
         self.use_newton = bool(newton)
+        if plan_constraints not in PLAN_CONSTRAINTS:
+            raise ValueError(f"mpc.plan_constraints: {plan_constraints!r} is not one of "
+                             f"{PLAN_CONSTRAINTS}")
+        self.plan_constraints = plan_constraints
         self.phase1_tol = 1e-6
         self._p1_prev: tuple[np.ndarray, np.ndarray] | None = None
         self._build(cost, max_iter, tol)
         self._last_u: np.ndarray | None = None
         self._last_sol: tuple[np.ndarray, np.ndarray] | None = None
-        self._accurate = ([GeodesicSolver(sg.metric.M_casadi, self.n) for sg in self.segments]
-                          if constrained else [])
+        self._accurate = ([MultiStartDistance(sg.metric, self.n, DEFAULT_DEGREE, self.path_bounds)
+                           for sg in self.segments] if constrained else [])
         if constrained:
             self._build_phase1()
-            self._check = GeodesicSolver(self.segments[0].metric.M_casadi, self.n,
-                                         degree=self.D)
+            self._check = BoxGeodesicSolver(self.segments[0].metric.M_casadi, self.n, self.D,
+                                            self.path_bounds)
         self._warm: dict | None = None
         self._last_target: np.ndarray | None = None
 
@@ -313,7 +334,13 @@ class ContractionMPC:
                         s = ca.SX.sym(f"s_{i}_{j}")
                         add(s, 0.0, np.inf, "slack")
                         slack_terms.append(s)
-                        g.append(E_next - (1.0 - seg.beta) * E_prev - s * E_ref)
+                        # relative to E_ref = d_1(x_k, x*)^2: the solver's tolerance is relative
+                        if self.plan_constraints == "relative":
+                            # relative to E_ref = d_1(x_k, x*)^2: the solver's tolerance is
+                            # relative, so the plan holds near the target too
+                            g.append((E_next - (1.0 - seg.beta) * E_prev) / E_ref - s)
+                        else:  # in energy units: below d ~ 1e-3 under the solver's tolerance
+                            g.append(E_next - (1.0 - seg.beta) * E_prev - s * E_ref)
                     lbg.append(-np.inf)
                     ubg.append(0.0)
                     E_prev = E_next
@@ -598,6 +625,36 @@ class ContractionMPC:
             if d > 1e-9:
                 worst = max(worst, float(E) / (d * d) - 1.0)
         return worst
+
+    def plan_check(self, res: MPCResult, x_star: np.ndarray, rtol: float = 1e-3,
+                   atol_rel: float = 1e-4) -> tuple[int, int, float]:
+        """Independent check of every planned contraction constraint (shrinking_Rdist).
+
+        For each planned pair ``(x_j, x_{j+1})`` of segment ``i`` (its first state included),
+        with the region-boxed distance ``d_i`` from a fresh multi-start solve, tests
+        ``d_i(x_{j+1}) <= sqrt(1 - beta_i) d_i(x_j) (1 + rtol) + atol_rel d_0``. Returns
+        ``(pairs checked, pairs violated, worst d_i(x_{j+1}) / (sqrt(1 - beta_i) d_i(x_j)))``.
+        """
+        if not self.constrained:
+            return 0, 0, float("nan")
+        d0 = res.distance0
+        xs = res.plan_x
+        checked = violated = 0
+        worst = 0.0
+        k = 0
+        for i, seg in enumerate(self.segments):
+            rate = float(np.sqrt(1.0 - seg.beta))
+            dist = self._accurate[i]
+            d_prev = dist.distance(xs[k], x_star)
+            for _ in range(seg.N):
+                d_next = dist.distance(xs[k + 1], x_star)
+                checked += 1
+                violated += int(d_next > rate * d_prev * (1 + rtol) + atol_rel * d0)
+                if d_prev > 0:
+                    worst = max(worst, d_next / (rate * d_prev))
+                d_prev = d_next
+                k += 1
+        return checked, violated, worst
 
     def _run(self, w0: np.ndarray, p: np.ndarray, args: dict) -> tuple[Any, dict, str]:
         solver = self.solver if args else self.solver_cold

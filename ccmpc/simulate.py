@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 import pandas as pd
 
-from ccmpc.geodesic import GeodesicSolver
+from ccmpc.geodesic import DEFAULT_DEGREE, BoxGeodesicSolver, GeodesicSolver, MultiStartDistance
 from ccmpc.models import Process
 
 SOLVER_COLUMNS = [
@@ -36,6 +36,8 @@ SOLVER_COLUMNS = [
     "relaxed",
     "plan_slack",
     "plan_excess",
+    "plan_violations",
+    "plan_ratio",
     "newton",
     "fallback",
     "target_index",
@@ -91,6 +93,8 @@ class Action:
     relaxed: bool = False
     plan_slack: float = 0.0  # largest relative slack of the constraints after the first step
     plan_excess: float = float("nan")  # largest E(c)/d^2 - 1 of the right-hand-side paths
+    plan_violations: float = float("nan")  # planned pairs violating (shrinking_Rdist), checked
+    plan_ratio: float = float("nan")  # worst d(x_{j+1}) / (sqrt(1 - beta) d(x_j)) of the plan
     newton: bool = False  # solved by the verified Newton step (ccmpc.kkt) rather than IPOPT
     fallback: bool = False
     plan_x: np.ndarray | None = None
@@ -115,6 +119,7 @@ class MPCPolicy:
     mpc: Any
     fallback: Any | None = None  # ContractionController; None -> hold the last applied input
     name: str = "mpc"
+    check_plan: bool = True  # the independent plan check (constrained MPCs only)
     _last_u: np.ndarray | None = None
 
     @property
@@ -123,8 +128,14 @@ class MPCPolicy:
 
     def act(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray) -> Action:
         res = self.mpc.solve(x, x_star, u_star)
-        # after the timing: how far the plan's right-hand-side paths are from geodesics
+        # after the timing: how far the plan's right-hand-side paths are from geodesics, and an
+        # independent check of every planned contraction constraint on steps without slack
         excess = self.mpc.plan_excess(res, x_star) if res.success else float("nan")
+        viol = ratio = float("nan")
+        if (self.check_plan and res.success and not res.relaxed
+                and float(np.max(res.slack, initial=0.0)) <= 1e-6):
+            _, n_bad, ratio = self.mpc.plan_check(res, x_star)
+            viol = float(n_bad)
         if res.success and np.all(np.isfinite(res.u)):
             self._last_u = np.asarray(res.u, float)
             return Action(
@@ -136,6 +147,8 @@ class MPCPolicy:
                 relaxed=res.relaxed,
                 plan_slack=float(np.max(res.slack, initial=0.0)),
                 plan_excess=excess,
+                plan_violations=viol,
+                plan_ratio=ratio,
                 newton=res.newton,
                 plan_x=res.plan_x,
                 plan_u=res.plan_u,
@@ -292,6 +305,8 @@ def _row(t, x, x_star, u, act: Action, d, env, j) -> list:
         act.relaxed,
         act.plan_slack,
         act.plan_excess,
+        act.plan_violations,
+        act.plan_ratio,
         act.newton,
         act.fallback,
         j,
@@ -396,6 +411,7 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None) -> dict:
         "relaxed_steps": int(applied["relaxed"].astype(bool).sum()),
         "plan_relaxed_steps": int((applied["plan_slack"].fillna(0) > 1e-6).sum()),
         "plan_excess_max": float(np.nanmax(applied["plan_excess"].to_numpy(float), initial=0.0)),
+        "plan_check": _plan_check_summary(applied),
         "newton_steps": int(applied["newton"].astype(bool).sum()),
         "status_counts": {str(k): int(v) for k, v in applied["status"].value_counts().items()},
         "iae": float(sum(i["iae"] for i in intervals)),
@@ -405,6 +421,22 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None) -> dict:
         "economic_cost": economic,
         "all_targets_within_1pct": bool(all(i["within_1pct_at_end"] for i in intervals)),
     }
+
+
+def _plan_check_summary(applied: pd.DataFrame) -> dict:
+    """Counts of the independent plan check: steps checked (solved, no slack), steps with a
+    planned pair violating (shrinking_Rdist), those pairs, the worst planned ratio."""
+    if "plan_violations" not in applied:
+        return {"checked_steps": 0, "violating_steps": 0, "violating_pairs": 0,
+                "worst_ratio": None}
+    v = applied["plan_violations"].to_numpy(float)
+    r = applied["plan_ratio"].to_numpy(float)
+    ok = np.isfinite(v)
+    return {"checked_steps": int(ok.sum()), "violating_steps": int((v[ok] > 0).sum()),
+            "violating_pairs": int(v[ok].sum()),
+            "worst_ratio": float(np.nanmax(r)) if np.isfinite(r).any() else None,
+            "criterion": "d_i(x_{j+1}) <= sqrt(1 - beta_i) d_i(x_j) (1 + 1e-3) + 1e-4 d_0, "
+                         "region-boxed multi-start distance"}
 
 
 def cost_from(cfg: dict) -> Any:
@@ -429,7 +461,9 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
     plant = process_from(cfg, "plant")
     model = process_from(cfg, "mpc")
     u_bounds = np.asarray(cfg["bounds"]["u"], float)
-    fallback = ContractionController(metrics[0], plant.equilibrium_input, u_bounds, n=plant.n)
+    region = np.asarray(cfg["region"]["x"], float)
+    fallback = ContractionController(metrics[0], plant.equilibrium_input, u_bounds, n=plant.n,
+                                     box=region)
     if spec["controller"] == "contraction_controller":
         return ContractionPolicy(fallback)
     if spec["controller"] == "unconstrained":
@@ -451,6 +485,7 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
         penalty=mpc_cfg["penalty"],
         max_iter=mpc_cfg["max_iter"],
         newton=mpc_cfg["newton"],
+        plan_constraints=mpc_cfg.get("plan_constraints", "absolute"),
     )
     return MPCPolicy(mpc, fallback=fallback, name=spec["controller"])
 
@@ -471,14 +506,14 @@ def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict
     plant = process_from(cfg, "plant")
     policy = build_policy(spec, cfg, metrics)
     beta = spec["segments"][0]["beta"]
-    dist = GeodesicSolver(metrics[0].M_casadi, plant.n)
+    region = np.asarray(cfg["region"]["x"], float)
+    dist = BoxGeodesicSolver(metrics[0].M_casadi, plant.n, DEFAULT_DEGREE, region)
     scenario = Scenario.from_config(cfg["scenario"])
     dt = float(cfg["plant"]["dt"])
     result = simulate(plant, policy, scenario, dt, cfg["bounds"]["u"], distance=dist, beta=beta)
     summary = summarise(result.trajectory, dt, cost_from(cfg))
-    audit_solver = GeodesicSolver(
-        metrics[0].M_casadi, plant.n, degree=cfg["audit"]["geodesic_degree"]
-    )
+    audit_solver = MultiStartDistance(metrics[0], plant.n, cfg["audit"]["geodesic_degree"],
+                                      region)
     aud = audit(result.trajectory, audit_solver, beta)
     result.trajectory["audit_distance"] = aud.pop("audit_distance")
     summary["audit"] = aud

@@ -129,3 +129,43 @@ def test_newton_warm_steps_agree_with_ipopt_and_contract(setup, paper_config, pa
                 assert d1 <= math.sqrt(1 - BETA) * d0 * (1 + 1e-5)
         x = plant.step(x, res.u, 1.0)
     assert newton_steps >= 10
+
+
+def test_plan_check_against_an_independent_distance(setup, paper_metrics):
+    """The independent plan check counts exactly the planned pairs that violate
+    (shrinking_Rdist) under a region-boxed distance computed here from scratch."""
+    from ccmpc.geodesic import MultiStartDistance
+
+    plant, mpc, _ = setup
+    x_star = np.array([5.0, 5.0])
+    mpc.reset()
+    res = mpc.solve(np.array([4.6, 4.8]), x_star)
+    assert res.success and not res.relaxed
+    checked, bad, worst = mpc.plan_check(res, x_star)
+    assert checked == 4  # 1 step of tau = 1, 3 of tau = 10
+    region = [[0.5, 10.0], [0.5, 10.0]]
+    d = {tau: MultiStartDistance(paper_metrics[(tau, BETA)], 2, 8, region) for tau in (1.0, 10.0)}
+    rate = math.sqrt(1 - BETA)
+    taus = [1.0, 10.0, 10.0, 10.0]
+    mine, ratios = 0, []
+    for j, tau in enumerate(taus):
+        a = d[tau].distance(res.plan_x[j], x_star)
+        b = d[tau].distance(res.plan_x[j + 1], x_star)
+        mine += int(b > rate * a * (1 + 1e-3) + 1e-4 * res.distance0)
+        ratios.append(b / (rate * a))
+    assert bad == mine and worst == pytest.approx(max(ratios), rel=1e-6)
+    # a plan moved off the target by hand violates the first pair
+    res.plan_x = res.plan_x.copy()
+    res.plan_x[1] = res.plan_x[0] + 0.5 * (res.plan_x[0] - x_star)
+    assert mpc.plan_check(res, x_star)[1] >= 1
+
+
+def test_plan_constraints_option(setup, paper_metrics):
+    plant, _, _ = setup
+    segs = [Segment(1.0, 1, BETA, paper_metrics[(1.0, BETA)])]
+    with pytest.raises(ValueError, match="mpc.plan_constraints"):
+        ContractionMPC(plant, segs, [[0, 10], [0, 10]], [[0, 10]], plan_constraints="loose")
+    rel = ContractionMPC(plant, segs + [Segment(10.0, 2, BETA, paper_metrics[(10.0, BETA)])],
+                         [[0, 10], [0, 10]], [[0, 10]], plan_constraints="relative")
+    res = rel.solve(np.array([4.9, 4.95]), np.array([5.0, 5.0]))
+    assert res.success and rel.plan_check(res, np.array([5.0, 5.0]))[1] == 0

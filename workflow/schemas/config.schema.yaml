@@ -102,6 +102,8 @@ properties:
       penalty: {$ref: "#/$defs/posnum", default: 1.0e+4,
                 description: "exact-penalty weight on the relative contraction-constraint slacks"}
       max_iter: {type: integer, minimum: 1, default: 200}
+      plan_constraints: {type: string, enum: [absolute, relative], default: absolute,
+                         description: "later contraction constraints in energy units, or relative to d_1(x_k, x*)^2 (sound near the target, slower)"}
       newton: {type: boolean, default: true,
                description: "warm steps: Newton on the KKT system with the previous active set, verified, else IPOPT (ccmpc.kkt)"}
   baselines:
