@@ -627,11 +627,13 @@ class ContractionMPC:
         return worst
 
     def plan_check(self, res: MPCResult, x_star: np.ndarray, rtol: float = 1e-3,
-                   atol_rel: float = 1e-4) -> tuple[int, int, float]:
+                   atol_rel: float = 1e-4, starts: int = 2) -> tuple[int, int, float]:
         """Independent check of every planned contraction constraint (shrinking_Rdist).
 
         For each planned pair ``(x_j, x_{j+1})`` of segment ``i`` (its first state included),
-        with the region-boxed distance ``d_i`` from a fresh multi-start solve, tests
+        with the region-boxed distance ``d_i`` from a fresh multi-start solve (Newton from the
+        ``starts`` starting paths of least energy, among the line, the L-shaped paths and the
+        last path), tests
         ``d_i(x_{j+1}) <= sqrt(1 - beta_i) d_i(x_j) (1 + rtol) + atol_rel d_0``. Returns
         ``(pairs checked, pairs violated, worst d_i(x_{j+1}) / (sqrt(1 - beta_i) d_i(x_j)))``.
         """
@@ -645,9 +647,9 @@ class ContractionMPC:
         for i, seg in enumerate(self.segments):
             rate = float(np.sqrt(1.0 - seg.beta))
             dist = self._accurate[i]
-            d_prev = dist.distance(xs[k], x_star)
+            d_prev = dist.distance(xs[k], x_star, k=starts)
             for _ in range(seg.N):
-                d_next = dist.distance(xs[k + 1], x_star)
+                d_next = dist.distance(xs[k + 1], x_star, k=starts)
                 checked += 1
                 violated += int(d_next > rate * d_prev * (1 + rtol) + atol_rel * d0)
                 if d_prev > 0:
