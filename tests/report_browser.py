@@ -317,6 +317,14 @@ ROOT = Path(__file__).resolve().parent.parent
 SYNTHETIC_INFEASIBLE = ((10.0, 0.5),)
 
 
+SCALING_SERIES = {"k_hat": [6, 11, 21, 51, 101], "N_last": [1, 2, 5, 10],
+                  "timescales": [[{"tau": 1.0, "N": 31}],
+                                 [{"tau": 1.0, "N": 1}, {"tau": 10.0, "N": 3}],
+                                 [{"tau": 1.0, "N": 1}, {"tau": 5.0, "N": 2},
+                                  {"tau": 10.0, "N": 2}]]}
+"""A scaling section with all three series (single, multi-timescale, p = 1, 2, 3 at k_hat 31)."""
+
+
 def synthetic_raw_config() -> dict:
     """The raw (unvalidated) config of the synthetic study."""
     import yaml

@@ -1,5 +1,6 @@
 """Stage-4 figures on a synthetic study: valid PNG/SVG with metadata, marked not-run cells."""
 
+import copy
 import json
 import xml.etree.ElementTree as ET
 
@@ -142,16 +143,12 @@ def test_sweep_heatmaps_mark_infeasible_and_not_run_cells(study, tmp_path):
 def _scaling_study():
     """A synthetic scaling table with all three series, single-timescale t = 1 ms k^1.5 and
     multi-timescale t = 3 ms N^1.2 (N = sum_i N_i decisions)."""
-    from report_browser import synthetic_raw_config
+    from report_browser import SCALING_SERIES, synthetic_raw_config
 
     from ccmpc import config as cc
 
     raw = synthetic_raw_config()
-    raw["scaling"] = {"k_hat": [6, 11, 21, 51, 101], "N_last": [1, 2, 5, 10],
-                      "timescales": [[{"tau": 1.0, "N": 31}],
-                                     [{"tau": 1.0, "N": 1}, {"tau": 10.0, "N": 3}],
-                                     [{"tau": 1.0, "N": 1}, {"tau": 5.0, "N": 2},
-                                      {"tau": 10.0, "N": 2}]]}
+    raw["scaling"] = copy.deepcopy(SCALING_SERIES)
     ctx = tables.study_context(cc.validate(raw))
     summaries = {}
     for pt in ctx["scaling_points"]:

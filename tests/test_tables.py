@@ -1,5 +1,6 @@
 """Stage-4 tables on a synthetic study: Table I, sweep, baselines, solve-time scaling."""
 
+import copy
 import json
 import math
 
@@ -175,14 +176,10 @@ def test_power_law_fit_recovers_a_known_exponent():
 
 
 def test_scaling_growth_of_each_series(study):
-    from report_browser import synthetic_raw_config
+    from report_browser import SCALING_SERIES, synthetic_raw_config
 
     raw = synthetic_raw_config()
-    raw["scaling"] = {"k_hat": [6, 11, 21, 51, 101], "N_last": [1, 2, 5, 10],
-                      "timescales": [[{"tau": 1.0, "N": 31}],
-                                     [{"tau": 1.0, "N": 1}, {"tau": 10.0, "N": 3}],
-                                     [{"tau": 1.0, "N": 1}, {"tau": 5.0, "N": 2},
-                                      {"tau": 10.0, "N": 2}]]}
+    raw["scaling"] = copy.deepcopy(SCALING_SERIES)
     ctx = tables.study_context(cc.validate(raw))
 
     def time_of(p):  # single: 1 ms k^1.5; multi: 3 ms N^1.2 (decisions N), so in k_hat less
