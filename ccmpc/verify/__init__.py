@@ -178,8 +178,8 @@ def findings(lmi: LMIResult, feas: FeasibilityResult, process: Process) -> list[
             f"saturated contraction controller (ctl int taus) satisfies the constraint at "
             f"{100 * ctrl['fraction_feasible']:.1f}% (saturated at "
             f"{100 * ctrl['fraction_saturated']:.1f}%); unsaturated law at "
-            f"{100 * ctrl['fraction_unsaturated_law_feasible']:.1f}%; its (free) geodesic "
-            f"leaves the region at {100 * leaves:.1f}%")
+            f"{100 * ctrl['fraction_unsaturated_law_feasible']:.1f}%; its geodesic (region-"
+            f"boxed unless geodesic_box is none) leaves the region at {100 * leaves:.1f}%")
     return out
 
 

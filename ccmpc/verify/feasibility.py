@@ -11,10 +11,11 @@ Which distance
 ``d`` is the length of the shortest path *inside the contraction region* (widened to an
 endpoint outside it, e.g. ``x+``), the distance the MPC constrains (its path nodes are bounded
 by ``region.x``), computed by :class:`ccmpc.geodesic.BoxGeodesicSolver`; outside the region the
-metric is an uncertified extrapolation. ``Settings.geodesic_box = "none"`` gives the free
-distance instead. The energy has local minima over paths, so each new problem is solved from
-several starting paths (:class:`ccmpc.geodesic.MultiStartDistance`), and the margins of a
-sample of pairs are recomputed at a higher degree (``geodesic_check``).
+metric is an uncertified extrapolation; the contraction controller's geodesic is boxed the
+same way, as in the closed loop. ``Settings.geodesic_box = "none"`` gives the free distance
+(and controller geodesic) instead. The energy has local minima over paths, so each new
+problem is solved from several starting paths (:class:`ccmpc.geodesic.MultiStartDistance`),
+and the margins of a sample of pairs are recomputed at a higher degree (``geodesic_check``).
 
 The search over ``u`` (scalar input)
 ------------------------------------
@@ -315,14 +316,15 @@ def _nearest_infeasible(cols: dict, n: int) -> dict:
 
 
 def default_controller(metric: Any, process: Process, u_bounds: Any,
-                       degree: int | None = None) -> Any | None:
-    """The contraction controller (ctl int taus) of ``ccmpc.controllers``, or None if absent."""
+                       degree: int | None = None, box: Any = None) -> Any | None:
+    """The contraction controller (ctl int taus) of ``ccmpc.controllers`` (its geodesic boxed
+    to ``box``, the region, as in the closed loop; free if None), or None if absent."""
     try:
         from ccmpc.controllers import ContractionController
     except ImportError:
         return None
     return ContractionController(metric, process.equilibrium_input, np.asarray(u_bounds, float),
-                                 n=process.n, degree=degree or DEFAULT_DEGREE)
+                                 n=process.n, degree=degree or DEFAULT_DEGREE, box=box)
 
 
 def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
@@ -349,7 +351,8 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
     rate = math.sqrt(1.0 - beta)
     u_tol = 1e-4 * (hi - lo) / (settings.u_grid - 1)
     if isinstance(controller, str) and controller == "auto":
-        controller = default_controller(metric, process, u_box, settings.geodesic_degree)
+        controller = default_controller(metric, process, u_box, settings.geodesic_degree,
+                                        region_a if settings.geodesic_box == "region" else None)
     rng = np.random.default_rng(settings.seed + 1)
     X, Xs, Us = sample_pairs(process, region_a, u_box, settings.pairs, rng)
     P = X.shape[0]
@@ -375,7 +378,7 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
             c = controller.control(x, xs)
             t_ctrl += time.perf_counter() - tc
             d_c = getattr(c, "distance", None)
-            if d_c is not None:  # the controller's own (free) geodesic x* -> x
+            if d_c is not None:  # the controller's own geodesic x* -> x
                 cols["d_controller"][i] = float(d_c)
             geo = getattr(c, "geodesic", None)
             if geo is not None:
