@@ -106,6 +106,7 @@ def make_cost(name: str, u_ref: Any = None, u_scale: Any = None) -> CostFn:
 
     return cost
 
+
 PLAN_CONSTRAINTS = ("absolute", "relative")
 """How the later (planned) contraction constraints are imposed: ``E+ - (1 - beta) E <= s E_ref``
 in energy units (``absolute``), or divided by ``E_ref = d_1(x_k, x*)^2`` (``relative``)."""
@@ -334,7 +335,6 @@ class ContractionMPC:
                         s = ca.SX.sym(f"s_{i}_{j}")
                         add(s, 0.0, np.inf, "slack")
                         slack_terms.append(s)
-                        # relative to E_ref = d_1(x_k, x*)^2: the solver's tolerance is relative
                         if self.plan_constraints == "relative":
                             # relative to E_ref = d_1(x_k, x*)^2: the solver's tolerance is
                             # relative, so the plan holds near the target too

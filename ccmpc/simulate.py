@@ -119,7 +119,6 @@ class MPCPolicy:
     mpc: Any
     fallback: Any | None = None  # ContractionController; None -> hold the last applied input
     name: str = "mpc"
-    check_plan: bool = True  # the independent plan check (constrained MPCs only)
     _last_u: np.ndarray | None = None
 
     @property
@@ -132,7 +131,7 @@ class MPCPolicy:
         # independent check of every planned contraction constraint on steps without slack
         excess = self.mpc.plan_excess(res, x_star) if res.success else float("nan")
         viol = ratio = float("nan")
-        if (self.check_plan and res.success and not res.relaxed
+        if (self.mpc.constrained and res.success and not res.relaxed
                 and float(np.max(res.slack, initial=0.0)) <= 1e-6):
             _, n_bad, ratio = self.mpc.plan_check(res, x_star)
             viol = float(n_bad)
@@ -314,7 +313,7 @@ def _row(t, x, x_star, u, act: Action, d, env, j) -> list:
 
 
 def audit(
-    trajectory: pd.DataFrame, solver: GeodesicSolver, beta: float, rtol: float = 1e-6
+    trajectory: pd.DataFrame, solver: Any, beta: float, rtol: float = 1e-6
 ) -> dict:
     """Certificate audit of a run with an independent geodesic solver (higher degree).
 
@@ -426,11 +425,8 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None) -> dict:
 def _plan_check_summary(applied: pd.DataFrame) -> dict:
     """Counts of the independent plan check: steps checked (solved, no slack), steps with a
     planned pair violating (shrinking_Rdist), those pairs, the worst planned ratio."""
-    if "plan_violations" not in applied:
-        return {"checked_steps": 0, "violating_steps": 0, "violating_pairs": 0,
-                "worst_ratio": None}
-    v = applied["plan_violations"].to_numpy(float)
-    r = applied["plan_ratio"].to_numpy(float)
+    v = applied.get("plan_violations", pd.Series(dtype=float)).to_numpy(float)
+    r = applied.get("plan_ratio", pd.Series(dtype=float)).to_numpy(float)
     ok = np.isfinite(v)
     return {"checked_steps": int(ok.sum()), "violating_steps": int((v[ok] > 0).sum()),
             "violating_pairs": int(v[ok].sum()),

@@ -169,3 +169,19 @@ def test_plan_constraints_option(setup, paper_metrics):
                          [[0, 10], [0, 10]], [[0, 10]], plan_constraints="relative")
     res = rel.solve(np.array([4.9, 4.95]), np.array([5.0, 5.0]))
     assert res.success and rel.plan_check(res, np.array([5.0, 5.0]))[1] == 0
+
+
+def test_plan_check_only_for_constrained_mpcs(setup, paper_metrics):
+    """The economic MPC without contraction constraints has no plan to check: its steps are
+    not counted as checked (NaN), while a constrained MPC's clean step is."""
+    from ccmpc.simulate import MPCPolicy
+
+    plant, mpc, _ = setup
+    segs = [Segment(1.0, 1, BETA, paper_metrics[(1.0, BETA)])]
+    free = ContractionMPC(plant, segs, [[0, 10], [0, 10]], [[0, 10]], constrained=False)
+    x, x_star = np.array([4.9, 4.95]), np.array([5.0, 5.0])
+    act = MPCPolicy(free, name="unconstrained").act(x, x_star, plant.equilibrium_input(x_star))
+    assert act.status == "solved" and math.isnan(act.plan_violations)
+    mpc.reset()
+    act = MPCPolicy(mpc).act(x, x_star, plant.equilibrium_input(x_star))
+    assert act.status == "solved" and act.plan_violations == 0.0
