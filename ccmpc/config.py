@@ -268,10 +268,12 @@ def fmt(value: float) -> str:
     return text
 
 
-def segments(cfg: dict) -> list[dict]:
-    """The MPC segments with each segment's ``beta`` filled in from ``mpc.beta``."""
-    return [{"tau": float(s["tau"]), "N": int(s["N"]), "beta": float(s.get("beta",
-             cfg["mpc"]["beta"]))} for s in cfg["mpc"]["segments"]]
+def segments(cfg: dict, segs: list[dict] | None = None) -> list[dict]:
+    """Segments (default the MPC's, ``mpc.segments``) with each ``beta`` filled in from
+    ``mpc.beta``."""
+    beta = cfg["mpc"]["beta"]
+    return [{"tau": float(s["tau"]), "N": int(s["N"]), "beta": float(s.get("beta", beta))}
+            for s in (cfg["mpc"]["segments"] if segs is None else segs)]
 
 
 def sweep_points(cfg: dict) -> list[dict]:
@@ -351,12 +353,6 @@ def run_key(spec: dict) -> tuple:
 SCALING_SERIES = ("single-timescale", "multi-timescale", "timescales")
 
 
-def _timescale_segments(cfg: dict, segs: list[dict]) -> list[dict]:
-    beta = float(cfg["mpc"]["beta"])
-    return [{"tau": float(s["tau"]), "N": int(s["N"]), "beta": float(s.get("beta", beta))}
-            for s in segs]
-
-
 def _scaling_candidates(cfg: dict) -> list[dict]:
     """The points of the solve-time scaling study, each with its own run id (before reuse)."""
     segs = segments(cfg)
@@ -380,7 +376,7 @@ def _scaling_candidates(cfg: dict) -> list[dict]:
             out.append({"series": "multi-timescale",
                         "id": f"scaling/multi-k{predicted_steps(s, dt)}", "segments": s})
     for lst in sc.get("timescales", []):
-        s = _timescale_segments(cfg, lst)
+        s = segments(cfg, lst)
         horizon = "_".join(f"{x['N']}x{fmt(x['tau'])}" for x in s)
         out.append({"series": "timescales",
                     "id": f"scaling/p{len(s)}-k{predicted_steps(s, dt)}-{horizon}",
