@@ -96,6 +96,8 @@ BAD_CASES = [
     (_set(["scaling", "timescales"], [[{"tau": 1.0, "N": 31}],
                                       [{"tau": 1.0, "N": 31, "beta": 0.5}]]),
      "scaling.timescales[1]"),
+    (_set(["mpc", "formulation"], "explicit"), "mpc.formulation"),
+    (_set(["mpc", "formulation"], 1), "mpc.formulation"),
 ]
 
 
@@ -113,6 +115,14 @@ def test_invalid_config_is_rejected_naming_its_field(mutate, field):
         cc.validate(cfg)
     assert info.value.field == field, str(info.value)
     assert "\n" not in str(info.value)
+
+
+def test_mpc_formulation_defaults_to_paths():
+    out = cc.validate(copy.deepcopy(BASE))
+    assert out["mpc"]["formulation"] == "paths"
+    cfg = copy.deepcopy(BASE)
+    cfg["mpc"]["formulation"] = "implicit"
+    assert cc.validate(cfg)["mpc"]["formulation"] == "implicit"
 
 
 def test_target_needing_input_outside_U_is_rejected():

@@ -106,6 +106,11 @@ properties:
                          description: "later contraction constraints in energy units, or relative to d_1(x_k, x*)^2 (sound near the target, slower)"}
       newton: {type: boolean, default: true,
                description: "warm steps: Newton on the KKT system with the previous active set, verified, else IPOPT (ccmpc.kkt)"}
+      formulation:
+        type: string
+        enum: [implicit, paths]
+        default: paths
+        description: "how the contraction distances enter the NLP: paths (path nodes as NLP variables with first-order conditions, today's formulation) or implicit (d_i^2 evaluated by the geodesic solver as an implicit function of the predicted state)"
   baselines:
     type: array
     default: [single_timescale, unconstrained, contraction_controller]
