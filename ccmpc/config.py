@@ -78,12 +78,17 @@ def _resolve(schema: dict, root: dict) -> dict:
 def _fill_defaults(instance: Any, schema: dict, root: dict) -> None:
     schema = _resolve(schema, root)
     if isinstance(instance, dict):
-        for key, sub in schema.get("properties", {}).items():
+        props = schema.get("properties", {})
+        for key, sub in props.items():
             sub_r = _resolve(sub, root)
             if key not in instance and "default" in sub_r:
                 instance[key] = copy.deepcopy(sub_r["default"])
             if key in instance:
                 _fill_defaults(instance[key], sub_r, root)
+        extra = schema.get("additionalProperties")
+        if isinstance(extra, dict):  # a mapping of named entries (``scenarios``)
+            for key in instance.keys() - props.keys():
+                _fill_defaults(instance[key], extra, root)
     elif isinstance(instance, list) and isinstance(schema.get("items"), dict):
         for item in instance:
             _fill_defaults(item, schema["items"], root)
@@ -102,6 +107,8 @@ def validate_schema(cfg: Any, schema: dict | None = None) -> dict:
         message = err.message
         if err.validator == "additionalProperties":
             message = f"unknown key ({message})"
+        elif "propertyNames" in err.schema_path:  # a mapping's key (a scenario id)
+            message = f"key {message}"
         raise ConfigError(_field(err.absolute_path), message.splitlines()[0])
     cfg = copy.deepcopy(cfg)
     _fill_defaults(cfg, schema, schema)
@@ -167,37 +174,16 @@ def validate(cfg: Any) -> dict:
     for i in range(n):
         if rbox[i, 0] < xbox[i, 0] or rbox[i, 1] > xbox[i, 1]:
             raise ConfigError(f"region.x[{i}]", "the contraction region must lie inside bounds.x")
-    scen = cfg["scenario"]
-    _check_point("scenario.x0", scen["x0"], xbox, "bounds.x")
-    targets = scen["targets"]
-    if targets[0]["t"] != 0:
-        raise ConfigError("scenario.targets[0].t", "the first target must take effect at t = 0")
-    for j, tgt in enumerate(targets):
-        f = f"scenario.targets[{j}]"
-        if j and not tgt["t"] > targets[j - 1]["t"]:
-            raise ConfigError(f"{f}.t", "target times must increase strictly")
-        if not tgt["t"] < scen["t_end"]:
-            raise ConfigError(f"{f}.t", f"must be before scenario.t_end = {scen['t_end']:g}")
-        if len(tgt["x"]) != n:
-            raise ConfigError(f"{f}.x", f"needs {n} components, got {len(tgt['x'])}")
-        try:
-            full = process.complete_target(list(tgt["x"]))
-        except (TypeError, ValueError, ZeroDivisionError, FloatingPointError) as exc:
-            raise ConfigError(f"{f}.x", str(exc).splitlines()[0]) from None
-        if not np.all(np.isfinite(full)):
-            raise ConfigError(f"{f}.x", f"{plant['model']} has no equilibrium matching "
-                                        f"{tgt['x']}")
-        tgt["x"] = [float(v) for v in full]
-        x_star = _check_point(f"{f}.x", tgt["x"], rbox, "the contraction region region.x")
-        residual = process.equilibrium_residual(x_star)
-        if residual > 1e-9 * max(1.0, float(np.linalg.norm(x_star))):
-            raise ConfigError(f"{f}.x", f"not an equilibrium of {plant['model']} "
-                                        f"(residual {residual:.3g}); no constant u holds it")
-        u_star = process.equilibrium_input(x_star)
-        for i, (v, (lo, hi)) in enumerate(zip(u_star, ubox, strict=True)):
-            if not lo <= v <= hi:
-                raise ConfigError(f"{f}.x", f"needs u*[{i}] = {v:.4g}, outside bounds.u "
-                                            f"[{lo:g}, {hi:g}]")
+    _validate_scenario("scenario", cfg["scenario"], process, plant["model"], xbox, ubox, rbox)
+    base_ids = ["main"] + [f"baseline-{name}" for name in cfg["baselines"]]
+    for sid, scen in cfg["scenarios"].items():
+        field = f"scenarios.{sid}"
+        _validate_scenario(field, scen, process, plant["model"], xbox, ubox, rbox)
+        for j, rid in enumerate(scen["runs"]):
+            if rid not in base_ids:
+                raise ConfigError(f"{field}.runs[{j}]", f"{rid!r} is not a run of this config "
+                                                        f"(main or a configured baseline: "
+                                                        f"{', '.join(base_ids)})")
     for key in ("u_ref", "u_scale"):
         vals = cfg["mpc"].get(key)
         if vals is not None and len(vals) != m:
@@ -221,6 +207,44 @@ def validate(cfg: Any) -> dict:
         raise ConfigError("sweep", "sweeping N2/tau2 needs at least two mpc.segments")
     _validate_scaling(cfg)
     return cfg
+
+
+def _validate_scenario(field: str, scen: dict, process: Process, model: str, xbox: np.ndarray,
+                       ubox: np.ndarray, rbox: np.ndarray) -> None:
+    """A scenario (``scenario`` or ``scenarios.<id>``, named by ``field``): ``x0`` in
+    ``bounds.x``; target times from 0, increasing strictly, before ``t_end``; every target an
+    equilibrium of the process (``null`` components completed in place) inside ``region.x``,
+    held by a ``u*`` in ``bounds.u``."""
+    n = process.n
+    _check_point(f"{field}.x0", scen["x0"], xbox, "bounds.x")
+    targets = scen["targets"]
+    if targets[0]["t"] != 0:
+        raise ConfigError(f"{field}.targets[0].t", "the first target must take effect at t = 0")
+    for j, tgt in enumerate(targets):
+        f = f"{field}.targets[{j}]"
+        if j and not tgt["t"] > targets[j - 1]["t"]:
+            raise ConfigError(f"{f}.t", "target times must increase strictly")
+        if not tgt["t"] < scen["t_end"]:
+            raise ConfigError(f"{f}.t", f"must be before {field}.t_end = {scen['t_end']:g}")
+        if len(tgt["x"]) != n:
+            raise ConfigError(f"{f}.x", f"needs {n} components, got {len(tgt['x'])}")
+        try:
+            full = process.complete_target(list(tgt["x"]))
+        except (TypeError, ValueError, ZeroDivisionError, FloatingPointError) as exc:
+            raise ConfigError(f"{f}.x", str(exc).splitlines()[0]) from None
+        if not np.all(np.isfinite(full)):
+            raise ConfigError(f"{f}.x", f"{model} has no equilibrium matching {tgt['x']}")
+        tgt["x"] = [float(v) for v in full]
+        x_star = _check_point(f"{f}.x", tgt["x"], rbox, "the contraction region region.x")
+        residual = process.equilibrium_residual(x_star)
+        if residual > 1e-9 * max(1.0, float(np.linalg.norm(x_star))):
+            raise ConfigError(f"{f}.x", f"not an equilibrium of {model} "
+                                        f"(residual {residual:.3g}); no constant u holds it")
+        u_star = process.equilibrium_input(x_star)
+        for i, (v, (lo, hi)) in enumerate(zip(u_star, ubox, strict=True)):
+            if not lo <= v <= hi:
+                raise ConfigError(f"{f}.x", f"needs u*[{i}] = {v:.4g}, outside bounds.u "
+                                            f"[{lo:g}, {hi:g}]")
 
 
 def _validate_scaling(cfg: dict) -> None:
@@ -345,7 +369,8 @@ def _base_runs(cfg: dict) -> list[dict]:
 
 def run_key(spec: dict) -> tuple:
     """What makes two runs the same closed loop: the controller and its segments
-    ``(tau, N, beta)`` (the plant, scenario and MPC settings are shared by every run)."""
+    ``(tau, N, beta)`` (the plant, scenario and MPC settings are shared by every run on the
+    paper's ``scenario``; the runs of the named ``scenarios`` are never merged with those)."""
     return (spec["controller"],
             tuple((fmt(s["tau"]), int(s["N"]), fmt(s["beta"])) for s in spec["segments"]))
 
@@ -409,16 +434,52 @@ def scaling_points(cfg: dict) -> list[dict]:
     return out
 
 
+def scenario_run_id(scenario_id: str, base_id: str) -> str:
+    """The run id of base run ``base_id`` (``main``, ``baseline-<name>``) on the named scenario
+    ``scenarios.<scenario_id>``: ``scenario-<scenario_id>/<base_id>``."""
+    return f"scenario-{scenario_id}/{base_id}"
+
+
+def named_scenario(cfg: dict, scenario_id: str) -> dict:
+    """The scenario ``scenarios.<scenario_id>`` in the shape of ``scenario`` (``x0``, ``t_end``,
+    ``targets``; its ``runs`` list left out)."""
+    try:
+        scen = cfg.get("scenarios", {})[scenario_id]
+    except KeyError:
+        raise ConfigError("scenarios", f"no scenario {scenario_id!r} in this config") from None
+    return {k: copy.deepcopy(scen[k]) for k in ("x0", "t_end", "targets")}
+
+
+def scenario_runs(cfg: dict) -> list[dict]:
+    """The runs of the named scenarios (``scenarios``), in config order: for every scenario id
+    and every base run in its ``runs``, ``{id, controller, segments, scenario, base}`` with the
+    base run's controller and segments, ``scenario`` the scenario id and ``base`` the base run's
+    id; ``id`` is :func:`scenario_run_id`."""
+    base = {r["id"]: r for r in _base_runs(cfg)}
+    out = []
+    for sid, scen in cfg.get("scenarios", {}).items():
+        for j, bid in enumerate(scen.get("runs", ["main"])):
+            if bid not in base:  # validate() says so first; this is a config it did not see
+                raise ConfigError(f"scenarios.{sid}.runs[{j}]", f"no run {bid!r} in this config")
+            spec = base[bid]
+            out.append({"id": scenario_run_id(sid, bid), "controller": spec["controller"],
+                        "segments": copy.deepcopy(spec["segments"]), "scenario": sid,
+                        "base": bid})
+    return out
+
+
 def runs(cfg: dict) -> list[dict]:
-    """Every closed-loop run of the study: ``main``, ``baseline-<name>``, ``sweep/<id>`` and the
-    scaling runs ``scaling/single-k<k>``, ``scaling/multi-k<k>``, ``scaling/p<p>-k<k>-<NxTau>_..``.
+    """Every closed-loop run of the study: ``main``, ``baseline-<name>``, ``sweep/<id>``, the
+    scaling runs ``scaling/single-k<k>``, ``scaling/multi-k<k>``, ``scaling/p<p>-k<k>-<NxTau>_..``
+    and the named scenarios' runs ``scenario-<id>/<base run>``.
 
     Each run is ``{id, controller, segments}`` with ``controller`` one of ``mpc`` (constrained),
     ``unconstrained`` (the economic MPC without contraction constraints) and
     ``contraction_controller`` (equation (ctl int taus) alone). ``single_timescale`` is
     ``MPC(tau_Delta)`` with the same number of predicted plant steps ``k_hat`` as the main MPC.
     The scaling runs (:func:`scaling_points`) are listed only when no other run is the same
-    closed loop.
+    closed loop. The runs of a named scenario (:func:`scenario_runs`) also carry ``scenario``
+    (its id) and ``base`` (the base run they repeat on it); every other run uses ``scenario``.
     """
     out = _base_runs(cfg)
     seen = {r["id"] for r in out}
@@ -427,6 +488,7 @@ def runs(cfg: dict) -> list[dict]:
             seen.add(point["run_id"])
             out.append({"id": point["run_id"], "controller": "mpc",
                         "segments": point["segments"]})
+    out += scenario_runs(cfg)
     return out
 
 
@@ -459,7 +521,15 @@ def run_metric_files(spec: dict) -> list[str]:
 
 def case_config(cfg: dict, run_id: str) -> dict:
     """The config slice a closed-loop run depends on (its Snakemake ``params``): changing
-    another part of the config (e.g. the sweep lists) does not invalidate it."""
+    another part of the config (e.g. the sweep lists) does not invalidate it.
+
+    Its ``scenario`` is the one the run simulates: the paper's ``scenario``, or for a run of a
+    named scenario (``run.scenario`` is its id) ``scenarios.<id>`` (:func:`named_scenario`);
+    the other named scenarios are not part of the slice."""
     keys = ("plant", "bounds", "region", "scenario", "audit")
     mpc = {k: v for k, v in cfg["mpc"].items() if k not in ("segments", "beta")}
-    return {**{k: copy.deepcopy(cfg[k]) for k in keys}, "mpc": mpc, "run": run_spec(cfg, run_id)}
+    spec = run_spec(cfg, run_id)
+    case = {**{k: copy.deepcopy(cfg[k]) for k in keys}, "mpc": mpc, "run": spec}
+    if spec.get("scenario") is not None:
+        case["scenario"] = named_scenario(cfg, spec["scenario"])
+    return case

@@ -1,7 +1,8 @@
 """Stage 4 figures (matplotlib, object-oriented API: no pyplot state, Agg/SVG canvases only).
 
 * :func:`simulation_figure`: the paper's simulation figure, each state against its target and
-  each input with its bounds over ``[0, t_end]``, the main MPC with the baselines overlaid;
+  each input with its bounds over ``[0, t_end]``, the main MPC with the baselines overlaid
+  (:func:`scenario_figure`: the same for the runs of a named scenario);
 * :func:`distance_figure`: ``d(x_k, x*_k)`` (log scale) against the guaranteed envelope
   ``sqrt(1 - beta)^(k - k0) d(x_k0, x*_k0)`` of (shrinking_Rdist);
 * :func:`sweep_figure`: heat maps of IAE, control energy and median solve time over
@@ -211,11 +212,14 @@ def _state_limits(lo: float, hi: float, values: Sequence[np.ndarray]) -> tuple[f
 
 
 def simulation_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
-                      context: Mapping) -> Figure:
+                      context: Mapping, scenario: Mapping | None = None,
+                      title: str = "") -> Figure:
     """The paper's simulation figure: one panel per state against its target and one per input
     within its bounds, over ``[0, t_end]``; ``runs`` is ``[(run_id, label, trajectory)]`` with
-    the main run first (a run that did not happen has ``None`` or an empty trajectory)."""
-    scen = context["scenario"]
+    the main run first (a run that did not happen has ``None`` or an empty trajectory); the
+    run id picks the line style. ``scenario`` (default ``context["scenario"]``) gives the
+    targets and ``t_end``; ``title`` heads the legend."""
+    scen = context["scenario"] if scenario is None else scenario
     proc = ct.process_of(context)
     xs_cols, us_cols = ct.state_columns(proc), ct.input_columns(proc)
     n, m = len(xs_cols), len(us_cols)
@@ -268,8 +272,19 @@ def simulation_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
             h, lab = ax.get_legend_handles_labels()
             handles += h
             labels += lab
-        fig.legend(handles, labels, loc="outside upper center", ncol=3, frameon=False)
+        fig.legend(handles, labels, loc="outside upper center", ncol=3, frameon=False,
+                   title=title or None, title_fontproperties={"weight": "bold", "size": 9})
     return fig
+
+
+def scenario_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]], context: Mapping,
+                    scenario_id: str) -> Figure:
+    """:func:`simulation_figure` of the runs of the named scenario ``scenario_id``
+    (``context["scenarios"]``): its targets and ``t_end``; ``runs`` as there, each with the id
+    of its base run (``main``, ``baseline-<name>``) so the styles are those of the paper's
+    figure."""
+    scen = context["scenarios"][scenario_id]
+    return simulation_figure(runs, context, scenario=scen, title=f"scenario {scenario_id}")
 
 
 def distance_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],

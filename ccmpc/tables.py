@@ -1,4 +1,5 @@
-"""Stage 4 tables: the paper's Table I, the parameter sweep and the baselines comparison.
+"""Stage 4 tables: the paper's Table I, the parameter sweep, the baselines comparison, the
+solve-time scaling and the runs of the named scenarios.
 
 Every table is built from the artifacts of stages 1-3 (``results/metrics``,
 ``results/verification``, ``results/sims/<run>/summary.json``) and written as
@@ -97,6 +98,31 @@ BASELINES_COLUMNS = [
     "status",
     "reason",
 ]
+SCENARIOS_COLUMNS = [
+    "run_id",
+    "scenario",
+    "controller",
+    "method",
+    "predicted_steps",
+    "iae",
+    "control_energy",
+    "economic_cost",
+    "solved_fraction",
+    "relaxed_steps",
+    "fallback_steps",
+    "audit_fraction",
+    "audit_worst_ratio",
+    "audit_required_ratio",
+    "plan_violating_steps",
+    "plan_checked_steps",
+    "plan_worst_ratio",
+    "plan_excess_max",
+    "median_s",
+    "p95_s",
+    "all_targets_within_1pct",
+    "status",
+    "reason",
+]
 SCALING_COLUMNS = [
     "series",
     "p",
@@ -172,6 +198,18 @@ DESCRIPTIONS = {
     "decisions": "N = sum_i N_i, the steps the NLP predicts (each an input, a state and a "
                  "path): the size of the NLP",
     "betas": "contraction rate beta_i of each segment",
+    "scenario": "named scenario (config scenarios.<id>) the run simulates",
+    "audit_worst_ratio": "largest d(x_k+1, x*) / d(x_k, x*) over the audited steps "
+                         "(independent geodesic); the guarantee is audit_required_ratio",
+    "audit_required_ratio": "sqrt(1 - beta) of the first segment: the ratio the contraction "
+                            "constraint (shrinking_Rdist) guarantees per step",
+    "plan_violating_steps": "steps whose plan has a contraction constraint (shrinking_Rdist) "
+                            "violated by the independent plan check (summary plan_check)",
+    "plan_checked_steps": "steps whose plan was checked (constrained MPC, solved, no slack)",
+    "plan_worst_ratio": "largest planned d_i(x_j+1) / (sqrt(1 - beta_i) d_i(x_j)) of the plan "
+                        "check (above 1: a planned constraint does not hold)",
+    "plan_excess_max": "largest E(c) / d^2 - 1 of the NLP's right-hand-side paths over the "
+                       "run (how far a path's energy is above the squared distance)",
 }
 
 _ROLE_DESCRIPTION = {
@@ -605,7 +643,8 @@ def study_context(cfg: Mapping) -> dict:
 
     ``process`` is the plant's :meth:`ccmpc.models.Process.describe` (names, labels, units),
     ``cost`` the MPC's economic cost, ``labels`` the phrases of the report captions
-    (:func:`wording`).
+    (:func:`wording`), ``scenarios`` the named scenarios and ``scenario_runs`` their runs
+    (``{run_id, scenario, base}``, :func:`ccmpc.config.scenario_runs`).
     """
     plant = cfg["plant"]
     process = make_process(plant["model"], plant.get("params"),
@@ -624,6 +663,9 @@ def study_context(cfg: Mapping) -> dict:
         "scaling_points": cc.scaling_points(cfg),
         "single_timescale_run": single_timescale_run_id(cfg),
         "scenario": dict(cfg["scenario"]),
+        "scenarios": {sid: dict(scen) for sid, scen in cfg.get("scenarios", {}).items()},
+        "scenario_runs": [{"run_id": r["id"], "scenario": r["scenario"], "base": r["base"]}
+                          for r in cc.scenario_runs(cfg)],
         "bounds": dict(cfg["bounds"]),
         "runs": [r["id"] for r in cc.runs(cfg)],
         "process": process,
@@ -637,7 +679,8 @@ def study_context(cfg: Mapping) -> dict:
 TABLES = {"computation_time": "Table I: computation time",
           "baselines": "main MPC against the baselines",
           "sweep": "parameter sweep",
-          "solve_time_scaling": "solve time against k_hat and p"}
+          "solve_time_scaling": "solve time against k_hat and p",
+          "scenarios": "named scenarios (main and baselines)"}
 FIGURES = {"simulation": "simulation (the paper's figure)",
            "distance": "distance against the envelope",
            "sweep_heatmaps": "sweep heat maps",
@@ -659,6 +702,17 @@ def growth_file() -> str:
 def figure_file(name: str, ext: str = "png") -> str:
     """``results/figures/<name>.<ext>`` (``png`` or ``svg``)."""
     return f"results/figures/{name}.{ext}"
+
+
+def scenario_figure_file(scenario_id: str, ext: str = "png") -> str:
+    """``results/figures/scenario-<id>.<ext>``: the simulation figure of a named scenario."""
+    return figure_file(f"scenario-{scenario_id}", ext)
+
+
+def scenario_runs_of(ctx: Mapping, scenario_id: str) -> list[dict]:
+    """The runs of the named scenario ``scenario_id`` in the context, ``{run_id, scenario,
+    base}`` in config order (the inputs of its figure)."""
+    return [dict(r) for r in ctx.get("scenario_runs", []) if r["scenario"] == scenario_id]
 
 
 def sweep_run_figure(point_id: str) -> str:
@@ -686,6 +740,8 @@ def stage4_outputs(cfg: Mapping) -> list[str]:
     return ([table_file(n, e) for n in TABLES for e in ("csv", "meta.json", "html")]
             + [HEADLINE_FILE, growth_file()]
             + [figure_file(n, e) for n in FIGURES for e in ("png", "svg")]
+            + [scenario_figure_file(sid, e) for sid in cfg.get("scenarios", {})
+               for e in ("png", "svg")]
             + [sweep_run_figure(p["id"]) for p in cc.sweep_points(cfg)])
 
 
@@ -865,6 +921,66 @@ def baselines_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
     return df
 
 
+def _role(base_id: str) -> str:
+    """``main`` or the baseline's name of a base run id (``baseline-<name>``)."""
+    return base_id.removeprefix("baseline-")
+
+
+def scenarios_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
+    """One row per run of a named scenario (``ctx["scenario_runs"]``, config order): tracking,
+    cost, solver outcome, the independent audit (held fraction, worst ratio against
+    ``sqrt(1 - beta)``) and plan check (violating / checked steps, worst planned ratio) and the
+    per-step solve time. Empty (with its columns) when the config names no scenario."""
+    dt = float(ctx["dt"])
+    proc = process_of(ctx)
+    rows = []
+    for entry in ctx.get("scenario_runs", []):
+        rid = entry["run_id"]
+        summ = summaries.get(rid)
+        status, reason = run_status(summ)
+        s = summ or {}
+        segs = run_segments(s)
+        role = _role(entry["base"])
+        controller = s.get("controller") or (
+            "mpc" if role in ("main", "single_timescale") else role)
+        audit = s.get("audit") or {}
+        plan = s.get("plan_check") or {}
+        within = s.get("all_targets_within_1pct")
+        rows.append(
+            {
+                "run_id": rid,
+                "scenario": entry["scenario"],
+                "controller": role,
+                "method": method_label(segs, controller) if segs else "",
+                "predicted_steps": cc.predicted_steps(segs, dt) if segs else None,
+                "iae": _num(s.get("iae")),
+                **iae_per_state(s, proc),
+                "control_energy": _num(s.get("control_energy")),
+                "economic_cost": _num(s.get("economic_cost")),
+                "solved_fraction": solved_fraction(s),
+                "relaxed_steps": s.get("relaxed_steps"),
+                "fallback_steps": s.get("fallback_steps"),
+                "audit_fraction": _num(s.get("audit_fraction")),
+                "audit_worst_ratio": _num(audit.get("worst_ratio")),
+                "audit_required_ratio": _num(audit.get("required_ratio")),
+                "plan_violating_steps": plan.get("violating_steps"),
+                "plan_checked_steps": plan.get("checked_steps"),
+                "plan_worst_ratio": _num(plan.get("worst_ratio")),
+                "plan_excess_max": _num(s.get("plan_excess_max")),
+                **{k: v for k, v in solve_times(s).items() if k in ("median_s", "p95_s")},
+                "all_targets_within_1pct": None if within is None else bool(within),
+                "status": status,
+                "reason": reason,
+            }
+        )
+    df = pd.DataFrame(rows, columns=with_state_iae(SCENARIOS_COLUMNS, proc))
+    for col in ("predicted_steps", "relaxed_steps", "fallback_steps", "plan_violating_steps",
+                "plan_checked_steps"):
+        df[col] = df[col].astype("Int64")
+    df["all_targets_within_1pct"] = df["all_targets_within_1pct"].astype("boolean")
+    return df
+
+
 def scaling_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
     """Per-step solve time of every point of the scaling study (``ctx["scaling_points"]``,
     :func:`ccmpc.config.scaling_points`), one row per series and horizon: ``single-timescale``
@@ -1020,6 +1136,7 @@ _TITLES = {
     "sweep": "Parameter sweep (beta x N2 x tau2)",
     "baselines": "Main MPC against the baselines",
     "solve_time_scaling": "Per-step solve time against predicted steps k_hat and timescales p",
+    "scenarios": "Named scenarios: the main MPC and baselines on further target sequences",
 }
 
 # columns shown (rounded) in the HTML rendering; seconds are shown in ms
@@ -1056,6 +1173,26 @@ _HTML_COLUMNS = {
         "all_targets_within_1pct",
         "status",
     ],
+    "scenarios": [
+        "scenario",
+        "controller",
+        "method",
+        "iae",
+        "control_energy",
+        "solved_fraction",
+        "relaxed_steps",
+        "fallback_steps",
+        "audit_fraction",
+        "audit_worst_ratio",
+        "audit_required_ratio",
+        "plan_violating_steps",
+        "plan_checked_steps",
+        "plan_excess_max",
+        "median_s",
+        "p95_s",
+        "all_targets_within_1pct",
+        "status",
+    ],
     "solve_time_scaling": [
         "series",
         "p",
@@ -1085,6 +1222,11 @@ _SHORT = {
     "fallback_steps": "fallback",
     "decisions": "N = Σ Nᵢ",
     "newton_fraction": "Newton",
+    "audit_worst_ratio": "worst audit ratio",
+    "audit_required_ratio": "√(1−β)",
+    "plan_violating_steps": "plan violating",
+    "plan_checked_steps": "plan checked",
+    "plan_excess_max": "max plan excess",
 }
 
 
@@ -1136,6 +1278,8 @@ def _cell(col: str, value: Any) -> str:
     if isinstance(value, float):
         if col.endswith("fraction"):
             return f"{value:.3f}"
+        if col.startswith(("audit_", "plan_")) and col.endswith("ratio"):
+            return f"{value:.4f}"  # against sqrt(1 - beta): two decimals would hide a breach
         if col.endswith(("ratio", "_vs_main")):
             return f"{value:.2f}"
         return f"{value:.4g}"
@@ -1274,6 +1418,7 @@ def build_all(
         "sweep": sweep_table(ctx, summaries, metrics, verifications),
         "baselines": baselines_table(ctx, summaries),
         "solve_time_scaling": scaling_table(ctx, summaries),
+        "scenarios": scenarios_table(ctx, summaries),
     }
 
 

@@ -12,6 +12,23 @@ scenario:
   x0: [1.0, 1.0]
   t_end: 120.0
   targets: [{t: 0.0, x: [2.5, 2.5]}, {t: 40.0, x: [5.0, 5.0]}, {t: 80.0, x: [7.5, 7.5]}]
+# Named scenarios beside the paper's: each base run listed in `runs` is repeated on it as the run
+# scenario-<id>/<base run> (results/sims/scenario-falling/main/, ...; table scenarios.csv).
+# falling: the paper's targets in reverse, from the equilibrium its run ends at (u* = 1.63 V
+# holds 7.5 cm, 5.0 cm needs 1.33 V, 2.5 cm 0.94 V: equilibria in the region, u* in U, as in
+# the rising scenario). Rising levels are driven by the pump (u up to 10 V, six to ten times u*);
+# falling levels only by gravity: the fastest descent is u = 0, the lower bound of U, with the
+# tanks draining at about 0.13 cm/s. So each contraction constraint
+# d(x+, x*) <= sqrt(1 - beta) d(x, x*) must hold with the pump off or nearly off, met by the
+# uncontrolled drift alone, or be relaxed where the drift is too slow: the constraint tested on
+# the input's lower bound, where the MPC has no authority left. The first 40 s hold the start
+# (x0 = x*, d = 0).
+scenarios:
+  falling:
+    x0: [7.5, 7.5]
+    t_end: 120.0
+    targets: [{t: 0.0, x: [7.5, 7.5]}, {t: 40.0, x: [5.0, 5.0]}, {t: 80.0, x: [2.5, 2.5]}]
+    runs: [main, baseline-single_timescale]
 mpc:
   cost: input_energy           # l = ||u||^2, the paper's economic cost
   beta: 0.3

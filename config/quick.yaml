@@ -1,7 +1,8 @@
 # A small variant of config/config.yaml for the end-to-end test: two sweep points (one without a
-# degree-2 certificate), coarse verification, a shorter horizon and scenario.
-# Note: `snakemake --configfile config/quick.yaml` merges this file over config/config.yaml (the
-# Snakefile's `configfile:`), so every key that must differ from the default is set here.
+# degree-2 certificate), coarse verification, a shorter horizon and scenario, one short falling
+# scenario for the main MPC.
+# Note: `snakemake --configfile config/quick.yaml` replaces config/config.yaml (the Snakefile's
+# `configfile:`): every section the study needs is set here, schema defaults fill the rest.
 plant:
   model: coupled_tanks
   params: {alpha1: 155.0, alpha2: 15.5, sigma1: 0.178, sigma2: 0.178, kp: 13.2, g: 980.0}
@@ -13,6 +14,13 @@ scenario:
   x0: [1.0, 1.0]
   t_end: 40.0
   targets: [{t: 0.0, x: [2.5, 2.5]}, {t: 20.0, x: [5.0, 5.0]}]
+# falling levels (see config/config.yaml): the pump off, the constraint met by drainage alone
+scenarios:
+  falling:
+    x0: [5.0, 5.0]
+    t_end: 40.0
+    targets: [{t: 0.0, x: [3.75, 3.75]}, {t: 20.0, x: [2.5, 2.5]}]
+    runs: [main]
 mpc:
   cost: input_energy
   beta: 0.3

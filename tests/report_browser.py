@@ -51,9 +51,9 @@ SKIP_MESSAGE = "chromium not found: install it with `apt-get install -y chromium
 
 # What the quick config's report must show (file names of results flagged for the report).
 EXPECTED_TABLES = ("computation_time.csv", "sweep.csv", "baselines.csv",
-                   "solve_time_scaling.csv")
+                   "solve_time_scaling.csv", "scenarios.csv")
 EXPECTED_FIGURES = ("simulation.png", "distance.png", "sweep_heatmaps.png",
-                    "solve_time_scaling.png")
+                    "solve_time_scaling.png", "scenario-falling.png")
 # Figures of other stages that must be in the report too (regular expressions on file names).
 EXPECTED_PATTERNS = (r"tau[0-9.]+_beta[0-9.]+\.png",)
 
@@ -311,7 +311,8 @@ def check_report_in_browser(report_html: Path, *, tables: Sequence[str] = EXPECT
 # ----------------------------------------------------------------------------- synthetic data
 ROOT = Path(__file__).resolve().parent.parent
 # A small study for the stage-4 tests: the paper's plant and MPC (config/config.yaml) on a
-# shorter scenario, a 2 x 2 x 2 sweep and two scaling runs; the tests make the metric
+# shorter scenario, a 2 x 2 x 2 sweep, two scaling runs and one named falling scenario for the
+# main MPC and the single-timescale baseline; the tests make the metric
 # (tau = 10, beta = 0.5) infeasible. Everything the tests rely on is set here, so edits of the
 # shipped configs do not change it.
 SYNTHETIC_INFEASIBLE = ((10.0, 0.5),)
@@ -337,6 +338,10 @@ def synthetic_raw_config() -> dict:
     raw["baselines"] = ["single_timescale", "unconstrained", "contraction_controller"]
     raw["sweep"] = {"beta": [0.3, 0.5], "N2": [1, 3], "tau2": [5.0, 10.0]}
     raw["scaling"] = {"k_hat": [6, 11]}
+    raw["scenarios"] = {"falling": {"x0": [5.0, 5.0], "t_end": 30.0,
+                                    "targets": [{"t": 0.0, "x": [4.0, 4.0]},
+                                                {"t": 15.0, "x": [2.5, 2.5]}],
+                                    "runs": ["main", "baseline-single_timescale"]}}
     return raw
 
 
@@ -347,14 +352,15 @@ def synthetic_config() -> dict:
     return cc.validate(synthetic_raw_config())
 
 
-def _trajectory(cfg: dict, gain: float, u_scale: float, solve_s: float, seed: int
-                ) -> pd.DataFrame:
-    """A made-up closed loop: levels approach each target geometrically."""
+def _trajectory(cfg: dict, gain: float, u_scale: float, solve_s: float, seed: int,
+                scenario: dict | None = None) -> pd.DataFrame:
+    """A made-up closed loop: levels approach each target geometrically (``scenario``: default
+    the config's ``scenario``)."""
     from ccmpc import config as cc
 
     rng = np.random.default_rng(seed)
     proc = cc.process_from(cfg)
-    scen = cfg["scenario"]
+    scen = cfg["scenario"] if scenario is None else scenario
     dt = float(cfg["plant"]["dt"])
     steps = int(math.floor(scen["t_end"] / dt + 1e-9))
     times = [t["t"] for t in scen["targets"]]
@@ -394,8 +400,13 @@ def _summary(run_id: str, spec: dict, case: dict, traj: pd.DataFrame) -> dict:
             "status_counts": {"n/a" if no_nlp else "solved": len(applied)},
             "iae": float(err.sum() * dt),
             "iae_per_target": [], "control_energy": float((applied["u"] ** 2).sum() * dt),
-            "all_targets_within_1pct": True, "audit": {"audit_fraction": 1.0},
-            "audit_fraction": 1.0, "wall_time_s": 1.0}
+            "all_targets_within_1pct": True,
+            "audit": {"audit_fraction": 1.0, "worst_ratio": 0.8,
+                      "required_ratio": math.sqrt(1 - spec["segments"][0]["beta"])},
+            "audit_fraction": 1.0, "wall_time_s": 1.0,
+            "plan_check": {"checked_steps": len(applied) - 2, "violating_steps": 1,
+                           "violating_pairs": 2, "worst_ratio": 1.01},
+            "plan_excess_max": 0.25}
 
 
 def write_synthetic_study(root: Path, cfg: dict, infeasible: Iterable[tuple[float, float]] = ()
@@ -446,7 +457,8 @@ def write_synthetic_study(root: Path, cfg: dict, infeasible: Iterable[tuple[floa
             gain = {"contraction_controller": 0.85, "unconstrained": 0.6}.get(
                 spec["controller"], 0.7 - 0.01 * (i % 5))
             traj = _trajectory(cfg, gain, 1.0 if spec["controller"] != "unconstrained"
-                               else 0.97, 2e-3 * n_vars + 1e-4 * k_hat, seed=i)
+                               else 0.97, 2e-3 * n_vars + 1e-4 * k_hat, seed=i,
+                               scenario=case["scenario"])
             summ = _summary(rid, spec, case, traj)
         out.mkdir(parents=True, exist_ok=True)
         traj.to_parquet(out / "trajectory.parquet", index=False)

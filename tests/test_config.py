@@ -100,6 +100,47 @@ BAD_CASES = [
     (_set(["mpc", "formulation"], 1), "mpc.formulation"),
 ]
 
+# The named scenarios (config `scenarios`, here the shipped `falling`): every check of the
+# paper's `scenario`, named `scenarios.<id>...`, and the runs that use it.
+FALLING = ["scenarios", "falling"]
+SCENARIO_BAD_CASES = [
+    (_set(FALLING + ["x0"], [11.0, 7.5]), "scenarios.falling.x0[0]"),
+    (_set(FALLING + ["x0"], [7.5]), "scenarios.falling.x0"),
+    (_set(FALLING + ["x0"], _DELETE), "scenarios.falling"),
+    (_set(FALLING + ["t_end"], -5.0), "scenarios.falling.t_end"),
+    (_set(FALLING + ["t_end"], "long"), "scenarios.falling.t_end"),
+    (_set(FALLING + ["horizon"], 10), "scenarios.falling"),
+    (_set(FALLING + ["targets"], []), "scenarios.falling.targets"),
+    (_set(FALLING + ["targets"], [{"t": 5.0, "x": [5.0, 5.0]}]),
+     "scenarios.falling.targets[0].t"),
+    (_set(FALLING + ["targets"], [{"t": 0.0, "x": [7.5, 7.5]}, {"t": 0.0, "x": [5.0, 5.0]}]),
+     "scenarios.falling.targets[1].t"),
+    (_set(FALLING + ["targets"], [{"t": 0.0, "x": [7.5, 7.5]}, {"t": 60.0, "x": [5.0, 5.0]},
+                                  {"t": 40.0, "x": [2.5, 2.5]}]),
+     "scenarios.falling.targets[2].t"),
+    (_set(FALLING + ["targets"], [{"t": 0.0, "x": [7.5, 7.5]}, {"t": 500.0, "x": [5, 5]}]),
+     "scenarios.falling.targets[1].t"),
+    (_set(FALLING + ["targets"], [{"t": 0.0, "x": [5.0, 4.0]}]), "scenarios.falling.targets[0].x"),
+    (_set(FALLING + ["targets"], [{"t": 0.0, "x": [5.0]}]), "scenarios.falling.targets[0].x"),
+    (_set(FALLING + ["targets"], [{"t": 0.0, "x": [7.5, 7.5]}, {"t": 40.0, "x": [0.2, 0.2]}]),
+     "scenarios.falling.targets[1].x[0]"),
+    (_set(FALLING + ["targets"], [{"t": 0.0, "x": [7.5, "high"]}]),
+     "scenarios.falling.targets[0].x[1]"),
+    (_set(FALLING + ["targets"], [{"t": 0.0}]), "scenarios.falling.targets[0]"),
+    (_set(FALLING + ["runs"], ["main", "baseline-no_such_baseline"]),
+     "scenarios.falling.runs[1]"),
+    (_set(FALLING + ["runs"], ["sweep/beta0.3_N1-1_tau1-1_N2-3_tau2-10"]),
+     "scenarios.falling.runs[0]"),
+    (_set(FALLING + ["runs"], ["main", "main"]), "scenarios.falling.runs"),
+    (_set(FALLING + ["runs"], []), "scenarios.falling.runs"),
+    (_set(["baselines"], ["unconstrained"]), "scenarios.falling.runs[1]"),  # not configured
+    (_set(["scenarios", "Falling"], {"x0": [7.5, 7.5], "t_end": 10.0,
+                                     "targets": [{"t": 0.0, "x": [7.5, 7.5]}]}), "scenarios"),
+    (_set(["scenarios", "two words"], {"x0": [7.5, 7.5], "t_end": 10.0,
+                                       "targets": [{"t": 0.0, "x": [7.5, 7.5]}]}), "scenarios"),
+    (_set(["scenarios"], [{"x0": [7.5, 7.5]}]), "scenarios"),
+]
+
 
 @pytest.mark.parametrize("name", ["config.yaml", "quick.yaml", "cstr.yaml", "cstr_quick.yaml"])
 def test_shipped_configs_are_valid(name):
@@ -115,6 +156,84 @@ def test_invalid_config_is_rejected_naming_its_field(mutate, field):
         cc.validate(cfg)
     assert info.value.field == field, str(info.value)
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(("mutate", "field"), SCENARIO_BAD_CASES)
+def test_invalid_named_scenario_is_rejected_naming_its_field(mutate, field):
+    cfg = copy.deepcopy(BASE)
+    mutate(cfg)
+    with pytest.raises(cc.ConfigError) as info:
+        cc.validate(cfg)
+    assert info.value.field == field, str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_named_scenario_target_needing_input_outside_U_is_rejected():
+    cfg = copy.deepcopy(BASE)
+    cfg["bounds"]["u"] = [[0.0, 1.5]]  # 7.5 cm needs u* = 1.635 V; 5.0 cm 1.335 V
+    cfg["scenario"]["targets"] = cfg["scenario"]["targets"][:2]
+    with pytest.raises(cc.ConfigError,
+                       match=r"^config error: scenarios\.falling\.targets\[0\]\.x: needs u\*"):
+        cc.validate(cfg)
+
+
+def test_named_scenarios_are_validated_like_the_scenario():
+    cfg = copy.deepcopy(BASE)
+    cfg["scenarios"]["hold"] = {"x0": [5.0, 5.0], "t_end": 20.0,
+                                "targets": [{"t": 0.0, "x": [5.0, None]},
+                                            {"t": 10.0, "x": [None, 2.5]}]}
+    out = cc.validate(cfg)
+    assert cfg == dict(BASE, scenarios={**BASE["scenarios"], "hold": cfg["scenarios"]["hold"]})
+    hold = out["scenarios"]["hold"]
+    assert hold["runs"] == ["main"]  # the default
+    assert [t["x"] for t in hold["targets"]] == [[5.0, 5.0], [2.5, 2.5]]  # completed
+    falling = out["scenarios"]["falling"]
+    assert falling["runs"] == ["main", "baseline-single_timescale"]
+    assert [t["t"] for t in falling["targets"]] == [0.0, 40.0, 80.0]
+    assert [t["x"] for t in falling["targets"]] == [[7.5, 7.5], [5.0, 5.0], [2.5, 2.5]]
+    assert out["scenario"] == cc.validate(copy.deepcopy(BASE))["scenario"]  # the paper's
+    # every falling target is an equilibrium held by a u* in U, as in the rising scenario
+    p = cc.process_from(out)
+    for tgt in falling["targets"]:
+        assert p.equilibrium_residual(tgt["x"]) < 1e-9
+        assert 0.0 <= p.equilibrium_input(tgt["x"])[0] <= 10.0
+    # no section: no named scenario, nothing else changes
+    bare = copy.deepcopy(BASE)
+    del bare["scenarios"]
+    out = cc.validate(bare)
+    assert out["scenarios"] == {} and cc.scenario_runs(out) == []
+    assert not any(r["id"].startswith("scenario-") for r in cc.runs(out))
+
+
+def test_named_scenario_runs_are_listed_and_select_their_scenario():
+    cfg = cc.validate(copy.deepcopy(BASE))
+    ids = [r["id"] for r in cc.runs(cfg)]
+    assert ids[-2:] == ["scenario-falling/main", "scenario-falling/baseline-single_timescale"]
+    assert len(ids) == len(set(ids))
+    assert cc.scenario_run_id("falling", "main") == "scenario-falling/main"
+    by_id = {r["id"]: r for r in cc.runs(cfg)}
+    for base in ("main", "baseline-single_timescale"):
+        spec = cc.run_spec(cfg, f"scenario-falling/{base}")
+        assert spec["scenario"] == "falling" and spec["base"] == base
+        assert (spec["controller"], spec["segments"]) == (by_id[base]["controller"],
+                                                          by_id[base]["segments"])
+        assert spec["metric_files"] == cc.run_spec(cfg, base)["metric_files"]
+        case = cc.case_config(cfg, f"scenario-falling/{base}")
+        assert case["scenario"] == {"x0": [7.5, 7.5], "t_end": 120.0,
+                                    "targets": cfg["scenarios"]["falling"]["targets"]}
+        assert case["run"]["scenario"] == "falling"  # the artifacts name the scenario too
+        assert "scenarios" not in case
+        base_case = cc.case_config(cfg, base)
+        assert base_case["scenario"] == cfg["scenario"] and "scenario" not in base_case["run"]
+        assert {k: v for k, v in case.items() if k not in ("scenario", "run")} == \
+            {k: v for k, v in base_case.items() if k not in ("scenario", "run")}
+    # the case is a copy: editing it leaves the config alone
+    case["scenario"]["targets"][0]["x"][0] = 0.0
+    assert cfg["scenarios"]["falling"]["targets"][0]["x"][0] == 7.5
+    # a named scenario's run is never reused as a scaling point (another closed loop)
+    assert all(not p["run_id"].startswith("scenario-") for p in cc.scaling_points(cfg))
+    with pytest.raises(cc.ConfigError, match="no run 'scenario-rising/main'"):
+        cc.run_spec(cfg, "scenario-rising/main")
 
 
 def test_mpc_formulation_defaults_to_paths():
@@ -196,6 +315,7 @@ def test_scaling_metrics_are_synthesised_and_defaults_filled():
     # without the single_timescale baseline, MPC(1) at the main k_hat is a scaling run of its own
     cfg = copy.deepcopy(BASE)
     cfg["baselines"] = ["unconstrained"]
+    cfg["scenarios"]["falling"]["runs"] = ["main"]  # its baseline is not configured here
     cfg["scaling"] = {"k_hat": [31], "N_last": [], "timescales": [[{"tau": 1.0, "N": 31}]]}
     out = cc.validate(cfg)
     points = cc.scaling_points(out)

@@ -56,7 +56,7 @@ def test_stage3_runs(study):
 
     for run in ("main", "baseline-single_timescale", "baseline-unconstrained",
                 "baseline-contraction_controller", "scaling/single-k6",
-                "sweep/beta0.3_N1-1_tau1-1_N2-1_tau2-10"):
+                "sweep/beta0.3_N1-1_tau1-1_N2-1_tau2-10", "scenario-falling/main"):
         folder = study / "results/sims" / run
         summary = _json(folder / "summary.json")
         assert summary["status"] == "completed", run
@@ -72,6 +72,16 @@ def test_stage3_runs(study):
         assert "/states/x1" in paths and "/input/u" in paths
     main = _json(study / "results/sims/main/summary.json")
     assert main["solved_fraction"] >= 0.9 and main["audit_fraction"] == 1.0
+    # the named falling scenario: its own scenario in every artifact, the pump (nearly) off
+    falling = _json(study / "results/sims/scenario-falling/main/summary.json")
+    assert falling["config"]["run"]["scenario"] == "falling"
+    assert falling["config"]["scenario"]["x0"] == [5.0, 5.0]
+    assert falling["config"]["run"]["segments"] == main["config"]["run"]["segments"]
+    traj = pd.read_parquet(study / "results/sims/scenario-falling/main/trajectory.parquet")
+    assert json.loads(traj.attrs["ccmpc_config"])["scenario"] == falling["config"]["scenario"]
+    assert traj["ref_x1"].iloc[0] == 3.75 and traj["ref_x1"].iloc[-1] == 2.5
+    assert traj["x1"].iloc[0] == 5.0 and traj["u"].iloc[:5].max() < 0.5  # draining
+    assert falling["audit"]["eligible_steps"] > 0
     skipped = _json(study / "results/sims/sweep/beta0.3_N1-1_tau1-1_N2-1_tau2-20/summary.json")
     assert skipped["status"] == "not_run" and "tau20_beta0.3" in skipped["reason"]
 
@@ -84,7 +94,16 @@ def test_stage4_tables_and_figures(study):
     assert table["median_s"].iloc[0] == pytest.approx(main["solve_time_s"]["median"])
     sweep = pd.read_csv(study / "results/tables/sweep.csv")
     assert len(sweep) == 2 and set(sweep["status"]) == {"completed", "not_run"}
-    for name in ("simulation", "distance", "sweep_heatmaps", "solve_time_scaling"):
+    scen = pd.read_csv(study / "results/tables/scenarios.csv")
+    assert scen["run_id"].tolist() == ["scenario-falling/main"]
+    falling = _json(study / "results/sims/scenario-falling/main/summary.json")
+    row = scen.iloc[0]
+    assert row["status"] == "completed" and row["iae"] == pytest.approx(falling["iae"])
+    assert row["plan_checked_steps"] == falling["plan_check"]["checked_steps"]
+    assert _json(study / "results/tables/scenarios.meta.json")["config"]["scenarios"][
+        "falling"]["runs"] == ["main"]
+    for name in ("simulation", "distance", "sweep_heatmaps", "solve_time_scaling",
+                 "scenario-falling"):
         assert (study / f"results/figures/{name}.png").read_bytes()[:4] == b"\x89PNG"
         assert b"<svg" in (study / f"results/figures/{name}.svg").read_bytes()[:2000]
 

@@ -57,6 +57,30 @@ def _check_png_svg(png, svg, fig, title):
     return svg_text
 
 
+def test_scenario_figure_draws_the_named_scenario(study, tmp_path):
+    runs = []
+    for base in ("main", "baseline-single_timescale"):
+        summ, traj = study["run"](f"scenario-falling/{base}")
+        runs.append((base, plots.run_label(base, summ), traj))
+    fig = plots.scenario_figure(runs, study["ctx"], "falling")
+    axes = fig.axes
+    scen = study["ctx"]["scenarios"]["falling"]
+    assert axes[0].get_xlim() == (0.0, scen["t_end"]) != (0.0, study["ctx"]["scenario"]["t_end"])
+    target = axes[0].get_lines()[0]  # the targets' step line: the falling ones
+    assert target.get_label() == "target x*"
+    assert list(target.get_ydata()) == [4.0, 2.5, 2.5]
+    labels = [line.get_label() for line in axes[0].get_lines()
+              if not line.get_label().startswith("_")]
+    assert labels[1:] == ["MPC(1,10) (main)", "MPC(1) single-timescale"]
+    assert axes[0].get_lines()[1].get_color() == "black"  # styled as the main run
+    assert fig.legends[0].get_title().get_text() == "scenario falling"
+    png, svg = tmp_path / "scenario-falling.png", tmp_path / "scenario-falling.svg"
+    plots.save_all(fig, [png, svg], plots.figure_metadata("falling", study["ctx"]))
+    _check_png_svg(png, svg, fig, "falling")
+    desc = json.loads(Image.open(png).text["Description"])
+    assert desc["config"]["scenarios"]["falling"]["x0"] == [5.0, 5.0]
+
+
 def test_simulation_figure_png_and_svg(study, tmp_path):
     runs = _compared(study)
     fig = plots.simulation_figure(runs, study["ctx"])

@@ -94,7 +94,7 @@ def test_stage4_report_renders(stage4_report):
     html = (repo / "results" / "tables" / "sweep.html").read_text(encoding="utf-8")
     assert html.count('class="not-run"') == 2 and "infeasible" in html
     # every stage-4 output exists, logs and benchmarks included
-    for rule in ("tabulate", "plot_simulation", "plot_distance", "plot_sweep",
+    for rule in ("tabulate", "plot_simulation", "plot_scenario", "plot_distance", "plot_sweep",
                  "plot_solve_time_scaling", "plot_sweep_runs"):
         assert list((repo / "logs" / rule).glob("*.log")), rule
         assert list((repo / "benchmarks" / rule).glob("*.tsv")), rule

@@ -40,7 +40,8 @@ def test_table_one_rows_are_the_summary_numbers(study):
 
 
 def test_table_one_uses_the_scaling_run_without_the_baseline(study):
-    cfg = dict(study["cfg"], baselines=["unconstrained"], scaling={"k_hat": [11, 31]})
+    cfg = dict(study["cfg"], baselines=["unconstrained"], scaling={"k_hat": [11, 31]},
+               scenarios={})
     ctx = tables.study_context(cfg)
     assert ctx["single_timescale_run"] == "scaling/single-k31"
     summ = {"main": study["summaries"]["main"],
@@ -145,6 +146,67 @@ def test_scaling_table_series(study):
         st = study["summaries"][row["run_id"]]["solve_time_s"]
         assert row["median_s"] == st["median"] and row["p95_s"] == st["p95"]
     assert (df["status"] == "completed").all()
+
+
+def test_scenarios_table_has_one_row_per_scenario_run(study, tmp_path):
+    df = study["built"]["scenarios"]
+    assert df["run_id"].tolist() == ["scenario-falling/main",
+                                     "scenario-falling/baseline-single_timescale"]
+    assert df["scenario"].tolist() == ["falling"] * 2
+    assert df["controller"].tolist() == ["main", "single_timescale"]
+    assert df["method"].tolist() == ["MPC(1,10)", "MPC(1)"]
+    assert list(df.columns[:6]) == ["run_id", "scenario", "controller", "method",
+                                    "predicted_steps", "iae"]
+    for col in ("control_energy", "economic_cost", "solved_fraction", "relaxed_steps",
+                "fallback_steps", "audit_fraction", "audit_worst_ratio", "audit_required_ratio",
+                "plan_violating_steps", "plan_checked_steps", "plan_excess_max", "median_s",
+                "p95_s", "status"):
+        assert col in df.columns, col
+    for _, row in df.iterrows():
+        summ = study["summaries"][row["run_id"]]
+        assert summ["config"]["run"]["scenario"] == "falling"
+        assert summ["config"]["scenario"]["x0"] == [5.0, 5.0]  # the named scenario's
+        assert row["iae"] == summ["iae"] and row["relaxed_steps"] == summ["relaxed_steps"]
+        assert row["audit_worst_ratio"] == summ["audit"]["worst_ratio"]
+        assert row["audit_required_ratio"] == pytest.approx(math.sqrt(0.7))
+        assert row["plan_violating_steps"] == summ["plan_check"]["violating_steps"]
+        assert row["plan_checked_steps"] == summ["plan_check"]["checked_steps"]
+        assert row["plan_excess_max"] == summ["plan_excess_max"]
+        assert row["median_s"] == summ["solve_time_s"]["median"]
+        assert row["p95_s"] == summ["solve_time_s"]["p95"]
+        assert row["status"] == "completed" and row["reason"] == ""
+    # another closed loop than the paper's scenario: other numbers than the base run's
+    assert df.loc[0, "iae"] != study["summaries"]["main"]["iae"]
+    # written with its sidecar (the named scenarios in its config) and rounded HTML
+    csv = tmp_path / "scenarios.csv"
+    tables.write_table(df, csv, name="scenarios", context=study["ctx"],
+                       html_path=tmp_path / "scenarios.html")
+    meta = tables.read_meta(csv)
+    assert meta["config"]["scenarios"]["falling"]["runs"] == ["main",
+                                                              "baseline-single_timescale"]
+    assert meta["config"]["scenario_runs"][0] == {"run_id": "scenario-falling/main",
+                                                  "scenario": "falling", "base": "main"}
+    assert all(meta["columns"][c] for c in df.columns)
+    page = (tmp_path / "scenarios.html").read_text(encoding="utf-8")
+    assert page.count("<tr") == len(df) + 1 and "0.8367" in page  # ratios to 4 decimals
+    assert [r["base"] for r in tables.scenario_runs_of(study["ctx"], "falling")] == [
+        "main", "baseline-single_timescale"]
+    assert tables.scenario_runs_of(study["ctx"], "rising") == []
+    assert tables.table_file("scenarios") in tables.stage4_outputs(study["cfg"])
+    assert tables.scenario_figure_file("falling", "svg") in tables.stage4_outputs(study["cfg"])
+
+
+def test_scenarios_table_missing_run_and_no_scenarios(study):
+    summ = {k: v for k, v in study["summaries"].items() if k != "scenario-falling/main"}
+    df = tables.scenarios_table(study["ctx"], summ)
+    assert df.loc[0, "status"] == "missing" and pd.isna(df.loc[0, "iae"])
+    assert df.loc[1, "status"] == "completed"
+    ctx = tables.study_context(dict(study["cfg"], scenarios={}))
+    assert ctx["scenario_runs"] == [] and ctx["scenarios"] == {}
+    empty = tables.scenarios_table(ctx, study["summaries"])
+    assert empty.empty and "plan_checked_steps" in empty.columns
+    assert not any("scenario-" in f for f in tables.stage4_outputs(dict(study["cfg"],
+                                                                        scenarios={})))
 
 
 def _timed_summaries(ctx, time_of):

@@ -77,6 +77,35 @@ rule plot_simulation:
         "../scripts/plot_figures.py"
 
 
+# The simulation figure of each named scenario (config `scenarios`): its runs, styled and
+# labelled by their base runs (main, baseline-<name>), against its targets.
+use rule plot_simulation as plot_scenario with:
+    input:
+        summaries=lambda w: [f"results/sims/{r['run_id']}/summary.json"
+                             for r in ccmpc_tables.scenario_runs_of(STAGE4_CONTEXT, w.scenario)],
+        trajectories=lambda w: [
+            f"results/sims/{r['run_id']}/trajectory.parquet"
+            for r in ccmpc_tables.scenario_runs_of(STAGE4_CONTEXT, w.scenario)],
+    output:
+        png=report(ccmpc_tables.scenario_figure_file("{scenario}", "png"),
+                   caption="../report/scenario_figure.rst", category=STAGE4_RESULTS,
+                   subcategory="Figures",
+                   labels={"figure": "scenario {scenario}", "file": "scenario-{scenario}.png"}),
+        svg=ccmpc_tables.scenario_figure_file("{scenario}", "svg"),
+    params:
+        figure="scenario",
+        scenario=lambda w: w.scenario,
+        runs=lambda w: [r["base"]
+                        for r in ccmpc_tables.scenario_runs_of(STAGE4_CONTEXT, w.scenario)],
+        context=STAGE4_CONTEXT,
+    log:
+        "logs/plot_scenario/{scenario}.log",
+    benchmark:
+        "benchmarks/plot_scenario/{scenario}.tsv"
+    wildcard_constraints:
+        scenario=r"[a-z][a-z0-9_]*",
+
+
 rule plot_distance:
     input:
         summaries=expand("results/sims/{run}/summary.json", run=STAGE4_COMPARED),

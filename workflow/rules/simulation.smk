@@ -1,4 +1,6 @@
-# Stage 3: closed-loop MPC simulations (main run, baselines, sweep points).
+# Stage 3: closed-loop MPC simulations (main run, baselines, sweep points, scaling runs, and the
+# base runs repeated on each named scenario: scenario-<id>/<base run>). A run's params are its
+# config slice (ccmpc.config.case_config), the scenario it simulates included.
 
 RUN_IDS = [r["id"] for r in ccmpc_config.runs(config)]
 
@@ -20,7 +22,8 @@ rule simulate_closed_loop:
     benchmark:
         "benchmarks/simulate_closed_loop/{run}.tsv"
     wildcard_constraints:
-        run=r"main|baseline-[a-z_]+|(sweep|scaling)/[A-Za-z0-9_.\-]+",
+        run=r"main|baseline-[a-z_]+|(sweep|scaling)/[A-Za-z0-9_.\-]+"
+        r"|scenario-[a-z][a-z0-9_]*/(main|baseline-[a-z_]+)",
     threads: 1
     script:
         "../scripts/simulate_closed_loop.py"

@@ -36,6 +36,43 @@ $defs:
       tau: {$ref: "#/$defs/posnum", description: "time interval tau_i (process time unit)"}
       N: {type: integer, minimum: 1, description: "number of predicted steps N_i"}
       beta: {$ref: "#/$defs/beta", description: "contraction rate of this segment (default mpc.beta)"}
+  targets:
+    type: array
+    minItems: 1
+    description: "equilibrium targets, each revealed when it takes effect at t (first at t = 0)"
+    items:
+      type: object
+      additionalProperties: false
+      required: [t, x]
+      properties:
+        t: {type: number, minimum: 0}
+        x: {$ref: "#/$defs/target_vector"}
+  scenario:
+    type: object
+    additionalProperties: false
+    required: [x0, t_end, targets]
+    properties:
+      x0: {$ref: "#/$defs/vector"}
+      t_end: {$ref: "#/$defs/posnum"}
+      targets: {$ref: "#/$defs/targets"}
+  named_scenario:
+    type: object
+    additionalProperties: false
+    required: [x0, t_end, targets]
+    description: "a scenario (the shape of scenario) and the base runs that use it"
+    properties:
+      x0: {$ref: "#/$defs/vector"}
+      t_end: {$ref: "#/$defs/posnum"}
+      targets: {$ref: "#/$defs/targets"}
+      runs:
+        type: array
+        minItems: 1
+        uniqueItems: true
+        default: [main]
+        description: >
+          the base runs simulated on this scenario: main and/or baseline-<name> of a configured
+          baseline; each is the closed-loop run scenario-<id>/<base run>
+        items: {type: string, pattern: "^(main|baseline-[a-z_]+)$"}
 properties:
   workdir:
     type: string
@@ -67,22 +104,16 @@ properties:
     properties:
       x: {$ref: "#/$defs/box", description: "contraction region (synthesis and verification)"}
   scenario:
+    $ref: "#/$defs/scenario"
+    description: "the paper's closed-loop scenario, run by main, the baselines, sweep and scaling"
+  scenarios:
     type: object
-    additionalProperties: false
-    required: [x0, t_end, targets]
-    properties:
-      x0: {$ref: "#/$defs/vector"}
-      t_end: {$ref: "#/$defs/posnum"}
-      targets:
-        type: array
-        minItems: 1
-        items:
-          type: object
-          additionalProperties: false
-          required: [t, x]
-          properties:
-            t: {type: number, minimum: 0}
-            x: {$ref: "#/$defs/target_vector"}
+    default: {}
+    description: >
+      additional named scenarios: id (lowercase identifier) -> a scenario of the shape of
+      scenario plus runs, the base runs that use it (run ids scenario-<id>/<base run>)
+    propertyNames: {pattern: "^[a-z][a-z0-9_]*$"}
+    additionalProperties: {$ref: "#/$defs/named_scenario"}
   mpc:
     type: object
     additionalProperties: false

@@ -1,5 +1,5 @@
-"""Stage 4 figures: one script for the rules plot_simulation, plot_distance, plot_sweep,
-plot_solve_time_scaling and plot_sweep_runs (``params.figure`` says which).
+"""Stage 4 figures: one script for the rules plot_simulation, plot_scenario, plot_distance,
+plot_sweep, plot_solve_time_scaling and plot_sweep_runs (``params.figure`` says which).
 
 All drawing is in :mod:`ccmpc.plots`; this script reads the inputs and saves PNG + SVG
 atomically, with the config slice in the figure metadata. Names, labels and units come from the
@@ -47,6 +47,15 @@ if which in ("simulation", "distance"):
     fig = draw(runs, ctx)
     plots.save_all(fig, [smk.output.png, smk.output.svg],
                    plots.figure_metadata(TITLES[which], ctx, sources))
+elif which == "scenario":  # params.runs: the base run of each run, for styles and labels
+    loaded = load_runs(smk.input.summaries, smk.input.trajectories)
+    runs = [(base, plots.run_label(base, summ), traj)
+            for base, (summ, traj) in zip(smk.params.runs, loaded, strict=True)]
+    sid = smk.params.scenario
+    fig = plots.scenario_figure(runs, ctx, sid)
+    plots.save_all(fig, [smk.output.png, smk.output.svg],
+                   plots.figure_metadata(f"Named scenario {sid}: {TITLES['simulation']}", ctx,
+                                         sources))
 elif which in ("sweep_heatmaps", "solve_time_scaling"):
     df = tables.read_table(smk.input.table)
     draw = plots.sweep_figure if which == "sweep_heatmaps" else plots.scaling_figure
