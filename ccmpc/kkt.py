@@ -32,12 +32,14 @@ problem; they keep their warm-start values.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.linalg.lapack import dgesv
 
 from ccmpc.geodesic import _Evaluator
 
@@ -86,7 +88,8 @@ class ActiveSetNewton:
 
     def __init__(self, nlp: dict, lbw, ubw, lbg, ubg, *, tol: float = 1e-6,
                  primal_tol: float = 1e-9, feas_tol: float = 1e-8, max_iter: int = 10,
-                 max_rounds: int = 2) -> None:
+                 max_rounds: int = 2, compile: bool = False,
+                 refresh: Callable[[np.ndarray, np.ndarray], None] | None = None) -> None:
         w, p, f, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
         self.nw, self.ng, self.np = w.numel(), g.numel(), p.numel()
         self.lbw, self.ubw = np.asarray(lbw, float).ravel(), np.asarray(ubw, float).ravel()
@@ -98,7 +101,13 @@ class ActiveSetNewton:
         lam = ca.SX.sym("lam", self.ng)
         H = ca.hessian(f + ca.dot(lam, g), w)[0]
         Jg = ca.jacobian(g, w)
-        fun = ca.Function("kkt", [w, p, lam], [H, Jg, g, ca.densify(ca.gradient(f, w)), f])
+        fun = ca.Function("ccmpc_kkt", [w, p, lam], [H, Jg, g, ca.densify(ca.gradient(f, w)), f])
+        fun_g = ca.Function("ccmpc_kkt_g", [w, p], [g])
+        if compile:
+            from ccmpc.codegen import compiled
+
+            fun, fun_g = compiled(fun), compiled(fun_g)
+        self.refresh = refresh
         self._w, self._p, self._lam = np.zeros(self.nw), np.zeros(self.np), np.zeros(self.ng)
         self._Hdata, self._Jdata = np.zeros(H.nnz()), np.zeros(Jg.nnz())
         self._g, self._gf, self._f = np.zeros(self.ng), np.zeros(self.nw), np.zeros(1)
@@ -116,8 +125,7 @@ class ActiveSetNewton:
             self._Jflat = self._Jidx[0] * self.nw + jc
             self._Hd, self._Jd = np.zeros((self.nw, self.nw)), np.zeros((self.ng, self.nw))
         self._g0 = np.zeros(self.ng)
-        self._eval_g = _Evaluator(ca.Function("kkt_g", [w, p], [g]), [self._w, self._p],
-                                  [self._g0])
+        self._eval_g = _Evaluator(fun_g, [self._w, self._p], [self._g0])
         self.H = self.J = self._JA = None
         self._free = np.zeros(self.nw, bool)
 
@@ -126,6 +134,8 @@ class ActiveSetNewton:
         (constraint Jacobian), dense arrays for small problems, SciPy sparse otherwise."""
         self._w[:] = w
         self._lam[:] = lam
+        if self.refresh is not None:
+            self.refresh(self._w, self._p)
         self._eval()
         if self.dense:
             self._Hd.flat[self._Hflat] = self._Hdata
@@ -137,7 +147,7 @@ class ActiveSetNewton:
                                    shape=(self.ng, self.nw)).tocsr()
 
     def _sub(self, M, rows, cols):
-        return M[np.ix_(rows, cols)] if self.dense else M[rows][:, cols]
+        return M.take(rows, 0).take(cols, 1) if self.dense else M[rows][:, cols]
 
     def solve(self, w0, lam_x0, lam_g0, p) -> NewtonResult:
         """Newton's method from the primal-dual point ``(w0, lam_x0, lam_g0)`` for parameters
@@ -150,6 +160,8 @@ class ActiveSetNewton:
         lbg, ubg, lbw, ubw = self.lbg, self.ubg, self.lbw, self.ubw
 
         self._w[:] = w
+        if self.refresh is not None:
+            self.refresh(self._w, self._p)
         self._eval_g()
         b = np.where(lam_g0 > 0, ubg, lbg)
         b[self.eq] = lbg[self.eq]
@@ -227,13 +239,19 @@ class ActiveSetNewton:
             if it >= self.max_iter or (it - start >= 3 and err > prev_err):
                 return w, lam, it, f"KKT residual {err:.1e} after {it} iterations"
             prev_err = err
+
             rhs[:nf] = -self._gf[fi]
             rhs[nf:] = -r_c
             Hff = self._sub(self.H, fi, fi)
             try:
                 if self.dense:
-                    K = np.block([[Hff, JA.T], [JA, np.zeros((na, na))]])
-                    step = np.linalg.solve(K, rhs)
+                    K = np.zeros((nf + na, nf + na))
+                    K[:nf, :nf] = Hff
+                    K[:nf, nf:] = JA.T
+                    K[nf:, :nf] = JA
+                    _, _, step, info = dgesv(K, rhs)
+                    if info != 0:
+                        raise np.linalg.LinAlgError("singular")
                 else:
                     K = sp.bmat([[Hff, JA.T], [JA, None]], format="csc")
                     step = spla.splu(K).solve(rhs)
@@ -252,7 +270,7 @@ class ActiveSetNewton:
         null space of the active Jacobian ``A``. Certified by a Cholesky factorisation of
         ``H + rho A^T A`` (positive definite for some ``rho`` implies ``z^T H z > 0`` for every
         ``z != 0`` with ``A z = 0``); "" when it holds. (LICQ: the KKT matrix was nonsingular.)"""
-        free = self._free
+        free = np.flatnonzero(self._free)
         Hf = self._sub(self.H, free, free)
         JA = self._JA
         if not self.dense:

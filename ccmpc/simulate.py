@@ -26,6 +26,10 @@ import pandas as pd
 from ccmpc.geodesic import DEFAULT_DEGREE, BoxGeodesicSolver, GeodesicSolver, MultiStartDistance
 from ccmpc.models import Process
 
+PLAN_EXCESS_TOL = 1e-4
+"""A step whose plan's right-hand-side distances exceed the independent minimal ones by more
+than this (relative, ``plan_excess``) is solved again (``resolved``), issue 11."""
+
 SOLVER_COLUMNS = [
     "status",
     "solve_time_s",
@@ -39,6 +43,7 @@ SOLVER_COLUMNS = [
     "plan_violations",
     "plan_ratio",
     "newton",
+    "resolved",
     "fallback",
     "target_index",
 ]
@@ -96,6 +101,7 @@ class Action:
     plan_violations: float = float("nan")  # planned pairs violating (shrinking_Rdist), checked
     plan_ratio: float = float("nan")  # worst d(x_{j+1}) / (sqrt(1 - beta) d(x_j)) of the plan
     newton: bool = False  # solved by the verified Newton step (ccmpc.kkt) rather than IPOPT
+    resolved: bool = False  # solved again after the plan check found a longer local geodesic
     fallback: bool = False
     plan_x: np.ndarray | None = None
     plan_u: np.ndarray | None = None
@@ -130,6 +136,16 @@ class MPCPolicy:
         # after the timing: how far the plan's right-hand-side paths are from geodesics, and an
         # independent check of every planned contraction constraint on steps without slack
         excess = self.mpc.plan_excess(res, x_star) if res.success else float("nan")
+        resolved = False
+        if res.success and excess > PLAN_EXCESS_TOL and hasattr(self.mpc, "resolve"):
+            # the plan used a longer local geodesic: the controller solves again from a
+            # multi-start of its paths (its time is added to the step's solve time)
+            again = self.mpc.resolve()
+            if again is not None and again.success:
+                again.solve_time_s += res.solve_time_s
+                again.iterations += res.iterations
+                res, resolved = again, True
+                excess = self.mpc.plan_excess(res, x_star)
         viol = ratio = float("nan")
         if (self.mpc.constrained and res.success and not res.relaxed
                 and float(np.max(res.slack, initial=0.0)) <= 1e-6):
@@ -149,6 +165,7 @@ class MPCPolicy:
                 plan_violations=viol,
                 plan_ratio=ratio,
                 newton=res.newton,
+                resolved=resolved,
                 plan_x=res.plan_x,
                 plan_u=res.plan_u,
             )
@@ -307,6 +324,7 @@ def _row(t, x, x_star, u, act: Action, d, env, j) -> list:
         act.plan_violations,
         act.plan_ratio,
         act.newton,
+        act.resolved,
         act.fallback,
         j,
     ]
@@ -412,6 +430,9 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None) -> dict:
         "plan_excess_max": float(np.nanmax(applied["plan_excess"].to_numpy(float), initial=0.0)),
         "plan_check": _plan_check_summary(applied),
         "newton_steps": int(applied["newton"].astype(bool).sum()),
+        "resolved_steps": (int(applied["resolved"].astype(bool).sum())
+                           if "resolved" in applied else 0),
+        "plan_excess_steps": int((applied["plan_excess"].fillna(0) > PLAN_EXCESS_TOL).sum()),
         "status_counts": {str(k): int(v) for k, v in applied["status"].value_counts().items()},
         "iae": float(sum(i["iae"] for i in intervals)),
         "iae_per_state": [float(np.abs(err[:, i]).sum() * dt) for i in range(len(names))],
@@ -469,7 +490,11 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
         for s, m in zip(spec["segments"], metrics, strict=True)
     ]
     mpc_cfg = cfg["mpc"]
-    mpc = ContractionMPC(
+    implicit = (mpc_cfg.get("formulation", "paths") == "implicit"
+                and spec["controller"] == "mpc")
+    if implicit:
+        from ccmpc.mpc_implicit import ImplicitContractionMPC
+    mpc = (ImplicitContractionMPC if implicit else ContractionMPC)(
         model,
         segs,
         cfg["bounds"]["x"],

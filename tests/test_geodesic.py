@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.polynomial import polynomial as npoly
 from scipy.integrate import quad
-from shear_metric import metric_shear, phi
+from shear_metric import jac_phi, metric_shear, phi
 
 from ccmpc.geodesic import (
     DEFAULT_DEGREE,
@@ -397,3 +397,80 @@ def test_multistart_distance_never_worse_than_one_start() -> None:
             assert rf.converged
         # with a box: line + 2 L-shaped starts, + the shifted last path once there is one
         assert multi.n_solves == (3 + 5 * 4 if box is not None else 6 * 2) + 6
+
+
+# --- the squared distance as an implicit function (issue 11) ---------------------------------
+def _shear_D_derivatives(x: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Closed form ``D = |phi(x) - phi(y)|^2``, ``grad D = 2 J^T r`` and, with the second
+    derivatives of ``phi`` by central differences of its Jacobian, ``hess D``."""
+    r = phi(x) - phi(y)
+    J = jac_phi(x)
+    h = 1e-6
+    d2 = np.zeros((2, 2, 2))  # d2[k] = hess phi_k
+    for a in range(2):
+        e = np.zeros(2)
+        e[a] = h
+        d2[:, :, a] = (jac_phi(x + e) - jac_phi(x - e)) / (2 * h)
+    H = 2 * J.T @ J + 2 * np.einsum("k,kij->ij", r, d2)
+    return float(r @ r), 2 * J.T @ r, H
+
+
+def test_squared_distance_closed_form_value_gradient_hessian() -> None:
+    """Free paths under the shear metric: D, its first variation and its implicit-function
+    Hessian against the closed form, for a batch of start points."""
+    from ccmpc.geodesic import SquaredDistance
+
+    sd = SquaredDistance(metric_shear, 2, 8, None)
+    pts = box_points(24, seed=7)
+    X, y = pts[:12], pts[12]
+    r = sd.solve(X, y, starts=3)
+    assert r.converged.all()
+    for b, x in enumerate(X):
+        D, g, H = _shear_D_derivatives(x, y)
+        assert r.value[b] == pytest.approx(D, rel=1e-6)
+        np.testing.assert_allclose(r.grad[b], g, rtol=1e-5, atol=1e-6 * max(1.0, D))
+        np.testing.assert_allclose(r.hess[b], H, rtol=1e-4, atol=1e-4)
+    # warm-started solves (continuation) give the same values
+    r2 = sd.solve(X + 1e-3, y, warm=r.paths, warm_fixed=r.fixed)
+    for b, x in enumerate(X + 1e-3):
+        assert r2.value[b] == pytest.approx(_shear_D_derivatives(x, y)[0], rel=1e-6)
+
+
+def test_squared_distance_in_a_box_against_projected_newton_and_differences() -> None:
+    """Region-boxed paths (some geodesics run along the box): D equals the independent
+    projected-Newton multi-start (BoxGeodesicSolver), and the gradient and Hessian equal
+    central differences of D itself."""
+    from ccmpc.geodesic import MultiStartDistance, SquaredDistance
+
+    # the free geodesics to y dip to x2 = -0.09 and -0.11: the box cuts them (and the third
+    # start point lies outside it: the box widens to it)
+    box = np.array([[-3.5, 3.5], [-0.06, 0.35]])
+    sd = SquaredDistance(metric_shear, 2, 6, box)
+    ref = MultiStartDistance(SimpleNamespace(M_casadi=metric_shear), 2, 6, box)
+    X = np.array([[-3.0, 0.0], [-2.5, 0.3], [-3.0, -0.3], [2.8, 0.1], [-1.0, 0.0], [0.5, 0.2]])
+    y = np.array([3.0, 0.0])
+    r = sd.solve(X, y, starts=3)
+    assert r.converged.all()
+    assert (r.fixed > 0).any()  # the box is active somewhere
+    for b in range(len(X)):
+        assert r.value[b] == pytest.approx(ref.fresh(X[b], y).energy, rel=1e-9, abs=1e-12)
+    h = 1e-5
+    for b in range(len(X)):
+        for a in range(2):
+            e = np.zeros(2)
+            e[a] = h
+            p = sd.solve(X[b:b + 1] + e, y, warm=r.paths[b:b + 1], warm_fixed=r.fixed[b:b + 1])
+            m = sd.solve(X[b:b + 1] - e, y, warm=r.paths[b:b + 1], warm_fixed=r.fixed[b:b + 1])
+            assert r.grad[b, a] == pytest.approx((p.value[0] - m.value[0]) / (2 * h), abs=1e-6)
+            np.testing.assert_allclose(r.hess[b, :, a], (p.grad[0] - m.grad[0]) / (2 * h),
+                                       atol=1e-4)
+
+
+def test_squared_distance_compiled_equals_virtual_machine() -> None:
+    from ccmpc.geodesic import SquaredDistance
+
+    pts = box_points(10, seed=9)
+    a = SquaredDistance(metric_shear, 2, 5, None, compile=True).solve(pts[:5], pts[5], starts=2)
+    b = SquaredDistance(metric_shear, 2, 5, None, compile=False).solve(pts[:5], pts[5], starts=2)
+    np.testing.assert_allclose(a.value, b.value, rtol=1e-12)
+    np.testing.assert_allclose(a.hess, b.hess, rtol=1e-8, atol=1e-10)

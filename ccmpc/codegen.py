@@ -1,0 +1,94 @@
+"""CasADi functions compiled to C once and cached (content-addressed) for every later process.
+
+The closed loop's inner loop evaluates a few small CasADi functions thousands of times (the
+metric's pointwise energy integrand, the model's step and their derivatives). CasADi's SX virtual
+machine runs them about 6x slower than compiled C, and the Python call costs more than either,
+so :func:`compiled` generates C (``Function.generate``), compiles it with the system C compiler
+(``cc -O1 -shared -fPIC``) into ``<cache>/<name>-<sha256 of the source and flags>.so`` and loads it
+with ``casadi.external``. The file name is the hash of what was compiled: any later job, test or
+benchmark with the same function (same metric coefficients, same model) loads the same library
+without compiling; a different function can never load a stale one. Compilation writes to a
+temporary file and renames it (atomic), so parallel jobs may race safely.
+
+Cache directory: ``$CCMPC_CACHE_DIR`` if set, else ``~/.cache/ccmpc/codegen``. Set
+``CCMPC_CODEGEN=0`` to skip compilation (the SX functions are used as they are, slower); so is
+done, with one warning, when no C compiler is found or compiling fails.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import casadi as ca
+
+FLAGS = ("-O1", "-shared", "-fPIC")
+"""``-O1``: half the compile time of ``-O2`` for about 10 % slower code (measured on the
+geodesic Newton step of degree 6: 9 s against 18 s, 72 against 64 us for four paths)."""
+_warned = False
+_loaded: dict[str, ca.Function] = {}
+
+
+def cache_dir() -> Path:
+    """Where compiled libraries live (``$CCMPC_CACHE_DIR`` or ``~/.cache/ccmpc/codegen``)."""
+    env = os.environ.get("CCMPC_CACHE_DIR")
+    return Path(env) if env else Path.home() / ".cache" / "ccmpc" / "codegen"
+
+
+def enabled() -> bool:
+    """Whether compilation is on (``CCMPC_CODEGEN`` not ``0``) and a C compiler exists."""
+    return os.environ.get("CCMPC_CODEGEN", "1") != "0" and _compiler() is not None
+
+
+def _compiler() -> str | None:
+    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+
+
+def _warn(msg: str) -> None:
+    global _warned
+    if not _warned:
+        warnings.warn(f"ccmpc.codegen: {msg}; using CasADi's SX virtual machine (slower)",
+                      RuntimeWarning, stacklevel=3)
+        _warned = True
+
+
+def compiled(fun: ca.Function) -> ca.Function:
+    """``fun`` compiled to C and loaded from the cache (compiled first if absent).
+
+    Same inputs and outputs as ``fun``. Returns ``fun`` itself when compilation is disabled or
+    fails (one warning per process).
+    """
+    if not enabled():
+        if os.environ.get("CCMPC_CODEGEN", "1") != "0":
+            _warn("no C compiler found")
+        return fun
+    name = fun.name()
+    with tempfile.TemporaryDirectory(prefix="ccmpc-codegen-") as tmp:
+        src = Path(tmp) / f"{name}.c"
+        cg = ca.CodeGenerator(src.name, {"with_header": False})
+        cg.add(fun)
+        cg.generate(tmp + os.sep)
+        code = src.read_bytes()
+        key = hashlib.sha256(code + " ".join(FLAGS).encode() + ca.__version__.encode())
+        lib = cache_dir() / f"{name}-{key.hexdigest()[:24]}.so"
+        if str(lib) in _loaded:
+            return _loaded[str(lib)]
+        if not lib.exists():
+            lib.parent.mkdir(parents=True, exist_ok=True)
+            part = lib.with_name(f".{lib.name}.{os.getpid()}.part")
+            cmd = [_compiler(), *FLAGS, str(src), "-o", str(part), "-lm"]
+            try:
+                subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+                os.replace(part, lib)
+            except (OSError, subprocess.SubprocessError) as exc:
+                part.unlink(missing_ok=True)
+                _warn(f"compiling {name} failed ({exc})")
+                return fun
+    out = ca.external(name, str(lib))
+    _loaded[str(lib)] = out
+    return out

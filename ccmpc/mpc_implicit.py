@@ -1,0 +1,577 @@
+"""The MPC of (EMPC) with each squared distance an implicit function of the predicted state.
+
+Formulation (``mpc.formulation: implicit``)
+------------------------------------------
+Decision variables: inputs ``u_{i,j}``, predicted states ``x_{i,j+1}`` (multiple shooting, as
+:class:`ccmpc.mpc.ContractionMPC`) and slacks; no path variables. For every predicted state
+``x`` with the metric ``M_i`` of its segment ("slot"), ``D_i(x) = d_i(x, x*)^2`` is the least
+discrete energy over paths inside the certified region (:class:`ccmpc.geodesic.SquaredDistance`:
+the same CGL discretisation and box as every other distance of the project), with gradient from
+the first variation and Hessian from the implicit-function theorem on the path's optimality
+conditions. The contraction constraints (shrinking_Rdist), squared and relative to
+``E_ref = max(d_1(x_k, x*)^2, floor)``::
+
+    (D_1(x_{1,1}) - E1_rhs) / E_ref <= 0                                    (applied step, hard)
+    (D_i(x_{i,j+1}) - (1 - beta_i) D_i(x_{i,j})) / E_ref <= s_{i,j},   s >= 0     (the plan)
+
+with ``E1_rhs = (1 - beta_1) d_1(x_k, x*)^2`` (raised to the least achievable value when no
+``u`` in ``U`` meets it: phase 1, the step is then ``relaxed``). Because every ``D`` is the
+minimising path's energy (never a longer critical path: the NLP has no path variables it could
+move to one), both sides of every planned constraint are the distance itself, and dividing by
+``E_ref`` makes the solver's tolerance relative to the step, so the plan holds near the target.
+
+How the NLP sees ``D``: as a parameterised second-order model around the current states,
+``D(x) ~ D(xb) + g^T (x - xb) + (x - xb)^T H (x - xb) / 2``, whose parameters
+``(xb, D, g, H)`` are refreshed by the geodesic solver (warm-started from the last paths) at
+every evaluation. At ``x = xb`` the model's value, gradient and Hessian are exactly those of
+``D``; so the Newton iteration on the KKT equations (:class:`ccmpc.kkt.ActiveSetNewton`, with
+the parameters refreshed before every evaluation) is Newton's method on the true problem, and
+its final checks (feasibility, multiplier signs, second-order sufficiency) are made with the
+true ``D``. Cold steps (first step, a new target, a rejected Newton result) run IPOPT on the
+model (Hessians projected to be positive semidefinite, so the model is a convex quadratic),
+re-expand it at IPOPT's solution, and finish with the Newton iteration on the true problem.
+
+Minimality: at the first evaluation of each step every slot's path starts from the least energy
+among its last path shifted to the new endpoints, the straight line and the L-shaped paths
+(``SquaredDistance.check_starts``); within a step the paths are continued (warm starts). The
+independent plan check of :mod:`ccmpc.simulate` measures what remains (``plan_excess``).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ccmpc.geodesic import DEFAULT_DEGREE, MultiStartDistance, SquaredDistance
+from ccmpc.kkt import ActiveSetNewton
+from ccmpc.models import Process
+from ccmpc.mpc import (
+    PLAN_CONSTRAINTS,
+    ContractionMPC,
+    CostFn,
+    MPCResult,
+    Segment,
+    _status,
+    input_energy,
+)
+
+UNROLL = 3
+"""Newton steps (compiled calls) of a fast geodesic solve before the careful method
+(:class:`ccmpc.geodesic.SquaredDistance`)."""
+
+
+class ImplicitContractionMPC(ContractionMPC):
+    """(EMPC) with implicit squared distances; see the module docstring.
+
+    Parameters as :class:`ccmpc.mpc.ContractionMPC` (``constrained`` must be True: the
+    unconstrained baseline has no distances), plus ``compile`` (compile the KKT and geodesic
+    functions to C, :mod:`ccmpc.codegen`) and ``rounds`` (model re-expansions of a cold step).
+    ``plan_constraints`` defaults to ``relative``.
+    """
+
+    formulation = "implicit"
+
+    def __init__(
+        self,
+        process: Process,
+        segments: list[Segment],
+        x_bounds: np.ndarray,
+        u_bounds: np.ndarray,
+        *,
+        path_bounds: np.ndarray | None = None,
+        constrained: bool = True,
+        cost: CostFn = input_energy,
+        geodesic_degree: int = 4,
+        distance_degree: int | None = None,
+        penalty: float = 1e4,
+        energy_floor: float = 1e-10,
+        max_iter: int = 200,
+        tol: float = 1e-8,
+        jit: bool = False,
+        newton: bool = True,
+        plan_constraints: str = "relative",
+        compile: bool = True,
+        rounds: int = 4,
+    ) -> None:
+        if not constrained:
+            raise ValueError("the implicit formulation needs contraction constraints; use "
+                             "ContractionMPC for the unconstrained baseline")
+        if plan_constraints not in PLAN_CONSTRAINTS:
+            raise ValueError(f"mpc.plan_constraints: {plan_constraints!r} is not one of "
+                             f"{PLAN_CONSTRAINTS}")
+        if any(s.metric is None for s in segments):
+            raise ValueError("every segment needs a metric when constrained=True")
+        self.process = process
+        self.segments = list(segments)
+        self.n, self.m = process.n, process.m
+        self.x_bounds = np.asarray(x_bounds, float).reshape(self.n, 2)
+        self.u_bounds = np.asarray(u_bounds, float).reshape(self.m, 2)
+        self.path_bounds = (self.x_bounds if path_bounds is None
+                            else np.asarray(path_bounds, float).reshape(self.n, 2))
+        self.constrained = True
+        self.D = int(geodesic_degree)
+        self.penalty = float(penalty)
+        self.energy_floor = float(energy_floor)
+        self.N = sum(s.N for s in self.segments)
+        self.jit = jit
+        self.use_newton = bool(newton)
+        self.plan_constraints = plan_constraints
+        self.phase1_tol = 1e-6
+        self.rounds = int(rounds)
+        # one distance per segment metric: region-boxed, degree D, compiled
+        self._sd = [SquaredDistance(sg.metric.M_casadi, self.n, self.D, self.path_bounds,
+                                    compile=compile, unroll=UNROLL) for sg in self.segments]
+        self._slots = self._make_slots()
+        self._build(cost, max_iter, tol, compile)
+        self._accurate = [MultiStartDistance(sg.metric, self.n,
+                                             DEFAULT_DEGREE if distance_degree is None
+                                             else distance_degree, self.path_bounds)
+                          for sg in self.segments]
+        # minimality at the NLP's own discretisation: a multi-start of the same distance
+        self._minimal = [MultiStartDistance(sg.metric, self.n, self.D, self.path_bounds)
+                         for sg in self.segments]
+        self.reset()
+
+    # ----------------------------------------------------------------------------------------
+    def _make_slots(self) -> list[np.ndarray]:
+        """Per segment ``i``, the plan indices ``k`` (``plan_x[k]``, ``k >= 1``) whose
+        ``D_i`` the constraints use: the segment's states, its first one included unless it
+        is the measured state."""
+        out, k = [], 0
+        for i, seg in enumerate(self.segments):
+            first = k if i > 0 else 1
+            out.append(np.arange(first, k + seg.N + 1))
+            k += seg.N
+        return out
+
+    def _build(self, cost: CostFn, max_iter: int, tol: float, compile: bool) -> None:
+        n, m = self.n, self.m
+        xk, xs = ca.SX.sym("x_k", n), ca.SX.sym("x_star", n)
+        E0, E_ref, E1_rhs = ca.SX.sym("E0"), ca.SX.sym("E_ref"), ca.SX.sym("E1_rhs")
+        # slot parameters: expansion point, value, gradient, Hessian of D
+        slot_p, models = [], []
+        for i in range(len(self.segments)):
+            per = []
+            for _ in self._slots[i]:
+                xb, Dv = ca.SX.sym("xb", n), ca.SX.sym("D")
+                gv, Hv = ca.SX.sym("g", n), ca.SX.sym("H", n, n)
+                slot_p.append(ca.vertcat(xb, Dv, gv, ca.vec(Hv)))
+                per.append((xb, Dv, gv, Hv))
+            models.append(per)
+        self._slot_size = 2 * n + 1 + n * n
+        self._p_base = 2 * n + 3
+
+        def model(i: int, k: int, x: Any) -> Any:
+            xb, Dv, gv, Hv = models[i][int(np.flatnonzero(self._slots[i] == k)[0])]
+            dx = x - xb
+            return Dv + ca.dot(gv, dx) + 0.5 * ca.bilin(Hv, dx, dx)
+
+        w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
+        self._idx: dict[str, list] = {"u": [], "x": [], "slack": []}
+        nw = 0
+
+        def add(var, lb, ub, kind):
+            nonlocal nw
+            w.append(var)
+            lbw.extend(np.broadcast_to(lb, var.numel()).tolist())
+            ubw.extend(np.broadcast_to(ub, var.numel()).tolist())
+            self._idx[kind].append(slice(nw, nw + var.numel()))
+            nw += var.numel()
+
+        J, x, t, k = 0, xk, 0.0, 0
+        self._plan_t = [0.0]
+        slacks = []
+        self._con_rows = []
+        for i, seg in enumerate(self.segments):
+            step = self.process.casadi_step(seg.tau)
+            for j in range(seg.N):
+                u = ca.SX.sym(f"u_{i}_{j}", m)
+                add(u, self.u_bounds[:, 0], self.u_bounds[:, 1], "u")
+                xn = ca.SX.sym(f"x_{i}_{j + 1}", n)
+                add(xn, self.x_bounds[:, 0], self.x_bounds[:, 1], "x")
+                g.append(step(x, u) - xn)
+                lbg.extend([0.0] * n)
+                ubg.extend([0.0] * n)
+                J = J + cost(x, u, seg.tau)
+                D_next = model(i, k + 1, xn)
+                if i == 0 and j == 0:
+                    g.append((D_next - E1_rhs) / E_ref)
+                else:
+                    s = ca.SX.sym(f"s_{i}_{j}")
+                    add(s, 0.0, np.inf, "slack")
+                    slacks.append(s)
+                    D_prev = E0 if k == 0 else model(i, k, x)
+                    if self.plan_constraints == "relative":
+                        g.append((D_next - (1.0 - seg.beta) * D_prev) / E_ref - s)
+                    else:
+                        g.append(D_next - (1.0 - seg.beta) * D_prev - s * E_ref)
+                self._con_rows.append(len(lbg))
+                lbg.append(-np.inf)
+                ubg.append(0.0)
+                x = xn
+                k += 1
+                t += seg.tau
+                self._plan_t.append(t)
+        if slacks:
+            J = J + self.penalty * ca.sum1(ca.vertcat(*slacks))
+        wv = ca.vertcat(*[ca.vec(v) for v in w])
+        p = ca.vertcat(xk, xs, E0, E_ref, E1_rhs, *slot_p)
+        self._np = p.numel()
+        nlp = {"x": wv, "f": J, "g": ca.vertcat(*g), "p": p}
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.max_iter": max_iter, "ipopt.tol": tol, "ipopt.mu_strategy": "adaptive",
+                "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-9,
+                "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.linear_solver": "mumps",
+                "error_on_fail": False}
+        self.solver = ca.nlpsol("ccmpc_implicit", "ipopt", nlp, opts)
+        cold = {k_: v for k_, v in opts.items() if not k_.startswith("ipopt.warm_start")}
+        self.solver_cold = ca.nlpsol("ccmpc_implicit_cold", "ipopt", nlp, cold)
+        self._lbw, self._ubw = np.array(lbw), np.array(ubw)
+        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
+        self.nw, self.ng = nw, len(lbg)
+        self._plan_t = np.array(self._plan_t)
+        # index of each slot's state in w (k >= 1: the x block of step k - 1)
+        x_start = np.array([sl.start for sl in self._idx["x"]])
+        self._slot_w = [x_start[ks - 1][:, None] + np.arange(n) for ks in self._slots]
+        self._newton = (ActiveSetNewton(nlp, self._lbw, self._ubw, self._lbg, self._ubg,
+                                        compile=compile, refresh=self._refresh)
+                        if self.use_newton else None)
+
+    # ----------------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget warm starts (between closed-loop runs)."""
+        self._warm = None
+        self._last_target = None
+        self._last_u = None
+        self._last_sol = None
+        self._paths: list[Any] = [None] * len(self.segments)
+        self._fixed: list[Any] = [None] * len(self.segments)
+        self._path0: Any = None
+        self._fixed0: Any = None
+        self._x_star = None
+        self._fresh = True
+        self._dist_ok = True
+        self._values: list[np.ndarray] = [np.zeros(len(s)) for s in self._slots]
+        self._memo: list[Any] = [None] * len(self.segments)
+        self._problem = None
+        self._last_lam = None
+        self._relaxed = False
+        for a in self._accurate + getattr(self, "_minimal", []):
+            a.reset()
+
+    def _refresh(self, w: np.ndarray, p: np.ndarray, psd: bool = False) -> None:
+        """Expand every slot's model at the states of ``w`` (geodesic solves, warm-started);
+        writes the slot parameters into ``p``."""
+        n, ss, pos = self.n, self._slot_size, self._p_base
+        ok = True
+        fresh_used = False
+        for i, sd in enumerate(self._sd):
+            X = w[self._slot_w[i]]
+            B = X.shape[0]
+            memo = self._memo[i]
+            if (memo is not None and memo[4] is psd and np.array_equal(memo[0], X)
+                    and np.array_equal(memo[5], self._x_star)):  # the same states: the same D
+                p[pos:pos + B * ss] = self._memo[i][1]
+                pos += B * ss
+                ok &= self._memo[i][2]
+                continue
+            # first new states of a step: check the line and the L-paths too; later ones
+            # continue the paths (one Newton step per fast call)
+            sd.check_starts = self._fresh
+            r = sd.solve(X, self._x_star, warm=self._paths[i], warm_fixed=self._fixed[i])
+            sd.check_starts = False
+            fresh_used = True
+            self._paths[i], self._fixed[i] = r.paths, r.fixed
+            ok &= bool(r.converged.all())
+            H = r.hess
+            if psd:  # convex model for IPOPT: eigenvalues clipped at 0
+                lam, V = np.linalg.eigh(H)
+                H = np.einsum("bij,bj,bkj->bik", V, np.maximum(lam, 0.0), V)
+            blk = np.concatenate([X, r.value[:, None], r.grad, H.reshape(B, n * n)],
+                                 axis=1).ravel()
+            p[pos:pos + B * ss] = blk
+            pos += B * ss
+            self._values[i] = r.value
+            self._memo[i] = (X, blk, bool(r.converged.all()), None, psd, self._x_star)
+        if fresh_used:  # the start check is made at the first new states of a step
+            self._fresh = False
+        self._dist_ok = ok
+
+    def distance(self, x: np.ndarray, x_star: np.ndarray) -> float:
+        """``d_1(x, x*)`` by the MPC's own distance (segment 1's metric, the region)."""
+        x = np.asarray(x, float).reshape(1, self.n)
+        sd = self._sd[0]
+        sd.check_starts = True  # the least energy of the last path, the line, the L-paths
+        r = sd.solve(x, np.asarray(x_star, float), warm=self._path0, warm_fixed=self._fixed0)
+        sd.check_starts = False
+        if not r.converged[0]:
+            r = sd.solve(x, np.asarray(x_star, float), starts=self.n + 1)
+        self._path0, self._fixed0 = r.paths, r.fixed
+        return float(np.sqrt(r.value[0]))
+
+    def _guess(self, x: np.ndarray, u_guess: np.ndarray) -> np.ndarray:
+        w0 = np.zeros(self.nw)
+        xi = x.copy()
+        k = 0
+        for seg in self.segments:
+            for _ in range(seg.N):
+                w0[self._idx["u"][k]] = u_guess
+                xi = np.clip(self.process.step(xi, u_guess, seg.tau), self.x_bounds[:, 0],
+                             self.x_bounds[:, 1])
+                w0[self._idx["x"][k]] = np.asarray(xi, float).ravel()
+                k += 1
+        return w0
+
+    # ----------------------------------------------------------------------------------------
+    def solve(self, x: np.ndarray, x_star: np.ndarray,
+              u_star: np.ndarray | None = None) -> MPCResult:
+        """Solve (EMPC) at the measured state ``x`` for the target ``x*``; warm-started."""
+        x = np.asarray(x, float).reshape(self.n)
+        x_star = np.asarray(x_star, float).reshape(self.n)
+        u_star = (np.asarray(u_star, float).reshape(self.m) if u_star is not None
+                  else self.process.equilibrium_input(x_star))
+        t0 = time.perf_counter()
+        d0 = self.distance(x, x_star)
+        E0 = d0 * d0
+        target_changed = self._last_target is None or not np.allclose(x_star, self._last_target)
+        self._x_star = x_star
+        self._fresh = True
+        E1_rhs = (1.0 - self.segments[0].beta) * E0
+        p = np.zeros(self._np)
+        p[:2 * self.n] = np.concatenate([x, x_star])
+        p[2 * self.n:self._p_base] = [E0, max(E0, self.energy_floor), E1_rhs]
+        self._problem = (x, x_star, u_star, p, E0, d0)
+        if self._warm is not None and not target_changed and self._newton is not None:
+            nr = self._newton.solve(self._warm["x"], self._warm["lam_x"], self._warm["lam_g"], p)
+            if nr.success and self._dist_ok:
+                sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
+                return self._finish_implicit(x, x_star, E0, d0, sol, "solved", nr.iterations,
+                                             t0, relaxed=False, newton=True, E1_rhs=E1_rhs)
+        return self._cold(x, x_star, u_star, p, E0, d0, E1_rhs, t0, target_changed)
+
+    def resolve(self) -> MPCResult | None:
+        """Solve the last problem again after a multi-start of every slot's path (Newton from
+        the straight line, the L-shaped paths and the current path; the least energy kept):
+        for a step whose plan used a longer local geodesic than the minimal one (the closed
+        loop's independent check finds it, ``plan_excess``). None without a last solution."""
+        if self._last_sol is None or self._problem is None:
+            return None
+        t0 = time.perf_counter()
+        x, x_star, u_star, p, E0, d0 = self._problem
+        w = self._last_sol[0]
+        lam = self._last_lam
+        for i, sd in enumerate(self._sd):
+            X = w[self._slot_w[i]]
+            paths = np.array(self._paths[i], float)
+            fixed = np.array(self._fixed[i], float)
+            # the independent check's paths where they are shorter (same discretisation)
+            for b, xb in enumerate(X):
+                alt = self._minimal[i].fresh(xb, x_star)
+                if alt.converged and alt.energy < self._values[i][b] * (1 - 1e-12):
+                    paths[b], fixed[b] = alt.path, 0.0
+            r = sd.solve(X, x_star, warm=paths, warm_fixed=fixed, starts=self.n + 2)
+            self._paths[i], self._fixed[i] = r.paths, r.fixed
+        self._memo = [None] * len(self.segments)
+        self._fresh = False
+        E1_rhs = float(p[self._p_base - 1])
+        self._warm = {"x": w, "lam_x": lam[0], "lam_g": lam[1]}
+        if self._newton is not None:
+            nr = self._newton.solve(w, lam[0], lam[1], p)
+            if nr.success and self._dist_ok:
+                sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
+                return self._finish_implicit(x, x_star, E0, d0, sol, "solved", nr.iterations,
+                                             t0, relaxed=self._relaxed, newton=True,
+                                             E1_rhs=E1_rhs)
+        return self._cold(x, x_star, u_star, p, E0, d0, E1_rhs, t0, False, keep_paths=True,
+                          relaxed=self._relaxed)
+
+    def _cold(self, x, x_star, u_star, p, E0, d0, E1_rhs, t0, target_changed, *,
+              keep_paths: bool = False, relaxed: bool | None = None) -> MPCResult:
+        """Phase 1, then IPOPT on the (convex) model re-expanded at its solutions, each
+        finished by the Newton iteration on the true problem."""
+        if relaxed is not None:  # a re-solve: phase 1 is done
+            pass
+        elif not self._hard_feasible(x, x_star, u_star, E1_rhs):
+            E1_min = self._least_first_energy(x, x_star, u_star)
+            relaxed = E1_min * (1.0 + self.phase1_tol) > E1_rhs
+            E1_rhs = max(E1_rhs, E1_min * (1.0 + self.phase1_tol))
+            p[self._p_base - 1] = E1_rhs
+        else:
+            relaxed = False
+        return self._ipopt_rounds(x, x_star, u_star, p, E0, d0, E1_rhs, t0, target_changed,
+                                  keep_paths, relaxed)
+
+    def _ipopt_rounds(self, x, x_star, u_star, p, E0, d0, E1_rhs, t0, target_changed,
+                      keep_paths, relaxed) -> MPCResult:
+        if self._warm is not None and not target_changed:
+            w, args = self._warm["x"], {"lam_x0": self._warm["lam_x"],
+                                        "lam_g0": self._warm["lam_g"]}
+        else:
+            w, args = self._guess(x, np.clip(u_star, self.u_bounds[:, 0],
+                                             self.u_bounds[:, 1])), {}
+            if not keep_paths:
+                self._paths = [None] * len(self.segments)
+                self._fixed = [None] * len(self.segments)
+                self._fresh = True
+        iterations, status, sol = 0, "solver_failed", None
+        for _ in range(self.rounds):
+            self._refresh(w, p, psd=True)
+            solver = self.solver if args else self.solver_cold
+            try:
+                out = solver(x0=w, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
+                             ubg=self._ubg, p=p, **args)
+            except RuntimeError:  # pragma: no cover - NaN in an evaluation
+                break
+            stats = solver.stats()
+            iterations += int(stats.get("iter_count", 0))
+            status = _status(stats)
+            if status not in ("solved", "acceptable"):
+                break
+            w_new = np.array(out["x"]).ravel()
+            sol = {"x": w_new, "f": float(out["f"]), "lam_x": np.array(out["lam_x"]).ravel(),
+                   "lam_g": np.array(out["lam_g"]).ravel()}
+            args = {"lam_x0": sol["lam_x"], "lam_g0": sol["lam_g"]}
+            if self._newton is not None:  # finish on the true problem
+                nr = self._newton.solve(w_new, sol["lam_x"], sol["lam_g"], p)
+                iterations += nr.iterations
+                if nr.success and self._dist_ok:
+                    sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
+                    return self._finish_implicit(x, x_star, E0, d0, sol, "solved", iterations,
+                                                 t0, relaxed=relaxed, newton=False,
+                                                 E1_rhs=E1_rhs)
+            moved = np.abs(w_new - w).max()
+            w = w_new
+            if moved <= 1e-9 * max(1.0, np.abs(w).max()):
+                break
+        if sol is not None:
+            # IPOPT's last point, judged on the true problem: feasible within tolerance?
+            self._refresh(sol["x"], p)
+            g = self._constraints(sol["x"], p)
+            ok = self._dist_ok and np.all(g <= self._ubg + 1e-6) and np.all(g >= self._lbg - 1e-6)
+            status = "acceptable" if ok else "solver_failed"
+        return self._finish_implicit(x, x_star, E0, d0, sol, status, iterations, t0,
+                                     relaxed=relaxed, newton=False, E1_rhs=E1_rhs)
+
+    def _constraints(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:
+        nt = self._newton
+        if nt is None:  # pragma: no cover - newton off: evaluate through IPOPT's function
+            return np.full(self.ng, np.nan)
+        nt._w[:] = w
+        nt._p[:] = p
+        nt._eval_g()
+        return nt._g0.copy()
+
+    def _finish_implicit(self, x, x_star, E0, d0, sol, status, iterations, t0, *, relaxed,
+                         newton, E1_rhs) -> MPCResult:
+        elapsed = time.perf_counter() - t0
+        ok = sol is not None and status in ("solved", "acceptable")
+        wopt = np.array(sol["x"]).ravel() if sol is not None else self._guess(x, np.zeros(self.m))
+        slack = np.array([wopt[sl][0] for sl in self._idx["slack"]])
+        clean = ok and not relaxed and all(float(s) <= 1e-6 for s in slack)
+        if clean:
+            self._warm = {"x": wopt, "lam_x": np.asarray(sol["lam_x"]).ravel(),
+                          "lam_g": np.asarray(sol["lam_g"]).ravel()}
+            self._last_target = x_star.copy()
+        else:
+            self._warm = None
+            self._last_target = x_star.copy() if ok else None
+        u_plan = np.array([wopt[sl] for sl in self._idx["u"]]).reshape(self.N, self.m)
+        x_plan = np.vstack([x] + [wopt[sl] for sl in self._idx["x"]])
+        d1 = float(np.sqrt(max(0.0, float(self._values[0][0])))) if ok else float("nan")
+        u0 = np.clip(u_plan[0], self.u_bounds[:, 0], self.u_bounds[:, 1])
+        self._last_sol = (wopt, None) if ok else None
+        self._last_lam = ((np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+                          if ok else None)
+        self._relaxed = relaxed
+        res = MPCResult(u=u0, status=status, solve_time_s=elapsed, iterations=iterations,
+                        cost=float(sol["f"]) if sol is not None else float("nan"),
+                        slack=slack, distance0=d0, distance1=d1, plan_t=self._plan_t.copy(),
+                        plan_x=x_plan, plan_u=u_plan)
+        res._rhs0 = E1_rhs if relaxed else (1.0 - self.segments[0].beta) * E0
+        res.relaxed = relaxed
+        res.newton = newton
+        self._last_u = u0.copy() if res.success else None
+        return res
+
+    # ----------------------------------------------------------------------------------------
+    def _first_energy(self, x: np.ndarray, x_star: np.ndarray, u: np.ndarray):
+        jac = self.process.casadi_jacobians(self.segments[0].tau)
+        xn, _, Fu = jac(x, u)
+        xn = np.array(xn).ravel()
+        r = self._sd[0].solve(xn[None], x_star, warm=self._path0, warm_fixed=self._fixed0,
+                              starts=2)
+        return r, np.array(Fu)
+
+    def _hard_feasible(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray,
+                       E1_rhs: float) -> bool:
+        """Some candidate input (the last applied one, ``u*``) meets the hard first-step
+        constraint with the MPC's own distance: phase 1 can be skipped."""
+        candidates = [u_star] if self._last_u is None else [self._last_u, u_star]
+        for u in candidates:
+            u = np.clip(u, self.u_bounds[:, 0], self.u_bounds[:, 1])
+            r, _ = self._first_energy(x, x_star, u)
+            if r.converged[0] and r.value[0] <= E1_rhs * (1.0 - self.phase1_tol):
+                return True
+        return False
+
+    def _least_first_energy(self, x: np.ndarray, x_star: np.ndarray,
+                            u_star: np.ndarray) -> float:
+        """Phase 1: ``min_{u in U} D_1(F(x_k, u, tau_1))`` by projected Newton in ``u`` with
+        the implicit distance (gradient ``F_u^T grad D``, Gauss-Newton Hessian
+        ``F_u^T hess D F_u``, exact for models affine in ``u``), from the better of ``u*`` and
+        the last input."""
+        lo, hi = self.u_bounds[:, 0], self.u_bounds[:, 1]
+        cands = [u_star] if self._last_u is None else [self._last_u, u_star]
+        best = None
+        for u0 in cands:
+            u = np.clip(np.asarray(u0, float), lo, hi)
+            r, Fu = self._first_energy(x, x_star, u)
+            if best is None or r.value[0] < best[0]:
+                best = (float(r.value[0]), u, r, Fu)
+        E, u, r, Fu = best
+        for _ in range(30):
+            g = Fu.T @ r.grad[0]
+            H = Fu.T @ r.hess[0] @ Fu
+            free = ~(((u <= lo) & (g > 0)) | ((u >= hi) & (g < 0)))
+            if not free.any() or np.abs(g[free]).max() <= 1e-12 * max(1.0, E):
+                break
+            Hf = H[np.ix_(free, free)]
+            lam, V = np.linalg.eigh(Hf)
+            lam = np.maximum(np.abs(lam), 1e-12 * max(float(np.abs(lam).max()), 1e-300))
+            step = np.zeros_like(u)
+            step[free] = -V @ ((V.T @ g[free]) / lam)
+            t = 1.0
+            for _ in range(30):
+                ut = np.clip(u + t * step, lo, hi)
+                rt, Fut = self._first_energy(x, x_star, ut)
+                if rt.value[0] <= E + 1e-4 * float(g @ (ut - u)):
+                    break
+                t *= 0.5
+            else:
+                break
+            if np.abs(ut - u).max() <= 1e-12 * max(1.0, np.abs(u).max()):
+                u, E, r, Fu = ut, float(rt.value[0]), rt, Fut
+                break
+            u, E, r, Fu = ut, float(rt.value[0]), rt, Fut
+        return E
+
+    # ----------------------------------------------------------------------------------------
+    def plan_excess(self, res: MPCResult, x_star: np.ndarray) -> float:
+        """Largest ``D_i(x)/d_i(x)^2 - 1`` over the plan's right-hand-side states, with ``d_i``
+        from an independent multi-start solve (:class:`ccmpc.geodesic.MultiStartDistance`) of
+        the same discretisation (degree ``D``, the region): 0 when every right-hand side is the
+        minimal path's energy, positive when the NLP used a longer local geodesic. (The
+        discretisation's own error is what :meth:`plan_check`, at a higher degree, and the
+        audit see.)"""
+        if self._last_sol is None:
+            return 0.0
+        worst = 0.0
+        for i, ks in enumerate(self._slots):
+            for j, k in enumerate(ks[:-1]):  # a segment's last state: left-hand side only
+                d = self._minimal[i].distance(res.plan_x[k], x_star)
+                if d > 1e-9:
+                    worst = max(worst, float(self._values[i][j]) / (d * d) - 1.0)
+        return worst
