@@ -1,4 +1,4 @@
-"""Benchmark: the paper's Table I side by side in one run (issue 5, item 7).
+"""Benchmark: the paper's Table I side by side in one run (issue 5, item 7; issue 11).
 
 Per-step solve time of MPC(tau_1, tau_2) and MPC(tau_Delta) at the same k_hat on the paper's
 closed-loop scenario, with their ratio. Uses the stage-1 metrics in results/metrics/ when they
@@ -36,38 +36,47 @@ def main() -> None:
     cfg = cc.load(sys.argv[1] if len(sys.argv) > 1 else ROOT / "config" / "config.yaml")
     cfg["baselines"] = ["single_timescale"]
     rows = []
-    newton = cfg["mpc"]["newton"]
-    # Table I's two rows, then the same two with IPOPT on every step (mpc.newton: false) for
-    # the effect of the Newton fast path (ccmpc.kkt)
-    for run_id, use_newton in (("main", newton), ("baseline-single_timescale", newton),
-                               ("main", False), ("baseline-single_timescale", False)):
-        cfg["mpc"]["newton"] = use_newton
-        spec = cc.run_spec(cfg, run_id)
-        metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
-        t0 = time.perf_counter()
-        _, summary = run_case(spec, cc.case_config(cfg, run_id), metrics)
-        wall = time.perf_counter() - t0
-        st = summary["solve_time_s"]
-        segs = spec["segments"]
-        name = "MPC(" + ",".join(cc.fmt(s["tau"]) for s in segs) + ")"
-        name += "" if use_newton else " ipopt"
-        rows.append((name, cc.predicted_steps(segs, cfg["plant"]["dt"]), st, summary, wall))
-    cfg["mpc"]["newton"] = newton
+    mpc0 = dict(cfg["mpc"])
+    # Table I's two rows with the MPC core of the study (the implicit distances, relative plan
+    # constraints), then the same two with the former core (path variables with first-order
+    # conditions, absolute plan constraints, degree 4), side by side in one run (issue 11)
+    variants = [("", {}),
+                (" paths", {"formulation": "paths", "plan_constraints": "absolute",
+                            "geodesic_degree": 4})]
+    for suffix, change in variants:
+        for run_id in ("main", "baseline-single_timescale"):
+            cfg["mpc"] = {**mpc0, **change}
+            spec = cc.run_spec(cfg, run_id)
+            metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
+            t0 = time.perf_counter()
+            res, summary = run_case(spec, cc.case_config(cfg, run_id), metrics)
+            wall = time.perf_counter() - t0
+            segs = spec["segments"]
+            name = "MPC(" + ",".join(cc.fmt(s["tau"]) for s in segs) + ")" + suffix
+            rows.append((name, cc.predicted_steps(segs, cfg["plant"]["dt"]),
+                         summary["solve_time_s"], summary, wall))
+    cfg["mpc"] = mpc0
     print(f"{'method':<16} {'k_hat':>5} {'mean ms':>9} {'median ms':>9} {'p95 ms':>9} "
-          f"{'max ms':>9} {'solved':>7} {'relaxed':>7} {'newton':>7} {'wall s':>7}")
+          f"{'max ms':>9} {'solved':>7} {'relaxed':>7} {'newton':>7} {'resolved':>8} "
+          f"{'plan viol':>9} {'excess':>9} {'IAE':>8} {'wall s':>7}")
     for name, k, st, summary, wall in rows:
+        pc = summary["plan_check"]
         print(f"{name:<16} {k:>5} {1e3 * st['mean']:>9.2f} {1e3 * st['median']:>9.2f} "
               f"{1e3 * st['p95']:>9.2f} {1e3 * st['max']:>9.2f} "
               f"{summary['solved_fraction']:>7.3f} {summary['relaxed_steps']:>7d} "
-              f"{summary.get('newton_steps', 0):>7d} {wall:>7.1f}")
+              f"{summary.get('newton_steps', 0):>7d} {summary.get('resolved_steps', 0):>8d} "
+              f"{pc['violating_steps']:>4d}/{pc['checked_steps']:<4d} "
+              f"{summary['plan_excess_max']:>9.1e} {summary['iae']:>8.2f} {wall:>7.1f}")
     ratio_mean = rows[1][2]["mean"] / rows[0][2]["mean"]
     ratio_median = rows[1][2]["median"] / rows[0][2]["median"]
-    ip_mean = rows[3][2]["mean"] / rows[2][2]["mean"]
+    old_mean = rows[3][2]["mean"] / rows[2][2]["mean"]
     print(f"ratio MPC(tau_Delta) / MPC(tau_1,tau_2): mean {ratio_mean:.1f}, median "
-          f"{ratio_median:.1f}   (paper, Table I: 3.106 s / 0.425 s = 7.3); IPOPT only: mean "
-          f"{ip_mean:.1f}")
-    print(f"targets: MPC(1,10) median <= 5 ms: {1e3 * rows[0][2]['median']:.2f} ms; "
-          f"MPC(1) k_hat=31 median <= 100 ms: {1e3 * rows[1][2]['median']:.2f} ms")
+          f"{ratio_median:.1f}   (paper, Table I: 3.106 s / 0.425 s = 7.3); former core: mean "
+          f"{old_mean:.1f}")
+    print(f"issue 11 targets: MPC(1,10) median <= 1 ms: {1e3 * rows[0][2]['median']:.2f} ms, "
+          f"p95 <= 5 ms: {1e3 * rows[0][2]['p95']:.2f} ms; MPC(1) k_hat=31 median <= 20 ms: "
+          f"{1e3 * rows[1][2]['median']:.2f} ms; main IAE within 2 % of 84.4: "
+          f"{rows[0][3]['iae']:.2f}")
 
 
 if __name__ == "__main__":

@@ -1206,7 +1206,7 @@ class SquaredDistance:
         eps = 1e-12 * np.maximum(hi - lo, 1.0)
         eps = np.where(np.isfinite(eps), eps, 0.0)
         it = 0
-        done = np.zeros(B, bool)
+        stuck = np.zeros(B, bool)  # no decrease along the last step: stop moving
         while True:
             E, G, H = self._derivatives(C)
             z = C[:, 1:-1].reshape(B, N).copy()  # not a view: C changes in the line search
@@ -1214,8 +1214,11 @@ class SquaredDistance:
             bound = ((z <= lo + eps) & (g > 0)) | ((z >= hi - eps) & (g < 0))
             gfree = np.where(bound, 0.0, g)
             pgn = np.abs(gfree).max(axis=1)
-            done = pgn <= self.tol * np.maximum(1.0, np.sqrt(np.maximum(E, 0.0)))
-            if done.all() or it >= self.max_iter or not np.isfinite(E).all():
+            scale = np.maximum(1.0, np.sqrt(np.maximum(E, 0.0)))
+            # a stuck member counts as converged when its gradient is at the rounding level
+            done = (pgn <= self.tol * scale) | (stuck & (pgn <= 1e-6 * scale))
+            active = ~done & ~stuck & np.isfinite(E)
+            if not active.any() or it >= self.max_iter:
                 break
             it += 1
             Hz = H[:, n:, n:].copy()
@@ -1223,44 +1226,37 @@ class SquaredDistance:
             Hz *= (1.0 - fb)[:, :, None] * (1.0 - fb)[:, None, :]
             Hz[:, np.arange(N), np.arange(N)] += fb
             step = _batched_newton_step(Hz, gfree)
-            step[done] = 0.0
+            step[~active] = 0.0
             t = np.ones(B)
-            accept = done.copy()
+            pending = active.copy()
             z_new = z.copy()
             for _ in range(40):
-                zt = np.clip(z + t[:, None] * step, lo, hi)
+                zt = np.minimum(np.maximum(z + t[:, None] * step, lo), hi)
                 C[:, 1:-1] = zt.reshape(B, D - 1, n)
                 Et = self.energies(C)
-                ok = np.isfinite(Et) & (Et <= E + 1e-4 * np.einsum("bi,bi->b", g, zt - z)
-                                        + 1e-14 * np.abs(E))
-                new = ok & ~accept
-                z_new[new] = zt[new]
-                accept |= ok
-                if accept.all():
+                ok = pending & np.isfinite(Et) & (
+                    Et <= E + 1e-4 * np.einsum("bi,bi->b", g, zt - z) + 1e-14 * np.abs(E))
+                z_new[ok] = zt[ok]
+                pending &= ~ok
+                if not pending.any():
                     break
-                t = np.where(accept, t, 0.5 * t)
-            # no decrease possible: stop moving (converged at rounding level, or not at all)
-            z_new[~accept] = z[~accept]
+                t = np.where(pending, 0.5 * t, t)
+            stuck |= pending
             C[:, 1:-1] = z_new.reshape(B, D - 1, n)
-            if not (accept & ~done).any():
-                E, G, H = self._derivatives(C)
-                z, g = z_new, G[:, n:]
-                bound = ((z <= lo + eps) & (g > 0)) | ((z >= hi - eps) & (g < 0))
-                pgn = np.abs(np.where(bound, 0.0, g)).max(axis=1)
-                done = pgn <= 1e-6 * np.maximum(1.0, np.sqrt(np.maximum(E, 0.0)))
-                break
         # implicit function: grad D = E_x, hess D = E_xx - E_xF E_FF^{-1} E_Fx
         fb = bound.astype(float)
         keep = 1.0 - fb
         Hzz = H[:, n:, n:] * keep[:, :, None] * keep[:, None, :]
         Hzz[:, np.arange(N), np.arange(N)] += fb
         Hzx = H[:, n:, :n] * keep[:, :, None]
+        finite = np.isfinite(Hzz).all(axis=(1, 2)) & np.isfinite(E)
+        Hzz = np.where(finite[:, None, None], Hzz, np.eye(N))
         try:
             L = np.linalg.cholesky(Hzz)
-            pd = np.ones(B, bool)
+            pd = finite.copy()
         except np.linalg.LinAlgError:
             lam = np.linalg.eigvalsh(Hzz)
-            pd = lam[:, 0] > 1e-12 * np.maximum(np.abs(lam[:, -1]), 1e-300)
+            pd = finite & (lam[:, 0] > 1e-12 * np.maximum(np.abs(lam[:, -1]), 1e-300))
             Hzz = np.where(pd[:, None, None], Hzz, np.eye(N))
             L = np.linalg.cholesky(Hzz)
         Y = _chol_solve(L, Hzx)  # (B, N, n)
@@ -1282,10 +1278,14 @@ def _batched_newton_step(H: np.ndarray, g: np.ndarray) -> np.ndarray:
         L = np.linalg.cholesky(H)
         return -_chol_solve(L, g[:, :, None])[:, :, 0]
     except np.linalg.LinAlgError:
+        ok = np.isfinite(H).all(axis=(1, 2)) & np.isfinite(g).all(axis=1)
+        H = np.where(ok[:, None, None], H, np.eye(H.shape[1]))
         lam, V = np.linalg.eigh(H)
         lam = np.abs(lam)
         lam = np.maximum(lam, 1e-12 * np.maximum(lam.max(axis=1, keepdims=True), 1e-300))
-        return -np.einsum("bij,bj->bi", V, np.einsum("bji,bj->bi", V, g) / lam)
+        step = -np.einsum("bij,bj->bi", V, np.einsum("bji,bj->bi", V, np.where(
+            ok[:, None], g, 0.0)) / lam)
+        return np.where(ok[:, None], step, 0.0)
 
 
 def _ldl(A: Any) -> tuple[list, list]:

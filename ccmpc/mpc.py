@@ -59,6 +59,7 @@ Newton and IPOPT slower (median 119 / 103 ms against 65 / 96 ms unshifted, one r
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -637,8 +638,8 @@ class ContractionMPC:
         ``d_i(x_{j+1}) <= sqrt(1 - beta_i) d_i(x_j) (1 + rtol) + atol_rel d_0``. Returns
         ``(pairs checked, pairs violated, worst d_i(x_{j+1}) / (sqrt(1 - beta_i) d_i(x_j)))``.
         """
-        if not self.constrained:
-            return 0, 0, float("nan")
+        if not self.constrained or not res.distance0 > math.sqrt(self.energy_floor):
+            return 0, 0, float("nan")  # no plan to check (or at the target: it stays there)
         d0 = res.distance0
         xs = res.plan_x
         checked = violated = 0

@@ -232,6 +232,7 @@ class ImplicitContractionMPC(ContractionMPC):
         self._lbw, self._ubw = np.array(lbw), np.array(ubw)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         self.nw, self.ng = nw, len(lbg)
+        self._gfun = ca.Function("ccmpc_implicit_g", [wv, p], [nlp["g"]])
         self._plan_t = np.array(self._plan_t)
         # index of each slot's state in w (k >= 1: the x block of step k - 1)
         x_start = np.array([sl.start for sl in self._idx["x"]])
@@ -257,6 +258,7 @@ class ImplicitContractionMPC(ContractionMPC):
         self._values: list[np.ndarray] = [np.zeros(len(s)) for s in self._slots]
         self._memo: list[Any] = [None] * len(self.segments)
         self._problem = None
+        self._u_fix = None
         self._last_lam = None
         self._relaxed = False
         for a in self._accurate + getattr(self, "_minimal", []):
@@ -344,6 +346,8 @@ class ImplicitContractionMPC(ContractionMPC):
         p[:2 * self.n] = np.concatenate([x, x_star])
         p[2 * self.n:self._p_base] = [E0, max(E0, self.energy_floor), E1_rhs]
         self._problem = (x, x_star, u_star, p, E0, d0)
+        if E0 <= self.energy_floor:
+            return self._at_target(x, x_star, u_star, E0, d0, t0)
         if self._warm is not None and not target_changed and self._newton is not None:
             nr = self._newton.solve(self._warm["x"], self._warm["lam_x"], self._warm["lam_g"], p)
             if nr.success and self._dist_ok:
@@ -351,6 +355,23 @@ class ImplicitContractionMPC(ContractionMPC):
                 return self._finish_implicit(x, x_star, E0, d0, sol, "solved", nr.iterations,
                                              t0, relaxed=False, newton=True, E1_rhs=E1_rhs)
         return self._cold(x, x_star, u_star, p, E0, d0, E1_rhs, t0, target_changed)
+
+    def _at_target(self, x, x_star, u_star, E0, d0, t0) -> MPCResult:
+        """At the target (``d_1(x_k, x*)^2 <= energy_floor``): the contraction constraints
+        ``D(x_j) <= (1 - beta) D(x_{j-1})`` leave only the plan that stays at the equilibrium,
+        so its input ``u*`` is the NLP's solution (no solver is called)."""
+        u = np.clip(u_star, self.u_bounds[:, 0], self.u_bounds[:, 1])
+        self._warm, self._last_sol, self._last_lam = None, None, None
+        self._last_target = x_star.copy()
+        self._last_u = u.copy()
+        self._values = [np.zeros(len(s)) for s in self._slots]
+        res = MPCResult(u=u, status="solved", solve_time_s=time.perf_counter() - t0,
+                        iterations=0, cost=float("nan"),
+                        slack=np.zeros(len(self._idx["slack"])), distance0=d0, distance1=d0,
+                        plan_t=self._plan_t.copy(), plan_x=np.vstack([x] + [x_star] * self.N),
+                        plan_u=np.tile(u, (self.N, 1)))
+        res._rhs0 = (1.0 - self.segments[0].beta) * E0
+        return res
 
     def resolve(self) -> MPCResult | None:
         """Solve the last problem again after a multi-start of every slot's path (Newton from
@@ -392,17 +413,45 @@ class ImplicitContractionMPC(ContractionMPC):
               keep_paths: bool = False, relaxed: bool | None = None) -> MPCResult:
         """Phase 1, then IPOPT on the (convex) model re-expanded at its solutions, each
         finished by the Newton iteration on the true problem."""
+        u_fix = None
         if relaxed is not None:  # a re-solve: phase 1 is done
-            pass
+            u_fix = self._u_fix if relaxed else None
         elif not self._hard_feasible(x, x_star, u_star, E1_rhs):
-            E1_min = self._least_first_energy(x, x_star, u_star)
+            E1_min, u_p1 = self._least_first_energy(x, x_star, u_star)
             relaxed = E1_min * (1.0 + self.phase1_tol) > E1_rhs
-            E1_rhs = max(E1_rhs, E1_min * (1.0 + self.phase1_tol))
-            p[self._p_base - 1] = E1_rhs
+            if relaxed:
+                # no u in U meets the hard constraint: the applied input is the least violation
+                # (phase 1's minimiser), fixed; the rest of the plan is optimised behind it
+                E1_rhs = E1_min * (1.0 + self.phase1_tol)
+                p[self._p_base - 1] = E1_rhs
+                u_fix = u_p1
         else:
             relaxed = False
-        return self._ipopt_rounds(x, x_star, u_star, p, E0, d0, E1_rhs, t0, target_changed,
-                                  keep_paths, relaxed)
+        self._u_fix = u_fix
+        sl = self._idx["u"][0]
+        saved = self._lbw[sl].copy(), self._ubw[sl].copy()
+        try:
+            if u_fix is not None:
+                self._lbw[sl] = u_fix
+                self._ubw[sl] = u_fix
+                if self._newton is not None:
+                    self._newton.lbw[sl] = u_fix
+                    self._newton.ubw[sl] = u_fix
+                if (self._warm is not None and not target_changed and self._newton is not None
+                        and not keep_paths):
+                    nr = self._newton.solve(self._warm["x"], self._warm["lam_x"],
+                                            self._warm["lam_g"], p)
+                    if nr.success and self._dist_ok:
+                        sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
+                        return self._finish_implicit(x, x_star, E0, d0, sol, "solved",
+                                                     nr.iterations, t0, relaxed=True,
+                                                     newton=True, E1_rhs=E1_rhs)
+            return self._ipopt_rounds(x, x_star, u_star, p, E0, d0, E1_rhs, t0,
+                                      target_changed, keep_paths, relaxed)
+        finally:
+            self._lbw[sl], self._ubw[sl] = saved
+            if self._newton is not None:
+                self._newton.lbw[sl], self._newton.ubw[sl] = saved
 
     def _ipopt_rounds(self, x, x_star, u_star, p, E0, d0, E1_rhs, t0, target_changed,
                       keep_paths, relaxed) -> MPCResult:
@@ -451,18 +500,15 @@ class ImplicitContractionMPC(ContractionMPC):
             self._refresh(sol["x"], p)
             g = self._constraints(sol["x"], p)
             ok = self._dist_ok and np.all(g <= self._ubg + 1e-6) and np.all(g >= self._lbg - 1e-6)
-            status = "acceptable" if ok else "solver_failed"
+            if not ok:
+                status = "solver_failed"
+            elif self._newton is not None:  # feasible, but not verified by the Newton check
+                status = "acceptable"
         return self._finish_implicit(x, x_star, E0, d0, sol, status, iterations, t0,
                                      relaxed=relaxed, newton=False, E1_rhs=E1_rhs)
 
     def _constraints(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:
-        nt = self._newton
-        if nt is None:  # pragma: no cover - newton off: evaluate through IPOPT's function
-            return np.full(self.ng, np.nan)
-        nt._w[:] = w
-        nt._p[:] = p
-        nt._eval_g()
-        return nt._g0.copy()
+        return np.array(self._gfun(w, p)).ravel()
 
     def _finish_implicit(self, x, x_star, E0, d0, sol, status, iterations, t0, *, relaxed,
                          newton, E1_rhs) -> MPCResult:
@@ -470,7 +516,7 @@ class ImplicitContractionMPC(ContractionMPC):
         ok = sol is not None and status in ("solved", "acceptable")
         wopt = np.array(sol["x"]).ravel() if sol is not None else self._guess(x, np.zeros(self.m))
         slack = np.array([wopt[sl][0] for sl in self._idx["slack"]])
-        clean = ok and not relaxed and all(float(s) <= 1e-6 for s in slack)
+        clean = ok and all(float(s) <= 1e-6 for s in slack)
         if clean:
             self._warm = {"x": wopt, "lam_x": np.asarray(sol["lam_x"]).ravel(),
                           "lam_g": np.asarray(sol["lam_g"]).ravel()}
@@ -501,8 +547,10 @@ class ImplicitContractionMPC(ContractionMPC):
         jac = self.process.casadi_jacobians(self.segments[0].tau)
         xn, _, Fu = jac(x, u)
         xn = np.array(xn).ravel()
-        r = self._sd[0].solve(xn[None], x_star, warm=self._path0, warm_fixed=self._fixed0,
-                              starts=2)
+        sd = self._sd[0]
+        sd.check_starts = True
+        r = sd.solve(xn[None], x_star, warm=self._path0, warm_fixed=self._fixed0)
+        sd.check_starts = False
         return r, np.array(Fu)
 
     def _hard_feasible(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray,
@@ -522,7 +570,7 @@ class ImplicitContractionMPC(ContractionMPC):
         """Phase 1: ``min_{u in U} D_1(F(x_k, u, tau_1))`` by projected Newton in ``u`` with
         the implicit distance (gradient ``F_u^T grad D``, Gauss-Newton Hessian
         ``F_u^T hess D F_u``, exact for models affine in ``u``), from the better of ``u*`` and
-        the last input."""
+        the last input. Returns the least energy and its input."""
         lo, hi = self.u_bounds[:, 0], self.u_bounds[:, 1]
         cands = [u_star] if self._last_u is None else [self._last_u, u_star]
         best = None
@@ -556,7 +604,7 @@ class ImplicitContractionMPC(ContractionMPC):
                 u, E, r, Fu = ut, float(rt.value[0]), rt, Fut
                 break
             u, E, r, Fu = ut, float(rt.value[0]), rt, Fut
-        return E
+        return E, u
 
     # ----------------------------------------------------------------------------------------
     def plan_excess(self, res: MPCResult, x_star: np.ndarray) -> float:

@@ -149,8 +149,8 @@ class MPCPolicy:
         viol = ratio = float("nan")
         if (self.mpc.constrained and res.success and not res.relaxed
                 and float(np.max(res.slack, initial=0.0)) <= 1e-6):
-            _, n_bad, ratio = self.mpc.plan_check(res, x_star)
-            viol = float(n_bad)
+            n_checked, n_bad, ratio = self.mpc.plan_check(res, x_star)
+            viol = float(n_bad) if n_checked else float("nan")
         if res.success and np.all(np.isfinite(res.u)):
             self._last_u = np.asarray(res.u, float)
             return Action(
@@ -490,7 +490,7 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
         for s, m in zip(spec["segments"], metrics, strict=True)
     ]
     mpc_cfg = cfg["mpc"]
-    implicit = (mpc_cfg.get("formulation", "paths") == "implicit"
+    implicit = (mpc_cfg.get("formulation", "implicit") == "implicit"
                 and spec["controller"] == "mpc")
     if implicit:
         from ccmpc.mpc_implicit import ImplicitContractionMPC
@@ -506,7 +506,7 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
         penalty=mpc_cfg["penalty"],
         max_iter=mpc_cfg["max_iter"],
         newton=mpc_cfg["newton"],
-        plan_constraints=mpc_cfg.get("plan_constraints", "absolute"),
+        plan_constraints=mpc_cfg.get("plan_constraints", "relative"),
     )
     return MPCPolicy(mpc, fallback=fallback, name=spec["controller"])
 

@@ -236,12 +236,14 @@ def test_named_scenario_runs_are_listed_and_select_their_scenario():
         cc.run_spec(cfg, "scenario-rising/main")
 
 
-def test_mpc_formulation_defaults_to_paths():
+def test_mpc_formulation_defaults_to_implicit():
     out = cc.validate(copy.deepcopy(BASE))
-    assert out["mpc"]["formulation"] == "paths"
+    assert out["mpc"]["formulation"] == "implicit"
+    assert out["mpc"]["plan_constraints"] == "relative"
+    assert out["mpc"]["geodesic_degree"] == 6
     cfg = copy.deepcopy(BASE)
-    cfg["mpc"]["formulation"] = "implicit"
-    assert cc.validate(cfg)["mpc"]["formulation"] == "implicit"
+    cfg["mpc"]["formulation"] = "paths"
+    assert cc.validate(cfg)["mpc"]["formulation"] == "paths"
 
 
 def test_target_needing_input_outside_U_is_rejected():

@@ -128,20 +128,20 @@ properties:
       segments: {type: array, minItems: 1, items: {$ref: "#/$defs/segment"}}
       discretisation: {type: string, enum: [euler, exact], default: euler,
                        description: "prediction model, chosen independently of the plant"}
-      geodesic_degree: {type: integer, minimum: 2, maximum: 32, default: 4,
-                        description: "degree of the paths inside the NLP (audit: audit.geodesic_degree)"}
+      geodesic_degree: {type: integer, minimum: 2, maximum: 32, default: 6,
+                        description: "degree of the MPC's paths: the implicit distance's (or the paths formulation's path variables); the audit has its own, audit.geodesic_degree"}
       penalty: {$ref: "#/$defs/posnum", default: 1.0e+4,
                 description: "exact-penalty weight on the relative contraction-constraint slacks"}
       max_iter: {type: integer, minimum: 1, default: 200}
-      plan_constraints: {type: string, enum: [absolute, relative], default: absolute,
-                         description: "later contraction constraints in energy units, or relative to d_1(x_k, x*)^2 (sound near the target, slower)"}
+      plan_constraints: {type: string, enum: [absolute, relative], default: relative,
+                         description: "later contraction constraints relative to d_1(x_k, x*)^2 (the solver's tolerance is relative: sound near the target), or in energy units (the paths formulation's former default)"}
       newton: {type: boolean, default: true,
                description: "warm steps: Newton on the KKT system with the previous active set, verified, else IPOPT (ccmpc.kkt)"}
       formulation:
         type: string
         enum: [implicit, paths]
-        default: paths
-        description: "how the contraction distances enter the NLP: paths (path nodes as NLP variables with first-order conditions, today's formulation) or implicit (d_i^2 evaluated by the geodesic solver as an implicit function of the predicted state)"
+        default: implicit
+        description: "how the contraction distances enter the NLP: implicit (d_i^2 of every predicted state by the region-boxed geodesic solver, an implicit function with IFT derivatives: ccmpc.mpc_implicit) or paths (path nodes as NLP variables with first-order conditions: ccmpc.mpc, the former core, kept for comparison)"
   baselines:
     type: array
     default: [single_timescale, unconstrained, contraction_controller]

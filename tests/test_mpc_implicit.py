@@ -1,0 +1,152 @@
+"""The MPC with implicit squared distances (ccmpc.mpc_implicit), checked independently."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ccmpc import config as cc
+from ccmpc.geodesic import GeodesicSolver, MultiStartDistance
+from ccmpc.mpc import ContractionMPC, Segment
+from ccmpc.mpc_implicit import ImplicitContractionMPC
+
+BETA = 0.3
+REGION = [[0.5, 10.0], [0.5, 10.0]]
+
+
+@pytest.fixture(scope="module")
+def implicit(paper_config, paper_metrics):
+    plant = cc.process_from(paper_config)
+    m1, m10 = paper_metrics[(1.0, BETA)], paper_metrics[(10.0, BETA)]
+    segs = [Segment(1.0, 1, BETA, m1), Segment(10.0, 3, BETA, m10)]
+    mpc = ImplicitContractionMPC(plant, segs, paper_config["bounds"]["x"],
+                                 paper_config["bounds"]["u"], path_bounds=REGION,
+                                 geodesic_degree=6)
+    audit = GeodesicSolver(m1.M_casadi, 2, degree=16)  # independent of the MPC's distance
+    return plant, mpc, audit, segs
+
+
+def test_applied_step_contracts_by_an_independent_distance(implicit):
+    plant, mpc, audit, _ = implicit
+    x_star = np.array([2.5, 2.5])
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(6):
+        x = x_star + rng.uniform(-0.3, 0.3, 2)
+        mpc.reset()
+        res = mpc.solve(x, x_star)
+        assert res.success, res.status
+        assert 0.0 <= res.u[0] <= 10.0
+        if not res.relaxed:
+            d0 = audit.distance(x, x_star)
+            d1 = audit.distance(plant.step(x, res.u, 1.0), x_star)
+            assert d1 <= math.sqrt(1 - BETA) * d0 * (1 + 1e-6)
+            checked += 1
+    assert checked >= 3
+
+
+def test_relaxed_step_applies_the_least_violation_in_U(implicit):
+    """No u in U contracts right after a 2.5 cm rise: the applied input is the one whose d+/d
+    is least, found here by an independent fine search over U."""
+    plant, mpc, audit, _ = implicit
+    x, x_star = np.array([2.5, 2.5]), np.array([5.0, 5.0])
+    mpc.reset()
+    res = mpc.solve(x, x_star)
+    assert res.success and res.relaxed
+    d0 = audit.distance(x, x_star)
+    grid = np.linspace(0.0, 10.0, 201)
+    ratios = [audit.distance(plant.step(x, np.array([u]), 1.0), x_star) / d0 for u in grid]
+    assert min(ratios) > math.sqrt(1 - BETA)
+    got = audit.distance(plant.step(x, res.u, 1.0), x_star) / d0
+    assert got <= min(ratios) + 1e-4
+
+
+def test_closed_loop_plan_holds_and_its_distances_are_minimal(implicit):
+    """Every step's plan: each planned pair contracts by the independent region-boxed
+    distance (plan_check, degree 8) and each right-hand side is the minimal path's energy
+    (plan_excess against an independent multi-start); Newton does the warm steps."""
+    plant, mpc, audit, _ = implicit
+    x, x_star = np.array([4.2, 4.6]), np.array([5.0, 5.0])
+    mpc.reset()
+    newton = 0
+    for _ in range(15):
+        res = mpc.solve(x, x_star)
+        assert res.success
+        newton += res.newton
+        if not res.relaxed and max(res.slack, default=0.0) <= 1e-6:
+            checked, bad, worst = mpc.plan_check(res, x_star)
+            assert checked == 4 and bad == 0, worst
+        assert mpc.plan_excess(res, x_star) <= 1e-4
+        x = plant.step(x, res.u, 1.0)
+    assert newton >= 10
+
+
+def test_newton_steps_agree_with_the_ipopt_route(implicit, paper_config):
+    plant, mpc, _, segs = implicit
+    ipopt = ImplicitContractionMPC(plant, segs, paper_config["bounds"]["x"],
+                                   paper_config["bounds"]["u"], path_bounds=REGION,
+                                   geodesic_degree=6, newton=False)
+    x, x_star = np.array([4.2, 4.6]), np.array([5.0, 5.0])
+    mpc.reset()
+    compared = 0
+    for _ in range(8):
+        res, ref = mpc.solve(x, x_star), ipopt.solve(x, x_star)
+        assert res.success and ref.success
+        if res.newton:
+            assert res.u[0] == pytest.approx(ref.u[0], rel=1e-4, abs=1e-6)
+            compared += 1
+        x = plant.step(x, res.u, 1.0)
+    assert compared >= 5
+
+
+def test_agrees_with_the_paths_formulation_where_its_paths_are_minimal(implicit,
+                                                                      paper_config):
+    """On a step where the former core's right-hand-side paths are the minimal geodesics
+    (plan_excess 0), both formulations solve the same problem: the same applied input."""
+    plant, mpc, _, segs = implicit
+    paths = ContractionMPC(plant, segs, paper_config["bounds"]["x"],
+                           paper_config["bounds"]["u"], path_bounds=REGION,
+                           geodesic_degree=6, distance_degree=6, plan_constraints="relative")
+    x, x_star = np.array([4.6, 4.8]), np.array([5.0, 5.0])
+    mpc.reset()
+    a, b = mpc.solve(x, x_star), paths.solve(x, x_star)
+    assert a.success and b.success and not a.relaxed and not b.relaxed
+    assert paths.plan_excess(b, x_star) <= 1e-8
+    assert a.u[0] == pytest.approx(b.u[0], rel=1e-4)
+    assert a.distance0 == pytest.approx(b.distance0, rel=1e-8)
+
+
+def test_at_the_target_the_plan_holds_the_equilibrium(implicit):
+    plant, mpc, _, _ = implicit
+    x_star = np.array([5.0, 5.0])
+    mpc.reset()
+    res = mpc.solve(x_star.copy(), x_star)
+    assert res.status == "solved" and res.iterations == 0
+    np.testing.assert_allclose(res.u, plant.equilibrium_input(x_star))
+    assert mpc.plan_check(res, x_star)[0] == 0  # nothing to check: the plan stays at x*
+
+
+def test_resolve_repairs_a_longer_local_geodesic(implicit):
+    """A slot's path replaced by a longer critical path (a local geodesic that is not the
+    minimal one) is found and replaced by resolve(): the plan's distances are minimal again."""
+    plant, mpc, _, _ = implicit
+    x, x_star = np.array([4.2, 4.6]), np.array([5.0, 5.0])
+    mpc.reset()
+    res = mpc.solve(x, x_star)
+    assert res.success
+    ms = MultiStartDistance(mpc.segments[1].metric, 2, mpc.D, REGION)
+    true = [ms.distance(res.plan_x[k], x_star) ** 2 for k in mpc._slots[1]]
+    np.testing.assert_allclose(mpc._values[1], true, rtol=1e-9)
+    again = mpc.resolve()
+    assert again is not None and again.success
+    assert again.u[0] == pytest.approx(res.u[0], rel=1e-8)
+
+
+def test_the_implicit_formulation_needs_constraints(paper_config, paper_metrics):
+    plant = cc.process_from(paper_config)
+    with pytest.raises(ValueError, match="contraction constraints"):
+        ImplicitContractionMPC(plant, [Segment(1.0, 1, BETA, paper_metrics[(1.0, BETA)])],
+                               [[0, 10], [0, 10]], [[0, 10]], constrained=False)
+    with pytest.raises(ValueError, match="mpc.plan_constraints"):
+        ImplicitContractionMPC(plant, [Segment(1.0, 1, BETA, paper_metrics[(1.0, BETA)])],
+                               [[0, 10], [0, 10]], [[0, 10]], plan_constraints="loose")
