@@ -18,6 +18,8 @@ while ``MPC(tau_Delta)`` stays at 1.07-1.19 V. This script reproduces the run an
    the slow one only), a cost weighted by the step length (``tau ||u||^2``), and the NLP without
    the slow segment's first constraint (``c_20`` and its geodesic equalities removed).
 
+It analyses the former MPC core (``mpc.formulation: paths``), where the dip happens; the implicit
+core of the study (``ccmpc.mpc_implicit``) has no path variables to settle on such a saddle.
 Run (after the pipeline has written results/metrics/): python bench/analyse_dip.py
 """
 
@@ -117,6 +119,10 @@ def main() -> None:
     cfg = cc.load(sys.argv[1] if len(sys.argv) > 1 else ROOT / "config" / "config.yaml")
     spec = cc.run_spec(cfg, "main")
     case = cc.case_config(cfg, "main")
+    # the dip is the former core's (path variables, absolute plan constraints, degree 4); the
+    # study's implicit core has none (README, "The dip at t = 92 s")
+    case["mpc"].update({"formulation": "paths", "plan_constraints": "absolute",
+                        "geodesic_degree": 4})
     metrics = [cm.load(ROOT / f) for f in spec["metric_files"]]
     region = np.asarray(cfg["region"]["x"], float)
     rate = np.sqrt(1.0 - spec["segments"][0]["beta"])

@@ -324,6 +324,7 @@ class _Evaluator:
     """
 
     def __init__(self, f: ca.Function, args: list[np.ndarray], res: list[np.ndarray]):
+        self.name = f.name()
         self.args = args
         self.res = res
         self._buf, self._trigger = f.buffer()
@@ -1079,11 +1080,30 @@ class SquaredDistance:
         X = np.atleast_2d(np.asarray(X, float))
         y = np.asarray(y, float).reshape(self.n)
         B, N = X.shape[0], self.N
-        if (warm is not None and starts == 1 and not self.check_starts
-                and self.box is not None):  # continuation: shift and bounds in the call
+        if warm is not None and starts == 1 and self.box is not None:
+            # continuation: shift and bounds in the compiled call
             fixed0 = self._zeros(B) if warm_fixed is None else warm_fixed
-            return self._newton(X, y, warm[:, 1:-1].reshape(B, N), None, None, fixed0,
-                                shift_from=(warm[:, 0], warm[:, -1]))
+            r = self._newton(X, y, warm[:, 1:-1].reshape(B, N), None, None, fixed0,
+                             shift_from=(warm[:, 0], warm[:, -1]))
+            if not self.check_starts:
+                return r
+            # a line or L-shaped path whose *initial* energy is already below the continued
+            # path's converged one descends to a shorter path: solve from it there
+            lo, hi = self.bounds(X, y)
+            cands = np.minimum(np.maximum(self.starts(X, y), lo[:, None]), hi[:, None])
+            S = cands.shape[1]
+            E0 = self.path_energies(np.repeat(X, S, axis=0), cands.reshape(B * S, N),
+                                    y).reshape(B, S)
+            better = (E0.min(axis=1) < r.value * (1 - 1e-9)) | ~r.converged
+            if not better.any():
+                return r
+            idx = np.flatnonzero(better)
+            Z = cands[idx, np.argmin(E0[idx], axis=1)]
+            alt = self._newton(X[idx], y, Z, lo[idx], hi[idx], self._zeros(idx.size))
+            take = alt.converged & ((alt.value < r.value[idx]) | ~r.converged[idx])
+            for field in ("value", "grad", "hess", "paths", "converged", "fixed"):
+                getattr(r, field)[idx[take]] = getattr(alt, field)[take]
+            return r
         lo, hi = self.bounds(X, y)
         if warm is not None:
             zw = self.shifted(np.asarray(warm, float), X, y)

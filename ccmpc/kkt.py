@@ -84,6 +84,11 @@ class ActiveSetNewton:
         Active-set updates allowed after a converged Newton solve whose active set proved
         wrong (violated constraints are added, wrong-signed multipliers dropped: a
         primal-dual active-set step), each followed by Newton again.
+    compile : bool
+        Compile the KKT functions to C (:func:`ccmpc.codegen.compiled`, cached).
+    refresh : callable, optional
+        ``refresh(w, p)``, called before every evaluation at ``w``; may rewrite the parameters
+        ``p`` in place (the implicit MPC re-expands its distance models at ``w`` there).
     """
 
     def __init__(self, nlp: dict, lbw, ubw, lbg, ubg, *, tol: float = 1e-6,

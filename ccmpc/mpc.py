@@ -1,6 +1,13 @@
 """The contraction-constrained multi-timescale MPC, paper equations (EMPC) and (EMPCu).
 
-Formulation (one NLP per sampling instant, built once with CasADi SX and solved by IPOPT)
+Two formulations share this module's results and checks (:class:`MPCResult`, :class:`Segment`,
+:meth:`ContractionMPC.plan_check`): the study's default, ``mpc.formulation: implicit``
+(:class:`ccmpc.mpc_implicit.ImplicitContractionMPC`: every squared distance an implicit function
+of the predicted state, no path variables), and this module's ``paths`` formulation, the former
+core, kept for the side-by-side comparison of ``bench/bench_mpc.py`` and as the unconstrained
+economic baseline (``constrained=False``).
+
+``paths`` formulation (one NLP per sampling instant, built once with CasADi SX, solved by IPOPT)
 -----------------------------------------------------------------------------------------
 Segments ``i = 1..p`` with interval ``tau_i``, ``N_i`` steps, metric ``M_i`` and rate ``beta_i``.
 Decision variables: inputs ``u_{i,j}`` and predicted states ``x_{i,j+1}`` (multiple shooting,

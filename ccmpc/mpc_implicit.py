@@ -58,7 +58,7 @@ from ccmpc.mpc import (
     input_energy,
 )
 
-UNROLL = 3
+UNROLL = 5
 """Newton steps (compiled calls) of a fast geodesic solve before the careful method
 (:class:`ccmpc.geodesic.SquaredDistance`)."""
 
@@ -399,13 +399,6 @@ class ImplicitContractionMPC(ContractionMPC):
         self._fresh = False
         E1_rhs = float(p[self._p_base - 1])
         self._warm = {"x": w, "lam_x": lam[0], "lam_g": lam[1]}
-        if self._newton is not None:
-            nr = self._newton.solve(w, lam[0], lam[1], p)
-            if nr.success and self._dist_ok:
-                sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
-                return self._finish_implicit(x, x_star, E0, d0, sol, "solved", nr.iterations,
-                                             t0, relaxed=self._relaxed, newton=True,
-                                             E1_rhs=E1_rhs)
         return self._cold(x, x_star, u_star, p, E0, d0, E1_rhs, t0, False, keep_paths=True,
                           relaxed=self._relaxed)
 
@@ -421,9 +414,11 @@ class ImplicitContractionMPC(ContractionMPC):
             relaxed = E1_min * (1.0 + self.phase1_tol) > E1_rhs
             if relaxed:
                 # no u in U meets the hard constraint: the applied input is the least violation
-                # (phase 1's minimiser), fixed; the rest of the plan is optimised behind it
+                # (phase 1's minimiser), fixed; the rest of the plan is optimised behind it.
+                # The first-step constraint then holds by construction (D(x_1) = E1_min) and is
+                # lifted in the NLP, whose models of D are only exact at their expansion point.
                 E1_rhs = E1_min * (1.0 + self.phase1_tol)
-                p[self._p_base - 1] = E1_rhs
+                p[self._p_base - 1] = E1_rhs + 1e6 * p[self._p_base - 2]
                 u_fix = u_p1
         else:
             relaxed = False
@@ -437,8 +432,7 @@ class ImplicitContractionMPC(ContractionMPC):
                 if self._newton is not None:
                     self._newton.lbw[sl] = u_fix
                     self._newton.ubw[sl] = u_fix
-                if (self._warm is not None and not target_changed and self._newton is not None
-                        and not keep_paths):
+                if self._warm is not None and not target_changed and self._newton is not None:
                     nr = self._newton.solve(self._warm["x"], self._warm["lam_x"],
                                             self._warm["lam_g"], p)
                     if nr.success and self._dist_ok:
@@ -446,6 +440,15 @@ class ImplicitContractionMPC(ContractionMPC):
                         return self._finish_implicit(x, x_star, E0, d0, sol, "solved",
                                                      nr.iterations, t0, relaxed=True,
                                                      newton=True, E1_rhs=E1_rhs)
+            elif keep_paths and self._warm is not None and self._newton is not None:
+                # a re-solve with new paths: Newton from the last solution first
+                nr = self._newton.solve(self._warm["x"], self._warm["lam_x"],
+                                        self._warm["lam_g"], p)
+                if nr.success and self._dist_ok:
+                    sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
+                    return self._finish_implicit(x, x_star, E0, d0, sol, "solved",
+                                                 nr.iterations, t0, relaxed=False,
+                                                 newton=True, E1_rhs=E1_rhs)
             return self._ipopt_rounds(x, x_star, u_star, p, E0, d0, E1_rhs, t0,
                                       target_changed, keep_paths, relaxed)
         finally:
@@ -569,17 +572,27 @@ class ImplicitContractionMPC(ContractionMPC):
                             u_star: np.ndarray) -> float:
         """Phase 1: ``min_{u in U} D_1(F(x_k, u, tau_1))`` by projected Newton in ``u`` with
         the implicit distance (gradient ``F_u^T grad D``, Gauss-Newton Hessian
-        ``F_u^T hess D F_u``, exact for models affine in ``u``), from the better of ``u*`` and
-        the last input. Returns the least energy and its input."""
+        ``F_u^T hess D F_u``, exact for models affine in ``u``), from the best of a grid of
+        ``U``, ``u*`` and the last input. Returns the least energy and its input."""
         lo, hi = self.u_bounds[:, 0], self.u_bounds[:, 1]
-        cands = [u_star] if self._last_u is None else [self._last_u, u_star]
-        best = None
-        for u0 in cands:
-            u = np.clip(np.asarray(u0, float), lo, hi)
-            r, Fu = self._first_energy(x, x_star, u)
-            if best is None or r.value[0] < best[0]:
-                best = (float(r.value[0]), u, r, Fu)
-        E, u, r, Fu = best
+        # D_1(F(x, u)) is not convex in u: start from the best of a grid of U (11 points per
+        # input for m <= 2, else 64 quasi-random points), u* and the last input
+        m = self.m
+        if m <= 2:
+            axes = [np.linspace(lo[i], hi[i], 11) for i in range(m)]
+            grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, m)
+        else:
+            grid = lo + (hi - lo) * np.random.default_rng(0).random((64, m))
+        cands = np.vstack([grid, np.clip(u_star, lo, hi)]
+                          + ([np.clip(self._last_u, lo, hi)] if self._last_u is not None else []))
+        step = self.process.casadi_step(self.segments[0].tau)
+        Xn = np.array(step.map(len(cands))(np.tile(x, (len(cands), 1)).T, cands.T)).T
+        sd = self._sd[0]
+        r0 = sd.solve(Xn, x_star, starts=2)
+        vals = np.where(r0.converged, r0.value, np.inf)
+        u = cands[int(np.argmin(vals))].copy()
+        r, Fu = self._first_energy(x, x_star, u)
+        E = float(r.value[0])
         for _ in range(30):
             g = Fu.T @ r.grad[0]
             H = Fu.T @ r.hess[0] @ Fu
