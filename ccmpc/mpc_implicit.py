@@ -58,6 +58,9 @@ from ccmpc.mpc import (
     input_energy,
 )
 
+PLAN_TOL = 1e-10
+"""Tolerance of the planned (later) relative contraction constraints, in units of ``E_ref``."""
+
 UNROLL = 5
 """Newton steps (compiled calls) of a fast geodesic solve before the careful method
 (:class:`ccmpc.geodesic.SquaredDistance`)."""
@@ -210,7 +213,11 @@ class ImplicitContractionMPC(ContractionMPC):
                         g.append(D_next - (1.0 - seg.beta) * D_prev - s * E_ref)
                 self._con_rows.append(len(lbg))
                 lbg.append(-np.inf)
-                ubg.append(0.0)
+                # the plan's rows to PLAN_TOL of E_ref (the independent plan check allows
+                # 1e-4 d_0 in distance, ~1e-8 E_ref): far down a long horizon the planned
+                # energies fall below what any solver resolves (k_hat = 101: 1e-16 E_ref)
+                ubg.append(PLAN_TOL if (i, j) != (0, 0) and self.plan_constraints == "relative"
+                           else 0.0)
                 x = xn
                 k += 1
                 t += seg.tau

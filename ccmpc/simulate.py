@@ -26,6 +26,10 @@ import pandas as pd
 from ccmpc.geodesic import DEFAULT_DEGREE, BoxGeodesicSolver, GeodesicSolver, MultiStartDistance
 from ccmpc.models import Process
 
+NO_SLACK = 1e-8
+"""A step counts as solved without slack (its plan is checked) when every relative slack of the
+planned constraints is at most this (IPOPT leaves ~1e-9 on an inactive bound; Newton 0)."""
+
 PLAN_EXCESS_TOL = 1e-4
 """A step whose plan's right-hand-side distances exceed the independent minimal ones by more
 than this (relative, ``plan_excess``) is solved again (``resolved``), issue 11."""
@@ -148,7 +152,7 @@ class MPCPolicy:
                 excess = self.mpc.plan_excess(res, x_star)
         viol = ratio = float("nan")
         if (self.mpc.constrained and res.success and not res.relaxed
-                and float(np.max(res.slack, initial=0.0)) <= 1e-6):
+                and float(np.max(res.slack, initial=0.0)) <= NO_SLACK):
             n_checked, n_bad, ratio = self.mpc.plan_check(res, x_star)
             viol = float(n_bad) if n_checked else float("nan")
         if res.success and np.all(np.isfinite(res.u)):
@@ -426,7 +430,7 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None) -> dict:
         "solved_fraction": float(solved.mean()),
         "fallback_steps": int(applied["fallback"].sum()),
         "relaxed_steps": int(applied["relaxed"].astype(bool).sum()),
-        "plan_relaxed_steps": int((applied["plan_slack"].fillna(0) > 1e-6).sum()),
+        "plan_relaxed_steps": int((applied["plan_slack"].fillna(0) > NO_SLACK).sum()),
         "plan_excess_max": float(np.nanmax(applied["plan_excess"].to_numpy(float), initial=0.0)),
         "plan_check": _plan_check_summary(applied),
         "newton_steps": int(applied["newton"].astype(bool).sum()),
