@@ -266,6 +266,7 @@ class ImplicitContractionMPC(ContractionMPC):
         self._memo: list[Any] = [None] * len(self.segments)
         self._problem = None
         self._u_fix = None
+        self._feasible_u = None
         self._last_lam = None
         self._relaxed = False
         for a in self._accurate + getattr(self, "_minimal", []):
@@ -347,6 +348,7 @@ class ImplicitContractionMPC(ContractionMPC):
         E0 = d0 * d0
         target_changed = self._last_target is None or not np.allclose(x_star, self._last_target)
         self._x_star = x_star
+        self._feasible_u = None
         self._fresh = True
         E1_rhs = (1.0 - self.segments[0].beta) * E0
         p = np.zeros(self._np)
@@ -476,7 +478,8 @@ class ImplicitContractionMPC(ContractionMPC):
                 self._fixed = [None] * len(self.segments)
                 self._fresh = True
         iterations, status, sol = 0, "solver_failed", None
-        for _ in range(self.rounds):
+        retried = False
+        for _ in range(self.rounds + 1):
             self._refresh(w, p, psd=True)
             solver = self.solver if args else self.solver_cold
             try:
@@ -488,6 +491,15 @@ class ImplicitContractionMPC(ContractionMPC):
             iterations += int(stats.get("iter_count", 0))
             status = _status(stats)
             if status not in ("solved", "acceptable"):
+                if args and not retried:
+                    # the model expanded at the warm start can be infeasible where the true
+                    # problem is not: start again from the input that meets the first step
+                    retried = True
+                    u0 = self._feasible_u if self._feasible_u is not None else u_star
+                    w = self._guess(x, np.clip(u0, self.u_bounds[:, 0], self.u_bounds[:, 1]))
+                    args = {}
+                    self._fresh = True
+                    continue
                 break
             w_new = np.array(out["x"]).ravel()
             sol = {"x": w_new, "f": float(out["f"]), "lam_x": np.array(out["lam_x"]).ravel(),
@@ -572,6 +584,7 @@ class ImplicitContractionMPC(ContractionMPC):
             u = np.clip(u, self.u_bounds[:, 0], self.u_bounds[:, 1])
             r, _ = self._first_energy(x, x_star, u)
             if r.converged[0] and r.value[0] <= E1_rhs * (1.0 - self.phase1_tol):
+                self._feasible_u = u
                 return True
         return False
 
@@ -627,6 +640,17 @@ class ImplicitContractionMPC(ContractionMPC):
         return E, u
 
     # ----------------------------------------------------------------------------------------
+    def plan_check(self, res: MPCResult, x_star: np.ndarray, rtol: float = 1e-3,
+                   atol_rel: float = 1e-4, starts: int | None = None,
+                   hints: dict | None = None) -> tuple[int, int, float]:
+        """:meth:`ccmpc.mpc.ContractionMPC.plan_check`, with the MPC's own geodesics added
+        to the check's starting paths (its multi-start alone can miss a minimal path that runs
+        along the region's boundary, and then report a violation that is not there)."""
+        if hints is None and self._last_sol is not None:
+            hints = {(i, int(k)): self._paths[i][j] for i, ks in enumerate(self._slots)
+                     if self._paths[i] is not None for j, k in enumerate(ks)}
+        return super().plan_check(res, x_star, rtol, atol_rel, starts, hints)
+
     def plan_excess(self, res: MPCResult, x_star: np.ndarray) -> float:
         """Largest ``D_i(x)/d_i(x)^2 - 1`` over the plan's right-hand-side states, with ``d_i``
         from an independent multi-start solve (:class:`ccmpc.geodesic.MultiStartDistance`) of
