@@ -208,8 +208,10 @@ DESCRIPTIONS = {
     "plan_checked_steps": "steps whose plan was checked (constrained MPC, solved, no slack)",
     "plan_worst_ratio": "largest planned d_i(x_j+1) / (sqrt(1 - beta_i) d_i(x_j)) of the plan "
                         "check (above 1: a planned constraint does not hold)",
-    "plan_excess_max": "largest E(c) / d^2 - 1 of the NLP's right-hand-side paths over the "
-                       "run (how far a path's energy is above the squared distance)",
+    "plan_excess_max": "largest D / d^2 - 1 of the plan's right-hand-side distances over the "
+                       "run, d from an independent multi-start of the same discretisation (0: "
+                       "every right-hand side is the minimal path's energy; steps above 1e-4 "
+                       "are solved again)",
 }
 
 _ROLE_DESCRIPTION = {
