@@ -244,7 +244,6 @@ class ActiveSetNewton:
             if it >= self.max_iter or (it - start >= 3 and err > prev_err):
                 return w, lam, it, f"KKT residual {err:.1e} after {it} iterations"
             prev_err = err
-
             rhs[:nf] = -self._gf[fi]
             rhs[nf:] = -r_c
             Hff = self._sub(self.H, fi, fi)
