@@ -233,23 +233,8 @@ class ContractionMPC:
         newton: bool = True,
         plan_constraints: str = "absolute",
     ) -> None:
-        self.process = process
-        self.segments = list(segments)
-        self.n, self.m = process.n, process.m
-        self.x_bounds = np.asarray(x_bounds, float).reshape(self.n, 2)
-        self.u_bounds = np.asarray(u_bounds, float).reshape(self.m, 2)
-        self.path_bounds = (
-            self.x_bounds
-            if path_bounds is None
-            else np.asarray(path_bounds, float).reshape(self.n, 2)
-        )
-        self.constrained = constrained
-        self.D = int(geodesic_degree)
-        self.penalty = float(penalty)
-        self.energy_floor = float(energy_floor)
-        if constrained and any(s.metric is None for s in self.segments):
-            raise ValueError("every segment needs a metric when constrained=True")
-        self.N = sum(s.N for s in self.segments)
+        self._init_common(process, segments, x_bounds, u_bounds, path_bounds, constrained,
+                          geodesic_degree, penalty, energy_floor, jit, newton, plan_constraints)
         # One distance: geodesics over paths inside the region that boxes the NLP's path nodes
         # (the metrics' certified region), for the measured state's d_1 and every check.
         self._distance = (
@@ -262,13 +247,6 @@ class ContractionMPC:
             if constrained
             else None
         )
-        self.jit = jit
-        self.use_newton = bool(newton)
-        if plan_constraints not in PLAN_CONSTRAINTS:
-            raise ValueError(f"mpc.plan_constraints: {plan_constraints!r} is not one of "
-                             f"{PLAN_CONSTRAINTS}")
-        self.plan_constraints = plan_constraints
-        self.phase1_tol = 1e-6
         self._p1_prev: tuple[np.ndarray, np.ndarray] | None = None
         self._build(cost, max_iter, tol)
         self._last_u: np.ndarray | None = None
@@ -281,6 +259,32 @@ class ContractionMPC:
                                             self.path_bounds)
         self._warm: dict | None = None
         self._last_target: np.ndarray | None = None
+
+    def _init_common(self, process, segments, x_bounds, u_bounds, path_bounds, constrained,
+                     geodesic_degree, penalty, energy_floor, jit, newton,
+                     plan_constraints) -> None:
+        """The attributes and checks both formulations share (see the class parameters)."""
+        if plan_constraints not in PLAN_CONSTRAINTS:
+            raise ValueError(f"mpc.plan_constraints: {plan_constraints!r} is not one of "
+                             f"{PLAN_CONSTRAINTS}")
+        self.process = process
+        self.segments = list(segments)
+        self.n, self.m = process.n, process.m
+        self.x_bounds = np.asarray(x_bounds, float).reshape(self.n, 2)
+        self.u_bounds = np.asarray(u_bounds, float).reshape(self.m, 2)
+        self.path_bounds = (self.x_bounds if path_bounds is None
+                            else np.asarray(path_bounds, float).reshape(self.n, 2))
+        self.constrained = constrained
+        self.D = int(geodesic_degree)
+        self.penalty = float(penalty)
+        self.energy_floor = float(energy_floor)
+        if constrained and any(s.metric is None for s in self.segments):
+            raise ValueError("every segment needs a metric when constrained=True")
+        self.N = sum(s.N for s in self.segments)
+        self.jit = jit
+        self.use_newton = bool(newton)
+        self.plan_constraints = plan_constraints
+        self.phase1_tol = 1e-6
 
     # ----------------------------------------------------------------------------------------
     def _build(self, cost: CostFn, max_iter: int, tol: float) -> None:

@@ -49,7 +49,6 @@ from ccmpc.geodesic import DEFAULT_DEGREE, MultiStartDistance, SquaredDistance
 from ccmpc.kkt import ActiveSetNewton
 from ccmpc.models import Process
 from ccmpc.mpc import (
-    PLAN_CONSTRAINTS,
     ContractionMPC,
     CostFn,
     MPCResult,
@@ -102,27 +101,8 @@ class ImplicitContractionMPC(ContractionMPC):
         if not constrained:
             raise ValueError("the implicit formulation needs contraction constraints; use "
                              "ContractionMPC for the unconstrained baseline")
-        if plan_constraints not in PLAN_CONSTRAINTS:
-            raise ValueError(f"mpc.plan_constraints: {plan_constraints!r} is not one of "
-                             f"{PLAN_CONSTRAINTS}")
-        if any(s.metric is None for s in segments):
-            raise ValueError("every segment needs a metric when constrained=True")
-        self.process = process
-        self.segments = list(segments)
-        self.n, self.m = process.n, process.m
-        self.x_bounds = np.asarray(x_bounds, float).reshape(self.n, 2)
-        self.u_bounds = np.asarray(u_bounds, float).reshape(self.m, 2)
-        self.path_bounds = (self.x_bounds if path_bounds is None
-                            else np.asarray(path_bounds, float).reshape(self.n, 2))
-        self.constrained = True
-        self.D = int(geodesic_degree)
-        self.penalty = float(penalty)
-        self.energy_floor = float(energy_floor)
-        self.N = sum(s.N for s in self.segments)
-        self.jit = jit
-        self.use_newton = bool(newton)
-        self.plan_constraints = plan_constraints
-        self.phase1_tol = 1e-6
+        self._init_common(process, segments, x_bounds, u_bounds, path_bounds, True,
+                          geodesic_degree, penalty, energy_floor, jit, newton, plan_constraints)
         self.rounds = int(rounds)
         # one distance per segment metric: region-boxed, degree D, compiled
         self._sd = [SquaredDistance(sg.metric.M_casadi, self.n, self.D, self.path_bounds,
@@ -357,13 +337,23 @@ class ImplicitContractionMPC(ContractionMPC):
         self._problem = (x, x_star, u_star, p, E0, d0)
         if E0 <= self.energy_floor:
             return self._at_target(x, x_star, u_star, E0, d0, t0)
-        if self._warm is not None and not target_changed and self._newton is not None:
-            nr = self._newton.solve(self._warm["x"], self._warm["lam_x"], self._warm["lam_g"], p)
-            if nr.success and self._dist_ok:
-                sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
-                return self._finish_implicit(x, x_star, E0, d0, sol, "solved", nr.iterations,
-                                             t0, relaxed=False, newton=True, E1_rhs=E1_rhs)
+        if not target_changed:
+            res = self._newton_from_warm(x, x_star, E0, d0, p, t0, False, E1_rhs)
+            if res is not None:
+                return res
         return self._cold(x, x_star, u_star, p, E0, d0, E1_rhs, t0, target_changed)
+
+    def _newton_from_warm(self, x, x_star, E0, d0, p, t0, relaxed, E1_rhs) -> MPCResult | None:
+        """The verified Newton step from the last solution (its active set) for the problem
+        ``p``: the finished result when it verifies with converged distances, else None."""
+        if self._warm is None or self._newton is None:
+            return None
+        nr = self._newton.solve(self._warm["x"], self._warm["lam_x"], self._warm["lam_g"], p)
+        if not (nr.success and self._dist_ok):
+            return None
+        sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
+        return self._finish_implicit(x, x_star, E0, d0, sol, "solved", nr.iterations, t0,
+                                     relaxed=relaxed, newton=True, E1_rhs=E1_rhs)
 
     def _at_target(self, x, x_star, u_star, E0, d0, t0) -> MPCResult:
         """At the target (``d_1(x_k, x*)^2 <= energy_floor``): the contraction constraints
@@ -441,23 +431,13 @@ class ImplicitContractionMPC(ContractionMPC):
                 if self._newton is not None:
                     self._newton.lbw[sl] = u_fix
                     self._newton.ubw[sl] = u_fix
-                if self._warm is not None and not target_changed and self._newton is not None:
-                    nr = self._newton.solve(self._warm["x"], self._warm["lam_x"],
-                                            self._warm["lam_g"], p)
-                    if nr.success and self._dist_ok:
-                        sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
-                        return self._finish_implicit(x, x_star, E0, d0, sol, "solved",
-                                                     nr.iterations, t0, relaxed=True,
-                                                     newton=True, E1_rhs=E1_rhs)
-            elif keep_paths and self._warm is not None and self._newton is not None:
-                # a re-solve with new paths: Newton from the last solution first
-                nr = self._newton.solve(self._warm["x"], self._warm["lam_x"],
-                                        self._warm["lam_g"], p)
-                if nr.success and self._dist_ok:
-                    sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
-                    return self._finish_implicit(x, x_star, E0, d0, sol, "solved",
-                                                 nr.iterations, t0, relaxed=False,
-                                                 newton=True, E1_rhs=E1_rhs)
+            if (u_fix is not None or keep_paths) and not target_changed:
+                # a relaxed step (the input fixed) or a re-solve with new paths: Newton from
+                # the last solution first
+                res = self._newton_from_warm(x, x_star, E0, d0, p, t0, u_fix is not None,
+                                             E1_rhs)
+                if res is not None:
+                    return res
             return self._ipopt_rounds(x, x_star, u_star, p, E0, d0, E1_rhs, t0,
                                       target_changed, keep_paths, relaxed)
         finally:

@@ -886,27 +886,11 @@ def baselines_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
         summ = summaries.get(rid)
         status, reason = run_status(summ)
         s = summ or {}
-        segs = run_segments(s)
-        controller = s.get("controller") or (
-            "mpc" if role in ("main", "single_timescale") else role
-        )
-        within = s.get("all_targets_within_1pct")
         rows.append(
             {
-                "controller": role,
-                "method": method_label(segs, controller) if segs else "",
+                **_run_row(s, role, dt, proc),
                 "run_id": rid,
-                "predicted_steps": cc.predicted_steps(segs, dt) if segs else None,
-                "iae": _num(s.get("iae")),
-                **iae_per_state(s, proc),
-                "control_energy": _num(s.get("control_energy")),
-                "economic_cost": _num(s.get("economic_cost")),
                 **solve_times(s),
-                "solved_fraction": solved_fraction(s),
-                "relaxed_steps": s.get("relaxed_steps"),
-                "fallback_steps": s.get("fallback_steps"),
-                "audit_fraction": _num(s.get("audit_fraction")),
-                "all_targets_within_1pct": None if within is None else bool(within),
                 "status": status,
                 "reason": reason,
             }
@@ -921,6 +905,28 @@ def baselines_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
         df[col] = df[col].astype("Int64")
     df["all_targets_within_1pct"] = df["all_targets_within_1pct"].astype("boolean")
     return df
+
+
+def _run_row(s: Mapping, role: str, dt: float, proc: Any) -> dict:
+    """The columns a run's row shares in the baselines and scenarios tables: its controller
+    (``role``) and method, horizon, tracking, cost and solver outcome, from its summary ``s``."""
+    segs = run_segments(s)
+    controller = s.get("controller") or ("mpc" if role in ("main", "single_timescale") else role)
+    within = s.get("all_targets_within_1pct")
+    return {
+        "controller": role,
+        "method": method_label(segs, controller) if segs else "",
+        "predicted_steps": cc.predicted_steps(segs, dt) if segs else None,
+        "iae": _num(s.get("iae")),
+        **iae_per_state(s, proc),
+        "control_energy": _num(s.get("control_energy")),
+        "economic_cost": _num(s.get("economic_cost")),
+        "solved_fraction": solved_fraction(s),
+        "relaxed_steps": s.get("relaxed_steps"),
+        "fallback_steps": s.get("fallback_steps"),
+        "audit_fraction": _num(s.get("audit_fraction")),
+        "all_targets_within_1pct": None if within is None else bool(within),
+    }
 
 
 def _role(base_id: str) -> str:
@@ -941,28 +947,13 @@ def scenarios_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
         summ = summaries.get(rid)
         status, reason = run_status(summ)
         s = summ or {}
-        segs = run_segments(s)
-        role = _role(entry["base"])
-        controller = s.get("controller") or (
-            "mpc" if role in ("main", "single_timescale") else role)
         audit = s.get("audit") or {}
         plan = s.get("plan_check") or {}
-        within = s.get("all_targets_within_1pct")
         rows.append(
             {
                 "run_id": rid,
                 "scenario": entry["scenario"],
-                "controller": role,
-                "method": method_label(segs, controller) if segs else "",
-                "predicted_steps": cc.predicted_steps(segs, dt) if segs else None,
-                "iae": _num(s.get("iae")),
-                **iae_per_state(s, proc),
-                "control_energy": _num(s.get("control_energy")),
-                "economic_cost": _num(s.get("economic_cost")),
-                "solved_fraction": solved_fraction(s),
-                "relaxed_steps": s.get("relaxed_steps"),
-                "fallback_steps": s.get("fallback_steps"),
-                "audit_fraction": _num(s.get("audit_fraction")),
+                **_run_row(s, _role(entry["base"]), dt, proc),
                 "audit_worst_ratio": _num(audit.get("worst_ratio")),
                 "audit_required_ratio": _num(audit.get("required_ratio")),
                 "plan_violating_steps": plan.get("violating_steps"),
@@ -970,7 +961,6 @@ def scenarios_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
                 "plan_worst_ratio": _num(plan.get("worst_ratio")),
                 "plan_excess_max": _num(s.get("plan_excess_max")),
                 **{k: v for k, v in solve_times(s).items() if k in ("median_s", "p95_s")},
-                "all_targets_within_1pct": None if within is None else bool(within),
                 "status": status,
                 "reason": reason,
             }

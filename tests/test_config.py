@@ -148,18 +148,8 @@ def test_shipped_configs_are_valid(name):
     assert cfg["mpc"]["penalty"] > 0 and cfg["synthesis"]["margin"] > 0
 
 
-@pytest.mark.parametrize(("mutate", "field"), BAD_CASES)
+@pytest.mark.parametrize(("mutate", "field"), BAD_CASES + SCENARIO_BAD_CASES)
 def test_invalid_config_is_rejected_naming_its_field(mutate, field):
-    cfg = copy.deepcopy(BASE)
-    mutate(cfg)
-    with pytest.raises(cc.ConfigError) as info:
-        cc.validate(cfg)
-    assert info.value.field == field, str(info.value)
-    assert "\n" not in str(info.value)
-
-
-@pytest.mark.parametrize(("mutate", "field"), SCENARIO_BAD_CASES)
-def test_invalid_named_scenario_is_rejected_naming_its_field(mutate, field):
     cfg = copy.deepcopy(BASE)
     mutate(cfg)
     with pytest.raises(cc.ConfigError) as info:
