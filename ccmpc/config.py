@@ -180,10 +180,11 @@ def validate(cfg: Any) -> dict:
         field = f"scenarios.{sid}"
         _validate_scenario(field, scen, process, plant["model"], xbox, ubox, rbox)
         for j, rid in enumerate(scen["runs"]):
-            if rid not in base_ids:
+            if rid not in base_ids + ["sweep"]:
                 raise ConfigError(f"{field}.runs[{j}]", f"{rid!r} is not a run of this config "
-                                                        f"(main or a configured baseline: "
-                                                        f"{', '.join(base_ids)})")
+                                                        f"(main, a configured baseline or "
+                                                        f"sweep: {', '.join(base_ids)}, sweep)")
+    _validate_robustness(cfg, base_ids, n)
     for key in ("u_ref", "u_scale"):
         vals = cfg["mpc"].get(key)
         if vals is not None and len(vals) != m:
@@ -217,6 +218,15 @@ def _validate_scenario(field: str, scen: dict, process: Process, model: str, xbo
     held by a ``u*`` in ``bounds.u``."""
     n = process.n
     _check_point(f"{field}.x0", scen["x0"], xbox, "bounds.x")
+    price = scen.get("price") or []
+    if price and price[0]["t"] != 0:
+        raise ConfigError(f"{field}.price[0].t", "the first price must take effect at t = 0")
+    for j, entry in enumerate(price):
+        if j and not entry["t"] > price[j - 1]["t"]:
+            raise ConfigError(f"{field}.price[{j}].t", "price times must increase strictly")
+        if not entry["t"] < scen["t_end"]:
+            raise ConfigError(f"{field}.price[{j}].t",
+                              f"must be before {field}.t_end = {scen['t_end']:g}")
     targets = scen["targets"]
     if targets[0]["t"] != 0:
         raise ConfigError(f"{field}.targets[0].t", "the first target must take effect at t = 0")
@@ -245,6 +255,43 @@ def _validate_scenario(field: str, scen: dict, process: Process, model: str, xbo
             if not lo <= v <= hi:
                 raise ConfigError(f"{f}.x", f"needs u*[{i}] = {v:.4g}, outside bounds.u "
                                             f"[{lo:g}, {hi:g}]")
+
+
+def _validate_robustness(cfg: dict, base_ids: list[str], n: int) -> None:
+    """``robustness``: its runs are base runs of this config; each case's disturbance names
+    parameters the process knows (validated by its ``PARAMS_SCHEMA``) and takes effect before
+    ``scenario.t_end``; ``noise_std`` has one value or one per state."""
+    rob = cfg.get("robustness", {})
+    for j, rid in enumerate(rob.get("runs", [])):
+        if rid not in base_ids:
+            raise ConfigError(f"robustness.runs[{j}]", f"{rid!r} is not a run of this config "
+                                                       f"(main or a configured baseline: "
+                                                       f"{', '.join(base_ids)})")
+    model = cfg["plant"]["model"]
+    for cid, case in rob.get("cases", {}).items():
+        f = f"robustness.cases.{cid}"
+        dist = case.get("disturbance")
+        if dist:
+            unknown = sorted(set(dist["params"]) - set(cfg["plant"]["params"]))
+            if unknown:
+                raise ConfigError(f"{f}.disturbance.params",
+                                  f"{unknown[0]!r} is not a parameter of {model} "
+                                  f"(known: {', '.join(sorted(cfg['plant']['params']))})")
+            try:
+                params = params_with_defaults(model, {**cfg["plant"]["params"],
+                                                      **dist["params"]})
+                make_process(model, params, case["plant"])
+            except (TypeError, ValueError) as exc:
+                err = _one_line_error(exc, f"{f}.disturbance.params")
+                field = err.field.replace("plant.params", f"{f}.disturbance.params", 1)
+                raise ConfigError(field, str(err).split(": ", 2)[-1]) from None
+            if not dist["t"] < cfg["scenario"]["t_end"]:
+                raise ConfigError(f"{f}.disturbance.t", f"must be before scenario.t_end = "
+                                                        f"{cfg['scenario']['t_end']:g}")
+        std = case.get("noise_std")
+        if isinstance(std, list) and len(std) not in (1, n):
+            raise ConfigError(f"{f}.noise_std", f"needs 1 or {n} components (one per state), "
+                                                f"got {len(std)}")
 
 
 def _validate_scaling(cfg: dict) -> None:
@@ -352,6 +399,9 @@ def _base_runs(cfg: dict) -> list[dict]:
         if name == "single_timescale":
             k_hat = predicted_steps(segs, dt)
             spec = {"controller": "mpc", "segments": [{"tau": dt, "N": k_hat, "beta": beta}]}
+        elif name == "short_horizon":  # equal effort: the main MPC's decisions, tau_Delta each
+            spec = {"controller": "mpc",
+                    "segments": [{"tau": dt, "N": sum(s["N"] for s in segs), "beta": beta}]}
         elif name == "unconstrained":
             spec = {"controller": "unconstrained", "segments": segs}
         else:
@@ -447,7 +497,7 @@ def named_scenario(cfg: dict, scenario_id: str) -> dict:
         scen = cfg.get("scenarios", {})[scenario_id]
     except KeyError:
         raise ConfigError("scenarios", f"no scenario {scenario_id!r} in this config") from None
-    return {k: copy.deepcopy(scen[k]) for k in ("x0", "t_end", "targets")}
+    return {k: copy.deepcopy(scen[k]) for k in ("x0", "t_end", "targets", "price") if k in scen}
 
 
 def scenario_runs(cfg: dict) -> list[dict]:
@@ -456,14 +506,40 @@ def scenario_runs(cfg: dict) -> list[dict]:
     base run's controller and segments, ``scenario`` the scenario id and ``base`` the base run's
     id; ``id`` is :func:`scenario_run_id`."""
     base = {r["id"]: r for r in _base_runs(cfg)}
+    sweep_ids = [r for r in base if r.startswith("sweep/")]
     out = []
     for sid, scen in cfg.get("scenarios", {}).items():
-        for j, bid in enumerate(scen.get("runs", ["main"])):
-            if bid not in base:  # validate() says so first; this is a config it did not see
-                raise ConfigError(f"scenarios.{sid}.runs[{j}]", f"no run {bid!r} in this config")
-            spec = base[bid]
-            out.append({"id": scenario_run_id(sid, bid), "controller": spec["controller"],
-                        "segments": copy.deepcopy(spec["segments"]), "scenario": sid,
+        for j, entry in enumerate(scen.get("runs", ["main"])):
+            for bid in (sweep_ids if entry == "sweep" else [entry]):
+                if bid not in base:  # validate() says so first; a config it did not see
+                    raise ConfigError(f"scenarios.{sid}.runs[{j}]",
+                                      f"no run {bid!r} in this config")
+                spec = base[bid]
+                out.append({"id": scenario_run_id(sid, bid), "controller": spec["controller"],
+                            "segments": copy.deepcopy(spec["segments"]), "scenario": sid,
+                            "base": bid})
+    return out
+
+
+def robustness_run_id(case_id: str, base_id: str) -> str:
+    """The run id of base run ``base_id`` under ``robustness.cases.<case_id>``:
+    ``robust-<case_id>/<base_id>``."""
+    return f"robust-{case_id}/{base_id}"
+
+
+def robustness_runs(cfg: dict) -> list[dict]:
+    """The robustness runs (``robustness``): for every case and every base run in
+    ``robustness.runs``, ``{id, controller, segments, robustness, base}`` on the paper's
+    scenario, ``robustness`` the case id."""
+    rob = cfg.get("robustness", {})
+    base = {r["id"]: r for r in _base_runs(cfg)}
+    out = []
+    for cid in rob.get("cases", {}):
+        for j, bid in enumerate(rob.get("runs", ["main"])):
+            if bid not in base:
+                raise ConfigError(f"robustness.runs[{j}]", f"no run {bid!r} in this config")
+            out.append({"id": robustness_run_id(cid, bid), "controller": base[bid]["controller"],
+                        "segments": copy.deepcopy(base[bid]["segments"]), "robustness": cid,
                         "base": bid})
     return out
 
@@ -489,6 +565,7 @@ def runs(cfg: dict) -> list[dict]:
             out.append({"id": point["run_id"], "controller": "mpc",
                         "segments": point["segments"]})
     out += scenario_runs(cfg)
+    out += robustness_runs(cfg)
     return out
 
 
@@ -532,4 +609,8 @@ def case_config(cfg: dict, run_id: str) -> dict:
     case = {**{k: copy.deepcopy(cfg[k]) for k in keys}, "mpc": mpc, "run": spec}
     if spec.get("scenario") is not None:
         case["scenario"] = named_scenario(cfg, spec["scenario"])
+    if spec.get("robustness") is not None:  # the plant as the case has it, and its perturbation
+        rc = copy.deepcopy(cfg["robustness"]["cases"][spec["robustness"]])
+        case["plant"]["discretisation"] = rc.pop("plant", "exact")
+        case["perturbation"] = rc
     return case

@@ -76,6 +76,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ccmpc.economics import PriceProfile, stage_weights
 from ccmpc.geodesic import (
     DEFAULT_DEGREE,
     BoxGeodesicSolver,
@@ -193,6 +194,10 @@ class ContractionMPC:
         ``False`` drops the contraction constraints: the purely economic MPC baseline.
     cost : callable
         ``l(x, u, tau)``.
+    price : ccmpc.economics.PriceProfile, optional
+        A known price ``p(t)``: the term of predicted step ``j`` is weighted by
+        ``pbar_j tau_j / tau_Delta`` (:mod:`ccmpc.economics`); ``solve(..., t=)`` gives the
+        time. Default none: (multi_cost) as in the paper.
     geodesic_degree : int
         Degree ``D`` of the paths inside the NLP.
     penalty : float
@@ -223,6 +228,7 @@ class ContractionMPC:
         path_bounds: np.ndarray | None = None,
         constrained: bool = True,
         cost: CostFn = input_energy,
+        price: PriceProfile | None = None,
         geodesic_degree: int = 4,
         distance_degree: int | None = None,
         penalty: float = 1e4,
@@ -235,6 +241,7 @@ class ContractionMPC:
     ) -> None:
         self._init_common(process, segments, x_bounds, u_bounds, path_bounds, constrained,
                           geodesic_degree, penalty, energy_floor, jit, newton, plan_constraints)
+        self.price = price
         # One distance: geodesics over paths inside the region that boxes the NLP's path nodes
         # (the metrics' certified region), for the measured state's d_1 and every check.
         self._distance = (
@@ -285,6 +292,12 @@ class ContractionMPC:
         self.use_newton = bool(newton)
         self.plan_constraints = plan_constraints
         self.phase1_tol = 1e-6
+        self.price: PriceProfile | None = None
+
+    def stage_weights(self, t: float) -> np.ndarray:
+        """The weights of the predicted steps' terms of (multi_cost) for a plan made at time
+        ``t``: ``pbar_j tau_j / tau_Delta`` under :attr:`price`, else 1 (the paper)."""
+        return stage_weights(self.price, t, self._plan_t, self.segments[0].tau)
 
     # ----------------------------------------------------------------------------------------
     def _build(self, cost: CostFn, max_iter: int, tol: float) -> None:
@@ -294,6 +307,7 @@ class ContractionMPC:
         E0 = ca.SX.sym("E0")  # d_1(x_k, x*)^2
         E_ref = ca.SX.sym("E_ref")  # max(E0, floor): the slacks are relative to it
         E1_rhs = ca.SX.sym("E1_rhs")  # max((1 - beta_1) E0, least achievable E_1) (phase 1)
+        cw = ca.SX.sym("stage_weights", self.N)  # (multi_cost)'s weights (ccmpc.economics)
         w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
         self._idx: dict[str, list] = {"u": [], "x": [], "path": [], "slack": []}
         nw = 0
@@ -335,7 +349,7 @@ class ContractionMPC:
                 g.append(step(x, u) - xn)
                 lbg.extend([0.0] * n)
                 ubg.extend([0.0] * n)
-                J = J + cost(x, u, seg.tau)
+                J = J + cw[len(self._idx['u']) - 1] * cost(x, u, seg.tau)
                 if self.constrained:
                     last = j == seg.N - 1
                     E_next = self._path(xn, xs, M, add, g, lbg, ubg, kkt=not last)
@@ -366,7 +380,7 @@ class ContractionMPC:
         if slack_terms:
             J = J + self.penalty * ca.sum1(ca.vertcat(*slack_terms))
         wv = ca.vertcat(*[ca.vec(v) for v in w])
-        p = ca.vertcat(xk, xs, E0, E_ref, E1_rhs)
+        p = ca.vertcat(xk, xs, E0, E_ref, E1_rhs, cw)
         nlp = {"x": wv, "f": J, "g": ca.vertcat(*g), "p": p}
         opts = {
             "ipopt.print_level": 0,
@@ -472,9 +486,11 @@ class ContractionMPC:
         return starts
 
     def solve(
-        self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray | None = None
+        self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray | None = None,
+        t: float = 0.0,
     ) -> MPCResult:
-        """Solve (EMPC) at the measured state ``x`` for the target ``x*``; warm-started."""
+        """Solve (EMPC) at the measured state ``x`` for the target ``x*``; warm-started.
+        ``t`` is the time of the measurement (it sets the stage weights of a price)."""
         x = np.asarray(x, float).reshape(self.n)
         x_star = np.asarray(x_star, float).reshape(self.n)
         u_star = (
@@ -493,12 +509,13 @@ class ContractionMPC:
             w0 = self._warm["x"]
             args = {"lam_x0": self._warm["lam_x"], "lam_g0": self._warm["lam_g"]}
         E1_rhs = (1.0 - self.segments[0].beta) * E0
+        cw = self.stage_weights(t)
         relaxed = False
         if args and self._newton is not None:
             # Fast path: Newton on the KKT system with the previous active set and the hard
             # first-step bound; a verified result is a strict local minimiser of this NLP (and
             # proves the hard constraint feasible, so phase 1 is not needed).
-            p = np.concatenate([x, x_star, [E0, max(E0, self.energy_floor), E1_rhs]])
+            p = np.concatenate([x, x_star, [E0, max(E0, self.energy_floor), E1_rhs], cw])
             nr = self._newton.solve(w0, args["lam_x0"], args["lam_g0"], p)
             if nr.success:
                 sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
@@ -508,7 +525,7 @@ class ContractionMPC:
             E1_min = self._least_first_energy(x, x_star, u_star)
             relaxed = E1_min * (1.0 + self.phase1_tol) > E1_rhs
             E1_rhs = max(E1_rhs, E1_min * (1.0 + self.phase1_tol))
-        p = np.concatenate([x, x_star, [E0, max(E0, self.energy_floor), E1_rhs]])
+        p = np.concatenate([x, x_star, [E0, max(E0, self.energy_floor), E1_rhs], cw])
         sol, stats, status = self._run(w0, p, args)
         iterations = int(stats.get("iter_count", 0))
         if args and self.constrained and not self._clean(sol, status):

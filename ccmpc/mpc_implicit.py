@@ -45,6 +45,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ccmpc.economics import PriceProfile
 from ccmpc.geodesic import DEFAULT_DEGREE, MultiStartDistance, SquaredDistance
 from ccmpc.kkt import ActiveSetNewton
 from ccmpc.models import Process
@@ -86,6 +87,7 @@ class ImplicitContractionMPC(ContractionMPC):
         path_bounds: np.ndarray | None = None,
         constrained: bool = True,
         cost: CostFn = input_energy,
+        price: PriceProfile | None = None,
         geodesic_degree: int = 4,
         distance_degree: int | None = None,
         penalty: float = 1e4,
@@ -103,6 +105,7 @@ class ImplicitContractionMPC(ContractionMPC):
                              "ContractionMPC for the unconstrained baseline")
         self._init_common(process, segments, x_bounds, u_bounds, path_bounds, True,
                           geodesic_degree, penalty, energy_floor, jit, newton, plan_constraints)
+        self.price = price
         self.rounds = int(rounds)
         # one distance per segment metric: region-boxed, degree D, compiled
         self._sd = [SquaredDistance(sg.metric.M_casadi, self.n, self.D, self.path_bounds,
@@ -134,6 +137,7 @@ class ImplicitContractionMPC(ContractionMPC):
         n, m = self.n, self.m
         xk, xs = ca.SX.sym("x_k", n), ca.SX.sym("x_star", n)
         E0, E_ref, E1_rhs = ca.SX.sym("E0"), ca.SX.sym("E_ref"), ca.SX.sym("E1_rhs")
+        cw = ca.SX.sym("stage_weights", self.N)  # (multi_cost)'s weights, last in p
         # slot parameters: expansion point, value, gradient, Hessian of D
         slot_p, models = [], []
         for i in range(len(self.segments)):
@@ -178,7 +182,7 @@ class ImplicitContractionMPC(ContractionMPC):
                 g.append(step(x, u) - xn)
                 lbg.extend([0.0] * n)
                 ubg.extend([0.0] * n)
-                J = J + cost(x, u, seg.tau)
+                J = J + cw[k] * cost(x, u, seg.tau)
                 D_next = model(i, k + 1, xn)
                 if i == 0 and j == 0:
                     g.append((D_next - E1_rhs) / E_ref)
@@ -205,7 +209,7 @@ class ImplicitContractionMPC(ContractionMPC):
         if slacks:
             J = J + self.penalty * ca.sum1(ca.vertcat(*slacks))
         wv = ca.vertcat(*[ca.vec(v) for v in w])
-        p = ca.vertcat(xk, xs, E0, E_ref, E1_rhs, *slot_p)
+        p = ca.vertcat(xk, xs, E0, E_ref, E1_rhs, *slot_p, cw)
         self._np = p.numel()
         nlp = {"x": wv, "f": J, "g": ca.vertcat(*g), "p": p}
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
@@ -317,8 +321,9 @@ class ImplicitContractionMPC(ContractionMPC):
 
     # ----------------------------------------------------------------------------------------
     def solve(self, x: np.ndarray, x_star: np.ndarray,
-              u_star: np.ndarray | None = None) -> MPCResult:
-        """Solve (EMPC) at the measured state ``x`` for the target ``x*``; warm-started."""
+              u_star: np.ndarray | None = None, t: float = 0.0) -> MPCResult:
+        """Solve (EMPC) at the measured state ``x`` for the target ``x*``; warm-started.
+        ``t`` is the time of the measurement (it sets the stage weights of a price)."""
         x = np.asarray(x, float).reshape(self.n)
         x_star = np.asarray(x_star, float).reshape(self.n)
         u_star = (np.asarray(u_star, float).reshape(self.m) if u_star is not None
@@ -334,6 +339,7 @@ class ImplicitContractionMPC(ContractionMPC):
         p = np.zeros(self._np)
         p[:2 * self.n] = np.concatenate([x, x_star])
         p[2 * self.n:self._p_base] = [E0, max(E0, self.energy_floor), E1_rhs]
+        p[self._np - self.N:] = self.stage_weights(t)
         self._problem = (x, x_star, u_star, p, E0, d0)
         if E0 <= self.energy_floor:
             return self._at_target(x, x_star, u_star, E0, d0, t0)

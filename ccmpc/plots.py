@@ -56,7 +56,9 @@ STYLES = {
     "baseline-single_timescale": {"color": "#0072B2", "lw": 1.2, "ls": "--"},
     "baseline-unconstrained": {"color": "#D55E00", "lw": 1.2, "ls": "-."},
     "baseline-contraction_controller": {"color": "#009E73", "lw": 1.2, "ls": ":"},
+    "baseline-short_horizon": {"color": "#E69F00", "lw": 1.2, "ls": (0, (6, 1.5, 1, 1.5))},
 }
+PRICE_STYLE = {"color": "#F0E442", "alpha": 0.35, "lw": 0, "zorder": 0}
 TARGET_STYLE = {"color": "#CC79A7", "lw": 1.0, "ls": (0, (4, 2)), "zorder": 2}
 BOUND_STYLE = {"color": "0.35", "lw": 0.9, "ls": (0, (1, 1.5))}
 STATE_COLORS = ["#0072B2", "#D55E00", "#009E73", "#E69F00", "#56B4E9", "#CC79A7"]
@@ -262,11 +264,19 @@ def simulation_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
             applied = traj.iloc[:-1]
             for j, col in enumerate(us_cols):
                 axes[n + j].step(applied["t"], applied[col], where="post", **st)
-        axes[-1].set_xlabel(_time_label(proc, "grey lines: target changes"))
+        note = "grey lines: target changes"
+        peaks = _price_peaks(scen)
+        if peaks:
+            note += "; shaded: price above its least value"
+            axes[n].fill_between([], [], label="price peak (p above its least value)",
+                                 color=PRICE_STYLE["color"], alpha=PRICE_STYLE["alpha"])
+        axes[-1].set_xlabel(_time_label(proc, note))
         for ax in axes:
             ax.set_xlim(0.0, t_end)
             for ts in _target_switches(scen):
                 ax.axvline(ts, color="0.7", lw=0.6, zorder=0)
+            for a, b, _ in peaks:
+                ax.axvspan(a, b, **PRICE_STYLE)
         handles, labels = [], []
         for ax in (axes[0], axes[n]):
             h, lab = ax.get_legend_handles_labels()
@@ -274,6 +284,99 @@ def simulation_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
             labels += lab
         fig.legend(handles, labels, loc="outside upper center", ncol=3, frameon=False,
                    title=title or None, title_fontproperties={"weight": "bold", "size": 9})
+    return fig
+
+
+def _price_peaks(scen: Mapping) -> list[tuple[float, float, float]]:
+    """``[(t0, t1, p)]``: the intervals of a scenario's price above its least value."""
+    price = scen.get("price") or []
+    if not price:
+        return []
+    low = min(float(e["p"]) for e in price)
+    ends = [float(e["t"]) for e in price[1:]] + [float(scen["t_end"])]
+    return [(float(e["t"]), b, float(e["p"])) for e, b in zip(price, ends, strict=True)
+            if float(e["p"]) > low]
+
+
+EQUAL_EFFORT_STYLE = {"main": "black", "short_horizon": "#E69F00",
+                      "single_timescale": "#0072B2", "contraction_controller": "#009E73"}
+
+
+def equal_effort_figure(df: pd.DataFrame, context: Mapping) -> Figure:
+    """The equal-effort table (:func:`ccmpc.tables.equal_effort_table`): per scenario, the
+    energy cost of each controller relative to the main MPC's (left) and the median solve time
+    against the number of decisions (right, log scale)."""
+    proc = ct.process_of(context)
+    tu = ct.time_unit(proc)
+    fig = new_figure(3.4)
+    scens = list(dict.fromkeys(df["scenario"].astype(str)))
+    roles = [r for r in ct.EQUAL_EFFORT_ROLES if r in set(df["controller"])]
+    with mpl.rc_context(RC):
+        ax, bx = fig.subplots(1, 2)
+        width = 0.8 / max(len(roles), 1)
+        for j, role in enumerate(roles):
+            sub = df[df["controller"] == role].set_index("scenario")
+            vals = [float(sub["energy_cost_vs_main"].get(sc, np.nan)) if sc in sub.index
+                    else np.nan for sc in scens]
+            look = sub["lookahead_s"].dropna()
+            dec = sub["decisions"].dropna()
+            label = (f"{role.replace('_', ' ')}: {int(dec.iloc[0]) if len(dec) else '?'} "
+                     f"decisions, {cc.fmt(float(look.iloc[0])) if len(look) else '?'}"
+                     f"{' ' + tu if tu else ''} ahead")
+            ax.bar(np.arange(len(scens)) + (j - (len(roles) - 1) / 2) * width, vals, width,
+                   color=EQUAL_EFFORT_STYLE.get(role, "0.5"), label=label)
+            ok = sub[(sub["status"] == "completed") & (sub["decisions"] > 0)]
+            if len(ok):
+                bx.scatter(ok["decisions"].astype(float), ok["median_s"].astype(float) * 1e3,
+                           color=EQUAL_EFFORT_STYLE.get(role, "0.5"), s=22, zorder=3)
+        ax.axhline(1.0, color="0.3", lw=0.8)
+        ax.set_xticks(np.arange(len(scens)), scens)
+        ax.set_ylabel("energy cost / main MPC's")
+        ax.set_title("energy cost Σ p̄ₖ|uₖ|²τ_Δ, relative")
+        lo = np.nanmin(pd.to_numeric(df["energy_cost_vs_main"], errors="coerce"))
+        hi = np.nanmax(pd.to_numeric(df["energy_cost_vs_main"], errors="coerce"))
+        if np.isfinite(lo) and np.isfinite(hi):
+            pad = 0.05 * max(hi - lo, 0.02)
+            ax.set_ylim(min(lo, 1.0) - pad, max(hi, 1.0) + pad)
+        bx.set_xscale("log")
+        bx.set_yscale("log")
+        bx.set_xlabel("decisions N = Σ Nᵢ")
+        bx.set_ylabel("median solve time [ms]")
+        bx.set_title("solve effort")
+        fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=2,
+                   fontsize=7, frameon=False)
+    return fig
+
+
+def scenario_sweep_figure(df: pd.DataFrame, context: Mapping) -> Figure:
+    """The sweep on each scenario (:func:`ccmpc.tables.scenario_sweep_table`): energy cost
+    relative to the best point of the same scenario and beta, against the lookahead ``k_hat``,
+    one panel per scenario, one marker per ``tau2`` and one colour per ``beta``."""
+    scens = list(dict.fromkeys(df["scenario"].astype(str)))
+    fig = new_figure(3.2)
+    betas = sorted(set(df["beta"].astype(float)))
+    taus = sorted(set(df["tau2"].dropna().astype(float)))
+    markers = ["o", "s", "D", "^", "v", "P"]
+    with mpl.rc_context(RC):
+        axes = np.atleast_1d(fig.subplots(1, len(scens), sharey=True))
+        for ax, sc in zip(axes, scens, strict=True):
+            sub = df[(df["scenario"] == sc) & (df["status"] == "completed")]
+            for bi, b in enumerate(betas):
+                for ti, tau in enumerate(taus):
+                    cell = sub[(sub["beta"] == b) & (sub["tau2"] == tau)].sort_values(
+                        "predicted_steps")
+                    if not len(cell):
+                        continue
+                    ax.plot(cell["predicted_steps"], 100 * cell["energy_cost_vs_best"],
+                            marker=markers[ti % len(markers)], ms=4, lw=0.8,
+                            color=STATE_COLORS[bi % len(STATE_COLORS)],
+                            label=f"β = {cc.fmt(b)}, τ₂ = {cc.fmt(tau)}")
+            ax.set_xscale("log")
+            ax.set_title(f"scenario {sc}")
+            ax.set_xlabel("k̂ (plant steps predicted)")
+        axes[0].set_ylabel("energy cost above the best cell [%]")
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right center",
+                   fontsize=6.5, frameon=False)
     return fig
 
 
@@ -645,4 +748,6 @@ def run_label(run_id: str, summary: Mapping | None) -> str:
         return f"{method} (main)"
     if run_id == "baseline-single_timescale":
         return f"{method} single-timescale"
+    if run_id == "baseline-short_horizon":
+        return f"{method} equal effort"
     return method

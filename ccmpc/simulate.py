@@ -117,7 +117,8 @@ class Policy(Protocol):
     name: str
     plan_t: np.ndarray | None
 
-    def act(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray) -> Action: ...
+    def act(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray,
+            t: float = 0.0) -> Action: ...
 
     def reset(self) -> None: ...
 
@@ -135,8 +136,9 @@ class MPCPolicy:
     def plan_t(self) -> np.ndarray:
         return self.mpc._plan_t
 
-    def act(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray) -> Action:
-        res = self.mpc.solve(x, x_star, u_star)
+    def act(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray,
+            t: float = 0.0) -> Action:
+        res = self.mpc.solve(x, x_star, u_star, t=t)
         # after the timing: how far the plan's right-hand-side paths are from geodesics, and an
         # independent check of every planned contraction constraint on steps without slack
         excess = self.mpc.plan_excess(res, x_star) if res.success else float("nan")
@@ -202,7 +204,8 @@ class ContractionPolicy:
     name: str = "contraction_controller"
     plan_t: np.ndarray | None = None
 
-    def act(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray) -> Action:
+    def act(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray,
+            t: float = 0.0) -> Action:
         import time
 
         t0 = time.perf_counter()
@@ -250,6 +253,42 @@ class SimResult:
     plans: dict[str, np.ndarray] = field(default_factory=dict)
 
 
+@dataclass
+class Disturbance:
+    """An unmeasured step in the plant: from ``t`` on the plant is ``plant`` (the same process
+    with some parameters changed, e.g. a lower tank's outlet opened); the controller is not
+    told."""
+
+    t: float
+    plant: Process
+    params: dict
+
+    def describe(self) -> str:
+        return ", ".join(f"{k} = {v:g}" for k, v in self.params.items()) + f" from t = {self.t:g}"
+
+
+@dataclass
+class MeasurementNoise:
+    """Gaussian measurement noise ``y = x + std * e``, ``e ~ N(0, I)`` from a seeded generator
+    (same seed, same noise), clipped to ``bounds`` (a sensor's range)."""
+
+    std: np.ndarray
+    seed: int
+    bounds: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.std = np.asarray(self.std, float)
+        self.bounds = np.asarray(self.bounds, float)
+        self._rng = np.random.default_rng(self.seed)
+
+    def reset(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+
+    def measure(self, x: np.ndarray) -> np.ndarray:
+        y = x + self.std * self._rng.standard_normal(x.shape)
+        return np.clip(y, self.bounds[:, 0], self.bounds[:, 1])
+
+
 def simulate(
     plant: Process,
     policy: Policy,
@@ -258,20 +297,27 @@ def simulate(
     u_bounds: np.ndarray,
     distance: GeodesicSolver | None = None,
     beta: float | None = None,
+    disturbance: Disturbance | None = None,
+    noise: MeasurementNoise | None = None,
 ) -> SimResult:
     """Run the closed loop from ``scenario.x0`` over ``[0, t_end]`` with period ``dt``.
 
     ``distance`` (a geodesic solver of the first segment's metric) fills the ``distance``
     column and, with ``beta``, the guaranteed envelope ``d_{k0} sqrt(1 - beta)^(k - k0)`` since
-    the last target change ``k0``.
+    the last target change ``k0``. With a ``disturbance`` the plant changes at its time; with
+    ``noise`` the policy sees the noisy measurement (columns ``meas_x1..``) while the state
+    columns, the distance and the audit are the true plant state's. The policy is told the time
+    ``t_k`` (a price forecast, :mod:`ccmpc.economics`).
     """
     u_bounds = np.asarray(u_bounds, float).reshape(plant.m, 2)
     steps = int(math.floor(scenario.t_end / dt + 1e-9))
     policy.reset()
     if distance is not None:
         distance.reset()
+    if noise is not None:
+        noise.reset()
     x = scenario.x0.astype(float).copy()
-    rows, plan_x, plan_u = [], [], []
+    rows, plan_x, plan_u, measured = [], [], [], []
     k0, d_k0, last_j = 0, float("nan"), -1
     for k in range(steps + 1):
         t = k * dt
@@ -290,7 +336,9 @@ def simulate(
             rows.append(_row(t, x, x_star, np.full(plant.m, np.nan), Action(u=np.nan), d, env,
                              j))
             break
-        act = policy.act(x, x_star, u_star)
+        y = x if noise is None else noise.measure(x)
+        measured.append(y)
+        act = policy.act(y, x_star, u_star, t=t)
         u = np.clip(np.asarray(act.u, float).reshape(plant.m), u_bounds[:, 0], u_bounds[:, 1])
         if not np.all(np.isfinite(u)):
             raise RuntimeError(f"{policy.name}: non-finite input at t = {t:g} s")
@@ -298,8 +346,14 @@ def simulate(
         if act.plan_x is not None:
             plan_x.append(act.plan_x)
             plan_u.append(act.plan_u)
-        x = np.asarray(plant.step(x, u, dt), float).reshape(plant.n)
+        now = plant if disturbance is None or t + 1e-9 < disturbance.t else disturbance.plant
+        x = np.asarray(now.step(x, u, dt), float).reshape(plant.n)
     traj = pd.DataFrame(rows, columns=trajectory_columns(plant.n, plant.m))
+    if noise is not None:  # what the controller saw (the final state is not measured)
+        meas = np.vstack([np.asarray(measured, float).reshape(-1, plant.n),
+                          np.full((1, plant.n), np.nan)])
+        for i, c in enumerate(state_columns(plant.n)):
+            traj[f"meas_{c}"] = meas[:, i]
     plans: dict[str, np.ndarray] = {}
     if plan_x and policy.plan_t is not None:
         plans = {
@@ -378,12 +432,16 @@ def audit(
     }
 
 
-def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None) -> dict:
+def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None,
+              price: Any = None) -> dict:
     """Statistics of a run: solve times, solved fraction, IAE per target interval, energy.
 
     ``iae`` is ``sum_i int |x_i - x_i*| dt`` over the states (and ``iae_per_state`` each term);
     ``control_energy`` is ``sum |u|^2 dt``; ``economic_cost`` is ``sum l(x, u, dt) dt`` with
     ``cost`` the MPC's economic cost (equal to ``control_energy`` for the paper's ``||u||^2``).
+    With a ``price`` (:class:`ccmpc.economics.PriceProfile`) each step's term is weighted by its
+    mean price ``pbar_k`` over ``[t_k, t_k + dt]``: ``energy_cost = sum pbar_k |u_k|^2 dt``
+    (without a price ``energy_cost = control_energy``).
     """
     applied = trajectory.iloc[:-1]
     names = _state_names(trajectory)
@@ -417,8 +475,12 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None) -> dict:
     U = applied[unames].to_numpy(float)
     X = applied[names].to_numpy(float)
     energy = float((U**2).sum() * dt)
-    economic = energy if cost is None else float(
-        sum(float(cost(x, u, dt)) for x, u in zip(X, U, strict=True)) * dt)
+    tk = applied["t"].to_numpy(float)
+    pbar = (np.ones(len(tk)) if price is None
+            else np.array([price.mean(a, a + dt) for a in tk]))
+    energy_cost = float((pbar * (U**2).sum(axis=1)).sum() * dt)
+    economic = energy_cost if cost is None else float(
+        sum(w * float(cost(x, u, dt)) for w, x, u in zip(pbar, X, U, strict=True)) * dt)
     return {
         "steps": int(len(applied)),
         "solve_time_s": {
@@ -442,6 +504,7 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None) -> dict:
         "iae_per_state": [float(np.abs(err[:, i]).sum() * dt) for i in range(len(names))],
         "iae_per_target": intervals,
         "control_energy": energy,
+        "energy_cost": energy_cost,
         "economic_cost": economic,
         "all_targets_within_1pct": bool(all(i["within_1pct_at_end"] for i in intervals)),
     }
@@ -467,6 +530,36 @@ def cost_from(cfg: dict) -> Any:
 
     mpc_cfg = cfg["mpc"]
     return make_cost(mpc_cfg["cost"], mpc_cfg.get("u_ref"), mpc_cfg.get("u_scale"))
+
+
+def price_from(cfg: dict) -> Any:
+    """The price profile of the run's scenario (``scenario.price``), or ``None``."""
+    from ccmpc.economics import PriceProfile
+
+    return PriceProfile.from_config(cfg["scenario"].get("price"))
+
+
+def perturbations_from(cfg: dict) -> tuple[Disturbance | None, MeasurementNoise | None]:
+    """The unmeasured disturbance and the measurement noise of a robustness run (the case
+    slice's ``perturbation``, :func:`ccmpc.config.case_config`), each ``None`` if absent."""
+    from ccmpc.processes import make_process, params_with_defaults
+
+    pert = cfg.get("perturbation") or {}
+    dist = noise = None
+    if pert.get("disturbance"):
+        spec = pert["disturbance"]
+        params = params_with_defaults(cfg["plant"]["model"],
+                                      {**cfg["plant"]["params"], **spec["params"]})
+        dist = Disturbance(float(spec["t"]),
+                           make_process(cfg["plant"]["model"], params,
+                                        cfg["plant"]["discretisation"]),
+                           dict(spec["params"]))
+    std = pert.get("noise_std")
+    if std is not None and np.any(np.asarray(std, float) > 0):
+        n = len(cfg["bounds"]["x"])
+        noise = MeasurementNoise(np.broadcast_to(np.asarray(std, float), (n,)).copy(),
+                                 int(pert.get("seed", 0)), np.asarray(cfg["bounds"]["x"], float))
+    return dist, noise
 
 
 def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
@@ -506,6 +599,7 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
         path_bounds=cfg["region"]["x"],
         constrained=spec["controller"] == "mpc",
         cost=cost_from(cfg),
+        price=price_from(cfg),
         geodesic_degree=mpc_cfg["geodesic_degree"],
         penalty=mpc_cfg["penalty"],
         max_iter=mpc_cfg["max_iter"],
@@ -535,8 +629,14 @@ def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict
     dist = BoxGeodesicSolver(metrics[0].M_casadi, plant.n, DEFAULT_DEGREE, region)
     scenario = Scenario.from_config(cfg["scenario"])
     dt = float(cfg["plant"]["dt"])
-    result = simulate(plant, policy, scenario, dt, cfg["bounds"]["u"], distance=dist, beta=beta)
-    summary = summarise(result.trajectory, dt, cost_from(cfg))
+    disturbance, noise = perturbations_from(cfg)
+    result = simulate(plant, policy, scenario, dt, cfg["bounds"]["u"], distance=dist, beta=beta,
+                      disturbance=disturbance, noise=noise)
+    summary = summarise(result.trajectory, dt, cost_from(cfg), price_from(cfg))
+    ub = np.asarray(cfg["bounds"]["u"], float)
+    U = result.trajectory.iloc[:-1][_input_names(result.trajectory)].to_numpy(float)
+    summary["inputs_in_U"] = bool(np.all(np.isfinite(U)) and np.all(U >= ub[:, 0])
+                                  and np.all(U <= ub[:, 1]))
     audit_solver = MultiStartDistance(metrics[0], plant.n, cfg["audit"]["geodesic_degree"],
                                       region)
     aud = audit(result.trajectory, audit_solver, beta)

@@ -24,6 +24,7 @@ and the per-state columns ``iae_x1 .. iae_xn`` (one unit each) are shown beside 
 
 from __future__ import annotations
 
+import copy
 import html
 import json
 import math
@@ -123,6 +124,69 @@ SCENARIOS_COLUMNS = [
     "status",
     "reason",
 ]
+EQUAL_EFFORT_COLUMNS = [
+    "controller",
+    "scenario",
+    "decisions",
+    "lookahead_s",
+    "energy_cost",
+    "iae",
+    "median_s",
+    "p95_s",
+    "audit_fraction",
+    "method",
+    "run_id",
+    "energy_cost_vs_main",
+    "control_energy",
+    "relaxed_steps",
+    "fallback_steps",
+    "status",
+    "reason",
+]
+ROBUSTNESS_COLUMNS = [
+    "run",
+    "plant",
+    "disturbance",
+    "noise_std",
+    "seed",
+    "iae",
+    "relaxed_steps",
+    "audit_fraction",
+    "worst_ratio",
+    "inputs_in_U",
+    "controller",
+    "case",
+    "iae_vs_nominal",
+    "audit_eligible_steps",
+    "audit_held_steps",
+    "audit_required_ratio",
+    "fallback_steps",
+    "all_targets_within_1pct",
+    "status",
+    "reason",
+]
+SCENARIO_SWEEP_COLUMNS = [
+    "scenario",
+    "beta",
+    "N2",
+    "tau2",
+    "predicted_steps",
+    "decisions",
+    "energy_cost",
+    "energy_cost_vs_best",
+    "iae",
+    "iae_vs_best",
+    "relaxed_steps",
+    "audit_fraction",
+    "median_s",
+    "run_id",
+    "status",
+    "reason",
+]
+EQUAL_EFFORT_ROLES = ("main", "short_horizon", "single_timescale", "contraction_controller")
+"""The controllers of the equal-effort comparison, in table order (those configured)."""
+PAPER_SCENARIO = "paper"
+"""The ``scenario`` column's name for the paper's scenario (config ``scenario``)."""
 SCALING_COLUMNS = [
     "series",
     "p",
@@ -208,6 +272,31 @@ DESCRIPTIONS = {
     "plan_checked_steps": "steps whose plan was checked (constrained MPC, solved, no slack)",
     "plan_worst_ratio": "largest planned d_i(x_j+1) / (sqrt(1 - beta_i) d_i(x_j)) of the plan "
                         "check (above 1: a planned constraint does not hold)",
+    "lookahead_s": "k_hat tau_Delta, how far the controller predicts (the process's time unit); "
+                   "the contraction controller: one step",
+    "energy_cost": "sum pbar_k |u_k|^2 tau_Delta over the scenario, pbar_k the mean price over "
+                   "step k (the control energy when the scenario has no price)",
+    "energy_cost_vs_main": "energy_cost divided by the main MPC's on the same scenario",
+    "run": "closed-loop run (results/sims/<run>/)",
+    "plant": "the plant's discretisation: euler (the MPC's own model) or exact (the ODE "
+             "integrated, RK4): model mismatch",
+    "disturbance": "the unmeasured step in plant parameters (none: nominal)",
+    "noise_std": "standard deviation of the measurement noise on each state (0: none)",
+    "seed": "seed of the noise generator (same seed, same run)",
+    "worst_ratio": "largest d(x_k+1, x*) / d(x_k, x*) on the audited steps, measured on the "
+                   "real plant state; the guarantee is audit_required_ratio",
+    "inputs_in_U": "every applied input finite and inside bounds.u",
+    "case": "robustness case (config robustness.cases.<id>)",
+    "iae_vs_nominal": "iae divided by the same controller's on the nominal (Euler, "
+                      "undisturbed, noiseless) plant",
+    "audit_eligible_steps": "steps audited: target unchanged, solved with the hard "
+                            "first-step constraint (not relaxed, no fallback)",
+    "audit_held_steps": "audited steps where d(x_k+1, x*) <= sqrt(1 - beta) d(x_k, x*) held on "
+                        "the real plant",
+    "energy_cost_vs_best": "energy_cost / (least energy_cost of the completed points with the "
+                           "same scenario and beta) - 1",
+    "iae_vs_best": "iae / (least iae of the completed points with the same scenario and "
+                   "beta) - 1",
     "plan_excess_max": "largest D / d^2 - 1 of the plan's right-hand-side distances over the "
                        "run, d from an independent multi-start of the same discretisation (0: "
                        "every right-hand side is the minimal path's energy; steps above 1e-4 "
@@ -668,6 +757,9 @@ def study_context(cfg: Mapping) -> dict:
         "scenarios": {sid: dict(scen) for sid, scen in cfg.get("scenarios", {}).items()},
         "scenario_runs": [{"run_id": r["id"], "scenario": r["scenario"], "base": r["base"]}
                           for r in cc.scenario_runs(cfg)],
+        "robustness": copy.deepcopy(dict(cfg.get("robustness", {}))),
+        "robustness_runs": [{"run_id": r["id"], "case": r["robustness"], "base": r["base"]}
+                            for r in cc.robustness_runs(cfg)],
         "bounds": dict(cfg["bounds"]),
         "runs": [r["id"] for r in cc.runs(cfg)],
         "process": process,
@@ -682,11 +774,16 @@ TABLES = {"computation_time": "Table I: computation time",
           "baselines": "main MPC against the baselines",
           "sweep": "parameter sweep",
           "solve_time_scaling": "solve time against k_hat and p",
-          "scenarios": "named scenarios (main and baselines)"}
+          "scenarios": "named scenarios (main and baselines)",
+          "equal_effort": "equal effort and equal lookahead",
+          "robustness": "model mismatch, disturbance and noise",
+          "scenario_sweep": "the sweep on each scenario"}
 FIGURES = {"simulation": "simulation (the paper's figure)",
            "distance": "distance against the envelope",
            "sweep_heatmaps": "sweep heat maps",
-           "solve_time_scaling": "solve time against k_hat and p"}
+           "solve_time_scaling": "solve time against k_hat and p",
+           "equal_effort": "equal effort and equal lookahead",
+           "scenario_sweep": "the sweep's energy cost on each scenario"}
 HEADLINE_FILE = "results/tables/headline.html"
 SWEPT_PARAMETERS = ("beta", "N1", "tau1", "N2", "tau2")
 
@@ -711,10 +808,11 @@ def scenario_figure_file(scenario_id: str, ext: str = "png") -> str:
     return figure_file(f"scenario-{scenario_id}", ext)
 
 
-def scenario_runs_of(ctx: Mapping, scenario_id: str) -> list[dict]:
+def scenario_runs_of(ctx: Mapping, scenario_id: str, sweep: bool = False) -> list[dict]:
     """The runs of the named scenario ``scenario_id`` in the context, ``{run_id, scenario,
-    base}`` in config order (the inputs of its figure)."""
-    return [dict(r) for r in ctx.get("scenario_runs", []) if r["scenario"] == scenario_id]
+    base}`` in config order (the inputs of its figure); its sweep runs only with ``sweep``."""
+    return [dict(r) for r in ctx.get("scenario_runs", []) if r["scenario"] == scenario_id
+            and (sweep or not r["base"].startswith("sweep/"))]
 
 
 def sweep_run_figure(point_id: str) -> str:
@@ -943,6 +1041,8 @@ def scenarios_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
     proc = process_of(ctx)
     rows = []
     for entry in ctx.get("scenario_runs", []):
+        if entry["base"].startswith("sweep/"):  # in the scenario_sweep table
+            continue
         rid = entry["run_id"]
         summ = summaries.get(rid)
         status, reason = run_status(summ)
@@ -970,6 +1070,167 @@ def scenarios_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
                 "plan_checked_steps"):
         df[col] = df[col].astype("Int64")
     df["all_targets_within_1pct"] = df["all_targets_within_1pct"].astype("boolean")
+    return df
+
+
+def _scenario_run_id(scenario: str, base: str) -> str:
+    return base if scenario == PAPER_SCENARIO else cc.scenario_run_id(scenario, base)
+
+
+def _lookahead(segs: list[dict], dt: float, controller: str) -> tuple[int, float]:
+    """``(decisions, lookahead)`` of a run: ``sum_i N_i`` and ``k_hat tau_Delta``; the
+    contraction controller has no decisions and looks one step ahead."""
+    if controller == "contraction_controller" or not segs:
+        return 0, dt
+    return sum(int(x["N"]) for x in segs), cc.predicted_steps(segs, dt) * dt
+
+
+def equal_effort_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
+    """Equal effort and equal lookahead (issue 12): on the paper's scenario and on every named
+    scenario, the main ``MPC(tau_1,tau_2)`` against ``MPC(tau_Delta)`` with the same number of
+    decisions (``short_horizon``) and with the same lookahead (``single_timescale``), and the
+    contraction controller, each where configured and run on that scenario: energy cost
+    (priced where the scenario has a price), IAE, solve time, audit."""
+    dt = float(ctx["dt"])
+    roles = [r for r in EQUAL_EFFORT_ROLES if r == "main" or r in ctx["baselines"]]
+    scen_runs = {(r["scenario"], r["base"]) for r in ctx.get("scenario_runs", [])}
+    rows = []
+    for scen in [PAPER_SCENARIO, *ctx.get("scenarios", {})]:
+        first = None
+        for role in roles:
+            base = "main" if role == "main" else f"baseline-{role}"
+            if scen != PAPER_SCENARIO and (scen, base) not in scen_runs:
+                continue
+            rid = _scenario_run_id(scen, base)
+            summ = summaries.get(rid)
+            status, reason = run_status(summ)
+            s = summ or {}
+            segs = run_segments(s)
+            controller = s.get("controller") or ("contraction_controller"
+                                                 if role == "contraction_controller" else "mpc")
+            decisions, lookahead = _lookahead(segs, dt, controller)
+            row = {
+                "controller": role,
+                "scenario": scen,
+                "decisions": decisions,
+                "lookahead_s": lookahead,
+                "energy_cost": _num(s.get("energy_cost", s.get("control_energy"))),
+                "iae": _num(s.get("iae")),
+                **{k: v for k, v in solve_times(s).items() if k in ("median_s", "p95_s")},
+                "audit_fraction": _num(s.get("audit_fraction")),
+                "method": method_label(segs, controller) if segs else "",
+                "run_id": rid,
+                "control_energy": _num(s.get("control_energy")),
+                "relaxed_steps": s.get("relaxed_steps"),
+                "fallback_steps": s.get("fallback_steps"),
+                "status": status,
+                "reason": reason,
+            }
+            if first is None:
+                first = row
+            row["energy_cost_vs_main"] = (_ratio(row["energy_cost"], first["energy_cost"])
+                                          if first["controller"] == "main" else NAN)
+            rows.append(row)
+    df = pd.DataFrame(rows, columns=EQUAL_EFFORT_COLUMNS)
+    for col in ("decisions", "relaxed_steps", "fallback_steps"):
+        df[col] = df[col].astype("Int64")
+    return df
+
+
+def _noise_text(std: Any) -> str:
+    if std is None:
+        return "0"
+    vals = np.atleast_1d(np.asarray(std, float))
+    return f"{vals[0]:g}" if np.all(vals == vals[0]) else ";".join(f"{v:g}" for v in vals)
+
+
+def robustness_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
+    """Model mismatch, disturbances and noise (issue 12): one row per robustness run
+    (``ctx["robustness_runs"]``), the audit measured on the real plant state (how often
+    ``d(x_k+1) <= sqrt(1 - beta) d(x_k)`` still holds, the worst ratio where it fails)."""
+    rows = []
+    for entry in ctx.get("robustness_runs", []):
+        rid = entry["run_id"]
+        case = ctx["robustness"]["cases"][entry["case"]]
+        summ = summaries.get(rid)
+        status, reason = run_status(summ)
+        s = summ or {}
+        audit = s.get("audit") or {}
+        nominal = summaries.get(entry["base"]) or {}
+        dist = case.get("disturbance")
+        rows.append({
+            "run": rid,
+            "plant": case.get("plant", "exact"),
+            "disturbance": ("none" if not dist else
+                            ", ".join(f"{k} = {v:g}" for k, v in dist["params"].items())
+                            + f" from t = {dist['t']:g}"),
+            "noise_std": _noise_text(case.get("noise_std")),
+            "seed": int(case.get("seed", 0)),
+            "iae": _num(s.get("iae")),
+            "relaxed_steps": s.get("relaxed_steps"),
+            "audit_fraction": _num(s.get("audit_fraction")),
+            "worst_ratio": _num(audit.get("worst_ratio")),
+            "inputs_in_U": s.get("inputs_in_U"),
+            "controller": _role(entry["base"]),
+            "case": entry["case"],
+            "iae_vs_nominal": _ratio(_num(s.get("iae")), _num(nominal.get("iae"))),
+            "audit_eligible_steps": audit.get("eligible_steps"),
+            "audit_held_steps": audit.get("held_steps"),
+            "audit_required_ratio": _num(audit.get("required_ratio")),
+            "fallback_steps": s.get("fallback_steps"),
+            "all_targets_within_1pct": s.get("all_targets_within_1pct"),
+            "status": status,
+            "reason": reason,
+        })
+    df = pd.DataFrame(rows, columns=ROBUSTNESS_COLUMNS)
+    for col in ("seed", "relaxed_steps", "audit_eligible_steps", "audit_held_steps",
+                "fallback_steps"):
+        df[col] = df[col].astype("Int64")
+    for col in ("inputs_in_U", "all_targets_within_1pct"):
+        df[col] = df[col].astype("boolean")
+    return df
+
+
+def scenario_sweep_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
+    """The sweep on the paper's scenario and on every named scenario that repeats it (runs
+    ``sweep``), with each point's energy cost and IAE relative to the best point of the same
+    scenario and ``beta``: how much the multi-timescale horizon (``N2``, ``tau2``) matters."""
+    dt = float(ctx["dt"])
+    swept = {r["scenario"] for r in ctx.get("scenario_runs", [])
+             if r["base"].startswith("sweep/")}
+    rows = []
+    for scen in [PAPER_SCENARIO, *[sid for sid in ctx.get("scenarios", {}) if sid in swept]]:
+        for point in ctx["sweep_points"]:
+            segs = point["segments"]
+            rid = _scenario_run_id(scen, f"sweep/{point['id']}")
+            summ = summaries.get(rid)
+            status, reason = run_status(summ)
+            s = summ or {}
+            s2 = segs[1] if len(segs) > 1 else {"N": None, "tau": NAN}
+            rows.append({
+                "scenario": scen,
+                "beta": float(point["beta"]),
+                "N2": None if s2["N"] is None else int(s2["N"]),
+                "tau2": float(s2["tau"]),
+                "predicted_steps": cc.predicted_steps(segs, dt),
+                "decisions": sum(int(x["N"]) for x in segs),
+                "energy_cost": _num(s.get("energy_cost", s.get("control_energy"))),
+                "iae": _num(s.get("iae")),
+                "relaxed_steps": s.get("relaxed_steps"),
+                "audit_fraction": _num(s.get("audit_fraction")),
+                "median_s": solve_times(s).get("median_s", NAN),
+                "run_id": rid,
+                "status": status,
+                "reason": reason,
+            })
+    df = pd.DataFrame(rows, columns=SCENARIO_SWEEP_COLUMNS)
+    done = df["status"] == "completed"
+    for col in ("energy_cost", "iae"):
+        best = df[done].groupby(["scenario", "beta"])[col].min()
+        ref = [best.get((sc, b), NAN) for sc, b in zip(df["scenario"], df["beta"], strict=True)]
+        df[f"{col}_vs_best"] = df[col].to_numpy(float) / np.asarray(ref, float) - 1.0
+    for col in ("N2", "relaxed_steps"):
+        df[col] = df[col].astype("Int64")
     return df
 
 
@@ -1129,6 +1390,9 @@ _TITLES = {
     "baselines": "Main MPC against the baselines",
     "solve_time_scaling": "Per-step solve time against predicted steps k_hat and timescales p",
     "scenarios": "Named scenarios: the main MPC and baselines on further target sequences",
+    "equal_effort": "Equal solve effort and equal lookahead: energy cost, tracking, solve time",
+    "robustness": "Model mismatch, an unmeasured disturbance and measurement noise",
+    "scenario_sweep": "The (beta, N2, tau2) sweep on each scenario: does the horizon matter?",
 }
 
 # columns shown (rounded) in the HTML rendering; seconds are shown in ms
@@ -1185,6 +1449,56 @@ _HTML_COLUMNS = {
         "all_targets_within_1pct",
         "status",
     ],
+    "equal_effort": [
+        "scenario",
+        "controller",
+        "method",
+        "decisions",
+        "lookahead_s",
+        "energy_cost",
+        "energy_cost_vs_main",
+        "iae",
+        "median_s",
+        "p95_s",
+        "relaxed_steps",
+        "fallback_steps",
+        "audit_fraction",
+        "status",
+    ],
+    "robustness": [
+        "run",
+        "plant",
+        "disturbance",
+        "noise_std",
+        "seed",
+        "iae",
+        "iae_vs_nominal",
+        "relaxed_steps",
+        "fallback_steps",
+        "audit_held_steps",
+        "audit_eligible_steps",
+        "audit_fraction",
+        "worst_ratio",
+        "audit_required_ratio",
+        "inputs_in_U",
+        "status",
+    ],
+    "scenario_sweep": [
+        "scenario",
+        "beta",
+        "N2",
+        "tau2",
+        "predicted_steps",
+        "decisions",
+        "energy_cost",
+        "energy_cost_vs_best",
+        "iae",
+        "iae_vs_best",
+        "relaxed_steps",
+        "audit_fraction",
+        "median_s",
+        "status",
+    ],
     "solve_time_scaling": [
         "series",
         "p",
@@ -1218,6 +1532,17 @@ _SHORT = {
     "audit_required_ratio": "√(1−β)",
     "plan_violating_steps": "plan violating",
     "plan_checked_steps": "plan checked",
+    "lookahead_s": "lookahead",
+    "energy_cost": "energy cost",
+    "energy_cost_vs_main": "× main",
+    "energy_cost_vs_best": "energy vs best",
+    "iae_vs_best": "IAE vs best",
+    "iae_vs_nominal": "IAE × nominal",
+    "audit_eligible_steps": "audited",
+    "audit_held_steps": "held",
+    "worst_ratio": "worst ratio",
+    "inputs_in_U": "u in U",
+    "noise_std": "noise σ",
     "plan_excess_max": "max plan excess",
 }
 
@@ -1411,6 +1736,9 @@ def build_all(
         "baselines": baselines_table(ctx, summaries),
         "solve_time_scaling": scaling_table(ctx, summaries),
         "scenarios": scenarios_table(ctx, summaries),
+        "equal_effort": equal_effort_table(ctx, summaries),
+        "robustness": robustness_table(ctx, summaries),
+        "scenario_sweep": scenario_sweep_table(ctx, summaries),
     }
 
 

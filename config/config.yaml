@@ -29,6 +29,34 @@ scenarios:
     t_end: 120.0
     targets: [{t: 0.0, x: [7.5, 7.5]}, {t: 40.0, x: [5.0, 5.0]}, {t: 80.0, x: [2.5, 2.5]}]
     runs: [main, baseline-single_timescale]
+  # priced: the paper's targets under a known electricity price p(t) (1, and 5 in three peaks);
+  # the MPCs minimise the priced pump energy sum_j pbar_j (tau_j / tau_Delta) ||u_j||^2
+  # (ccmpc.economics). Each peak starts 10 s after a target takes effect and lasts 20 s: when
+  # the target is revealed, the 31 s lookahead of MPC(1,10) and MPC(1) with N = 31 sees the
+  # whole peak coming; the 4 s lookahead of MPC(1) with N = 4 (the same 4 decisions as
+  # MPC(1,10): equal solve effort) sees it only 6 s later, 4 s before it starts, with about half
+  # of the transient (sqrt(0.7)^6 = 0.34 of the distance) still to go. The sweep is repeated on
+  # it (scenario-priced/sweep/<point>).
+  priced:
+    x0: [1.0, 1.0]
+    t_end: 120.0
+    targets: [{t: 0.0, x: [2.5, 2.5]}, {t: 40.0, x: [5.0, 5.0]}, {t: 80.0, x: [7.5, 7.5]}]
+    price: [{t: 0.0, p: 1.0}, {t: 10.0, p: 5.0}, {t: 30.0, p: 1.0}, {t: 50.0, p: 5.0},
+            {t: 70.0, p: 1.0}, {t: 90.0, p: 5.0}, {t: 110.0, p: 1.0}]
+    runs: [main, baseline-short_horizon, baseline-single_timescale,
+           baseline-contraction_controller, sweep]
+# Model mismatch, an unmeasured disturbance and measurement noise (table robustness.csv): the
+# MPC predicts with the Euler models and the nominal parameters; the plant is integrated
+# exactly (RK4, 20 steps per s). outflow: the lower tank's outlet opens 20 % (sigma2 0.178 ->
+# 0.2136) at t = 60 s, unmeasured. noise: Gaussian noise of 0.05 cm on both levels (about 1 %
+# of the 5 cm target), two seeds.
+robustness:
+  runs: [main, baseline-short_horizon, baseline-contraction_controller]
+  cases:
+    exact: {plant: exact}
+    outflow: {plant: exact, disturbance: {t: 60.0, params: {sigma2: 0.2136}}}
+    noise: {plant: exact, noise_std: 0.05, seed: 1}
+    noise_seed2: {plant: exact, noise_std: 0.05, seed: 2}
 mpc:
   cost: input_energy           # l = ||u||^2, the paper's economic cost
   beta: 0.3

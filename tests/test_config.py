@@ -198,7 +198,8 @@ def test_named_scenarios_are_validated_like_the_scenario():
 def test_named_scenario_runs_are_listed_and_select_their_scenario():
     cfg = cc.validate(copy.deepcopy(BASE))
     ids = [r["id"] for r in cc.runs(cfg)]
-    assert ids[-2:] == ["scenario-falling/main", "scenario-falling/baseline-single_timescale"]
+    scen = [i for i in ids if i.startswith("scenario-falling/")]
+    assert scen == ["scenario-falling/main", "scenario-falling/baseline-single_timescale"]
     assert len(ids) == len(set(ids))
     assert cc.scenario_run_id("falling", "main") == "scenario-falling/main"
     by_id = {r["id"]: r for r in cc.runs(cfg)}
@@ -248,7 +249,8 @@ def test_defaults_are_filled_and_input_not_mutated():
     out = cc.validate(cfg)
     assert cfg == BASE
     assert out["verification"]["u_grid"] >= 2
-    assert out["baselines"] == ["single_timescale", "unconstrained", "contraction_controller"]
+    assert out["baselines"] == ["single_timescale", "short_horizon", "unconstrained",
+                                "contraction_controller"]
 
 
 def test_study_helpers():
@@ -308,6 +310,8 @@ def test_scaling_metrics_are_synthesised_and_defaults_filled():
     cfg = copy.deepcopy(BASE)
     cfg["baselines"] = ["unconstrained"]
     cfg["scenarios"]["falling"]["runs"] = ["main"]  # its baseline is not configured here
+    cfg["scenarios"]["priced"]["runs"] = ["main"]
+    cfg["robustness"]["runs"] = ["main"]
     cfg["scaling"] = {"k_hat": [31], "N_last": [], "timescales": [[{"tau": 1.0, "N": 31}]]}
     out = cc.validate(cfg)
     points = cc.scaling_points(out)

@@ -174,6 +174,45 @@ rule plot_solve_time_scaling:
         "../scripts/plot_figures.py"
 
 
+# Issue 12: equal effort / equal lookahead, and the sweep on each scenario, from their tables.
+use rule plot_sweep as plot_equal_effort with:
+    input:
+        table=ccmpc_tables.table_file("equal_effort", "csv"),
+    output:
+        png=report(ccmpc_tables.figure_file("equal_effort", "png"),
+                   caption="../report/equal_effort_figure.rst", category=STAGE4_RESULTS,
+                   subcategory="Figures",
+                   labels={"figure": ccmpc_tables.FIGURES["equal_effort"],
+                           "file": "equal_effort.png"}),
+        svg=ccmpc_tables.figure_file("equal_effort", "svg"),
+    params:
+        figure="equal_effort",
+        context=STAGE4_CONTEXT,
+    log:
+        "logs/plot_equal_effort/plot_equal_effort.log",
+    benchmark:
+        "benchmarks/plot_equal_effort/plot_equal_effort.tsv"
+
+
+use rule plot_sweep as plot_scenario_sweep with:
+    input:
+        table=ccmpc_tables.table_file("scenario_sweep", "csv"),
+    output:
+        png=report(ccmpc_tables.figure_file("scenario_sweep", "png"),
+                   caption="../report/scenario_sweep_figure.rst", category=STAGE4_RESULTS,
+                   subcategory="Figures",
+                   labels={"figure": ccmpc_tables.FIGURES["scenario_sweep"],
+                           "file": "scenario_sweep.png"}),
+        svg=ccmpc_tables.figure_file("scenario_sweep", "svg"),
+    params:
+        figure="scenario_sweep",
+        context=STAGE4_CONTEXT,
+    log:
+        "logs/plot_scenario_sweep/plot_scenario_sweep.log",
+    benchmark:
+        "benchmarks/plot_scenario_sweep/plot_scenario_sweep.tsv"
+
+
 # One job draws every sweep run (one matplotlib start-up instead of one per run); each PNG is
 # its own report item, labelled by the swept parameters.
 rule plot_sweep_runs:

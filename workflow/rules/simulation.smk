@@ -1,6 +1,7 @@
-# Stage 3: closed-loop MPC simulations (main run, baselines, sweep points, scaling runs, and the
-# base runs repeated on each named scenario: scenario-<id>/<base run>). A run's params are its
-# config slice (ccmpc.config.case_config), the scenario it simulates included.
+# Stage 3: closed-loop MPC simulations (main run, baselines, sweep points, scaling runs, the base
+# runs repeated on each named scenario: scenario-<id>/<base run> and scenario-<id>/sweep/<point>,
+# and the robustness runs robust-<case>/<base run>: exact plant, disturbance, noise). A run's
+# params are its config slice (ccmpc.config.case_config), the scenario it simulates included.
 
 RUN_IDS = [r["id"] for r in ccmpc_config.runs(config)]
 
@@ -23,7 +24,8 @@ rule simulate_closed_loop:
         "benchmarks/simulate_closed_loop/{run}.tsv"
     wildcard_constraints:
         run=r"main|baseline-[a-z_]+|(sweep|scaling)/[A-Za-z0-9_.\-]+"
-        r"|scenario-[a-z][a-z0-9_]*/(main|baseline-[a-z_]+)",
+        r"|scenario-[a-z][a-z0-9_]*/(main|baseline-[a-z_]+|sweep/[A-Za-z0-9_.\-]+)"
+        r"|robust-[a-z][a-z0-9_]*/(main|baseline-[a-z_]+)",
     threads: 1
     script:
         "../scripts/simulate_closed_loop.py"

@@ -47,6 +47,21 @@ $defs:
       properties:
         t: {type: number, minimum: 0}
         x: {$ref: "#/$defs/target_vector"}
+  price:
+    type: array
+    minItems: 1
+    description: >
+      a known price profile p(t), piecewise constant: each entry's p holds from its t until the
+      next entry's (first at t = 0, times increasing). The MPC then minimises the priced cost
+      sum_j pbar_j (tau_j / tau_Delta) l(x_j, u_j), pbar_j the mean price over predicted step
+      j's own interval (ccmpc.economics); without a price, (multi_cost) as in the paper
+    items:
+      type: object
+      additionalProperties: false
+      required: [t, p]
+      properties:
+        t: {type: number, minimum: 0}
+        p: {$ref: "#/$defs/posnum"}
   scenario:
     type: object
     additionalProperties: false
@@ -55,6 +70,7 @@ $defs:
       x0: {$ref: "#/$defs/vector"}
       t_end: {$ref: "#/$defs/posnum"}
       targets: {$ref: "#/$defs/targets"}
+      price: {$ref: "#/$defs/price"}
   named_scenario:
     type: object
     additionalProperties: false
@@ -64,15 +80,41 @@ $defs:
       x0: {$ref: "#/$defs/vector"}
       t_end: {$ref: "#/$defs/posnum"}
       targets: {$ref: "#/$defs/targets"}
+      price: {$ref: "#/$defs/price"}
       runs:
         type: array
         minItems: 1
         uniqueItems: true
         default: [main]
         description: >
-          the base runs simulated on this scenario: main and/or baseline-<name> of a configured
-          baseline; each is the closed-loop run scenario-<id>/<base run>
-        items: {type: string, pattern: "^(main|baseline-[a-z_]+)$"}
+          the base runs simulated on this scenario: main, baseline-<name> of a configured
+          baseline, and sweep (every sweep point); each is the closed-loop run
+          scenario-<id>/<base run> (scenario-<id>/sweep/<point> for the sweep)
+        items: {type: string, pattern: "^(main|baseline-[a-z_]+|sweep)$"}
+  robustness_case:
+    type: object
+    additionalProperties: false
+    description: >
+      a perturbation of the paper's scenario: the plant's discretisation, an unmeasured step in
+      plant parameters and Gaussian measurement noise (seeded); the MPC still predicts with
+      mpc.discretisation and the nominal parameters
+    properties:
+      plant: {type: string, enum: [euler, exact], default: exact,
+              description: "the plant's discretisation in this run (exact: the ODE integrated)"}
+      disturbance:
+        type: object
+        additionalProperties: false
+        required: [t, params]
+        description: "from time t on, the plant's parameters params (unknown to the MPC)"
+        properties:
+          t: {type: number, minimum: 0}
+          params: {type: object, minProperties: 1}
+      noise_std:
+        description: "standard deviation of the measurement noise, one per state or one for all"
+        oneOf:
+          - {type: number, minimum: 0}
+          - {type: array, minItems: 1, items: {type: number, minimum: 0}}
+      seed: {type: integer, minimum: 0, default: 0, description: "seed of the noise"}
 properties:
   workdir:
     type: string
@@ -144,8 +186,34 @@ properties:
         description: "how the contraction distances enter the NLP: implicit (d_i^2 of every predicted state by the region-boxed geodesic solver, an implicit function with IFT derivatives: ccmpc.mpc_implicit) or paths (path nodes as NLP variables with first-order conditions: ccmpc.mpc, the former core, kept for comparison)"
   baselines:
     type: array
-    default: [single_timescale, unconstrained, contraction_controller]
-    items: {type: string, enum: [single_timescale, unconstrained, contraction_controller]}
+    default: [single_timescale, short_horizon, unconstrained, contraction_controller]
+    uniqueItems: true
+    description: >
+      single_timescale: MPC(tau_Delta) with the main MPC's k_hat (equal lookahead);
+      short_horizon: MPC(tau_Delta) with N = sum_i N_i, the main MPC's number of decisions
+      (equal solve effort, lookahead N tau_Delta); unconstrained: the economic MPC without
+      contraction constraints; contraction_controller: (ctl int taus) alone
+    items: {type: string, enum: [single_timescale, short_horizon, unconstrained,
+                                 contraction_controller]}
+  robustness:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: >
+      model mismatch, disturbances and noise: every base run in runs repeated on the paper's
+      scenario under every case, as the run robust-<case>/<base run> (table robustness.csv)
+    properties:
+      runs:
+        type: array
+        minItems: 1
+        uniqueItems: true
+        default: [main]
+        items: {type: string, pattern: "^(main|baseline-[a-z_]+)$"}
+      cases:
+        type: object
+        default: {}
+        propertyNames: {pattern: "^[a-z][a-z0-9_]*$"}
+        additionalProperties: {$ref: "#/$defs/robustness_case"}
   synthesis:
     type: object
     additionalProperties: false

@@ -1,5 +1,6 @@
 """Stage 4 figures: one script for the rules plot_simulation, plot_scenario, plot_distance,
-plot_sweep, plot_solve_time_scaling and plot_sweep_runs (``params.figure`` says which).
+plot_sweep, plot_solve_time_scaling, plot_equal_effort, plot_scenario_sweep and plot_sweep_runs
+(``params.figure`` says which).
 
 All drawing is in :mod:`ccmpc.plots`; this script reads the inputs and saves PNG + SVG
 atomically, with the config slice in the figure metadata. Names, labels and units come from the
@@ -26,7 +27,9 @@ inputs = ", ".join(v["label"] for v in proc["inputs"])
 TITLES = {"simulation": f"Closed-loop simulation: {states} against the targets, {inputs}",
           "distance": "Distance d(x_k, x*_k) against the guaranteed envelope",
           "sweep_heatmaps": "Sweep heat maps over N2 x tau2",
-          "solve_time_scaling": "Per-step solve time against predicted steps k_hat"}
+          "solve_time_scaling": "Per-step solve time against predicted steps k_hat",
+          "equal_effort": "Equal effort and equal lookahead: energy cost and solve time",
+          "scenario_sweep": "The sweep's energy cost on each scenario"}
 
 
 def load_runs(summary_paths, trajectory_paths):
@@ -56,9 +59,11 @@ elif which == "scenario":  # params.runs: the base run of each run, for styles a
     plots.save_all(fig, [smk.output.png, smk.output.svg],
                    plots.figure_metadata(f"Named scenario {sid}: {TITLES['simulation']}", ctx,
                                          sources))
-elif which in ("sweep_heatmaps", "solve_time_scaling"):
+elif which in ("sweep_heatmaps", "solve_time_scaling", "equal_effort", "scenario_sweep"):
     df = tables.read_table(smk.input.table)
-    draw = plots.sweep_figure if which == "sweep_heatmaps" else plots.scaling_figure
+    draw = {"sweep_heatmaps": plots.sweep_figure, "solve_time_scaling": plots.scaling_figure,
+            "equal_effort": plots.equal_effort_figure,
+            "scenario_sweep": plots.scenario_sweep_figure}[which]
     fig = draw(df, ctx)
     plots.save_all(fig, [smk.output.png, smk.output.svg],
                    plots.figure_metadata(TITLES[which], ctx, sources))
