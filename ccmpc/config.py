@@ -259,8 +259,9 @@ def _validate_scenario(field: str, scen: dict, process: Process, model: str, xbo
 
 def _validate_robustness(cfg: dict, base_ids: list[str], n: int) -> None:
     """``robustness``: its runs are base runs of this config; each case's disturbance names
-    parameters the process knows (validated by its ``PARAMS_SCHEMA``) and takes effect before
-    ``scenario.t_end``; ``noise_std`` has one value or one per state."""
+    parameters the process knows (validated by its ``PARAMS_SCHEMA``), has one ``rate`` per
+    state and takes effect before ``scenario.t_end``; ``noise_std`` has one value or one per
+    state."""
     rob = cfg.get("robustness", {})
     for j, rid in enumerate(rob.get("runs", [])):
         if rid not in base_ids:
@@ -271,7 +272,10 @@ def _validate_robustness(cfg: dict, base_ids: list[str], n: int) -> None:
     for cid, case in rob.get("cases", {}).items():
         f = f"robustness.cases.{cid}"
         dist = case.get("disturbance")
-        if dist:
+        if dist and dist.get("rate") is not None and len(dist["rate"]) != n:
+            raise ConfigError(f"{f}.disturbance.rate", f"needs {n} components (one per state), "
+                                                       f"got {len(dist['rate'])}")
+        if dist and dist.get("params"):
             unknown = sorted(set(dist["params"]) - set(cfg["plant"]["params"]))
             if unknown:
                 raise ConfigError(f"{f}.disturbance.params",
@@ -285,9 +289,9 @@ def _validate_robustness(cfg: dict, base_ids: list[str], n: int) -> None:
                 err = _one_line_error(exc, f"{f}.disturbance.params")
                 field = err.field.replace("plant.params", f"{f}.disturbance.params", 1)
                 raise ConfigError(field, str(err).split(": ", 2)[-1]) from None
-            if not dist["t"] < cfg["scenario"]["t_end"]:
-                raise ConfigError(f"{f}.disturbance.t", f"must be before scenario.t_end = "
-                                                        f"{cfg['scenario']['t_end']:g}")
+        if dist and not dist["t"] < cfg["scenario"]["t_end"]:
+            raise ConfigError(f"{f}.disturbance.t", f"must be before scenario.t_end = "
+                                                    f"{cfg['scenario']['t_end']:g}")
         std = case.get("noise_std")
         if isinstance(std, list) and len(std) not in (1, n):
             raise ConfigError(f"{f}.noise_std", f"needs 1 or {n} components (one per state), "

@@ -201,16 +201,21 @@ class Process:
         self._require_affine()
         return tau * self.B_c
 
-    def step(self, x: Any, u: Any, tau: float) -> Any:
-        """One step of the discrete model: ``x+ = F(x, u, tau)``, (sys_dist_nom)."""
+    def step(self, x: Any, u: Any, tau: float, w: Any = None) -> Any:
+        """One step of the discrete model: ``x+ = F(x, u, tau)``, (sys_dist_nom). ``w``, a
+        constant additive disturbance of the vector field (``x' = f_c + B_c u + w``), is for
+        simulating an unmeasured disturbance; the models the MPC predicts with have none."""
+        def rhs(x_: Any) -> Any:
+            return self.rhs(x_, u) if w is None else self.rhs(x_, u) + w
+
         if self.discretisation == "euler":
-            return x + tau * self.rhs(x, u)
+            return x + tau * rhs(x)
         h = tau / self.substeps(tau)
         for _ in range(self.substeps(tau)):
-            k1 = self.rhs(x, u)
-            k2 = self.rhs(x + 0.5 * h * k1, u)
-            k3 = self.rhs(x + 0.5 * h * k2, u)
-            k4 = self.rhs(x + h * k3, u)
+            k1 = rhs(x)
+            k2 = rhs(x + 0.5 * h * k1)
+            k3 = rhs(x + 0.5 * h * k2)
+            k4 = rhs(x + h * k3)
             x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         return x
 

@@ -255,16 +255,25 @@ class SimResult:
 
 @dataclass
 class Disturbance:
-    """An unmeasured step in the plant: from ``t`` on the plant is ``plant`` (the same process
-    with some parameters changed, e.g. a lower tank's outlet opened); the controller is not
-    told."""
+    """An unmeasured step in the plant from time ``t`` on: the plant becomes ``plant`` (the
+    same process with parameters ``params`` changed) and its vector field gains the constant
+    ``rate`` (``x' = f_c(x) + B_c u + rate``: an unmeasured inflow or outflow, e.g. a leak in
+    the lower tank). The controller is not told."""
 
     t: float
     plant: Process
-    params: dict
+    params: dict = field(default_factory=dict)
+    rate: np.ndarray | None = None
+
+    def step(self, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        """The disturbed plant's step."""
+        return self.plant.step(x, u, dt, w=self.rate)
 
     def describe(self) -> str:
-        return ", ".join(f"{k} = {v:g}" for k, v in self.params.items()) + f" from t = {self.t:g}"
+        parts = [f"{k} = {v:g}" for k, v in self.params.items()]
+        if self.rate is not None:
+            parts.append("rate [" + ", ".join(f"{v:g}" for v in self.rate) + "]")
+        return ", ".join(parts) + f" from t = {self.t:g}"
 
 
 @dataclass
@@ -346,8 +355,10 @@ def simulate(
         if act.plan_x is not None:
             plan_x.append(act.plan_x)
             plan_u.append(act.plan_u)
-        now = plant if disturbance is None or t + 1e-9 < disturbance.t else disturbance.plant
-        x = np.asarray(now.step(x, u, dt), float).reshape(plant.n)
+        if disturbance is None or t + 1e-9 < disturbance.t:
+            x = np.asarray(plant.step(x, u, dt), float).reshape(plant.n)
+        else:
+            x = np.asarray(disturbance.step(x, u, dt), float).reshape(plant.n)
     traj = pd.DataFrame(rows, columns=trajectory_columns(plant.n, plant.m))
     if noise is not None:  # what the controller saw (the final state is not measured)
         meas = np.vstack([np.asarray(measured, float).reshape(-1, plant.n),
@@ -548,12 +559,13 @@ def perturbations_from(cfg: dict) -> tuple[Disturbance | None, MeasurementNoise 
     dist = noise = None
     if pert.get("disturbance"):
         spec = pert["disturbance"]
-        params = params_with_defaults(cfg["plant"]["model"],
-                                      {**cfg["plant"]["params"], **spec["params"]})
+        changed = dict(spec.get("params") or {})
+        params = params_with_defaults(cfg["plant"]["model"], {**cfg["plant"]["params"], **changed})
+        rate = spec.get("rate")
         dist = Disturbance(float(spec["t"]),
                            make_process(cfg["plant"]["model"], params,
                                         cfg["plant"]["discretisation"]),
-                           dict(spec["params"]))
+                           changed, None if rate is None else np.asarray(rate, float))
     std = pert.get("noise_std")
     if std is not None and np.any(np.asarray(std, float) > 0):
         n = len(cfg["bounds"]["x"])

@@ -1144,6 +1144,16 @@ def _noise_text(std: Any) -> str:
     return f"{vals[0]:g}" if np.all(vals == vals[0]) else ";".join(f"{v:g}" for v in vals)
 
 
+def disturbance_text(dist: Mapping | None) -> str:
+    """``sigma2 = 0.2, rate [0, -0.05] from t = 60`` (``none`` without a disturbance)."""
+    if not dist:
+        return "none"
+    parts = [f"{k} = {v:g}" for k, v in (dist.get("params") or {}).items()]
+    if dist.get("rate") is not None:
+        parts.append("rate [" + ", ".join(f"{float(v):g}" for v in dist["rate"]) + "]")
+    return ", ".join(parts) + f" from t = {float(dist['t']):g}"
+
+
 def robustness_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
     """Model mismatch, disturbances and noise (issue 12): one row per robustness run
     (``ctx["robustness_runs"]``), the audit measured on the real plant state (how often
@@ -1161,9 +1171,7 @@ def robustness_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataF
         rows.append({
             "run": rid,
             "plant": case.get("plant", "exact"),
-            "disturbance": ("none" if not dist else
-                            ", ".join(f"{k} = {v:g}" for k, v in dist["params"].items())
-                            + f" from t = {dist['t']:g}"),
+            "disturbance": disturbance_text(dist),
             "noise_std": _noise_text(case.get("noise_std")),
             "seed": int(case.get("seed", 0)),
             "iae": _num(s.get("iae")),

@@ -47,14 +47,18 @@ scenarios:
            baseline-contraction_controller, sweep]
 # Model mismatch, an unmeasured disturbance and measurement noise (table robustness.csv): the
 # MPC predicts with the Euler models and the nominal parameters; the plant is integrated
-# exactly (RK4, 20 steps per s). outflow: the lower tank's outlet opens 20 % (sigma2 0.178 ->
-# 0.2136) at t = 60 s, unmeasured. noise: Gaussian noise of 0.05 cm on both levels (about 1 %
-# of the 5 cm target), two seeds.
+# exactly (RK4, 20 steps per s). leak: from t = 60 s an unmeasured outflow drains the lower
+# tank at 0.05 cm/s (0.78 cm^3/s, about 4 % of its throughput at 5 cm); the contraction MPC
+# has no disturbance model or integral action, so expect an offset. valve: the lower tank's
+# orifice sigma2 opens 20 % (0.178 -> 0.2136) at t = 60 s; in the paper's model sigma2 sets the
+# flow between the tanks, so the equilibria stay x1 = x2 and only the dynamics change. noise:
+# Gaussian noise of 0.05 cm on both levels (1 % of the 5 cm target), two seeds.
 robustness:
   runs: [main, baseline-short_horizon, baseline-contraction_controller]
   cases:
     exact: {plant: exact}
-    outflow: {plant: exact, disturbance: {t: 60.0, params: {sigma2: 0.2136}}}
+    leak: {plant: exact, disturbance: {t: 60.0, rate: [0.0, -0.05]}}
+    valve: {plant: exact, disturbance: {t: 60.0, params: {sigma2: 0.2136}}}
     noise: {plant: exact, noise_std: 0.05, seed: 1}
     noise_seed2: {plant: exact, noise_std: 0.05, seed: 2}
 mpc:

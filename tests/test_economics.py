@@ -159,6 +159,36 @@ def test_disturbance_changes_the_plant_from_its_time(paper_config, paper_metrics
     assert "sigma2 = 0.2136 from t = 4" == dist.describe()
 
 
+def test_additive_rate_disturbance_against_a_fine_euler_integration(paper_config):
+    """``step(x, u, tau, w)`` integrates ``x' = f_c + B_c u + w``: Euler in closed form, the
+    exact (RK4) step against 20000 Euler steps of the same ODE."""
+    w = np.array([0.0, -0.05])
+    x, u = np.array([4.0, 3.0]), np.array([1.5])
+    euler = cc.make_process("coupled_tanks", paper_config["plant"]["params"], "euler")
+    np.testing.assert_allclose(euler.step(x, u, 1.0, w=w),
+                               x + 1.0 * (euler.rhs(x, u) + w), rtol=1e-14)
+    exact = cc.make_process("coupled_tanks", paper_config["plant"]["params"], "exact")
+    ref = x.copy()
+    for _ in range(20000):
+        ref = ref + (1.0 / 20000) * (euler.rhs(ref, u) + w)
+    np.testing.assert_allclose(exact.step(x, u, 1.0, w=w), ref, atol=1e-4)
+    assert exact.step(x, u, 1.0, w=w)[1] < exact.step(x, u, 1.0)[1] - 0.04  # it drains
+
+
+def test_a_leak_leaves_an_offset_the_law_cannot_remove(paper_config, paper_metrics):
+    """A constant unmeasured outflow from the lower tank: the closed loop settles below the
+    target (no integral action), with the inputs in U."""
+    plant, policy = _law_policy(paper_config, paper_metrics)
+    scen = Scenario(np.array([2.5, 2.5]), 60.0, np.array([0.0]), np.array([[2.5, 2.5]]))
+    leak = Disturbance(0.0, plant, rate=np.array([0.0, -0.05]))
+    traj = simulate(plant, policy, scen, 1.0, paper_config["bounds"]["u"],
+                    disturbance=leak).trajectory
+    assert traj["x2"].iloc[-1] < 2.5 - 1e-3
+    U = traj["u"].to_numpy()[:-1]
+    assert np.all((U >= 0.0) & (U <= 10.0))
+    assert leak.describe() == "rate [0, -0.05] from t = 0"
+
+
 def test_noise_same_seed_same_run(paper_config, paper_metrics):
     plant, policy = _law_policy(paper_config, paper_metrics)
     scen = Scenario(np.array([1.0, 1.0]), 10.0, np.array([0.0]), np.array([[2.5, 2.5]]))
@@ -197,12 +227,16 @@ def _cfg():
     (["scenarios", "priced", "price", 1, "p"], 0.0, "scenarios.priced.price[1].p"),
     (["scenarios", "priced", "runs", 4], "sweeps", "scenarios.priced.runs[4]"),
     (["robustness", "runs", 0], "baseline-nope", "robustness.runs[0]"),
-    (["robustness", "cases", "outflow", "disturbance", "params"], {"sigma9": 1.0},
-     "robustness.cases.outflow.disturbance.params"),
-    (["robustness", "cases", "outflow", "disturbance", "params"], {"sigma2": -1.0},
-     "robustness.cases.outflow.disturbance.params.sigma2"),
-    (["robustness", "cases", "outflow", "disturbance", "t"], 500.0,
-     "robustness.cases.outflow.disturbance.t"),
+    (["robustness", "cases", "valve", "disturbance", "params"], {"sigma9": 1.0},
+     "robustness.cases.valve.disturbance.params"),
+    (["robustness", "cases", "valve", "disturbance", "params"], {"sigma2": -1.0},
+     "robustness.cases.valve.disturbance.params.sigma2"),
+    (["robustness", "cases", "valve", "disturbance", "t"], 500.0,
+     "robustness.cases.valve.disturbance.t"),
+    (["robustness", "cases", "leak", "disturbance", "rate"], [0.1],
+     "robustness.cases.leak.disturbance.rate"),
+    (["robustness", "cases", "leak", "disturbance"], {"t": 10.0},
+     "robustness.cases.leak.disturbance"),
     (["robustness", "cases", "noise", "noise_std"], [0.1, 0.1, 0.1],
      "robustness.cases.noise.noise_std"),
     (["robustness", "cases", "noise", "noise_std"], -0.1, "robustness.cases.noise.noise_std"),
@@ -235,7 +269,7 @@ def test_issue12_runs_and_their_case_slices():
     assert case["scenario"]["price"] == cfg["scenarios"]["priced"]["price"]
     assert case["run"]["segments"] == cc.run_spec(cfg, priced_sweep[0].split("/", 1)[1]
                                                   )["segments"]
-    rob = cc.case_config(cfg, "robust-outflow/main")
+    rob = cc.case_config(cfg, "robust-valve/main")
     assert rob["plant"]["discretisation"] == "exact" and cfg["plant"]["discretisation"] == "euler"
     assert rob["perturbation"]["disturbance"] == {"t": 60.0, "params": {"sigma2": 0.2136}}
     assert cc.case_config(cfg, "robust-noise/main")["perturbation"]["noise_std"] == 0.05
@@ -269,7 +303,7 @@ def test_equal_effort_robustness_and_scenario_sweep_tables():
             "scenario-priced/baseline-short_horizon", "mpc", short, energy_cost=1330.0),
         "scenario-priced/baseline-single_timescale": _summary(
             "scenario-priced/baseline-single_timescale", "mpc", long, energy_cost=1260.0),
-        "robust-outflow/main": _summary("robust-outflow/main", "mpc", segs_main, iae=100.0,
+        "robust-valve/main": _summary("robust-valve/main", "mpc", segs_main, iae=100.0,
                                         audit={"worst_ratio": 0.9, "eligible_steps": 100,
                                                "held_steps": 90, "required_ratio": 0.83666},
                                         audit_fraction=0.9, inputs_in_U=True),
@@ -288,7 +322,7 @@ def test_equal_effort_robustness_and_scenario_sweep_tables():
     assert priced.loc["contraction_controller", "status"] == "missing"
     assert set(ee["scenario"]) == {"paper", "falling", "priced"}
     rob = ct.robustness_table(ctx, summ).set_index("run")
-    row = rob.loc["robust-outflow/main"]
+    row = rob.loc["robust-valve/main"]
     assert row["plant"] == "exact" and row["disturbance"] == "sigma2 = 0.2136 from t = 60"
     assert row["iae_vs_nominal"] == pytest.approx(100.0 / 80.0)
     assert row["worst_ratio"] == 0.9 and bool(row["inputs_in_U"])

@@ -104,11 +104,16 @@ $defs:
       disturbance:
         type: object
         additionalProperties: false
-        required: [t, params]
-        description: "from time t on, the plant's parameters params (unknown to the MPC)"
+        required: [t]
+        minProperties: 2
+        description: >
+          from time t on (unknown to the MPC): the plant's parameters params, and/or a constant
+          rate added to the plant's vector field, x' = f_c(x) + B_c u + rate (an unmeasured
+          inflow or outflow, one value per state in state units per time unit)
         properties:
           t: {type: number, minimum: 0}
           params: {type: object, minProperties: 1}
+          rate: {type: array, minItems: 1, items: {type: number}}
       noise_std:
         description: "standard deviation of the measurement noise, one per state or one for all"
         oneOf:
