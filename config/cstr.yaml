@@ -21,6 +21,29 @@ scenario:
   # Targets are equilibria: the process completes T from c_A (null). Low conversion on the
   # stable branch, then the open-loop unstable nominal point, then high conversion.
   targets: [{t: 0.0, x: [0.75, null]}, {t: 2.0, x: [0.5, null]}, {t: 4.0, x: [0.3, null]}]
+# issue 12 for the CSTR: the coolant's energy at a known price (1, and 5 in three peaks, each
+# starting 0.5 min after a target change and lasting 1 min). When a target is revealed the
+# 1.1 min lookahead of MPC(0.05,0.25) and MPC(0.05) with N = 22 sees the peak coming; the
+# 0.3 min lookahead of MPC(0.05) with N = 6 (the same 6 decisions: equal effort) only 0.2 min
+# later. The sweep is repeated on it.
+scenarios:
+  priced:
+    x0: [0.78, 333.0]
+    t_end: 6.0
+    targets: [{t: 0.0, x: [0.75, null]}, {t: 2.0, x: [0.5, null]}, {t: 4.0, x: [0.3, null]}]
+    price: [{t: 0.0, p: 1.0}, {t: 0.5, p: 5.0}, {t: 1.5, p: 1.0}, {t: 2.5, p: 5.0},
+            {t: 3.5, p: 1.0}, {t: 4.5, p: 5.0}, {t: 5.5, p: 1.0}]
+    runs: [main, baseline-short_horizon, baseline-single_timescale,
+           baseline-contraction_controller, sweep]
+# Model mismatch (the exact plant), a feed 5 K warmer from t = 3 min (unmeasured: more heat
+# released, the unstable middle equilibrium harder to hold) and measurement noise (0.005 mol/L,
+# 0.5 K), each against the Euler models the MPC predicts with.
+robustness:
+  runs: [main, baseline-short_horizon, baseline-contraction_controller]
+  cases:
+    exact: {plant: exact}
+    warm_feed: {plant: exact, disturbance: {t: 3.0, params: {T_f: 355.0}}}
+    noise: {plant: exact, noise_std: [0.005, 0.5], seed: 1}
 mpc:
   cost: input_energy           # l = ((T_c - 300 K) / 10 K)^2: coolant away from its supply
   u_ref: [300.0]               # temperature costs chilling or heating energy

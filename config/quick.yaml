@@ -21,6 +21,19 @@ scenarios:
     t_end: 40.0
     targets: [{t: 0.0, x: [3.75, 3.75]}, {t: 20.0, x: [2.5, 2.5]}]
     runs: [main]
+  # issue 12: a price peak 5 s after the target change (seen by MPC(1,10)'s 11 s lookahead at
+  # once, by the equal-effort MPC(1) with N = 2 only 3 s later)
+  priced:
+    x0: [1.0, 1.0]
+    t_end: 40.0
+    targets: [{t: 0.0, x: [2.5, 2.5]}, {t: 20.0, x: [5.0, 5.0]}]
+    price: [{t: 0.0, p: 1.0}, {t: 25.0, p: 5.0}, {t: 35.0, p: 1.0}]
+    runs: [main, baseline-short_horizon]
+# one case with all three perturbations: the exact plant, a leak and measurement noise
+robustness:
+  runs: [main]
+  cases:
+    all: {plant: exact, disturbance: {t: 25.0, rate: [0.0, -0.05]}, noise_std: 0.05, seed: 1}
 mpc:
   cost: input_energy
   beta: 0.3

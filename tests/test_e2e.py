@@ -108,6 +108,35 @@ def test_stage4_tables_and_figures(study):
         assert b"<svg" in (study / f"results/figures/{name}.svg").read_bytes()[:2000]
 
 
+def test_priced_scenario_and_robustness_runs(study):
+    """Issue 12 through the pipeline: the priced scenario's runs and the robustness run, their
+    tables and figures."""
+    priced = _json(study / "results/sims/scenario-priced/main/summary.json")
+    assert priced["config"]["scenario"]["price"][1] == {"t": 25.0, "p": 5.0}
+    assert priced["energy_cost"] > priced["control_energy"]  # the peak is charged at 5
+    ee = pd.read_csv(study / "results/tables/equal_effort.csv")
+    assert list(ee.columns[:9]) == ["controller", "scenario", "decisions", "lookahead_s",
+                                    "energy_cost", "iae", "median_s", "p95_s",
+                                    "audit_fraction"]
+    row = ee[(ee["scenario"] == "priced") & (ee["controller"] == "short_horizon")].iloc[0]
+    assert row["decisions"] == 2 and row["lookahead_s"] == 2.0 and row["status"] == "completed"
+    assert ee[(ee["scenario"] == "priced") & (ee["controller"] == "main")].iloc[0][
+        "energy_cost"] == pytest.approx(priced["energy_cost"])
+    rob = pd.read_csv(study / "results/tables/robustness.csv")
+    assert list(rob.columns[:10]) == ["run", "plant", "disturbance", "noise_std", "seed", "iae",
+                                      "relaxed_steps", "audit_fraction", "worst_ratio",
+                                      "inputs_in_U"]
+    r = rob.iloc[0]
+    assert r["run"] == "robust-all/main" and r["plant"] == "exact" and bool(r["inputs_in_U"])
+    assert r["disturbance"] == "rate [0, -0.05] from t = 25" and r["seed"] == 1
+    traj = pd.read_parquet(study / "results/sims/robust-all/main/trajectory.parquet")
+    assert {"meas_x1", "meas_x2"} <= set(traj.columns)  # what the controller saw
+    assert _json(study / "results/tables/robustness.meta.json")["config"]["robustness"][
+        "cases"]["all"]["seed"] == 1
+    for name in ("equal_effort", "scenario_sweep", "scenario-priced"):
+        assert (study / f"results/figures/{name}.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def test_second_run_does_nothing(study):
     proc = subprocess.run([SNAKEMAKE, "-n", "--cores", "2", "--configfile", "config/quick.yaml"],
                           cwd=study, capture_output=True, text=True, timeout=300)
