@@ -496,7 +496,7 @@ def scenario_run_id(scenario_id: str, base_id: str) -> str:
 
 def named_scenario(cfg: dict, scenario_id: str) -> dict:
     """The scenario ``scenarios.<scenario_id>`` in the shape of ``scenario`` (``x0``, ``t_end``,
-    ``targets``; its ``runs`` list left out)."""
+    ``targets`` and its ``price`` if any; its ``runs`` list left out)."""
     try:
         scen = cfg.get("scenarios", {})[scenario_id]
     except KeyError:
@@ -558,8 +558,11 @@ def runs(cfg: dict) -> list[dict]:
     ``contraction_controller`` (equation (ctl int taus) alone). ``single_timescale`` is
     ``MPC(tau_Delta)`` with the same number of predicted plant steps ``k_hat`` as the main MPC.
     The scaling runs (:func:`scaling_points`) are listed only when no other run is the same
-    closed loop. The runs of a named scenario (:func:`scenario_runs`) also carry ``scenario``
-    (its id) and ``base`` (the base run they repeat on it); every other run uses ``scenario``.
+    closed loop. The runs of a named scenario (:func:`scenario_runs`, its sweep included when
+    its ``runs`` name ``sweep``) also carry ``scenario`` (its id) and ``base`` (the base run they
+    repeat on it); the robustness runs ``robust-<case>/<base run>`` (:func:`robustness_runs`)
+    carry ``robustness`` (the case id) and ``base``; every other run uses ``scenario``.
+    ``short_horizon`` is ``MPC(tau_Delta)`` with ``N = sum_i N_i``, the main MPC's decisions.
     """
     out = _base_runs(cfg)
     seen = {r["id"] for r in out}
@@ -606,7 +609,9 @@ def case_config(cfg: dict, run_id: str) -> dict:
 
     Its ``scenario`` is the one the run simulates: the paper's ``scenario``, or for a run of a
     named scenario (``run.scenario`` is its id) ``scenarios.<id>`` (:func:`named_scenario`);
-    the other named scenarios are not part of the slice."""
+    the other named scenarios are not part of the slice. A robustness run's slice has the
+    case's plant discretisation in ``plant`` and its disturbance, noise and seed in
+    ``perturbation`` (:func:`ccmpc.simulate.perturbations_from`)."""
     keys = ("plant", "bounds", "region", "scenario", "audit")
     mpc = {k: v for k, v in cfg["mpc"].items() if k not in ("segments", "beta")}
     spec = run_spec(cfg, run_id)
