@@ -42,8 +42,8 @@ def copy_tree(obj: Any) -> Any:
 
 
 def load_schema(path: str | Path = SCHEMA_PATH) -> dict:
-    """The study's JSON schema (YAML file)."""
-    return yaml.safe_load(Path(path).read_text())
+    """The study's JSON schema (YAML file; libyaml's loader when there, ten times faster)."""
+    return yaml.load(Path(path).read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
 
 
 def load(path: str | Path) -> dict:
@@ -110,9 +110,23 @@ def validate_schema(cfg: Any, schema: dict | None = None) -> dict:
         elif "propertyNames" in err.schema_path:  # a mapping's key (a scenario id)
             message = f"key {message}"
         raise ConfigError(_field(err.absolute_path), message.splitlines()[0])
+    _check_finite(cfg)
     cfg = copy.deepcopy(cfg)
     _fill_defaults(cfg, schema, schema)
     return cfg
+
+
+def _check_finite(node: Any, path: tuple = ()) -> None:
+    """Every number is finite: JSON schema ranges let NaN through (every comparison with NaN is
+    false) and infinity through an open bound (YAML ``.nan``, ``.inf``)."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            _check_finite(value, (*path, key))
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            _check_finite(value, (*path, i))
+    elif isinstance(node, float) and not math.isfinite(node):
+        raise ConfigError(_field(path), f"{node} is not a finite number")
 
 
 def _check_box(field: str, box: list, n: int) -> np.ndarray:
@@ -137,7 +151,7 @@ def _check_point(field: str, x: list, box: np.ndarray, what: str) -> np.ndarray:
 
 def _check_tau(field: str, tau: float, dt: float) -> None:
     ratio = tau / dt
-    if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
+    if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
         raise ConfigError(field, f"tau = {tau:g} must be a whole multiple of plant.dt = {dt:g}")
 
 
@@ -174,11 +188,18 @@ def validate(cfg: Any) -> dict:
     for i in range(n):
         if rbox[i, 0] < xbox[i, 0] or rbox[i, 1] > xbox[i, 1]:
             raise ConfigError(f"region.x[{i}]", "the contraction region must lie inside bounds.x")
-    _validate_scenario("scenario", cfg["scenario"], process, plant["model"], xbox, ubox, rbox)
+    try:  # what the process's SOS route needs of the region (tanks: no empty tank in it)
+        process.sos_route(float(plant["dt"]), rbox)
+    except ValueError as exc:
+        raise _one_line_error(exc, "region.x") from None
+    except NotImplementedError:  # a process without an SOS route: nothing to check here
+        pass
+    _validate_scenario("scenario", cfg["scenario"], process, plant["model"], xbox, ubox, rbox,
+                       plant["dt"])
     base_ids = ["main"] + [f"baseline-{name}" for name in cfg["baselines"]]
     for sid, scen in cfg["scenarios"].items():
         field = f"scenarios.{sid}"
-        _validate_scenario(field, scen, process, plant["model"], xbox, ubox, rbox)
+        _validate_scenario(field, scen, process, plant["model"], xbox, ubox, rbox, plant["dt"])
         for j, rid in enumerate(scen["runs"]):
             if rid not in base_ids:
                 raise ConfigError(f"{field}.runs[{j}]", f"{rid!r} is not a run of this config "
@@ -210,13 +231,16 @@ def validate(cfg: Any) -> dict:
 
 
 def _validate_scenario(field: str, scen: dict, process: Process, model: str, xbox: np.ndarray,
-                       ubox: np.ndarray, rbox: np.ndarray) -> None:
+                       ubox: np.ndarray, rbox: np.ndarray, dt: float | None = None) -> None:
     """A scenario (``scenario`` or ``scenarios.<id>``, named by ``field``): ``x0`` in
     ``bounds.x``; target times from 0, increasing strictly, before ``t_end``; every target an
     equilibrium of the process (``null`` components completed in place) inside ``region.x``,
     held by a ``u*`` in ``bounds.u``."""
     n = process.n
     _check_point(f"{field}.x0", scen["x0"], xbox, "bounds.x")
+    if dt is not None and not scen["t_end"] >= dt:
+        raise ConfigError(f"{field}.t_end", f"{scen['t_end']:g} is shorter than one sampling "
+                                            f"period plant.dt = {dt:g}")
     targets = scen["targets"]
     if targets[0]["t"] != 0:
         raise ConfigError(f"{field}.targets[0].t", "the first target must take effect at t = 0")

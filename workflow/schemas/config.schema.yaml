@@ -76,6 +76,7 @@ $defs:
 properties:
   workdir:
     type: string
+    minLength: 1
     default: "."
     description: >
       the study's own directory (Snakemake workdir): results/, logs/, benchmarks/ and .snakemake/
@@ -144,6 +145,7 @@ properties:
         description: "how the contraction distances enter the NLP: implicit (d_i^2 of every predicted state by the region-boxed geodesic solver, an implicit function with IFT derivatives: ccmpc.mpc_implicit) or paths (path nodes as NLP variables with first-order conditions: ccmpc.mpc, the former core, kept for comparison)"
   baselines:
     type: array
+    uniqueItems: true
     default: [single_timescale, unconstrained, contraction_controller]
     items: {type: string, enum: [single_timescale, unconstrained, contraction_controller]}
   synthesis:
@@ -233,8 +235,8 @@ properties:
     additionalProperties: false
     required: [beta, N2, tau2]
     properties:
-      beta: {type: array, minItems: 1, items: {$ref: "#/$defs/beta"}}
-      N1: {type: array, minItems: 1, items: {type: integer, minimum: 1}}
-      N2: {type: array, minItems: 1, items: {type: integer, minimum: 1}}
-      tau1: {type: array, minItems: 1, items: {$ref: "#/$defs/posnum"}}
-      tau2: {type: array, minItems: 1, items: {$ref: "#/$defs/posnum"}}
+      beta: {type: array, minItems: 1, uniqueItems: true, items: {$ref: "#/$defs/beta"}}
+      N1: {type: array, minItems: 1, uniqueItems: true, items: {type: integer, minimum: 1}}
+      N2: {type: array, minItems: 1, uniqueItems: true, items: {type: integer, minimum: 1}}
+      tau1: {type: array, minItems: 1, uniqueItems: true, items: {$ref: "#/$defs/posnum"}}
+      tau2: {type: array, minItems: 1, uniqueItems: true, items: {$ref: "#/$defs/posnum"}}
