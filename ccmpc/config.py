@@ -252,8 +252,11 @@ def _validate_scenario(field: str, scen: dict, process: Process, model: str, xbo
             raise ConfigError(f"{f}.t", f"must be before {field}.t_end = {scen['t_end']:g}")
         if len(tgt["x"]) != n:
             raise ConfigError(f"{f}.x", f"needs {n} components, got {len(tgt['x'])}")
+        if None not in tgt["x"]:  # a full target: a component outside the region is named
+            _check_point(f"{f}.x", tgt["x"], rbox, "the contraction region region.x")
         try:
-            full = process.complete_target(list(tgt["x"]))
+            with np.errstate(all="ignore"):  # e.g. exp overflow far off: one error line only
+                full = process.complete_target(list(tgt["x"]))
         except (TypeError, ValueError, ZeroDivisionError, FloatingPointError) as exc:
             raise ConfigError(f"{f}.x", str(exc).splitlines()[0]) from None
         if not np.all(np.isfinite(full)):

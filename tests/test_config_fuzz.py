@@ -1,0 +1,158 @@
+"""Bad input, generated: hypothesis mutates the two shipped study configs (the coupled tanks,
+``config/config.yaml``, and the CSTR, ``config/cstr.yaml``) and every mutated config goes
+through a real ``snakemake -n``.
+
+Each invalid config (wrong types, missing and unknown keys, out-of-range values, reversed
+bounds, a region outside the bounds, ``x0`` or a target outside the bounds or not an
+equilibrium, unsorted target times, empty lists, wrong lengths, NaN and infinity; see
+:mod:`config_mutations`) must be rejected by the dry run with a non-zero exit, no traceback,
+and exactly one error line, the last line of stderr, naming the field the mutation broke
+(``config error: <field>: ...``). Each valid config drawn the same way (another beta, an
+equilibrium target computed by the process, another ``x0``, other target times, other sweep
+values, an optional section left out) must be accepted (exit 0).
+
+Every config is first validated in-process through the Snakefile's own code path
+(``ccmpc.config.copy_tree`` then ``ccmpc.config.validate``), so that hypothesis shrinks a
+failure to its simplest form; then all of them run as ``snakemake -n --cores 1 --configfile
+<file>`` by :mod:`dryrun_batch` (Snakemake's entry point in one forked process per config, two
+at a time, in a scratch copy of the workflow).
+"""
+
+from __future__ import annotations
+
+import collections
+import copy
+import json
+import shutil
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import config_mutations as cm
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+
+from ccmpc import config as cc
+
+ROOT = Path(__file__).resolve().parent.parent
+INVALID_EXAMPLES = 540  # hypothesis draws; at least MIN_INVALID distinct configs among them
+MIN_INVALID = 500
+VALID_EXAMPLES = 60  # all validated in-process; VALID_DRY_RUNS of them also by snakemake -n
+VALID_DRY_RUNS = 16  # a valid config's dry run builds the whole DAG: about 2-4 s each
+DRY_RUN_JOBS = 2
+
+
+def _validate_in_process(mut: cm.Mutation) -> None:
+    """The Snakefile's path: its config as plain dicts (``copy_tree``), then ``validate``."""
+    cfg = cc.copy_tree(copy.deepcopy(mut.config))
+    if mut.field is None:
+        cc.validate(cfg)
+        return
+    with pytest.raises(cc.ConfigError) as info:
+        cc.validate(cfg)
+    assert info.value.field == mut.field, f"{mut.kind} ({mut.process}): {mut.what}: {info.value}"
+    assert "\n" not in str(info.value)
+
+
+def _draw(strategy, n: int) -> list[cm.Mutation]:
+    out: list[cm.Mutation] = []
+
+    @settings(max_examples=n, derandomize=True, database=None, deadline=None,
+              suppress_health_check=list(HealthCheck))
+    @given(strategy)
+    def draw(mut):
+        _validate_in_process(mut)
+        out.append(mut)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        draw()
+    # distinct configs only (hypothesis may draw one twice)
+    seen, unique = set(), []
+    for mut in out:
+        key = yaml.safe_dump(mut.config, sort_keys=True)
+        if key not in seen:
+            seen.add(key)
+            unique.append(mut)
+    return unique
+
+
+@pytest.fixture(scope="module")
+def dry_runs(tmp_path_factory):
+    """``(mutations, results)``: every generated config and its ``snakemake -n`` outcome."""
+    work = tmp_path_factory.mktemp("dryrun")
+    shutil.copy(ROOT / "Snakefile", work / "Snakefile")
+    for folder in ("workflow", "config"):
+        shutil.copytree(ROOT / folder, work / folder,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+    (work / "reports").mkdir()
+    valid = _draw(cm.valid(), VALID_EXAMPLES)
+    # a deterministic spread of the valid ones: alternating processes, in drawing order
+    by_proc = {p: [m for m in valid if m.process == p] for p in cm.PROCESSES}
+    pairs = zip(*by_proc.values(), strict=False)
+    spread = [m for pair in pairs for m in pair][:VALID_DRY_RUNS]
+    muts = _draw(cm.invalid(), INVALID_EXAMPLES) + spread
+    files = work / "configs"
+    files.mkdir()
+    paths = []
+    for i, mut in enumerate(muts):
+        path = files / f"{i:04d}-{mut.kind}-{mut.process}.yaml"
+        path.write_text(yaml.safe_dump(mut.config, sort_keys=False))
+        paths.append(str(path))
+    proc = subprocess.run([sys.executable, str(ROOT / "tests" / "dryrun_batch.py"), str(work),
+                           str(DRY_RUN_JOBS)], input=json.dumps(paths), capture_output=True,
+                          text=True, timeout=1500)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    results = json.loads(proc.stdout)
+    assert [r["path"] for r in results] == paths
+    return muts, results, valid
+
+
+def test_generated_invalid_configs_are_rejected_by_snakemake_in_one_line(dry_runs):
+    muts, results, valid = dry_runs
+    bad = []
+    for mut, res in zip(muts, results, strict=True):
+        if mut.field is None:
+            continue
+        out = res["stdout"] + res["stderr"]
+        lines = [ln for ln in res["stderr"].splitlines() if ln.strip()]
+        errors = [ln for ln in lines if "error" in ln.lower()]
+        ok = (res["returncode"] != 0 and "Traceback" not in out and len(errors) == 1
+              and lines[-1] == errors[0]
+              and errors[0].startswith(f"config error: {mut.field}: "))
+        if not ok:
+            bad.append(f"{mut.kind} ({mut.process}) {mut.what}: expected {mut.field}, "
+                       f"exit {res['returncode']}, stderr {res['stderr'][-400:]!r}")
+    assert not bad, f"{len(bad)} not rejected as expected:\n" + "\n".join(bad[:20])
+
+
+def test_generated_valid_configs_are_accepted_by_snakemake(dry_runs):
+    muts, results, valid = dry_runs
+    bad = [f"{m.kind} ({m.process}) {m.what}: exit {r['returncode']}: {r['stderr'][-600:]}"
+           for m, r in zip(muts, results, strict=True)
+           if m.field is None and (r["returncode"] != 0 or "Traceback" in r["stderr"])]
+    assert not bad, "\n".join(bad[:10])
+    assert sum(m.field is None for m in muts) == VALID_DRY_RUNS
+    assert len(valid) >= VALID_EXAMPLES // 2  # all accepted in-process (see _draw)
+
+
+def test_generated_configs_cover_every_kind_for_both_processes(dry_runs):
+    muts, results, valid = dry_runs
+    invalid = [m for m in muts if m.field is not None]
+    kinds = collections.Counter((m.kind, m.process) for m in invalid)
+    kinds_valid = collections.Counter((m.kind, m.process) for m in valid)
+    secs = {k: [r["seconds"] for m, r in zip(muts, results, strict=True)
+                if (m.field is None) == k] for k in (False, True)}
+    print(f"\ngenerated: {len(invalid)} invalid configs (distinct), all rejected in-process "
+          f"and by snakemake -n (mean {sum(secs[False]) / len(secs[False]):.2f} s each); "
+          f"{len(valid)} valid, all accepted in-process, {len(secs[True])} of them by "
+          f"snakemake -n (mean {sum(secs[True]) / max(1, len(secs[True])):.2f} s each)")
+    print("invalid by kind:", dict(sorted(kinds.items())))
+    print("valid by kind:", dict(sorted(kinds_valid.items())))
+    assert len(invalid) >= MIN_INVALID
+    for kind in cm.INVALID_KINDS:
+        for proc in cm.PROCESSES:
+            assert kinds[(kind, proc)] >= 3, (kind, proc, kinds[(kind, proc)])
+    assert {p for _, p in kinds_valid} == set(cm.PROCESSES)
