@@ -122,10 +122,12 @@ PLAN_CONSTRAINTS = ("absolute", "relative")
 """How the later (planned) contraction constraints are imposed: ``E+ - (1 - beta) E <= s E_ref``
 in energy units (``absolute``), or divided by ``E_ref = d_1(x_k, x*)^2`` (``relative``)."""
 
-STATUSES = ("solved", "acceptable", "infeasible", "max_iter", "solver_failed")
+STATUSES = ("solved", "acceptable", "infeasible", "max_iter", "solver_failed", "geodesic_failed")
 """Solve statuses: ``solved`` (IPOPT converged), ``acceptable`` (converged to IPOPT's acceptable
 tolerances), ``infeasible`` (locally infeasible, e.g. a state bound), ``max_iter`` (iteration
-limit), ``solver_failed`` (anything else: restoration failure, NaN, exception)."""
+limit), ``solver_failed`` (anything else: restoration failure, NaN, exception),
+``geodesic_failed`` (implicit core: a distance of the step did not converge or was not finite,
+so no constraint could be trusted)."""
 
 
 @dataclass(frozen=True)

@@ -299,6 +299,8 @@ class ImplicitContractionMPC(ContractionMPC):
         sd.check_starts = False
         if not r.converged[0]:
             r = sd.solve(x, np.asarray(x_star, float), starts=self.n + 1)
+        if not r.converged[0]:  # a path that is no geodesic over-estimates d: NaN, a failure
+            return float("nan")
         self._path0, self._fixed0 = r.paths, r.fixed
         return float(np.sqrt(r.value[0]))
 
@@ -325,6 +327,10 @@ class ImplicitContractionMPC(ContractionMPC):
                   else self.process.equilibrium_input(x_star))
         t0 = time.perf_counter()
         d0 = self.distance(x, x_star)
+        if not np.isfinite(d0):  # no distance at the measured state: no constraint to impose
+            self._x_star = x_star
+            return self._finish_implicit(x, x_star, d0 * d0, d0, None, "geodesic_failed", 0,
+                                         t0, relaxed=False, newton=False, E1_rhs=float("nan"))
         E0 = d0 * d0
         target_changed = self._last_target is None or not np.allclose(x_star, self._last_target)
         self._x_star = x_star
@@ -503,7 +509,7 @@ class ImplicitContractionMPC(ContractionMPC):
             g = self._constraints(sol["x"], p)
             ok = self._dist_ok and np.all(g <= self._ubg + 1e-6) and np.all(g >= self._lbg - 1e-6)
             if not ok:
-                status = "solver_failed"
+                status = "solver_failed" if self._dist_ok else "geodesic_failed"
             elif self._newton is not None:  # feasible, but not verified by the Newton check
                 status = "acceptable"
         return self._finish_implicit(x, x_star, E0, d0, sol, status, iterations, t0,

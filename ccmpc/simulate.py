@@ -6,7 +6,8 @@ returns an input, and the plant advances one ``tau_Delta`` with its own discreti
 
 Fallback: when the MPC's NLP does not succeed (status other than ``solved``/``acceptable``), the
 applied input is the saturated contraction controller (ctl int taus) of the first segment's
-metric, and the step is flagged ``fallback``. The applied input is always clipped to ``U`` and is
+metric, and the step is flagged ``fallback`` (``summarise`` counts it in ``failed_steps``, by status
+in ``failures``). The applied input is always clipped to ``U`` and is
 never NaN (a non-finite input would raise).
 
 After the run, :func:`audit` recomputes ``d(x_k, x*_k)`` under the first segment's metric with an
@@ -299,6 +300,9 @@ def simulate(
             plan_x.append(act.plan_x)
             plan_u.append(act.plan_u)
         x = np.asarray(plant.step(x, u, dt), float).reshape(plant.n)
+        if not np.all(np.isfinite(x)):  # nothing left to measure: stop here, in one line
+            raise RuntimeError(f"plant: non-finite state {x.tolist()} at t = {t + dt:g} "
+                               f"(after u = {u.tolist()} at t = {t:g})")
     traj = pd.DataFrame(rows, columns=trajectory_columns(plant.n, plant.m))
     plans: dict[str, np.ndarray] = {}
     if plan_x and policy.plan_t is not None:
@@ -438,6 +442,7 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None) -> dict:
                            if "resolved" in applied else 0),
         "plan_excess_steps": int((applied["plan_excess"].fillna(0) > PLAN_EXCESS_TOL).sum()),
         "status_counts": {str(k): int(v) for k, v in applied["status"].value_counts().items()},
+        **_failure_counts(applied),
         "iae": float(sum(i["iae"] for i in intervals)),
         "iae_per_state": [float(np.abs(err[:, i]).sum() * dt) for i in range(len(names))],
         "iae_per_target": intervals,
@@ -445,6 +450,21 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None) -> dict:
         "economic_cost": economic,
         "all_targets_within_1pct": bool(all(i["within_1pct_at_end"] for i in intervals)),
     }
+
+
+FAILED_STATUSES = ("infeasible", "max_iter", "solver_failed", "geodesic_failed")
+"""The statuses of a failed step (:data:`ccmpc.mpc.STATUSES` but ``solved``/``acceptable``):
+its NLP gave no usable plan and the fallback acted. ``n/a`` (a controller without an NLP, the
+contraction-controller baseline) is not a failure."""
+
+
+def _failure_counts(applied: pd.DataFrame) -> dict:
+    """``failed_steps``: steps whose NLP failed (any status but ``solved``, ``acceptable`` and
+    ``n/a``), answered by the fallback; ``failures``: those steps by status."""
+    failed = ~applied["status"].isin((*SUCCESS, "n/a"))
+    counts = applied.loc[failed, "status"].value_counts()
+    return {"failed_steps": int(failed.sum()),
+            "failures": {str(k): int(counts[k]) for k in sorted(counts.index)}}
 
 
 def _plan_check_summary(applied: pd.DataFrame) -> dict:
