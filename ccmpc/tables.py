@@ -70,6 +70,7 @@ SWEEP_COLUMNS = [
     "median_s",
     "p95_s",
     "solved_fraction",
+    "failed_steps",
     "audit_fraction",
     "status",
     "reason",
@@ -88,6 +89,7 @@ BASELINES_COLUMNS = [
     "p95_s",
     "max_s",
     "solved_fraction",
+    "failed_steps",
     "relaxed_steps",
     "fallback_steps",
     "audit_fraction",
@@ -108,6 +110,7 @@ SCENARIOS_COLUMNS = [
     "control_energy",
     "economic_cost",
     "solved_fraction",
+    "failed_steps",
     "relaxed_steps",
     "fallback_steps",
     "audit_fraction",
@@ -186,6 +189,10 @@ DESCRIPTIONS = {
     "controller": "role in the study: main or the baseline's name",
     "relaxed_steps": "steps whose contraction constraint needed slack",
     "fallback_steps": "steps where the contraction controller replaced a failed NLP",
+    "failed_steps": "steps whose NLP failed (status infeasible, max_iter, solver_failed or "
+                    "geodesic_failed; by status in the summary's failures), each answered by "
+                    "the fallback (the contraction controller; the unconstrained MPC holds its "
+                    "last input)",
     "all_targets_within_1pct": "every state within 1 % of every target at the end of its "
                                "interval",
     "iae_vs_main": "iae divided by the main MPC's iae",
@@ -287,6 +294,18 @@ def solved_fraction(summary: Mapping) -> float:
     if counts and set(counts) <= {"n/a"}:
         return NAN
     return _num(summary.get("solved_fraction"))
+
+
+def failed_steps(summary: Mapping) -> int | None:
+    """The summary's ``failed_steps`` (steps whose NLP failed, :func:`ccmpc.simulate.summarise`),
+    or the same count from its ``status_counts`` for a summary written before that key; None
+    for a run without a summary."""
+    if "failed_steps" in summary:
+        return int(summary["failed_steps"])
+    counts = summary.get("status_counts")
+    if counts is None:
+        return None
+    return int(sum(v for k, v in counts.items() if k not in ("solved", "acceptable", "n/a")))
 
 
 def run_status(summary: Mapping | None) -> tuple[str, str]:
@@ -865,6 +884,7 @@ def sweep_table(
                 "economic_cost": _num(summ.get("economic_cost")),
                 **{k: v for k, v in solve_times(summ).items() if k != "max_s"},
                 "solved_fraction": solved_fraction(summ),
+                "failed_steps": failed_steps(summ),
                 "audit_fraction": _num(summ.get("audit_fraction")),
                 "status": status,
                 "reason": reason,
@@ -873,6 +893,7 @@ def sweep_table(
         )
     df = pd.DataFrame(rows, columns=with_state_iae(SWEEP_COLUMNS, proc))
     df["N2"] = df["N2"].astype("Int64")
+    df["failed_steps"] = df["failed_steps"].astype("Int64")
     return df
 
 
@@ -901,7 +922,7 @@ def baselines_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
         r["control_energy_vs_main"] = _ratio(r["control_energy"], main["control_energy"])
         r["median_s_vs_main"] = _ratio(r["median_s"], main["median_s"])
     df = pd.DataFrame(rows, columns=with_state_iae(BASELINES_COLUMNS, proc))
-    for col in ("predicted_steps", "relaxed_steps", "fallback_steps"):
+    for col in ("predicted_steps", "failed_steps", "relaxed_steps", "fallback_steps"):
         df[col] = df[col].astype("Int64")
     df["all_targets_within_1pct"] = df["all_targets_within_1pct"].astype("boolean")
     return df
@@ -922,6 +943,7 @@ def _run_row(s: Mapping, role: str, dt: float, proc: Any) -> dict:
         "control_energy": _num(s.get("control_energy")),
         "economic_cost": _num(s.get("economic_cost")),
         "solved_fraction": solved_fraction(s),
+        "failed_steps": failed_steps(s),
         "relaxed_steps": s.get("relaxed_steps"),
         "fallback_steps": s.get("fallback_steps"),
         "audit_fraction": _num(s.get("audit_fraction")),
@@ -966,8 +988,8 @@ def scenarios_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
             }
         )
     df = pd.DataFrame(rows, columns=with_state_iae(SCENARIOS_COLUMNS, proc))
-    for col in ("predicted_steps", "relaxed_steps", "fallback_steps", "plan_violating_steps",
-                "plan_checked_steps"):
+    for col in ("predicted_steps", "failed_steps", "relaxed_steps", "fallback_steps",
+                "plan_violating_steps", "plan_checked_steps"):
         df[col] = df[col].astype("Int64")
     df["all_targets_within_1pct"] = df["all_targets_within_1pct"].astype("boolean")
     return df
@@ -1147,6 +1169,7 @@ _HTML_COLUMNS = {
         "control_energy",
         "median_s",
         "solved_fraction",
+        "failed_steps",
         "audit_fraction",
         "status",
         "reason",
@@ -1159,6 +1182,7 @@ _HTML_COLUMNS = {
         "median_s",
         "p95_s",
         "solved_fraction",
+        "failed_steps",
         "relaxed_steps",
         "fallback_steps",
         "audit_fraction",
@@ -1172,6 +1196,7 @@ _HTML_COLUMNS = {
         "iae",
         "control_energy",
         "solved_fraction",
+        "failed_steps",
         "relaxed_steps",
         "fallback_steps",
         "audit_fraction",
@@ -1212,6 +1237,7 @@ _SHORT = {
     "mean_ratio": "× MPC(τ1,τ2)",
     "relaxed_steps": "relaxed",
     "fallback_steps": "fallback",
+    "failed_steps": "failed",
     "decisions": "N = Σ Nᵢ",
     "newton_fraction": "Newton",
     "audit_worst_ratio": "worst audit ratio",

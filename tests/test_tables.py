@@ -70,10 +70,11 @@ def test_sweep_has_one_row_per_combination_in_config_order(study):
         (b, n, t) for b in (0.3, 0.5) for n in (1, 3) for t in (5.0, 10.0)}
     np.testing.assert_array_equal(df["predicted_steps"], df["N1"] * df["tau1"]
                                   + df["N2"] * df["tau2"])
-    assert list(df.columns[:18]) == [
+    assert list(df.columns[:19]) == [
         "beta", "N1", "N2", "tau1", "tau2", "predicted_steps", "synthesis_status",
         "verification_feasible_fraction", "iae", "iae_x1", "iae_x2", "control_energy",
-        "economic_cost", "mean_s", "median_s", "p95_s", "solved_fraction", "audit_fraction"]
+        "economic_cost", "mean_s", "median_s", "p95_s", "solved_fraction", "failed_steps",
+        "audit_fraction"]
 
 
 def test_infeasible_sweep_point_appears_with_its_reason(study):
@@ -116,6 +117,12 @@ def test_baselines_table(study):
     for _, row in df.iterrows():
         summ = study["summaries"][row["run_id"]]
         assert row["iae"] == summ["iae"] and row["fallback_steps"] == summ["fallback_steps"]
+        # the failed steps, from the summary (or its status counts for an older summary)
+        failed = sum(v for k, v in summ["status_counts"].items()
+                     if k not in ("solved", "acceptable", "n/a"))
+        assert row["failed_steps"] == summ.get("failed_steps", failed) == failed
+        assert tables.failed_steps({k: v for k, v in summ.items() if k != "failed_steps"}) \
+            == failed
         assert row["iae_vs_main"] == pytest.approx(summ["iae"]
                                                    / study["summaries"]["main"]["iae"])
     assert df.loc[0, "iae_vs_main"] == 1.0
@@ -157,8 +164,9 @@ def test_scenarios_table_has_one_row_per_scenario_run(study, tmp_path):
     assert df["method"].tolist() == ["MPC(1,10)", "MPC(1)"]
     assert list(df.columns[:6]) == ["run_id", "scenario", "controller", "method",
                                     "predicted_steps", "iae"]
-    for col in ("control_energy", "economic_cost", "solved_fraction", "relaxed_steps",
-                "fallback_steps", "audit_fraction", "audit_worst_ratio", "audit_required_ratio",
+    for col in ("control_energy", "economic_cost", "solved_fraction", "failed_steps",
+                "relaxed_steps", "fallback_steps", "audit_fraction", "audit_worst_ratio",
+                "audit_required_ratio",
                 "plan_violating_steps", "plan_checked_steps", "plan_excess_max", "median_s",
                 "p95_s", "status"):
         assert col in df.columns, col
