@@ -19,6 +19,7 @@ import pytest
 
 from ccmpc import config as cc
 from ccmpc import simulate as sim
+from ccmpc import tables
 from ccmpc.models import is_casadi
 from ccmpc.processes.coupled_tanks import CoupledTanks
 
@@ -81,6 +82,10 @@ def _check_failures(traj, cfg, steps, status):
     assert summary["failed_steps"] == len(steps) == summary["fallback_steps"]
     assert summary["failures"] == ({status: len(steps)} if steps else {})
     assert summary["solved_fraction"] == pytest.approx(1 - len(steps) / len(applied))
+    # the report's baselines table counts them too
+    row = tables.baselines_table(tables.study_context(cfg),
+                                 {"main": dict(summary, status="completed")}).iloc[0]
+    assert row["failed_steps"] == len(steps) and row["fallback_steps"] == len(steps)
     return summary
 
 
@@ -154,10 +159,12 @@ def test_unmeetable_contraction_constraint_is_relaxed_not_failed(paper_config, p
     assert summary["relaxed_steps"] == len(applied) and summary["failed_steps"] == 0
 
 
-@pytest.mark.parametrize("how", ["nan", "not_converged"])
+@pytest.mark.parametrize("how", ["nan", "not_converged", "plan_only"])
 def test_geodesic_failure_falls_back(paper_config, paper_metrics, how):
     """The MPC's distance solver returns NaN energies or non-converged paths on the faulty
-    steps: the step is ``geodesic_failed``, never solved on a wrong distance."""
+    steps (``plan_only``: only for the slow segment's batch of predicted states, the measured
+    state's distance is fine): the step is ``geodesic_failed``, never solved on a wrong
+    distance."""
     cfg = paper_config
     spec = _spec(cfg)
     policy = sim.build_policy(spec, cfg, _metrics(paper_metrics, spec))
@@ -165,9 +172,9 @@ def test_geodesic_failure_falls_back(paper_config, paper_metrics, how):
     for sd in policy.mpc._sd:
         real = sd.solve
 
-        def solve(*args, _real=real, **kwargs):
-            res = _real(*args, **kwargs)
-            if counter.faulty:
+        def solve(X, *args, _real=real, **kwargs):
+            res = _real(X, *args, **kwargs)
+            if counter.faulty and (how != "plan_only" or np.shape(X)[0] > 1):
                 res.converged[:] = False
                 if how == "nan":
                     res.value[:] = np.nan
