@@ -172,8 +172,10 @@ def missing_key(draw) -> Mutation:
                     f"{field_of(path)} deleted")
 
 
+# mappings with a fixed set of keys (not those of named entries, where a new key is a new entry)
+NAMED_ENTRIES = ("scenarios", "cases", "solver")
 _MAPPINGS = {p: [path for path, node in _walk(RAW[p]) if isinstance(node, dict)
-                 and path[-1:] != ("scenarios",)] for p in PROCESSES}
+                 and path[-1:] not in [(k,) for k in NAMED_ENTRIES]] for p in PROCESSES}
 
 
 @st.composite

@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parent.parent
 INVALID_EXAMPLES = 540  # hypothesis draws; at least MIN_INVALID distinct configs among them
 MIN_INVALID = 500
 VALID_EXAMPLES = 60  # all validated in-process; VALID_DRY_RUNS of them also by snakemake -n
-VALID_DRY_RUNS = 16  # a valid config's dry run builds the whole DAG: about 2-4 s each
+VALID_DRY_RUNS = 10  # a valid config's dry run builds the whole DAG: about 2-6 s each
 DRY_RUN_JOBS = 2
 
 
@@ -56,8 +56,10 @@ def _validate_in_process(mut: cm.Mutation) -> None:
     assert "\n" not in str(info.value)
 
 
-def _draw(strategy, n: int) -> list[cm.Mutation]:
+def _draw(strategy, n: int, monkeypatch) -> list[cm.Mutation]:
     out: list[cm.Mutation] = []
+    schema = cc.load_schema()
+    monkeypatch.setattr(cc, "load_schema", lambda path=None: schema)  # read once, not per draw
 
     @settings(max_examples=n, derandomize=True, database=None, deadline=None,
               suppress_health_check=list(HealthCheck))
@@ -69,6 +71,7 @@ def _draw(strategy, n: int) -> list[cm.Mutation]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         draw()
+    monkeypatch.undo()
     # distinct configs only (hypothesis may draw one twice)
     seen, unique = set(), []
     for mut in out:
@@ -88,12 +91,13 @@ def dry_runs(tmp_path_factory):
         shutil.copytree(ROOT / folder, work / folder,
                         ignore=shutil.ignore_patterns("__pycache__"))
     (work / "reports").mkdir()
-    valid = _draw(cm.valid(), VALID_EXAMPLES)
+    mp = pytest.MonkeyPatch()
+    valid = _draw(cm.valid(), VALID_EXAMPLES, mp)
     # a deterministic spread of the valid ones: alternating processes, in drawing order
     by_proc = {p: [m for m in valid if m.process == p] for p in cm.PROCESSES}
     pairs = zip(*by_proc.values(), strict=False)
     spread = [m for pair in pairs for m in pair][:VALID_DRY_RUNS]
-    muts = _draw(cm.invalid(), INVALID_EXAMPLES) + spread
+    muts = _draw(cm.invalid(), INVALID_EXAMPLES, mp) + spread
     files = work / "configs"
     files.mkdir()
     paths = []
