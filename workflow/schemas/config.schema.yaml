@@ -123,6 +123,7 @@ $defs:
 properties:
   workdir:
     type: string
+    minLength: 1
     default: "."
     description: >
       the study's own directory (Snakemake workdir): results/, logs/, benchmarks/ and .snakemake/
@@ -306,8 +307,8 @@ properties:
     additionalProperties: false
     required: [beta, N2, tau2]
     properties:
-      beta: {type: array, minItems: 1, items: {$ref: "#/$defs/beta"}}
-      N1: {type: array, minItems: 1, items: {type: integer, minimum: 1}}
-      N2: {type: array, minItems: 1, items: {type: integer, minimum: 1}}
-      tau1: {type: array, minItems: 1, items: {$ref: "#/$defs/posnum"}}
-      tau2: {type: array, minItems: 1, items: {$ref: "#/$defs/posnum"}}
+      beta: {type: array, minItems: 1, uniqueItems: true, items: {$ref: "#/$defs/beta"}}
+      N1: {type: array, minItems: 1, uniqueItems: true, items: {type: integer, minimum: 1}}
+      N2: {type: array, minItems: 1, uniqueItems: true, items: {type: integer, minimum: 1}}
+      tau1: {type: array, minItems: 1, uniqueItems: true, items: {$ref: "#/$defs/posnum"}}
+      tau2: {type: array, minItems: 1, uniqueItems: true, items: {$ref: "#/$defs/posnum"}}
