@@ -131,6 +131,9 @@ _PROBE_RUN = r"""
           app.setView({navbarMode: 'subcategory', category: cat, subcategory: sub});
           await sleep(60);
         }
+        // the view renders asynchronously: wait (bounded) until this subcategory's list is up
+        const want = categories[cat][sub].map((p) => results[p].name);
+        await until(() => want.some((w) => text().includes(w)), 3000);
         const t = text();
         for (const p of categories[cat][sub]) {
           const r = results[p];

@@ -45,9 +45,9 @@ class StepCounter:
         self.policy = policy
         act = policy.act
 
-        def counted(x, x_star, u_star):
+        def counted(x, x_star, u_star, t=0.0):
             self.k += 1
-            return act(x, x_star, u_star)
+            return act(x, x_star, u_star, t=t)
 
         policy.act = counted
 
