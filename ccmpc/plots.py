@@ -332,7 +332,7 @@ def equal_effort_figure(df: pd.DataFrame, context: Mapping) -> Figure:
         ax.axhline(1.0, color="0.3", lw=0.8)
         ax.set_xticks(np.arange(len(scens)), scens)
         ax.set_ylabel("energy cost / main MPC's")
-        ax.set_title("energy cost Σ p̄ₖ|uₖ|²τ_Δ, relative")
+        ax.set_title("energy cost Σ p̄ₖ l(xₖ, uₖ) τ_Δ, relative")
         lo = np.nanmin(pd.to_numeric(df["energy_cost_vs_main"], errors="coerce"))
         hi = np.nanmax(pd.to_numeric(df["energy_cost_vs_main"], errors="coerce"))
         if np.isfinite(lo) and np.isfinite(hi):

@@ -281,8 +281,9 @@ DESCRIPTIONS = {
                         "check (above 1: a planned constraint does not hold)",
     "lookahead_s": "k_hat tau_Delta, how far the controller predicts (the process's time unit); "
                    "the contraction controller: one step",
-    "energy_cost": "sum pbar_k |u_k|^2 tau_Delta over the scenario, pbar_k the mean price over "
-                   "step k (the control energy when the scenario has no price)",
+    "energy_cost": "sum pbar_k l(x_k, u_k) tau_Delta over the scenario, l the MPC's economic "
+                   "cost (the paper's: |u|^2) and pbar_k the mean price over step k (1 when the "
+                   "scenario has no price)",
     "energy_cost_vs_main": "energy_cost divided by the main MPC's on the same scenario",
     "run": "closed-loop run (results/sims/<run>/)",
     "plant": "the plant's discretisation: euler (the MPC's own model) or exact (the ODE "
@@ -1095,6 +1096,14 @@ def scenarios_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
     return df
 
 
+def priced_cost(s: Mapping) -> float:
+    """The ``energy_cost`` column: the closed loop's economic cost ``sum_k pbar_k l(x_k, u_k)
+    tau_Delta`` at the scenario's price (:func:`ccmpc.simulate.summarise`'s
+    ``economic_cost``; for the paper's ``l = ||u||^2`` the priced input energy
+    ``sum pbar_k |u_k|^2 tau_Delta``)."""
+    return _num(s.get("economic_cost", s.get("energy_cost", s.get("control_energy"))))
+
+
 def _scenario_run_id(scenario: str, base: str) -> str:
     return base if scenario == PAPER_SCENARIO else cc.scenario_run_id(scenario, base)
 
@@ -1136,7 +1145,7 @@ def equal_effort_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.Dat
                 "scenario": scen,
                 "decisions": decisions,
                 "lookahead_s": lookahead,
-                "energy_cost": _num(s.get("energy_cost", s.get("control_energy"))),
+                "energy_cost": priced_cost(s),
                 "iae": _num(s.get("iae")),
                 **{k: v for k, v in solve_times(s).items() if k in ("median_s", "p95_s")},
                 "audit_fraction": _num(s.get("audit_fraction")),
@@ -1244,7 +1253,7 @@ def scenario_sweep_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.D
                 "tau2": float(s2["tau"]),
                 "predicted_steps": cc.predicted_steps(segs, dt),
                 "decisions": sum(int(x["N"]) for x in segs),
-                "energy_cost": _num(s.get("energy_cost", s.get("control_energy"))),
+                "energy_cost": priced_cost(s),
                 "iae": _num(s.get("iae")),
                 "relaxed_steps": s.get("relaxed_steps"),
                 "audit_fraction": _num(s.get("audit_fraction")),
