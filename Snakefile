@@ -63,3 +63,4 @@ rule all:
         expand("results/sims/{run}/summary.json", run=RUN_IDS),
         STAGE4_OUTPUTS,
     default_target: True
+    localrule: True

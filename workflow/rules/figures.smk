@@ -10,6 +10,13 @@
 # Provenance: every CSV has a sidecar `<name>.meta.json` (the config slice that produced it,
 # column descriptions with units, the source files); every PNG/SVG carries the same config
 # slice as JSON in its metadata ("Description": PNG tEXt chunk, SVG <dc:description>).
+#
+# Resources (benchmarks/<rule>/*.tsv, max_rss and s; full tank and CSTR studies and
+# config/quick.yaml, two jobs at once on 2 cores): tabulate 1.5-2.0 s, 131-157 MB; each plot
+# 3-15 s, 171-207 MB: seconds of aggregation, so they are local rules (on a cluster they run
+# in the main Snakemake process's host, no queueing); mem_mb 500, runtime 10 min. plot_sweep_runs
+# grows with the sweep (22.7 s, 225 MB for 36 runs: 0.6 s per figure), so it is a cluster job:
+# mem_mb 500, runtime 15 min (about 1400 figures at that rate).
 
 from ccmpc import tables as ccmpc_tables
 
@@ -49,6 +56,10 @@ rule tabulate:
     benchmark:
         "benchmarks/tabulate/tabulate.tsv"
     threads: 1
+    resources:
+        mem_mb=500,
+        runtime=10,
+    localrule: True
     script:
         "../scripts/tabulate.py"
 
@@ -73,6 +84,10 @@ rule plot_simulation:
     benchmark:
         "benchmarks/plot_simulation/plot_simulation.tsv"
     threads: 1
+    resources:
+        mem_mb=500,
+        runtime=10,
+    localrule: True
     script:
         "../scripts/plot_figures.py"
 
@@ -125,6 +140,10 @@ rule plot_distance:
     benchmark:
         "benchmarks/plot_distance/plot_distance.tsv"
     threads: 1
+    resources:
+        mem_mb=500,
+        runtime=10,
+    localrule: True
     script:
         "../scripts/plot_figures.py"
 
@@ -147,6 +166,10 @@ rule plot_sweep:
     benchmark:
         "benchmarks/plot_sweep/plot_sweep.tsv"
     threads: 1
+    resources:
+        mem_mb=500,
+        runtime=10,
+    localrule: True
     script:
         "../scripts/plot_figures.py"
 
@@ -170,6 +193,10 @@ rule plot_solve_time_scaling:
     benchmark:
         "benchmarks/plot_solve_time_scaling/plot_solve_time_scaling.tsv"
     threads: 1
+    resources:
+        mem_mb=500,
+        runtime=10,
+    localrule: True
     script:
         "../scripts/plot_figures.py"
 
@@ -193,5 +220,8 @@ rule plot_sweep_runs:
     benchmark:
         "benchmarks/plot_sweep_runs/plot_sweep_runs.tsv"
     threads: 1
+    resources:
+        mem_mb=500,
+        runtime=15,
     script:
         "../scripts/plot_figures.py"

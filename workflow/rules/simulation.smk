@@ -5,6 +5,16 @@
 RUN_IDS = [r["id"] for r in ccmpc_config.runs(config)]
 
 
+# Resources, from benchmarks/simulate_closed_loop/**/*.tsv (max_rss, s) of the full tank and
+# CSTR studies, two jobs at once on 2 cores, by the run's predicted decisions (the sum of its
+# segments' N): up to 32 decisions 3.5-106 s (tanks: main 11.5 s, MPC(1) at k_hat = 31 51 s;
+# CSTR: multi-k42 106 s, single-k32 92 s), 42-101 decisions 125-165 s (tanks single-k51 125 s,
+# single-k101 165 s, about 5 min with earlier code; CSTR single-k42 162 s); max_rss 189-376 MB
+# (the largest a CSTR sweep cell). One core each, mem_mb 1000, runtime 15 min up to 32
+# decisions and 60 min above (at least 8 times the slowest measured run of each class).
+SIMULATION_LONG_DECISIONS = 32
+
+
 rule simulate_closed_loop:
     input:
         metrics=lambda w: ccmpc_config.run_metric_files(ccmpc_config.run_spec(config, w.run)),
@@ -25,5 +35,13 @@ rule simulate_closed_loop:
         run=r"main|baseline-[a-z_]+|(sweep|scaling)/[A-Za-z0-9_.\-]+"
         r"|scenario-[a-z][a-z0-9_]*/(main|baseline-[a-z_]+)",
     threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=lambda w: (
+            15
+            if sum(s["N"] for s in ccmpc_config.run_spec(config, w.run)["segments"])
+            <= SIMULATION_LONG_DECISIONS
+            else 60
+        ),
     script:
         "../scripts/simulate_closed_loop.py"

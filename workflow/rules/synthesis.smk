@@ -1,6 +1,10 @@
 # Stage 1: SOS synthesis of one discrete-time control contraction metric per (tau, beta):
 # (tractable_con) certified by the sum-of-squares programme (min:sos). Each artifact is
 # synthesised once and cached; infeasibility or a solver failure is a status in the JSON.
+#
+# Resources (benchmarks/synthesise_metric/*.tsv, max_rss and s, two jobs at once on 2 cores):
+# 2.5-15.7 s and 149-203 MB per metric over the tank, CSTR and quick studies (about 25 s for
+# tau = 20 at the fallback degree 4, README): one core, mem_mb 500, runtime 10 min.
 
 
 rule synthesise_metric:
@@ -19,5 +23,8 @@ rule synthesise_metric:
         tau=r"[0-9]+(\.[0-9]+)?(e-?[0-9]+)?",
         beta=r"[0-9]+(\.[0-9]+)?(e-?[0-9]+)?",
     threads: 1
+    resources:
+        mem_mb=500,
+        runtime=10,
     script:
         "../scripts/synthesise_metric.py"
