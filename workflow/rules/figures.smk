@@ -119,6 +119,7 @@ use rule plot_simulation as plot_scenario with:
         "benchmarks/plot_scenario/{scenario}.tsv"
     wildcard_constraints:
         scenario=r"[a-z][a-z0-9_]*",
+    localrule: True  # not inherited from plot_simulation by `use rule`
 
 
 rule plot_distance:
