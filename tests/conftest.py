@@ -1,8 +1,10 @@
-"""Shared fixtures: the paper's config and its stage-1 metrics, synthesised once per session."""
+"""Shared fixtures: the paper's config and its stage-1 metrics, synthesised once per session;
+the quick study run once per session (the reference of the end-to-end tests)."""
 
 from pathlib import Path
 
 import pytest
+from study_copy import QUICK, copy_workflow, run_snakemake
 
 from ccmpc import config as cc
 from ccmpc import metrics as cm
@@ -30,3 +32,14 @@ def paper_metrics(paper_config, tmp_path_factory) -> dict:
         metrics[(tau, beta)] = cm.load(path)
         assert metrics[(tau, beta)].certified, doc["status"]
     return metrics
+
+
+@pytest.fixture(scope="session")
+def quick_study(tmp_path_factory) -> Path:
+    """config/quick.yaml run once, uninterrupted, with `snakemake --cores 2` in a scratch copy
+    of the workflow: the artifacts test_e2e.py checks and the tables the cluster run
+    (test_slurm.py) and the interrupted runs (test_interrupted.py) must reproduce."""
+    work = copy_workflow(tmp_path_factory.mktemp("study"))
+    proc = run_snakemake(work, "--cores", "2", *QUICK)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return work

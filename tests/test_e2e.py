@@ -22,17 +22,9 @@ pytestmark = pytest.mark.e2e
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory) -> Path:
-    work = tmp_path_factory.mktemp("study")
-    shutil.copy(ROOT / "Snakefile", work / "Snakefile")
-    for folder in ("workflow", "config"):
-        shutil.copytree(ROOT / folder, work / folder,
-                        ignore=shutil.ignore_patterns("__pycache__"))
-    (work / "reports").mkdir()
-    proc = subprocess.run([SNAKEMAKE, "--cores", "2", "--configfile", "config/quick.yaml"],
-                          cwd=work, capture_output=True, text=True, timeout=1500)
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    return work
+def study(quick_study) -> Path:
+    """The session's run of config/quick.yaml (tests/conftest.py)."""
+    return quick_study
 
 
 def _json(path: Path) -> dict:

@@ -1,0 +1,54 @@
+"""Scratch copies of the workflow and the comparison of their tables, for the end-to-end tests
+(tests/conftest.py's session run of config/quick.yaml is the reference of the others)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parent.parent
+SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
+QUICK = ["--configfile", "config/quick.yaml"]
+
+# The columns of results/tables/*.csv that are wall-clock solve times or ratios of them (see
+# each table's .meta.json): they differ from run to run; every other column must not.
+TIMING_COLUMNS = frozenset({"mean_s", "median_s", "p95_s", "max_s", "median_s_vs_main",
+                            "mean_ratio"})
+
+
+def copy_workflow(work: Path) -> Path:
+    """The workflow as a user's checkout has it (Snakefile, workflow/, config/, profiles/)."""
+    work.mkdir(parents=True, exist_ok=True)
+    shutil.copy(ROOT / "Snakefile", work / "Snakefile")
+    for folder in ("workflow", "config", "profiles"):
+        shutil.copytree(ROOT / folder, work / folder,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+    (work / "reports").mkdir(exist_ok=True)
+    return work
+
+
+def run_snakemake(work: Path, *args: str, timeout: float = 1500,
+                  env: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([SNAKEMAKE, *args], cwd=work, capture_output=True, text=True,
+                          timeout=timeout, env=env, stdin=subprocess.DEVNULL)
+
+
+def tables(study: Path) -> dict[str, pd.DataFrame]:
+    """Every results/tables/*.csv of a study without its timing columns."""
+    out = {}
+    for path in sorted((study / "results/tables").glob("*.csv")):
+        frame = pd.read_csv(path)
+        out[path.stem] = frame.drop(columns=[c for c in frame if c in TIMING_COLUMNS])
+    return out
+
+
+def assert_same_tables(got: Path, reference: Path) -> None:
+    """The tables of ``got`` equal the reference's exactly, timing columns excepted."""
+    mine, ref = tables(got), tables(reference)
+    assert ref and sorted(mine) == sorted(ref)
+    for name, frame in ref.items():
+        pd.testing.assert_frame_equal(mine[name], frame, check_exact=True, obj=name)
