@@ -1,0 +1,69 @@
+"""The quick study on a real one-node SLURM cluster (tests/slurm_cluster.py) through
+snakemake-executor-plugin-slurm and profiles/slurm, unchanged: every job of a non-local rule is
+a SLURM job (its id in Snakemake's log, and ``squeue -t all`` lists it as COMPLETED), the local
+rules ran in Snakemake's own process, and the tables equal the local run's (tests/conftest.py's
+``quick_study``), timing columns excepted.
+
+Needs root and apt-get (the packages are installed when missing); otherwise skipped.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+from study_copy import QUICK, assert_same_tables, copy_workflow, run_snakemake
+
+pytestmark = [pytest.mark.slurm, pytest.mark.e2e]
+
+LOCAL_RULES = {"all", "tabulate", "plot_simulation", "plot_distance", "plot_sweep",
+               "plot_solve_time_scaling", "plot_scenario"}
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    import slurm_cluster
+
+    if os.geteuid() != 0 or (shutil.which("apt-get") is None
+                             and not all(shutil.which(p) for p in slurm_cluster.PROGRAMS)):
+        pytest.skip("the SLURM test starts a one-node cluster as root, installing Debian's "
+                    f"{' '.join(slurm_cluster.PACKAGES)} with apt-get when missing: run as root "
+                    "on a Debian machine")
+    try:
+        with slurm_cluster.one_node_cluster(tmp_path_factory.mktemp("slurm")) as c:
+            yield c
+    except slurm_cluster.ClusterUnavailable as err:
+        pytest.skip(str(err))
+
+
+def test_quick_study_on_slurm(cluster, quick_study, tmp_path):
+    work = copy_workflow(tmp_path / "study")
+    env = {**cluster.env, "PATH": f"{Path(sys.executable).parent}{os.pathsep}"
+                                  f"{cluster.env.get('PATH', '')}"}
+    proc = run_snakemake(work, "--executor", "slurm", "--profile", "profiles/slurm", *QUICK,
+                         env=env, timeout=1200)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, f"{log[-4000:]}\n{cluster.log_tail()}"
+
+    # every job: its rule, and for the non-local ones the SLURM job id it was submitted as
+    jobs = {int(j): rule for rule, j in
+            re.findall(r"^(?:local)?rule (\w+):\n(?:    .*\n)*?    jobid: (\d+)$", log, re.M)}
+    local = {int(j) for j in re.findall(r"^localrule \w+:\n(?:    .*\n)*?    jobid: (\d+)$",
+                                        log, re.M)}
+    submitted = {int(j): s for j, s in
+                 re.findall(r"^Job (\d+) has been submitted with SLURM jobid (\d+)", log, re.M)}
+    assert jobs and {jobs[j] for j in local} == LOCAL_RULES
+    assert set(submitted) == set(jobs) - local  # every other job went through sbatch
+    assert len(set(submitted.values())) == len(submitted)
+    # slurmctld knows each of them as finished (squeue: no accounting database needed)
+    states = dict(line.split("|")[::2] for line in cluster.squeue_all().splitlines())
+    assert {states.get(s) for s in submitted.values()} == {"COMPLETED"}, states
+    finished = {int(j) for j in re.findall(r"^Finished jobid: (\d+)", log, re.M)}
+    assert finished == set(jobs)
+
+    assert_same_tables(work, quick_study)
+    print(f"{len(submitted)} SLURM jobs, {len(local)} local jobs")
