@@ -10,7 +10,8 @@
 # Submit every non-local rule as a SLURM job through the plugin.
 executor: slurm
 
-# At most this many SLURM jobs queued or running at once (the study's largest config has 71).
+# At most this many SLURM jobs queued or running at once (the tank study, config/config.yaml,
+# has 66 cluster jobs and 7 local ones).
 jobs: 100
 
 # Applied to every job; a rule's own resources win for the keys it sets.
