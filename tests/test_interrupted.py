@@ -5,7 +5,10 @@ commands ends with the tables of an uninterrupted run (tests/conftest.py's ``qui
    stops its jobs and releases its lock.
 2. The same command again resumes (profiles/default sets ``rerun-incomplete``); killed part-way
    with SIGKILL of the whole process group (a lost login session, the OOM killer): no clean-up
-   at all, the lock stays and the running jobs die mid-way.
+   at all, the lock stays and the running jobs die mid-way. The kill aims at a moment when a
+   closed-loop job has written its trajectory but not yet its summary (outputs on disk that
+   Snakemake marks incomplete: without ``rerun-incomplete`` the next run stops with
+   IncompleteFilesException); the test prints whether it hit one.
 3. The same command is refused (the stale lock) and names ``--unlock``; ``snakemake --unlock``
    and the same command again complete the study.
 
@@ -59,41 +62,70 @@ def _running_jobs(proc: subprocess.Popen) -> list[str]:
     return jobs
 
 
-def _kill_part_way(proc: subprocess.Popen, log: Path, sig: signal.Signals,
-                   timeout: float = 600) -> int:
+def _half_written_simulation(work: Path) -> bool:
+    """A closed-loop job has written some of its outputs (its trajectory) but not its summary,
+    the last: killed now, it leaves outputs Snakemake must not trust (rerun-incomplete)."""
+    return any(not (p.parent / "summary.json").exists()
+               for p in (work / "results/sims").rglob("trajectory.parquet"))
+
+
+def _kill_part_way(proc: subprocess.Popen, work: Path, log: Path, sig: signal.Signals,
+                   half_written: bool = False, timeout: float = 600) -> tuple[int, bool]:
     """Wait (bounded) until a job of this run has finished and another is running, send
-    ``sig`` to the whole process group, wait for the exit; the number of finished jobs."""
+    ``sig`` to the whole process group, wait for the exit; the number of finished jobs.
+
+    With ``half_written``, wait for a moment when a simulation job has written part of its
+    outputs (polled every few ms) while any simulation is still to finish; if every one
+    finishes unseen, fall back to the plain condition. Returns (finished jobs, whether it hit
+    a half-written simulation)."""
     deadline = time.monotonic() + timeout
+    hit = False
     try:
         while True:
-            finished = len(re.findall(r"^Finished jobid: ", log.read_text(), re.M))
-            if finished >= 1 and _running_jobs(proc):
+            text = log.read_text()
+            finished = len(re.findall(r"^Finished jobid: ", text, re.M))
+            if half_written and finished >= 1 and _half_written_simulation(work):
+                hit = True
+                break
+            wanted = not half_written or not _simulations_pending(text)
+            if wanted and finished >= 1 and _running_jobs(proc):
                 break
             assert proc.poll() is None, f"the run ended before it was interrupted:\n" \
-                                        f"{log.read_text()[-3000:]}"
+                                        f"{text[-3000:]}"
             assert time.monotonic() < deadline, "no job finished and another running in time"
-            time.sleep(0.1)
+            time.sleep(0.005 if half_written else 0.1)
         os.killpg(proc.pid, sig)
         proc.wait(timeout=120)
     finally:
         if proc.poll() is None:  # whatever happened above, nothing of this run survives
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=60)
-    return finished
+    return finished, hit
+
+
+def _simulations_pending(log_text: str) -> bool:
+    """Some simulate_closed_loop job of this run has not finished (or not started) yet."""
+    planned = re.search(r"^simulate_closed_loop\s+(\d+)$", log_text, re.M)
+    done = len(re.findall(r"^Finished jobid: \d+ \(Rule: simulate_closed_loop\)", log_text,
+                          re.M))
+    return planned is None or done < int(planned.group(1))
 
 
 def test_killed_twice_and_resumed_equals_an_uninterrupted_run(quick_study, tmp_path):
     work = copy_workflow(tmp_path / "study")
 
     first = _start(work, tmp_path / "run1.log")
-    done1 = _kill_part_way(first, tmp_path / "run1.log", signal.SIGINT)
+    done1, _ = _kill_part_way(first, work, tmp_path / "run1.log", signal.SIGINT)
     assert first.returncode != 0 and done1 >= 1
     assert not _locks(work)  # Ctrl-C: Snakemake released its lock
 
     second = _start(work, tmp_path / "run2.log")  # resumes (rerun-incomplete in the profile)
-    done2 = _kill_part_way(second, tmp_path / "run2.log", signal.SIGKILL)
+    done2, half = _kill_part_way(second, work, tmp_path / "run2.log", signal.SIGKILL,
+                                 half_written=True)
     assert second.returncode == -signal.SIGKILL and done2 >= 1
     assert _locks(work)  # SIGKILL: the lock is left behind
+    print(f"SIGKILL after {done2} finished jobs, "
+          f"{'with' if half else 'without'} a half-written simulation")
 
     refused = run_snakemake(work, "--cores", "2", *QUICK, timeout=300)
     assert refused.returncode != 0 and "--unlock" in refused.stdout + refused.stderr
