@@ -37,6 +37,12 @@ SYSTEM_CONF = Path("/etc/slurm/slurm.conf")
 MARKER = "# written by ccmpc tests/slurm_cluster.py"
 PARTITION = "batch"  # the partition profiles/slurm/config.yaml names
 LOCK = Path("/tmp/ccmpc-slurm-test.lock")  # one test cluster at a time on a machine
+# The node offers this many CPUs whatever the machine has (SlurmdParameters=config_overrides):
+# each job still asks for its rule's threads (1), but up to 8 run at once, so on a 2-core
+# machine the study's short jobs overlap SLURM's per-job start-up (two Snakemake processes per
+# job) and the plugin's status-check intervals instead of queueing behind them. A test of the
+# path, not of throughput.
+NODE_CPUS = 8
 
 
 class ClusterUnavailable(RuntimeError):
@@ -121,6 +127,7 @@ def _slurm_conf(folder: Path, munge_socket: Path, node_line: str) -> str:
         "SelectType=select/cons_tres",
         "SelectTypeParameters=CR_Core_Memory",
         "ReturnToService=2",
+        "SlurmdParameters=config_overrides",
         "MinJobAge=3600",
         "JobAcctGatherType=jobacct_gather/none",
         "AccountingStorageType=accounting_storage/none",
@@ -134,12 +141,15 @@ def _slurm_conf(folder: Path, munge_socket: Path, node_line: str) -> str:
 
 
 def _node_line(timeout: float) -> str:
-    """This machine's node definition as slurmd sees it (``slurmd -C``), named by hostname."""
+    """This machine as one node (``slurmd -C``: its name and memory), offering
+    :data:`NODE_CPUS` CPUs."""
     out = _run(["slurmd", "-C"], timeout=timeout)
     line = next((ln for ln in out.stdout.splitlines() if ln.startswith("NodeName=")), None)
     if out.returncode != 0 or line is None:
         raise RuntimeError(f"slurmd -C failed: {out.stdout}{out.stderr}")
-    return line.strip()
+    fields = dict(f.split("=", 1) for f in line.split())
+    cpus = max(NODE_CPUS, int(fields["CPUs"]))
+    return f"NodeName={fields['NodeName']} CPUs={cpus} RealMemory={fields['RealMemory']}"
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 15) -> None:

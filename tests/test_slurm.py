@@ -22,6 +22,7 @@ pytestmark = [pytest.mark.slurm, pytest.mark.e2e]
 
 LOCAL_RULES = {"all", "tabulate", "plot_simulation", "plot_distance", "plot_sweep",
                "plot_solve_time_scaling", "plot_scenario"}
+CLUSTER_RULES = {"synthesise_metric", "verify_metric", "simulate_closed_loop", "plot_sweep_runs"}
 
 
 @pytest.fixture(scope="module")
@@ -58,6 +59,7 @@ def test_quick_study_on_slurm(cluster, quick_study, tmp_path):
                  re.findall(r"^Job (\d+) has been submitted with SLURM jobid (\d+)", log, re.M)}
     assert jobs and {jobs[j] for j in local} == LOCAL_RULES
     assert set(submitted) == set(jobs) - local  # every other job went through sbatch
+    assert {jobs[j] for j in submitted} == CLUSTER_RULES
     assert len(set(submitted.values())) == len(submitted)
     # slurmctld knows each of them as finished (squeue: no accounting database needed)
     states = dict(line.split("|")[::2] for line in cluster.squeue_all().splitlines())
