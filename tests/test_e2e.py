@@ -87,7 +87,8 @@ def test_stage4_tables_and_figures(study):
     sweep = pd.read_csv(study / "results/tables/sweep.csv")
     assert len(sweep) == 2 and set(sweep["status"]) == {"completed", "not_run"}
     scen = pd.read_csv(study / "results/tables/scenarios.csv")
-    assert scen["run_id"].tolist() == ["scenario-falling/main"]
+    assert scen["run_id"].tolist() == ["scenario-falling/main", "scenario-priced/main",
+                                       "scenario-priced/baseline-short_horizon"]
     falling = _json(study / "results/sims/scenario-falling/main/summary.json")
     row = scen.iloc[0]
     assert row["status"] == "completed" and row["iae"] == pytest.approx(falling["iae"])

@@ -95,7 +95,9 @@ def _kill_part_way(proc: subprocess.Popen, work: Path, log: Path, sig: signal.Si
             assert time.monotonic() < deadline, "no job finished and another running in time"
             time.sleep(0.005 if half_written else 0.1)
         os.killpg(proc.pid, sig)
-        proc.wait(timeout=120)
+        # after SIGINT Snakemake lets its running jobs end: a closed loop of the quick study
+        # takes up to a few minutes on a loaded 2-core machine
+        proc.wait(timeout=600)
     finally:
         if proc.poll() is None:  # whatever happened above, nothing of this run survives
             os.killpg(proc.pid, signal.SIGKILL)

@@ -21,7 +21,8 @@ from study_copy import QUICK, assert_same_tables, copy_workflow, run_snakemake
 pytestmark = [pytest.mark.slurm, pytest.mark.e2e]
 
 LOCAL_RULES = {"all", "tabulate", "plot_simulation", "plot_distance", "plot_sweep",
-               "plot_solve_time_scaling", "plot_scenario"}
+               "plot_solve_time_scaling", "plot_scenario", "plot_equal_effort",
+               "plot_scenario_sweep"}
 CLUSTER_RULES = {"synthesise_metric", "verify_metric", "simulate_closed_loop", "plot_sweep_runs"}
 
 
