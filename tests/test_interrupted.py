@@ -36,10 +36,18 @@ pytestmark = pytest.mark.e2e
 COMMAND = [SNAKEMAKE, "--cores", "2", *QUICK]  # the README's run and resume command
 
 
+def _default_sigint() -> None:
+    """In the child: SIGINT back to its default. A job started in the background of a
+    non-interactive shell (``make test &``, some CI runners) inherits SIGINT *ignored*, and
+    Python then never raises KeyboardInterrupt: Ctrl-C would not reach Snakemake at all."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(work: Path, log: Path) -> subprocess.Popen:
     with log.open("w") as out:
         return subprocess.Popen(COMMAND, cwd=work, stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+                                stdin=subprocess.DEVNULL, start_new_session=True,
+                                preexec_fn=_default_sigint)
 
 
 def _locks(work: Path) -> list[Path]:
