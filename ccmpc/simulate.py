@@ -271,10 +271,10 @@ class Disturbance:
         return self.plant.step(x, u, dt, w=self.rate)
 
     def describe(self) -> str:
-        parts = [f"{k} = {v:g}" for k, v in self.params.items()]
-        if self.rate is not None:
-            parts.append("rate [" + ", ".join(f"{v:g}" for v in self.rate) + "]")
-        return ", ".join(parts) + f" from t = {self.t:g}"
+        """As the robustness table writes it (:func:`ccmpc.tables.disturbance_text`)."""
+        from ccmpc.tables import disturbance_text
+
+        return disturbance_text({"t": self.t, "params": self.params, "rate": self.rate})
 
 
 @dataclass
