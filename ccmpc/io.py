@@ -6,6 +6,7 @@ Every writer goes through a temporary file in the destination folder followed by
 
 from __future__ import annotations
 
+import glob
 import json
 import math
 import os
@@ -17,14 +18,30 @@ from typing import Any
 
 import numpy as np
 
+_PART = ".part-"  # temporary files are ``.<name>.part-<random><suffix>`` beside ``<name>``
+
+
+def _stale_parts(path: Path, suffix: str) -> list[Path]:
+    """Temporary files of earlier writers of ``path`` that never reached their rename."""
+    prefix = f".{path.name}{_PART}"
+    return [p for p in path.parent.glob(f"{glob.escape(prefix)}*")
+            if p.name.endswith(suffix) and len(p.name) > len(prefix) + len(suffix)]
+
 
 @contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds."""
+    """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds.
+
+    A writer killed before its rename (SIGKILL, a node lost) leaves its temporary file behind;
+    the next writer of the same ``path`` removes it first. An artifact has one writer at a time
+    (Snakemake runs one job per output), so such a file is never a live writer's.
+    """
     path = Path(path)
+    suffix = suffix or path.suffix
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix,
-                               dir=path.parent)
+    for stale in _stale_parts(path, suffix):
+        stale.unlink(missing_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{_PART}", suffix=suffix, dir=path.parent)
     os.close(fd)
     umask = os.umask(0)
     os.umask(umask)
