@@ -32,10 +32,8 @@ studies: study study-cstr
 report: $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report $(REPORT)
 
-# The suite on $(CORES) pytest-xdist workers: a test file stays on one worker, and the tests of the
-# session's quick study share one (tests/conftest.py); `pytest -n 0` runs it in one process.
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -q -n $(CORES) --dist loadgroup --no-loadscope-reorder
+	$(BIN)/python -m pytest -q
 
 # The report's browser test needs Debian's chromium: installed with apt when missing and apt is
 # usable (as root, e.g. in CI); otherwise that one test is skipped with a message saying how.

@@ -43,27 +43,3 @@ def quick_study(tmp_path_factory) -> Path:
     proc = run_snakemake(work, "--cores", "2", *QUICK)
     assert proc.returncode == 0, proc.stderr[-4000:]
     return work
-
-
-# ---- parallel runs (make test: pytest -n 2 --dist loadgroup --no-loadscope-reorder) ------------
-QUICK_STUDY_GROUP = "quick_study"
-
-
-def _rank(item: pytest.Item) -> int:
-    """Run order: the quick study's group first (the longest), then the other pipeline and
-    browser runs, then the unit tests, so that the two workers finish close together."""
-    if item.get_closest_marker("xdist_group").args[0] == QUICK_STUDY_GROUP:
-        return 0
-    return 1 if item.get_closest_marker("e2e") or item.get_closest_marker("browser") else 2
-
-
-def pytest_collection_modifyitems(config, items):
-    """Under pytest-xdist, each test file runs on one worker (its module fixtures are built
-    once), and every test that needs the session's ``quick_study`` (its tables are the reference
-    of the cluster and interrupted runs) runs on the same worker, so that it too is built once.
-    Without xdist the marks are inert; the order is the same either way."""
-    for item in items:
-        if item.get_closest_marker("xdist_group") is None:
-            group = QUICK_STUDY_GROUP if "quick_study" in item.fixturenames else item.path.name
-            item.add_marker(pytest.mark.xdist_group(group))
-    items.sort(key=_rank)  # stable: collection order within a rank

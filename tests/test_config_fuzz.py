@@ -43,8 +43,6 @@ VALID_EXAMPLES = 60  # all validated in-process; VALID_DRY_RUNS of them also by 
 VALID_DRY_RUNS = 10  # a valid config's dry run builds the whole DAG: about 2-6 s each
 DRY_RUN_JOBS = 2
 
-pytestmark = pytest.mark.e2e  # several hundred `snakemake -n` runs of the pipeline (slow)
-
 
 def _validate_in_process(mut: cm.Mutation) -> None:
     """The Snakefile's path: its config as plain dicts (``copy_tree``), then ``validate``."""
