@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import socket
 import subprocess
 import tempfile
 import warnings
@@ -57,6 +58,30 @@ def _warn(msg: str) -> None:
         _warned = True
 
 
+_HOST = socket.gethostname().replace(".", "_")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def _remove_stale_parts(lib: Path) -> None:
+    """Remove the half-compiled ``.<lib>.<host>.<pid>.part`` files of dead compilers on this
+    host (a job killed by SIGKILL mid-compile); a live compiler's, or another host's (a cache on
+    a shared file system), are left alone."""
+    prefix = f".{lib.name}.{_HOST}."
+    for part in lib.parent.glob(f".{lib.name}.*.part"):
+        pid = part.name[len(prefix):-len(".part")] if part.name.startswith(prefix) else ""
+        if pid.isdigit() and not _alive(int(pid)):
+            part.unlink(missing_ok=True)
+
+
 def compiled(fun: ca.Function) -> ca.Function:
     """``fun`` compiled to C and loaded from the cache (compiled first if absent).
 
@@ -80,15 +105,17 @@ def compiled(fun: ca.Function) -> ca.Function:
             return _loaded[str(lib)]
         if not lib.exists():
             lib.parent.mkdir(parents=True, exist_ok=True)
-            part = lib.with_name(f".{lib.name}.{os.getpid()}.part")
+            _remove_stale_parts(lib)
+            part = lib.with_name(f".{lib.name}.{_HOST}.{os.getpid()}.part")
             cmd = [_compiler(), *FLAGS, str(src), "-o", str(part), "-lm"]
             try:
                 subprocess.run(cmd, check=True, capture_output=True, timeout=300)
                 os.replace(part, lib)
             except (OSError, subprocess.SubprocessError) as exc:
-                part.unlink(missing_ok=True)
                 _warn(f"compiling {name} failed ({exc})")
                 return fun
+            finally:  # also on Ctrl-C during the compile
+                part.unlink(missing_ok=True)
     out = ca.external(name, str(lib))
     _loaded[str(lib)] = out
     return out
