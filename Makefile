@@ -33,7 +33,7 @@ report: $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report $(REPORT)
 
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=12
 
 # The report's browser test needs Debian's chromium: installed with apt when missing and apt is
 # usable (as root, e.g. in CI); otherwise that one test is skipped with a message saying how.
