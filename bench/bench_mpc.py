@@ -34,7 +34,6 @@ def load_or_synthesise(cfg: dict, tau: float, beta: float):
 
 def main() -> None:
     cfg = cc.load(sys.argv[1] if len(sys.argv) > 1 else ROOT / "config" / "config.yaml")
-    cfg["baselines"] = ["single_timescale"]
     rows = []
     mpc0 = dict(cfg["mpc"])
     # Table I's two rows with the MPC core of the study (the implicit distances, relative plan
