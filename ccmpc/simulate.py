@@ -404,13 +404,21 @@ def _row(t, x, x_star, u, act: Action, d, env, j) -> list:
 
 
 def audit(
-    trajectory: pd.DataFrame, solver: Any, beta: float, rtol: float = 1e-6
+    trajectory: pd.DataFrame, solver: Any, beta: float, rtol: float = 1e-6,
+    u_bounds: Any = None,
 ) -> dict:
     """Certificate audit of a run with an independent geodesic solver (higher degree).
 
     Counts the steps ``k`` whose target is unchanged at ``k + 1``, whose solve succeeded with
     the hard constraint (not relaxed, zero slack), and checks
     ``d_{k+1} <= sqrt(1 - beta) d_k (1 + rtol)`` on them.
+
+    A run with no hard constraint, the contraction controller (ctl int taus) alone (status
+    ``n/a``), is audited on its steps whose input lies strictly inside ``U`` (``u_bounds``,
+    ``m`` pairs): there the closed loop maps the geodesic onto a curve from ``x*_{k+1}`` to
+    ``x_{k+1}`` whose length the LMI bounds by ``sqrt(1 - beta) d_k``; a saturated input voids
+    that bound, so those steps are counted as ``saturated_steps`` and not audited.
+    ``basis`` says which rule was applied.
     """
     solver.reset()
     names = _state_names(trajectory)
@@ -418,15 +426,27 @@ def audit(
     refs = trajectory[[f"ref_{c}" for c in names]].to_numpy()
     d = np.array([solver.distance(a, b) for a, b in zip(xs, refs, strict=True)])
     rate = math.sqrt(1.0 - beta)
-    eligible = held = relaxed = 0
+    if u_bounds is not None:
+        ub = np.asarray(u_bounds, float)
+        margin = 1e-9 * (ub[:, 1] - ub[:, 0])
+        U = trajectory[_input_names(trajectory)].to_numpy(float)
+        interior = np.all((U > ub[:, 0] + margin) & (U < ub[:, 1] - margin), axis=1)
+    else:
+        interior = np.zeros(len(trajectory), bool)
+    eligible = held = relaxed = saturated = unconstrained = 0
     worst = -np.inf
     for k in range(len(trajectory) - 1):
         row = trajectory.iloc[k]
         if row["target_index"] != trajectory.iloc[k + 1]["target_index"]:
             continue
-        if row["status"] not in SUCCESS or bool(row["fallback"]):
+        if row["status"] == "n/a":  # the contraction controller alone: no hard constraint
+            unconstrained += 1
+            if not interior[k]:
+                saturated += 1
+                continue
+        elif row["status"] not in SUCCESS or bool(row["fallback"]):
             continue
-        if bool(row["relaxed"]) or not row["slack"] == 0.0:
+        elif bool(row["relaxed"]) or not row["slack"] == 0.0:
             relaxed += 1
             continue
         eligible += 1
@@ -440,6 +460,8 @@ def audit(
         "held_steps": held,
         "audit_fraction": held / eligible if eligible else float("nan"),
         "relaxed_steps": relaxed,
+        "saturated_steps": saturated,
+        "basis": "unsaturated steps" if unconstrained else "hard constraint",
         "worst_ratio": float(worst) if eligible else float("nan"),
         "required_ratio": rate,
         "audit_degree": solver.degree,
@@ -671,7 +693,7 @@ def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict
                                   and np.all(U <= ub[:, 1]))
     audit_solver = MultiStartDistance(metrics[0], plant.n, cfg["audit"]["geodesic_degree"],
                                       region)
-    aud = audit(result.trajectory, audit_solver, beta)
+    aud = audit(result.trajectory, audit_solver, beta, u_bounds=cfg["bounds"]["u"])
     result.trajectory["audit_distance"] = aud.pop("audit_distance")
     summary["audit"] = aud
     summary["audit_fraction"] = aud["audit_fraction"]

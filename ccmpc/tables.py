@@ -248,7 +248,8 @@ DESCRIPTIONS = {
     "control_energy": "sum of |u|^2 tau_Delta over the scenario",
     "economic_cost": "sum of the MPC's economic cost l times tau_Delta over the scenario",
     "audit_fraction": "fraction of eligible steps where the independent audit confirms "
-    "d(x_k+1, x*) <= sqrt(1 - beta) d(x_k, x*)",
+    "d(x_k+1, x*) <= sqrt(1 - beta) d(x_k, x*) (eligible: target unchanged and solved with the "
+    "hard constraint; for the contraction controller alone, input strictly inside U)",
     "run_id": "closed-loop run (results/sims/<run_id>/)",
     "controller": "role in the study: main or the baseline's name",
     "relaxed_steps": "steps whose contraction constraint needed slack",
@@ -298,7 +299,9 @@ DESCRIPTIONS = {
     "iae_vs_nominal": "iae divided by the same controller's on the nominal (Euler, "
                       "undisturbed, noiseless) plant",
     "audit_eligible_steps": "steps audited: target unchanged, solved with the hard "
-                            "first-step constraint (not relaxed, no fallback)",
+                            "first-step constraint (not relaxed, no fallback); for the "
+                            "contraction controller alone, input strictly inside U (its "
+                            "bound holds only unsaturated)",
     "audit_held_steps": "audited steps where d(x_k+1, x*) <= sqrt(1 - beta) d(x_k, x*) held on "
                         "the real plant",
     "energy_cost_vs_best": "energy_cost / (least energy_cost of the completed points with the "

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -220,3 +222,44 @@ def test_invalid_configuration_and_input() -> None:
         ctrl.control(np.array([1.0, 2.0]), np.array([2.0, 1.0]))
     with pytest.raises(ValueError, match="finite"):
         ctrl.control(np.array([np.nan, 2.0]), np.array([2.0, 1.0]))
+
+
+class _Euclid:
+    """A stand-in distance with a closed form (|x - y|), so the audit's counting is checked
+    by hand."""
+
+    degree = 0
+
+    def reset(self):
+        pass
+
+    def distance(self, a, b):
+        return float(np.linalg.norm(np.asarray(a) - np.asarray(b)))
+
+
+def test_audit_counts_unsaturated_steps_of_an_unconstrained_controller():
+    import pandas as pd
+
+    from ccmpc.simulate import audit
+
+    # x2 = 0 throughout; distance to the target (0, 0) is |x1|; the input is 0..10
+    x1 = [1.0, 0.8, 0.7, 0.6, 0.3, 0.2, 0.1]
+    u = [5.0, 10.0, 5.0, 0.0, 5.0, 5.0, np.nan]  # saturated at k = 1 and k = 3
+    target = [0, 0, 0, 0, 0, 1, 1]  # the target changes between k = 4 and 5
+    n = len(x1)
+    traj = pd.DataFrame({"t": np.arange(n, dtype=float), "x1": x1, "x2": 0.0, "ref_x1": 0.0,
+                         "ref_x2": 0.0, "u": u, "status": "n/a", "slack": 0.0,
+                         "relaxed": False, "fallback": False, "target_index": target})
+    rate = math.sqrt(1 - 0.3)  # 0.8367
+    aud = audit(traj, _Euclid(), 0.3, u_bounds=[[0.0, 10.0]])
+    # eligible: k = 0 (0.8/1.0 held), 2 (0.6/0.7 = 0.857 fails), 5 (0.1/0.2 held); k = 4 is a
+    # target change; k = 1 and 3 are saturated
+    assert aud["basis"] == "unsaturated steps"
+    assert (aud["eligible_steps"], aud["held_steps"], aud["saturated_steps"]) == (3, 2, 2)
+    assert aud["audit_fraction"] == pytest.approx(2 / 3)
+    assert aud["worst_ratio"] == pytest.approx(0.6 / 0.7) and aud["required_ratio"] == rate
+    # an MPC's steps: the hard-constraint rule, whatever the input
+    mpc = traj.assign(status="solved")
+    aud = audit(mpc, _Euclid(), 0.3, u_bounds=[[0.0, 10.0]])
+    assert aud["basis"] == "hard constraint" and aud["saturated_steps"] == 0
+    assert (aud["eligible_steps"], aud["held_steps"]) == (5, 3)  # k = 0..3 and 5; 1 and 2 fail

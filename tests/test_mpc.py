@@ -185,3 +185,23 @@ def test_plan_check_only_for_constrained_mpcs(setup, paper_metrics):
     mpc.reset()
     act = MPCPolicy(mpc).act(x, x_star, plant.equilibrium_input(x_star))
     assert act.status == "solved" and act.plan_violations == 0.0
+
+
+def test_contraction_controller_contracts_on_every_unsaturated_step(paper_config, paper_metrics):
+    """The contraction controller (ctl int taus) alone, on the paper's scenario: where its input
+    is not saturated, the LMI bounds d(x_k+1, x*) by sqrt(1 - beta) d(x_k, x*) for the Euler
+    model exactly, and the independent degree-16 audit finds it so on every such step; the
+    saturated steps (the pump at 0 or 10 V after a target change) are counted, not audited."""
+    run_id = "baseline-contraction_controller"
+    spec = cc.run_spec(paper_config, run_id)
+    metrics = [paper_metrics[(s["tau"], s["beta"])] for s in spec["segments"]]
+    result, summary = run_case(spec, cc.case_config(paper_config, run_id), metrics)
+    aud = summary["audit"]
+    u = result.trajectory["u"].to_numpy()[:-1]
+    interior = (u > 1e-8) & (u < 10.0 - 1e-8)
+    same = np.diff(result.trajectory["target_index"].to_numpy()) == 0
+    assert aud["basis"] == "unsaturated steps"
+    assert aud["eligible_steps"] == int((interior & same).sum()) > 40
+    assert aud["saturated_steps"] == int((~interior & same).sum()) > 0
+    assert aud["held_steps"] == aud["eligible_steps"] and summary["audit_fraction"] == 1.0
+    assert aud["worst_ratio"] <= math.sqrt(1 - BETA)
