@@ -15,9 +15,11 @@ static parse is not enough. The check
 1. parses the report file: the ``results`` and ``categories`` blobs must list every expected
    table and figure (by file name), each with a non-empty caption and a ``data:`` URI;
 2. writes an instrumented copy that, once the app has mounted, (a) records any uncaught
-   JavaScript error, (b) opens every category and checks that the names of its results appear in
-   the rendered page, (c) opens every expected result's info panel and checks that its caption
-   is shown (tables: the caption's HTML ``<table>`` with the data rows), (d) shows every
+   JavaScript error, (b) opens every category and subcategory as a user does (from the menu)
+   and checks that each of its results appears in its rendered result list (the navigation
+   pane's table, by file name or label; not anywhere on the page), (c) opens every expected
+   result's info panel and checks that its caption is shown (tables: the caption's HTML
+   ``<table>`` with the data rows), (d) shows every
    expected figure in the content pane and checks that the ``<img>`` decoded
    (``naturalWidth > 0``), and (e) checks that the workflow description (landing page) shows
    the study text and the headline Table I; it writes its findings as JSON into
@@ -107,6 +109,10 @@ _PROBE_RUN = r"""
   const EXPECTED = __EXPECTED__;
   const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
   const text = () => document.body.innerText || '';
+  // the result list of a (sub)category is the navigation pane's table: looking only there, a
+  // name that the landing page's text mentions cannot stand in for a list that did not render
+  const listed = () => Array.from(document.querySelectorAll('nav table'))
+                            .map((t) => t.innerText || '').join('\n');
   async function until(pred, ms) {
     for (let i = 0; i < ms / 25; i++) { if (pred()) return true; await sleep(25); }
     return !!pred();
@@ -123,22 +129,32 @@ _PROBE_RUN = r"""
                    table_text: Array.from(desc.querySelectorAll('table'))
                                     .map((t) => t.innerText).join('\n').slice(0, 4000)};
     for (const cat of Object.keys(categories)) {
-      app.showCategory(cat);
-      await sleep(60);
       const names = [];
       for (const sub of Object.keys(categories[cat])) {
+        // as a user gets there: from the menu into the category (and from its folder list into
+        // the subcategory); the report's result list keeps the rows it was built with when the
+        // view is switched from one list to another directly
+        app.setView({navbarMode: 'menu'});
+        await sleep(60);
+        app.showCategory(cat);
+        await sleep(60);
         if (Object.keys(categories[cat]).length > 1) {
           app.setView({navbarMode: 'subcategory', category: cat, subcategory: sub});
           await sleep(60);
         }
-        // the view renders asynchronously: wait (bounded) until this subcategory's list is up
-        const want = categories[cat][sub].map((p) => results[p].name);
-        await until(() => want.some((w) => text().includes(w)), 3000);
-        const t = text();
+        // the view renders asynchronously: wait (bounded) until every result of this
+        // subcategory is in its list, by file name or by one of its labels (a labelled
+        // result's row shows the labels)
+        const keys = (r) => [r.name, ...Object.values(r.labels || {}).map(String)];
+        const isShown = (r, t) => keys(r).some((k) => k && t.includes(k));
+        await until(() => {
+          const t = listed();
+          return categories[cat][sub].every((p) => isShown(results[p], t));
+        }, 3000);
+        const t = listed();
         for (const p of categories[cat][sub]) {
           const r = results[p];
-          const shown = [r.name, ...Object.values(r.labels || {}).map(String)]
-                          .some((s) => s && t.includes(s));
+          const shown = isShown(r, t);
           names.push({path: p, name: r.name, shown: shown});
         }
       }

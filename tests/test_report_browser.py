@@ -129,3 +129,17 @@ def test_check_fails_when_the_page_does_not_render(stage4_report, tmp_path):
 
     with pytest.raises(AssertionError, match="did not mount|JavaScript errors|not shown"):
         check_report_in_browser(_broken(report, tmp_path, break_app), patterns=())
+
+
+def test_check_fails_when_a_result_list_does_not_render(stage4_report, tmp_path):
+    """The landing page's text names the tables and figures; a category whose result list does
+    not render must still fail (the check reads the navigation pane's list, not the page)."""
+    _, report = stage4_report
+
+    def empty_lists(text):  # the app mounts, but every result list renders empty
+        assert "this.getResultsTable(this.state.data)" in text
+        return text.replace("this.getResultsTable(this.state.data)", "e('table', {})")
+
+    broken = _broken(report, tmp_path, empty_lists)
+    with pytest.raises(AssertionError, match="does not list"):
+        check_report_in_browser(broken, patterns=())
