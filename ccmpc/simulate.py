@@ -89,6 +89,7 @@ def _input_names(trajectory: pd.DataFrame) -> list[str]:
 COLUMNS = trajectory_columns(2, 1)
 """The columns of a two-state, one-input process (the coupled tanks, the CSTR)."""
 SUCCESS = ("solved", "acceptable")
+NO_NLP = "n/a"  # the status of a step that solves no NLP: the contraction controller alone
 
 
 @dataclass
@@ -96,7 +97,7 @@ class Action:
     """What a policy returns at one sampling instant."""
 
     u: np.ndarray
-    status: str = "n/a"
+    status: str = NO_NLP
     solve_time_s: float = 0.0
     iterations: int = 0
     slack: float = 0.0
@@ -213,7 +214,7 @@ class ContractionPolicy:
         res = self.controller.control(x, x_star)
         return Action(
             u=np.asarray(res.u, float),
-            status="n/a",
+            status=NO_NLP,
             solve_time_s=time.perf_counter() - t0,
             iterations=0,
         )
@@ -439,7 +440,7 @@ def audit(
         row = trajectory.iloc[k]
         if row["target_index"] != trajectory.iloc[k + 1]["target_index"]:
             continue
-        if row["status"] == "n/a":  # the contraction controller alone: no hard constraint
+        if row["status"] == NO_NLP:  # the contraction controller alone: no hard constraint
             unconstrained += 1
             if not interior[k]:
                 saturated += 1
@@ -557,7 +558,7 @@ contraction-controller baseline) is not a failure."""
 def _failure_counts(applied: pd.DataFrame) -> dict:
     """``failed_steps``: steps whose NLP failed (any status but ``solved``, ``acceptable`` and
     ``n/a``), answered by the fallback; ``failures``: those steps by status."""
-    failed = ~applied["status"].isin((*SUCCESS, "n/a"))
+    failed = ~applied["status"].isin((*SUCCESS, NO_NLP))
     counts = applied.loc[failed, "status"].value_counts()
     return {"failed_steps": int(failed.sum()),
             "failures": {str(k): int(counts[k]) for k in sorted(counts.index)}}

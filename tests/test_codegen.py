@@ -77,6 +77,8 @@ def test_a_failing_compiler_falls_back_to_casadi_with_one_warning_and_no_part_fi
 
 def test_ctrl_c_during_a_compile_leaves_no_part_file(tmp_path):
     """KeyboardInterrupt in the compiler's wait (Ctrl-C): the partial file is removed."""
+    if not codegen.enabled():
+        pytest.skip("no C compiler")
     code = textwrap.dedent("""
         import subprocess, casadi as ca
         from ccmpc import codegen
@@ -92,7 +94,5 @@ def test_ctrl_c_during_a_compile_leaves_no_part_file(tmp_path):
     """)
     env = {**os.environ, "CCMPC_CACHE_DIR": str(tmp_path)}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
-    if not codegen.enabled():
-        pytest.skip("no C compiler")
     assert proc.stdout.strip() == "interrupted", proc.stderr
     assert not list(tmp_path.iterdir())
