@@ -10,7 +10,7 @@ import sys
 
 from snakemake.utils import validate
 
-from ccmpc import config as ccmpc_config
+from ccmpc.study import config as ccmpc_config
 
 DEFAULT_CONFIG = os.path.join(workflow.basedir, "config", "config.yaml")  # absolute: see workdir
 

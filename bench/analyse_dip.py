@@ -33,12 +33,13 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
-from ccmpc import config as cc
-from ccmpc import metric as cm
+from ccmpc import processes
+from ccmpc.control.paths import ContractionMPC
 from ccmpc.geodesic import MultiStartDistance, assemble_path, cgl_nodes, energy
-from ccmpc.mpc import ContractionMPC
 from ccmpc.processes import make_process
-from ccmpc.simulate import MPCPolicy, Scenario, build_policy, cost_from, simulate
+from ccmpc.simulation import MPCPolicy, Scenario, build_policy, cost_from, simulate
+from ccmpc.study import config as cc
+from ccmpc.synthesis import metric as cm
 
 ROOT = Path(__file__).resolve().parent.parent
 STEPS = range(86, 97)
@@ -108,7 +109,7 @@ def record(mpc: ContractionMPC) -> list[dict]:
 
 
 def closed_loop(cfg: dict, policy: MPCPolicy):
-    plant = cc.process_from(cfg, "plant")
+    plant = processes.process_from(cfg, "plant")
     log = record(policy.mpc)
     result = simulate(plant, policy, Scenario.from_config(cfg["scenario"]),
                       float(cfg["plant"]["dt"]), cfg["bounds"]["u"])
@@ -126,7 +127,7 @@ def main() -> None:
     metrics = [cm.load(ROOT / f) for f in spec["metric_files"]]
     region = np.asarray(cfg["region"]["x"], float)
     rate = np.sqrt(1.0 - spec["segments"][0]["beta"])
-    plant = cc.process_from(case, "plant")
+    plant = processes.process_from(case, "plant")
     policy = build_policy(spec, case, metrics)
     mpc = policy.mpc
     traj, log = closed_loop(case, policy)

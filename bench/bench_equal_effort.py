@@ -16,8 +16,8 @@ from pathlib import Path
 
 from bench_mpc import load_or_synthesise
 
-from ccmpc import config as cc
-from ccmpc.simulate import run_case
+from ccmpc.simulation import run_case
+from ccmpc.study import config as cc
 
 ROOT = Path(__file__).resolve().parent.parent
 BASES = ("main", "baseline-short_horizon", "baseline-single_timescale")

@@ -22,6 +22,7 @@ import numpy as np
 if __package__ in (None, ""):  # run as a script from anywhere: make ``ccmpc`` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from ccmpc import processes
 from ccmpc.geodesic import GeodesicSolver, default_quadrature_degree  # noqa: E402
 
 DEGREES = (4, 6, 8, 10, 12, 16)
@@ -181,9 +182,9 @@ def stage1_metrics(repeats: int = 5) -> None:
     import tempfile
     from pathlib import Path
 
-    from ccmpc import config as cc
-    from ccmpc import metrics as cm
     from ccmpc.geodesic import DEFAULT_DEGREE
+    from ccmpc.study import config as cc
+    from ccmpc.synthesis import dccm as cm
 
     root = Path(__file__).resolve().parent.parent
     cfg = cc.load(root / "config" / "config.yaml")
@@ -194,7 +195,7 @@ def stage1_metrics(repeats: int = 5) -> None:
     for tau in (1.0, 10.0):
         path = root / cc.metric_file(tau, 0.3)
         if not path.exists():
-            doc = cm.synthesise(cc.process_from(cfg, "mpc"), tau, 0.3, cfg["region"],
+            doc = cm.synthesise(processes.process_from(cfg, "mpc"), tau, 0.3, cfg["region"],
                                 cfg["synthesis"], bounds=cfg["bounds"], plant=cfg["plant"])
             path = Path(tempfile.gettempdir()) / f"ccmpc_bench_geo_tau{cc.fmt(tau)}.json"
             cm.write(path, doc)

@@ -13,9 +13,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from ccmpc import config as cc
-from ccmpc import metrics as cm
-from ccmpc.simulate import run_case
+from ccmpc import processes
+from ccmpc.simulation import run_case
+from ccmpc.study import config as cc
+from ccmpc.synthesis import dccm as cm
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -24,7 +25,7 @@ def load_or_synthesise(cfg: dict, tau: float, beta: float):
     path = ROOT / cc.metric_file(tau, beta)
     if path.exists():
         return cm.load(path)
-    process = cc.process_from(cfg, "mpc")
+    process = processes.process_from(cfg, "mpc")
     doc = cm.synthesise(process, tau, beta, cfg["region"], cfg["synthesis"],
                         bounds=cfg["bounds"], plant=cfg["plant"])
     out = Path(tempfile.gettempdir()) / f"ccmpc_bench_tau{cc.fmt(tau)}_beta{cc.fmt(beta)}.json"

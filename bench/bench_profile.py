@@ -18,11 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
+import ccmpc.control.kkt as kkt
 import ccmpc.geodesic as geo
-import ccmpc.kkt as kkt
-from ccmpc import config as cc
-from ccmpc import metrics as cm
-from ccmpc.simulate import Scenario, build_policy
+from ccmpc import codegen, processes
+from ccmpc.simulation import Scenario, build_policy
+from ccmpc.study import config as cc
+from ccmpc.synthesis import dccm as cm
 
 ROOT = Path(__file__).resolve().parent.parent
 TIMES: dict[str, float] = defaultdict(float)
@@ -66,13 +67,13 @@ class _IpoptTimer:
 
 
 def install(mpc) -> None:
-    call = geo._Evaluator.__call__
+    call = codegen.Evaluator.__call__
 
     def ev_call(self):
         return timed(evaluator_group(self.name), call)(self)
-    geo._Evaluator.__call__ = ev_call
+    codegen.Evaluator.__call__ = ev_call
     for mod, names in ((np.linalg, ("cholesky", "solve", "eigh", "eigvalsh", "lstsq")),
-                       (kkt, ("dgesv",)), (geo, ("dpotrf", "dpotrs"))):
+                       (kkt, ("dgesv",)), (geo.solvers, ("dpotrf", "dpotrs"))):
         for name in names:
             setattr(mod, name, timed("dense linear algebra", getattr(mod, name)))
     mpc.solver = _IpoptTimer(mpc.solver)
@@ -91,7 +92,7 @@ def main() -> None:
             sys.exit(f"{path}: missing; run the pipeline first (make study)")
         metrics.append(cm.load(path))
     mpc = build_policy(spec, case, metrics).mpc
-    plant = cc.process_from(case, "plant")
+    plant = processes.process_from(case, "plant")
     scen = Scenario.from_config(case["scenario"])
     dt = float(case["plant"]["dt"])
     install(mpc)

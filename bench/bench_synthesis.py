@@ -21,8 +21,8 @@ from pathlib import Path
 if __package__ in (None, ""):  # run as a script from anywhere: make ``ccmpc`` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ccmpc import metrics  # noqa: E402
 from ccmpc.processes import CoupledTanks, make_process  # noqa: E402
+from ccmpc.synthesis import dccm as metrics  # noqa: E402
 
 REGION = {"x": [[0.5, 10.0], [0.5, 10.0]]}
 CSTR_REGION = {"x": [[0.2, 0.8], [330.0, 370.0]]}

@@ -27,6 +27,7 @@ import warnings
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 FLAGS = ("-O1", "-shared", "-fPIC")
 """``-O1``: half the compile time of ``-O2`` for about 10 % slower code (measured on the
@@ -119,3 +120,25 @@ def compiled(fun: ca.Function) -> ca.Function:
     out = ca.external(name, str(lib))
     _loaded[str(lib)] = out
     return out
+
+
+class Evaluator:
+    """Low-overhead evaluation of a CasADi Function through preallocated NumPy buffers.
+
+    Uses ``Function.buffer`` (CasADi >= 3.6): each C-order array holds CasADi's column-major
+    memory, e.g. a ``(K + 1, n)`` array is the ``n x (K + 1)`` CasADi argument.
+    """
+
+    def __init__(self, f: ca.Function, args: list[np.ndarray], res: list[np.ndarray]):
+        self.name = f.name()
+        self.args = args
+        self.res = res
+        self._buf, self._trigger = f.buffer()
+        for i, a in enumerate(self.args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self.res):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self) -> list[np.ndarray]:
+        self._trigger()
+        return self.res

@@ -19,8 +19,8 @@ import yaml
 from hypothesis import assume
 from hypothesis import strategies as st
 
-from ccmpc import config as cc
 from ccmpc.processes import make_process
+from ccmpc.study import config as cc
 
 ROOT = Path(__file__).resolve().parent.parent
 RAW = {"tanks": yaml.safe_load((ROOT / "config" / "config.yaml").read_text()),

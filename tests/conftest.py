@@ -6,8 +6,9 @@ from pathlib import Path
 import pytest
 from study_copy import QUICK, copy_workflow, run_snakemake
 
-from ccmpc import config as cc
-from ccmpc import metrics as cm
+from ccmpc import processes
+from ccmpc.study import config as cc
+from ccmpc.synthesis import dccm as cm
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -21,7 +22,7 @@ def paper_config() -> dict:
 def paper_metrics(paper_config, tmp_path_factory) -> dict:
     """Certified metrics ``{(tau, beta): Metric}`` for the main MPC's segments (SOS, Clarabel)."""
     out = tmp_path_factory.mktemp("metrics")
-    process = cc.process_from(paper_config, "mpc")
+    process = processes.process_from(paper_config, "mpc")
     metrics = {}
     for tau, beta in [(1.0, 0.3), (10.0, 0.3)]:
         doc = cm.synthesise(process, tau, beta, paper_config["region"],

@@ -51,14 +51,13 @@ def main() -> None:
     workdir, jobs = sys.argv[1], int(sys.argv[2])
     paths = json.load(sys.stdin)
     # the imports a snakemake command line makes, once (the children inherit them)
+    import ccmpc.config  # noqa: F401  (the Snakefile's import)
     import smart_open  # noqa: F401  (imported when Snakemake opens the Snakefile)
     import snakemake.api  # noqa: F401
     import snakemake.cli
     import snakemake.dag  # noqa: F401
     import snakemake.report  # noqa: F401
     import snakemake.workflow  # noqa: F401
-
-    import ccmpc.config  # noqa: F401  (the Snakefile's import)
 
     snakemake.cli.get_argument_parser()  # loads the plugin registries
     os.chdir(workdir)

@@ -367,7 +367,7 @@ def synthetic_raw_config() -> dict:
 
 def synthetic_config() -> dict:
     """The validated config of the synthetic study."""
-    from ccmpc import config as cc
+    from ccmpc.study import config as cc
 
     return cc.validate(synthetic_raw_config())
 
@@ -376,10 +376,11 @@ def _trajectory(cfg: dict, gain: float, u_scale: float, solve_s: float, seed: in
                 scenario: dict | None = None) -> pd.DataFrame:
     """A made-up closed loop: levels approach each target geometrically (``scenario``: default
     the config's ``scenario``)."""
-    from ccmpc import config as cc
+
+    from ccmpc import processes
 
     rng = np.random.default_rng(seed)
-    proc = cc.process_from(cfg)
+    proc = processes.process_from(cfg)
     scen = cfg["scenario"] if scenario is None else scenario
     dt = float(cfg["plant"]["dt"])
     steps = int(math.floor(scen["t_end"] / dt + 1e-9))
@@ -437,8 +438,8 @@ def write_synthetic_study(root: Path, cfg: dict, infeasible: Iterable[tuple[floa
     ``status: infeasible``, their verification ``not_verified``, and every run needing them is
     ``not_run`` with the reason, like the real pipeline. Returns the written paths by kind.
     """
-    from ccmpc import config as cc
     from ccmpc import io
+    from ccmpc.study import config as cc
 
     root = Path(root)
     bad = {(cc.fmt(t), cc.fmt(b)) for t, b in infeasible}
@@ -491,7 +492,7 @@ def write_synthetic_study(root: Path, cfg: dict, infeasible: Iterable[tuple[floa
 def build_synthetic_tables(root: Path) -> tuple[dict, object, dict, dict]:
     """Write a synthetic study under ``root`` and build its stage-4 tables:
     ``(cfg, ctx, built, paths)`` with ``paths`` the written artifacts by kind."""
-    from ccmpc import tables
+    from ccmpc.report import tables
 
     cfg = synthetic_config()
     written = write_synthetic_study(root, cfg, infeasible=SYNTHETIC_INFEASIBLE)

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ccmpc import config as cc
+from ccmpc import processes
+from ccmpc.study import config as cc
 
 ROOT = Path(__file__).resolve().parent.parent
 BASE = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
@@ -183,7 +184,7 @@ def test_named_scenarios_are_validated_like_the_scenario():
     assert [t["x"] for t in falling["targets"]] == [[7.5, 7.5], [5.0, 5.0], [2.5, 2.5]]
     assert out["scenario"] == cc.validate(copy.deepcopy(BASE))["scenario"]  # the paper's
     # every falling target is an equilibrium held by a u* in U, as in the rising scenario
-    p = cc.process_from(out)
+    p = processes.process_from(out)
     for tgt in falling["targets"]:
         assert p.equilibrium_residual(tgt["x"]) < 1e-9
         assert 0.0 <= p.equilibrium_input(tgt["x"])[0] <= 10.0
@@ -359,7 +360,7 @@ def test_snakemake_dry_run_rejects_bad_config_in_one_line(tmp_path):
 
 def test_cstr_study_config_and_its_completed_targets():
     cfg = cc.load(ROOT / "config" / "cstr.yaml")
-    p = cc.process_from(cfg)
+    p = processes.process_from(cfg)
     assert p.name == "cstr" and cfg["workdir"] == "studies/cstr"
     assert cfg["plant"]["params"]["arrhenius_degree"] == 5
     for tgt in cfg["scenario"]["targets"]:

@@ -34,7 +34,7 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
 
-from ccmpc import config as cc
+from ccmpc.study import config as cc
 
 ROOT = Path(__file__).resolve().parent.parent
 INVALID_EXAMPLES = 540  # hypothesis draws; at least MIN_INVALID distinct configs among them

@@ -10,7 +10,7 @@ import pytest
 from scipy.integrate import quad
 from shear_metric import jac_phi, metric_shear, phi, phi_inv
 
-from ccmpc.controllers import ContractionController, ControlResult
+from ccmpc.control.contraction import ContractionController, ControlResult
 
 P = np.array([[2.0, 0.6], [0.6, 1.0]])
 K_CONST = np.array([[-0.8, -0.3]])
@@ -240,7 +240,7 @@ class _Euclid:
 def test_audit_counts_unsaturated_steps_of_an_unconstrained_controller():
     import pandas as pd
 
-    from ccmpc.simulate import audit
+    from ccmpc.simulation import audit
 
     # x2 = 0 throughout; distance to the target (0, 0) is |x1|; the input is 0..10
     x1 = [1.0, 0.8, 0.7, 0.6, 0.3, 0.2, 0.1]

@@ -13,12 +13,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ccmpc import config as cc
-from ccmpc import tables as ct
-from ccmpc.economics import PriceProfile, stage_weights
-from ccmpc.mpc import Segment
-from ccmpc.mpc_implicit import ImplicitContractionMPC
-from ccmpc.simulate import (
+from ccmpc import processes
+from ccmpc.control.economics import PriceProfile, stage_weights
+from ccmpc.control.mpc import ImplicitContractionMPC
+from ccmpc.control.paths import Segment
+from ccmpc.report import tables as ct
+from ccmpc.simulation import (
     ContractionPolicy,
     Disturbance,
     MeasurementNoise,
@@ -26,6 +26,7 @@ from ccmpc.simulate import (
     simulate,
     summarise,
 )
+from ccmpc.study import config as cc
 
 BETA = 0.3
 REGION = [[0.5, 10.0], [0.5, 10.0]]
@@ -66,7 +67,7 @@ def test_bad_price_profiles_are_rejected(entries):
 @pytest.fixture(scope="module")
 def short_mpc(paper_config, paper_metrics):
     """MPC(1) with N = 4 (the equal-effort baseline), with and without a price."""
-    plant = cc.process_from(paper_config)
+    plant = processes.process_from(paper_config)
     m1 = paper_metrics[(1.0, BETA)]
 
     def make(price):
@@ -131,9 +132,9 @@ def test_summary_energy_cost_is_the_priced_input_energy():
 
 
 def _law_policy(paper_config, paper_metrics):
-    from ccmpc.controllers import ContractionController
+    from ccmpc.control.contraction import ContractionController
 
-    plant = cc.process_from(paper_config)
+    plant = processes.process_from(paper_config)
     law = ContractionController(paper_metrics[(1.0, BETA)], plant.equilibrium_input,
                                 np.asarray(paper_config["bounds"]["u"], float), n=2,
                                 box=np.asarray(REGION, float))

@@ -17,11 +17,12 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ccmpc import config as cc
-from ccmpc import simulate as sim
-from ccmpc import tables
-from ccmpc.models import is_casadi
+from ccmpc import processes
+from ccmpc import simulation as sim
+from ccmpc.processes.base import is_casadi
 from ccmpc.processes.coupled_tanks import CoupledTanks
+from ccmpc.report import tables
+from ccmpc.study import config as cc
 
 FAULT_STEPS = (3, 6)
 
@@ -60,7 +61,7 @@ def _run(cfg, policy, t_end=9.0, x0=None):
     scen = dict(cfg["scenario"], t_end=t_end)
     if x0 is not None:
         scen["x0"] = list(x0)
-    plant = cc.process_from(cfg, "plant")
+    plant = processes.process_from(cfg, "plant")
     return sim.simulate(plant, policy, sim.Scenario.from_config(scen), float(cfg["plant"]["dt"]),
                         cfg["bounds"]["u"]).trajectory
 
@@ -206,12 +207,12 @@ def test_nan_from_the_prediction_model_falls_back(paper_config, paper_metrics, m
     pass there fails, is recorded and falls back; the loop goes on past the band."""
     cfg = paper_config
     spec = _spec(cfg)
-    real = cc.process_from
+    real = processes.process_from
 
     def process_from(c, which="plant"):
         return _NaNTanks(**c["plant"]["params"]) if which == "mpc" else real(c, which)
 
-    monkeypatch.setattr(cc, "process_from", process_from)
+    monkeypatch.setattr(processes, "process_from", process_from)
     policy = sim.build_policy(spec, cfg, _metrics(paper_metrics, spec))
     monkeypatch.undo()
     traj = _run(cfg, policy, t_end=9.0)

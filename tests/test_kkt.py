@@ -4,7 +4,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ccmpc.kkt import ActiveSetNewton
+from ccmpc.control.kkt import ActiveSetNewton
 
 
 def _qp(n=4, m=2, seed=0):

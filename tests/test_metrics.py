@@ -9,8 +9,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ccmpc import metrics
 from ccmpc.processes import CoupledTanks
+from ccmpc.synthesis import dccm as metrics
 
 REGION = {"x": [[0.5, 10.0], [0.5, 10.0]]}
 SYNTH = {"W_degree": 2, "L_degree": 4, "objective": "condition_number", "margin": 1.0e-3}
@@ -252,8 +252,8 @@ def test_cstr_is_certified_and_states_its_approximation(cstr_doc):
 
 
 def test_cstr_metric_numpy_casadi_and_lmi_on_the_true_model(cstr_doc):
-    from ccmpc.metric import Metric
     from ccmpc.processes import make_process
+    from ccmpc.synthesis.metric import Metric
 
     m = Metric.from_dict(cstr_doc)
     p = make_process("cstr", {})
@@ -277,7 +277,7 @@ def test_cstr_metric_numpy_casadi_and_lmi_on_the_true_model(cstr_doc):
 
 
 def test_loader_rejects_an_unknown_coordinate_map(cstr_doc):
-    from ccmpc.metric import Metric
+    from ccmpc.synthesis.metric import Metric
 
     bad = copy.deepcopy(cstr_doc)
     bad["L"]["coordinates"][1]["map"] = "log"

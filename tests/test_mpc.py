@@ -5,17 +5,18 @@ import math
 import numpy as np
 import pytest
 
-from ccmpc import config as cc
+from ccmpc import processes
+from ccmpc.control.paths import ContractionMPC, Segment
 from ccmpc.geodesic import GeodesicSolver
-from ccmpc.mpc import ContractionMPC, Segment
-from ccmpc.simulate import run_case
+from ccmpc.simulation import run_case
+from ccmpc.study import config as cc
 
 BETA = 0.3
 
 
 @pytest.fixture(scope="module")
 def setup(paper_config, paper_metrics):
-    plant = cc.process_from(paper_config)
+    plant = processes.process_from(paper_config)
     m1, m10 = paper_metrics[(1.0, BETA)], paper_metrics[(10.0, BETA)]
     mpc = ContractionMPC(plant, [Segment(1.0, 1, BETA, m1), Segment(10.0, 3, BETA, m10)],
                          paper_config["bounds"]["x"], paper_config["bounds"]["u"])
@@ -174,7 +175,7 @@ def test_plan_constraints_option(setup, paper_metrics):
 def test_plan_check_only_for_constrained_mpcs(setup, paper_metrics):
     """The economic MPC without contraction constraints has no plan to check: its steps are
     not counted as checked (NaN), while a constrained MPC's clean step is."""
-    from ccmpc.simulate import MPCPolicy
+    from ccmpc.simulation import MPCPolicy
 
     plant, mpc, _ = setup
     segs = [Segment(1.0, 1, BETA, paper_metrics[(1.0, BETA)])]

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from ccmpc import config as cc
+from ccmpc import processes
+from ccmpc.control.mpc import ImplicitContractionMPC
+from ccmpc.control.paths import ContractionMPC, Segment
 from ccmpc.geodesic import GeodesicSolver, MultiStartDistance
-from ccmpc.mpc import ContractionMPC, Segment
-from ccmpc.mpc_implicit import ImplicitContractionMPC
 
 BETA = 0.3
 REGION = [[0.5, 10.0], [0.5, 10.0]]
@@ -16,7 +16,7 @@ REGION = [[0.5, 10.0], [0.5, 10.0]]
 
 @pytest.fixture(scope="module")
 def implicit(paper_config, paper_metrics):
-    plant = cc.process_from(paper_config)
+    plant = processes.process_from(paper_config)
     m1, m10 = paper_metrics[(1.0, BETA)], paper_metrics[(10.0, BETA)]
     segs = [Segment(1.0, 1, BETA, m1), Segment(10.0, 3, BETA, m10)]
     mpc = ImplicitContractionMPC(plant, segs, paper_config["bounds"]["x"],
@@ -143,7 +143,7 @@ def test_resolve_repairs_a_longer_local_geodesic(implicit):
 
 
 def test_the_implicit_formulation_needs_constraints(paper_config, paper_metrics):
-    plant = cc.process_from(paper_config)
+    plant = processes.process_from(paper_config)
     with pytest.raises(ValueError, match="contraction constraints"):
         ImplicitContractionMPC(plant, [Segment(1.0, 1, BETA, paper_metrics[(1.0, BETA)])],
                                [[0, 10], [0, 10]], [[0, 10]], constrained=False)

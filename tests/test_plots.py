@@ -11,8 +11,10 @@ import pytest
 from PIL import Image
 from report_browser import build_synthetic_tables
 
-from ccmpc import io, plots, tables
+from ccmpc import io
 from ccmpc.processes import make_process
+from ccmpc.report import figures as plots
+from ccmpc.report import tables
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -169,7 +171,7 @@ def _scaling_study():
     multi-timescale t = 3 ms N^1.2 (N = sum_i N_i decisions)."""
     from report_browser import SCALING_SERIES, synthetic_raw_config
 
-    from ccmpc import config as cc
+    from ccmpc.study import config as cc
 
     raw = synthetic_raw_config()
     raw["scaling"] = copy.deepcopy(SCALING_SERIES)

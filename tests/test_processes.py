@@ -7,7 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from ccmpc.processes import CSTR, MODELS, CoupledTanks, make_process, params_with_defaults
-from ccmpc.sos import BoxScaling
+from ccmpc.synthesis.sos import BoxScaling
 
 REGION = np.array([[0.2, 0.8], [330.0, 370.0]])
 

@@ -15,7 +15,7 @@ import rerun as rr
 import yaml
 from rerun.chunk import RrdReader
 
-from ccmpc import record
+from ccmpc.report import recording as record
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN_T = np.array([0.0, 1.0, 11.0, 21.0, 31.0])  # tau_1 = 1 s x 1, tau_2 = 10 s x 3
@@ -226,7 +226,7 @@ def test_no_analytics_no_viewer(tmp_path):
         import numpy as np
         import pandas as pd
         sys.path.insert(0, {str(ROOT)!r})
-        from ccmpc import record
+        from ccmpc.report import recording as record
         n = 5
         traj = pd.DataFrame({{c: np.ones(n) for c in record.REQUIRED_COLUMNS}})
         traj["t"], traj["status"], traj["fallback"] = np.arange(n, dtype=float), "solved", False

@@ -36,7 +36,7 @@ pytestmark = pytest.mark.browser
 
 MINI_SNAKEFILE = """\
 # Stage 4 alone, on pre-made stage 1-3 artifacts (tests/test_report_browser.py).
-from ccmpc import config as ccmpc_config
+from ccmpc.study import config as ccmpc_config
 
 configfile: "config/test.yaml"
 config = ccmpc_config.validate(config)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ccmpc.sos import BoxScaling, Poly, PolyMat, SOSProgram, monomials
+from ccmpc.synthesis.sos import BoxScaling, Poly, PolyMat, SOSProgram, monomials
 
 INFEASIBLE = ("infeasible", "infeasible_inaccurate")
 

@@ -9,8 +9,9 @@ import pandas as pd
 import pytest
 from report_browser import build_synthetic_tables
 
-from ccmpc import config as cc
-from ccmpc import io, tables
+from ccmpc import io
+from ccmpc.report import tables
+from ccmpc.study import config as cc
 
 
 @pytest.fixture(scope="module")

@@ -29,13 +29,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ccmpc import config as cc
-from ccmpc import metric as cmetric
-from ccmpc import metrics as cm
 from ccmpc import verify as cv
-from ccmpc.models import Process, RoutePolys, SOSRoute, Variable, vec
 from ccmpc.processes import MODELS, make_process, params_with_defaults, register
-from ccmpc.simulate import run_case
+from ccmpc.processes.base import Process, RoutePolys, SOSRoute, Variable, vec
+from ccmpc.simulation import run_case
+from ccmpc.study import config as cc
+from ccmpc.synthesis import dccm as cm
+from ccmpc.synthesis import metric as cmetric
 
 NAME = "test_reaction_cascade"
 DT = 0.1
@@ -136,7 +136,7 @@ class ReactionCascade(Process):
         a, c = float(self.a), float(self.c)
 
         def build(z: list) -> RoutePolys:
-            from ccmpc.sos import Poly, PolyMat
+            from ccmpc.synthesis.sos import Poly, PolyMat
 
             z1, z2 = z
             one = Poly.constant(z1.nvars, 1.0)
@@ -278,7 +278,7 @@ def test_equilibria_are_completed_and_sampled_on_the_curve(plant):
 
 
 def test_sos_route_is_exactly_the_euler_model(plant):
-    from ccmpc.sos import BoxScaling
+    from ccmpc.synthesis.sos import BoxScaling
 
     tau = TAUS[1]
     route = plant.sos_route(tau, REGION)

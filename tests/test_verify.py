@@ -239,7 +239,7 @@ def test_settings_from_config():
 
 @pytest.fixture(scope="module")
 def real_metric(tanks):
-    metrics = pytest.importorskip("ccmpc.metrics")
+    metrics = pytest.importorskip("ccmpc.synthesis.dccm")
     doc = metrics.synthesise(tanks, 1.0, 0.3, {"x": REGION},
                              {"W_degree": 2, "L_degree": 4, "margin": 1e-3})
     return metrics.Metric.from_dict(doc)
@@ -261,7 +261,7 @@ def test_unsaturated_contraction_controller_contracts_for_certified_metric(tanks
     # With the LMI true on the whole region for every u (constant certified metric: straight
     # geodesics stay in the convex region), the unsaturated law (ctl int taus) satisfies
     # (shrinking_Rdist) at every pair; only saturation can break it.
-    pytest.importorskip("ccmpc.controllers")
+    pytest.importorskip("ccmpc.control.contraction")
     metric = ConstantMetric(W_CERT, L_CERT)
     res = verify.check_feasibility(metric, tanks, REGION, U_BOUNDS, SMALL, x_bounds=X_BOUNDS)
     ctrl = res.controller
@@ -348,7 +348,7 @@ def test_cstr_verify_runs_with_generic_columns_units_and_figure():
     frame = verify.pairs_frame(feas, 2)
     assert list(frame.columns) == verify.pair_columns(2)
     assert str(frame["feasible"].dtype) == "Int64"
-    from ccmpc.verify import figure
+    from ccmpc.report import verification_figure as figure
 
     fig = figure.verification_figure(out["lmi"], feas, p, 0.05, 0.1)
     ax = fig.axes[0]

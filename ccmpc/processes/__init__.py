@@ -12,11 +12,12 @@ from typing import Any
 
 import jsonschema
 
-from ccmpc.models import Process
+from ccmpc.processes.base import Process
 from ccmpc.processes.coupled_tanks import CoupledTanks
 from ccmpc.processes.cstr import CSTR
 
-__all__ = ["CSTR", "MODELS", "CoupledTanks", "make_process", "params_with_defaults", "register"]
+__all__ = ["CSTR", "MODELS", "CoupledTanks", "make_process", "params_with_defaults", "process_from",
+           "register"]
 
 MODELS: dict[str, type[Process]] = {CoupledTanks.name: CoupledTanks, CSTR.name: CSTR}
 
@@ -62,3 +63,9 @@ def make_process(model: str, params: Any, discretisation: str = "euler") -> Proc
     """Build a process from its config: ``plant.model``, ``plant.params``, a discretisation."""
     full = params_with_defaults(model, params)  # names an unknown model first
     return MODELS[model](discretisation=discretisation, **full)
+
+
+def process_from(cfg: dict, which: str = "plant") -> Process:
+    """The plant (``which='plant'``) or the MPC prediction model (``which='mpc'``)."""
+    disc = cfg["plant"]["discretisation"] if which == "plant" else cfg["mpc"]["discretisation"]
+    return make_process(cfg["plant"]["model"], cfg["plant"]["params"], disc)

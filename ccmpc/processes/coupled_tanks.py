@@ -21,7 +21,7 @@ from typing import Any, ClassVar
 import casadi as ca
 import numpy as np
 
-from ccmpc.models import SQRT_FLOOR, Process, RoutePolys, SOSRoute, Variable, is_casadi, vec
+from ccmpc.processes.base import SQRT_FLOOR, Process, RoutePolys, SOSRoute, Variable, is_casadi, vec
 
 _POS = {"type": "number", "exclusiveMinimum": 0}
 PARAMS_SCHEMA = {
@@ -168,7 +168,7 @@ class CoupledTanks(Process):
         x2n = x2_next_range(zlo, zhi, tau * c2)
 
         def build(z: list) -> RoutePolys:
-            from ccmpc.sos import Poly, PolyMat
+            from ccmpc.synthesis.sos import Poly, PolyMat
 
             z1, z2 = z
             zero = Poly.constant(z1.nvars, 0.0)

@@ -30,7 +30,7 @@ import casadi as ca
 import numpy as np
 from numpy.polynomial import chebyshev as cheb
 
-from ccmpc.models import Process, RoutePolys, SOSRoute, Variable, is_casadi, vec
+from ccmpc.processes.base import Process, RoutePolys, SOSRoute, Variable, is_casadi, vec
 
 _POS = {"type": "number", "exclusiveMinimum": 0}
 PARAMS_SCHEMA = {
@@ -214,7 +214,7 @@ class CSTR(Process):
         dil, heat, cool, cAf = self.dilution, self.heat, self.cooling, self.c_Af
 
         def build(z: list) -> RoutePolys:
-            from ccmpc.sos import Poly, PolyMat
+            from ccmpc.synthesis.sos import Poly, PolyMat
 
             z1, z2 = z
             nv = z1.nvars

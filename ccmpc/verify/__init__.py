@@ -34,7 +34,7 @@ from ccmpc.geodesic import (
     make_geodesic_solver,
     multistart_solve,
 )
-from ccmpc.models import Process
+from ccmpc.processes.base import Process
 from ccmpc.verify.common import as_box, batch_dynamics
 from ccmpc.verify.feasibility import (
     BOOLEAN_COLUMNS,

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from ccmpc.models import Process
+from ccmpc.processes.base import Process
 
 JACOBIAN_METHODS = ("auto", "closed_form", "casadi")
 

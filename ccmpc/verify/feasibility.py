@@ -54,7 +54,7 @@ import casadi as ca
 import numpy as np
 
 from ccmpc.geodesic import DEFAULT_DEGREE, GeodesicResult, MultiStartDistance
-from ccmpc.models import Process
+from ccmpc.processes.base import Process
 from ccmpc.verify.common import as_box, batch_dynamics, inside, nanmean
 
 if TYPE_CHECKING:
@@ -320,7 +320,7 @@ def default_controller(metric: Any, process: Process, u_bounds: Any,
     """The contraction controller (ctl int taus) of ``ccmpc.controllers`` (its geodesic boxed
     to ``box``, the region, as in the closed loop; free if None), or None if absent."""
     try:
-        from ccmpc.controllers import ContractionController
+        from ccmpc.control.contraction import ContractionController
     except ImportError:
         return None
     return ContractionController(metric, process.equilibrium_input, np.asarray(u_bounds, float),

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
-from ccmpc.models import Process
+from ccmpc.processes.base import Process
 from ccmpc.verify.common import as_box, batch_dynamics, inside
 
 if TYPE_CHECKING:

@@ -18,7 +18,7 @@
 # grows with the sweep (22.7 s, 225 MB for 36 runs: 0.6 s per figure), so it is a cluster job:
 # mem_mb 500, runtime 15 min (about 1400 figures at that rate).
 
-from ccmpc import tables as ccmpc_tables
+from ccmpc.report import tables as ccmpc_tables
 
 STAGE4_CONTEXT = ccmpc_tables.study_context(config)
 STAGE4_OUTPUTS = ccmpc_tables.stage4_outputs(config)

@@ -12,7 +12,9 @@ import sys
 
 import pandas as pd
 
-from ccmpc import io, plots, tables
+from ccmpc import io
+from ccmpc.report import figures as plots
+from ccmpc.report import tables
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",

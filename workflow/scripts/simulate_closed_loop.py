@@ -8,7 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ccmpc import config, io, metric, record, simulate
+from ccmpc import io, processes, simulation
+from ccmpc.report import recording as record
+from ccmpc.synthesis import metric
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
@@ -26,7 +28,7 @@ except ValueError as err:  # a malformed artifact: one line naming the file and 
     sys.exit(f"simulate_closed_loop: {err}")
 by_segment = [loaded[path] for path in spec["metric_files"]]
 uncertified = [m for m in loaded.values() if not m.certified]
-process = config.process_from(case, "plant")
+process = processes.process_from(case, "plant")
 meta = {"run_id": spec["id"], "controller": spec["controller"], "process": process.describe(),
         "beta": spec["segments"][0]["beta"], "x_bounds": case["bounds"]["x"],
         "u_bounds": case["bounds"]["u"], "config": case}
@@ -38,10 +40,10 @@ if uncertified:
     log.info("not run: %s", reasons)
     summary = {"run_id": spec["id"], "controller": spec["controller"], "status": "not_run",
                "reason": f"no certified metric ({reasons})", "config": case}
-    traj = simulate.empty_trajectory(process.n, process.m)
+    traj = simulation.empty_trajectory(process.n, process.m)
     plans = {}
 else:
-    result, stats = simulate.run_case(spec, case, by_segment)
+    result, stats = simulation.run_case(spec, case, by_segment)
     traj, plans = result.trajectory, result.plans
     summary = {"run_id": spec["id"], "controller": spec["controller"], "status": "completed",
                "config": case, "metrics": {p: {"status": m.status, "margin": m.margin}

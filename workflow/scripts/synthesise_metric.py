@@ -10,8 +10,8 @@ import logging
 import sys
 import time
 
-from ccmpc import metrics
 from ccmpc.processes import make_process
+from ccmpc.synthesis import dccm as metrics
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 logging.basicConfig(

@@ -7,7 +7,8 @@ Column descriptions, headers and units come from the process in the context (``c
 import logging
 import sys
 
-from ccmpc import io, tables
+from ccmpc import io
+from ccmpc.report import tables
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",

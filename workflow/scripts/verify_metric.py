@@ -26,10 +26,11 @@ matplotlib.use("Agg")
 
 import pandas as pd  # noqa: E402
 
-from ccmpc import io, plots, verify  # noqa: E402
-from ccmpc import metric as metric_io  # noqa: E402
+from ccmpc import io, verify  # noqa: E402
 from ccmpc.processes import make_process  # noqa: E402
-from ccmpc.verify import figure  # noqa: E402
+from ccmpc.report import figures as plots  # noqa: E402
+from ccmpc.report import verification_figure as figure  # noqa: E402
+from ccmpc.synthesis import metric as metric_io  # noqa: E402
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",

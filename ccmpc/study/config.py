@@ -18,10 +18,10 @@ import jsonschema
 import numpy as np
 import yaml
 
-from ccmpc.models import Process
 from ccmpc.processes import MODELS, make_process, params_with_defaults
+from ccmpc.processes.base import Process
 
-SCHEMA_PATH = Path(__file__).resolve().parent.parent / "workflow" / "schemas" / "config.schema.yaml"
+SCHEMA_PATH = Path(__file__).resolve().parents[2] / "workflow" / "schemas" / "config.schema.yaml"
 
 
 class ConfigError(ValueError):
@@ -356,12 +356,6 @@ def _validate_scaling(cfg: dict) -> None:
             raise ConfigError(f, f"the same segments N x tau as scaling.timescales"
                                  f"[{seen[horizon]}] (one run id per horizon)")
         seen[horizon] = j
-
-
-def process_from(cfg: dict, which: str = "plant") -> Process:
-    """The plant (``which='plant'``) or the MPC prediction model (``which='mpc'``)."""
-    disc = cfg["plant"]["discretisation"] if which == "plant" else cfg["mpc"]["discretisation"]
-    return make_process(cfg["plant"]["model"], cfg["plant"]["params"], disc)
 
 
 def fmt(value: float) -> str:

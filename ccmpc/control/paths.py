@@ -76,7 +76,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ccmpc.economics import PriceProfile, stage_weights
+from ccmpc.control.economics import PriceProfile, stage_weights
+from ccmpc.control.kkt import ActiveSetNewton
 from ccmpc.geodesic import (
     DEFAULT_DEGREE,
     BoxGeodesicSolver,
@@ -86,8 +87,7 @@ from ccmpc.geodesic import (
     energy,
     interpolation_matrix,
 )
-from ccmpc.kkt import ActiveSetNewton
-from ccmpc.models import Process
+from ccmpc.processes.base import Process
 
 CostFn = Callable[[Any, Any, float], Any]
 

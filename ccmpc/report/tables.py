@@ -37,8 +37,9 @@ import numpy as np
 import pandas as pd
 
 from ccmpc import __version__, io
-from ccmpc import config as cc
 from ccmpc.processes import make_process
+from ccmpc.simulation import disturbance_text
+from ccmpc.study import config as cc
 
 NAN = float("nan")
 
@@ -1176,16 +1177,6 @@ def _noise_text(std: Any) -> str:
         return "0"
     vals = np.atleast_1d(np.asarray(std, float))
     return f"{vals[0]:g}" if np.all(vals == vals[0]) else ";".join(f"{v:g}" for v in vals)
-
-
-def disturbance_text(dist: Mapping | None) -> str:
-    """``sigma2 = 0.2, rate [0, -0.05] from t = 60`` (``none`` without a disturbance)."""
-    if not dist:
-        return "none"
-    parts = [f"{k} = {v:g}" for k, v in (dist.get("params") or {}).items()]
-    if dist.get("rate") is not None:
-        parts.append("rate [" + ", ".join(f"{float(v):g}" for v in dist["rate"]) + "]")
-    return ", ".join(parts) + f" from t = {float(dist['t']):g}"
 
 
 def robustness_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:

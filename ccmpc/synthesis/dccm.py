@@ -64,9 +64,9 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ccmpc import __version__
-from ccmpc.metric import SCHEMA_VERSION, Metric, load, write
-from ccmpc.models import SOSRoute
-from ccmpc.sos import BoxScaling, Poly, PolyMat, SOSProgram, SOSResult, monomials
+from ccmpc.processes.base import SOSRoute
+from ccmpc.synthesis.metric import SCHEMA_VERSION, Metric, load, write
+from ccmpc.synthesis.sos import BoxScaling, Poly, PolyMat, SOSProgram, SOSResult, monomials
 
 __all__ = ["SCHEMA_VERSION", "Metric", "SynthesisSettings", "load", "omega_min_eig",
            "synthesise", "write"]

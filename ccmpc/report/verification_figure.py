@@ -13,8 +13,8 @@ import numpy as np
 from matplotlib.colors import Normalize, TwoSlopeNorm
 from matplotlib.figure import Figure
 
-from ccmpc import plots
-from ccmpc.models import Process, Variable
+from ccmpc.processes.base import Process, Variable
+from ccmpc.report import figures as plots
 from ccmpc.verify.feasibility import FeasibilityResult
 from ccmpc.verify.lmi import LMIResult
 

@@ -45,11 +45,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ccmpc.economics import PriceProfile
-from ccmpc.geodesic import DEFAULT_DEGREE, MultiStartDistance, SquaredDistance
-from ccmpc.kkt import ActiveSetNewton
-from ccmpc.models import Process
-from ccmpc.mpc import (
+from ccmpc.control.economics import PriceProfile
+from ccmpc.control.kkt import ActiveSetNewton
+from ccmpc.control.paths import (
     ContractionMPC,
     CostFn,
     MPCResult,
@@ -57,6 +55,8 @@ from ccmpc.mpc import (
     _status,
     input_energy,
 )
+from ccmpc.geodesic import DEFAULT_DEGREE, MultiStartDistance, SquaredDistance
+from ccmpc.processes.base import Process
 
 PLAN_TOL = 1e-10
 """Tolerance of the planned (later) relative contraction constraints, in units of ``E_ref``."""

@@ -37,8 +37,8 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from ccmpc import __version__, io
-from ccmpc import config as cc
-from ccmpc import tables as ct
+from ccmpc.report import tables as ct
+from ccmpc.study import config as cc
 
 # Print-readable defaults: 7 in wide (a two-column page), 8-9 pt text, PNG at 200 dpi.
 RC = {
@@ -740,7 +740,7 @@ def run_figure(traj: pd.DataFrame | None, summary: Mapping, context: Mapping) ->
 def run_label(run_id: str, summary: Mapping | None) -> str:
     """Legend label of a run in the paper's notation, e.g. ``MPC(1,10) (main)``,
     ``MPC(1) single-timescale``, ``unconstrained MPC(1,10)``, ``contraction controller``."""
-    from ccmpc.tables import method_label, run_segments
+    from ccmpc.report.tables import method_label, run_segments
 
     segs = run_segments(summary or {})
     controller = (summary or {}).get("controller", "mpc")

@@ -346,14 +346,3 @@ class Process:
                 f"f(x, tau) + B(tau) u is exact only for the euler discretisation, "
                 f"not {self.discretisation!r}: use step() and the Jacobians"
             )
-
-
-def make_process(model: str, params: dict, discretisation: str = "euler") -> Process:
-    """Build a process from its config: ``plant.model``, ``plant.params``, a discretisation.
-
-    See :func:`ccmpc.processes.make_process` (the registry).
-    """
-    from ccmpc.processes import make_process as _make
-
-    return _make(model, params, discretisation)
-

@@ -70,8 +70,8 @@ import rerun.blueprint as rrb
 import yaml
 from rerun.error_utils import catch_and_log_exceptions
 
-from ccmpc import tables as ct
 from ccmpc.io import atomic_path, to_jsonable
+from ccmpc.report import tables as ct
 
 __all__ = ["APPLICATION_ID", "REQUIRED_COLUMNS", "TIMELINE", "required_columns",
            "write_recording"]

@@ -41,7 +41,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.linalg.lapack import dgesv
 
-from ccmpc.geodesic import _Evaluator
+from ccmpc.codegen import Evaluator
 
 DENSE_MAX = 300
 """NLPs with up to this many variables plus constraints use dense linear algebra (LAPACK), larger
@@ -116,7 +116,7 @@ class ActiveSetNewton:
         self._w, self._p, self._lam = np.zeros(self.nw), np.zeros(self.np), np.zeros(self.ng)
         self._Hdata, self._Jdata = np.zeros(H.nnz()), np.zeros(Jg.nnz())
         self._g, self._gf, self._f = np.zeros(self.ng), np.zeros(self.nw), np.zeros(1)
-        self._eval = _Evaluator(fun, [self._w, self._p, self._lam],
+        self._eval = Evaluator(fun, [self._w, self._p, self._lam],
                                 [self._Hdata, self._Jdata, self._g, self._gf, self._f])
         hs, js = H.sparsity(), Jg.sparsity()
         # CasADi's compressed column storage is SciPy's CSC: (data, row indices, column pointers)
@@ -130,7 +130,7 @@ class ActiveSetNewton:
             self._Jflat = self._Jidx[0] * self.nw + jc
             self._Hd, self._Jd = np.zeros((self.nw, self.nw)), np.zeros((self.ng, self.nw))
         self._g0 = np.zeros(self.ng)
-        self._eval_g = _Evaluator(fun_g, [self._w, self._p], [self._g0])
+        self._eval_g = Evaluator(fun_g, [self._w, self._p], [self._g0])
         self.H = self.J = self._JA = None
         self._free = np.zeros(self.nw, bool)
 

@@ -1,0 +1,1 @@
+"""Controllers: the contraction-constrained MPC, its baselines and solvers."""

@@ -1,0 +1,559 @@
+"""The squared distance ``D(x) = d(x, y)^2`` as an implicit function of the start point, batched.
+
+Gradient by the first variation, Hessian by the implicit-function theorem on the path's
+optimality conditions; what the MPC's contraction constraints (shrinking_Rdist) evaluate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ccmpc.codegen import Evaluator
+from ccmpc.geodesic.discretisation import (
+    DEFAULT_TOL,
+    MetricFn,
+    assemble_path,
+    cgl_nodes,
+    check_degree,
+    energy,
+    quadrature_rule,
+)
+from ccmpc.geodesic.solvers import check_box
+
+
+# --------------------------------------------------------------------------------------------
+# The squared distance as an implicit function of the start point, for batches of points
+# --------------------------------------------------------------------------------------------
+@dataclass
+class DistanceBatch:
+    """``D(x_b) = d(x_b, y)^2`` with its gradient and Hessian in ``x_b``, for a batch ``b``.
+
+    Attributes
+    ----------
+    value : (B,) squared distances (the discrete energy of the minimising box-bounded path).
+    grad, hess : (B, n), (B, n, n) first and second derivatives in the start point.
+    paths : (B, D + 1, n) the geodesics.
+    converged : (B,) bool, the projected gradient met the tolerance at a strict local minimum.
+    iterations : int, Newton iterations of the batch.
+    fixed : (B, N) 1.0 where an interior node sits at a bound (the next warm start's).
+    """
+
+    value: np.ndarray
+    grad: np.ndarray
+    hess: np.ndarray
+    paths: np.ndarray
+    converged: np.ndarray
+    iterations: int
+    fixed: np.ndarray | None = None  # (B, N) 1.0 where an interior node is fixed at a bound
+
+
+class SquaredDistance:
+    """``D(x) = d(x, y)^2`` over paths in the box, as a smooth function of ``x``, batched.
+
+    The distance of (Riemannian distance and energy) is the least discrete energy over paths
+    with interior nodes in the box (the certified region, widened to the endpoints as in
+    :class:`BoxGeodesicSolver`; same CGL nodes, quadrature and energy). For a batch of start
+    points ``x_b`` and one end point ``y`` (the target) every path is minimised at once.
+
+    At the minimiser ``z*(x)`` (free interior nodes ``F``; nodes at a bound, with the gradient
+    pushing outwards, fixed), ``D`` is an implicit function of ``x``. First variation (envelope
+    theorem, ``grad_F E = 0``): ``grad D = E_x``. Implicit-function theorem on
+    ``E_F(x, z*(x)) = 0``: ``hess D = E_xx - E_xF E_FF^{-1} E_Fx``. ``E_FF`` positive definite is
+    what makes the path a strict local minimiser: a critical path that is no minimum (a saddle)
+    is never returned as converged.
+
+    Solving: from each point's starting path (below), ``unroll`` Newton steps on the free
+    nodes in one compiled call for the whole batch (no line search: warm starts are close),
+    accepted for a member when its projected gradient meets ``tol``, every pivot of ``E_FF``
+    was positive, the energy never rose, the nodes stayed in the box and the fixed nodes'
+    gradients point outwards. The other members (far starts, a changed set of fixed nodes) go
+    to the careful method: projected Newton (Bertsekas 1982) with eigenvalue-modified steps and
+    Armijo backtracking, batched as well.
+
+    Starting paths: the straight line, the ``n`` L-shaped paths and, when given, the warm
+    start (geodesics of nearby problems shifted to the new endpoints). ``starts=1`` runs from
+    the least initial energy among them; ``starts=k`` from the ``k`` least and keeps the least
+    converged energy (as :func:`multistart_solve`).
+
+    Parameters
+    ----------
+    M : callable
+        The metric, ``M(x) -> n x n`` CasADi matrix.
+    n, degree : int
+        State dimension and path degree ``D``.
+    box : (n, 2) array or None
+        The region; None for free paths.
+    tol, max_iter : float, int
+        Stop when ``|g_free|_inf <= tol max(1, sqrt(E))``; the careful method takes at most
+        ``max_iter`` iterations.
+    compile : bool
+        Compile the Newton iteration to C (:func:`ccmpc.codegen.compiled`, cached).
+    unroll : int
+        Newton steps of the fast call.
+    """
+
+    def __init__(self, M: MetricFn, n: int, degree: int, box: Any | None,
+                 tol: float = DEFAULT_TOL, max_iter: int = 50, compile: bool = True,
+                 unroll: int = 3) -> None:
+        from ccmpc.codegen import compiled
+
+        self.n = n = int(n)
+        self.degree = D = check_degree(degree, minimum=2)
+        self.N = (D - 1) * n
+        self.tol, self.max_iter = float(tol), int(max_iter)
+        self.box = None if box is None else check_box(box, n)
+        self.s = cgl_nodes(D)
+        self._s_int = self.s[1:-1, None]
+        self._s_flat = np.repeat(self.s[1:-1], n)  # node s of each entry of z
+        self._Lmask = self._s_flat <= 0.5
+        _, w, P, PD = quadrature_rule(D)
+        self.quad_weights = w
+        self._P, self._PD = P, PD
+        self.K1 = K1 = w.size
+        self.unroll = int(unroll)
+        self.check_starts = True  # starts=1 with a warm start: compare with the line, L-paths
+        self._run, self._value = _newton_functions(M, n, D, compiled if compile else None,
+                                                   self.box, self.tol)
+        # pointwise integrand with derivatives, for the careful method
+        c, v = ca.SX.sym("c", n), ca.SX.sym("v", n)
+        f = ca.bilin(ca.SX(M(c)), v, v)
+        Hf, gf = ca.hessian(f, ca.vertcat(v, c))
+        point = ca.Function("ccmpc_energy_point", [c, v], [f, ca.densify(gf), ca.densify(Hf)])
+        self._point = compiled(point) if compile else point
+        self._maps: dict[int, tuple] = {}
+        self._run_maps: dict[int, tuple] = {}
+        self._val_maps: dict[int, tuple] = {}
+        Dn = D * n
+        eye = np.eye(n)
+        L = np.stack([np.vstack([np.kron(PD[q, :-1], eye), np.kron(P[q, :-1], eye)])
+                      for q in range(K1)])  # (K1, 2n, D n): (v_q, c_q) from vec(C[:-1])
+        self._L = L
+        self._WLt = (w[:, None, None] * L).reshape(-1, Dn).T.copy()  # (D n, K1 2n)
+        self._Dn = Dn
+        if self.box is not None:
+            self._blo = np.tile(self.box[:, 0], D - 1)
+            self._bhi = np.tile(self.box[:, 1], D - 1)
+        # the starting paths are linear in (x, y): cands = x @ Ax + y @ Ay, (B, (n + 1) N)
+        eye_n = np.eye(n)
+        self._Ax = np.stack([self._starts_loop(eye_n[i:i + 1], np.zeros(n)).reshape(-1)
+                             for i in range(n)])
+        self._Ay = np.stack([self._starts_loop(np.zeros((1, n)), eye_n[i]).reshape(-1)
+                             for i in range(n)])
+        self._T = np.tile(eye_n, D - 1)  # (n, N): x -> x repeated per interior node
+
+    # ---------------------------------------------------------------------------------------
+    def _zeros(self, B: int) -> np.ndarray:
+        return np.zeros((B, self.N))
+
+    def _run_buffers(self, B: int) -> tuple:
+        key = B
+        if key not in self._run_maps:
+            n, N = self.n, self.N
+            args = [np.zeros((B, n)), np.zeros((B, N)), np.zeros((B, n)), np.zeros((B, N)),
+                    np.zeros((B, n)), np.zeros((B, n))]
+            res = [np.zeros((B, N)), np.zeros(B), np.zeros((B, N)), np.zeros(B), np.zeros(B),
+                   np.zeros((B, n)), np.zeros((B, n, n)), np.zeros(B)]
+            self._run_maps[key] = (args, res, Evaluator(self._run.map(B), args, res))
+        return self._run_maps[key]
+
+    def _val_buffers(self, B: int) -> tuple:
+        if B not in self._val_maps:
+            n, N = self.n, self.N
+            args = [np.zeros((B, n)), np.zeros((B, N)), np.zeros((B, n))]
+            res = [np.zeros(B)]
+            self._val_maps[B] = (args, res, Evaluator(self._value.map(B), args, res))
+        return self._val_maps[B]
+
+    def path_energies(self, X: np.ndarray, Z: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Energies of the paths with start points ``X`` ``(B, n)``, interior nodes ``Z``
+        ``(B, N)`` and end point ``y``."""
+        args, res, ev = self._val_buffers(X.shape[0])
+        args[0][...] = X
+        args[1][...] = Z
+        args[2][...] = y
+        ev()
+        return res[0].copy()
+
+    def energies(self, C: np.ndarray) -> np.ndarray:
+        """Discrete energies of the paths ``C`` ``(B, D + 1, n)`` (one end point)."""
+        B = C.shape[0]
+        return self.path_energies(C[:, 0], C[:, 1:-1].reshape(B, -1), C[0, -1])
+
+    def bounds(self, X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds ``(B, N)`` of the interior nodes: the box widened to the endpoints."""
+        if self.box is None:
+            inf = np.full((X.shape[0], self.N), np.inf)
+            return -inf, inf
+        return (np.minimum(np.minimum(X, y) @ self._T, self._blo),
+                np.maximum(np.maximum(X, y) @ self._T, self._bhi))
+
+    def starts(self, X: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Starting interior nodes ``(B, n + 1, N)``: the line and the L-shaped paths."""
+        return (X @ self._Ax + y @ self._Ay).reshape(X.shape[0], self.n + 1, self.N)
+
+    def _starts_loop(self, X: np.ndarray, y: np.ndarray) -> np.ndarray:
+        s = self._s_flat
+        Xr = np.tile(X, self.degree - 1)  # (B, N): x repeated per node
+        yr = np.tile(y, self.degree - 1)
+        out = np.empty((self.n + 1, X.shape[0], self.N))
+        out[0] = Xr + s * (yr - Xr)
+        for a in range(self.n):
+            corner = Xr.copy()
+            corner[:, a::self.n] = yr[a::self.n]
+            out[a + 1] = np.where(self._Lmask, Xr + 2 * s * (corner - Xr),
+                                  corner + (2 * s - 1) * (yr - corner))
+        return np.swapaxes(out, 0, 1)
+
+    def shifted(self, paths: np.ndarray, X: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Interior nodes ``(B, N)`` of ``paths`` ``(B, D + 1, n)`` shifted to ``X``, ``y``."""
+        B = X.shape[0]
+        return (paths[:, 1:-1].reshape(B, -1) + (X - paths[:, 0]) @ self._Ax[:, :self.N]
+                + (y - paths[:, -1]) @ self._Ay[:, :self.N])
+
+    # ---------------------------------------------------------------------------------------
+    def solve(self, X: Any, y: Any, warm: np.ndarray | None = None,
+              warm_fixed: np.ndarray | None = None, starts: int = 1) -> DistanceBatch:
+        """``D``, ``grad D`` and ``hess D`` at the start points ``X`` ``(B, n)`` for the end
+        point ``y``.
+
+        ``warm``: geodesics ``(B, D + 1, n)`` of nearby problems, with ``warm_fixed`` their
+        fixed nodes (``DistanceBatch.fixed``), shifted to the new endpoints: one starting path.
+        ``starts``: Newton from the ``starts`` least-energy starting paths of each point.
+        """
+        X = np.atleast_2d(np.asarray(X, float))
+        y = np.asarray(y, float).reshape(self.n)
+        B, N = X.shape[0], self.N
+        if warm is not None and starts == 1 and self.box is not None:
+            # continuation: shift and bounds in the compiled call
+            fixed0 = self._zeros(B) if warm_fixed is None else warm_fixed
+            r = self._newton(X, y, warm[:, 1:-1].reshape(B, N), None, None, fixed0,
+                             shift_from=(warm[:, 0], warm[:, -1]))
+            if not self.check_starts:
+                return r
+            # a line or L-shaped path whose *initial* energy is already below the continued
+            # path's converged one descends to a shorter path: solve from it there
+            lo, hi = self.bounds(X, y)
+            cands = np.minimum(np.maximum(self.starts(X, y), lo[:, None]), hi[:, None])
+            S = cands.shape[1]
+            E0 = self.path_energies(np.repeat(X, S, axis=0), cands.reshape(B * S, N),
+                                    y).reshape(B, S)
+            better = (E0.min(axis=1) < r.value * (1 - 1e-9)) | ~r.converged
+            if not better.any():
+                return r
+            idx = np.flatnonzero(better)
+            Z = cands[idx, np.argmin(E0[idx], axis=1)]
+            alt = self._newton(X[idx], y, Z, lo[idx], hi[idx], self._zeros(idx.size))
+            take = alt.converged & ((alt.value < r.value[idx]) | ~r.converged[idx])
+            for field in ("value", "grad", "hess", "paths", "converged", "fixed"):
+                getattr(r, field)[idx[take]] = getattr(alt, field)[take]
+            return r
+        lo, hi = self.bounds(X, y)
+        if warm is not None:
+            zw = self.shifted(np.asarray(warm, float), X, y)
+            if warm_fixed is not None:  # a fixed node stays on its bound
+                fw = np.asarray(warm_fixed) > 0.5
+                zw = np.where(fw, np.where(np.abs(zw - lo) < np.abs(zw - hi), lo, hi), zw)
+            if starts == 1 and not self.check_starts:
+                zw = np.minimum(np.maximum(zw, lo), hi)
+                fixed0 = np.zeros((B, N)) if warm_fixed is None else np.asarray(warm_fixed, float)
+                return self._newton(X, y, zw, lo, hi, fixed0)
+            cands = np.concatenate([zw[:, None], self.starts(X, y)], axis=1)
+        else:
+            cands = self.starts(X, y)
+        S = cands.shape[1]
+        cands = np.minimum(np.maximum(cands, lo[:, None]), hi[:, None])
+        k = max(1, min(int(starts), S))
+        E0 = self.path_energies(np.repeat(X, S, axis=0), cands.reshape(B * S, N),
+                                y).reshape(B, S)
+        order = np.argsort(E0, axis=1)[:, :k]  # (B, k)
+        Z = np.take_along_axis(cands, order[:, :, None], axis=1).reshape(B * k, N)
+        if warm is not None and warm_fixed is not None:
+            from_warm = (order == 0).reshape(B * k)
+            fixed0 = np.where(from_warm[:, None], np.repeat(warm_fixed, k, axis=0), 0.0)
+        else:
+            fixed0 = np.zeros((B * k, N))
+        if k == 1:
+            return self._newton(X, y, Z, lo, hi, fixed0)
+        res = self._newton(np.repeat(X, k, axis=0), y, Z, np.repeat(lo, k, axis=0),
+                           np.repeat(hi, k, axis=0), fixed0)
+        E = np.where(res.converged, res.value, np.inf).reshape(B, k)
+        E = np.where(np.isfinite(E).any(axis=1, keepdims=True), E, res.value.reshape(B, k))
+        best = np.arange(B) * k + np.argmin(E, axis=1)
+        return DistanceBatch(res.value[best], res.grad[best], res.hess[best], res.paths[best],
+                             res.converged[best], res.iterations, res.fixed[best])
+
+    def _newton(self, X, y, z, lo, hi, fixed, shift_from=None) -> DistanceBatch:
+        """The fast compiled Newton call for the whole batch (``shift_from``: the endpoints of
+        the warm paths ``z``, shifted, snapped and clipped inside the call), the careful method
+        (:meth:`_projected`) for the members it does not settle."""
+        B, n, D = X.shape[0], self.n, self.degree
+        args, res, ev = self._run_buffers(B)
+        args[0][...] = X
+        args[1][...] = z
+        args[2][...] = y
+        args[3][...] = fixed
+        if shift_from is None:
+            args[4][...] = X
+            args[5][...] = y
+        else:
+            args[4][...] = shift_from[0]
+            args[5][...] = shift_from[1]
+        ev()
+        zk, E, g, piv, rise, gx, hx, good = res
+        C = np.empty((B, D + 1, n))
+        C[:, 0], C[:, -1] = X, y
+        C[:, 1:-1] = zk.reshape(B, D - 1, n)
+        value, grad, hess = np.maximum(E, 0.0), gx.copy(), hx.copy()
+        ok = good > 0.5
+        calls = 1
+        while not ok.all() and calls < self.unroll and (piv > 0).all() and np.isfinite(E).all():
+            # not settled but on its way (no negative pivot): one more Newton step
+            args[1][...] = zk
+            args[4][...] = X
+            args[5][...] = y
+            ev()
+            calls += 1
+            zk, E, g, piv, rise, gx, hx, good = res
+            C[:, 1:-1] = zk.reshape(B, D - 1, n)
+            value, grad, hess = np.maximum(E, 0.0), gx.copy(), hx.copy()
+            ok = good > 0.5
+        if ok.all():
+            return DistanceBatch(value, grad, hess, C, ok, calls, fixed.copy())
+        if lo is None:
+            lo, hi = self.bounds(X, y)
+            z = self.shifted(np.concatenate([X[:, None], z.reshape(B, D - 1, n), y[None].repeat(
+                B, 0)[:, None]], axis=1) if shift_from is None else np.concatenate(
+                [shift_from[0][:, None], z.reshape(B, D - 1, n), shift_from[1][:, None]],
+                axis=1), X, y)
+            z = np.minimum(np.maximum(z, lo), hi)
+        fixed_out = np.asarray(fixed, float).copy()
+        conv = ok.copy()
+        redo = ~ok
+        r = self._projected(X[redo], y, np.asarray(z)[redo], lo[redo], hi[redo])
+        value[redo], grad[redo], hess[redo] = r.value, r.grad, r.hess
+        C[redo] = r.paths
+        conv[redo] = r.converged
+        fixed_out[redo] = r.fixed
+        return DistanceBatch(value, grad, hess, C, conv, calls + r.iterations, fixed_out)
+
+    def _buffers(self, B: int) -> tuple:
+        """Mapped pointwise evaluators for ``B`` paths (the careful method)."""
+        if B not in self._maps:
+            n, K1 = self.n, self.K1
+            cq, vq = np.zeros((B * K1, n)), np.zeros((B * K1, n))
+            res = [np.zeros(B * K1), np.zeros((B * K1, 2 * n)), np.zeros((B * K1, 2 * n, 2 * n))]
+            self._maps[B] = (cq, vq, Evaluator(self._point.map(B * K1), [cq, vq], res))
+        return self._maps[B]
+
+    def _derivatives(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Energies, gradients ``(B, D n)`` and Hessians ``(B, D n, D n)`` in the start point and
+        the interior nodes (``vec(C[:, :-1])``), by the chain rule over the quadrature nodes."""
+        B = C.shape[0]
+        cq, vq, full = self._buffers(B)
+        K1, n2, Dn = self.K1, 2 * self.n, self._Dn
+        np.matmul(self._P, C, out=cq.reshape(B, K1, self.n))
+        np.matmul(self._PD, C, out=vq.reshape(B, K1, self.n))
+        f, gf, Hf = full()
+        E = f.reshape(B, K1) @ self.quad_weights
+        G = gf.reshape(B, K1 * n2) @ self._WLt.T
+        HL = np.matmul(Hf.reshape(B, K1, n2, n2), self._L).reshape(B, K1 * n2, Dn)
+        return E, G, np.matmul(self._WLt, HL)
+
+    def _projected(self, X, y, z, lo, hi) -> DistanceBatch:
+        """Projected Newton (bounds, eigenvalue-modified steps, Armijo) for every member."""
+        B, n, D = X.shape[0], self.n, self.degree
+        N = (D - 1) * n
+        C = np.empty((B, D + 1, n))
+        C[:, 0], C[:, -1] = X, y
+        C[:, 1:-1] = z.reshape(B, D - 1, n)
+        eps = 1e-12 * np.maximum(hi - lo, 1.0)
+        eps = np.where(np.isfinite(eps), eps, 0.0)
+        it = 0
+        stuck = np.zeros(B, bool)  # no decrease along the last step: stop moving
+        while True:
+            E, G, H = self._derivatives(C)
+            z = C[:, 1:-1].reshape(B, N).copy()  # not a view: C changes in the line search
+            g = G[:, n:]
+            bound = ((z <= lo + eps) & (g > 0)) | ((z >= hi - eps) & (g < 0))
+            gfree = np.where(bound, 0.0, g)
+            pgn = np.abs(gfree).max(axis=1)
+            scale = np.maximum(1.0, np.sqrt(np.maximum(E, 0.0)))
+            # a stuck member counts as converged when its gradient is at the rounding level
+            done = (pgn <= self.tol * scale) | (stuck & (pgn <= 1e-6 * scale))
+            active = ~done & ~stuck & np.isfinite(E)
+            if not active.any() or it >= self.max_iter:
+                break
+            it += 1
+            Hz = H[:, n:, n:].copy()
+            fb = bound.astype(float)
+            Hz *= (1.0 - fb)[:, :, None] * (1.0 - fb)[:, None, :]
+            Hz[:, np.arange(N), np.arange(N)] += fb
+            step = _batched_newton_step(Hz, gfree)
+            step[~active] = 0.0
+            t = np.ones(B)
+            pending = active.copy()
+            z_new = z.copy()
+            for _ in range(40):
+                zt = np.minimum(np.maximum(z + t[:, None] * step, lo), hi)
+                C[:, 1:-1] = zt.reshape(B, D - 1, n)
+                Et = self.energies(C)
+                ok = pending & np.isfinite(Et) & (
+                    Et <= E + 1e-4 * np.einsum("bi,bi->b", g, zt - z) + 1e-14 * np.abs(E))
+                z_new[ok] = zt[ok]
+                pending &= ~ok
+                if not pending.any():
+                    break
+                t = np.where(pending, 0.5 * t, t)
+            stuck |= pending
+            C[:, 1:-1] = z_new.reshape(B, D - 1, n)
+        # implicit function: grad D = E_x, hess D = E_xx - E_xF E_FF^{-1} E_Fx
+        fb = bound.astype(float)
+        keep = 1.0 - fb
+        Hzz = H[:, n:, n:] * keep[:, :, None] * keep[:, None, :]
+        Hzz[:, np.arange(N), np.arange(N)] += fb
+        Hzx = H[:, n:, :n] * keep[:, :, None]
+        finite = np.isfinite(Hzz).all(axis=(1, 2)) & np.isfinite(E)
+        Hzz = np.where(finite[:, None, None], Hzz, np.eye(N))
+        try:
+            L = np.linalg.cholesky(Hzz)
+            pd = finite.copy()
+        except np.linalg.LinAlgError:
+            lam = np.linalg.eigvalsh(Hzz)
+            pd = finite & (lam[:, 0] > 1e-12 * np.maximum(np.abs(lam[:, -1]), 1e-300))
+            Hzz = np.where(pd[:, None, None], Hzz, np.eye(N))
+            L = np.linalg.cholesky(Hzz)
+        Y = _chol_solve(L, Hzx)  # (B, N, n)
+        hess = H[:, :n, :n] - np.matmul(np.swapaxes(Hzx, 1, 2), Y)
+        hess = 0.5 * (hess + np.swapaxes(hess, 1, 2))
+        return DistanceBatch(np.maximum(E, 0.0), G[:, :n].copy(), hess, C.copy(), done & pd, it,
+                             fb)
+
+
+def _chol_solve(L: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Solve ``(L L^T) Y = R`` for a batch of Cholesky factors ``L`` ``(B, N, N)``."""
+    return np.linalg.solve(np.swapaxes(L, 1, 2), np.linalg.solve(L, R))
+
+
+def _batched_newton_step(H: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``-H^{-1} g`` per batch member; eigenvalue-modified (absolute values) where ``H`` is not
+    positive definite, so the step is a descent direction."""
+    try:
+        L = np.linalg.cholesky(H)
+        return -_chol_solve(L, g[:, :, None])[:, :, 0]
+    except np.linalg.LinAlgError:
+        ok = np.isfinite(H).all(axis=(1, 2)) & np.isfinite(g).all(axis=1)
+        H = np.where(ok[:, None, None], H, np.eye(H.shape[1]))
+        lam, V = np.linalg.eigh(H)
+        lam = np.abs(lam)
+        lam = np.maximum(lam, 1e-12 * np.maximum(lam.max(axis=1, keepdims=True), 1e-300))
+        step = -np.einsum("bij,bj->bi", V, np.einsum("bji,bj->bi", V, np.where(
+            ok[:, None], g, 0.0)) / lam)
+        return np.where(ok[:, None], step, 0.0)
+
+
+def _ldl(A: Any) -> tuple[list, list]:
+    """Symbolic ``A = L diag(d) L^T`` without pivoting (pivots ``d > 0`` iff ``A`` is SPD)."""
+    N = A.shape[0]
+    L = [[None] * N for _ in range(N)]
+    d: list = [None] * N
+    for j in range(N):
+        s = A[j, j]
+        for k in range(j):
+            s = s - L[j][k] * L[j][k] * d[k]
+        d[j] = s
+        for i in range(j + 1, N):
+            t = A[i, j]
+            for k in range(j):
+                t = t - L[i][k] * L[j][k] * d[k]
+            L[i][j] = t / d[j]
+    return L, d
+
+
+def _ldl_solve(L: list, d: list, b: list) -> Any:
+    N = len(d)
+    yv: list = [None] * N
+    for i in range(N):
+        s = b[i]
+        for k in range(i):
+            s = s - L[i][k] * yv[k]
+        yv[i] = s
+    xv: list = [None] * N
+    for i in reversed(range(N)):
+        s = yv[i] / d[i]
+        for k in range(i + 1, N):
+            s = s - L[k][i] * xv[k]
+        xv[i] = s
+    return ca.vertcat(*xv)
+
+
+def _newton_functions(M: MetricFn, n: int, D: int, compile_fn: Any,
+                      box: np.ndarray | None, tol: float) -> tuple:
+    """Compiled CasADi functions of one path ``(x, z, y)``, nodes ``fixed`` (1) or free (0).
+
+    ``run``: ``(x, z, y, fixed, x_prev, y_prev)`` shifts the path ``z`` from the endpoints
+    ``(x_prev, y_prev)`` to ``(x, y)``, puts the fixed nodes on their bound and clips to the box
+    (widened to the endpoints), takes one full Newton step on the free nodes ``F``
+    (``-E_FF^{-1} grad_F E`` by a symbolic LDL factorisation) and returns ``(z_1, E, grad_z E,
+    least LDL pivot of E_FF, energy rise, E_x, E_xx - E_xF E_FF^{-1} E_Fx, good)`` at the new
+    path ``z_1``, with ``good`` the acceptance test of :class:`SquaredDistance` (1 or 0):
+    projected gradient within ``tol``, positive pivots at both paths, no energy rise, inside
+    the box, fixed nodes' gradients pointing outwards and no free node that should be fixed.
+    ``value``: ``(x, z, y) -> E``. One SX expression each (the step inlined), compiled by
+    ``compile_fn`` if given.
+    """
+    N = (D - 1) * n
+    x, z, y = ca.SX.sym("x", n), ca.SX.sym("z", N), ca.SX.sym("y", n)
+    fixed = ca.SX.sym("fixed", N)
+    keep = 1 - fixed
+    E = energy(M, assemble_path(x, ca.reshape(z, n, D - 1).T, y))
+    H, g = ca.hessian(E, ca.vertcat(x, z))
+    Hzz = H[n:, n:] * ca.mtimes(keep, keep.T) + ca.diag(fixed)
+    Hzx = H[n:, :n] * ca.repmat(keep, 1, n)
+    gz = g[n:] * keep
+    L, d = _ldl(Hzz)
+    step = -_ldl_solve(L, d, [gz[i] for i in range(N)])
+    Y = ca.horzcat(*[_ldl_solve(L, d, [Hzx[i, a] for i in range(N)]) for a in range(n)])
+    hD = H[:n, :n] - ca.mtimes(Hzx.T, Y)
+    piv = d[0]
+    for k in range(1, N):
+        piv = ca.fmin(piv, d[k])
+    it = ca.Function("it", [x, z, y, fixed], [E, g[n:], step, piv, g[:n], 0.5 * (hD + hD.T)])
+    fe = ca.Function("ccmpc_geodesic_energy", [x, z, y], [E])
+    xm, zm, ym, fm = ca.SX.sym("x", n), ca.SX.sym("z", N), ca.SX.sym("y", n), ca.SX.sym("f", N)
+    xp, yp = ca.SX.sym("x_prev", n), ca.SX.sym("y_prev", n)
+    s_int = np.repeat(cgl_nodes(D)[1:-1], n)
+    rep = np.tile(np.eye(n), (D - 1, 1))  # (N, n): x -> x repeated per node
+    zi = zm + ca.mtimes(ca.DM(rep * (1 - s_int)[:, None]), xm - xp) + ca.mtimes(
+        ca.DM(rep * s_int[:, None]), ym - yp)
+    if box is not None:
+        lo = ca.fmin(ca.mtimes(ca.DM(rep), ca.fmin(xm, ym)), ca.DM(np.tile(box[:, 0], D - 1)))
+        hi = ca.fmax(ca.mtimes(ca.DM(rep), ca.fmax(xm, ym)), ca.DM(np.tile(box[:, 1], D - 1)))
+        near_lo = ca.fabs(zi - lo) < ca.fabs(zi - hi)
+        zi = fm * (near_lo * lo + (1 - near_lo) * hi) + (1 - fm) * zi
+        zi = ca.fmin(ca.fmax(zi, lo), hi)
+    first = it(xm, zi, ym, fm)
+    zi = zi + first[2]
+    out = it(xm, zi, ym, fm)
+    least = ca.fmin(first[3], out[3])
+    rise = out[0] - first[0]
+    Ek, gk = out[0], out[1]
+    free = 1 - fm
+    pg = ca.mmax(ca.fabs(gk * free))
+    good = (pg <= tol * ca.fmax(1, ca.sqrt(ca.fmax(Ek, 0)))) * (least > 0) * (
+        rise <= 1e-12 * ca.fabs(Ek) + 1e-300)
+    if box is not None:
+        eps_lo, eps_hi = 1e-12 * ca.fabs(lo), 1e-12 * ca.fabs(hi)
+        at_lo, at_hi = zi <= lo + eps_lo, zi >= hi - eps_hi
+        inside = ca.mmin((zi >= lo - eps_lo) * (zi <= hi + eps_hi))
+        out_ok = ca.mmin(free + fm * (at_lo * (gk >= 0) + at_hi * (gk <= 0) > 0))
+        free_ok = ca.mmin(fm + free * (1 - (at_lo * (gk > 0) + at_hi * (gk < 0) > 0)))
+        good = good * inside * out_ok * free_ok
+    run = ca.Function("ccmpc_geodesic_run", [xm, zm, ym, fm, xp, yp],
+                      [zi, Ek, gk, least, rise, out[4], out[5], good])
+    if compile_fn is not None:
+        run, fe = compile_fn(run), compile_fn(fe)
+    return run, fe

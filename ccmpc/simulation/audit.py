@@ -1,0 +1,186 @@
+"""The audit of a closed loop, with an independent distance: ``d_{k+1} <= sqrt(1 - beta) d_k``
+on the steps where the guarantee of (shrinking_Rdist) applies; the run's summary."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ccmpc.simulation.columns import (
+    NO_NLP,
+    NO_SLACK,
+    PLAN_EXCESS_TOL,
+    SUCCESS,
+    input_names,
+    state_names,
+)
+
+
+def audit(
+    trajectory: pd.DataFrame, solver: Any, beta: float, rtol: float = 1e-6,
+    u_bounds: Any = None,
+) -> dict:
+    """Certificate audit of a run with an independent geodesic solver (higher degree).
+
+    Counts the steps ``k`` whose target is unchanged at ``k + 1``, whose solve succeeded with
+    the hard constraint (not relaxed, zero slack), and checks
+    ``d_{k+1} <= sqrt(1 - beta) d_k (1 + rtol)`` on them.
+
+    A run with no hard constraint, the contraction controller (ctl int taus) alone (status
+    ``n/a``), is audited on its steps whose input lies strictly inside ``U`` (``u_bounds``,
+    ``m`` pairs): there the closed loop maps the geodesic onto a curve from ``x*_{k+1}`` to
+    ``x_{k+1}`` whose length the LMI bounds by ``sqrt(1 - beta) d_k``; a saturated input voids
+    that bound, so those steps are counted as ``saturated_steps`` and not audited.
+    ``basis`` says which rule was applied.
+    """
+    solver.reset()
+    names = state_names(trajectory)
+    xs = trajectory[names].to_numpy()
+    refs = trajectory[[f"ref_{c}" for c in names]].to_numpy()
+    d = np.array([solver.distance(a, b) for a, b in zip(xs, refs, strict=True)])
+    rate = math.sqrt(1.0 - beta)
+    if u_bounds is not None:
+        ub = np.asarray(u_bounds, float)
+        margin = 1e-9 * (ub[:, 1] - ub[:, 0])
+        U = trajectory[input_names(trajectory)].to_numpy(float)
+        interior = np.all((U > ub[:, 0] + margin) & (U < ub[:, 1] - margin), axis=1)
+    else:
+        interior = np.zeros(len(trajectory), bool)
+    eligible = held = relaxed = saturated = unconstrained = 0
+    worst = -np.inf
+    for k in range(len(trajectory) - 1):
+        row = trajectory.iloc[k]
+        if row["target_index"] != trajectory.iloc[k + 1]["target_index"]:
+            continue
+        if row["status"] == NO_NLP:  # the contraction controller alone: no hard constraint
+            unconstrained += 1
+            if not interior[k]:
+                saturated += 1
+                continue
+        elif row["status"] not in SUCCESS or bool(row["fallback"]):
+            continue
+        elif bool(row["relaxed"]) or not row["slack"] == 0.0:
+            relaxed += 1
+            continue
+        eligible += 1
+        ok = d[k + 1] <= rate * d[k] * (1 + rtol) + 1e-12
+        held += int(ok)
+        if d[k] > 0:
+            worst = max(worst, d[k + 1] / d[k])
+    return {
+        "audit_distance": d.tolist(),
+        "eligible_steps": eligible,
+        "held_steps": held,
+        "audit_fraction": held / eligible if eligible else float("nan"),
+        "relaxed_steps": relaxed,
+        "saturated_steps": saturated,
+        "basis": "unsaturated steps" if unconstrained else "hard constraint",
+        "worst_ratio": float(worst) if eligible else float("nan"),
+        "required_ratio": rate,
+        "audit_degree": solver.degree,
+        "rtol": rtol,
+    }
+
+
+def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None,
+              price: Any = None) -> dict:
+    """Statistics of a run: solve times, solved fraction, IAE per target interval, energy.
+
+    ``iae`` is ``sum_i int |x_i - x_i*| dt`` over the states (and ``iae_per_state`` each term);
+    ``control_energy`` is ``sum |u|^2 dt``; ``economic_cost`` is ``sum l(x, u, dt) dt`` with
+    ``cost`` the MPC's economic cost (equal to ``control_energy`` for the paper's ``||u||^2``).
+    With a ``price`` (:class:`ccmpc.economics.PriceProfile`) each step's term is weighted by its
+    mean price ``pbar_k`` over ``[t_k, t_k + dt]``: ``energy_cost = sum pbar_k |u_k|^2 dt``
+    (without a price ``energy_cost = control_energy``).
+    """
+    applied = trajectory.iloc[:-1]
+    names = state_names(trajectory)
+    refs = [f"ref_{c}" for c in names]
+    unames = input_names(trajectory)
+    st = applied["solve_time_s"].to_numpy(float)
+    solved = applied["status"].isin(SUCCESS).to_numpy()
+    err = trajectory[names].to_numpy() - trajectory[refs].to_numpy()
+    intervals = []
+    for j, grp in trajectory.groupby("target_index"):
+        e = err[grp.index.to_numpy()]
+        rel = np.abs(e) / np.abs(grp[refs].to_numpy())
+        inside = np.all(rel <= 0.01, axis=1)
+        # first time after which the states stay within 1% until the interval ends
+        settle = None
+        if inside[-1]:
+            last_out = np.where(~inside)[0]
+            first_in = 0 if last_out.size == 0 else int(last_out[-1]) + 1
+            settle = float(grp["t"].iloc[first_in] - grp["t"].iloc[0])
+        intervals.append(
+            {
+                "target_index": int(j),
+                "t_start": float(grp["t"].iloc[0]),
+                "target": grp[refs].iloc[0].tolist(),
+                "iae": float(np.abs(e).sum() * dt),
+                "final_rel_error": float(rel[-1].max()),
+                "within_1pct_at_end": bool(inside[-1]),
+                "settling_time_s": settle,
+            }
+        )
+    U = applied[unames].to_numpy(float)
+    X = applied[names].to_numpy(float)
+    energy = float((U**2).sum() * dt)
+    tk = applied["t"].to_numpy(float)
+    pbar = (np.ones(len(tk)) if price is None
+            else np.array([price.mean(a, a + dt) for a in tk]))
+    energy_cost = float((pbar * (U**2).sum(axis=1)).sum() * dt)
+    economic = energy_cost if cost is None else float(
+        sum(w * float(cost(x, u, dt)) for w, x, u in zip(pbar, X, U, strict=True)) * dt)
+    return {
+        "steps": int(len(applied)),
+        "solve_time_s": {
+            "mean": float(np.mean(st)),
+            "median": float(np.median(st)),
+            "p95": float(np.percentile(st, 95)),
+            "max": float(np.max(st)),
+        },
+        "solved_fraction": float(solved.mean()),
+        "fallback_steps": int(applied["fallback"].sum()),
+        "relaxed_steps": int(applied["relaxed"].astype(bool).sum()),
+        "plan_relaxed_steps": int((applied["plan_slack"].fillna(0) > NO_SLACK).sum()),
+        "plan_excess_max": float(np.nanmax(applied["plan_excess"].to_numpy(float), initial=0.0)),
+        "plan_check": _plan_check_summary(applied),
+        "newton_steps": int(applied["newton"].astype(bool).sum()),
+        "resolved_steps": (int(applied["resolved"].astype(bool).sum())
+                           if "resolved" in applied else 0),
+        "plan_excess_steps": int((applied["plan_excess"].fillna(0) > PLAN_EXCESS_TOL).sum()),
+        "status_counts": {str(k): int(v) for k, v in applied["status"].value_counts().items()},
+        **_failure_counts(applied),
+        "iae": float(sum(i["iae"] for i in intervals)),
+        "iae_per_state": [float(np.abs(err[:, i]).sum() * dt) for i in range(len(names))],
+        "iae_per_target": intervals,
+        "control_energy": energy,
+        "energy_cost": energy_cost,
+        "economic_cost": economic,
+        "all_targets_within_1pct": bool(all(i["within_1pct_at_end"] for i in intervals)),
+    }
+
+
+def _failure_counts(applied: pd.DataFrame) -> dict:
+    """``failed_steps``: steps whose NLP failed (any status but ``solved``, ``acceptable`` and
+    ``n/a``), answered by the fallback; ``failures``: those steps by status."""
+    failed = ~applied["status"].isin((*SUCCESS, NO_NLP))
+    counts = applied.loc[failed, "status"].value_counts()
+    return {"failed_steps": int(failed.sum()),
+            "failures": {str(k): int(counts[k]) for k in sorted(counts.index)}}
+
+
+def _plan_check_summary(applied: pd.DataFrame) -> dict:
+    """Counts of the independent plan check: steps checked (solved, no slack), steps with a
+    planned pair violating (shrinking_Rdist), those pairs, the worst planned ratio."""
+    v = applied.get("plan_violations", pd.Series(dtype=float)).to_numpy(float)
+    r = applied.get("plan_ratio", pd.Series(dtype=float)).to_numpy(float)
+    ok = np.isfinite(v)
+    return {"checked_steps": int(ok.sum()), "violating_steps": int((v[ok] > 0).sum()),
+            "violating_pairs": int(v[ok].sum()),
+            "worst_ratio": float(np.nanmax(r)) if np.isfinite(r).any() else None,
+            "criterion": "d_i(x_{j+1}) <= sqrt(1 - beta_i) d_i(x_j) (1 + 1e-3) + 1e-4 d_0, "
+                         "region-boxed multi-start distance"}

@@ -1,0 +1,154 @@
+"""One closed-loop case from its config: the policy (MPC or baseline), plant, perturbations."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ccmpc.geodesic import DEFAULT_DEGREE, BoxGeodesicSolver, MultiStartDistance
+from ccmpc.simulation.audit import audit, summarise
+from ccmpc.simulation.columns import input_names, trajectory_columns
+from ccmpc.simulation.loop import (
+    ContractionPolicy,
+    Disturbance,
+    MeasurementNoise,
+    MPCPolicy,
+    Policy,
+    Scenario,
+    SimResult,
+    simulate,
+)
+
+
+def cost_from(cfg: dict) -> Any:
+    """The MPC's economic cost ``l(x, u, tau)`` of the config (``mpc.cost``, ``u_ref``,
+    ``u_scale``)."""
+    from ccmpc.control.paths import make_cost
+
+    mpc_cfg = cfg["mpc"]
+    return make_cost(mpc_cfg["cost"], mpc_cfg.get("u_ref"), mpc_cfg.get("u_scale"))
+
+
+def price_from(cfg: dict) -> Any:
+    """The price profile of the run's scenario (``scenario.price``), or ``None``."""
+    from ccmpc.control.economics import PriceProfile
+
+    return PriceProfile.from_config(cfg["scenario"].get("price"))
+
+
+def perturbations_from(cfg: dict) -> tuple[Disturbance | None, MeasurementNoise | None]:
+    """The unmeasured disturbance and the measurement noise of a robustness run (the case
+    slice's ``perturbation``, :func:`ccmpc.config.case_config`), each ``None`` if absent."""
+    from ccmpc.processes import make_process, params_with_defaults
+
+    pert = cfg.get("perturbation") or {}
+    dist = noise = None
+    if pert.get("disturbance"):
+        spec = pert["disturbance"]
+        changed = dict(spec.get("params") or {})
+        params = params_with_defaults(cfg["plant"]["model"], {**cfg["plant"]["params"], **changed})
+        rate = spec.get("rate")
+        dist = Disturbance(float(spec["t"]),
+                           make_process(cfg["plant"]["model"], params,
+                                        cfg["plant"]["discretisation"]),
+                           changed, None if rate is None else np.asarray(rate, float))
+    std = pert.get("noise_std")
+    if std is not None and np.any(np.asarray(std, float) > 0):
+        n = len(cfg["bounds"]["x"])
+        noise = MeasurementNoise(np.broadcast_to(np.asarray(std, float), (n,)).copy(),
+                                 int(pert.get("seed", 0)), np.asarray(cfg["bounds"]["x"], float))
+    return dist, noise
+
+
+def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
+    """The policy of a run (``ccmpc.config.runs``) from its certified metrics, in segment order.
+
+    ``metrics[i]`` is the metric of ``spec['segments'][i]`` (a list with one metric per segment;
+    the same object may repeat).
+    """
+    from ccmpc.control.contraction import ContractionController
+    from ccmpc.control.paths import ContractionMPC, Segment
+    from ccmpc.processes import process_from
+
+    plant = process_from(cfg, "plant")
+    model = process_from(cfg, "mpc")
+    u_bounds = np.asarray(cfg["bounds"]["u"], float)
+    region = np.asarray(cfg["region"]["x"], float)
+    fallback = ContractionController(metrics[0], plant.equilibrium_input, u_bounds, n=plant.n,
+                                     box=region)
+    if spec["controller"] == "contraction_controller":
+        return ContractionPolicy(fallback)
+    if spec["controller"] == "unconstrained":
+        fallback = None  # the economic baseline holds its last input instead
+    segs = [
+        Segment(s["tau"], s["N"], s["beta"], m)
+        for s, m in zip(spec["segments"], metrics, strict=True)
+    ]
+    mpc_cfg = cfg["mpc"]
+    implicit = (mpc_cfg.get("formulation", "implicit") == "implicit"
+                and spec["controller"] == "mpc")
+    if implicit:
+        from ccmpc.control.mpc import ImplicitContractionMPC
+    mpc = (ImplicitContractionMPC if implicit else ContractionMPC)(
+        model,
+        segs,
+        cfg["bounds"]["x"],
+        u_bounds,
+        path_bounds=cfg["region"]["x"],
+        constrained=spec["controller"] == "mpc",
+        cost=cost_from(cfg),
+        price=price_from(cfg),
+        geodesic_degree=mpc_cfg["geodesic_degree"],
+        penalty=mpc_cfg["penalty"],
+        max_iter=mpc_cfg["max_iter"],
+        newton=mpc_cfg["newton"],
+        plan_constraints=mpc_cfg.get("plan_constraints", "relative"),
+    )
+    return MPCPolicy(mpc, fallback=fallback, name=spec["controller"])
+
+
+def _path_box(metrics: list[Any]) -> np.ndarray | None:
+    """Intersection of the boxes where the metrics are positive definite (``pd_box``), if any."""
+    boxes = [np.asarray(m.pd_box, float) for m in metrics if getattr(m, "pd_box", None) is not None]
+    if not boxes:
+        return None
+    return np.column_stack([np.max([b[:, 0] for b in boxes], axis=0),
+                            np.min([b[:, 1] for b in boxes], axis=0)])
+
+
+def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict]:
+    """Build, simulate, summarise and audit one run; returns the result and its summary."""
+    from ccmpc.processes import process_from
+
+    plant = process_from(cfg, "plant")
+    policy = build_policy(spec, cfg, metrics)
+    beta = spec["segments"][0]["beta"]
+    region = np.asarray(cfg["region"]["x"], float)
+    dist = BoxGeodesicSolver(metrics[0].M_casadi, plant.n, DEFAULT_DEGREE, region)
+    scenario = Scenario.from_config(cfg["scenario"])
+    dt = float(cfg["plant"]["dt"])
+    disturbance, noise = perturbations_from(cfg)
+    result = simulate(plant, policy, scenario, dt, cfg["bounds"]["u"], distance=dist, beta=beta,
+                      disturbance=disturbance, noise=noise)
+    summary = summarise(result.trajectory, dt, cost_from(cfg), price_from(cfg))
+    ub = np.asarray(cfg["bounds"]["u"], float)
+    U = result.trajectory.iloc[:-1][input_names(result.trajectory)].to_numpy(float)
+    summary["inputs_in_U"] = bool(np.all(np.isfinite(U)) and np.all(U >= ub[:, 0])
+                                  and np.all(U <= ub[:, 1]))
+    audit_solver = MultiStartDistance(metrics[0], plant.n, cfg["audit"]["geodesic_degree"],
+                                      region)
+    aud = audit(result.trajectory, audit_solver, beta, u_bounds=cfg["bounds"]["u"])
+    result.trajectory["audit_distance"] = aud.pop("audit_distance")
+    summary["audit"] = aud
+    summary["audit_fraction"] = aud["audit_fraction"]
+    return result, summary
+
+
+def empty_trajectory(n: int = 2, m: int = 1) -> pd.DataFrame:
+    """A trajectory table with the standard columns and no rows (a run that did not happen)."""
+    return pd.DataFrame(
+        {c: pd.Series(dtype="object" if c == "status" else "float64")
+         for c in trajectory_columns(n, m)}
+    )

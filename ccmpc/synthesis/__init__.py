@@ -1,0 +1,1 @@
+"""Stage 1: control contraction metrics by sum-of-squares programming."""
