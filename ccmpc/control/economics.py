@@ -1,9 +1,9 @@
-"""A time-varying economic cost with a forecast: a known price ``p(t)`` (issue 12).
+"""The economic cost of (multi_cost): the stage cost ``l(x, u, tau)`` and a known price ``p(t)``.
 
 The price is piecewise constant and known in advance (a tariff, a day-ahead market); the targets
 stay unknown until they take effect, as in the paper. With a price, the MPC's stage cost of the
 predicted step ``j``, which covers ``[t + s_j, t + s_j + tau_j]`` of the non-uniform horizon
-(``s_j`` its start relative to now, :attr:`ccmpc.mpc.ContractionMPC._plan_t`), is
+(``s_j`` its start relative to now, the MPC's ``plan_t``), is
 
     ell_j = pbar_j (tau_j / tau_Delta) l(x_j, u_j, tau_j),
     pbar_j = (1 / tau_j) int_{t + s_j}^{t + s_j + tau_j} p(s) ds,
@@ -13,14 +13,50 @@ i.e. the paper's ``ell(x, u, tau_i)`` of (multi_cost) weighted by what the step'
 ``tau_Delta`` step at ``p = 1`` is the paper's ``l`` itself. Summed over the horizon this is the
 predicted bill ``int p ||u||^2 dt / tau_Delta`` of the plan (``l = ||u||^2``); the closed loop is
 charged the same, ``energy_cost = sum_k pbar_k ||u_k||^2 tau_Delta``
-(:func:`ccmpc.simulate.summarise`). Without a price every weight is 1: (multi_cost) unchanged.
+(:func:`ccmpc.simulation.summarise`). Without a price every weight is 1: (multi_cost) unchanged.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
+import casadi as ca
 import numpy as np
+
+__all__ = ["COSTS", "CostFn", "PriceProfile", "input_energy", "make_cost", "stage_weights"]
+
+CostFn = Callable[[Any, Any, float], Any]
+"""A stage cost ``l(x, u, tau) -> CasADi scalar`` of (multi_cost)."""
+
+
+def input_energy(x: Any, u: Any, tau: float) -> Any:
+    """The paper's economic cost ``l(x, u, tau) = ||u||^2``."""
+    return ca.sumsqr(u)
+
+
+COSTS: dict[str, CostFn] = {"input_energy": input_energy}
+"""The stage costs of ``mpc.cost`` by name."""
+
+
+def make_cost(name: str, u_ref: Any = None, u_scale: Any = None) -> CostFn:
+    """The economic cost ``l = |(u - u_ref) / u_scale|^2`` of ``mpc.cost`` (``input_energy``).
+
+    With neither ``u_ref`` nor ``u_scale`` it is the paper's ``||u||^2`` (:func:`input_energy`).
+    Works on CasADi symbols and on NumPy arrays alike.
+    """
+    if name not in COSTS:
+        raise ValueError(f"mpc.cost: unknown cost {name!r}; known: {sorted(COSTS)}")
+    if u_ref is None and u_scale is None:
+        return COSTS[name]
+    ref = np.zeros(1) if u_ref is None else np.asarray(u_ref, float).ravel()
+    scale = np.ones(1) if u_scale is None else np.asarray(u_scale, float).ravel()
+
+    def cost(x: Any, u: Any, tau: float) -> Any:
+        return COSTS[name](x, (u - ca.DM(ref)) / ca.DM(scale), tau)
+
+    return cost
 
 
 @dataclass(frozen=True)

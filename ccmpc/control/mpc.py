@@ -1,15 +1,16 @@
-"""The MPC of (EMPC) with each squared distance an implicit function of the predicted state.
+"""The contraction-constrained multi-timescale MPC (EMPC), each squared distance an implicit
+function of the predicted state.
 
-Formulation (``mpc.formulation: implicit``)
-------------------------------------------
-Decision variables: inputs ``u_{i,j}``, predicted states ``x_{i,j+1}`` (multiple shooting, as
-:class:`ccmpc.mpc.ContractionMPC`) and slacks; no path variables. For every predicted state
-``x`` with the metric ``M_i`` of its segment ("slot"), ``D_i(x) = d_i(x, x*)^2`` is the least
-discrete energy over paths inside the certified region (:class:`ccmpc.geodesic.SquaredDistance`:
-the same CGL discretisation and box as every other distance of the project), with gradient from
-the first variation and Hessian from the implicit-function theorem on the path's optimality
-conditions. The contraction constraints (shrinking_Rdist), squared and relative to
-``E_ref = max(d_1(x_k, x*)^2, floor)``::
+Formulation
+-----------
+Decision variables: inputs ``u_{i,j}``, predicted states ``x_{i,j+1}`` (multiple shooting over
+the non-uniform horizon, (multi_stage_state)) and slacks; no path variables. For every
+predicted state ``x`` with the metric ``M_i`` of its segment ("slot"), ``D_i(x) = d_i(x, x*)^2``
+is the least discrete energy over paths inside the certified region
+(:class:`ccmpc.geodesic.SquaredDistance`: the same CGL discretisation and box as every other
+distance of the project), with gradient from the first variation and Hessian from the
+implicit-function theorem on the path's optimality conditions. The contraction constraints
+(shrinking_Rdist), squared and relative to ``E_ref = max(d_1(x_k, x*)^2, floor)``::
 
     (D_1(x_{1,1}) - E1_rhs) / E_ref <= 0                                    (applied step, hard)
     (D_i(x_{i,j+1}) - (1 - beta_i) D_i(x_{i,j})) / E_ref <= s_{i,j},   s >= 0     (the plan)
@@ -24,8 +25,8 @@ How the NLP sees ``D``: as a parameterised second-order model around the current
 ``D(x) ~ D(xb) + g^T (x - xb) + (x - xb)^T H (x - xb) / 2``, whose parameters
 ``(xb, D, g, H)`` are refreshed by the geodesic solver (warm-started from the last paths) at
 every evaluation. At ``x = xb`` the model's value, gradient and Hessian are exactly those of
-``D``; so the Newton iteration on the KKT equations (:class:`ccmpc.kkt.ActiveSetNewton`, with
-the parameters refreshed before every evaluation) is Newton's method on the true problem, and
+``D``; so the Newton iteration on the KKT equations (:class:`ccmpc.control.kkt.ActiveSetNewton`,
+with the parameters refreshed before every evaluation) is Newton's method on the true problem, and
 its final checks (feasibility, multiplier signs, second-order sufficiency) are made with the
 true ``D``. Cold steps (first step, a new target, a rejected Newton result) run IPOPT on the
 model (Hessians projected to be positive semidefinite, so the model is a convex quadratic),
@@ -34,29 +35,28 @@ re-expand it at IPOPT's solution, and finish with the Newton iteration on the tr
 Minimality: at the first evaluation of each step every slot's path starts from the least energy
 among its last path shifted to the new endpoints, the straight line and the L-shaped paths
 (``SquaredDistance.check_starts``); within a step the paths are continued (warm starts). The
-independent plan check of :mod:`ccmpc.simulate` measures what remains (``plan_excess``).
+independent plan check of :mod:`ccmpc.simulation` measures what remains (``plan_excess``).
 """
 
 from __future__ import annotations
 
+import math
 import time
+from types import SimpleNamespace
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from ccmpc.control.economics import PriceProfile
+from ccmpc.control.economics import CostFn, PriceProfile, input_energy, stage_weights
 from ccmpc.control.kkt import ActiveSetNewton
-from ccmpc.control.paths import (
-    ContractionMPC,
-    CostFn,
-    MPCResult,
-    Segment,
-    _status,
-    input_energy,
-)
-from ccmpc.geodesic import DEFAULT_DEGREE, MultiStartDistance, SquaredDistance
+from ccmpc.control.result import MPCResult, Segment
+from ccmpc.control.settings import MPCSettings, cold_options, ipopt_options
+from ccmpc.control.status import SUCCESS, Status, from_ipopt
+from ccmpc.geodesic import MultiStartDistance, SquaredDistance, cgl_nodes, interpolation_matrix
 from ccmpc.processes.base import Process
+
+__all__ = ["PLAN_TOL", "UNROLL", "ImplicitContractionMPC"]
 
 PLAN_TOL = 1e-10
 """Tolerance of the planned (later) relative contraction constraints, in units of ``E_ref``."""
@@ -66,16 +66,33 @@ UNROLL = 5
 (:class:`ccmpc.geodesic.SquaredDistance`)."""
 
 
-class ImplicitContractionMPC(ContractionMPC):
-    """(EMPC) with implicit squared distances; see the module docstring.
+class ImplicitContractionMPC:
+    """Contraction-constrained multi-timescale MPC (EMPC) with implicit squared distances.
 
-    Parameters as :class:`ccmpc.mpc.ContractionMPC` (``constrained`` must be True: the
-    unconstrained baseline has no distances), plus ``compile`` (compile the KKT and geodesic
-    functions to C, :mod:`ccmpc.codegen`) and ``rounds`` (model re-expansions of a cold step).
-    ``plan_constraints`` defaults to ``relative``.
+    Parameters
+    ----------
+    process : Process
+        Prediction model (its own discretisation; independent of the plant's).
+    segments : list of Segment
+        The non-uniform horizon, each with its metric. One segment of ``N = k_hat`` steps of
+        ``tau_Delta`` is the single-timescale ``MPC(tau_Delta)``.
+    x_bounds, u_bounds : (n, 2), (m, 2) arrays
+        The sets ``X`` and ``U`` (boxes).
+    path_bounds : (n, 2) array, optional
+        The region whose paths define every distance (the metrics' certified region);
+        default ``X``.
+    cost : callable
+        ``l(x, u, tau)`` (:func:`ccmpc.control.economics.make_cost`).
+    price : PriceProfile, optional
+        A known price ``p(t)``: the term of predicted step ``j`` is weighted by
+        ``pbar_j tau_j / tau_Delta`` (:mod:`ccmpc.control.economics`); ``solve(..., t=)``
+        gives the time. Default none: (multi_cost) as in the paper.
+    settings : MPCSettings
+        Every option and its default (:class:`ccmpc.control.settings.MPCSettings`).
     """
 
-    formulation = "implicit"
+    constrained = True
+    """The contraction constraints are imposed: the closed loop checks every plan."""
 
     def __init__(
         self,
@@ -85,41 +102,51 @@ class ImplicitContractionMPC(ContractionMPC):
         u_bounds: np.ndarray,
         *,
         path_bounds: np.ndarray | None = None,
-        constrained: bool = True,
         cost: CostFn = input_energy,
         price: PriceProfile | None = None,
-        geodesic_degree: int = 4,
-        distance_degree: int | None = None,
-        penalty: float = 1e4,
-        energy_floor: float = 1e-10,
-        max_iter: int = 200,
-        tol: float = 1e-8,
-        jit: bool = False,
-        newton: bool = True,
-        plan_constraints: str = "relative",
-        compile: bool = True,
-        rounds: int = 4,
+        settings: MPCSettings | None = None,
     ) -> None:
-        if not constrained:
-            raise ValueError("the implicit formulation needs contraction constraints; use "
-                             "ContractionMPC for the unconstrained baseline")
-        self._init_common(process, segments, x_bounds, u_bounds, path_bounds, True,
-                          geodesic_degree, penalty, energy_floor, jit, newton, plan_constraints)
+        self.settings = s = settings or MPCSettings()
+        self.process = process
+        self.segments = list(segments)
+        if any(sg.metric is None for sg in self.segments):
+            raise ValueError("segments: every segment needs a metric (the contraction "
+                             "constraints); the unconstrained baseline is EconomicMPC")
+        self.n, self.m = process.n, process.m
+        self.x_bounds = np.asarray(x_bounds, float).reshape(self.n, 2)
+        self.u_bounds = np.asarray(u_bounds, float).reshape(self.m, 2)
+        self.path_bounds = (self.x_bounds if path_bounds is None
+                            else np.asarray(path_bounds, float).reshape(self.n, 2))
+        self.N = sum(sg.N for sg in self.segments)
+        self.D = int(s.geodesic_degree)
+        self.penalty = float(s.penalty)
+        self.energy_floor = float(s.energy_floor)
+        self.plan_constraints = s.plan_constraints
+        self.phase1_tol = float(s.phase1_tol)
+        self.use_newton = bool(s.newton)
+        self.rounds = int(s.rounds)
         self.price = price
-        self.rounds = int(rounds)
         # one distance per segment metric: region-boxed, degree D, compiled
         self._sd = [SquaredDistance(sg.metric.M_casadi, self.n, self.D, self.path_bounds,
-                                    compile=compile, unroll=UNROLL) for sg in self.segments]
+                                    compile=s.compile, unroll=UNROLL) for sg in self.segments]
         self._slots = self._make_slots()
-        self._build(cost, max_iter, tol, compile)
-        self._accurate = [MultiStartDistance(sg.metric, self.n,
-                                             DEFAULT_DEGREE if distance_degree is None
-                                             else distance_degree, self.path_bounds)
+        self._build(cost, s.compile)
+        self._accurate = [MultiStartDistance(sg.metric, self.n, s.distance, self.path_bounds)
                           for sg in self.segments]
         # minimality at the NLP's own discretisation: a multi-start of the same distance
         self._minimal = [MultiStartDistance(sg.metric, self.n, self.D, self.path_bounds)
                          for sg in self.segments]
         self.reset()
+
+    @property
+    def plan_t(self) -> np.ndarray:
+        """Times of the predicted states relative to now, ``(N + 1,)``."""
+        return self._plan_t
+
+    def stage_weights(self, t: float) -> np.ndarray:
+        """The weights of the predicted steps' terms of (multi_cost) for a plan made at time
+        ``t``: ``pbar_j tau_j / tau_Delta`` under :attr:`price`, else 1 (the paper)."""
+        return stage_weights(self.price, t, self._plan_t, self.segments[0].tau)
 
     # ----------------------------------------------------------------------------------------
     def _make_slots(self) -> list[np.ndarray]:
@@ -133,7 +160,7 @@ class ImplicitContractionMPC(ContractionMPC):
             k += seg.N
         return out
 
-    def _build(self, cost: CostFn, max_iter: int, tol: float, compile: bool) -> None:
+    def _build(self, cost: CostFn, compile: bool) -> None:
         n, m = self.n, self.m
         xk, xs = ca.SX.sym("x_k", n), ca.SX.sym("x_star", n)
         E0, E_ref, E1_rhs = ca.SX.sym("E0"), ca.SX.sym("E_ref"), ca.SX.sym("E1_rhs")
@@ -212,14 +239,9 @@ class ImplicitContractionMPC(ContractionMPC):
         p = ca.vertcat(xk, xs, E0, E_ref, E1_rhs, *slot_p, cw)
         self._np = p.numel()
         nlp = {"x": wv, "f": J, "g": ca.vertcat(*g), "p": p}
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                "ipopt.max_iter": max_iter, "ipopt.tol": tol, "ipopt.mu_strategy": "adaptive",
-                "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-9,
-                "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.linear_solver": "mumps",
-                "error_on_fail": False}
+        opts = ipopt_options(self.settings.max_iter, self.settings.tol, self.settings.ipopt)
         self.solver = ca.nlpsol("ccmpc_implicit", "ipopt", nlp, opts)
-        cold = {k_: v for k_, v in opts.items() if not k_.startswith("ipopt.warm_start")}
-        self.solver_cold = ca.nlpsol("ccmpc_implicit_cold", "ipopt", nlp, cold)
+        self.solver_cold = ca.nlpsol("ccmpc_implicit_cold", "ipopt", nlp, cold_options(opts))
         self._lbw, self._ubw = np.array(lbw), np.array(ubw)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         self.nw, self.ng = nw, len(lbg)
@@ -253,7 +275,7 @@ class ImplicitContractionMPC(ContractionMPC):
         self._feasible_u = None
         self._last_lam = None
         self._relaxed = False
-        for a in self._accurate + getattr(self, "_minimal", []):
+        for a in self._accurate + self._minimal:
             a.reset()
 
     def _refresh(self, w: np.ndarray, p: np.ndarray, psd: bool = False) -> None:
@@ -334,7 +356,7 @@ class ImplicitContractionMPC(ContractionMPC):
         d0 = self.distance(x, x_star)
         if not np.isfinite(d0):  # no distance at the measured state: no constraint to impose
             self._x_star = x_star
-            return self._finish_implicit(x, x_star, d0 * d0, d0, None, "geodesic_failed", 0,
+            return self._finish_implicit(x, x_star, d0 * d0, d0, None, Status.GEODESIC_FAILED, 0,
                                          t0, relaxed=False, newton=False, E1_rhs=float("nan"))
         E0 = d0 * d0
         target_changed = self._last_target is None or not np.allclose(x_star, self._last_target)
@@ -364,7 +386,7 @@ class ImplicitContractionMPC(ContractionMPC):
         if not (nr.success and self._dist_ok):
             return None
         sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
-        return self._finish_implicit(x, x_star, E0, d0, sol, "solved", nr.iterations, t0,
+        return self._finish_implicit(x, x_star, E0, d0, sol, Status.SOLVED, nr.iterations, t0,
                                      relaxed=relaxed, newton=True, E1_rhs=E1_rhs)
 
     def _at_target(self, x, x_star, u_star, E0, d0, t0) -> MPCResult:
@@ -376,7 +398,7 @@ class ImplicitContractionMPC(ContractionMPC):
         self._last_target = x_star.copy()
         self._last_u = u.copy()
         self._values = [np.zeros(len(s)) for s in self._slots]
-        res = MPCResult(u=u, status="solved", solve_time_s=time.perf_counter() - t0,
+        res = MPCResult(u=u, status=Status.SOLVED, solve_time_s=time.perf_counter() - t0,
                         iterations=0, cost=float("nan"),
                         slack=np.zeros(len(self._idx["slack"])), distance0=d0, distance1=d0,
                         plan_t=self._plan_t.copy(), plan_x=np.vstack([x] + [x_star] * self.N),
@@ -469,7 +491,7 @@ class ImplicitContractionMPC(ContractionMPC):
                 self._paths = [None] * len(self.segments)
                 self._fixed = [None] * len(self.segments)
                 self._fresh = True
-        iterations, status, sol = 0, "solver_failed", None
+        iterations, status, sol = 0, Status.SOLVER_FAILED, None
         retried = False
         for _ in range(self.rounds + 1):
             self._refresh(w, p, psd=True)
@@ -481,8 +503,8 @@ class ImplicitContractionMPC(ContractionMPC):
                 break
             stats = solver.stats()
             iterations += int(stats.get("iter_count", 0))
-            status = _status(stats)
-            if status not in ("solved", "acceptable"):
+            status = from_ipopt(stats)
+            if status not in SUCCESS:
                 if args and not retried:
                     # the model expanded at the warm start can be infeasible where the true
                     # problem is not: start again from the input that meets the first step
@@ -502,7 +524,7 @@ class ImplicitContractionMPC(ContractionMPC):
                 iterations += nr.iterations
                 if nr.success and self._dist_ok:
                     sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
-                    return self._finish_implicit(x, x_star, E0, d0, sol, "solved", iterations,
+                    return self._finish_implicit(x, x_star, E0, d0, sol, Status.SOLVED, iterations,
                                                  t0, relaxed=relaxed, newton=False,
                                                  E1_rhs=E1_rhs)
             moved = np.abs(w_new - w).max()
@@ -515,9 +537,9 @@ class ImplicitContractionMPC(ContractionMPC):
             g = self._constraints(sol["x"], p)
             ok = self._dist_ok and np.all(g <= self._ubg + 1e-6) and np.all(g >= self._lbg - 1e-6)
             if not ok:
-                status = "solver_failed" if self._dist_ok else "geodesic_failed"
+                status = Status.SOLVER_FAILED if self._dist_ok else Status.GEODESIC_FAILED
             elif self._newton is not None:  # feasible, but not verified by the Newton check
-                status = "acceptable"
+                status = Status.ACCEPTABLE
         return self._finish_implicit(x, x_star, E0, d0, sol, status, iterations, t0,
                                      relaxed=relaxed, newton=False, E1_rhs=E1_rhs)
 
@@ -527,7 +549,7 @@ class ImplicitContractionMPC(ContractionMPC):
     def _finish_implicit(self, x, x_star, E0, d0, sol, status, iterations, t0, *, relaxed,
                          newton, E1_rhs) -> MPCResult:
         elapsed = time.perf_counter() - t0
-        ok = sol is not None and status in ("solved", "acceptable")
+        ok = sol is not None and status in SUCCESS
         wopt = np.array(sol["x"]).ravel() if sol is not None else self._guess(x, np.zeros(self.m))
         slack = np.array([wopt[sl][0] for sl in self._idx["slack"]])
         clean = ok and all(float(s) <= 1e-6 for s in slack)
@@ -635,13 +657,57 @@ class ImplicitContractionMPC(ContractionMPC):
     def plan_check(self, res: MPCResult, x_star: np.ndarray, rtol: float = 1e-3,
                    atol_rel: float = 1e-4, starts: int | None = None,
                    hints: dict | None = None) -> tuple[int, int, float]:
-        """:meth:`ccmpc.mpc.ContractionMPC.plan_check`, with the MPC's own geodesics added
-        to the check's starting paths (its multi-start alone can miss a minimal path that runs
-        along the region's boundary, and then report a violation that is not there)."""
+        """Independent check of every planned contraction constraint (shrinking_Rdist).
+
+        For each planned pair ``(x_j, x_{j+1})`` of segment ``i`` (its first state included),
+        with the region-boxed distance ``d_i`` from a fresh multi-start solve at the accurate
+        degree (``starts`` limits it to the starts of least initial energy), tests
+        ``d_i(x_{j+1}) <= sqrt(1 - beta_i) d_i(x_j) (1 + rtol) + atol_rel d_0``.
+
+        ``hints``: ``{(i, k): path}``, paths (any degree) from ``plan_x[k]`` to ``x*`` added,
+        re-interpolated, to the starts of segment ``i``'s solve at ``plan_x[k]``; by default
+        the MPC's own geodesics (the multi-start alone can miss a minimal path that runs along
+        the region's boundary, and then report a violation that is not there). No added start
+        can make a distance smaller than the minimum over paths.
+
+        Returns
+        -------
+        tuple
+            ``(pairs checked, pairs violated, worst d_i(x_{j+1}) / (sqrt(1 - beta_i) d_i(x_j)))``.
+        """
         if hints is None and self._last_sol is not None:
             hints = {(i, int(k)): self._paths[i][j] for i, ks in enumerate(self._slots)
                      if self._paths[i] is not None for j, k in enumerate(ks)}
-        return super().plan_check(res, x_star, rtol, atol_rel, starts, hints)
+        if not res.distance0 > math.sqrt(self.energy_floor):
+            return 0, 0, float("nan")  # no plan to check (or at the target: it stays there)
+        d0 = res.distance0
+        xs = res.plan_x
+        checked = violated = 0
+        worst = 0.0
+        k = 0
+        hints = hints or {}
+
+        def dist_at(i: int, k: int) -> float:
+            d = self._accurate[i]
+            if (i, k) not in hints:
+                return d.distance(xs[k], x_star, k=starts)
+            path = np.asarray(hints[(i, k)], float)
+            P = interpolation_matrix(path.shape[0] - 1, cgl_nodes(d.degree))
+            hint = SimpleNamespace(converged=True, path=P @ path)
+            return d.fresh(xs[k], x_star, hint=hint, k=starts).distance
+
+        for i, seg in enumerate(self.segments):
+            rate = float(np.sqrt(1.0 - seg.beta))
+            d_prev = dist_at(i, k)
+            for _ in range(seg.N):
+                d_next = dist_at(i, k + 1)
+                checked += 1
+                violated += int(d_next > rate * d_prev * (1 + rtol) + atol_rel * d0)
+                if d_prev > 0:
+                    worst = max(worst, d_next / (rate * d_prev))
+                d_prev = d_next
+                k += 1
+        return checked, violated, worst
 
     def plan_excess(self, res: MPCResult, x_star: np.ndarray) -> float:
         """Largest ``D_i(x)/d_i(x)^2 - 1`` over the plan's right-hand-side states, with ``d_i``

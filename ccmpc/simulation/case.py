@@ -25,7 +25,7 @@ from ccmpc.simulation.loop import (
 def cost_from(cfg: dict) -> Any:
     """The MPC's economic cost ``l(x, u, tau)`` of the config (``mpc.cost``, ``u_ref``,
     ``u_scale``)."""
-    from ccmpc.control.paths import make_cost
+    from ccmpc.control.economics import make_cost
 
     mpc_cfg = cfg["mpc"]
     return make_cost(mpc_cfg["cost"], mpc_cfg.get("u_ref"), mpc_cfg.get("u_scale"))
@@ -69,7 +69,10 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
     the same object may repeat).
     """
     from ccmpc.control.contraction import ContractionController
-    from ccmpc.control.paths import ContractionMPC, Segment
+    from ccmpc.control.economic import EconomicMPC
+    from ccmpc.control.mpc import ImplicitContractionMPC
+    from ccmpc.control.result import Segment
+    from ccmpc.control.settings import EconomicMPCSettings, MPCSettings
     from ccmpc.processes import process_from
 
     plant = process_from(cfg, "plant")
@@ -80,32 +83,19 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
                                      box=region)
     if spec["controller"] == "contraction_controller":
         return ContractionPolicy(fallback)
-    if spec["controller"] == "unconstrained":
-        fallback = None  # the economic baseline holds its last input instead
     segs = [
         Segment(s["tau"], s["N"], s["beta"], m)
         for s, m in zip(spec["segments"], metrics, strict=True)
     ]
-    mpc_cfg = cfg["mpc"]
-    implicit = (mpc_cfg.get("formulation", "implicit") == "implicit"
-                and spec["controller"] == "mpc")
-    if implicit:
-        from ccmpc.control.mpc import ImplicitContractionMPC
-    mpc = (ImplicitContractionMPC if implicit else ContractionMPC)(
-        model,
-        segs,
-        cfg["bounds"]["x"],
-        u_bounds,
-        path_bounds=cfg["region"]["x"],
-        constrained=spec["controller"] == "mpc",
-        cost=cost_from(cfg),
-        price=price_from(cfg),
-        geodesic_degree=mpc_cfg["geodesic_degree"],
-        penalty=mpc_cfg["penalty"],
-        max_iter=mpc_cfg["max_iter"],
-        newton=mpc_cfg["newton"],
-        plan_constraints=mpc_cfg.get("plan_constraints", "relative"),
-    )
+    if spec["controller"] == "unconstrained":  # holds its last input when a solve fails
+        mpc = EconomicMPC(model, segs, cfg["bounds"]["x"], u_bounds, cost=cost_from(cfg),
+                          price=price_from(cfg),
+                          settings=EconomicMPCSettings.from_config(cfg["mpc"]))
+        return MPCPolicy(mpc, fallback=None, name=spec["controller"])
+    mpc = ImplicitContractionMPC(model, segs, cfg["bounds"]["x"], u_bounds,
+                                 path_bounds=cfg["region"]["x"], cost=cost_from(cfg),
+                                 price=price_from(cfg),
+                                 settings=MPCSettings.from_config(cfg["mpc"]))
     return MPCPolicy(mpc, fallback=fallback, name=spec["controller"])
 
 

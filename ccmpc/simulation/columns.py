@@ -1,8 +1,17 @@
-"""The trajectory table of a closed loop: its columns and the step statuses it records."""
+"""The trajectory table of a closed loop: its columns (the step statuses it records are
+:mod:`ccmpc.control.status`'s)."""
 
 from __future__ import annotations
 
 import pandas as pd
+
+from ccmpc.control.status import FAILED_STATUSES, NO_NLP, SUCCESS
+
+__all__ = [  # the step statuses are ccmpc.control.status's, named here for the loop and audit
+    "COLUMNS", "FAILED_STATUSES", "NO_NLP", "NO_SLACK", "PLAN_EXCESS_TOL", "SOLVER_COLUMNS",
+    "SUCCESS", "input_columns", "input_names", "state_columns", "state_names",
+    "trajectory_columns",
+]
 
 NO_SLACK = 1e-8
 """A step counts as solved without slack (its plan is checked) when every relative slack of the
@@ -65,11 +74,3 @@ def input_names(trajectory: pd.DataFrame) -> list[str]:
 
 COLUMNS = trajectory_columns(2, 1)
 """The columns of a two-state, one-input process (the coupled tanks, the CSTR)."""
-SUCCESS = ("solved", "acceptable")
-NO_NLP = "n/a"  # the status of a step that solves no NLP: the contraction controller alone
-
-
-FAILED_STATUSES = ("infeasible", "max_iter", "solver_failed", "geodesic_failed")
-"""The statuses of a failed step (:data:`ccmpc.mpc.STATUSES` but ``solved``/``acceptable``):
-its NLP gave no usable plan and the fallback acted. ``n/a`` (a controller without an NLP, the
-contraction-controller baseline) is not a failure."""

@@ -1,11 +1,10 @@
-"""The contraction-constrained multi-timescale MPC, paper equations (EMPC) and (EMPCu).
+"""The former MPC core, the ``paths`` formulation of (EMPC): kept outside the library for the
+side-by-side comparison of ``bench/bench_mpc.py`` and the dip analysis of ``bench/analyse_dip.py``.
 
-Two formulations share this module's results and checks (:class:`MPCResult`, :class:`Segment`,
-:meth:`ContractionMPC.plan_check`): the study's default, ``mpc.formulation: implicit``
-(:class:`ccmpc.mpc_implicit.ImplicitContractionMPC`: every squared distance an implicit function
-of the predicted state, no path variables), and this module's ``paths`` formulation, the former
-core, kept for the side-by-side comparison of ``bench/bench_mpc.py`` and as the unconstrained
-economic baseline (``constrained=False``).
+The library's MPC is :class:`ccmpc.control.mpc.ImplicitContractionMPC` (every squared distance
+an implicit function of the predicted state, no path variables); the unconstrained economic
+baseline is :class:`ccmpc.control.economic.EconomicMPC`. This module shares their result types
+(:mod:`ccmpc.control.result`), statuses and IPOPT options (:mod:`ccmpc.control.settings`).
 
 ``paths`` formulation (one NLP per sampling instant, built once with CasADi SX, solved by IPOPT)
 -----------------------------------------------------------------------------------------
@@ -68,16 +67,17 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from ccmpc.control.economics import PriceProfile, stage_weights
+from ccmpc.control.economics import CostFn, PriceProfile, input_energy, stage_weights
 from ccmpc.control.kkt import ActiveSetNewton
+from ccmpc.control.result import MPCResult, Segment
+from ccmpc.control.settings import PLAN_CONSTRAINTS, cold_options, ipopt_options
+from ccmpc.control.status import SUCCESS, from_ipopt
 from ccmpc.geodesic import (
     DEFAULT_DEGREE,
     BoxGeodesicSolver,
@@ -89,91 +89,7 @@ from ccmpc.geodesic import (
 )
 from ccmpc.processes.base import Process
 
-CostFn = Callable[[Any, Any, float], Any]
-
-
-def input_energy(x: Any, u: Any, tau: float) -> Any:
-    """The paper's economic cost ``l(x, u, tau) = ||u||^2``."""
-    return ca.sumsqr(u)
-
-
-COSTS: dict[str, CostFn] = {"input_energy": input_energy}
-
-
-def make_cost(name: str, u_ref: Any = None, u_scale: Any = None) -> CostFn:
-    """The economic cost ``l = |(u - u_ref) / u_scale|^2`` of ``mpc.cost`` (``input_energy``).
-
-    With neither ``u_ref`` nor ``u_scale`` it is the paper's ``||u||^2`` (:func:`input_energy`).
-    Works on CasADi symbols and on NumPy arrays alike.
-    """
-    if name not in COSTS:
-        raise ValueError(f"mpc.cost: unknown cost {name!r}; known: {sorted(COSTS)}")
-    if u_ref is None and u_scale is None:
-        return COSTS[name]
-    ref = np.zeros(1) if u_ref is None else np.asarray(u_ref, float).ravel()
-    scale = np.ones(1) if u_scale is None else np.asarray(u_scale, float).ravel()
-
-    def cost(x: Any, u: Any, tau: float) -> Any:
-        return COSTS[name](x, (u - ca.DM(ref)) / ca.DM(scale), tau)
-
-    return cost
-
-
-PLAN_CONSTRAINTS = ("absolute", "relative")
-"""How the later (planned) contraction constraints are imposed: ``E+ - (1 - beta) E <= s E_ref``
-in energy units (``absolute``), or divided by ``E_ref = d_1(x_k, x*)^2`` (``relative``)."""
-
-STATUSES = ("solved", "acceptable", "infeasible", "max_iter", "solver_failed", "geodesic_failed")
-"""Solve statuses: ``solved`` (IPOPT converged), ``acceptable`` (converged to IPOPT's acceptable
-tolerances), ``infeasible`` (locally infeasible, e.g. a state bound), ``max_iter`` (iteration
-limit), ``solver_failed`` (anything else: restoration failure, NaN, exception),
-``geodesic_failed`` (implicit core: a distance of the step did not converge or was not finite,
-so no constraint could be trusted)."""
-
-
-@dataclass(frozen=True)
-class Segment:
-    """One segment of the non-uniform horizon: ``N`` steps of ``tau`` under ``metric``."""
-
-    tau: float
-    N: int
-    beta: float
-    metric: Any = None  # has .M_casadi(x) -> n x n CasADi matrix; None if unconstrained
-
-
-@dataclass
-class MPCResult:
-    """Outcome of one MPC solve at a sampling instant."""
-
-    u: np.ndarray  # first input, (m,), clipped to U; NaN-free only when status is a success
-    status: str
-    solve_time_s: float
-    iterations: int
-    cost: float
-    slack: np.ndarray  # relative slacks of the constraints after the first step
-    distance0: float  # d_1(x_k, x*) from the accurate geodesic solve
-    distance1: float  # sqrt(E_1(c_{1,1})): predicted distance after the first step
-    plan_t: np.ndarray  # times of the predicted states relative to now, (N + 1,)
-    plan_x: np.ndarray  # predicted states, (N + 1, n)
-    plan_u: np.ndarray  # predicted inputs, (N, m)
-
-    @property
-    def success(self) -> bool:
-        return self.status in ("solved", "acceptable")
-
-    relaxed: bool = False  # phase 1 found the hard first-step constraint infeasible in U
-    newton: bool = False  # solved by the verified Newton step (ccmpc.kkt), not by IPOPT
-
-    @property
-    def first_slack(self) -> float:
-        """Violation of the first step's contraction constraint in distance units (values
-        below ``1e-7 d_0``, within the solver's relative constraint tolerance, count as 0)."""
-        if not np.isfinite(self.distance1):
-            return 0.0
-        v = self.distance1 - float(np.sqrt(max(0.0, self._rhs0)))
-        return v if v > 1e-7 * self.distance0 + 1e-12 else 0.0
-
-    _rhs0: float = field(default=0.0, repr=False)
+__all__ = ["ContractionMPC"]
 
 
 class ContractionMPC:
@@ -216,7 +132,7 @@ class ContractionMPC:
         constraints scaled by ``d_1(x_k, x*)^2`` so the solver's tolerance is relative.
     newton : bool
         On warm steps, first solve the KKT equations by Newton's method with the previous
-        solution's active set (:class:`ccmpc.kkt.ActiveSetNewton`), accepted only when it
+        solution's active set (:class:`ccmpc.control.kkt.ActiveSetNewton`), accepted only when it
         verifies as a strict local minimiser of this NLP; otherwise, and on cold steps, IPOPT.
     """
 
@@ -384,19 +300,7 @@ class ContractionMPC:
         wv = ca.vertcat(*[ca.vec(v) for v in w])
         p = ca.vertcat(xk, xs, E0, E_ref, E1_rhs, cw)
         nlp = {"x": wv, "f": J, "g": ca.vertcat(*g), "p": p}
-        opts = {
-            "ipopt.print_level": 0,
-            "print_time": False,
-            "ipopt.sb": "yes",
-            "ipopt.max_iter": max_iter,
-            "ipopt.tol": tol,
-            "ipopt.mu_strategy": "adaptive",
-            "ipopt.warm_start_init_point": "yes",
-            "ipopt.warm_start_bound_push": 1e-9,
-            "ipopt.warm_start_mult_bound_push": 1e-9,
-            "ipopt.linear_solver": "mumps",
-            "error_on_fail": False,
-        }
+        opts = ipopt_options(max_iter, tol)
         if self.jit:
             opts.update(
                 {
@@ -406,10 +310,7 @@ class ContractionMPC:
                 }
             )
         self.solver = ca.nlpsol("ccmpc", "ipopt", nlp, opts)
-        # cold starts (first step, target change, after a relaxed or failed step) must not use
-        # IPOPT's warm-start initialisation: with zero multipliers it costs 3-4x the iterations
-        cold = {k: v for k, v in opts.items() if not k.startswith("ipopt.warm_start")}
-        self.solver_cold = ca.nlpsol("ccmpc_cold", "ipopt", nlp, cold)
+        self.solver_cold = ca.nlpsol("ccmpc_cold", "ipopt", nlp, cold_options(opts))
         self._E_rhs = ca.Function("E_rhs", [wv, p], [ca.vertcat(*rhs_energies)
                                                       if rhs_energies else ca.SX(0, 1)])
         self._finish_build(lbw, ubw, lbg, ubg, nw, wv, p)
@@ -536,8 +437,8 @@ class ContractionMPC:
             # the cheaper of the two.
             alt = self._run(self._initial_guess(x, x_star, u_star), p, {})
             iterations += int(alt[1].get("iter_count", 0))
-            if alt[2] in ("solved", "acceptable") and (
-                status not in ("solved", "acceptable") or float(alt[0]["f"]) < float(sol["f"])
+            if alt[2] in SUCCESS and (
+                status not in SUCCESS or float(alt[0]["f"]) < float(sol["f"])
             ):
                 sol, stats, status = alt
         return self._finish(x, x_star, E0, d0, p, w0, sol, status, iterations, t0,
@@ -640,7 +541,7 @@ class ContractionMPC:
     def _clean(self, sol: Any, status: str) -> bool:
         """Success with every later slack (relative) below 1e-6: a solution worth warm-starting
         from."""
-        if sol is None or status not in ("solved", "acceptable"):
+        if sol is None or status not in SUCCESS:
             return False
         w = np.array(sol["x"]).ravel()
         return all(float(w[sl][0]) <= 1e-6 for sl in self._idx["slack"])
@@ -714,7 +615,7 @@ class ContractionMPC:
             sol = solver(x0=w0, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
                               ubg=self._ubg, p=p, **args)
             stats = solver.stats()
-            return sol, stats, _status(stats)
+            return sol, stats, from_ipopt(stats)
         except RuntimeError as exc:  # pragma: no cover - CasADi raises on NaN evaluations
             return None, {"iter_count": 0, "error": str(exc)}, "solver_failed"
 
@@ -732,15 +633,3 @@ class ContractionMPC:
         if self._distance is not None:
             self._distance.reset()
 
-
-def _status(stats: dict) -> str:
-    rs = stats.get("return_status", "")
-    if rs == "Solve_Succeeded":
-        return "solved"
-    if rs == "Solved_To_Acceptable_Level":
-        return "acceptable"
-    if rs in ("Infeasible_Problem_Detected",):
-        return "infeasible"
-    if rs == "Maximum_Iterations_Exceeded":
-        return "max_iter"
-    return "solver_failed"
