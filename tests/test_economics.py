@@ -16,7 +16,7 @@ import pytest
 from ccmpc import processes
 from ccmpc.control.economics import PriceProfile, stage_weights
 from ccmpc.control.mpc import ImplicitContractionMPC
-from ccmpc.control.paths import Segment
+from ccmpc.control.result import Segment
 from ccmpc.report import tables as ct
 from ccmpc.simulation import (
     ContractionPolicy,
@@ -73,7 +73,7 @@ def short_mpc(paper_config, paper_metrics):
     def make(price):
         return ImplicitContractionMPC(plant, [Segment(1.0, 4, BETA, m1)],
                                       paper_config["bounds"]["x"], paper_config["bounds"]["u"],
-                                      path_bounds=REGION, geodesic_degree=6, price=price)
+                                      path_bounds=REGION, price=price)
     return plant, make
 
 

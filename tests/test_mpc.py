@@ -1,4 +1,5 @@
-"""The contraction-constrained MPC and the closed loop, checked independently of the NLP."""
+"""The closed loop of the MPCs (the contraction-constrained one and the unconstrained economic
+baseline) and their plan checks, verified independently of the NLPs."""
 
 import math
 
@@ -6,60 +7,27 @@ import numpy as np
 import pytest
 
 from ccmpc import processes
-from ccmpc.control.paths import ContractionMPC, Segment
+from ccmpc.control.economic import EconomicMPC
+from ccmpc.control.mpc import ImplicitContractionMPC
+from ccmpc.control.result import Segment
+from ccmpc.control.settings import EconomicMPCSettings, MPCSettings
 from ccmpc.geodesic import GeodesicSolver
 from ccmpc.simulation import run_case
 from ccmpc.study import config as cc
 
 BETA = 0.3
+REGION = [[0.5, 10.0], [0.5, 10.0]]
 
 
 @pytest.fixture(scope="module")
 def setup(paper_config, paper_metrics):
     plant = processes.process_from(paper_config)
     m1, m10 = paper_metrics[(1.0, BETA)], paper_metrics[(10.0, BETA)]
-    mpc = ContractionMPC(plant, [Segment(1.0, 1, BETA, m1), Segment(10.0, 3, BETA, m10)],
-                         paper_config["bounds"]["x"], paper_config["bounds"]["u"])
+    mpc = ImplicitContractionMPC(plant, [Segment(1.0, 1, BETA, m1), Segment(10.0, 3, BETA, m10)],
+                                 paper_config["bounds"]["x"], paper_config["bounds"]["u"],
+                                 path_bounds=REGION)
     audit = GeodesicSolver(m1.M_casadi, 2, degree=16)  # independent of the NLP's paths
     return plant, mpc, audit
-
-
-def test_first_step_satisfies_contraction_constraint(setup):
-    plant, mpc, audit = setup
-    x_star = np.array([2.5, 2.5])
-    rng = np.random.default_rng(3)
-    checked = 0
-    for _ in range(6):
-        x = x_star + rng.uniform(-0.3, 0.3, 2)
-        mpc.reset()
-        res = mpc.solve(x, x_star)
-        assert res.success, res.status
-        assert 0.0 <= res.u[0] <= 10.0
-        d0 = audit.distance(x, x_star)
-        d1 = audit.distance(plant.step(x, res.u, 1.0), x_star)
-        if not res.relaxed:
-            assert res.first_slack == 0.0
-            assert d1 <= math.sqrt(1 - BETA) * d0 * (1 + 1e-5)
-            checked += 1
-    assert checked >= 3  # near the target the hard constraint is feasible
-
-
-def test_infeasible_first_step_is_the_least_violation_in_U(setup):
-    """Right after a 2.5 cm rise no u in U contracts at beta = 0.3: the MPC applies the input
-    whose d+/d is least, found here by a fine independent search over U."""
-    plant, mpc, audit = setup
-    x, x_star = np.array([2.5, 2.5]), np.array([5.0, 5.0])
-    mpc.reset()
-    res = mpc.solve(x, x_star)
-    assert res.success
-    d0 = audit.distance(x, x_star)
-    grid = np.linspace(0.0, 10.0, 201)
-    ratios = [audit.distance(plant.step(x, np.array([u]), 1.0), x_star) / d0 for u in grid]
-    best = min(ratios)
-    assert best > math.sqrt(1 - BETA)  # the hard constraint is indeed infeasible here
-    got = audit.distance(plant.step(x, res.u, 1.0), x_star) / d0
-    assert got <= best + 1e-4
-    assert res.first_slack > 0 and res.relaxed
 
 
 def test_unconstrained_economic_mpc_does_not_track_but_constrained_does(paper_config,
@@ -104,34 +72,6 @@ def test_paper_scenario_tracks_every_target(paper_config, paper_metrics):
     assert result.plans["plan_t"].tolist() == [0.0, 1.0, 11.0, 21.0, 31.0]
 
 
-def test_newton_warm_steps_agree_with_ipopt_and_contract(setup, paper_config, paper_metrics):
-    """Warm steps solved by the verified active-set Newton step (ccmpc.kkt) give the input
-    IPOPT gives on the same NLP, and the applied step meets the contraction constraint by an
-    independent geodesic check."""
-    plant, mpc, audit = setup
-    m1, m10 = paper_metrics[(1.0, BETA)], paper_metrics[(10.0, BETA)]
-    ipopt_only = ContractionMPC(plant, [Segment(1.0, 1, BETA, m1), Segment(10.0, 3, BETA, m10)],
-                                paper_config["bounds"]["x"], paper_config["bounds"]["u"],
-                                newton=False)
-    x, x_star = np.array([4.2, 4.6]), np.array([5.0, 5.0])
-    mpc.reset()
-    newton_steps = 0
-    for _ in range(15):
-        res = mpc.solve(x, x_star)
-        ref = ipopt_only.solve(x, x_star)
-        assert res.success and ref.success
-        assert not ref.newton
-        if res.newton:
-            newton_steps += 1
-            assert abs(res.u[0] - ref.u[0]) <= 1e-3 * max(1.0, abs(ref.u[0]))
-            d0 = audit.distance(x, x_star)
-            d1 = audit.distance(plant.step(x, res.u, 1.0), x_star)
-            if not res.relaxed:
-                assert d1 <= math.sqrt(1 - BETA) * d0 * (1 + 1e-5)
-        x = plant.step(x, res.u, 1.0)
-    assert newton_steps >= 10
-
-
 def test_plan_check_against_an_independent_distance(setup, paper_metrics):
     """The independent plan check counts exactly the planned pairs that violate
     (shrinking_Rdist) under a region-boxed distance computed here from scratch."""
@@ -162,14 +102,18 @@ def test_plan_check_against_an_independent_distance(setup, paper_metrics):
 
 
 def test_plan_constraints_option(setup, paper_metrics):
+    """Both ways of imposing the planned constraints give a plan that holds by the
+    independent check."""
     plant, _, _ = setup
-    segs = [Segment(1.0, 1, BETA, paper_metrics[(1.0, BETA)])]
-    with pytest.raises(ValueError, match="mpc.plan_constraints"):
-        ContractionMPC(plant, segs, [[0, 10], [0, 10]], [[0, 10]], plan_constraints="loose")
-    rel = ContractionMPC(plant, segs + [Segment(10.0, 2, BETA, paper_metrics[(10.0, BETA)])],
-                         [[0, 10], [0, 10]], [[0, 10]], plan_constraints="relative")
-    res = rel.solve(np.array([4.9, 4.95]), np.array([5.0, 5.0]))
-    assert res.success and rel.plan_check(res, np.array([5.0, 5.0]))[1] == 0
+    segs = [Segment(1.0, 1, BETA, paper_metrics[(1.0, BETA)]),
+            Segment(10.0, 2, BETA, paper_metrics[(10.0, BETA)])]
+    x, x_star = np.array([4.9, 4.95]), np.array([5.0, 5.0])
+    for how in ("absolute", "relative"):
+        mpc = ImplicitContractionMPC(plant, segs, [[0, 10], [0, 10]], [[0, 10]],
+                                     path_bounds=REGION,
+                                     settings=MPCSettings(plan_constraints=how))
+        res = mpc.solve(x, x_star)
+        assert res.success and mpc.plan_check(res, x_star)[1] == 0, how
 
 
 def test_plan_check_only_for_constrained_mpcs(setup, paper_metrics):
@@ -179,13 +123,34 @@ def test_plan_check_only_for_constrained_mpcs(setup, paper_metrics):
 
     plant, mpc, _ = setup
     segs = [Segment(1.0, 1, BETA, paper_metrics[(1.0, BETA)])]
-    free = ContractionMPC(plant, segs, [[0, 10], [0, 10]], [[0, 10]], constrained=False)
+    free = EconomicMPC(plant, segs, [[0, 10], [0, 10]], [[0, 10]])
     x, x_star = np.array([4.9, 4.95]), np.array([5.0, 5.0])
     act = MPCPolicy(free, name="unconstrained").act(x, x_star, plant.equilibrium_input(x_star))
     assert act.status == "solved" and math.isnan(act.plan_violations)
     mpc.reset()
     act = MPCPolicy(mpc).act(x, x_star, plant.equilibrium_input(x_star))
     assert act.status == "solved" and act.plan_violations == 0.0
+
+
+def test_economic_mpc_newton_steps_agree_with_ipopt(setup, paper_metrics):
+    """The economic MPC's warm steps by the verified Newton step give IPOPT's input on the same
+    NLP (to IPOPT's bound relaxation: ``l = ||u||^2`` keeps the pump at its lower bound), and
+    its cost is the input energy of its plan."""
+    plant, _, _ = setup
+    segs = [Segment(1.0, 1, BETA, None), Segment(10.0, 3, BETA, None)]
+    mpc = EconomicMPC(plant, segs, [[0, 10], [0, 10]], [[0, 10]])
+    ipopt = EconomicMPC(plant, segs, [[0, 10], [0, 10]], [[0, 10]],
+                        settings=EconomicMPCSettings(newton=False))
+    x, x_star = np.array([4.2, 4.6]), np.array([5.0, 5.0])
+    newton = 0
+    for _ in range(6):
+        res, ref = mpc.solve(x, x_star), ipopt.solve(x, x_star)
+        assert res.success and ref.success and not ref.newton
+        assert res.u[0] == pytest.approx(ref.u[0], rel=1e-4, abs=1e-4)
+        assert res.cost == pytest.approx(float(np.sum(res.plan_u ** 2)), rel=1e-9, abs=1e-12)
+        newton += res.newton
+        x = plant.step(x, res.u, 1.0)
+    assert newton >= 3
 
 
 def test_contraction_controller_contracts_on_every_unsaturated_step(paper_config, paper_metrics):

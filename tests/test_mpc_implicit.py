@@ -1,4 +1,4 @@
-"""The MPC with implicit squared distances (ccmpc.mpc_implicit), checked independently."""
+"""The MPC with implicit squared distances (ccmpc.control.mpc), checked independently."""
 
 import math
 
@@ -7,7 +7,8 @@ import pytest
 
 from ccmpc import processes
 from ccmpc.control.mpc import ImplicitContractionMPC
-from ccmpc.control.paths import ContractionMPC, Segment
+from ccmpc.control.result import Segment
+from ccmpc.control.settings import MPCSettings
 from ccmpc.geodesic import GeodesicSolver, MultiStartDistance
 
 BETA = 0.3
@@ -20,8 +21,7 @@ def implicit(paper_config, paper_metrics):
     m1, m10 = paper_metrics[(1.0, BETA)], paper_metrics[(10.0, BETA)]
     segs = [Segment(1.0, 1, BETA, m1), Segment(10.0, 3, BETA, m10)]
     mpc = ImplicitContractionMPC(plant, segs, paper_config["bounds"]["x"],
-                                 paper_config["bounds"]["u"], path_bounds=REGION,
-                                 geodesic_degree=6)
+                                 paper_config["bounds"]["u"], path_bounds=REGION)
     audit = GeodesicSolver(m1.M_casadi, 2, degree=16)  # independent of the MPC's distance
     return plant, mpc, audit, segs
 
@@ -85,7 +85,7 @@ def test_newton_steps_agree_with_the_ipopt_route(implicit, paper_config):
     plant, mpc, _, segs = implicit
     ipopt = ImplicitContractionMPC(plant, segs, paper_config["bounds"]["x"],
                                    paper_config["bounds"]["u"], path_bounds=REGION,
-                                   geodesic_degree=6, newton=False)
+                                   settings=MPCSettings(newton=False))
     x, x_star = np.array([4.2, 4.6]), np.array([5.0, 5.0])
     mpc.reset()
     compared = 0
@@ -97,23 +97,6 @@ def test_newton_steps_agree_with_the_ipopt_route(implicit, paper_config):
             compared += 1
         x = plant.step(x, res.u, 1.0)
     assert compared >= 5
-
-
-def test_agrees_with_the_paths_formulation_where_its_paths_are_minimal(implicit,
-                                                                      paper_config):
-    """On a step where the former core's right-hand-side paths are the minimal geodesics
-    (plan_excess 0), both formulations solve the same problem: the same applied input."""
-    plant, mpc, _, segs = implicit
-    paths = ContractionMPC(plant, segs, paper_config["bounds"]["x"],
-                           paper_config["bounds"]["u"], path_bounds=REGION,
-                           geodesic_degree=6, distance_degree=6, plan_constraints="relative")
-    x, x_star = np.array([4.6, 4.8]), np.array([5.0, 5.0])
-    mpc.reset()
-    a, b = mpc.solve(x, x_star), paths.solve(x, x_star)
-    assert a.success and b.success and not a.relaxed and not b.relaxed
-    assert paths.plan_excess(b, x_star) <= 1e-8
-    assert a.u[0] == pytest.approx(b.u[0], rel=1e-4)
-    assert a.distance0 == pytest.approx(b.distance0, rel=1e-8)
 
 
 def test_at_the_target_the_plan_holds_the_equilibrium(implicit):
@@ -142,11 +125,22 @@ def test_resolve_repairs_a_longer_local_geodesic(implicit):
     assert again.u[0] == pytest.approx(res.u[0], rel=1e-8)
 
 
-def test_the_implicit_formulation_needs_constraints(paper_config, paper_metrics):
+def test_the_implicit_mpc_needs_a_metric_per_segment(paper_config, paper_metrics):
     plant = processes.process_from(paper_config)
-    with pytest.raises(ValueError, match="contraction constraints"):
-        ImplicitContractionMPC(plant, [Segment(1.0, 1, BETA, paper_metrics[(1.0, BETA)])],
-                               [[0, 10], [0, 10]], [[0, 10]], constrained=False)
+    with pytest.raises(ValueError, match="every segment needs a metric"):
+        ImplicitContractionMPC(plant, [Segment(1.0, 1, BETA, None)],
+                               [[0, 10], [0, 10]], [[0, 10]])
     with pytest.raises(ValueError, match="mpc.plan_constraints"):
-        ImplicitContractionMPC(plant, [Segment(1.0, 1, BETA, paper_metrics[(1.0, BETA)])],
-                               [[0, 10], [0, 10]], [[0, 10]], plan_constraints="loose")
+        MPCSettings(plan_constraints="loose")
+
+
+def test_statuses_are_plain_strings(implicit):
+    """A result's status is a :class:`Status` value stored as its plain string (the
+    trajectory's status column holds strings)."""
+    from ccmpc.control.status import Status
+
+    _, mpc, _, _ = implicit
+    x_star = np.array([5.0, 5.0])
+    mpc.reset()
+    res = mpc.solve(x_star.copy(), x_star)
+    assert type(res.status) is str and res.status == Status.SOLVED == "solved"

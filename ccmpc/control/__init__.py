@@ -1,1 +1,10 @@
-"""Controllers: the contraction-constrained MPC, its baselines and solvers."""
+"""Controllers of the study: the contraction-constrained MPC (EMPC), the unconstrained economic
+MPC, the contraction controller (ctl int taus), and what they share.
+
+:mod:`~ccmpc.control.settings` (every option and its default), :mod:`~ccmpc.control.status`
+(the step statuses), :mod:`~ccmpc.control.result` (segments and solve results),
+:mod:`~ccmpc.control.economics` (the cost and the price), :mod:`~ccmpc.control.mpc` (the
+implicit MPC), :mod:`~ccmpc.control.economic` (the economic MPC),
+:mod:`~ccmpc.control.contraction` (the contraction controller) and :mod:`~ccmpc.control.kkt`
+(the verified active-set Newton step).
+"""

@@ -19,7 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from ccmpc.geodesic import DEFAULT_DEGREE, BoxGeodesicSolver, GeodesicResult, GeodesicSolver
+from ccmpc.control.settings import ContractionControllerSettings
+from ccmpc.geodesic import BoxGeodesicSolver, GeodesicResult, GeodesicSolver
+
+__all__ = ["ContractionController", "ControlResult"]
 
 
 @dataclass(frozen=True)
@@ -68,10 +71,14 @@ class ContractionController:
         The region whose paths define the distance (the metric's certified region): the
         geodesic is the region-boxed one (:class:`ccmpc.geodesic.BoxGeodesicSolver`); None
         gives the free geodesic.
-    degree : int
-        Geodesic path degree.
+    settings : ContractionControllerSettings, optional
+        The geodesic's degree and solver options
+        (:class:`ccmpc.control.settings.ContractionControllerSettings`, the defaults).
+    degree : int, optional
+        Geodesic path degree, overriding ``settings.degree``.
     **solver_kwargs
-        Further :class:`GeodesicSolver` options (``tol``, ``max_iter``, ``quadrature_degree``).
+        Further :class:`GeodesicSolver` options (``tol``, ``max_iter``, ``quadrature_degree``),
+        over ``settings.geodesic``.
 
     Notes
     -----
@@ -91,10 +98,14 @@ class ContractionController:
         M: Callable[[Any], Any] | None = None,
         K: Callable[[np.ndarray], Any] | None = None,
         n: int | None = None,
-        degree: int = DEFAULT_DEGREE,
+        degree: int | None = None,
         box: Any = None,
+        settings: ContractionControllerSettings | None = None,
         **solver_kwargs: Any,
     ) -> None:
+        settings = settings or ContractionControllerSettings()
+        degree = settings.degree if degree is None else int(degree)
+        solver_kwargs = {**settings.geodesic, **solver_kwargs}
         M = M if M is not None else getattr(metric, "M_casadi", None)
         K = K if K is not None else getattr(metric, "K", None)
         if not callable(M):

@@ -43,6 +43,8 @@ from scipy.linalg.lapack import dgesv
 
 from ccmpc.codegen import Evaluator
 
+__all__ = ["DENSE_MAX", "ActiveSetNewton", "NewtonResult"]
+
 DENSE_MAX = 300
 """NLPs with up to this many variables plus constraints use dense linear algebra (LAPACK), larger
 ones SciPy sparse matrices and sparse LU (SuperLU)."""

@@ -177,19 +177,19 @@ properties:
       discretisation: {type: string, enum: [euler, exact], default: euler,
                        description: "prediction model, chosen independently of the plant"}
       geodesic_degree: {type: integer, minimum: 2, maximum: 32, default: 6,
-                        description: "degree of the MPC's paths: the implicit distance's (or the paths formulation's path variables); the audit has its own, audit.geodesic_degree"}
+                        description: "degree of the paths of the MPC's own (implicit) distance; the audit has its own, audit.geodesic_degree"}
       penalty: {$ref: "#/$defs/posnum", default: 1.0e+4,
                 description: "exact-penalty weight on the relative contraction-constraint slacks"}
-      max_iter: {type: integer, minimum: 1, default: 200}
+      max_iter: {type: integer, minimum: 1, default: 200, description: "IPOPT's iteration limit"}
       plan_constraints: {type: string, enum: [absolute, relative], default: relative,
-                         description: "later contraction constraints relative to d_1(x_k, x*)^2 (the solver's tolerance is relative: sound near the target), or in energy units (the paths formulation's former default)"}
+                         description: "later contraction constraints relative to d_1(x_k, x*)^2 (the solver's tolerance is relative: sound near the target), or in energy units"}
       newton: {type: boolean, default: true,
-               description: "warm steps: Newton on the KKT system with the previous active set, verified, else IPOPT (ccmpc.kkt)"}
+               description: "warm steps: Newton on the KKT system with the previous active set, verified, else IPOPT (ccmpc.control.kkt)"}
       formulation:
         type: string
-        enum: [implicit, paths]
+        enum: [implicit]
         default: implicit
-        description: "how the contraction distances enter the NLP: implicit (d_i^2 of every predicted state by the region-boxed geodesic solver, an implicit function with IFT derivatives: ccmpc.mpc_implicit) or paths (path nodes as NLP variables with first-order conditions: ccmpc.mpc, the former core, kept for comparison)"
+        description: "how the contraction distances enter the NLP: implicit (d_i^2 of every predicted state by the region-boxed geodesic solver, an implicit function with IFT derivatives: ccmpc.control.mpc); the former paths formulation is bench/paths_mpc.py"
   baselines:
     type: array
     default: [single_timescale, short_horizon, unconstrained, contraction_controller]
