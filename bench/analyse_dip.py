@@ -1,4 +1,4 @@
-"""Analysis: why the main run's pump input dips to 0.08 V at t = 92 s (issue 11, item 4).
+"""Analysis: why the former MPC core's pump input dips to 0.08 V at t = 92 s in the main run.
 
 In the main closed loop (``MPC(tau_1, tau_2)``, config/config.yaml) the input is 0.99, 2.02 and
 1.95 V at t = 89, 90, 91 s, then 0.08, 0.15, 0.18, 0.20 V at t = 92..95 s and 1.40 V at 96 s,
@@ -18,8 +18,8 @@ while ``MPC(tau_Delta)`` stays at 1.07-1.19 V. This script reproduces the run an
    the slow one only), a cost weighted by the step length (``tau ||u||^2``), and the NLP without
    the slow segment's first constraint (``c_20`` and its geodesic equalities removed).
 
-It analyses the former MPC core (``mpc.formulation: paths``), where the dip happens; the implicit
-core of the study (``ccmpc.mpc_implicit``) has no path variables to settle on such a saddle.
+It analyses the former MPC core (``bench/paths_mpc.py``), where the dip happens; the implicit
+core of the study (``ccmpc.control.mpc``) has no path variables to settle on such a saddle.
 Run (after the pipeline has written results/metrics/): python bench/analyse_dip.py
 """
 
@@ -31,13 +31,13 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+from paths_mpc import PATHS_CHANGE, ContractionMPC, paths_policy
 from scipy.optimize import least_squares
 
 from ccmpc import processes
-from ccmpc.control.paths import ContractionMPC
 from ccmpc.geodesic import MultiStartDistance, assemble_path, cgl_nodes, energy
 from ccmpc.processes import make_process
-from ccmpc.simulation import MPCPolicy, Scenario, build_policy, cost_from, simulate
+from ccmpc.simulation import MPCPolicy, Scenario, cost_from, simulate
 from ccmpc.study import config as cc
 from ccmpc.synthesis import metric as cm
 
@@ -121,14 +121,13 @@ def main() -> None:
     spec = cc.run_spec(cfg, "main")
     case = cc.case_config(cfg, "main")
     # the dip is the former core's (path variables, absolute plan constraints, degree 4); the
-    # study's implicit core has none (README, "The dip at t = 92 s")
-    case["mpc"].update({"formulation": "paths", "plan_constraints": "absolute",
-                        "geodesic_degree": 4})
+    # study's implicit core has none (the findings in docs/, "The dip at t = 92 s")
+    case["mpc"].update(PATHS_CHANGE)
     metrics = [cm.load(ROOT / f) for f in spec["metric_files"]]
     region = np.asarray(cfg["region"]["x"], float)
     rate = np.sqrt(1.0 - spec["segments"][0]["beta"])
     plant = processes.process_from(case, "plant")
-    policy = build_policy(spec, case, metrics)
+    policy = paths_policy(spec, case, metrics)
     mpc = policy.mpc
     traj, log = closed_loop(case, policy)
     x_star = traj.loc[92, ["ref_x1", "ref_x2"]].to_numpy(float)
@@ -206,7 +205,7 @@ def main() -> None:
             c["mpc"]["newton"] = newton
         if disc is not None:
             c["mpc"]["discretisation"] = disc
-        pol = build_policy(spec, c, metrics)
+        pol = paths_policy(spec, c, metrics)
         if cost is None and cls is ContractionMPC and model is None:
             return c, pol
         m = pol.mpc

@@ -1,4 +1,4 @@
-"""Benchmark: the paper's Table I side by side in one run (issue 5, item 7; issue 11).
+"""Benchmark: the paper's Table I side by side in one run, with the former MPC core.
 
 Per-step solve time of MPC(tau_1, tau_2) and MPC(tau_Delta) at the same k_hat on the paper's
 closed-loop scenario, with their ratio. Uses the stage-1 metrics in results/metrics/ when they
@@ -12,6 +12,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from paths_mpc import PATHS_CHANGE, run_paths_case
 
 from ccmpc import processes
 from ccmpc.simulation import run_case
@@ -39,17 +41,15 @@ def main() -> None:
     mpc0 = dict(cfg["mpc"])
     # Table I's two rows with the MPC core of the study (the implicit distances, relative plan
     # constraints), then the same two with the former core (path variables with first-order
-    # conditions, absolute plan constraints, degree 4), side by side in one run (issue 11)
-    variants = [("", {}),
-                (" paths", {"formulation": "paths", "plan_constraints": "absolute",
-                            "geodesic_degree": 4})]
-    for suffix, change in variants:
+    # conditions, absolute plan constraints, degree 4: bench/paths_mpc.py), side by side
+    variants = [("", {}, run_case), (" paths", PATHS_CHANGE, run_paths_case)]
+    for suffix, change, run in variants:
         for run_id in ("main", "baseline-single_timescale"):
             cfg["mpc"] = {**mpc0, **change}
             spec = cc.run_spec(cfg, run_id)
             metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
             t0 = time.perf_counter()
-            res, summary = run_case(spec, cc.case_config(cfg, run_id), metrics)
+            res, summary = run(spec, cc.case_config(cfg, run_id), metrics)
             wall = time.perf_counter() - t0
             segs = spec["segments"]
             name = "MPC(" + ",".join(cc.fmt(s["tau"]) for s in segs) + ")" + suffix
@@ -73,7 +73,7 @@ def main() -> None:
     print(f"ratio MPC(tau_Delta) / MPC(tau_1,tau_2): mean {ratio_mean:.1f}, median "
           f"{ratio_median:.1f}   (paper, Table I: 3.106 s / 0.425 s = 7.3); former core: mean "
           f"{old_mean:.1f}")
-    print(f"issue 11 targets: MPC(1,10) median <= 1 ms: {1e3 * rows[0][2]['median']:.2f} ms, "
+    print(f"targets: MPC(1,10) median <= 1 ms: {1e3 * rows[0][2]['median']:.2f} ms, "
           f"p95 <= 5 ms: {1e3 * rows[0][2]['p95']:.2f} ms; MPC(1) k_hat=31 median <= 20 ms: "
           f"{1e3 * rows[1][2]['median']:.2f} ms; main IAE within 2 % of 84.4: "
           f"{rows[0][3]['iae']:.2f}")

@@ -33,9 +33,9 @@ constraint. The first step, the one applied, is immune (its right-hand side is t
 :meth:`ContractionMPC.plan_excess` measures ``E/d^2 - 1`` of every right-hand-side path against an
 accurate geodesic solve after each step, and the closed loop records it (it can be large where the
 free minimising geodesic leaves the region that boxes the path nodes, ``path_bounds``; see the
-README for the measured cases). The last path of each segment only appears on the left and
-needs none. The target is constant over the horizon (it is revealed only when it takes effect)
-and an equilibrium, so ``x*_{k+1} = x*_k``.
+findings in docs/ for the measured cases). The last path of each segment only appears on the
+left and needs none. The target is constant over the horizon (it is revealed only when it takes
+effect) and an equilibrium, so ``x*_{k+1} = x*_k``.
 
 Infeasibility: right after a target change no ``u`` in ``U`` may satisfy the hard constraint
 (a large step of the target with a bounded input). The slacks ``s`` enter
@@ -51,8 +51,8 @@ The cost is pluggable: ``cost(x, u, tau) -> CasADi scalar``; the default is the 
 ``l = ||u||^2`` per predicted step.
 
 Solving (speed). A cold step (first step, new target, after a relaxed or failed step) is solved
-by IPOPT. A warm step first tries :class:`ccmpc.kkt.ActiveSetNewton`: Newton's method on the KKT
-equations with the active set of the previous solution (updated at most twice when it proves
+by IPOPT. A warm step first tries :class:`~ccmpc.control.kkt.ActiveSetNewton`: Newton's method on
+the KKT equations with the active set of the previous solution (updated at most twice when it proves
 wrong), with the hard first-step bound ``(1 - beta_1) d_1(x_k, x*)^2``. Its result is accepted
 only when it verifies as a strict local minimiser of this same NLP (all constraints and bounds
 hold, multipliers have the right signs, the reduced Hessian is positive definite), which also
@@ -112,9 +112,9 @@ class ContractionMPC:
         ``False`` drops the contraction constraints: the purely economic MPC baseline.
     cost : callable
         ``l(x, u, tau)``.
-    price : ccmpc.economics.PriceProfile, optional
+    price : ccmpc.control.economics.PriceProfile, optional
         A known price ``p(t)``: the term of predicted step ``j`` is weighted by
-        ``pbar_j tau_j / tau_Delta`` (:mod:`ccmpc.economics`); ``solve(..., t=)`` gives the
+        ``pbar_j tau_j / tau_Delta`` (:mod:`ccmpc.control.economics`); ``solve(..., t=)`` gives the
         time. Default none: (multi_cost) as in the paper.
     geodesic_degree : int
         Degree ``D`` of the paths inside the NLP.
@@ -225,7 +225,7 @@ class ContractionMPC:
         E0 = ca.SX.sym("E0")  # d_1(x_k, x*)^2
         E_ref = ca.SX.sym("E_ref")  # max(E0, floor): the slacks are relative to it
         E1_rhs = ca.SX.sym("E1_rhs")  # max((1 - beta_1) E0, least achievable E_1) (phase 1)
-        cw = ca.SX.sym("stage_weights", self.N)  # (multi_cost)'s weights (ccmpc.economics)
+        cw = ca.SX.sym("stage_weights", self.N)  # (multi_cost)'s weights (ccmpc.control.economics)
         w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
         self._idx: dict[str, list] = {"u": [], "x": [], "path": [], "slack": []}
         nw = 0
@@ -633,3 +633,40 @@ class ContractionMPC:
         if self._distance is not None:
             self._distance.reset()
 
+
+
+PATHS_CHANGE = {"plan_constraints": "absolute", "geodesic_degree": 4}
+"""The former core's own ``mpc:`` options (absolute plan constraints, degree-4 paths)."""
+
+
+def paths_policy(spec: dict, cfg: dict, metrics: list[Any], cls: type = ContractionMPC) -> Any:
+    """The policy of a run as the library built it with ``mpc.formulation: paths``: the
+    former core ``cls`` under the config's ``mpc:`` options, the contraction fallback."""
+    from ccmpc.control.contraction import ContractionController
+    from ccmpc.processes import process_from
+    from ccmpc.simulation import MPCPolicy
+    from ccmpc.simulation.case import cost_from, price_from
+
+    plant, model = process_from(cfg, "plant"), process_from(cfg, "mpc")
+    u_bounds = np.asarray(cfg["bounds"]["u"], float)
+    fallback = ContractionController(metrics[0], plant.equilibrium_input, u_bounds, n=plant.n,
+                                     box=np.asarray(cfg["region"]["x"], float))
+    segs = [Segment(s["tau"], s["N"], s["beta"], m)
+            for s, m in zip(spec["segments"], metrics, strict=True)]
+    m = cfg["mpc"]
+    mpc = cls(model, segs, cfg["bounds"]["x"], u_bounds, path_bounds=cfg["region"]["x"],
+              constrained=spec["controller"] == "mpc", cost=cost_from(cfg),
+              price=price_from(cfg), geodesic_degree=m["geodesic_degree"],
+              penalty=m["penalty"], max_iter=m["max_iter"], newton=m["newton"],
+              plan_constraints=m["plan_constraints"])
+    return MPCPolicy(mpc, fallback=fallback, name=spec["controller"])
+
+
+def run_paths_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[Any, dict]:
+    """:func:`ccmpc.simulation.run_case` with the former core as the run's policy."""
+    from unittest import mock
+
+    from ccmpc.simulation import run_case
+
+    with mock.patch("ccmpc.simulation.case.build_policy", paths_policy):
+        return run_case(spec, cfg, metrics)

@@ -1,4 +1,4 @@
-"""Tests of ccmpc.controllers.ContractionController against closed forms and scipy quadrature."""
+"""The contraction controller (ccmpc.control.contraction) against closed forms and quadrature."""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 Each fault (an MPC solver failure, an infeasible NLP, a geodesic failure, NaN from the
 prediction model) must be recorded with its status in the trajectory, answered by the
 fallback (the saturated contraction controller), keep the applied input in ``U``, raise
-nothing, and be counted as a failed step by :func:`ccmpc.simulate.summarise`. A first-step
+nothing, and be counted as a failed step by :func:`ccmpc.simulation.summarise`. A first-step
 contraction constraint that no ``u`` in ``U`` meets is not a failure: the MPC relaxes it
 (phase 1) and records the step as ``relaxed``.
 """

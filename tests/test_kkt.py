@@ -1,4 +1,4 @@
-"""ccmpc.kkt: the verified active-set Newton step, against closed forms and IPOPT."""
+"""ccmpc.control.kkt: the verified active-set Newton step, against closed forms and IPOPT."""
 
 import casadi as ca
 import numpy as np
