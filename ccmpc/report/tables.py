@@ -37,6 +37,7 @@ import numpy as np
 import pandas as pd
 
 from ccmpc import __version__, io
+from ccmpc.control.status import NO_NLP, SUCCESS
 from ccmpc.processes import make_process
 from ccmpc.simulation import disturbance_text
 from ccmpc.study import config as cc
@@ -385,7 +386,7 @@ def solved_fraction(summary: Mapping) -> float:
     """The summary's ``solved_fraction``; NaN for a run without any NLP (every step's status
     is ``n/a``, e.g. the contraction controller alone), where it is undefined, not 0."""
     counts = summary.get("status_counts") or {}
-    if counts and set(counts) <= {"n/a"}:
+    if counts and set(counts) <= {NO_NLP}:
         return NAN
     return _num(summary.get("solved_fraction"))
 
@@ -399,7 +400,7 @@ def failed_steps(summary: Mapping) -> int | None:
     counts = summary.get("status_counts")
     if counts is None:
         return None
-    return int(sum(v for k, v in counts.items() if k not in ("solved", "acceptable", "n/a")))
+    return int(sum(v for k, v in counts.items() if k not in (*SUCCESS, NO_NLP)))
 
 
 def run_status(summary: Mapping | None) -> tuple[str, str]:
