@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from ccmpc.polynomial import BoxScaling
 from ccmpc.processes import CSTR, MODELS, CoupledTanks, make_process, params_with_defaults
-from ccmpc.synthesis.sos import BoxScaling
 
 REGION = np.array([[0.2, 0.8], [330.0, 370.0]])
 

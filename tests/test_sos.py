@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ccmpc.synthesis.sos import BoxScaling, Poly, PolyMat, SOSProgram, monomials
+from ccmpc.polynomial import BoxScaling, Poly, PolyMat, monomials
+from ccmpc.synthesis.sos import SOSProgram
 
 INFEASIBLE = ("infeasible", "infeasible_inaccurate")
 

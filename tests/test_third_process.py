@@ -136,7 +136,7 @@ class ReactionCascade(Process):
         a, c = float(self.a), float(self.c)
 
         def build(z: list) -> RoutePolys:
-            from ccmpc.synthesis.sos import Poly, PolyMat
+            from ccmpc.polynomial import Poly, PolyMat
 
             z1, z2 = z
             one = Poly.constant(z1.nvars, 1.0)
@@ -278,7 +278,7 @@ def test_equilibria_are_completed_and_sampled_on_the_curve(plant):
 
 
 def test_sos_route_is_exactly_the_euler_model(plant):
-    from ccmpc.synthesis.sos import BoxScaling
+    from ccmpc.polynomial import BoxScaling
 
     tau = TAUS[1]
     route = plant.sos_route(tau, REGION)

@@ -168,7 +168,7 @@ class CoupledTanks(Process):
         x2n = x2_next_range(zlo, zhi, tau * c2)
 
         def build(z: list) -> RoutePolys:
-            from ccmpc.synthesis.sos import Poly, PolyMat
+            from ccmpc.polynomial import Poly, PolyMat
 
             z1, z2 = z
             zero = Poly.constant(z1.nvars, 0.0)

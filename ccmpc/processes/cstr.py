@@ -214,7 +214,7 @@ class CSTR(Process):
         dil, heat, cool, cAf = self.dilution, self.heat, self.cooling, self.c_Af
 
         def build(z: list) -> RoutePolys:
-            from ccmpc.synthesis.sos import Poly, PolyMat
+            from ccmpc.polynomial import Poly, PolyMat
 
             z1, z2 = z
             nv = z1.nvars

@@ -64,9 +64,10 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ccmpc import __version__
+from ccmpc.polynomial import BoxScaling, Poly, PolyMat, monomials
 from ccmpc.processes.base import SOSRoute
 from ccmpc.synthesis.metric import SCHEMA_VERSION, Metric, load, write
-from ccmpc.synthesis.sos import BoxScaling, Poly, PolyMat, SOSProgram, SOSResult, monomials
+from ccmpc.synthesis.sos import SOSProgram, SOSResult
 
 __all__ = ["SCHEMA_VERSION", "Metric", "SynthesisSettings", "load", "omega_min_eig",
            "synthesise", "write"]
