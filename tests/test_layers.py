@@ -1,8 +1,8 @@
 """The library's layers point down only, with no import circle and no private import across modules.
 
 Layers, top to bottom (``ccmpc/<package>``): report > study > simulation > verify > control >
-geodesic > synthesis > processes > the utilities ``io``, ``codegen`` and ``polynomial``. ``verify`` sits above
-``control`` because it checks the contraction controller's law (ctl int taus) on sampled pairs.
+geodesic > synthesis > processes > the utilities ``io``, ``codegen`` and ``polynomial``.
+``verify`` sits above ``control`` because it checks the contraction controller's law (ctl int taus) on sampled pairs.
 Checked statically (``ast``), lazy imports inside functions included.
 """
 
