@@ -2,7 +2,8 @@
 
 Layers, top to bottom (``ccmpc/<package>``): report > study > simulation > verify > control >
 geodesic > synthesis > processes > the utilities ``io``, ``codegen`` and ``polynomial``.
-``verify`` sits above ``control`` because it checks the contraction controller's law (ctl int taus) on sampled pairs.
+``verify`` sits above ``control``: it checks the contraction controller's law (ctl int taus)
+on sampled pairs.
 Checked statically (``ast``), lazy imports inside functions included.
 """
 
