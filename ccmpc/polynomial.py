@@ -17,6 +17,11 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+__all__ = [
+    "BoxScaling", "Poly", "PolyMat", "encode", "monomial_values", "monomials", "widen",
+]
+
+
 
 # --------------------------------------------------------------------------------------------
 # monomials

@@ -355,7 +355,7 @@ def synthetic_raw_config() -> dict:
     raw["mpc"].update(beta=0.3, segments=[{"tau": 1.0, "N": 1}, {"tau": 10.0, "N": 3}])
     raw["plant"]["dt"] = 1.0
     raw["baselines"] = ["single_timescale", "unconstrained", "contraction_controller"]
-    raw["robustness"] = {}  # issue 12's tables have their own tests (test_economics)
+    raw["robustness"] = {}  # the robustness tables have their own tests (test_economics)
     raw["sweep"] = {"beta": [0.3, 0.5], "N2": [1, 3], "tau2": [5.0, 10.0]}
     raw["scaling"] = {"k_hat": [6, 11]}
     raw["scenarios"] = {"falling": {"x0": [5.0, 5.0], "t_end": 30.0,

@@ -399,7 +399,7 @@ def test_multistart_distance_never_worse_than_one_start() -> None:
         assert multi.n_solves == (3 + 5 * 4 if box is not None else 6 * 2) + 6
 
 
-# --- the squared distance as an implicit function (issue 11) ---------------------------------
+# --- the squared distance as an implicit function ----------------------------------------
 def _shear_D_derivatives(x: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """Closed form ``D = |phi(x) - phi(y)|^2``, ``grad D = 2 J^T r`` and, with the second
     derivatives of ``phi`` by central differences of its Jacobian, ``hess D``."""

@@ -14,6 +14,13 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+__all__ = [
+    "DEFAULT_DEGREE", "DEFAULT_TOL", "MetricFn", "assemble_path", "cgl_nodes", "check_degree",
+    "clenshaw_curtis_weights", "default_quadrature_degree", "differentiation_matrix", "energy",
+    "interpolation_matrix", "quadrature_rule",
+]
+
+
 MetricFn = Callable[[Any], Any]
 """A metric: maps a CasADi ``n x 1`` column to an ``n x n`` CasADi matrix ``M(x)`` (SPD)."""
 

@@ -24,6 +24,11 @@ from ccmpc.geodesic.discretisation import (
 )
 from ccmpc.geodesic.solvers import check_box
 
+__all__ = [
+    "DistanceBatch", "SquaredDistance",
+]
+
+
 
 # --------------------------------------------------------------------------------------------
 # The squared distance as an implicit function of the start point, for batches of points

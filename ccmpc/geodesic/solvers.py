@@ -26,6 +26,12 @@ from ccmpc.geodesic.discretisation import (
     quadrature_rule,
 )
 
+__all__ = [
+    "BoxGeodesicSolver", "GeodesicResult", "GeodesicSolver", "MultiStartDistance", "check_box",
+    "make_geodesic_solver", "multistart_solve",
+]
+
+
 
 # --------------------------------------------------------------------------------------------
 # Solver

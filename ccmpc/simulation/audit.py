@@ -18,6 +18,11 @@ from ccmpc.simulation.columns import (
     state_names,
 )
 
+__all__ = [
+    "audit", "summarise",
+]
+
+
 
 def audit(
     trajectory: pd.DataFrame, solver: Any, beta: float, rtol: float = 1e-6,

@@ -10,7 +10,7 @@ planned constraints is at most this (IPOPT leaves ~1e-9 on an inactive bound; Ne
 
 PLAN_EXCESS_TOL = 1e-4
 """A step whose plan's right-hand-side distances exceed the independent minimal ones by more
-than this (relative, ``plan_excess``) is solved again (``resolved``), issue 11."""
+than this (relative, ``plan_excess``) is solved again (``resolved``)."""
 
 SOLVER_COLUMNS = [
     "status",

@@ -7,12 +7,9 @@ returns an input, and the plant advances one ``tau_Delta`` with its own discreti
 Fallback: when the MPC's NLP does not succeed (status other than ``solved``/``acceptable``), the
 applied input is the saturated contraction controller (ctl int taus) of the first segment's
 metric, and the step is flagged ``fallback`` (``summarise`` counts it in ``failed_steps``, by status
-in ``failures``). The applied input is always clipped to ``U`` and is
-never NaN (a non-finite input would raise).
-
-After the run, :func:`audit` recomputes ``d(x_k, x*_k)`` under the first segment's metric with an
-independent, higher-degree geodesic solve and checks ``d_{k+1} <= sqrt(1 - beta) d_k`` on the
-steps where the guarantee applies.
+in ``failures``). The applied input is always clipped to ``U`` and is never NaN (a non-finite
+input raises). Plant perturbations: :class:`Disturbance` (parameter changes and an additive rate
+from a time on) and :class:`MeasurementNoise`.
 """
 
 from __future__ import annotations
@@ -33,6 +30,12 @@ from ccmpc.simulation.columns import (
     state_columns,
     trajectory_columns,
 )
+
+__all__ = [
+    "Action", "ContractionPolicy", "Disturbance", "MPCPolicy", "MeasurementNoise", "Policy",
+    "Scenario", "SimResult", "disturbance_text", "simulate",
+]
+
 
 
 @dataclass
