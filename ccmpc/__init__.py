@@ -1,9 +1,11 @@
 """ccmpc: contraction-constrained model predictive control of multi-timescale nonlinear processes.
 
-A library with one module per idea of McCloy, Wei & Bao, "A Contraction-constrained Model
-Predictive Control for Multi-timescale Nonlinear Processes": models, sum-of-squares metric
-synthesis, geodesics, controllers, the multi-timescale MPC, simulation, verification, recording
-and plots. The Snakemake workflow in ``workflow/`` wires these stages together.
+The library behind the study of McCloy, Wei & Bao, "A Contraction-constrained Model Predictive
+Control for Multi-timescale Nonlinear Processes", in layers that import only downwards:
+:mod:`ccmpc.report` > :mod:`ccmpc.study` > :mod:`ccmpc.simulation` > :mod:`ccmpc.verify` >
+:mod:`ccmpc.control` > :mod:`ccmpc.geodesic` > :mod:`ccmpc.synthesis` > :mod:`ccmpc.processes` >
+the utilities :mod:`ccmpc.polynomial`, :mod:`ccmpc.codegen` and :mod:`ccmpc.io`. The Snakemake
+workflow in ``workflow/`` wires the stages; nothing here reads a global config.
 """
 
 __version__ = "0.1.0"

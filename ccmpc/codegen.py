@@ -1,18 +1,15 @@
-"""CasADi functions compiled to C once and cached (content-addressed) for every later process.
+"""CasADi functions compiled to C once and cached, content-addressed, for every later process.
 
-The closed loop's inner loop evaluates a few small CasADi functions thousands of times (the
-metric's pointwise energy integrand, the model's step and their derivatives). CasADi's SX virtual
-machine runs them about 6x slower than compiled C, and the Python call costs more than either,
-so :func:`compiled` generates C (``Function.generate``), compiles it with the system C compiler
-(``cc -O1 -shared -fPIC``) into ``<cache>/<name>-<sha256 of the source and flags>.so`` and loads it
-with ``casadi.external``. The file name is the hash of what was compiled: any later job, test or
-benchmark with the same function (same metric coefficients, same model) loads the same library
-without compiling; a different function can never load a stale one. Compilation writes to a
-temporary file and renames it (atomic), so parallel jobs may race safely.
+:func:`compiled` generates C for a small CasADi function evaluated in the closed loop's inner loop
+(``Function.generate``), compiles it with the system C compiler (``cc -O1 -shared -fPIC``) into
+``<cache>/<name>-<sha256 of the source and flags>.so`` and loads it with ``casadi.external``: any
+later job with the same function loads the same library, and a different function never loads a
+stale one. Compilation writes a temporary file and renames it, so parallel jobs may race safely.
+:class:`Evaluator` evaluates a CasADi function through preallocated NumPy buffers.
 
-Cache directory: ``$CCMPC_CACHE_DIR`` if set, else ``~/.cache/ccmpc/codegen``. Set
-``CCMPC_CODEGEN=0`` to skip compilation (the SX functions are used as they are, slower); so is
-done, with one warning, when no C compiler is found or compiling fails.
+Cache directory: ``$CCMPC_CACHE_DIR`` if set, else ``~/.cache/ccmpc/codegen``. ``CCMPC_CODEGEN=0``
+skips compilation (the SX functions run as they are, slower), as does a missing C compiler or a
+failed compile, with one warning.
 """
 
 from __future__ import annotations

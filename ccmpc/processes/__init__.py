@@ -1,8 +1,10 @@
 """The process registry: one module per process, selected by ``plant.model`` in the config.
 
-A user brings a process by writing one module that subclasses :class:`ccmpc.models.Process`
-(see that module's docstring and ``README.md``, "Bring your own process") and registering it,
-either here in :data:`MODELS` or at run time with :func:`register`.
+A user brings a process by writing one module that subclasses
+:class:`ccmpc.processes.base.Process` (see that module's docstring and ``README.md``, "Bring your
+own process") and registering it, either here in :data:`MODELS` or at run time with
+:func:`register`; :func:`make_process` and :func:`process_from` build one from its parameters
+or from a config.
 """
 
 from __future__ import annotations

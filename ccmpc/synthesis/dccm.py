@@ -5,48 +5,24 @@ contract at rate ``beta`` if, on the contraction region,
 
     Omega(x) = [[W(x+), A W + B L], [(A W + B L)^T, (1 - beta) W]] > 0      (tractable_con)
 
-with ``x+`` the model's next state. This module is the synthesis *driver*: it certifies
-(tractable_con) by a sum-of-squares programme in the spirit of (min:sos) for any process, from
-the process's polynomial route (:meth:`ccmpc.models.Process.sos_route`, Euler model), and writes
-the artifact that :mod:`ccmpc.metric` loads.
+with ``x+`` the model's next state. :func:`synthesise` certifies (tractable_con) by a
+sum-of-squares programme in the spirit of (min:sos), for any process, from its polynomial route
+(:meth:`ccmpc.processes.base.Process.sos_route`, Euler model), and the result is the artifact
+that :mod:`ccmpc.synthesis.metric` loads. The programme:
 
-The programme, for a route with SOS variables ``z`` on a box, ``W = W(w)`` of the states ``w``
-that ``u`` does not move in one step, and congruence factors ``a(z), b(z) > 0``:
-
-* ``W(w)``, a symmetric polynomial of degree ``W_degree``: ``W(x+) = W(w+(z))`` is free of ``u``
-  and polynomial in ``z``, so the LMI is independent of ``u`` and the programme has no ``u``.
-* ``L`` polynomial in ``z`` of degree ``L_degree`` (``L_form: polynomial``), or
-  ``L = Lt(z) / (a b)`` with ``Lt`` of degree ``L_degree`` (``L_form: rational``; for the tanks
-  ``a b = z1 z2`` carries the ``1/sqrt(x)`` structure of ``A``).
-* Congruence with ``T = diag(a I, b I)`` (non-singular on the box)::
-
-      T (Omega - r I) T = [[a^2 (W(x+) - r I), a b (A W + B L)],
-                           [sym,               b^2 ((1 - beta) W - r I)]]
-
-  is polynomial (``a b A`` is, by the route) and is imposed matrix-SOS on the box via Putinar
-  (``y^T (.) y = sigma_0 + sum_i g_i sigma_i``, ``g_i = (z_i - lo_i)(hi_i - z_i)``). Since
-  ``T (Omega - r I) T >= 0`` iff ``Omega >= r I``, the margin ``r`` holds for ``Omega`` itself.
-* ``W(w) >= w_lo I`` and ``W(w) <= w_hi I`` (SOS on the region's ``w`` box) give ``M``'s
-  bounds; ``W(x+) > 0`` where ``x+`` leaves the region is implied by the LMI's first block. The
-  LMI is homogeneous in ``(W, L)``, so ``w_lo`` normalises the scale.
-* Every variable is scaled to ``[-1, 1]`` before the programme is built (``z = c + h s``; ``W``'s
-  variables over the hull of the region and of the ``w+`` range), else Clarabel is inaccurate.
-
-Objectives (``synthesis.objective``): ``condition_number`` minimises ``w_hi`` (so
-``cond W <= w_hi / w_lo`` on the region); ``L_norm`` minimises ``t`` with
-``[[t, L], [L^T, W]] >= 0`` on the region, i.e. ``L W^-1 L^T = K W K^T <= t``: the differential
-feedback effort obeys ``|K dx|^2 <= t dx^T M dx`` and ``|K| <= sqrt(t / w_lo)``. The
-optimum (on the boundary: ``min eig Omega = r``, ``min eig W = w_lo`` to solver accuracy) is
-followed (``polish``) by a feasibility solve with the objective relaxed by ``objective_slack``,
-which returns an interior point (strictly positive definite Gram matrices, ``Omega > r I`` with
-room to spare); it also rescues ``optimal_inaccurate`` optima. If the optimisation failed
-numerically, a plain feasibility solve follows (the objective is then not optimised, and the
-artifact says so). ``fallback_degrees`` retries with larger degrees when no certificate is found.
-
-The certificate's numerical error is bounded (:meth:`ccmpc.sos.SOSProgram.solve`, ``slack``)
-and subtracted: ``margin.certified = r - slack / min(a, b)^2`` must stay positive for
-``optimal``. A route that approximates the model (the CSTR's Arrhenius fit) certifies the
-polynomial model; its error is in the artifact and verification checks the true model.
+* ``W = W(w)`` of the states ``w`` that ``u`` does not move in one step, so ``W(x+)`` is free of
+  ``u`` and the programme has no ``u``; ``L`` polynomial of degree ``L_degree``, or
+  ``Lt(z) / (a b)`` (``L_form: rational``).
+* The congruence ``T = diag(a I, b I)`` of the route makes ``T (Omega - r I) T`` polynomial; it is
+  imposed matrix-SOS on the box by Putinar multipliers, so ``Omega >= r I`` with margin ``r``.
+  ``w_lo I <= W <= w_hi I`` on the region bounds ``M``; every variable is scaled to ``[-1, 1]``.
+* Objectives (``synthesis.objective``): ``condition_number`` minimises ``w_hi`` (``cond W <=
+  w_hi / w_lo``); ``L_norm`` minimises ``t`` with ``K W K^T <= t``. The optimum is followed by a
+  feasibility solve with the objective relaxed (``polish``) for an interior point;
+  ``fallback_degrees`` retries larger degrees when no certificate is found.
+* The certificate's numerical error (:meth:`ccmpc.synthesis.sos.SOSProgram.solve`, ``slack``) is
+  subtracted: ``margin.certified = r - slack / min(a, b)^2`` must stay positive. A route that
+  approximates the model certifies the polynomial model; its error is in the artifact.
 
 A failure (infeasible, inaccurate, solver exception) is a status in the artifact, never an
 exception; only invalid inputs (config, a non-Euler model) raise ``ValueError``.

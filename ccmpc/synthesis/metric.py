@@ -2,7 +2,7 @@
 
 Corollary (cc_tractable): the synthesised pair ``(W, L)`` gives the control contraction metric
 ``M = W^-1`` and the differential gain ``K = L W^-1`` of (dsys_fed_taus). This module loads and
-validates the JSON artifact written by :mod:`ccmpc.metrics` and evaluates it in NumPy and
+validates the JSON artifact written by :mod:`ccmpc.synthesis.dccm` and evaluates it in NumPy and
 CasADi for any process: it imports neither cvxpy nor the SOS machinery, so simulation and
 verification jobs stay light.
 

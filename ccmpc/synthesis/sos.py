@@ -1,22 +1,13 @@
 """Sum-of-squares programming on cvxpy: the certificate layer behind the paper's (min:sos).
 
-A small, sympy-free SOS toolbox:
-
-* :class:`Poly`, a polynomial whose coefficients are *affine* in one parameter vector ``theta``
-  (``p(x) = sum_k (C[k] @ theta + c0[k]) x^alpha_k``), stored as an exponent array and a sparse
-  coefficient matrix, with sums, products (at most one factor parametric), powers and
-  substitution of polynomials for variables (:meth:`Poly.compose`);
-* :class:`PolyMat`, matrices of such polynomials;
-* :class:`BoxScaling`, the affine map ``z = c + h s`` of a box onto ``[-1, 1]^n``, applied to a
-  polynomial before the programme is built so that Clarabel sees well-scaled data;
-* :class:`SOSProgram`: monomial bases, Gram matrices, matrix SOS through ``y^T P(x) y`` (i.e.
-  ``P = (I (x) m)^T Q (I (x) m)``, ``Q >= 0``; optionally block-wise Newton-polytope bases),
-  Putinar multipliers for semialgebraic sets such as boxes, and coefficient matching as *one*
-  sparse cvxpy equality per polynomial identity,
-  ``sum_k A_k @ vec(Q_k) == C @ theta + c0``.
-
-Solved with Clarabel through cvxpy; the solver status is returned as a value (never raised),
-with a bound on the certificate's numerical error (``SOSResult.slack``).
+:class:`SOSProgram` states programmes over the polynomials of :mod:`ccmpc.polynomial`, whose
+coefficients are affine in one parameter vector ``theta``: monomial bases, Gram matrices, matrix
+SOS through ``y^T P(x) y`` (``P = (I (x) m)^T Q (I (x) m)``, ``Q >= 0``; optionally block-wise
+Newton-polytope bases), Putinar multipliers for semialgebraic sets such as boxes, and coefficient
+matching as one sparse cvxpy equality per polynomial identity,
+``sum_k A_k @ vec(Q_k) == C @ theta + c0``. Solved with Clarabel through cvxpy; the status is a
+value (:class:`SOSResult`, never raised), with a bound on the certificate's numerical error
+(``SOSResult.slack``).
 """
 
 from __future__ import annotations

@@ -1,22 +1,18 @@
 """Stage 2: sampling-based verification of a stage-1 metric on the *true* model, any process.
 
-Synthesis (:mod:`ccmpc.metrics`) certifies a metric on a polynomial model of the process with a
-sum-of-squares programme. Stage 2 checks the certificate where it is used: on the process model
-itself (:class:`ccmpc.models.Process`, its Euler or RK4 discretisation, through
-:meth:`~ccmpc.models.Process.batch_step`), at many sampled points, and checks the property the
-MPC relies on, the feasibility of the contraction constraint (shrinking_Rdist) with ``u`` in
-``U``. Nothing here proves anything: a sample that passes is evidence, a sample that fails is a
+Synthesis (:mod:`ccmpc.synthesis.dccm`) certifies a metric on a polynomial model of the process.
+Stage 2 checks the certificate where it is used: on the process model itself
+(:class:`ccmpc.processes.base.Process`, its Euler or RK4 discretisation), at many sampled points,
+and checks the property the MPC relies on, the feasibility of the contraction constraint
+(shrinking_Rdist) with ``u`` in ``U``. A sample that passes is evidence, one that fails a
 counterexample.
-
-Modules, one idea each:
 
 * :mod:`ccmpc.verify.lmi`: the LMI (tractable_con) and the metric bounds ``m_lo <= M <= m_hi``
   at grid and random points of ``region x U`` (:func:`check_lmi`);
-* :mod:`ccmpc.verify.feasibility`: pairs ``(x, x*)`` with ``x*`` an equilibrium, the search of
-  ``min_{u in U} d(F(x, u), x*)`` (region-bounded multi-start geodesics of
-  :mod:`ccmpc.geodesic`), the contraction controller (ctl int taus) (:func:`check_feasibility`);
-* :mod:`ccmpc.verify.figure`: the verification figure (matplotlib; not imported here);
+* :mod:`ccmpc.verify.feasibility`: ``min_{u in U} d(F(x, u), x*)`` on pairs ``(x, x*)``, and the
+  contraction controller (ctl int taus) (:func:`check_feasibility`);
 * this module: :class:`Settings`, :func:`verify` (both checks, the verdict and the findings).
+  The figure is :mod:`ccmpc.report.verification_figure`.
 """
 
 from __future__ import annotations

@@ -1,45 +1,23 @@
 """Check 3 of stage 2: feasibility of the contraction constraint (shrinking_Rdist) with u in U.
 
-For sampled pairs ``(x, x*)``, ``x*`` an equilibrium of the process in the region with ``u*``
-in ``U`` (:meth:`~ccmpc.models.Process.sample_equilibria`): is
-``min_{u in U} d(F(x, u), x*) <= sqrt(1 - beta) d(x, x*)``? Also with ``u`` restricted to the
-inputs keeping ``x+`` in ``X`` (the MPC's state bounds), and for the saturated and the
-unsaturated contraction controller (ctl int taus).
+For sampled pairs ``(x, x*)``, ``x*`` an equilibrium in the region with ``u*`` in ``U``
+(:meth:`~ccmpc.processes.base.Process.sample_equilibria`): is
+``min_{u in U} d(F(x, u), x*) <= sqrt(1 - beta) d(x, x*)``? Also with ``u`` restricted to
+inputs keeping ``x+`` in ``X``, and for the saturated and unsaturated contraction controller
+(ctl int taus).
 
-Which distance
---------------
-``d`` is the length of the shortest path *inside the contraction region* (widened to an
-endpoint outside it, e.g. ``x+``), the distance the MPC constrains (its path nodes are bounded
-by ``region.x``), computed by :class:`ccmpc.geodesic.BoxGeodesicSolver`; outside the region the
-metric is an uncertified extrapolation; the contraction controller's geodesic is boxed the
-same way, as in the closed loop. ``Settings.geodesic_box = "none"`` gives the free distance
-(and controller geodesic) instead. The energy has local minima over paths, so each new
-problem is solved from several starting paths (:class:`ccmpc.geodesic.MultiStartDistance`),
-and the margins of a sample of pairs are recomputed at a higher degree (``geodesic_check``).
+``d`` is the distance the MPC constrains: the shortest path inside the contraction region
+(widened to an endpoint outside it), by :class:`ccmpc.geodesic.BoxGeodesicSolver` from several
+starting paths (:class:`ccmpc.geodesic.MultiStartDistance`); ``Settings.geodesic_box = "none"``
+gives the free distance. A sample of margins is recomputed at a higher degree (``geodesic_check``).
 
-The search over ``u`` (scalar input)
-------------------------------------
-Sampling ``u_grid`` inputs per pair costs ``pairs x u_grid`` geodesics. Instead, per pair,
-``phi(u) = d(F(x, u), x*)^2`` (the geodesic energy) is minimised over ``U = [lo, hi]`` by a
-*safeguarded projected Newton* iteration that uses, from every geodesic solve, both ``phi`` and
-its exact derivative: by the envelope theorem ``dphi/du = (dE/dx)(z*, x+, x*) dF/du`` with
-``E`` the discrete energy at the converged interior nodes ``z*`` (``grad_z E = 0``). The
-curvature is the secant of ``phi'`` once two points are known, and first the constant-metric
-value ``2 B^T M(x+) B`` (exact when ``M`` is constant and ``x+`` affine in ``u``). A bracket
-``[a, b]`` is shrunk with the sign of ``phi'``; steps leaving it are replaced by bisection (or
-by a not yet visited bound of ``U``); the iteration stops at a KKT point (``phi' = 0`` inside,
-or ``phi'`` pointing out of ``U`` at a bound) to ``u_tol = 1e-4 (hi - lo) / (u_grid - 1)``.
-Started at the controller's saturated input, it takes a few geodesic solves per pair after a
-multi-start first one; the later solves continue (warm start) from the previous ``u``.
-
-It returns a KKT point over the *continuous* interval, at least as good as the best of
-``u_grid`` sampled values whenever ``phi`` is unimodal on ``U``. Unimodality is not assumed
-blindly: the ``check_pairs`` pairs with the smallest margin (the infeasibility claims) and as
-many random ones are re-searched by brute force over all ``u_grid`` inputs (continuation in both
-directions), and the largest amount by which the grid beat the Newton search is reported
-(``grid_check.max_improvement``; ``<= 0`` up to the geodesic tolerance: the search was exact).
-
-``m > 1`` inputs are not supported (``NotImplementedError``).
+The search over a scalar ``u``: ``phi(u) = d(F(x, u), x*)^2`` is minimised over ``U`` by a
+safeguarded projected Newton iteration with the exact derivative from the envelope theorem,
+``dphi/du = (dE/dx)(z*, x+, x*) dF/du``, a secant curvature, a bracket shrunk by the sign of
+``phi'`` and bisection for steps that leave it, stopped at a KKT point. Unimodality is not assumed
+blindly: the pairs with the smallest margins and as many random ones are re-searched by brute force
+over ``u_grid`` inputs, and the largest improvement the grid found is reported
+(``grid_check.max_improvement``). ``m > 1`` inputs raise ``NotImplementedError``.
 """
 
 from __future__ import annotations
