@@ -234,8 +234,9 @@ def test_mpc_formulation_defaults_to_implicit():
     assert out["mpc"]["plan_constraints"] == "relative"
     assert out["mpc"]["geodesic_degree"] == 6
     cfg = copy.deepcopy(BASE)
-    cfg["mpc"]["formulation"] = "paths"
-    assert cc.validate(cfg)["mpc"]["formulation"] == "paths"
+    cfg["mpc"]["formulation"] = "paths"  # the former core left the library (bench/paths_mpc.py)
+    with pytest.raises(cc.ConfigError, match="mpc.formulation"):
+        cc.validate(cfg)
 
 
 def test_target_needing_input_outside_U_is_rejected():
