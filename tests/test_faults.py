@@ -147,14 +147,15 @@ def test_infeasible_nlp_falls_back(paper_config, paper_metrics):
 
 def test_unmeetable_contraction_constraint_is_relaxed_not_failed(paper_config, paper_metrics):
     """beta = 0.99 asks for d(x+) <= 0.1 d(x) in one second: no u in U achieves it, so
-    phase 1 applies the least-violating input and the step is recorded as relaxed (solved,
-    no fallback): a legitimate outcome, not a failure."""
+    phase 1 applies the least-violating input and the step is recorded as relaxed (status
+    ``relaxed``, a success, no fallback): a legitimate outcome, not a failure."""
     cfg = paper_config
     spec = _spec(cfg, beta=0.99)
     policy = sim.build_policy(spec, cfg, _metrics(paper_metrics, spec))
     traj = _run(cfg, policy, t_end=4.0)
     applied = traj.iloc[:-1]
     assert applied["relaxed"].all() and applied["status"].isin(sim.SUCCESS).all()
+    assert (applied["status"] == "relaxed").all()  # its own status, not IPOPT's acceptable
     assert not applied["fallback"].any()
     summary = _check_failures(traj, cfg, (), "")
     assert summary["relaxed_steps"] == len(applied) and summary["failed_steps"] == 0

@@ -568,6 +568,8 @@ class ImplicitContractionMPC:
         self._last_lam = ((np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
                           if ok else None)
         self._relaxed = relaxed
+        if ok and relaxed:
+            status = Status.RELAXED  # solved, with its first constraint at the least violation
         res = MPCResult(u=u0, status=status, solve_time_s=elapsed, iterations=iterations,
                         cost=float(sol["f"]) if sol is not None else float("nan"),
                         slack=slack, distance0=d0, distance1=d1, plan_t=self._plan_t.copy(),

@@ -1,9 +1,8 @@
 """The status of one controller step: one enum for the MPCs, the loop, the audit and the report.
 
 A step solved with its first contraction constraint relaxed to the least violation (phase 1
-found no input in ``U`` meeting it) keeps the status of its solve and is flagged by the
-trajectory's boolean ``relaxed`` column; ``acceptable`` is a looser convergence, never a
-relaxation.
+found no input in ``U`` meeting it) is ``relaxed`` (the trajectory's boolean ``relaxed`` column
+says the same); ``acceptable`` is IPOPT's looser convergence, never a relaxation.
 """
 
 from __future__ import annotations
@@ -20,6 +19,9 @@ class Status(StrEnum):
     ----------
     SOLVED
         Converged (IPOPT ``Solve_Succeeded``, or a verified Newton step, or at the target).
+    RELAXED
+        Solved with the first step's contraction constraint relaxed to the least violation
+        achievable with ``u`` in ``U`` (phase 1 of the implicit MPC).
     ACCEPTABLE
         A looser convergence: IPOPT's acceptable tolerances, or (implicit MPC) IPOPT's point
         feasible on the true problem but not verified by the Newton check.
@@ -36,6 +38,7 @@ class Status(StrEnum):
     """
 
     SOLVED = "solved"
+    RELAXED = "relaxed"
     ACCEPTABLE = "acceptable"
     INFEASIBLE = "infeasible"
     MAX_ITER = "max_iter"
@@ -47,11 +50,11 @@ class Status(StrEnum):
 NO_NLP = Status.NO_NLP.value
 """The status string of a step that solves no NLP (the contraction controller alone)."""
 
-SUCCESS = (Status.SOLVED.value, Status.ACCEPTABLE.value)
+SUCCESS = (Status.SOLVED.value, Status.RELAXED.value, Status.ACCEPTABLE.value)
 """The status strings of a step whose NLP gave a usable plan."""
 
 FAILED_STATUSES = (Status.INFEASIBLE.value, Status.MAX_ITER.value, Status.SOLVER_FAILED.value,
-          Status.GEODESIC_FAILED.value)
+                   Status.GEODESIC_FAILED.value)
 """The status strings of a failed step: no usable plan, the fallback acted."""
 
 _IPOPT = {
