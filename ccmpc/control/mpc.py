@@ -55,6 +55,7 @@ from ccmpc.control.settings import MPCSettings, cold_options, ipopt_options
 from ccmpc.control.status import SUCCESS, Status, from_ipopt
 from ccmpc.geodesic import MultiStartDistance, SquaredDistance, cgl_nodes, interpolation_matrix
 from ccmpc.processes.base import Process
+from ccmpc.synthesis.model_error import ModelErrorBound
 
 __all__ = ["PLAN_TOL", "UNROLL", "ImplicitContractionMPC"]
 
@@ -89,6 +90,11 @@ class ImplicitContractionMPC:
         gives the time. Default none: (multi_cost) as in the paper.
     settings : MPCSettings
         Every option and its default (:class:`ccmpc.control.settings.MPCSettings`).
+    model_error : ModelErrorBound, optional
+        The first segment's certified one-step model-error bound, needed with
+        ``settings.margin.enabled``: the applied step's constraint is then
+        ``d_1(x_{1,1}) + Gamma_u |u - u*| <= (sqrt(1 - beta_c) - Gamma_x) d_1(x_k)``
+        (:class:`~ccmpc.control.settings.MarginSettings`), so the plant contracts.
     """
 
     constrained = True
@@ -105,8 +111,16 @@ class ImplicitContractionMPC:
         cost: CostFn = input_energy,
         price: PriceProfile | None = None,
         settings: MPCSettings | None = None,
+        model_error: ModelErrorBound | None = None,
     ) -> None:
         self.settings = s = settings or MPCSettings()
+        self.margin = s.margin.enabled
+        self.model_error = model_error
+        if self.margin and model_error is None:
+            raise ValueError("mpc.margin: the first segment's metric carries no model-error "
+                             "bound (model_error) to tighten its constraint with")
+        beta_c = s.margin.constraint_beta
+        self.rate_c = math.sqrt(1.0 - (segments[0].beta if beta_c is None else float(beta_c)))
         self.process = process
         self.segments = list(segments)
         if any(sg.metric is None for sg in self.segments):
@@ -165,6 +179,9 @@ class ImplicitContractionMPC:
         xk, xs = ca.SX.sym("x_k", n), ca.SX.sym("x_star", n)
         E0, E_ref, E1_rhs = ca.SX.sym("E0"), ca.SX.sym("E_ref"), ca.SX.sym("E1_rhs")
         cw = ca.SX.sym("stage_weights", self.N)  # (multi_cost)'s weights, last in p
+        # the margin: a = (rate_c - Gamma_x) d_1(x_k), Gamma_u, u* (before the weights in p)
+        m_a, m_gu, m_us = ca.SX.sym("margin_a"), ca.SX.sym("margin_gu", m), ca.SX.sym("u_star", m)
+        eps_u = 1e-6 * (self.u_bounds[:, 1] - self.u_bounds[:, 0])
         # slot parameters: expansion point, value, gradient, Hessian of D
         slot_p, models = [], []
         for i in range(len(self.segments)):
@@ -211,7 +228,12 @@ class ImplicitContractionMPC:
                 ubg.extend([0.0] * n)
                 J = J + cw[k] * cost(x, u, seg.tau)
                 D_next = model(i, k + 1, xn)
-                if i == 0 and j == 0:
+                if i == 0 and j == 0 and self.margin:
+                    # sqrt(du^2 + eps^2) >= |du|: a smooth upper bound, so still sound
+                    du = ca.sqrt((u - m_us) ** 2 + ca.DM(eps_u) ** 2)
+                    g.append((ca.sqrt(ca.fmax(D_next, 0.0)) + ca.dot(m_gu, du) - m_a)
+                             / ca.sqrt(E_ref))
+                elif i == 0 and j == 0:
                     g.append((D_next - E1_rhs) / E_ref)
                 else:
                     s = ca.SX.sym(f"s_{i}_{j}")
@@ -236,8 +258,10 @@ class ImplicitContractionMPC:
         if slacks:
             J = J + self.penalty * ca.sum1(ca.vertcat(*slacks))
         wv = ca.vertcat(*[ca.vec(v) for v in w])
-        p = ca.vertcat(xk, xs, E0, E_ref, E1_rhs, *slot_p, cw)
+        margin_p = [m_a, m_gu, m_us] if self.margin else []
+        p = ca.vertcat(xk, xs, E0, E_ref, E1_rhs, *slot_p, *margin_p, cw)
         self._np = p.numel()
+        self._p_margin = self._np - self.N - (1 + 2 * m) if self.margin else None
         nlp = {"x": wv, "f": J, "g": ca.vertcat(*g), "p": p}
         opts = ipopt_options(self.settings.max_iter, self.settings.tol, self.settings.ipopt)
         self.solver = ca.nlpsol("ccmpc_implicit", "ipopt", nlp, opts)
@@ -368,6 +392,8 @@ class ImplicitContractionMPC:
         p[:2 * self.n] = np.concatenate([x, x_star])
         p[2 * self.n:self._p_base] = [E0, max(E0, self.energy_floor), E1_rhs]
         p[self._np - self.N:] = self.stage_weights(t)
+        if self.margin:
+            self._set_margin(p, d0, u_star)
         self._problem = (x, x_star, u_star, p, E0, d0)
         if E0 <= self.energy_floor:
             return self._at_target(x, x_star, u_star, E0, d0, t0)
@@ -442,7 +468,15 @@ class ImplicitContractionMPC:
         u_fix = None
         if relaxed is not None:  # a re-solve: phase 1 is done
             u_fix = self._u_fix if relaxed else None
-        elif not self._hard_feasible(x, x_star, u_star, E1_rhs):
+        elif self.margin and not self._hard_feasible(x, x_star, u_star, E1_rhs):
+            v_min, u_p1 = self._least_first_margin(x, x_star, u_star)
+            relaxed = v_min * (1.0 + self.phase1_tol) > self._margin_a
+            if relaxed:  # as below: the least violation applied, the constraint lifted
+                self._margin_a = v_min * (1.0 + self.phase1_tol)
+                E1_rhs = self._margin_a ** 2
+                p[self._p_margin] = self._margin_a + 1e3 * math.sqrt(p[self._p_base - 2])
+                u_fix = u_p1
+        elif not self.margin and not self._hard_feasible(x, x_star, u_star, E1_rhs):
             E1_min, u_p1 = self._least_first_energy(x, x_star, u_star)
             relaxed = E1_min * (1.0 + self.phase1_tol) > E1_rhs
             if relaxed:
@@ -574,13 +608,76 @@ class ImplicitContractionMPC:
                         cost=float(sol["f"]) if sol is not None else float("nan"),
                         slack=slack, distance0=d0, distance1=d1, plan_t=self._plan_t.copy(),
                         plan_x=x_plan, plan_u=u_plan)
-        res._rhs0 = E1_rhs if relaxed else (1.0 - self.segments[0].beta) * E0
+        if self.margin:  # the first slack: d_1(x_1) + Gamma_u |u - u*| - a
+            du = float(self._margin_gu @ np.abs(u0 - self._margin_us))
+            res._rhs0 = max(0.0, self._margin_a - du) ** 2
+            res.margin = {"gamma_x": self._margin_gx, "a": self._margin_a,
+                          "gamma_u": self._margin_gu.tolist(), "du_term": du}
+        else:
+            res._rhs0 = E1_rhs if relaxed else (1.0 - self.segments[0].beta) * E0
         res.relaxed = relaxed
         res.newton = newton
         self._last_u = u0.copy() if res.success else None
         return res
 
     # ----------------------------------------------------------------------------------------
+    def _set_margin(self, p: np.ndarray, d0: float, u_star: np.ndarray) -> None:
+        """The margin's parameters at the measured state: ``Gamma_x``, ``Gamma_u`` over the
+        cells met by the geodesic from ``x_k`` to ``x*`` (the MPC's own, just computed)."""
+        path = np.asarray(self._path0, float)[0]
+        S = interpolation_matrix(path.shape[0] - 1, np.linspace(0.0, 1.0, 8 * path.shape[0]))
+        gx, gu = self.model_error.gammas(S @ path)
+        self._margin_gx, self._margin_gu = float(gx), np.asarray(gu, float)
+        self._margin_us = np.asarray(u_star, float).copy()
+        self._margin_a = max(0.0, (self.rate_c - gx) * d0)
+        p[self._p_margin] = self._margin_a
+        p[self._p_margin + 1:self._p_margin + 1 + self.m] = self._margin_gu
+        p[self._p_margin + 1 + self.m:self._p_margin + 1 + 2 * self.m] = self._margin_us
+
+    def _margin_value(self, r: Any, u: np.ndarray, u_star: np.ndarray) -> float:
+        """``d_1(F(x_k, u)) + Gamma_u |u - u*|``: what the tightened constraint bounds."""
+        return float(np.sqrt(max(float(r.value[0]), 0.0))
+                     + self._margin_gu @ np.abs(np.asarray(u, float) - u_star))
+
+    def _least_first_margin(self, x: np.ndarray, x_star: np.ndarray,
+                            u_star: np.ndarray) -> tuple[float, np.ndarray]:
+        """Phase 1 with the margin: ``min_{u in U} d_1(F(x_k, u)) + Gamma_u |u - u*|`` from
+        the best of a grid of ``U`` (and ``u*``, the last input), refined by a compass search
+        (steps halved to 1e-9 of ``U``'s width). Returns the least value and its input."""
+        lo, hi = self.u_bounds[:, 0], self.u_bounds[:, 1]
+        m = self.m
+        if m <= 2:
+            axes = [np.linspace(lo[i], hi[i], 21) for i in range(m)]
+            grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, m)
+        else:
+            grid = lo + (hi - lo) * np.random.default_rng(0).random((128, m))
+        cands = np.vstack([grid, np.clip(u_star, lo, hi)]
+                          + ([np.clip(self._last_u, lo, hi)] if self._last_u is not None else []))
+        step = self.process.casadi_step(self.segments[0].tau)
+        Xn = np.array(step.map(len(cands))(np.tile(x, (len(cands), 1)).T, cands.T)).T
+        r0 = self._sd[0].solve(Xn, x_star, starts=2)
+        vals = (np.sqrt(np.maximum(r0.value, 0.0))
+                + np.abs(cands - u_star) @ self._margin_gu)
+        vals = np.where(r0.converged, vals, np.inf)
+        u = cands[int(np.argmin(vals))].copy()
+        best = float(vals.min())
+        h = (hi - lo) / 20.0
+        while np.any(h > 1e-9 * (hi - lo)):
+            moved = False
+            for i in range(m):
+                for sgn in (1.0, -1.0):
+                    ut = u.copy()
+                    ut[i] = np.clip(u[i] + sgn * h[i], lo[i], hi[i])
+                    if ut[i] == u[i]:
+                        continue
+                    r, _ = self._first_energy(x, x_star, ut)
+                    v = self._margin_value(r, ut, u_star) if r.converged[0] else np.inf
+                    if v < best:
+                        u, best, moved = ut, v, True
+            if not moved:
+                h = h / 2.0
+        return best, u
+
     def _first_energy(self, x: np.ndarray, x_star: np.ndarray, u: np.ndarray):
         jac = self.process.casadi_jacobians(self.segments[0].tau)
         xn, _, Fu = jac(x, u)
@@ -599,7 +696,12 @@ class ImplicitContractionMPC:
         for u in candidates:
             u = np.clip(u, self.u_bounds[:, 0], self.u_bounds[:, 1])
             r, _ = self._first_energy(x, x_star, u)
-            if r.converged[0] and r.value[0] <= E1_rhs * (1.0 - self.phase1_tol):
+            if self.margin:
+                met = r.converged[0] and (self._margin_value(r, u, u_star)
+                                          <= self._margin_a * (1.0 - self.phase1_tol))
+            else:
+                met = r.converged[0] and r.value[0] <= E1_rhs * (1.0 - self.phase1_tol)
+            if met:
                 self._feasible_u = u
                 return True
         return False

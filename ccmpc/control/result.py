@@ -64,6 +64,9 @@ class MPCResult:
         ``U`` meeting it).
     newton : bool
         Solved by the verified Newton step (:mod:`ccmpc.control.kkt`), not by IPOPT.
+    margin : dict or None
+        With the model-error margin: ``gamma_x``, ``gamma_u`` of the step, the bound ``a`` of
+        the tightened constraint and the input's term ``Gamma_u |u - u*|``.
     """
 
     u: np.ndarray
@@ -79,6 +82,7 @@ class MPCResult:
     plan_u: np.ndarray
     relaxed: bool = False
     newton: bool = False
+    margin: dict | None = None
     _rhs0: float = field(default=0.0, repr=False)
 
     def __post_init__(self) -> None:

@@ -16,6 +16,7 @@ __all__ = [
     "ContractionControllerSettings",
     "EconomicMPCSettings",
     "MPCSettings",
+    "MarginSettings",
     "cold_options",
     "ipopt_options",
 ]
@@ -64,6 +65,47 @@ def _from_section(cls: type, section: Mapping[str, Any], prefix: str, ignore: tu
 
 
 @dataclass(frozen=True)
+class MarginSettings:
+    """The model-error margin of the first step's contraction constraint.
+
+    With the margin, the constraint (shrinking_Rdist) of the applied step is tightened by the
+    certified one-step bound ``d(x+_plant, x+_model) <= Gamma_x d(x, x*) + Gamma_u |u - u*|``
+    (:mod:`ccmpc.synthesis.model_error`) to
+    ``d(x+_model, x*) + Gamma_u |u - u*| <= (sqrt(1 - beta_c) - Gamma_x) d(x, x*)``, so that by
+    the triangle inequality the plant's next state contracts at ``sqrt(1 - beta_c)``.
+
+    Attributes
+    ----------
+    enabled : bool
+        Tighten the constraint (off: the paper's formulation).
+    constraint_beta : float or None
+        ``beta_c``, the rate the tightened constraint demands of the plant; None: the first
+        segment's ``beta``. A larger value than ``beta`` leaves room for a bounded disturbance
+        (the invariant ball's radius ``r = dbar / (sqrt(1 - beta) - sqrt(1 - beta_c))``).
+    metric_beta : float or None
+        Synthesise the first segment's metric for this ``beta`` instead of the segment's (a
+        metric certified for a faster rate than the constraint demands: room for the margin);
+        None: the segment's own.
+    disturbance_bound : list of float or None
+        A declared bound ``|w_i| <= wbar_i`` of an additive disturbance of the vector field
+        (state units per time unit); None: no disturbance is declared.
+    """
+
+    enabled: bool = False
+    constraint_beta: float | None = None
+    metric_beta: float | None = None
+    disturbance_bound: tuple[float, ...] | None = None
+
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any] | None) -> MarginSettings:
+        """The settings of a config's ``mpc.margin`` section (None: the defaults)."""
+        section = dict(section or {})
+        if section.get("disturbance_bound") is not None:
+            section["disturbance_bound"] = tuple(float(v) for v in section["disturbance_bound"])
+        return _from_section(cls, section, "mpc.margin", ())
+
+
+@dataclass(frozen=True)
 class MPCSettings:
     """Options of the MPC (EMPC), :class:`~ccmpc.control.mpc.ImplicitContractionMPC`.
 
@@ -103,6 +145,8 @@ class MPCSettings:
         Compile the KKT and geodesic functions to C (:mod:`ccmpc.codegen`).
     ipopt : dict
         Further CasADi ``nlpsol`` options passed through to IPOPT (:func:`ipopt_options`).
+    margin : MarginSettings
+        The model-error margin of the first step's constraint (:class:`MarginSettings`).
     """
 
     discretisation: str = "euler"
@@ -119,8 +163,11 @@ class MPCSettings:
     rounds: int = 4
     compile: bool = True
     ipopt: Mapping[str, Any] = field(default_factory=dict)
+    margin: MarginSettings = field(default_factory=MarginSettings)
 
     def __post_init__(self) -> None:
+        if isinstance(self.margin, Mapping):
+            object.__setattr__(self, "margin", MarginSettings.from_config(self.margin))
         if self.plan_constraints not in PLAN_CONSTRAINTS:
             raise ValueError(f"mpc.plan_constraints: {self.plan_constraints!r} is not one of "
                              f"{PLAN_CONSTRAINTS}")

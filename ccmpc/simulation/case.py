@@ -74,6 +74,7 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
     from ccmpc.control.result import Segment
     from ccmpc.control.settings import EconomicMPCSettings, MPCSettings
     from ccmpc.processes import process_from
+    from ccmpc.synthesis.model_error import ModelErrorBound
 
     plant = process_from(cfg, "plant")
     model = process_from(cfg, "mpc")
@@ -92,10 +93,17 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
                           price=price_from(cfg),
                           settings=EconomicMPCSettings.from_config(cfg["mpc"]))
         return MPCPolicy(mpc, fallback=None, name=spec["controller"])
+    settings = MPCSettings.from_config(cfg["mpc"])
+    bound = None
+    if settings.margin.enabled:  # the first segment's certified model-error bound
+        doc = getattr(metrics[0], "doc", {}).get("model_error")
+        if doc is None:
+            raise ValueError(f"{metrics[0].source}: mpc.margin needs the metric's model_error "
+                             "bound (synthesise the metric again)")
+        bound = ModelErrorBound(doc, metrics[0].source)
     mpc = ImplicitContractionMPC(model, segs, cfg["bounds"]["x"], u_bounds,
                                  path_bounds=cfg["region"]["x"], cost=cost_from(cfg),
-                                 price=price_from(cfg),
-                                 settings=MPCSettings.from_config(cfg["mpc"]))
+                                 price=price_from(cfg), settings=settings, model_error=bound)
     return MPCPolicy(mpc, fallback=fallback, name=spec["controller"])
 
 
