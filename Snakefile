@@ -44,12 +44,7 @@ os.makedirs("reports", exist_ok=True)
 
 report: "workflow/report/workflow.rst"
 
-METRIC_PAIRS = ccmpc_config.metric_pairs(config)
-METRIC_FILES = [ccmpc_config.metric_file(tau, beta) for tau, beta in METRIC_PAIRS]
-VERIFICATION_FILES = [f.replace("results/metrics/", "results/verification/")
-                      for f in METRIC_FILES]
-
-
+include: "workflow/rules/common.smk"
 include: "workflow/rules/synthesis.smk"
 include: "workflow/rules/verification.smk"
 include: "workflow/rules/simulation.smk"
@@ -60,7 +55,7 @@ rule all:
     input:
         METRIC_FILES,
         VERIFICATION_FILES,
-        expand("results/sims/{run}/summary.json", run=RUN_IDS),
+        sim_files(RUN_IDS, "summary"),
         STAGE4_OUTPUTS,
     default_target: True
     localrule: True

@@ -39,6 +39,7 @@ from ccmpc.geodesic import MultiStartDistance, assemble_path, cgl_nodes, energy
 from ccmpc.processes import make_process
 from ccmpc.simulation import MPCPolicy, Scenario, build_policy, cost_from, simulate
 from ccmpc.study import config as cc
+from ccmpc.study import runs as cr
 from ccmpc.synthesis import metric as cm
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -118,8 +119,8 @@ def closed_loop(cfg: dict, policy: MPCPolicy):
 
 def main() -> None:
     cfg = cc.load(sys.argv[1] if len(sys.argv) > 1 else ROOT / "config" / "config.yaml")
-    spec = cc.run_spec(cfg, "main")
-    case = cc.case_config(cfg, "main")
+    spec = cr.run_spec(cfg, "main").as_dict()
+    case = cr.case_config(cfg, "main")
     # the dip is the former core's (path variables, absolute plan constraints, degree 4); the
     # study's implicit core has none (README, "The dip at t = 92 s")
     case["mpc"].update({"formulation": "paths", "plan_constraints": "absolute",

@@ -18,6 +18,7 @@ from bench_mpc import load_or_synthesise
 
 from ccmpc.simulation import run_case
 from ccmpc.study import config as cc
+from ccmpc.study import runs as cr
 
 ROOT = Path(__file__).resolve().parent.parent
 BASES = ("main", "baseline-short_horizon", "baseline-single_timescale")
@@ -37,17 +38,18 @@ def main() -> None:
     for scen in ("paper", sid):
         first = None
         for base in BASES:
-            rid = base if scen == "paper" else cc.scenario_run_id(sid, base)
-            spec = cc.run_spec(cfg, rid)
+            rid = (base if scen == "paper"
+                   else cr.compose_run_id("scenario", scenario=sid, base=base))
+            spec = cr.run_spec(cfg, rid).as_dict()
             metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
             t0 = time.perf_counter()
-            _, s = run_case(spec, cc.case_config(cfg, rid), metrics)
+            _, s = run_case(spec, cr.case_config(cfg, rid), metrics)
             wall = time.perf_counter() - t0
             segs = spec["segments"]
-            name = "MPC(" + ",".join(cc.fmt(x["tau"]) for x in segs) + ")"
+            name = "MPC(" + ",".join(cr.fmt(x["tau"]) for x in segs) + ")"
             first = first or s["energy_cost"]
             print(f"{scen:<9} {name:<12} {sum(x['N'] for x in segs):>3} "
-                  f"{cc.predicted_steps(segs, cfg['plant']['dt']) * cfg['plant']['dt']:>6g} "
+                  f"{cr.predicted_steps(segs, cfg['plant']['dt']) * cfg['plant']['dt']:>6g} "
                   f"{1e3 * s['solve_time_s']['median']:>10.2f} "
                   f"{1e3 * s['solve_time_s']['p95']:>8.2f} {s['energy_cost']:>12.1f} "
                   f"{s['energy_cost'] / first:>8.3f} {s['iae']:>8.2f} {s['relaxed_steps']:>7d} "

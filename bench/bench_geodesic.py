@@ -184,6 +184,7 @@ def stage1_metrics(repeats: int = 5) -> None:
 
     from ccmpc.geodesic import DEFAULT_DEGREE
     from ccmpc.study import config as cc
+    from ccmpc.study import runs as cr
     from ccmpc.synthesis import dccm as cm
 
     root = Path(__file__).resolve().parent.parent
@@ -193,11 +194,11 @@ def stage1_metrics(repeats: int = 5) -> None:
     pairs = np.stack([rng.uniform(lo, hi, (50, 2)), rng.uniform(lo, hi, (50, 2))], axis=1)
     print(f"\nstage-1 metrics, default degree D = {DEFAULT_DEGREE}, 50 random pairs in the region")
     for tau in (1.0, 10.0):
-        path = root / cc.metric_file(tau, 0.3)
+        path = root / cr.metric_file(tau, 0.3)
         if not path.exists():
             doc = cm.synthesise(processes.process_from(cfg, "mpc"), tau, 0.3, cfg["region"],
                                 cfg["synthesis"], bounds=cfg["bounds"], plant=cfg["plant"])
-            path = Path(tempfile.gettempdir()) / f"ccmpc_bench_geo_tau{cc.fmt(tau)}.json"
+            path = Path(tempfile.gettempdir()) / f"ccmpc_bench_geo_tau{cr.fmt(tau)}.json"
             cm.write(path, doc)
         metric = cm.load(path)
         med, p95 = bench_metric(metric.M_casadi, 2, pairs, DEFAULT_DEGREE, repeats=repeats)

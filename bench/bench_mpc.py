@@ -16,19 +16,20 @@ from pathlib import Path
 from ccmpc import processes
 from ccmpc.simulation import run_case
 from ccmpc.study import config as cc
+from ccmpc.study import runs as cr
 from ccmpc.synthesis import dccm as cm
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def load_or_synthesise(cfg: dict, tau: float, beta: float):
-    path = ROOT / cc.metric_file(tau, beta)
+    path = ROOT / cr.metric_file(tau, beta)
     if path.exists():
         return cm.load(path)
     process = processes.process_from(cfg, "mpc")
     doc = cm.synthesise(process, tau, beta, cfg["region"], cfg["synthesis"],
                         bounds=cfg["bounds"], plant=cfg["plant"])
-    out = Path(tempfile.gettempdir()) / f"ccmpc_bench_tau{cc.fmt(tau)}_beta{cc.fmt(beta)}.json"
+    out = Path(tempfile.gettempdir()) / f"ccmpc_bench_tau{cr.fmt(tau)}_beta{cr.fmt(beta)}.json"
     cm.write(out, doc)
     return cm.load(out)
 
@@ -46,14 +47,14 @@ def main() -> None:
     for suffix, change in variants:
         for run_id in ("main", "baseline-single_timescale"):
             cfg["mpc"] = {**mpc0, **change}
-            spec = cc.run_spec(cfg, run_id)
+            spec = cr.run_spec(cfg, run_id).as_dict()
             metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
             t0 = time.perf_counter()
-            res, summary = run_case(spec, cc.case_config(cfg, run_id), metrics)
+            res, summary = run_case(spec, cr.case_config(cfg, run_id), metrics)
             wall = time.perf_counter() - t0
             segs = spec["segments"]
-            name = "MPC(" + ",".join(cc.fmt(s["tau"]) for s in segs) + ")" + suffix
-            rows.append((name, cc.predicted_steps(segs, cfg["plant"]["dt"]),
+            name = "MPC(" + ",".join(cr.fmt(s["tau"]) for s in segs) + ")" + suffix
+            rows.append((name, cr.predicted_steps(segs, cfg["plant"]["dt"]),
                          summary["solve_time_s"], summary, wall))
     cfg["mpc"] = mpc0
     print(f"{'method':<16} {'k_hat':>5} {'mean ms':>9} {'median ms':>9} {'p95 ms':>9} "

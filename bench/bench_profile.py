@@ -23,6 +23,7 @@ import ccmpc.geodesic as geo
 from ccmpc import codegen, processes
 from ccmpc.simulation import Scenario, build_policy
 from ccmpc.study import config as cc
+from ccmpc.study import runs as cr
 from ccmpc.synthesis import dccm as cm
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -83,11 +84,11 @@ def install(mpc) -> None:
 def main() -> None:
     cfg = cc.load(sys.argv[1] if len(sys.argv) > 1 else ROOT / "config" / "config.yaml")
     run_id = sys.argv[2] if len(sys.argv) > 2 else "main"
-    spec = cc.run_spec(cfg, run_id)
-    case = cc.case_config(cfg, run_id)
+    spec = cr.run_spec(cfg, run_id).as_dict()
+    case = cr.case_config(cfg, run_id)
     metrics = []
     for s in spec["segments"]:
-        path = ROOT / cfg.get("workdir", ".") / cc.metric_file(s["tau"], s["beta"])
+        path = ROOT / cfg.get("workdir", ".") / cr.metric_file(s["tau"], s["beta"])
         if not path.exists():
             sys.exit(f"{path}: missing; run the pipeline first (make study)")
         metrics.append(cm.load(path))

@@ -8,6 +8,7 @@ from study_copy import QUICK, copy_workflow, run_snakemake
 
 from ccmpc import processes
 from ccmpc.study import config as cc
+from ccmpc.study import runs as cr
 from ccmpc.synthesis import dccm as cm
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -28,7 +29,7 @@ def paper_metrics(paper_config, tmp_path_factory) -> dict:
         doc = cm.synthesise(process, tau, beta, paper_config["region"],
                             paper_config["synthesis"], bounds=paper_config["bounds"],
                             plant=paper_config["plant"])
-        path = out / f"tau{cc.fmt(tau)}_beta{cc.fmt(beta)}.json"
+        path = out / Path(cr.metric_file(tau, beta)).name
         cm.write(path, doc)
         metrics[(tau, beta)] = cm.load(path)
         assert metrics[(tau, beta)].certified, doc["status"]

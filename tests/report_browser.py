@@ -439,16 +439,16 @@ def write_synthetic_study(root: Path, cfg: dict, infeasible: Iterable[tuple[floa
     ``not_run`` with the reason, like the real pipeline. Returns the written paths by kind.
     """
     from ccmpc import io
-    from ccmpc.study import config as cc
+    from ccmpc.study import runs as cr
 
     root = Path(root)
-    bad = {(cc.fmt(t), cc.fmt(b)) for t, b in infeasible}
+    bad = {(cr.fmt(t), cr.fmt(b)) for t, b in infeasible}
     written: dict[str, list[str]] = {"summaries": [], "trajectories": [], "metrics": [],
                                      "verifications": []}
-    for tau, beta in cc.metric_pairs(cfg):
-        key = (cc.fmt(tau), cc.fmt(beta))
-        mpath = cc.metric_file(tau, beta)
-        vpath = mpath.replace("results/metrics/", "results/verification/")
+    for tau, beta in cr.metric_pairs(cfg):
+        key = (cr.fmt(tau), cr.fmt(beta))
+        mpath = cr.metric_file(tau, beta)
+        vpath = cr.verification_file(tau, beta)
         status = "infeasible" if key in bad else "optimal"
         io.write_json_atomic(root / mpath, {"status": status, "tau": tau, "beta": beta,
                                             "reason": "SOS program infeasible" if key in bad
@@ -461,11 +461,10 @@ def write_synthetic_study(root: Path, cfg: dict, infeasible: Iterable[tuple[floa
         io.write_json_atomic(root / vpath, ver)
         written["metrics"].append(mpath)
         written["verifications"].append(vpath)
-    for i, spec in enumerate(cc.runs(cfg)):
-        rid = spec["id"]
-        case = cc.case_config(cfg, rid)
-        out = root / "results" / "sims" / rid
-        needs = {(cc.fmt(s["tau"]), cc.fmt(s["beta"])) for s in spec["segments"]}
+    for i, run in enumerate(cr.runs(cfg)):
+        rid, spec = run.id, run.as_dict()
+        case = cr.case_config(cfg, rid)
+        needs = {(cr.fmt(s["tau"]), cr.fmt(s["beta"])) for s in spec["segments"]}
         if needs & bad:
             names = ", ".join(f"tau{t}_beta{b}.json: infeasible" for t, b in sorted(needs & bad))
             summ = {"run_id": rid, "controller": spec["controller"], "status": "not_run",
@@ -473,7 +472,7 @@ def write_synthetic_study(root: Path, cfg: dict, infeasible: Iterable[tuple[floa
                     "wall_time_s": 0.0}
             traj = pd.DataFrame(columns=_trajectory(cfg, 0.5, 1, 1e-3, 0).columns)
         else:
-            k_hat = cc.predicted_steps(spec["segments"], float(cfg["plant"]["dt"]))
+            k_hat = cr.predicted_steps(spec["segments"], float(cfg["plant"]["dt"]))
             n_vars = sum(s["N"] for s in spec["segments"])
             gain = {"contraction_controller": 0.85, "unconstrained": 0.6}.get(
                 spec["controller"], 0.7 - 0.01 * (i % 5))
@@ -481,11 +480,11 @@ def write_synthetic_study(root: Path, cfg: dict, infeasible: Iterable[tuple[floa
                                else 0.97, 2e-3 * n_vars + 1e-4 * k_hat, seed=i,
                                scenario=case["scenario"])
             summ = _summary(rid, spec, case, traj)
-        out.mkdir(parents=True, exist_ok=True)
-        traj.to_parquet(out / "trajectory.parquet", index=False)
-        io.write_json_atomic(out / "summary.json", summ)
-        written["summaries"].append(f"results/sims/{rid}/summary.json")
-        written["trajectories"].append(f"results/sims/{rid}/trajectory.parquet")
+        (root / run.path("trajectory")).parent.mkdir(parents=True, exist_ok=True)
+        traj.to_parquet(root / run.path("trajectory"), index=False)
+        io.write_json_atomic(root / run.path("summary"), summ)
+        written["summaries"].append(run.path("summary"))
+        written["trajectories"].append(run.path("trajectory"))
     return written
 
 

@@ -10,6 +10,7 @@ import yaml
 
 from ccmpc import processes
 from ccmpc.study import config as cc
+from ccmpc.study import runs as cr
 
 ROOT = Path(__file__).resolve().parent.parent
 BASE = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
@@ -192,30 +193,31 @@ def test_named_scenarios_are_validated_like_the_scenario():
     bare = copy.deepcopy(BASE)
     del bare["scenarios"]
     out = cc.validate(bare)
-    assert out["scenarios"] == {} and cc.scenario_runs(out) == []
-    assert not any(r["id"].startswith("scenario-") for r in cc.runs(out))
+    assert out["scenarios"] == {} and cr.scenario_runs(out) == []
+    assert not any(r.kind == "scenario" for r in cr.runs(out))
 
 
 def test_named_scenario_runs_are_listed_and_select_their_scenario():
     cfg = cc.validate(copy.deepcopy(BASE))
-    ids = [r["id"] for r in cc.runs(cfg)]
+    ids = [r.id for r in cr.runs(cfg)]
     scen = [i for i in ids if i.startswith("scenario-falling/")]
     assert scen == ["scenario-falling/main", "scenario-falling/baseline-single_timescale"]
     assert len(ids) == len(set(ids))
-    assert cc.scenario_run_id("falling", "main") == "scenario-falling/main"
-    by_id = {r["id"]: r for r in cc.runs(cfg)}
+    assert cr.compose_run_id("scenario", scenario="falling", base="main") == \
+        "scenario-falling/main"
+    by_id = {r.id: r for r in cr.runs(cfg)}
     for base in ("main", "baseline-single_timescale"):
-        spec = cc.run_spec(cfg, f"scenario-falling/{base}")
-        assert spec["scenario"] == "falling" and spec["base"] == base
-        assert (spec["controller"], spec["segments"]) == (by_id[base]["controller"],
-                                                          by_id[base]["segments"])
-        assert spec["metric_files"] == cc.run_spec(cfg, base)["metric_files"]
-        case = cc.case_config(cfg, f"scenario-falling/{base}")
+        spec = cr.run_spec(cfg, f"scenario-falling/{base}")
+        assert spec.scenario == "falling" and spec.base == base
+        assert (spec.controller, spec.segments) == (by_id[base].controller,
+                                                    by_id[base].segments)
+        assert spec.metric_files == cr.run_spec(cfg, base).metric_files
+        case = cr.case_config(cfg, f"scenario-falling/{base}")
         assert case["scenario"] == {"x0": [7.5, 7.5], "t_end": 120.0,
                                     "targets": cfg["scenarios"]["falling"]["targets"]}
         assert case["run"]["scenario"] == "falling"  # the artifacts name the scenario too
         assert "scenarios" not in case
-        base_case = cc.case_config(cfg, base)
+        base_case = cr.case_config(cfg, base)
         assert base_case["scenario"] == cfg["scenario"] and "scenario" not in base_case["run"]
         assert {k: v for k, v in case.items() if k not in ("scenario", "run")} == \
             {k: v for k, v in base_case.items() if k not in ("scenario", "run")}
@@ -223,9 +225,9 @@ def test_named_scenario_runs_are_listed_and_select_their_scenario():
     case["scenario"]["targets"][0]["x"][0] = 0.0
     assert cfg["scenarios"]["falling"]["targets"][0]["x"][0] == 7.5
     # a named scenario's run is never reused as a scaling point (another closed loop)
-    assert all(not p["run_id"].startswith("scenario-") for p in cc.scaling_points(cfg))
+    assert all(not p["run_id"].startswith("scenario-") for p in cr.scaling_points(cfg))
     with pytest.raises(cc.ConfigError, match="no run 'scenario-rising/main'"):
-        cc.run_spec(cfg, "scenario-rising/main")
+        cr.run_spec(cfg, "scenario-rising/main")
 
 
 def test_mpc_formulation_defaults_to_implicit():
@@ -256,18 +258,18 @@ def test_defaults_are_filled_and_input_not_mutated():
 
 def test_study_helpers():
     cfg = cc.validate(copy.deepcopy(BASE))
-    assert cc.predicted_steps(cc.segments(cfg), cfg["plant"]["dt"]) == 31  # paper: k_hat = 31
-    points = cc.sweep_points(cfg)
+    assert cr.predicted_steps(cr.segments(cfg), cfg["plant"]["dt"]) == 31  # paper: k_hat = 31
+    points = cr.sweep_points(cfg)
     assert len(points) == 27 and len({p["id"] for p in points}) == 27
-    pairs = cc.metric_pairs(cfg)
+    pairs = cr.metric_pairs(cfg)
     assert (1.0, 0.3) in pairs and (10.0, 0.3) in pairs and (20.0, 0.5) in pairs
     assert len(pairs) == len(set(pairs)) == 12
-    assert cc.fmt(10.0) == "10" and cc.fmt(0.3) == "0.3"
+    assert cr.fmt(10.0) == "10" and cr.fmt(0.3) == "0.3"
 
 
 def test_scaling_series_of_the_tank_study_reuse_existing_runs():
     cfg = cc.validate(copy.deepcopy(BASE))
-    points = cc.scaling_points(cfg)
+    points = cr.scaling_points(cfg)
     by = {}
     for p in points:
         by.setdefault(p["series"], []).append(p)
@@ -283,17 +285,17 @@ def test_scaling_series_of_the_tank_study_reuse_existing_runs():
     assert rid[("multi-timescale", 11, 2)] == "sweep/beta0.3_N1-1_tau1-1_N2-1_tau2-10"
     assert rid[("multi-timescale", 51, 2)] == "sweep/beta0.3_N1-1_tau1-1_N2-5_tau2-10"
     assert rid[("timescales", 31, 3)] == "scaling/p3-k31-1x1_2x5_2x10"
-    ids = [r["id"] for r in cc.runs(cfg)]
+    ids = [r.id for r in cr.runs(cfg)]
     assert len(ids) == len(set(ids))
     assert [i for i in ids if i.startswith("scaling/")] == [
         "scaling/single-k6", "scaling/single-k11", "scaling/single-k21", "scaling/single-k51",
         "scaling/single-k101", "scaling/multi-k21", "scaling/multi-k101",
         "scaling/p3-k31-1x1_2x5_2x10"]
     assert "scaling/single-k31" not in ids and "scaling/multi-k31" not in ids
-    spec = cc.run_spec(cfg, "scaling/p3-k31-1x1_2x5_2x10")
-    assert [(s["tau"], s["N"], s["beta"]) for s in spec["segments"]] == [
+    spec = cr.run_spec(cfg, "scaling/p3-k31-1x1_2x5_2x10")
+    assert [(s["tau"], s["N"], s["beta"]) for s in spec.segments] == [
         (1.0, 1, 0.3), (5.0, 2, 0.3), (10.0, 2, 0.3)]
-    assert spec["metric_files"][1] == "results/metrics/tau5_beta0.3.json"
+    assert spec.metric_files[1] == "results/metrics/tau5_beta0.3.json"
 
 
 def test_scaling_metrics_are_synthesised_and_defaults_filled():
@@ -304,7 +306,7 @@ def test_scaling_metrics_are_synthesised_and_defaults_filled():
     out = cc.validate(cfg)
     assert out["scaling"]["k_hat"] == [6, 11, 21, 31, 51, 101]  # schema defaults
     assert out["scaling"]["N_last"] == [1, 2, 3, 5, 10]
-    pairs = cc.metric_pairs(out)
+    pairs = cr.metric_pairs(out)
     assert (4.0, 0.3) in pairs and (10.0, 0.5) in pairs  # only the scaling runs need these
     assert pairs == [(1.0, 0.3), (4.0, 0.3), (10.0, 0.3), (10.0, 0.5)]
     # without the single_timescale baseline, MPC(1) at the main k_hat is a scaling run of its own
@@ -315,19 +317,19 @@ def test_scaling_metrics_are_synthesised_and_defaults_filled():
     cfg["robustness"]["runs"] = ["main"]
     cfg["scaling"] = {"k_hat": [31], "N_last": [], "timescales": [[{"tau": 1.0, "N": 31}]]}
     out = cc.validate(cfg)
-    points = cc.scaling_points(out)
+    points = cr.scaling_points(out)
     assert [p["run_id"] for p in points] == ["scaling/single-k31"] * 2
-    assert [r["id"] for r in cc.runs(out)].count("scaling/single-k31") == 1
+    assert [r.id for r in cr.runs(out)].count("scaling/single-k31") == 1
 
 
 def test_cstr_scaling_series_use_segment_betas():
     cfg = cc.load(ROOT / "config" / "cstr.yaml")
-    points = cc.scaling_points(cfg)
+    points = cr.scaling_points(cfg)
     multi = [p for p in points if p["series"] == "multi-timescale"]
     assert [p["k_hat"] for p in multi] == [7, 12, 22, 32, 42]  # 2 + 5 N2
     assert all([s["beta"] for s in p["segments"]] == [0.1, 0.3] for p in multi)
     assert {p["k_hat"] for p in points if p["series"] == "timescales"} == {22}
-    assert (0.1, 0.1) in cc.metric_pairs(cfg)  # the middle timescale of p = 3
+    assert (0.1, 0.1) in cr.metric_pairs(cfg)  # the middle timescale of p = 3
     assert [p["run_id"] for p in points if p["series"] == "timescales"][:2] == [
         "baseline-single_timescale", "main"]
 
@@ -366,7 +368,7 @@ def test_cstr_study_config_and_its_completed_targets():
     for tgt in cfg["scenario"]["targets"]:
         assert None not in tgt["x"] and p.equilibrium_residual(tgt["x"]) < 1e-9
     assert cfg["scenario"]["targets"][1]["x"][1] == pytest.approx(350.0, abs=2e-3)
-    assert [s["beta"] for s in cc.segments(cfg)] == [0.1, 0.3]
+    assert [s["beta"] for s in cr.segments(cfg)] == [0.1, 0.3]
 
 
 @pytest.mark.parametrize("mutate, field", [

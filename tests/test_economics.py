@@ -27,6 +27,7 @@ from ccmpc.simulation import (
     summarise,
 )
 from ccmpc.study import config as cc
+from ccmpc.study import runs as cr
 
 BETA = 0.3
 REGION = [[0.5, 10.0], [0.5, 10.0]]
@@ -259,23 +260,23 @@ def test_bad_issue12_config_names_its_field(path, value, field):
 
 def test_issue12_runs_and_their_case_slices():
     cfg = cc.validate(_cfg())
-    ids = [r["id"] for r in cc.runs(cfg)]
+    ids = [r.id for r in cr.runs(cfg)]
     assert len(ids) == len(set(ids))
-    short = cc.run_spec(cfg, "baseline-short_horizon")
+    short = cr.run_spec(cfg, "baseline-short_horizon").as_dict()
     assert short["segments"] == [{"tau": 1.0, "N": 4, "beta": 0.3}]  # 4 decisions of 1 s
-    n_sweep = len(cc.sweep_points(cfg))
+    n_sweep = len(cr.sweep_points(cfg))
     priced_sweep = [i for i in ids if i.startswith("scenario-priced/sweep/")]
     assert len(priced_sweep) == n_sweep
-    case = cc.case_config(cfg, priced_sweep[0])
+    case = cr.case_config(cfg, priced_sweep[0])
     assert case["scenario"]["price"] == cfg["scenarios"]["priced"]["price"]
-    assert case["run"]["segments"] == cc.run_spec(cfg, priced_sweep[0].split("/", 1)[1]
-                                                  )["segments"]
-    rob = cc.case_config(cfg, "robust-valve/main")
+    base = cr.run_spec(cfg, priced_sweep[0]).base
+    assert case["run"]["segments"] == cr.run_spec(cfg, base).as_dict()["segments"]
+    rob = cr.case_config(cfg, "robust-valve/main")
     assert rob["plant"]["discretisation"] == "exact" and cfg["plant"]["discretisation"] == "euler"
     assert rob["perturbation"]["disturbance"] == {"t": 60.0, "params": {"sigma2": 0.2136}}
-    assert cc.case_config(cfg, "robust-noise/main")["perturbation"]["noise_std"] == 0.05
-    assert "perturbation" not in cc.case_config(cfg, "main")
-    assert "price" not in cc.case_config(cfg, "main")["scenario"]  # the paper's stays as is
+    assert cr.case_config(cfg, "robust-noise/main")["perturbation"]["noise_std"] == 0.05
+    assert "perturbation" not in cr.case_config(cfg, "main")
+    assert "price" not in cr.case_config(cfg, "main")["scenario"]  # the paper's stays as is
 
 
 def _summary(rid, controller, segs, **kw):
@@ -291,7 +292,7 @@ def _summary(rid, controller, segs, **kw):
 def test_equal_effort_robustness_and_scenario_sweep_tables():
     cfg = cc.validate(_cfg())
     ctx = ct.study_context(cfg)
-    segs_main = cc.segments(cfg)
+    segs_main = cr.segments(cfg)
     short = [{"tau": 1.0, "N": 4, "beta": 0.3}]
     long = [{"tau": 1.0, "N": 31, "beta": 0.3}]
     summ = {

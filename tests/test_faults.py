@@ -22,13 +22,13 @@ from ccmpc import simulation as sim
 from ccmpc.processes.base import is_casadi
 from ccmpc.processes.coupled_tanks import CoupledTanks
 from ccmpc.report import tables
-from ccmpc.study import config as cc
+from ccmpc.study import runs as cr
 
 FAULT_STEPS = (3, 6)
 
 
 def _spec(cfg, **seg_beta):
-    spec = copy.deepcopy(cc.run_spec(cfg, "main"))
+    spec = copy.deepcopy(cr.run_spec(cfg, "main").as_dict())
     for s in spec["segments"]:
         s["beta"] = seg_beta.get("beta", s["beta"])
     return spec

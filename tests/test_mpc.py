@@ -9,7 +9,7 @@ from ccmpc import processes
 from ccmpc.control.paths import ContractionMPC, Segment
 from ccmpc.geodesic import GeodesicSolver
 from ccmpc.simulation import run_case
-from ccmpc.study import config as cc
+from ccmpc.study import runs as cr
 
 BETA = 0.3
 
@@ -70,7 +70,7 @@ def test_unconstrained_economic_mpc_does_not_track_but_constrained_does(paper_co
     out = {}
     for controller in ("unconstrained", "mpc"):
         spec = {"id": controller, "controller": controller,
-                "segments": cc.segments(paper_config)}
+                "segments": cr.segments(paper_config)}
         result, summary = run_case(spec, cfg, metrics)
         out[controller] = (result.trajectory, summary)
     traj_u, summ_u = out["unconstrained"]
@@ -89,9 +89,9 @@ def test_unconstrained_economic_mpc_does_not_track_but_constrained_does(paper_co
 
 
 def test_paper_scenario_tracks_every_target(paper_config, paper_metrics):
-    spec = cc.run_spec(paper_config, "main")
+    spec = cr.run_spec(paper_config, "main").as_dict()
     metrics = [paper_metrics[(s["tau"], s["beta"])] for s in spec["segments"]]
-    result, summary = run_case(spec, cc.case_config(paper_config, "main"), metrics)
+    result, summary = run_case(spec, cr.case_config(paper_config, "main"), metrics)
     traj = result.trajectory
     u = traj["u"].iloc[:-1].to_numpy()
     assert np.all(np.isfinite(u)) and np.all((u >= 0.0) & (u <= 10.0))
@@ -194,9 +194,9 @@ def test_contraction_controller_contracts_on_every_unsaturated_step(paper_config
     model exactly, and the independent degree-16 audit finds it so on every such step; the
     saturated steps (the pump at 0 or 10 V after a target change) are counted, not audited."""
     run_id = "baseline-contraction_controller"
-    spec = cc.run_spec(paper_config, run_id)
+    spec = cr.run_spec(paper_config, run_id).as_dict()
     metrics = [paper_metrics[(s["tau"], s["beta"])] for s in spec["segments"]]
-    result, summary = run_case(spec, cc.case_config(paper_config, run_id), metrics)
+    result, summary = run_case(spec, cr.case_config(paper_config, run_id), metrics)
     aud = summary["audit"]
     u = result.trajectory["u"].to_numpy()[:-1]
     interior = (u > 1e-8) & (u < 10.0 - 1e-8)

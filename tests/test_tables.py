@@ -12,6 +12,7 @@ from report_browser import build_synthetic_tables
 from ccmpc import io
 from ccmpc.report import tables
 from ccmpc.study import config as cc
+from ccmpc.study import runs as cr
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +65,7 @@ def test_table_one_refuses_different_horizons(study):
 
 def test_sweep_has_one_row_per_combination_in_config_order(study):
     df = study["built"]["sweep"]
-    points = cc.sweep_points(study["cfg"])
+    points = cr.sweep_points(study["cfg"])
     assert len(df) == len(points) == 8
     assert df["run_id"].tolist() == [f"sweep/{p['id']}" for p in points]
     assert set(map(tuple, df[["beta", "N2", "tau2"]].to_numpy().tolist())) == {
@@ -101,8 +102,7 @@ def test_sweep_numbers_are_the_run_summaries(study):
     assert row["median_s"] == summ["solve_time_s"]["median"]
     assert row["audit_fraction"] == summ["audit_fraction"]
     # verification: the smaller fraction of the point's two metrics (tau1 = 1, tau2)
-    ver = {tau: io.read_json(study["root"] / cc.metric_file(tau, row["beta"]).replace(
-        "metrics", "verification"))["feasibility"]["fraction_feasible"]
+    ver = {tau: io.read_json(study["root"] / cr.verification_file(tau, row["beta"]))["feasibility"]["fraction_feasible"]
         for tau in (row["tau1"], row["tau2"])}
     assert row["verification_feasible_fraction"] == min(ver.values())
 

@@ -21,6 +21,7 @@ nothing process-specific in ``ccmpc``.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -34,6 +35,7 @@ from ccmpc.processes import MODELS, make_process, params_with_defaults, register
 from ccmpc.processes.base import Process, RoutePolys, SOSRoute, Variable, vec
 from ccmpc.simulation import run_case
 from ccmpc.study import config as cc
+from ccmpc.study import runs as cr
 from ccmpc.synthesis import dccm as cm
 from ccmpc.synthesis import metric as cmetric
 
@@ -200,7 +202,7 @@ def metrics(plant, tmp_path_factory) -> dict:
         doc = cm.synthesise(plant, tau, BETA, {"x": REGION.tolist()}, SYNTHESIS,
                             bounds={"x": X_BOUNDS, "u": U_BOUNDS},
                             plant={"model": NAME, "params": {"a": 1.0, "c": 0.5}, "dt": DT})
-        path = out / f"tau{cc.fmt(tau)}_beta{cc.fmt(BETA)}.json"
+        path = out / Path(cr.metric_file(tau, BETA)).name
         cmetric.write(path, doc)
         result[tau] = (doc, cmetric.load(path))
     return result
@@ -385,7 +387,7 @@ def test_config_validation_completes_the_targets(registered):
     t0, t1 = (t["x"] for t in cfg["scenario"]["targets"])
     np.testing.assert_allclose(t0, [0.72, 1.2], rtol=1e-15)
     np.testing.assert_allclose(t1, [1.5, math.sqrt(3.0)], rtol=1e-15)
-    assert cc.metric_pairs(cfg) == [(TAUS[0], BETA), (TAUS[1], BETA)]
+    assert cr.metric_pairs(cfg) == [(TAUS[0], BETA), (TAUS[1], BETA)]
     bad = _config()
     bad["scenario"]["targets"][1]["x"] = [1.5, 1.0]  # not on the curve x1 = c x2^2 / a
     with pytest.raises(cc.ConfigError, match=r"scenario\.targets\[1\]\.x.*not an equilibrium"):
@@ -394,9 +396,9 @@ def test_config_validation_completes_the_targets(registered):
 
 def test_main_run_solves_every_step_and_passes_the_audit(registered, metrics):
     cfg = cc.validate(_config())
-    spec = cc.run_spec(cfg, "main")
+    spec = cr.run_spec(cfg, "main").as_dict()
     ms = [metrics[s["tau"]][1] for s in spec["segments"]]
-    result, summary = run_case(spec, cc.case_config(cfg, "main"), ms)
+    result, summary = run_case(spec, cr.case_config(cfg, "main"), ms)
     traj = result.trajectory
     applied = traj.iloc[:-1]
     assert len(applied) == round(cfg["scenario"]["t_end"] / DT)

@@ -14,7 +14,7 @@
 * :func:`run_figure`: a small diagnostic figure of one closed-loop run (the sweep runs).
 
 Every name, label and unit comes from the process description in the context
-(``context["process"]``, :func:`ccmpc.tables.process_of`); trajectories have the generic
+(``context["process"]``, :func:`ccmpc.report.units.process_of`); trajectories have the generic
 columns ``x1..xn``, ``ref_x1..ref_xn``, ``u`` (or ``u1..um``). Solve times are wall-clock
 seconds whatever the process's time unit.
 
@@ -37,8 +37,9 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from ccmpc import __version__, io
-from ccmpc.report import tables as ct
-from ccmpc.study import config as cc
+from ccmpc.report import specs, tables, units
+from ccmpc.report.summaries import run_segments
+from ccmpc.study import runs as cr
 
 # Print-readable defaults: 7 in wide (a two-column page), 8-9 pt text, PNG at 200 dpi.
 RC = {
@@ -51,12 +52,13 @@ RC = {
 WIDTH = 7.0
 PNG_DPI = 200
 # Line styles: the main MPC stands out, baselines are thinner and dashed, colour-blind safe.
+# (by role: ``main`` or the baseline's name)
 STYLES = {
     "main": {"color": "black", "lw": 1.8, "ls": "-", "zorder": 5},
-    "baseline-single_timescale": {"color": "#0072B2", "lw": 1.2, "ls": "--"},
-    "baseline-unconstrained": {"color": "#D55E00", "lw": 1.2, "ls": "-."},
-    "baseline-contraction_controller": {"color": "#009E73", "lw": 1.2, "ls": ":"},
-    "baseline-short_horizon": {"color": "#E69F00", "lw": 1.2, "ls": (0, (6, 1.5, 1, 1.5))},
+    "single_timescale": {"color": "#0072B2", "lw": 1.2, "ls": "--"},
+    "unconstrained": {"color": "#D55E00", "lw": 1.2, "ls": "-."},
+    "contraction_controller": {"color": "#009E73", "lw": 1.2, "ls": ":"},
+    "short_horizon": {"color": "#E69F00", "lw": 1.2, "ls": (0, (6, 1.5, 1, 1.5))},
 }
 PRICE_STYLE = {"color": "#F0E442", "alpha": 0.35, "lw": 0, "zorder": 0}
 TARGET_STYLE = {"color": "#CC79A7", "lw": 1.0, "ls": (0, (4, 2)), "zorder": 2}
@@ -65,24 +67,25 @@ STATE_COLORS = ["#0072B2", "#D55E00", "#009E73", "#E69F00", "#56B4E9", "#CC79A7"
 
 
 def heat_metrics(df: pd.DataFrame, context: Mapping) -> list[tuple[str, str, float]]:
-    """``[(column, label, scale)]`` of the sweep heat maps (:func:`ccmpc.tables.heat_columns`):
-    the IAE (one panel per state when the states' units differ), the control energy (the
-    economic cost instead when the MPC's cost is not ``||u||^2``), the median solve time. A
+    """``[(column, label, scale)]`` of the sweep heat maps
+    (:func:`ccmpc.report.units.heat_columns`): the IAE (one panel per state when the states'
+    units differ), the control energy (the economic cost instead when the MPC's cost is not
+    ``||u||^2``), the median solve time. A
     table without numbers in the per-state IAE (or economic cost) columns, e.g. from summaries
     that predate them, shows the summed IAE, marked as mixed units (or the control energy)."""
-    proc = ct.process_of(context)
+    proc = units.process_of(context)
 
     def has(col: str) -> bool:  # a column with at least one number
         return col in df.columns and bool(np.isfinite(
             pd.to_numeric(df[col], errors="coerce").to_numpy(float)).any())
 
-    cols = ct.heat_columns(context, proc)
+    cols = units.heat_columns(context, proc)
     if any(c.startswith("iae_") and not has(c) for c, _, _ in cols) and has("iae"):
-        cols = [("iae", "IAE", ct.iae_unit_text(proc))] + [
+        cols = [("iae", "IAE", units.iae_unit_text(proc))] + [
             c for c in cols if not c[0].startswith("iae_")]
     if any(c == "economic_cost" for c, _, _ in cols) and not has("economic_cost") \
             and has("control_energy"):
-        cols = [("control_energy", "control energy", ct.energy_unit_text(proc))
+        cols = [("control_energy", "control energy", units.energy_unit_text(proc))
                 if c[0] == "economic_cost" else c for c in cols]
     out = []
     for col, title, unit in cols:
@@ -99,17 +102,27 @@ def heat_metrics(df: pd.DataFrame, context: Mapping) -> list[tuple[str, str, flo
 
 def symbol(name: str) -> str:
     """A variable's symbol for figures (``x1`` -> ``x₁``)."""
-    return ct.symbol(name)
+    return units.symbol(name)
 
 
 def _time_label(proc: Mapping, note: str = "") -> str:
-    label = f"time t{ct.brackets(ct.time_unit(proc))}"
+    label = f"time t{units.brackets(units.time_unit(proc))}"
     return f"{label}  ({note})" if note else label
+
+
+def _role(run_id: str) -> str | None:
+    """``main`` or the baseline's name of a base run id; None for any other id or label."""
+    try:
+        parts = cr.parse_run_id(run_id)
+    except ValueError:
+        return None
+    return {"main": "main", "baseline": parts["name"]}.get(parts["kind"])
 
 
 def _style(run_id: str, index: int) -> dict:
     cycle = ["#0072B2", "#D55E00", "#009E73", "#E69F00", "#56B4E9"]
-    return dict(STYLES.get(run_id, {"color": cycle[index % len(cycle)], "lw": 1.2, "ls": "--"}))
+    return dict(STYLES.get(_role(run_id),
+                           {"color": cycle[index % len(cycle)], "lw": 1.2, "ls": "--"}))
 
 
 def new_figure(height: float, width: float = WIDTH) -> Figure:
@@ -222,8 +235,8 @@ def simulation_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
     run id picks the line style. ``scenario`` (default ``context["scenario"]``) gives the
     targets and ``t_end``; ``title`` heads the legend."""
     scen = context["scenario"] if scenario is None else scenario
-    proc = ct.process_of(context)
-    xs_cols, us_cols = ct.state_columns(proc), ct.input_columns(proc)
+    proc = units.process_of(context)
+    xs_cols, us_cols = units.state_columns(proc), units.input_columns(proc)
     n, m = len(xs_cols), len(us_cols)
     t_end = float(scen["t_end"])
     x_bounds = [(float(a), float(b)) for a, b in context["bounds"]["x"]]
@@ -238,7 +251,7 @@ def simulation_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
         for i, (ax, st) in enumerate(zip(axes[:n], proc["states"], strict=True)):
             sym = symbol(st["name"])
             ax.step(tt, xs[:, i], where="post", label="target x*", **TARGET_STYLE)
-            ax.set_ylabel(f"{sym}{ct.brackets(st['unit'])}")
+            ax.set_ylabel(f"{sym}{units.brackets(st['unit'])}")
             ax.set_title(f"{st['label']} {sym}")
             data = [xs[:, i]] + ([x0[i:i + 1]] if x0.size == n else [])
             data += [traj[xs_cols[i]].to_numpy(float) for traj in done]
@@ -246,7 +259,7 @@ def simulation_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
         for j, (ax, var) in enumerate(zip(axes[n:], proc["inputs"], strict=True)):
             sym = symbol(var["name"])
             ax.set_title(f"{var['label']} {sym}")
-            ax.set_ylabel(f"{sym}{ct.brackets(var['unit'])}")
+            ax.set_ylabel(f"{sym}{units.brackets(var['unit'])}")
             u_lo, u_hi = u_bounds[j]
             for v in (u_lo, u_hi):
                 ax.axhline(v, **BOUND_STYLE)
@@ -303,14 +316,14 @@ EQUAL_EFFORT_STYLE = {"main": "black", "short_horizon": "#E69F00",
 
 
 def equal_effort_figure(df: pd.DataFrame, context: Mapping) -> Figure:
-    """The equal-effort table (:func:`ccmpc.tables.equal_effort_table`): per scenario, the
+    """The equal-effort table (:func:`ccmpc.report.tables.equal_effort_table`): per scenario, the
     energy cost of each controller relative to the main MPC's (left) and the median solve time
     against the number of decisions (right, log scale)."""
-    proc = ct.process_of(context)
-    tu = ct.time_unit(proc)
+    proc = units.process_of(context)
+    tu = units.time_unit(proc)
     fig = new_figure(3.4)
     scens = list(dict.fromkeys(df["scenario"].astype(str)))
-    roles = [r for r in ct.EQUAL_EFFORT_ROLES if r in set(df["controller"])]
+    roles = [r for r in specs.EQUAL_EFFORT_ROLES if r in set(df["controller"])]
     with mpl.rc_context(RC):
         ax, bx = fig.subplots(1, 2)
         width = 0.8 / max(len(roles), 1)
@@ -321,7 +334,7 @@ def equal_effort_figure(df: pd.DataFrame, context: Mapping) -> Figure:
             look = sub["lookahead_s"].dropna()
             dec = sub["decisions"].dropna()
             label = (f"{role.replace('_', ' ')}: {int(dec.iloc[0]) if len(dec) else '?'} "
-                     f"decisions, {cc.fmt(float(look.iloc[0])) if len(look) else '?'}"
+                     f"decisions, {cr.fmt(float(look.iloc[0])) if len(look) else '?'}"
                      f"{' ' + tu if tu else ''} ahead")
             ax.bar(np.arange(len(scens)) + (j - (len(roles) - 1) / 2) * width, vals, width,
                    color=EQUAL_EFFORT_STYLE.get(role, "0.5"), label=label)
@@ -352,7 +365,7 @@ def equal_effort_figure(df: pd.DataFrame, context: Mapping) -> Figure:
 
 
 def scenario_sweep_figure(df: pd.DataFrame, context: Mapping) -> Figure:
-    """The sweep on each scenario (:func:`ccmpc.tables.scenario_sweep_table`): energy cost
+    """The sweep on each scenario (:func:`ccmpc.report.tables.scenario_sweep_table`): energy cost
     relative to the best point of the same scenario and beta, against the lookahead ``k_hat``,
     one panel per scenario, one marker per ``tau2`` and one colour per ``beta``."""
     scens = list(dict.fromkeys(df["scenario"].astype(str)))
@@ -373,7 +386,7 @@ def scenario_sweep_figure(df: pd.DataFrame, context: Mapping) -> Figure:
                     ax.plot(cell["predicted_steps"], 100 * cell["energy_cost_vs_best"],
                             marker=markers[ti % len(markers)], ms=4, lw=0.8,
                             color=STATE_COLORS[bi % len(STATE_COLORS)],
-                            label=f"β = {cc.fmt(b)}, τ₂ = {cc.fmt(tau)}")
+                            label=f"β = {cr.fmt(b)}, τ₂ = {cr.fmt(tau)}")
             ax.set_xscale("log")
             ax.set_title(f"scenario {sc}")
             ax.set_xlabel("k̂ (plant steps predicted)")
@@ -412,7 +425,7 @@ def distance_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
                 # drawn over the distance: an active constraint puts d exactly on the envelope
                 ax.plot(traj["t"], _positive(traj["envelope"]), color="#E69F00", lw=1.4,
                         ls=(0, (4, 3)), zorder=6,
-                        label=f"guaranteed envelope √(1−β)^(k−k₀) · d(k₀)  (β = {cc.fmt(beta)})")
+                        label=f"guaranteed envelope √(1−β)^(k−k₀) · d(k₀)  (β = {cr.fmt(beta)})")
                 if "audit_distance" in traj.columns:
                     ax.plot(traj["t"], _positive(traj["audit_distance"]), color="#CC79A7",
                             ls="none", marker="x", ms=3.5, mew=0.8, zorder=7,
@@ -421,7 +434,7 @@ def distance_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
             ax.axvline(ts, color="0.7", lw=0.6, zorder=0)
         log_axis(ax)
         ax.set_xlim(0.0, float(scen["t_end"]))
-        ax.set_xlabel(_time_label(ct.process_of(context),
+        ax.set_xlabel(_time_label(units.process_of(context),
                                   "grey lines: target changes, where k₀ resets"))
         ax.set_ylabel("Riemannian distance d(xₖ, x*ₖ)")
         ax.set_title("distance to the target under the metric M(τ₁), log scale")
@@ -482,7 +495,7 @@ def sweep_figure(df: pd.DataFrame, context: Mapping) -> Figure:
     keys = _facet_keys(df)
     facets = df[keys].drop_duplicates().sort_values(keys).to_dict("records")
     metrics = heat_metrics(df, context)
-    tu = ct.time_unit(ct.process_of(context))
+    tu = units.time_unit(units.process_of(context))
     nrow, ncol = max(len(facets), 1), len(metrics)
     n2n = max(df["N2"].nunique(), 1)
     fig = new_figure(height=min(1.0 + nrow * (0.55 * n2n + 1.1), 9.5),
@@ -519,12 +532,12 @@ def sweep_figure(df: pd.DataFrame, context: Mapping) -> Figure:
                                     fontsize=6.5, color="black", zorder=3,
                                     bbox={"boxstyle": "round,pad=0.15", "fc": "white",
                                           "ec": "none", "alpha": 0.85})
-                ax.set_xticks(range(len(tau2s)), [cc.fmt(v) for v in tau2s])
+                ax.set_xticks(range(len(tau2s)), [cr.fmt(v) for v in tau2s])
                 ax.set_yticks(range(len(n2s)), [str(int(v)) for v in n2s])
-                ax.set_xlabel(f"τ₂{ct.brackets(tu)}")
+                ax.set_xlabel(f"τ₂{units.brackets(tu)}")
                 if c == 0:
                     ax.set_ylabel("N₂")
-                facet_txt = ", ".join(f"{_SYMBOL.get(k, k)} = {cc.fmt(v)}"
+                facet_txt = ", ".join(f"{_SYMBOL.get(k, k)} = {cr.fmt(v)}"
                                       for k, v in facet.items())
                 ax.set_title(f"{label}\n{facet_txt}" if r == 0 else facet_txt)
             sm = mpl.cm.ScalarMappable(norm=norm, cmap=cmap)
@@ -560,13 +573,13 @@ def _real_time_line(ax: Any, context: Mapping) -> None:
     """The control period ``tau_Delta`` in wall-clock seconds (the real-time limit), or a
     legend note when the process's time unit is not convertible to seconds."""
     dt = float(context["dt"])
-    proc = ct.process_of(context)
-    tu = ct.time_unit(proc)
-    per_unit = ct.seconds_per_time_unit(proc)
-    period = f"control period τ_Δ = {cc.fmt(dt)}{' ' + tu if tu else ''}"
+    proc = units.process_of(context)
+    tu = units.time_unit(proc)
+    per_unit = units.seconds_per_time_unit(proc)
+    period = f"control period τ_Δ = {cr.fmt(dt)}{' ' + tu if tu else ''}"
     if per_unit is not None:
         if tu != "s":
-            period += f" = {cc.fmt(dt * per_unit)} s"
+            period += f" = {cr.fmt(dt * per_unit)} s"
         ax.axhline(dt * per_unit, color="#D55E00", lw=1.0, ls="--",
                    label=f"{period} (real-time limit)")
     else:  # a time unit not convertible to seconds: no wall-clock limit can be drawn
@@ -575,19 +588,19 @@ def _real_time_line(ax: Any, context: Mapping) -> None:
 
 
 def scaling_figure(df: pd.DataFrame, context: Mapping) -> Figure:
-    """The solve-time scaling study (the table of :func:`ccmpc.tables.scaling_table`).
+    """The solve-time scaling study (the table of :func:`ccmpc.report.tables.scaling_table`).
 
     Left, log-log: median per-step solve time against ``k_hat`` for the single-timescale
     ``MPC(tau_Delta)`` and the multi-timescale MPC (the main segments with the last ``N``
     varied), a band from the median to the 95th percentile, and each series' fitted power law
-    ``t = c k_hat^b`` (:func:`ccmpc.tables.scaling_growth`) in the legend; the horizontal line
-    is the control period ``tau_Delta`` in wall-clock seconds. Right (when the study has a
+    ``t = c k_hat^b`` (:func:`ccmpc.report.tables.scaling_growth`) in the legend; the horizontal
+    line is the control period ``tau_Delta`` in wall-clock seconds. Right (when the study has a
     ``timescales`` series): the solve time against the number of timescales ``p`` at the fixed
     ``k_hat``, median with a bar to the 95th percentile, each point labelled with its horizon.
     """
-    proc = ct.process_of(context)
-    tu = ct.time_unit(proc)
-    growth = {(g["series"], g["against"]): g for g in ct.scaling_growth(df)}
+    proc = units.process_of(context)
+    tu = units.time_unit(proc)
+    growth = {(g["series"], g["against"]): g for g in tables.scaling_growth(df)}
     has_p = bool((df["series"] == "timescales").any())
     fig = new_figure(4.1)
     with mpl.rc_context(RC):
@@ -620,7 +633,7 @@ def scaling_figure(df: pd.DataFrame, context: Mapping) -> Figure:
                 xx = np.geomspace(x.min(), x.max(), 50)
                 ax.plot(xx, fit["prefactor_s"] * xx ** fit["exponent"], color=st["color"],
                         lw=1.0, ls=(0, (5, 3)), alpha=0.8,
-                        label=f"  fit t ≈ {ct.fit_label(fit, 'k̂')} (R² {fit['r2']:.2f})")
+                        label=f"  fit t ≈ {tables.fit_label(fit, 'k̂')} (R² {fit['r2']:.2f})")
             if series == "multi-timescale":
                 for xv, mv, n in zip(x, med, done["decisions"], strict=True):
                     ax.annotate(f"N={int(n)}", (xv, mv), xytext=(2, -10),
@@ -684,11 +697,11 @@ def run_figure(traj: pd.DataFrame | None, summary: Mapping, context: Mapping) ->
     segs = run.get("segments", [])
     title = f"{summary.get('run_id', '?')}"
     if segs:
-        horizon = ", ".join(f"N={s['N']} tau={cc.fmt(s['tau'])}" for s in segs)
-        title += f"  ({horizon}, beta={cc.fmt(segs[0]['beta'])})"
-    proc = ct.process_of(context)
-    xs_cols, us_cols = ct.state_columns(proc), ct.input_columns(proc)
-    shared = ct.common_unit(proc["states"])
+        horizon = ", ".join(f"N={s['N']} tau={cr.fmt(s['tau'])}" for s in segs)
+        title += f"  ({horizon}, beta={cr.fmt(segs[0]['beta'])})"
+    proc = units.process_of(context)
+    xs_cols, us_cols = units.state_columns(proc), units.input_columns(proc)
+    shared = units.common_unit(proc["states"])
     state_groups = ([list(range(len(xs_cols)))] if shared is not None
                     else [[i] for i in range(len(xs_cols))])
     nax = len(state_groups) + len(us_cols) + 1
@@ -714,7 +727,7 @@ def run_figure(traj: pd.DataFrame | None, summary: Mapping, context: Mapping) ->
                         label=symbol(proc["states"][i]["name"]))
             names = ", ".join(symbol(proc["states"][i]["name"]) for i in group)
             unit = proc["states"][group[0]]["unit"]
-            ax.set_ylabel(f"{names}{ct.brackets(unit)}")
+            ax.set_ylabel(f"{names}{units.brackets(unit)}")
             if len(group) > 1:
                 ax.legend(loc="lower right", frameon=False, ncol=len(group))
         applied = traj.iloc[:-1]
@@ -723,7 +736,7 @@ def run_figure(traj: pd.DataFrame | None, summary: Mapping, context: Mapping) ->
             ax.step(applied["t"], applied[col], where="post", color="black")
             for v in context["bounds"]["u"][j]:
                 ax.axhline(float(v), **BOUND_STYLE)
-            ax.set_ylabel(f"{symbol(var['name'])}{ct.brackets(var['unit'])}")
+            ax.set_ylabel(f"{symbol(var['name'])}{units.brackets(var['unit'])}")
         axd = axes[-1]
         axd.plot(traj["t"], _positive(traj["distance"]), color="black", lw=1.0, label="d")
         axd.plot(traj["t"], _positive(traj["envelope"]), color="#E69F00", ls="--",
@@ -740,17 +753,20 @@ def run_figure(traj: pd.DataFrame | None, summary: Mapping, context: Mapping) ->
 def run_label(run_id: str, summary: Mapping | None) -> str:
     """Legend label of a run in the paper's notation, e.g. ``MPC(1,10) (main)``,
     ``MPC(1) single-timescale``, ``unconstrained MPC(1,10)``, ``contraction controller``."""
-    from ccmpc.report.tables import method_label, run_segments
-
     segs = run_segments(summary or {})
     controller = (summary or {}).get("controller", "mpc")
-    if controller == "contraction_controller" or run_id.endswith("contraction_controller"):
+    try:  # a scenario's or robustness case's run: the role of the run it repeats
+        base = _role(cr.parse_run_id(run_id)["base"] or run_id)
+    except ValueError:
+        base = None
+    if controller == "contraction_controller" or base == "contraction_controller":
         return "contraction controller"
-    method = method_label(segs, controller) if segs else run_id
-    if run_id == "main":
+    method = units.method_label(segs, controller) if segs else run_id
+    role = _role(run_id)
+    if role == "main":
         return f"{method} (main)"
-    if run_id == "baseline-single_timescale":
+    if role == "single_timescale":
         return f"{method} single-timescale"
-    if run_id == "baseline-short_horizon":
+    if role == "short_horizon":
         return f"{method} equal effort"
     return method

@@ -1,59 +1,26 @@
-"""Rerun recordings (``.rrd``) of one closed-loop run, laid out by a blueprint.
+"""Rerun recordings (``.rrd``) of one closed-loop run, laid out by a blueprint (rerun-sdk 0.41).
 
-Written against the installed rerun-sdk 0.41 API:
+One private :class:`rerun.RecordingStream` per call (never the global recording); time series
+go through :meth:`RecordingStream.send_columns` on one duration timeline ``time`` (the process's
+time in seconds when its unit is one of :data:`ccmpc.report.units.SECONDS_PER_UNIT`); the
+blueprint is stored as the default and active one; the file is written to a hidden temporary
+file beside ``path`` and replaced onto it. No viewer, network or analytics is touched.
 
-* one private :class:`rerun.RecordingStream` per call (``application_id="ccmpc"``,
-  ``recording_id=run_id``), never the global recording, so several recordings can be written in
-  one process;
-* time series go through :meth:`RecordingStream.send_columns` with one
-  :class:`rerun.TimeColumn` ``time`` (a *duration* timeline, one tick per step: the process's
-  time converted to seconds when its unit is one of :data:`ccmpc.tables.SECONDS_PER_UNIT`, e.g.
-  minutes, else its values taken as seconds);
-* the blueprint is stored in the same file with
-  ``RecordingStream.send_blueprint(bp, make_active=True, make_default=True)`` right after
-  ``RecordingStream.save(tmp)``: it becomes the default of the ``ccmpc`` application *and* is
-  activated on load, even if the viewer cached another layout for that application;
-* the file is written to a hidden temporary file in the destination folder, flushed,
-  disconnected (which closes the file and writes the RRD footer) and then :func:`os.replace`-d
-  onto ``path``.
+Names, labels and units come from ``meta["process"]``
+(:meth:`ccmpc.processes.base.Process.describe`); without it the states are ``x1..xn``, the
+input ``u`` (``u1..um``). Entity paths use the trajectory's generic column names::
 
-Names, labels and units come from ``meta["process"]`` (:meth:`ccmpc.models.Process.describe`);
-without it the states are ``x1..xn``, the input ``u`` (``u1..um``), with no units. Entity paths
-use the trajectory's generic column names (``x1..xn``, ``u`` or ``u1..um``)::
-
-    states/{x1..xn,ref_x1..ref_xn}      states and targets (series named by the process)
-    input/{u,u_min,u_max}               applied input and its bounds (``u1, u1_min, ...``
-                                        when m > 1)
-    distance/{d,envelope}               Riemannian distance d(x_k, x*_k) and its guaranteed bound
-    distance/{log10_d,log10_envelope}   the same in log10: Rerun 0.41 has no log axis for plots
-    solver/{solve_time_ms,iterations,slack,fallback}
-    solver/status                       TextLog, one line per step (level by status)
-    solver/status_lane                  StateChange, a colour lane per status
-    plan/{x1..xn,u}                     predicted horizon at each step (LineStrips2D + Points2D)
-    plan/past/..., plan/ref/...         measured history and target for the same 2D views
-    plan/guides, plan/u_guides          axes of the plan views (``plan/guides_x1`` ... when the
-                                        states' units differ: one plan view per state)
-    config                              TextDocument (Markdown with the run's config as YAML)
+    states/{x1..xn,ref_x1..ref_xn}      states and targets
+    input/{u,u_min,u_max}               applied input and its bounds (``u1, u1_min, ...``)
+    distance/{d,envelope}               d(x_k, x*_k) and its guaranteed bound (shrinking_Rdist)
+    distance/{log10_d,log10_envelope}   the same in log10 (Rerun has no log axis for plots)
+    solver/{solve_time_ms,iterations,slack,fallback}, solver/status, solver/status_lane
+    plan/{x1..xn,u}, plan/past/..., plan/ref/..., plan/guides, plan/u_guides
+                                        the predicted horizon at each step against time ahead
+    config                              the run's config as YAML (Markdown)
 
 States that share a unit share one time-series view and one plan view; states of different
-units (e.g. a concentration and a temperature) get one of each per state.
-
-The plan views use *time ahead* (``plan_t``, in the process's time unit) on the horizontal axis:
-a Spatial2DView has no axes of its own, points +y down and keeps a 1:1 aspect, so each plan
-entity carries a static :class:`rerun.Transform3D` that flips y and rescales time for display
-only (the logged positions stay in the process's units), and the guides entities draw the
-bounds, "now" and labelled ticks at the non-uniform horizon knots. The last ``plan_t[-1]`` of
-measured data are drawn to the left of "now" so the prediction is seen against what happened
-(absolute time would not fit: the view cannot follow the time cursor).
-
-Analytics and network: the SDK collects usage analytics only in viewer/catalog code paths
-(``re_analytics``, switched off by ``rerun analytics disable``, which writes
-``analytics_enabled: false`` to ``~/.config/rerun/analytics.json``, or by the env var ``CI``;
-``FORCE_RERUN_ANALYTICS`` forces it on). There is no ``RERUN_ANALYTICS`` variable in 0.41. This
-module only creates a buffered stream and a file sink: it never spawns or connects to a viewer,
-never serves gRPC and never initialises the analytics pipeline (checked with strace: no
-``socket``/``connect`` calls and no analytics config read). Process-wide state (environment,
-global strict mode, global recording) is left untouched.
+units get one of each per state.
 """
 
 from __future__ import annotations
@@ -71,7 +38,7 @@ import yaml
 from rerun.error_utils import catch_and_log_exceptions
 
 from ccmpc.io import atomic_path, to_jsonable
-from ccmpc.report import tables as ct
+from ccmpc.report import units
 
 __all__ = ["APPLICATION_ID", "REQUIRED_COLUMNS", "TIMELINE", "required_columns",
            "write_recording"]
@@ -87,8 +54,8 @@ SOLVER_COLUMNS = ("status", "solve_time_s", "iterations", "distance", "envelope"
 def required_columns(n: int = 2, m: int = 1) -> tuple[str, ...]:
     """The trajectory columns a recording needs: ``t, x1..xn, ref_x1..ref_xn, u`` (``u1..um``)
     and the solver columns."""
-    xs = ct.state_columns(n)
-    return ("t", *xs, *[f"ref_{c}" for c in xs], *ct.input_columns(m), *SOLVER_COLUMNS)
+    xs = units.state_columns(n)
+    return ("t", *xs, *[f"ref_{c}" for c in xs], *units.input_columns(m), *SOLVER_COLUMNS)
 
 
 REQUIRED_COLUMNS = required_columns(2, 1)  # two states, one input
@@ -206,7 +173,7 @@ def _bounds(value: Any, key: str) -> np.ndarray:
 def _process(desc: Mapping[str, Any] | None, n: int, m: int) -> dict[str, Any]:
     """The process description (checked against the bounds), or generic names without units."""
     if not desc:
-        proc = ct.generic_process(n, m)
+        proc = units.generic_process(n, m)
         for v in proc["states"] + proc["inputs"]:
             v["label"] = v["name"]
         return proc
@@ -245,8 +212,8 @@ def _columns(trajectory: pd.DataFrame, proc: Mapping[str, Any]) -> dict[str, np.
     t = out["t"]
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise ValueError("trajectory: 't' must be finite and strictly increasing")
-    out["clock"] = t * (ct.seconds_per_time_unit(proc) or 1.0)
-    us = np.column_stack([out[c] for c in ct.input_columns(proc["m"])]) if len(t) else \
+    out["clock"] = t * (units.seconds_per_time_unit(proc) or 1.0)
+    us = np.column_stack([out[c] for c in units.input_columns(proc["m"])]) if len(t) else \
         np.zeros((0, proc["m"]))
     out["applied"] = np.all(np.isfinite(us), axis=1)
     return out
@@ -296,9 +263,9 @@ def _state_groups(proc: Mapping[str, Any], x_bounds: np.ndarray) -> list[dict[st
 
     Each group: ``cols`` (trajectory columns), ``idx``, ``unit``, ``range`` (bounds), ``title``
     and ``guides`` (entity of its plan-view axes)."""
-    cols = ct.state_columns(proc["n"])
+    cols = units.state_columns(proc["n"])
     states = proc["states"]
-    if ct.common_unit(states) is not None:
+    if units.common_unit(states) is not None:
         idx = list(range(len(cols)))
         names = ", ".join(s["name"] for s in states)
         return [{"cols": cols, "idx": idx, "unit": states[0]["unit"],
@@ -368,7 +335,7 @@ def _log_config(rec: rr.RecordingStream, meta: Mapping[str, Any],
                        for s in proc["states"])
     inputs = ", ".join(_with_unit(f"{v['name']} ({v['label']})", v["unit"])
                        for v in proc["inputs"])
-    if ct.seconds_per_time_unit(proc) is not None:
+    if units.seconds_per_time_unit(proc) is not None:
         clock = f"the `time` timeline is the run's time t [{tu}] as a duration"
     else:
         clock = (f"the `time` timeline shows the run's time t{' [' + tu + ']' if tu else ''} "
@@ -393,14 +360,14 @@ def _log_series(rec: rr.RecordingStream, d: dict[str, np.ndarray], proc: Mapping
     t, clock = d["t"], d["clock"]
     if t.size == 0:
         return
-    for i, (col, st) in enumerate(zip(ct.state_columns(proc["n"]), proc["states"], strict=True)):
+    for i, (col, st) in enumerate(zip(units.state_columns(proc["n"]), proc["states"], strict=True)):
         color = _STATE_COLORS[i % len(_STATE_COLORS)]
         _scalars(rec, f"states/{col}", clock, d[col], _with_unit(st["name"], st["unit"]), color,
                  width=2.0)
         _scalars(rec, f"states/ref_{col}", clock, d[f"ref_{col}"],
                  _with_unit(f"{st['name']}*", st["unit"]), color, width=1.0, step=True)
     ones = np.ones_like(t)
-    for j, (col, var) in enumerate(zip(ct.input_columns(proc["m"]), proc["inputs"],
+    for j, (col, var) in enumerate(zip(units.input_columns(proc["m"]), proc["inputs"],
                                        strict=True)):
         color = _INPUT_COLORS[j % len(_INPUT_COLORS)]
         _scalars(rec, f"input/{col}", clock, d[col], _with_unit(var["name"], var["unit"]), color,
@@ -561,7 +528,7 @@ def _log_plan(
 
     if "plan_u" not in plan:
         return
-    for j, (col, var) in enumerate(zip(ct.input_columns(proc["m"]), proc["inputs"],
+    for j, (col, var) in enumerate(zip(units.input_columns(proc["m"]), proc["inputs"],
                                        strict=True)):
         color = _INPUT_COLORS[j % len(_INPUT_COLORS)]
         u_lo, u_hi = float(u_bounds[j, 0]), float(u_bounds[j, 1])
@@ -675,7 +642,7 @@ def _blueprint(
             contents=contents,
             axis_y=rrb.ScalarAxis(range=_padded(*g["range"])),
         ))
-    for j, (col, var) in enumerate(zip(ct.input_columns(proc["m"]), proc["inputs"],
+    for j, (col, var) in enumerate(zip(units.input_columns(proc["m"]), proc["inputs"],
                                        strict=True)):
         label = f"{var['label'][:1].upper()}{var['label'][1:]} {var['name']}"
         left.append(rrb.TimeSeriesView(
@@ -721,7 +688,7 @@ def _blueprint(
             right.append(_plan_view(f"Plan: {names} ({ahead}{unit})",
                                     contents + [f"+ {g['guides']}"], window, g["range"]))
         if "plan_u" in plan:
-            for j, (col, var) in enumerate(zip(ct.input_columns(proc["m"]), proc["inputs"],
+            for j, (col, var) in enumerate(zip(units.input_columns(proc["m"]), proc["inputs"],
                                                strict=True)):
                 unit = f", {var['unit']}" if var["unit"] else ""
                 right.append(_plan_view(

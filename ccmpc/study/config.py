@@ -1,9 +1,10 @@
-"""Study configuration: loading, schema and semantic validation, the config-to-objects step.
+"""Study configuration: loading, schema and semantic validation.
 
 The JSON schema (``workflow/schemas/config.schema.yaml``) checks types, enums, signs and unknown
 keys; :func:`validate` then checks what a schema cannot express (interval order, region inside
 bounds, targets that are equilibria reachable with ``u`` in ``U``, ...). Every failure raises
-:class:`ConfigError` whose message is one line naming the offending field.
+:class:`ConfigError` whose message is one line naming the offending field. The runs a valid
+config describes, and their paths, are :mod:`ccmpc.study.runs`.
 """
 
 from __future__ import annotations
@@ -20,16 +21,13 @@ import yaml
 
 from ccmpc.processes import MODELS, make_process, params_with_defaults
 from ccmpc.processes.base import Process
+from ccmpc.study.errors import ConfigError
+from ccmpc.study.runs import base_run_ids, fmt, is_close, predicted_steps
+
+__all__ = ["SCHEMA_PATH", "ConfigError", "copy_tree", "load", "load_schema", "validate",
+           "validate_schema"]
 
 SCHEMA_PATH = Path(__file__).resolve().parents[2] / "workflow" / "schemas" / "config.schema.yaml"
-
-
-class ConfigError(ValueError):
-    """An invalid study configuration; ``str(err)`` is one line naming the field."""
-
-    def __init__(self, field: str, message: str):
-        self.field = field
-        super().__init__(f"config error: {field}: {message}")
 
 
 def copy_tree(obj: Any) -> Any:
@@ -196,7 +194,7 @@ def validate(cfg: Any) -> dict:
         pass
     _validate_scenario("scenario", cfg["scenario"], process, plant["model"], xbox, ubox, rbox,
                        plant["dt"])
-    base_ids = ["main"] + [f"baseline-{name}" for name in cfg["baselines"]]
+    base_ids = base_run_ids(cfg)
     for sid, scen in cfg["scenarios"].items():
         field = f"scenarios.{sid}"
         _validate_scenario(field, scen, process, plant["model"], xbox, ubox, rbox, plant["dt"])
@@ -356,291 +354,3 @@ def _validate_scaling(cfg: dict) -> None:
             raise ConfigError(f, f"the same segments N x tau as scaling.timescales"
                                  f"[{seen[horizon]}] (one run id per horizon)")
         seen[horizon] = j
-
-
-def fmt(value: float) -> str:
-    """Canonical text of a number in file names: ``10.0 -> '10'``, ``0.3 -> '0.3'``."""
-    text = f"{float(value):.10g}"
-    return text
-
-
-def segments(cfg: dict, segs: list[dict] | None = None) -> list[dict]:
-    """Segments (default the MPC's, ``mpc.segments``) with each ``beta`` filled in from
-    ``mpc.beta``."""
-    beta = cfg["mpc"]["beta"]
-    return [{"tau": float(s["tau"]), "N": int(s["N"]), "beta": float(s.get("beta", beta))}
-            for s in (cfg["mpc"]["segments"] if segs is None else segs)]
-
-
-def sweep_points(cfg: dict) -> list[dict]:
-    """Every combination of the sweep lists, each as ``{id, beta, segments}``."""
-    base = segments(cfg)
-    sw = cfg["sweep"]
-    out = []
-    for beta in sw["beta"]:
-        for n1 in sw.get("N1", [base[0]["N"]]):
-            for tau1 in sw.get("tau1", [base[0]["tau"]]):
-                for n2 in sw.get("N2", [base[1]["N"]] if len(base) > 1 else [None]):
-                    for tau2 in sw.get("tau2", [base[1]["tau"]] if len(base) > 1 else [None]):
-                        segs = [{"tau": float(tau1), "N": int(n1), "beta": float(beta)}]
-                        if n2 is not None:
-                            segs.append({"tau": float(tau2), "N": int(n2), "beta": float(beta)})
-                        segs += [dict(s, beta=float(beta)) for s in base[2:]]
-                        pid = f"beta{fmt(beta)}_N1-{n1}_tau1-{fmt(tau1)}"
-                        if n2 is not None:
-                            pid += f"_N2-{n2}_tau2-{fmt(tau2)}"
-                        out.append({"id": pid, "beta": float(beta), "segments": segs})
-    return out
-
-
-def predicted_steps(segs: list[dict], dt: float) -> int:
-    """``k_hat = sum_i N_i tau_i / tau_Delta``, paper equation (tausteps)."""
-    return int(round(sum(s["N"] * s["tau"] for s in segs) / dt))
-
-
-def metric_pairs(cfg: dict) -> list[tuple[float, float]]:
-    """Every ``(tau, beta)`` the study needs a metric for: MPC, baselines, sweep, scaling."""
-    pairs = {(s["tau"], s["beta"]) for s in segments(cfg)}
-    pairs.add((float(cfg["plant"]["dt"]), float(cfg["mpc"]["beta"])))
-    for point in sweep_points(cfg):
-        pairs.update((s["tau"], s["beta"]) for s in point["segments"])
-    for point in scaling_points(cfg):
-        pairs.update((s["tau"], s["beta"]) for s in point["segments"])
-    return sorted(pairs)
-
-
-def is_close(a: float, b: float) -> bool:
-    """Float comparison for config values (wildcards round-trip through :func:`fmt`)."""
-    return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
-
-
-def _base_runs(cfg: dict) -> list[dict]:
-    """``main``, the baselines and the sweep runs (see :func:`runs`)."""
-    segs = segments(cfg)
-    dt = float(cfg["plant"]["dt"])
-    beta = float(cfg["mpc"]["beta"])
-    out = [{"id": "main", "controller": "mpc", "segments": segs}]
-    for name in cfg["baselines"]:
-        if name == "single_timescale":
-            k_hat = predicted_steps(segs, dt)
-            spec = {"controller": "mpc", "segments": [{"tau": dt, "N": k_hat, "beta": beta}]}
-        elif name == "short_horizon":  # equal effort: the main MPC's decisions, tau_Delta each
-            spec = {"controller": "mpc",
-                    "segments": [{"tau": dt, "N": sum(s["N"] for s in segs), "beta": beta}]}
-        elif name == "unconstrained":
-            spec = {"controller": "unconstrained", "segments": segs}
-        else:
-            spec = {
-                "controller": "contraction_controller",
-                "segments": [{"tau": dt, "N": 1, "beta": beta}],
-            }
-        out.append({"id": f"baseline-{name}", **spec})
-    out += [
-        {"id": f"sweep/{p['id']}", "controller": "mpc", "segments": p["segments"]}
-        for p in sweep_points(cfg)
-    ]
-    return out
-
-
-def run_key(spec: dict) -> tuple:
-    """What makes two runs the same closed loop: the controller and its segments
-    ``(tau, N, beta)`` (the plant, scenario and MPC settings are shared by every run on the
-    paper's ``scenario``; the runs of the named ``scenarios`` are never merged with those)."""
-    return (spec["controller"],
-            tuple((fmt(s["tau"]), int(s["N"]), fmt(s["beta"])) for s in spec["segments"]))
-
-
-SCALING_SERIES = ("single-timescale", "multi-timescale", "timescales")
-
-
-def _scaling_candidates(cfg: dict) -> list[dict]:
-    """The points of the solve-time scaling study, each with its own run id (before reuse)."""
-    segs = segments(cfg)
-    dt = float(cfg["plant"]["dt"])
-    beta = float(cfg["mpc"]["beta"])
-    sc = cfg.get("scaling", {})
-    k_main = predicted_steps(segs, dt)
-    out = []
-    ks = [int(k) for k in sc.get("k_hat", [])]
-    if "single_timescale" in cfg.get("baselines", []) and k_main not in ks:
-        ks.append(k_main)  # the baseline is measured anyway: a free point of the series
-    for k in sorted(set(ks)):
-        out.append({"series": "single-timescale", "id": f"scaling/single-k{k}",
-                    "segments": [{"tau": dt, "N": k, "beta": beta}]})
-    if len(segs) > 1:
-        ns = {int(n) for n in sc.get("N_last", [])}
-        if ns:
-            ns.add(segs[-1]["N"])  # the main MPC is on this line
-        for n in sorted(ns):
-            s = [dict(x) for x in segs[:-1]] + [dict(segs[-1], N=n)]
-            out.append({"series": "multi-timescale",
-                        "id": f"scaling/multi-k{predicted_steps(s, dt)}", "segments": s})
-    for lst in sc.get("timescales", []):
-        s = segments(cfg, lst)
-        horizon = "_".join(f"{x['N']}x{fmt(x['tau'])}" for x in s)
-        out.append({"series": "timescales",
-                    "id": f"scaling/p{len(s)}-k{predicted_steps(s, dt)}-{horizon}",
-                    "segments": s})
-    return out
-
-
-def scaling_points(cfg: dict) -> list[dict]:
-    """The solve-time scaling study (``scaling:``), one point per series and horizon.
-
-    Series: ``single-timescale`` (``MPC(tau_Delta)`` with ``N = k_hat`` for every
-    ``scaling.k_hat``, and the ``single_timescale`` baseline's ``k_hat``), ``multi-timescale``
-    (the main segments with the last segment's ``N`` set to each ``scaling.N_last``, and the
-    main MPC itself) and ``timescales`` (each list of ``scaling.timescales``: ``p`` segments at
-    one fixed ``k_hat``). Each point is ``{series, p, k_hat, decisions, segments, run_id}``
-    (``decisions = sum_i N_i``, the steps the NLP predicts). A point that is the same closed loop
-    as another run (:func:`run_key`: ``main``, a baseline, a sweep run or an earlier scaling
-    point) reuses that run's id: nothing is simulated twice.
-    """
-    dt = float(cfg["plant"]["dt"])
-    known = {run_key(r): r["id"] for r in reversed(_base_runs(cfg))}  # the first run wins
-    out = []
-    for cand in _scaling_candidates(cfg):
-        key = run_key({"controller": "mpc", "segments": cand["segments"]})
-        rid = known.setdefault(key, cand["id"])
-        out.append({"series": cand["series"], "p": len(cand["segments"]),
-                    "k_hat": predicted_steps(cand["segments"], dt),
-                    "decisions": sum(int(s["N"]) for s in cand["segments"]),
-                    "segments": cand["segments"], "run_id": rid})
-    return out
-
-
-def scenario_run_id(scenario_id: str, base_id: str) -> str:
-    """The run id of base run ``base_id`` (``main``, ``baseline-<name>``) on the named scenario
-    ``scenarios.<scenario_id>``: ``scenario-<scenario_id>/<base_id>``."""
-    return f"scenario-{scenario_id}/{base_id}"
-
-
-def named_scenario(cfg: dict, scenario_id: str) -> dict:
-    """The scenario ``scenarios.<scenario_id>`` in the shape of ``scenario`` (``x0``, ``t_end``,
-    ``targets`` and its ``price`` if any; its ``runs`` list left out)."""
-    try:
-        scen = cfg.get("scenarios", {})[scenario_id]
-    except KeyError:
-        raise ConfigError("scenarios", f"no scenario {scenario_id!r} in this config") from None
-    return {k: copy.deepcopy(scen[k]) for k in ("x0", "t_end", "targets", "price") if k in scen}
-
-
-def scenario_runs(cfg: dict) -> list[dict]:
-    """The runs of the named scenarios (``scenarios``), in config order: for every scenario id
-    and every base run in its ``runs``, ``{id, controller, segments, scenario, base}`` with the
-    base run's controller and segments, ``scenario`` the scenario id and ``base`` the base run's
-    id; ``id`` is :func:`scenario_run_id`."""
-    base = {r["id"]: r for r in _base_runs(cfg)}
-    sweep_ids = [r for r in base if r.startswith("sweep/")]
-    out = []
-    for sid, scen in cfg.get("scenarios", {}).items():
-        for j, entry in enumerate(scen.get("runs", ["main"])):
-            for bid in (sweep_ids if entry == "sweep" else [entry]):
-                if bid not in base:  # validate() says so first; a config it did not see
-                    raise ConfigError(f"scenarios.{sid}.runs[{j}]",
-                                      f"no run {bid!r} in this config")
-                spec = base[bid]
-                out.append({"id": scenario_run_id(sid, bid), "controller": spec["controller"],
-                            "segments": copy.deepcopy(spec["segments"]), "scenario": sid,
-                            "base": bid})
-    return out
-
-
-def robustness_run_id(case_id: str, base_id: str) -> str:
-    """The run id of base run ``base_id`` under ``robustness.cases.<case_id>``:
-    ``robust-<case_id>/<base_id>``."""
-    return f"robust-{case_id}/{base_id}"
-
-
-def robustness_runs(cfg: dict) -> list[dict]:
-    """The robustness runs (``robustness``): for every case and every base run in
-    ``robustness.runs``, ``{id, controller, segments, robustness, base}`` on the paper's
-    scenario, ``robustness`` the case id."""
-    rob = cfg.get("robustness", {})
-    base = {r["id"]: r for r in _base_runs(cfg)}
-    out = []
-    for cid in rob.get("cases", {}):
-        for j, bid in enumerate(rob.get("runs", ["main"])):
-            if bid not in base:
-                raise ConfigError(f"robustness.runs[{j}]", f"no run {bid!r} in this config")
-            out.append({"id": robustness_run_id(cid, bid), "controller": base[bid]["controller"],
-                        "segments": copy.deepcopy(base[bid]["segments"]), "robustness": cid,
-                        "base": bid})
-    return out
-
-
-def runs(cfg: dict) -> list[dict]:
-    """Every closed-loop run of the study: ``main``, ``baseline-<name>``, ``sweep/<id>``, the
-    scaling runs ``scaling/single-k<k>``, ``scaling/multi-k<k>``, ``scaling/p<p>-k<k>-<NxTau>_..``
-    and the named scenarios' runs ``scenario-<id>/<base run>``.
-
-    Each run is ``{id, controller, segments}`` with ``controller`` one of ``mpc`` (constrained),
-    ``unconstrained`` (the economic MPC without contraction constraints) and
-    ``contraction_controller`` (equation (ctl int taus) alone). ``single_timescale`` is
-    ``MPC(tau_Delta)`` with the same number of predicted plant steps ``k_hat`` as the main MPC.
-    The scaling runs (:func:`scaling_points`) are listed only when no other run is the same
-    closed loop. The runs of a named scenario (:func:`scenario_runs`, its sweep included when
-    its ``runs`` name ``sweep``) also carry ``scenario`` (its id) and ``base`` (the base run they
-    repeat on it); the robustness runs ``robust-<case>/<base run>`` (:func:`robustness_runs`)
-    carry ``robustness`` (the case id) and ``base``; every other run uses ``scenario``.
-    ``short_horizon`` is ``MPC(tau_Delta)`` with ``N = sum_i N_i``, the main MPC's decisions.
-    """
-    out = _base_runs(cfg)
-    seen = {r["id"] for r in out}
-    for point in scaling_points(cfg):
-        if point["run_id"] not in seen:
-            seen.add(point["run_id"])
-            out.append({"id": point["run_id"], "controller": "mpc",
-                        "segments": point["segments"]})
-    out += scenario_runs(cfg)
-    out += robustness_runs(cfg)
-    return out
-
-
-def run_spec(cfg: dict, run_id: str) -> dict:
-    """The run with id ``run_id`` (see :func:`runs`); a clear error if there is none."""
-    for spec in runs(cfg):
-        if spec["id"] == run_id:
-            return {
-                **spec,
-                "metric_files": [metric_file(s["tau"], s["beta"]) for s in spec["segments"]],
-            }
-    raise ConfigError("run", f"no run {run_id!r} in this config")
-
-
-def metric_file(tau: float, beta: float) -> str:
-    """Path of the stage-1 artifact of ``(tau, beta)``."""
-    return f"results/metrics/tau{fmt(tau)}_beta{fmt(beta)}.json"
-
-
-def run_metric_files(spec: dict) -> list[str]:
-    """The metric artifacts a run needs (one per distinct segment ``(tau, beta)``; baselines
-    without constraints still use the first one for the distance column and the audit)."""
-    seen: list[str] = []
-    for s in spec["segments"]:
-        f = metric_file(s["tau"], s["beta"])
-        if f not in seen:
-            seen.append(f)
-    return seen
-
-
-def case_config(cfg: dict, run_id: str) -> dict:
-    """The config slice a closed-loop run depends on (its Snakemake ``params``): changing
-    another part of the config (e.g. the sweep lists) does not invalidate it.
-
-    Its ``scenario`` is the one the run simulates: the paper's ``scenario``, or for a run of a
-    named scenario (``run.scenario`` is its id) ``scenarios.<id>`` (:func:`named_scenario`);
-    the other named scenarios are not part of the slice. A robustness run's slice has the
-    case's plant discretisation in ``plant`` and its disturbance, noise and seed in
-    ``perturbation`` (:func:`ccmpc.simulate.perturbations_from`)."""
-    keys = ("plant", "bounds", "region", "scenario", "audit")
-    mpc = {k: v for k, v in cfg["mpc"].items() if k not in ("segments", "beta")}
-    spec = run_spec(cfg, run_id)
-    case = {**{k: copy.deepcopy(cfg[k]) for k in keys}, "mpc": mpc, "run": spec}
-    if spec.get("scenario") is not None:
-        case["scenario"] = named_scenario(cfg, spec["scenario"])
-    if spec.get("robustness") is not None:  # the plant as the case has it, and its perturbation
-        rc = copy.deepcopy(cfg["robustness"]["cases"][spec["robustness"]])
-        case["plant"]["discretisation"] = rc.pop("plant", "exact")
-        case["perturbation"] = rc
-    return case

@@ -1,8 +1,8 @@
 # Stage 4: tables and figures from the artifacts of stages 1-3, flagged for the HTML report
 # (`snakemake --report reports/report.html`; captions in workflow/report/*.rst).
 #
-# Needs from the Snakefile: `config` (validated) and `ccmpc_config` (the module). Provides
-# STAGE4_OUTPUTS, every final output of this stage, for `rule all`.
+# Needs common.smk (STAGE4_* and the registries); its STAGE4_OUTPUTS are every final output of
+# this stage, for `rule all`.
 #
 # Tables: `<name>.csv` (data, full precision), `<name>.html` (the same rounded, shown full width
 # in the report and embedded in its caption), `headline.html` (Table I and the baselines,
@@ -18,37 +18,30 @@
 # grows with the sweep (22.7 s, 225 MB for 36 runs: 0.6 s per figure), so it is a cluster job:
 # mem_mb 500, runtime 15 min (about 1400 figures at that rate).
 
-from ccmpc.report import tables as ccmpc_tables
-
-STAGE4_CONTEXT = ccmpc_tables.study_context(config)
-STAGE4_OUTPUTS = ccmpc_tables.stage4_outputs(config)
-STAGE4_RESULTS = "4. Results"
-STAGE4_COMPARED = ["main"] + [f"baseline-{b}" for b in config["baselines"]]
-STAGE4_SWEEP = ccmpc_config.sweep_points(config)
-
-
 rule tabulate:
     input:
-        summaries=expand("results/sims/{run}/summary.json", run=STAGE4_CONTEXT["runs"]),
-        metrics=[ccmpc_config.metric_file(t, b) for t, b in ccmpc_config.metric_pairs(config)],
-        verifications=[ccmpc_tables.verification_file(t, b)
-                       for t, b in ccmpc_config.metric_pairs(config)],
+        summaries=sim_files(STAGE4_CONTEXT["runs"], "summary"),
+        metrics=METRIC_FILES,
+        verifications=VERIFICATION_FILES,
     output:
-        **{name: report(ccmpc_tables.table_file(name, "csv"), caption=f"../report/{name}.rst",
+        **{name: report(ccmpc_runs.table_file(name, "csv"), caption=f"../report/{spec.caption}",
                         category=STAGE4_RESULTS, subcategory="Tables",
-                        labels={"table": title, "file": f"{name}.csv"})
-           for name, title in ccmpc_tables.TABLES.items()},
-        **{f"{name}_html": report(ccmpc_tables.table_file(name, "html"),
-                                  caption=f"../report/{name}.rst", category=STAGE4_RESULTS,
+                        labels={"table": spec.label,
+                                "file": output_file(ccmpc_runs.table_file(name, "csv"))})
+           for name, spec in ccmpc_specs.TABLES.items()},
+        **{f"{name}_html": report(ccmpc_runs.table_file(name, "html"),
+                                  caption=f"../report/{spec.caption}", category=STAGE4_RESULTS,
                                   subcategory="Tables",
-                                  labels={"table": title, "file": f"{name}.html"})
-           for name, title in ccmpc_tables.TABLES.items()},
-        **{f"{name}_meta": ccmpc_tables.table_file(name, "meta.json")
-           for name in ccmpc_tables.TABLES},
-        headline=ccmpc_tables.HEADLINE_FILE,
-        # written by ccmpc.tables.write_table beside solve_time_scaling.html: the measured
-        # growth alone, for the figure's caption
-        solve_time_scaling_growth=ccmpc_tables.growth_file(),
+                                  labels={"table": spec.label,
+                                          "file": output_file(ccmpc_runs.table_file(name,
+                                                                                    "html"))})
+           for name, spec in ccmpc_specs.TABLES.items()},
+        **{f"{name}_meta": ccmpc_runs.table_file(name, "meta.json")
+           for name in ccmpc_specs.TABLES},
+        headline=ccmpc_runs.HEADLINE_FILE,
+        # written by ccmpc.report.tables.write_table beside solve_time_scaling.html: the
+        # measured growth alone, for the figure's caption
+        solve_time_scaling_growth=ccmpc_runs.growth_file(),
     params:
         context=STAGE4_CONTEXT,
     log:
@@ -66,15 +59,15 @@ rule tabulate:
 
 rule plot_simulation:
     input:
-        summaries=expand("results/sims/{run}/summary.json", run=STAGE4_COMPARED),
-        trajectories=expand("results/sims/{run}/trajectory.parquet", run=STAGE4_COMPARED),
+        summaries=sim_files(STAGE4_COMPARED, "summary"),
+        trajectories=sim_files(STAGE4_COMPARED, "trajectory"),
     output:
-        png=report(ccmpc_tables.figure_file("simulation", "png"),
-                   caption="../report/simulation.rst", category=STAGE4_RESULTS,
-                   subcategory="Figures",
-                   labels={"figure": ccmpc_tables.FIGURES["simulation"],
-                           "file": "simulation.png"}),
-        svg=ccmpc_tables.figure_file("simulation", "svg"),
+        png=report(ccmpc_runs.figure_file("simulation", "png"),
+                   caption=f"../report/{ccmpc_specs.FIGURES['simulation'].caption}",
+                   category=STAGE4_RESULTS, subcategory="Figures",
+                   labels={"figure": ccmpc_specs.FIGURES["simulation"].label,
+                           "file": output_file(ccmpc_runs.figure_file("simulation", "png"))}),
+        svg=ccmpc_runs.figure_file("simulation", "svg"),
     params:
         figure="simulation",
         runs=STAGE4_COMPARED,
@@ -96,42 +89,41 @@ rule plot_simulation:
 # labelled by their base runs (main, baseline-<name>), against its targets.
 use rule plot_simulation as plot_scenario with:
     input:
-        summaries=lambda w: [f"results/sims/{r['run_id']}/summary.json"
-                             for r in ccmpc_tables.scenario_runs_of(STAGE4_CONTEXT, w.scenario)],
-        trajectories=lambda w: [
-            f"results/sims/{r['run_id']}/trajectory.parquet"
-            for r in ccmpc_tables.scenario_runs_of(STAGE4_CONTEXT, w.scenario)],
+        summaries=scenario_files("summary"),
+        trajectories=scenario_files("trajectory"),
     output:
-        png=report(ccmpc_tables.scenario_figure_file("{scenario}", "png"),
-                   caption="../report/scenario_figure.rst", category=STAGE4_RESULTS,
-                   subcategory="Figures",
-                   labels={"figure": "scenario {scenario}", "file": "scenario-{scenario}.png"}),
-        svg=ccmpc_tables.scenario_figure_file("{scenario}", "svg"),
+        png=report(ccmpc_runs.scenario_figure_file("{scenario}", "png"),
+                   caption=f"../report/{ccmpc_specs.SCENARIO_FIGURE.caption}",
+                   category=STAGE4_RESULTS, subcategory="Figures",
+                   labels={"figure": ccmpc_specs.SCENARIO_FIGURE.label,
+                           "file": output_file(ccmpc_runs.scenario_figure_file("{scenario}",
+                                                                                "png"))}),
+        svg=ccmpc_runs.scenario_figure_file("{scenario}", "svg"),
     params:
         figure="scenario",
         scenario=lambda w: w.scenario,
-        runs=lambda w: [r["base"]
-                        for r in ccmpc_tables.scenario_runs_of(STAGE4_CONTEXT, w.scenario)],
+        runs=lambda w: [r["base"] for r in scenario_runs(w)],
         context=STAGE4_CONTEXT,
     log:
         "logs/plot_scenario/{scenario}.log",
     benchmark:
         "benchmarks/plot_scenario/{scenario}.tsv"
     wildcard_constraints:
-        scenario=r"[a-z][a-z0-9_]*",
+        scenario=ccmpc_runs.NAME_PATTERN,
     localrule: True  # not inherited from plot_simulation by `use rule`
 
 
 rule plot_distance:
     input:
-        summaries=expand("results/sims/{run}/summary.json", run=STAGE4_COMPARED),
-        trajectories=expand("results/sims/{run}/trajectory.parquet", run=STAGE4_COMPARED),
+        summaries=sim_files(STAGE4_COMPARED, "summary"),
+        trajectories=sim_files(STAGE4_COMPARED, "trajectory"),
     output:
-        png=report(ccmpc_tables.figure_file("distance", "png"),
-                   caption="../report/distance.rst", category=STAGE4_RESULTS,
-                   subcategory="Figures",
-                   labels={"figure": ccmpc_tables.FIGURES["distance"], "file": "distance.png"}),
-        svg=ccmpc_tables.figure_file("distance", "svg"),
+        png=report(ccmpc_runs.figure_file("distance", "png"),
+                   caption=f"../report/{ccmpc_specs.FIGURES['distance'].caption}",
+                   category=STAGE4_RESULTS, subcategory="Figures",
+                   labels={"figure": ccmpc_specs.FIGURES["distance"].label,
+                           "file": output_file(ccmpc_runs.figure_file("distance", "png"))}),
+        svg=ccmpc_runs.figure_file("distance", "svg"),
     params:
         figure="distance",
         runs=STAGE4_COMPARED,
@@ -151,14 +143,14 @@ rule plot_distance:
 
 rule plot_sweep:
     input:
-        table=ccmpc_tables.table_file("sweep", "csv"),
+        table=ccmpc_runs.table_file("sweep", "csv"),
     output:
-        png=report(ccmpc_tables.figure_file("sweep_heatmaps", "png"),
-                   caption="../report/sweep_heatmaps.rst", category=STAGE4_RESULTS,
-                   subcategory="Figures",
-                   labels={"figure": ccmpc_tables.FIGURES["sweep_heatmaps"],
-                           "file": "sweep_heatmaps.png"}),
-        svg=ccmpc_tables.figure_file("sweep_heatmaps", "svg"),
+        png=report(ccmpc_runs.figure_file("sweep_heatmaps", "png"),
+                   caption=f"../report/{ccmpc_specs.FIGURES['sweep_heatmaps'].caption}",
+                   category=STAGE4_RESULTS, subcategory="Figures",
+                   labels={"figure": ccmpc_specs.FIGURES["sweep_heatmaps"].label,
+                           "file": output_file(ccmpc_runs.figure_file("sweep_heatmaps", "png"))}),
+        svg=ccmpc_runs.figure_file("sweep_heatmaps", "svg"),
     params:
         figure="sweep_heatmaps",
         context=STAGE4_CONTEXT,
@@ -177,15 +169,15 @@ rule plot_sweep:
 
 rule plot_solve_time_scaling:
     input:
-        table=ccmpc_tables.table_file("solve_time_scaling", "csv"),
-        growth=ccmpc_tables.growth_file(),  # not drawn: embedded in the report caption
+        table=ccmpc_runs.table_file("solve_time_scaling", "csv"),
+        growth=ccmpc_runs.growth_file(),  # not drawn: embedded in the report caption
     output:
-        png=report(ccmpc_tables.figure_file("solve_time_scaling", "png"),
-                   caption="../report/solve_time_scaling_figure.rst", category=STAGE4_RESULTS,
-                   subcategory="Figures",
-                   labels={"figure": ccmpc_tables.FIGURES["solve_time_scaling"],
-                           "file": "solve_time_scaling.png"}),
-        svg=ccmpc_tables.figure_file("solve_time_scaling", "svg"),
+        png=report(ccmpc_runs.figure_file("solve_time_scaling", "png"),
+                   caption=f"../report/{ccmpc_specs.FIGURES['solve_time_scaling'].caption}",
+                   category=STAGE4_RESULTS, subcategory="Figures",
+                   labels={"figure": ccmpc_specs.FIGURES["solve_time_scaling"].label,
+                           "file": output_file(ccmpc_runs.figure_file("solve_time_scaling", "png"))}),
+        svg=ccmpc_runs.figure_file("solve_time_scaling", "svg"),
     params:
         figure="solve_time_scaling",
         context=STAGE4_CONTEXT,
@@ -202,17 +194,17 @@ rule plot_solve_time_scaling:
         "../scripts/plot_figures.py"
 
 
-# Issue 12: equal effort / equal lookahead, and the sweep on each scenario, from their tables.
+# Equal effort / equal lookahead, and the sweep on each scenario, from their tables.
 use rule plot_sweep as plot_equal_effort with:
     input:
-        table=ccmpc_tables.table_file("equal_effort", "csv"),
+        table=ccmpc_runs.table_file("equal_effort", "csv"),
     output:
-        png=report(ccmpc_tables.figure_file("equal_effort", "png"),
-                   caption="../report/equal_effort_figure.rst", category=STAGE4_RESULTS,
-                   subcategory="Figures",
-                   labels={"figure": ccmpc_tables.FIGURES["equal_effort"],
-                           "file": "equal_effort.png"}),
-        svg=ccmpc_tables.figure_file("equal_effort", "svg"),
+        png=report(ccmpc_runs.figure_file("equal_effort", "png"),
+                   caption=f"../report/{ccmpc_specs.FIGURES['equal_effort'].caption}",
+                   category=STAGE4_RESULTS, subcategory="Figures",
+                   labels={"figure": ccmpc_specs.FIGURES["equal_effort"].label,
+                           "file": output_file(ccmpc_runs.figure_file("equal_effort", "png"))}),
+        svg=ccmpc_runs.figure_file("equal_effort", "svg"),
     params:
         figure="equal_effort",
         context=STAGE4_CONTEXT,
@@ -225,14 +217,14 @@ use rule plot_sweep as plot_equal_effort with:
 
 use rule plot_sweep as plot_scenario_sweep with:
     input:
-        table=ccmpc_tables.table_file("scenario_sweep", "csv"),
+        table=ccmpc_runs.table_file("scenario_sweep", "csv"),
     output:
-        png=report(ccmpc_tables.figure_file("scenario_sweep", "png"),
-                   caption="../report/scenario_sweep_figure.rst", category=STAGE4_RESULTS,
-                   subcategory="Figures",
-                   labels={"figure": ccmpc_tables.FIGURES["scenario_sweep"],
-                           "file": "scenario_sweep.png"}),
-        svg=ccmpc_tables.figure_file("scenario_sweep", "svg"),
+        png=report(ccmpc_runs.figure_file("scenario_sweep", "png"),
+                   caption=f"../report/{ccmpc_specs.FIGURES['scenario_sweep'].caption}",
+                   category=STAGE4_RESULTS, subcategory="Figures",
+                   labels={"figure": ccmpc_specs.FIGURES["scenario_sweep"].label,
+                           "file": output_file(ccmpc_runs.figure_file("scenario_sweep", "png"))}),
+        svg=ccmpc_runs.figure_file("scenario_sweep", "svg"),
     params:
         figure="scenario_sweep",
         context=STAGE4_CONTEXT,
@@ -247,12 +239,13 @@ use rule plot_sweep as plot_scenario_sweep with:
 # its own report item, labelled by the swept parameters.
 rule plot_sweep_runs:
     input:
-        summaries=[f"results/sims/sweep/{p['id']}/summary.json" for p in STAGE4_SWEEP],
-        trajectories=[f"results/sims/sweep/{p['id']}/trajectory.parquet" for p in STAGE4_SWEEP],
+        summaries=sim_files(SWEEP_RUN_IDS, "summary"),
+        trajectories=sim_files(SWEEP_RUN_IDS, "trajectory"),
     output:
-        figures=[report(ccmpc_tables.sweep_run_figure(p["id"]), caption="../report/sweep_run.rst",
+        figures=[report(ccmpc_runs.sweep_run_figure(p["id"]),
+                        caption=f"../report/{ccmpc_specs.SWEEP_RUN_FIGURE.caption}",
                         category="3. Closed loop", subcategory="Sweep runs (figures)",
-                        labels=ccmpc_tables.sweep_point_labels(p, config["sweep"]))
+                        labels=ccmpc_specs.sweep_point_labels(p, config["sweep"]))
                  for p in STAGE4_SWEEP],
     params:
         figure="sweep_runs",

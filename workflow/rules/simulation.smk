@@ -1,9 +1,8 @@
 # Stage 3: closed-loop MPC simulations (main run, baselines, sweep points, scaling runs, the base
 # runs repeated on each named scenario: scenario-<id>/<base run> and scenario-<id>/sweep/<point>,
 # and the robustness runs robust-<case>/<base run>: exact plant, disturbance, noise). A run's
-# params are its config slice (ccmpc.config.case_config), the scenario it simulates included.
-
-RUN_IDS = [r["id"] for r in ccmpc_config.runs(config)]
+# params are its config slice (ccmpc.study.runs.case_config), the scenario it simulates
+# included. Run ids, paths and the input functions: common.smk.
 
 
 # Resources, from benchmarks/simulate_closed_loop/**/*.tsv (max_rss, s) of the full tank and
@@ -20,32 +19,26 @@ SIMULATION_LONG_DECISIONS = 32
 
 rule simulate_closed_loop:
     input:
-        metrics=lambda w: ccmpc_config.run_metric_files(ccmpc_config.run_spec(config, w.run)),
+        metrics=run_metric_files,
     output:
-        summary="results/sims/{run}/summary.json",
-        trajectory="results/sims/{run}/trajectory.parquet",
-        recording=report("results/sims/{run}/trajectory.rrd", caption="../report/recording.rst",
+        summary=ccmpc_runs.sim_file("{run}", "summary"),
+        trajectory=ccmpc_runs.sim_file("{run}", "trajectory"),
+        recording=report(ccmpc_runs.sim_file("{run}", "recording"),
+                         caption="../report/recording.rst",
                          category="3. Closed loop", subcategory="Recordings",
                          labels={"run": "{run}", "file": "recording"}),
-        plan="results/sims/{run}/plan.npz",
+        plan=ccmpc_runs.sim_file("{run}", "plan"),
     params:
-        case=lambda w: ccmpc_config.case_config(config, w.run),
+        case=run_case,
     log:
         "logs/simulate_closed_loop/{run}.log",
     benchmark:
         "benchmarks/simulate_closed_loop/{run}.tsv"
     wildcard_constraints:
-        run=r"main|baseline-[a-z_]+|(sweep|scaling)/[A-Za-z0-9_.\-]+"
-        r"|scenario-[a-z][a-z0-9_]*/(main|baseline-[a-z_]+|sweep/[A-Za-z0-9_.\-]+)"
-        r"|robust-[a-z][a-z0-9_]*/(main|baseline-[a-z_]+)",
+        run=ccmpc_runs.RUN_ID_PATTERN,
     threads: 1
     resources:
         mem_mb=1000,
-        runtime=lambda w: (
-            15
-            if sum(s["N"] for s in ccmpc_config.run_spec(config, w.run)["segments"])
-            <= SIMULATION_LONG_DECISIONS
-            else 60
-        ),
+        runtime=lambda w: 15 if run_of(w).decisions <= SIMULATION_LONG_DECISIONS else 60,
     script:
         "../scripts/simulate_closed_loop.py"

@@ -9,7 +9,7 @@
 
 rule synthesise_metric:
     output:
-        "results/metrics/tau{tau}_beta{beta}.json",
+        ccmpc_runs.metric_file("{tau}", "{beta}"),
     params:
         plant=config["plant"],
         region=config["region"],
@@ -20,8 +20,8 @@ rule synthesise_metric:
     benchmark:
         "benchmarks/synthesise_metric/tau{tau}_beta{beta}.tsv"
     wildcard_constraints:
-        tau=r"[0-9]+(\.[0-9]+)?(e-?[0-9]+)?",
-        beta=r"[0-9]+(\.[0-9]+)?(e-?[0-9]+)?",
+        tau=ccmpc_runs.NUMBER_PATTERN,
+        beta=ccmpc_runs.NUMBER_PATTERN,
     threads: 1
     resources:
         mem_mb=500,

@@ -8,16 +8,16 @@
 
 rule verify_metric:
     input:
-        "results/metrics/tau{tau}_beta{beta}.json",
+        ccmpc_runs.metric_file("{tau}", "{beta}"),
     output:
-        summary="results/verification/tau{tau}_beta{beta}.json",
+        summary=ccmpc_runs.verification_file("{tau}", "{beta}", "summary"),
         figure=report(
-            "results/verification/tau{tau}_beta{beta}.png",
+            ccmpc_runs.verification_file("{tau}", "{beta}", "figure"),
             caption="../report/verification.rst",
             category="2. Verification",
             labels={"tau": "{tau}", "beta": "{beta}"},
         ),
-        pairs="results/verification/tau{tau}_beta{beta}_pairs.csv",
+        pairs=ccmpc_runs.verification_file("{tau}", "{beta}", "pairs"),
     params:
         plant=config["plant"],
         region=config["region"],
@@ -28,8 +28,8 @@ rule verify_metric:
     benchmark:
         "benchmarks/verify_metric/tau{tau}_beta{beta}.tsv"
     wildcard_constraints:
-        tau=r"[0-9]+(\.[0-9]+)?(e-?[0-9]+)?",
-        beta=r"[0-9]+(\.[0-9]+)?(e-?[0-9]+)?",
+        tau=ccmpc_runs.NUMBER_PATTERN,
+        beta=ccmpc_runs.NUMBER_PATTERN,
     threads: 1
     resources:
         mem_mb=500,

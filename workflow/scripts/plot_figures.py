@@ -2,7 +2,7 @@
 plot_sweep, plot_solve_time_scaling, plot_equal_effort, plot_scenario_sweep and plot_sweep_runs
 (``params.figure`` says which).
 
-All drawing is in :mod:`ccmpc.plots`; this script reads the inputs and saves PNG + SVG
+All drawing is in :mod:`ccmpc.report.figures`; this script reads the inputs and saves PNG + SVG
 atomically, with the config slice in the figure metadata. Names, labels and units come from the
 process description in the context (``context["process"]``).
 """
@@ -14,7 +14,7 @@ import pandas as pd
 
 from ccmpc import io
 from ccmpc.report import figures as plots
-from ccmpc.report import tables
+from ccmpc.report import specs, tables, units
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
@@ -23,15 +23,11 @@ log = logging.getLogger("plot_figures")
 ctx = smk.params.context
 which = smk.params.figure
 sources = [str(p) for p in smk.input]
-proc = tables.process_of(ctx)  # names and labels from the process description
+proc = units.process_of(ctx)  # names and labels from the process description
 states = ", ".join(s["label"] for s in proc["states"])
 inputs = ", ".join(v["label"] for v in proc["inputs"])
-TITLES = {"simulation": f"Closed-loop simulation: {states} against the targets, {inputs}",
-          "distance": "Distance d(x_k, x*_k) against the guaranteed envelope",
-          "sweep_heatmaps": "Sweep heat maps over N2 x tau2",
-          "solve_time_scaling": "Per-step solve time against predicted steps k_hat",
-          "equal_effort": "Equal effort and equal lookahead: energy cost and solve time",
-          "scenario_sweep": "The sweep's energy cost on each scenario"}
+TITLES = {name: spec.title.format(states=states, inputs=inputs)
+          for name, spec in specs.FIGURES.items()}
 
 
 def load_runs(summary_paths, trajectory_paths):
@@ -59,8 +55,8 @@ elif which == "scenario":  # params.runs: the base run of each run, for styles a
     sid = smk.params.scenario
     fig = plots.scenario_figure(runs, ctx, sid)
     plots.save_all(fig, [smk.output.png, smk.output.svg],
-                   plots.figure_metadata(f"Named scenario {sid}: {TITLES['simulation']}", ctx,
-                                         sources))
+                   plots.figure_metadata(specs.SCENARIO_FIGURE.title.format(
+                       scenario=sid, simulation=TITLES["simulation"]), ctx, sources))
 elif which in ("sweep_heatmaps", "solve_time_scaling", "equal_effort", "scenario_sweep"):
     df = tables.read_table(smk.input.table)
     draw = {"sweep_heatmaps": plots.sweep_figure, "solve_time_scaling": plots.scaling_figure,
@@ -75,7 +71,7 @@ elif which == "sweep_runs":
                                      strict=True):
         fig = plots.run_figure(traj, summ, ctx)
         plots.save_figure(fig, out, plots.figure_metadata(
-            f"Closed-loop run {summ.get('run_id')}", ctx, [sp]))
+            specs.SWEEP_RUN_FIGURE.title.format(run=summ.get("run_id")), ctx, [sp]))
         log.info("%s (%s) -> %s", summ.get("run_id"), summ.get("status"), out)
 else:
     raise ValueError(f"plot_figures: unknown figure {which!r}")

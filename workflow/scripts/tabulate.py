@@ -1,6 +1,6 @@
 """Stage 4: Table I, the sweep, the baselines and the solve-time scaling -> CSV + sidecar + HTML.
 
-All logic is in :mod:`ccmpc.tables`; this script reads the Snakemake job and writes atomically.
+All logic is in :mod:`ccmpc.report.tables`; this script reads the Snakemake job and writes atomically.
 Column descriptions, headers and units come from the process in the context (``ctx["process"]``).
 """
 
@@ -8,7 +8,7 @@ import logging
 import sys
 
 from ccmpc import io
-from ccmpc.report import tables
+from ccmpc.report import html, tables
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
@@ -25,6 +25,6 @@ for name, df in built.items():
                        meta_path=smk.output[f"{name}_meta"], html_path=smk.output[f"{name}_html"])
     not_done = int((df["status"] != "completed").sum()) if "status" in df.columns else 0
     log.info("%s: %d rows (%d not completed) -> %s", name, len(df), not_done, smk.output[name])
-text = tables.headline_html(built, ctx)
+text = html.headline_html(built, ctx)
 io.write_atomic(smk.output.headline, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 sys.exit(0)

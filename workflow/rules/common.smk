@@ -1,0 +1,57 @@
+# Targets and input functions of the rules. Every run id and path comes from the run registry
+# (ccmpc.study.runs) and every stage-4 output from the output registry (ccmpc.report.specs):
+# the rules name these, they never build or parse an id or a path themselves.
+#
+# Needs from the Snakefile: `config` (validated). Provides the names below.
+
+from ccmpc.report import specs as ccmpc_specs
+from ccmpc.study import runs as ccmpc_runs
+
+RUNS = {spec.id: spec for spec in ccmpc_runs.runs(config)}
+RUN_IDS = list(RUNS)
+METRIC_PAIRS = ccmpc_runs.metric_pairs(config)
+METRIC_FILES = [ccmpc_runs.metric_file(tau, beta) for tau, beta in METRIC_PAIRS]
+VERIFICATION_FILES = [ccmpc_runs.verification_file(tau, beta) for tau, beta in METRIC_PAIRS]
+
+STAGE4_CONTEXT = ccmpc_specs.study_context(config)
+STAGE4_OUTPUTS = ccmpc_specs.stage4_outputs(config)
+STAGE4_RESULTS = "4. Results"
+STAGE4_COMPARED = ccmpc_runs.base_run_ids(config)  # main and the baselines: the paper's figure
+STAGE4_SWEEP = ccmpc_runs.sweep_points(config)
+SWEEP_RUN_IDS = [ccmpc_runs.compose_run_id("sweep", p["id"]) for p in STAGE4_SWEEP]
+
+
+def sim_files(run_ids, what):
+    """The `what` file (summary, trajectory, recording, plan) of each run."""
+    return [ccmpc_runs.sim_file(rid, what) for rid in run_ids]
+
+
+def run_of(wildcards):
+    """The RunSpec of the job's `run` wildcard (a one-line error for an unknown run)."""
+    spec = RUNS.get(wildcards.run)
+    return spec if spec is not None else ccmpc_runs.run_spec(config, wildcards.run)
+
+
+def run_metric_files(wildcards):
+    """The metric artifacts the run needs, each once."""
+    return run_of(wildcards).needed_metric_files
+
+
+def run_case(wildcards):
+    """The config slice of the run (its params)."""
+    return ccmpc_runs.case_config(config, wildcards.run)
+
+
+def scenario_runs(wildcards):
+    """The runs of the named scenario `wildcards.scenario` drawn in its figure."""
+    return ccmpc_specs.scenario_runs_of(STAGE4_CONTEXT, wildcards.scenario)
+
+
+def scenario_files(what):
+    """Input function: the `what` file of each run of the scenario figure's scenario."""
+    return lambda wildcards: sim_files([r["run_id"] for r in scenario_runs(wildcards)], what)
+
+
+def output_file(path):
+    """The file name of an output (its report label)."""
+    return os.path.basename(path)
