@@ -491,11 +491,11 @@ def write_synthetic_study(root: Path, cfg: dict, infeasible: Iterable[tuple[floa
 def build_synthetic_tables(root: Path) -> tuple[dict, object, dict, dict]:
     """Write a synthetic study under ``root`` and build its stage-4 tables:
     ``(cfg, ctx, built, paths)`` with ``paths`` the written artifacts by kind."""
-    from ccmpc.report import tables
+    from ccmpc.report import specs, tables
 
     cfg = synthetic_config()
     written = write_synthetic_study(root, cfg, infeasible=SYNTHETIC_INFEASIBLE)
     paths = {k: [str(root / p) for p in v] for k, v in written.items()}
-    ctx = tables.study_context(cfg)
+    ctx = specs.study_context(cfg)
     built = tables.build_all(ctx, paths["summaries"], paths["metrics"], paths["verifications"])
     return cfg, ctx, built, paths

@@ -17,7 +17,7 @@ from ccmpc import processes
 from ccmpc.control.economics import PriceProfile, stage_weights
 from ccmpc.control.mpc import ImplicitContractionMPC
 from ccmpc.control.paths import Segment
-from ccmpc.report import tables as ct
+from ccmpc.report import specs, tables
 from ccmpc.simulation import (
     ContractionPolicy,
     Disturbance,
@@ -291,7 +291,7 @@ def _summary(rid, controller, segs, **kw):
 
 def test_equal_effort_robustness_and_scenario_sweep_tables():
     cfg = cc.validate(_cfg())
-    ctx = ct.study_context(cfg)
+    ctx = specs.study_context(cfg)
     segs_main = cr.segments(cfg)
     short = [{"tau": 1.0, "N": 4, "beta": 0.3}]
     long = [{"tau": 1.0, "N": 31, "beta": 0.3}]
@@ -310,7 +310,7 @@ def test_equal_effort_robustness_and_scenario_sweep_tables():
                                                "held_steps": 90, "required_ratio": 0.83666},
                                         audit_fraction=0.9, inputs_in_U=True),
     }
-    ee = ct.equal_effort_table(ctx, summ)
+    ee = tables.equal_effort_table(ctx, summ)
     assert list(ee.columns[:9]) == ["controller", "scenario", "decisions", "lookahead_s",
                                     "energy_cost", "iae", "median_s", "p95_s",
                                     "audit_fraction"]
@@ -323,28 +323,28 @@ def test_equal_effort_robustness_and_scenario_sweep_tables():
     assert priced.loc["short_horizon", "energy_cost_vs_main"] == pytest.approx(1330 / 1400)
     assert priced.loc["contraction_controller", "status"] == "missing"
     assert set(ee["scenario"]) == {"paper", "falling", "priced"}
-    rob = ct.robustness_table(ctx, summ).set_index("run")
+    rob = tables.robustness_table(ctx, summ).set_index("run")
     row = rob.loc["robust-valve/main"]
     assert row["plant"] == "exact" and row["disturbance"] == "sigma2 = 0.2136 from t = 60"
     assert row["iae_vs_nominal"] == pytest.approx(100.0 / 80.0)
     assert row["worst_ratio"] == 0.9 and bool(row["inputs_in_U"])
     assert rob.loc["robust-noise/main", "noise_std"] == "0.05"
     assert rob.loc["robust-noise/main", "status"] == "missing"
-    sw = ct.scenario_sweep_table(ctx, summ)
+    sw = tables.scenario_sweep_table(ctx, summ)
     assert set(sw["scenario"]) == {"paper", "priced"}
     assert len(sw) == 2 * len(ctx["sweep_points"])
 
 
 def test_scenario_sweep_relative_columns():
     cfg = cc.validate(_cfg())
-    ctx = ct.study_context(cfg)
+    ctx = specs.study_context(cfg)
     summ = {}
     for k, p in enumerate(ctx["sweep_points"]):
         for scen in ("paper", "priced"):
             rid = f"sweep/{p['id']}" if scen == "paper" else f"scenario-priced/sweep/{p['id']}"
             summ[rid] = _summary(rid, "mpc", p["segments"], energy_cost=100.0 + k,
                                  iae=50.0 + (k % 3))
-    sw = ct.scenario_sweep_table(ctx, summ)
+    sw = tables.scenario_sweep_table(ctx, summ)
     for _, grp in sw.groupby(["scenario", "beta"]):
         assert grp["energy_cost_vs_best"].min() == 0.0
         best = grp["energy_cost"].min()

@@ -21,7 +21,7 @@ from ccmpc import processes
 from ccmpc import simulation as sim
 from ccmpc.processes.base import is_casadi
 from ccmpc.processes.coupled_tanks import CoupledTanks
-from ccmpc.report import tables
+from ccmpc.report import specs, tables
 from ccmpc.study import runs as cr
 
 FAULT_STEPS = (3, 6)
@@ -84,7 +84,7 @@ def _check_failures(traj, cfg, steps, status):
     assert summary["failures"] == ({status: len(steps)} if steps else {})
     assert summary["solved_fraction"] == pytest.approx(1 - len(steps) / len(applied))
     # the report's baselines table counts them too
-    row = tables.baselines_table(tables.study_context(cfg),
+    row = tables.baselines_table(specs.study_context(cfg),
                                  {"main": dict(summary, status="completed")}).iloc[0]
     assert row["failed_steps"] == len(steps) and row["fallback_steps"] == len(steps)
     return summary

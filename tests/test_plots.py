@@ -14,7 +14,7 @@ from report_browser import build_synthetic_tables
 from ccmpc import io
 from ccmpc.processes import make_process
 from ccmpc.report import figures as plots
-from ccmpc.report import tables
+from ccmpc.report import specs, tables
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -175,7 +175,7 @@ def _scaling_study():
 
     raw = synthetic_raw_config()
     raw["scaling"] = copy.deepcopy(SCALING_SERIES)
-    ctx = tables.study_context(cc.validate(raw))
+    ctx = specs.study_context(cc.validate(raw))
     summaries = {}
     for pt in ctx["scaling_points"]:
         t = 1e-3 * pt["k_hat"] ** 1.5 if pt["p"] == 1 else 3e-3 * pt["decisions"] ** 1.2
@@ -268,7 +268,7 @@ def _cstr_context(cfg):
                          "targets": [{"t": 0.0, "x": [0.5, 350.0]},
                                      {"t": 20.0, "x": [0.4, 355.77]}]},
                mpc=dict(cfg["mpc"], u_ref=[300.0], u_scale=[10.0]))
-    return tables.study_context(cfg)
+    return specs.study_context(cfg)
 
 
 def _cstr_trajectory(ctx, gain: float, wobble: float) -> pd.DataFrame:

@@ -10,7 +10,8 @@ import pytest
 from report_browser import build_synthetic_tables
 
 from ccmpc import io
-from ccmpc.report import tables
+from ccmpc.report import html, specs, tables, units
+from ccmpc.report import summaries as rsum
 from ccmpc.study import config as cc
 from ccmpc.study import runs as cr
 
@@ -44,7 +45,7 @@ def test_table_one_rows_are_the_summary_numbers(study):
 def test_table_one_uses_the_scaling_run_without_the_baseline(study):
     cfg = dict(study["cfg"], baselines=["unconstrained"], scaling={"k_hat": [11, 31]},
                scenarios={})
-    ctx = tables.study_context(cfg)
+    ctx = specs.study_context(cfg)
     assert ctx["single_timescale_run"] == "scaling/single-k31"
     summ = {"main": study["summaries"]["main"],
             "scaling/single-k31": dict(study["summaries"]["baseline-single_timescale"],
@@ -102,8 +103,8 @@ def test_sweep_numbers_are_the_run_summaries(study):
     assert row["median_s"] == summ["solve_time_s"]["median"]
     assert row["audit_fraction"] == summ["audit_fraction"]
     # verification: the smaller fraction of the point's two metrics (tau1 = 1, tau2)
-    ver = {tau: io.read_json(study["root"] / cr.verification_file(tau, row["beta"]))["feasibility"]["fraction_feasible"]
-        for tau in (row["tau1"], row["tau2"])}
+    ver = {tau: io.read_json(study["root"] / cr.verification_file(tau, row["beta"]))
+           ["feasibility"]["fraction_feasible"] for tau in (row["tau1"], row["tau2"])}
     assert row["verification_feasible_fraction"] == min(ver.values())
 
 
@@ -122,7 +123,7 @@ def test_baselines_table(study):
         failed = sum(v for k, v in summ["status_counts"].items()
                      if k not in ("solved", "acceptable", "n/a"))
         assert row["failed_steps"] == summ.get("failed_steps", failed) == failed
-        assert tables.failed_steps({k: v for k, v in summ.items() if k != "failed_steps"}) \
+        assert rsum.failed_steps({k: v for k, v in summ.items() if k != "failed_steps"}) \
             == failed
         assert row["iae_vs_main"] == pytest.approx(summ["iae"]
                                                    / study["summaries"]["main"]["iae"])
@@ -134,7 +135,7 @@ def test_baselines_table(study):
 
 def test_scaling_table_series(study):
     df = study["built"]["solve_time_scaling"]
-    assert list(df.columns) == tables.SCALING_COLUMNS
+    assert list(df.columns) == specs.SCALING_COLUMNS
     assert df["series"].tolist() == ["single-timescale"] * 3 + ["multi-timescale"] * 5
     single = df[df["series"] == "single-timescale"]
     assert single["predicted_steps"].tolist() == [6, 11, 31]
@@ -198,11 +199,11 @@ def test_scenarios_table_has_one_row_per_scenario_run(study, tmp_path):
     assert all(meta["columns"][c] for c in df.columns)
     page = (tmp_path / "scenarios.html").read_text(encoding="utf-8")
     assert page.count("<tr") == len(df) + 1 and "0.8367" in page  # ratios to 4 decimals
-    assert [r["base"] for r in tables.scenario_runs_of(study["ctx"], "falling")] == [
+    assert [r["base"] for r in specs.scenario_runs_of(study["ctx"], "falling")] == [
         "main", "baseline-single_timescale"]
-    assert tables.scenario_runs_of(study["ctx"], "rising") == []
-    assert tables.table_file("scenarios") in tables.stage4_outputs(study["cfg"])
-    assert tables.scenario_figure_file("falling", "svg") in tables.stage4_outputs(study["cfg"])
+    assert specs.scenario_runs_of(study["ctx"], "rising") == []
+    assert cr.table_file("scenarios") in specs.stage4_outputs(study["cfg"])
+    assert cr.scenario_figure_file("falling", "svg") in specs.stage4_outputs(study["cfg"])
 
 
 def test_scenarios_table_missing_run_and_no_scenarios(study):
@@ -210,11 +211,11 @@ def test_scenarios_table_missing_run_and_no_scenarios(study):
     df = tables.scenarios_table(study["ctx"], summ)
     assert df.loc[0, "status"] == "missing" and pd.isna(df.loc[0, "iae"])
     assert df.loc[1, "status"] == "completed"
-    ctx = tables.study_context(dict(study["cfg"], scenarios={}))
+    ctx = specs.study_context(dict(study["cfg"], scenarios={}))
     assert ctx["scenario_runs"] == [] and ctx["scenarios"] == {}
     empty = tables.scenarios_table(ctx, study["summaries"])
     assert empty.empty and "plan_checked_steps" in empty.columns
-    assert not any("scenario-" in f for f in tables.stage4_outputs(dict(study["cfg"],
+    assert not any("scenario-" in f for f in specs.stage4_outputs(dict(study["cfg"],
                                                                         scenarios={})))
 
 
@@ -251,7 +252,7 @@ def test_scaling_growth_of_each_series(study):
 
     raw = synthetic_raw_config()
     raw["scaling"] = copy.deepcopy(SCALING_SERIES)
-    ctx = tables.study_context(cc.validate(raw))
+    ctx = specs.study_context(cc.validate(raw))
 
     def time_of(p):  # single: 1 ms k^1.5; multi: 3 ms N^1.2 (decisions N), so in k_hat less
         return 1e-3 * p["k_hat"] ** 1.5 if p["p"] == 1 else 3e-3 * p["decisions"] ** 1.2
@@ -307,7 +308,7 @@ def test_scaling_table_written_with_its_growth(study, tmp_path):
     assert "Measured growth" in page and "k_hat^" in page and page.count("<tr") == len(df) + 1
     growth = (tmp_path / "tables" / "solve_time_scaling_growth.html").read_text("utf-8")
     assert "Measured growth" in growth and "<table" not in growth
-    assert tables.growth_file() in tables.stage4_outputs(study["cfg"])
+    assert cr.growth_file() in specs.stage4_outputs(study["cfg"])
     back = tables.read_table(csv)
     assert back["decisions"].tolist() == df["decisions"].tolist()
 
@@ -332,12 +333,12 @@ def test_written_table_round_trips_with_sidecar_and_html(study, tmp_path):
 
 
 def test_verification_fraction_reads_stage_two_and_not_verified():
-    assert tables.verification_fraction(
+    assert rsum.verification_fraction(
         {"status": "completed", "lmi": {"fraction_pd": 0.5},
          "feasibility": {"fraction_feasible": 0.75, "controller": {"fraction_feasible": 0.1}}}
     ) == 0.75
-    assert math.isnan(tables.verification_fraction({"status": "not_verified"}))
-    assert math.isnan(tables.verification_fraction(None))
+    assert math.isnan(rsum.verification_fraction({"status": "not_verified"}))
+    assert math.isnan(rsum.verification_fraction(None))
 
 
 def test_missing_summary_is_reported_not_crashed(study):
@@ -376,26 +377,26 @@ def test_study_context_describes_the_process(study):
     assert [s["unit"] for s in ctx["process"]["states"]] == ["cm", "cm"]
     assert ctx["labels"]["iae_unit"] == "cm s" and ctx["labels"]["energy_unit"] == "V² s"
     assert ctx["labels"]["time_unit"] == "s" and ctx["cost"] == {"cost": "input_energy"}
-    cctx = tables.study_context(cstr_config(study["cfg"]))
+    cctx = specs.study_context(cstr_config(study["cfg"]))
     assert cctx["process"]["model"] == "cstr" and cctx["process"]["time_unit"] == "min"
     assert cctx["labels"]["iae_unit"] == "mixed units: c_A mol/L min + T K min"
     assert cctx["labels"]["input_bounds"] == "T_c in [280, 320] K"
 
 
 def test_tank_descriptions_and_headers_keep_their_units(study, tmp_path):
-    desc = tables.column_descriptions(study["ctx"])
+    desc = specs.column_descriptions(study["ctx"])
     assert desc["iae"].endswith("[cm s]") and "x1, x2" in desc["iae"]
     assert desc["control_energy"] == "sum u^2 tau_Delta over the scenario [V² s]"
     assert desc["tau2"].endswith("[s]") and desc["iae_x2"].endswith("[cm s]")
     assert "equal to control_energy" in desc["economic_cost"]
     assert study["built"]["computation_time"]["segments"].tolist()[0] == "1x1s + 3x10s"
-    page = tables.to_html("baselines", study["built"]["baselines"], context=study["ctx"])
+    page = html.to_html("baselines", study["built"]["baselines"], context=study["ctx"])
     assert "IAE [cm s]" in page and "energy [V² s]" in page
     assert "economic cost" not in page and "iae_x1" not in page  # same as control_energy
 
 
 def test_cstr_tables_take_names_and_units_from_the_process(study, tmp_path):
-    ctx = tables.study_context(cstr_config(study["cfg"]))
+    ctx = specs.study_context(cstr_config(study["cfg"]))
     summaries = with_state_iae(study["summaries"])
     paths = study["paths"]
     df = tables.baselines_table(ctx, summaries)
@@ -405,8 +406,8 @@ def test_cstr_tables_take_names_and_units_from_the_process(study, tmp_path):
     assert df.loc[0, "economic_cost"] == main["economic_cost"]
     ct = tables.computation_time_table(ctx, summaries)
     assert ct["segments"].tolist()[0] == "1x1min + 3x10min"
-    sweep = tables.sweep_table(ctx, summaries, tables.load_json_files(paths["metrics"]),
-                               tables.load_json_files(paths["verifications"]))
+    sweep = tables.sweep_table(ctx, summaries, rsum.load_json_files(paths["metrics"]),
+                               rsum.load_json_files(paths["verifications"]))
     csv = tmp_path / "baselines.csv"
     tables.write_table(df, csv, name="baselines", context=ctx, html_path=tmp_path / "b.html")
     cols = tables.read_meta(csv)["columns"]
@@ -419,17 +420,17 @@ def test_cstr_tables_take_names_and_units_from_the_process(study, tmp_path):
     page = (tmp_path / "b.html").read_text(encoding="utf-8")
     assert "IAE c_A [mol/L min]" in page and "IAE T [K min]" in page
     assert "economic cost" in page and "[cm" not in page
-    page = tables.to_html("sweep", sweep, context=ctx)
+    page = html.to_html("sweep", sweep, context=ctx)
     assert "tau2 [min]" in page and "IAE c_A [mol/L min]" in page
-    head = tables.headline_html({"computation_time": ct, "baselines": df}, ctx)
+    head = html.headline_html({"computation_time": ct, "baselines": df}, ctx)
     assert "IAE (Σ, mixed units)" in head and "energy [K² min]" in head
 
 
 def test_process_helpers():
-    proc = tables.generic_process(3, 2)
-    assert tables.state_columns(proc) == ["x1", "x2", "x3"]
-    assert tables.input_columns(proc) == ["u1", "u2"] and tables.input_columns(1) == ["u"]
-    assert tables.iae_unit(proc) == "" and tables.time_unit(proc) == ""
-    assert tables.symbol("x1") == "x₁" and tables.symbol("c_A") == "c_A"
-    assert tables.symbol("T_c") == "T_c" and tables.symbol("x_12") == "x₁₂"
-    assert tables.process_of({"bounds": {"x": [[0, 1]], "u": [[0, 1]]}})["n"] == 1
+    proc = units.generic_process(3, 2)
+    assert units.state_columns(proc) == ["x1", "x2", "x3"]
+    assert units.input_columns(proc) == ["u1", "u2"] and units.input_columns(1) == ["u"]
+    assert units.iae_unit(proc) == "" and units.time_unit(proc) == ""
+    assert units.symbol("x1") == "x₁" and units.symbol("c_A") == "c_A"
+    assert units.symbol("T_c") == "T_c" and units.symbol("x_12") == "x₁₂"
+    assert units.process_of({"bounds": {"x": [[0, 1]], "u": [[0, 1]]}})["n"] == 1

@@ -21,9 +21,9 @@ nothing process-specific in ``ccmpc``.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar
 
 import casadi as ca

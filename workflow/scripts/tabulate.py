@@ -1,6 +1,6 @@
 """Stage 4: Table I, the sweep, the baselines and the solve-time scaling -> CSV + sidecar + HTML.
 
-All logic is in :mod:`ccmpc.report.tables`; this script reads the Snakemake job and writes atomically.
+All logic is in :mod:`ccmpc.report.tables`; this script reads the job and writes atomically.
 Column descriptions, headers and units come from the process in the context (``ctx["process"]``).
 """
 
