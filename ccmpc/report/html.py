@@ -150,7 +150,7 @@ def to_html(name: str, df: pd.DataFrame, columns: Sequence[str] | None = None,
     title = title or f"{label} ({cr.table_file(name)})"
     return ('<meta charset="utf-8">\n'
             f"<!-- ccmpc.tables {__version__}: {html.escape(name)}, rounded; data in "
-            f"results/tables/{html.escape(name)}.csv, config in {html.escape(name)}.meta.json -->\n"
+            f"{html.escape(cr.table_file(name))}, config in {html.escape(name)}.meta.json -->\n"
             f'<div class="ccmpc-table" data-table="{html.escape(name)}" '
             'style="overflow-x:auto;max-width:100%;margin:0.5em 0;font-family:sans-serif">\n'
             + note +

@@ -46,7 +46,7 @@ __all__ = ["APPLICATION_ID", "REQUIRED_COLUMNS", "TIMELINE", "required_columns",
 APPLICATION_ID = "ccmpc"
 TIMELINE = "time"
 
-# the solver columns of a ccmpc.simulate trajectory that the recording shows
+# the solver columns of a simulated trajectory that the recording shows
 SOLVER_COLUMNS = ("status", "solve_time_s", "iterations", "distance", "envelope", "slack",
                   "fallback")
 
@@ -118,8 +118,8 @@ def write_recording(
     meta
         ``run_id``, ``controller``, ``beta`` (float or None), ``x_bounds`` (n pairs
         ``[lo, hi]``), ``u_bounds`` (m pairs), ``config`` (logged as a text document) and,
-        optionally, ``process``: the :meth:`ccmpc.models.Process.describe` dict that names the
-        states, inputs, units and time unit (generic ``x1..xn`` / ``u`` without units when
+        optionally, ``process``: the :meth:`ccmpc.processes.base.Process.describe` dict that
+        names the states, inputs, units and time unit (generic ``x1..xn`` / ``u`` without units when
         absent).
 
     Raises
@@ -146,7 +146,7 @@ def write_recording(
     with atomic_path(path, suffix=".rrd") as tmp:
         try:
             # Strict mode for this thread only: a rejected value raises instead of a warning.
-            with catch_and_log_exceptions(context="ccmpc.record", strict=True):
+            with catch_and_log_exceptions(context="ccmpc.report.recording", strict=True):
                 rec.save(tmp)
                 rec.send_blueprint(blueprint, make_active=True, make_default=True)
                 rec.send_recording_name(f"{run_id} ({meta.get('controller', '?')})")

@@ -368,7 +368,7 @@ def study_context(cfg: Mapping) -> dict:
     """The config slice the stage-4 tables and figures depend on (their Snakemake ``params``
     and the ``config`` of every sidecar / figure metadata).
 
-    ``process`` is the plant's :meth:`ccmpc.models.Process.describe` (names, labels, units),
+    ``process`` is the plant's :meth:`ccmpc.processes.base.Process.describe` (names, labels, units),
     ``cost`` the MPC's economic cost, ``labels`` the phrases of the report captions
     (:func:`wording`), ``scenarios`` the named scenarios and ``scenario_runs`` their runs
     (``{run_id, scenario, base}``, :func:`ccmpc.study.runs.scenario_runs`).

@@ -72,7 +72,7 @@ __all__ = [
 ]
 
 
-# The series of the scaling study (:func:`ccmpc.config.scaling_points`) and what each one's
+# The series of the scaling study (:func:`ccmpc.study.runs.scaling_points`) and what each one's
 # growth is fitted against: log(median solve time) on log(k_hat) (and, for the multi-timescale
 # MPC, on log of its decisions N = sum_i N_i); the timescale count on log(p).
 SCALING_FITS = {
@@ -313,7 +313,7 @@ def _lookahead(segs: list[dict], dt: float, controller: str) -> tuple[int, float
 
 
 def equal_effort_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
-    """Equal effort and equal lookahead (issue 12): on the paper's scenario and on every named
+    """Equal effort and equal lookahead: on the paper's scenario and on every named
     scenario, the main ``MPC(tau_1,tau_2)`` against ``MPC(tau_Delta)`` with the same number of
     decisions (``short_horizon``) and with the same lookahead (``single_timescale``), and the
     contraction controller, each where configured and run on that scenario: energy cost
@@ -372,7 +372,7 @@ def _noise_text(std: Any) -> str:
 
 
 def robustness_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
-    """Model mismatch, disturbances and noise (issue 12): one row per robustness run
+    """Model mismatch, disturbances and noise: one row per robustness run
     (``ctx["robustness_runs"]``), the audit measured on the real plant state (how often
     ``d(x_k+1) <= sqrt(1 - beta) d(x_k)`` still holds, the worst ratio where it fails)."""
     rows = []
@@ -461,7 +461,7 @@ def scenario_sweep_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.D
 
 def scaling_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
     """Per-step solve time of every point of the scaling study (``ctx["scaling_points"]``,
-    :func:`ccmpc.config.scaling_points`), one row per series and horizon: ``single-timescale``
+    :func:`ccmpc.study.runs.scaling_points`), one row per series and horizon: ``single-timescale``
     (``MPC(tau_Delta)`` against ``k_hat``), ``multi-timescale`` (the main segments with the last
     ``N`` varied) and ``timescales`` (``p`` segments at one ``k_hat``). A point that reuses
     another run (``main``, a baseline, a sweep run) shows that run's id. The fitted growth of

@@ -39,7 +39,7 @@ def segments_label(segments: list[dict], unit: str = "") -> str:
 
 
 # Every name, label and unit of the stage-4 outputs comes from the process description
-# (:meth:`ccmpc.models.Process.describe`, ``context["process"]``); nothing here knows which
+# (:meth:`ccmpc.processes.base.Process.describe`, ``context["process"]``); nothing here knows which
 # process it is. Trajectory and table columns keep the generic names x1..xn, u / u1..um.
 SECONDS_PER_UNIT = {"ms": 1e-3, "s": 1.0, "sec": 1.0, "min": 60.0, "h": 3600.0, "hr": 3600.0,
                     "d": 86400.0}

@@ -1,7 +1,8 @@
 """The stage-2 figure: the LMI map of (tractable_con), the pairs' feasibility of
 (shrinking_Rdist) over the state space, and the best contraction ratio against the distance.
 
-Axis labels come from the process's state names and units (:attr:`ccmpc.models.Process.states`).
+Axis labels come from the process's state names and units
+(:attr:`ccmpc.processes.base.Process.states`).
 For ``n > 2`` states the map shows the first two, the LMI map minimised over the others.
 """
 

@@ -1,1 +1,2 @@
-"""A study: its config and the runs it consists of."""
+"""A study: its config (:mod:`~ccmpc.study.config`) and the runs it consists of, with every
+result path (:mod:`~ccmpc.study.runs`, the run registry)."""

@@ -167,7 +167,8 @@ def validate(cfg: Any) -> dict:
 
     The process (``plant.model``) validates its own ``plant.params`` (its ``PARAMS_SCHEMA``,
     defaults filled in the returned copy) and completes partial targets (``null`` components,
-    :meth:`ccmpc.models.Process.complete_target`), so every later stage sees full equilibria.
+    :meth:`ccmpc.processes.base.Process.complete_target`), so every later stage sees full
+    equilibria.
     """
     cfg = validate_schema(cfg)
     plant = cfg["plant"]
