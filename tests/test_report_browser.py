@@ -43,6 +43,7 @@ config = ccmpc_config.validate(config)
 
 report: "workflow/report/workflow.rst"
 
+include: "workflow/rules/common.smk"
 include: "workflow/rules/figures.smk"
 
 
@@ -72,7 +73,8 @@ def stage4_report(tmp_path_factory):
     if find_chromium() is None:
         pytest.skip(SKIP_MESSAGE)
     repo = tmp_path_factory.mktemp("repo")
-    for rel in ("workflow/rules/figures.smk", "workflow/scripts/tabulate.py",
+    for rel in ("workflow/rules/common.smk", "workflow/rules/figures.smk",
+                "workflow/scripts/tabulate.py",
                 "workflow/scripts/plot_figures.py"):
         (repo / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(ROOT / rel, repo / rel)

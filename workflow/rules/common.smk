@@ -4,6 +4,8 @@
 #
 # Needs from the Snakefile: `config` (validated). Provides the names below.
 
+import os
+
 from ccmpc.report import specs as ccmpc_specs
 from ccmpc.study import runs as ccmpc_runs
 
