@@ -159,3 +159,12 @@ def test_rules_take_ids_and_paths_from_the_registry():
         for pattern in (r'"results/', r"f\"baseline-", r"f\"sweep/", r"startswith\(",
                         r"\.replace\(", r"\[a-z\]"):
             assert not re.search(pattern, text), f"{path.name}: {pattern}"
+
+
+def test_scenario_and_case_ids_are_the_schemas():
+    """The registry's id pattern for scenarios and robustness cases is the schema's."""
+    schema = cc.load_schema()
+    scenario_names = schema["properties"]["scenarios"]["propertyNames"]["pattern"]
+    assert scenario_names == f"^{cr.NAME_PATTERN}$"
+    text = (ROOT / "workflow/schemas/config.schema.yaml").read_text()
+    assert text.count(f'propertyNames: {{pattern: "^{cr.NAME_PATTERN}$"}}') == 2  # and cases
