@@ -54,6 +54,23 @@ def scenario_files(what):
     return lambda wildcards: sim_files([r["run_id"] for r in scenario_runs(wildcards)], what)
 
 
-def output_file(path):
-    """The file name of an output (its report label)."""
-    return os.path.basename(path)
+def table_report(name, ext):
+    """A stage-4 table's file (`ext`: csv or html) flagged for the report, with the label and
+    caption of its spec."""
+    spec = ccmpc_specs.TABLES[name]
+    path = ccmpc_runs.table_file(name, ext)
+    return report(path, caption=f"../report/{spec.caption}", category=STAGE4_RESULTS,
+                  subcategory="Tables",
+                  labels={"table": spec.label, "file": os.path.basename(path)})
+
+
+def figure_report(name):
+    """A stage-4 figure's PNG flagged for the report, with the label and caption of its spec;
+    `scenario`: the figure of the named scenario in the `scenario` wildcard."""
+    if name == "scenario":
+        spec, path = ccmpc_specs.SCENARIO_FIGURE, ccmpc_runs.scenario_figure_file("{scenario}")
+    else:
+        spec, path = ccmpc_specs.FIGURES[name], ccmpc_runs.figure_file(name)
+    return report(path, caption=f"../report/{spec.caption}", category=STAGE4_RESULTS,
+                  subcategory="Figures",
+                  labels={"figure": spec.label, "file": os.path.basename(path)})

@@ -24,18 +24,8 @@ rule tabulate:
         metrics=METRIC_FILES,
         verifications=VERIFICATION_FILES,
     output:
-        **{name: report(ccmpc_runs.table_file(name, "csv"), caption=f"../report/{spec.caption}",
-                        category=STAGE4_RESULTS, subcategory="Tables",
-                        labels={"table": spec.label,
-                                "file": output_file(ccmpc_runs.table_file(name, "csv"))})
-           for name, spec in ccmpc_specs.TABLES.items()},
-        **{f"{name}_html": report(ccmpc_runs.table_file(name, "html"),
-                                  caption=f"../report/{spec.caption}", category=STAGE4_RESULTS,
-                                  subcategory="Tables",
-                                  labels={"table": spec.label,
-                                          "file": output_file(ccmpc_runs.table_file(name,
-                                                                                    "html"))})
-           for name, spec in ccmpc_specs.TABLES.items()},
+        **{name: table_report(name, "csv") for name in ccmpc_specs.TABLES},
+        **{f"{name}_html": table_report(name, "html") for name in ccmpc_specs.TABLES},
         **{f"{name}_meta": ccmpc_runs.table_file(name, "meta.json")
            for name in ccmpc_specs.TABLES},
         headline=ccmpc_runs.HEADLINE_FILE,
@@ -62,11 +52,7 @@ rule plot_simulation:
         summaries=sim_files(STAGE4_COMPARED, "summary"),
         trajectories=sim_files(STAGE4_COMPARED, "trajectory"),
     output:
-        png=report(ccmpc_runs.figure_file("simulation", "png"),
-                   caption=f"../report/{ccmpc_specs.FIGURES['simulation'].caption}",
-                   category=STAGE4_RESULTS, subcategory="Figures",
-                   labels={"figure": ccmpc_specs.FIGURES["simulation"].label,
-                           "file": output_file(ccmpc_runs.figure_file("simulation", "png"))}),
+        png=figure_report("simulation"),
         svg=ccmpc_runs.figure_file("simulation", "svg"),
     params:
         figure="simulation",
@@ -92,12 +78,7 @@ use rule plot_simulation as plot_scenario with:
         summaries=scenario_files("summary"),
         trajectories=scenario_files("trajectory"),
     output:
-        png=report(ccmpc_runs.scenario_figure_file("{scenario}", "png"),
-                   caption=f"../report/{ccmpc_specs.SCENARIO_FIGURE.caption}",
-                   category=STAGE4_RESULTS, subcategory="Figures",
-                   labels={"figure": ccmpc_specs.SCENARIO_FIGURE.label,
-                           "file": output_file(ccmpc_runs.scenario_figure_file("{scenario}",
-                                                                                "png"))}),
+        png=figure_report("scenario"),
         svg=ccmpc_runs.scenario_figure_file("{scenario}", "svg"),
     params:
         figure="scenario",
@@ -118,11 +99,7 @@ rule plot_distance:
         summaries=sim_files(STAGE4_COMPARED, "summary"),
         trajectories=sim_files(STAGE4_COMPARED, "trajectory"),
     output:
-        png=report(ccmpc_runs.figure_file("distance", "png"),
-                   caption=f"../report/{ccmpc_specs.FIGURES['distance'].caption}",
-                   category=STAGE4_RESULTS, subcategory="Figures",
-                   labels={"figure": ccmpc_specs.FIGURES["distance"].label,
-                           "file": output_file(ccmpc_runs.figure_file("distance", "png"))}),
+        png=figure_report("distance"),
         svg=ccmpc_runs.figure_file("distance", "svg"),
     params:
         figure="distance",
@@ -145,11 +122,7 @@ rule plot_sweep:
     input:
         table=ccmpc_runs.table_file("sweep", "csv"),
     output:
-        png=report(ccmpc_runs.figure_file("sweep_heatmaps", "png"),
-                   caption=f"../report/{ccmpc_specs.FIGURES['sweep_heatmaps'].caption}",
-                   category=STAGE4_RESULTS, subcategory="Figures",
-                   labels={"figure": ccmpc_specs.FIGURES["sweep_heatmaps"].label,
-                           "file": output_file(ccmpc_runs.figure_file("sweep_heatmaps", "png"))}),
+        png=figure_report("sweep_heatmaps"),
         svg=ccmpc_runs.figure_file("sweep_heatmaps", "svg"),
     params:
         figure="sweep_heatmaps",
@@ -172,11 +145,7 @@ rule plot_solve_time_scaling:
         table=ccmpc_runs.table_file("solve_time_scaling", "csv"),
         growth=ccmpc_runs.growth_file(),  # not drawn: embedded in the report caption
     output:
-        png=report(ccmpc_runs.figure_file("solve_time_scaling", "png"),
-                   caption=f"../report/{ccmpc_specs.FIGURES['solve_time_scaling'].caption}",
-                   category=STAGE4_RESULTS, subcategory="Figures",
-                   labels={"figure": ccmpc_specs.FIGURES["solve_time_scaling"].label,
-                           "file": output_file(ccmpc_runs.figure_file("solve_time_scaling", "png"))}),
+        png=figure_report("solve_time_scaling"),
         svg=ccmpc_runs.figure_file("solve_time_scaling", "svg"),
     params:
         figure="solve_time_scaling",
@@ -199,11 +168,7 @@ use rule plot_sweep as plot_equal_effort with:
     input:
         table=ccmpc_runs.table_file("equal_effort", "csv"),
     output:
-        png=report(ccmpc_runs.figure_file("equal_effort", "png"),
-                   caption=f"../report/{ccmpc_specs.FIGURES['equal_effort'].caption}",
-                   category=STAGE4_RESULTS, subcategory="Figures",
-                   labels={"figure": ccmpc_specs.FIGURES["equal_effort"].label,
-                           "file": output_file(ccmpc_runs.figure_file("equal_effort", "png"))}),
+        png=figure_report("equal_effort"),
         svg=ccmpc_runs.figure_file("equal_effort", "svg"),
     params:
         figure="equal_effort",
@@ -219,11 +184,7 @@ use rule plot_sweep as plot_scenario_sweep with:
     input:
         table=ccmpc_runs.table_file("scenario_sweep", "csv"),
     output:
-        png=report(ccmpc_runs.figure_file("scenario_sweep", "png"),
-                   caption=f"../report/{ccmpc_specs.FIGURES['scenario_sweep'].caption}",
-                   category=STAGE4_RESULTS, subcategory="Figures",
-                   labels={"figure": ccmpc_specs.FIGURES["scenario_sweep"].label,
-                           "file": output_file(ccmpc_runs.figure_file("scenario_sweep", "png"))}),
+        png=figure_report("scenario_sweep"),
         svg=ccmpc_runs.figure_file("scenario_sweep", "svg"),
     params:
         figure="scenario_sweep",
