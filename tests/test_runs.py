@@ -36,6 +36,7 @@ def test_every_run_id_round_trips_through_compose_and_parse(study):
             assert (spec.controller, spec.segments) == (base.controller, base.segments)
             assert spec.role == base.role
         assert cr.run_spec(cfg, spec.id) == spec
+    assert len({hash(r) for r in runs}) == len(runs)  # a RunSpec can key a dict or a set
 
 
 def test_kinds_scenarios_and_cases_follow_the_config(study):

@@ -220,7 +220,7 @@ class RunSpec:
 
     id: str
     controller: str
-    segments: tuple[dict, ...]
+    segments: tuple[dict, ...] = field(hash=False)  # the id alone makes a run unique
     kind: str = field(init=False)
     name: str | None = field(init=False)
     scenario: str | None = field(init=False)
