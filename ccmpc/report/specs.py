@@ -362,8 +362,6 @@ def column_descriptions(ctx: Mapping) -> dict[str, str]:
     return out
 
 
-
-
 def study_context(cfg: Mapping) -> dict:
     """The config slice the stage-4 tables and figures depend on (their Snakemake ``params``
     and the ``config`` of every sidecar / figure metadata).
@@ -462,8 +460,6 @@ def with_state_iae(columns: Sequence[str], proc: Mapping) -> list[str]:
         if c == "iae":
             out += iae_state_columns(proc)
     return out
-
-
 
 
 # columns shown (rounded) in the HTML rendering; seconds are shown in ms
