@@ -3,7 +3,7 @@
 Each fault (an MPC solver failure, an infeasible NLP, a geodesic failure, NaN from the
 prediction model) must be recorded with its status in the trajectory, answered by the
 fallback (the saturated contraction controller), keep the applied input in ``U``, raise
-nothing, and be counted as a failed step by :func:`ccmpc.simulate.summarise`. A first-step
+nothing, and be counted as a failed step by :func:`ccmpc.simulation.summarise`. A first-step
 contraction constraint that no ``u`` in ``U`` meets is not a failure: the MPC relaxes it
 (phase 1) and records the step as ``relaxed``.
 """
@@ -147,14 +147,15 @@ def test_infeasible_nlp_falls_back(paper_config, paper_metrics):
 
 def test_unmeetable_contraction_constraint_is_relaxed_not_failed(paper_config, paper_metrics):
     """beta = 0.99 asks for d(x+) <= 0.1 d(x) in one second: no u in U achieves it, so
-    phase 1 applies the least-violating input and the step is recorded as relaxed (solved,
-    no fallback): a legitimate outcome, not a failure."""
+    phase 1 applies the least-violating input and the step is recorded as relaxed (status
+    ``relaxed``, a success, no fallback): a legitimate outcome, not a failure."""
     cfg = paper_config
     spec = _spec(cfg, beta=0.99)
     policy = sim.build_policy(spec, cfg, _metrics(paper_metrics, spec))
     traj = _run(cfg, policy, t_end=4.0)
     applied = traj.iloc[:-1]
     assert applied["relaxed"].all() and applied["status"].isin(sim.SUCCESS).all()
+    assert (applied["status"] == "relaxed").all()  # its own status, not IPOPT's acceptable
     assert not applied["fallback"].any()
     summary = _check_failures(traj, cfg, (), "")
     assert summary["relaxed_steps"] == len(applied) and summary["failed_steps"] == 0

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from ccmpc import io
+from ccmpc.control.status import NO_NLP, SUCCESS
 from ccmpc.report.units import iae_state_columns
 from ccmpc.study import runs as cr
 
@@ -78,7 +79,7 @@ def solved_fraction(summary: Mapping) -> float:
     """The summary's ``solved_fraction``; NaN for a run without any NLP (every step's status
     is ``n/a``, e.g. the contraction controller alone), where it is undefined, not 0."""
     counts = summary.get("status_counts") or {}
-    if counts and set(counts) <= {"n/a"}:
+    if counts and set(counts) <= {NO_NLP}:
         return NAN
     return as_number(summary.get("solved_fraction"))
 
@@ -92,7 +93,7 @@ def failed_steps(summary: Mapping) -> int | None:
     counts = summary.get("status_counts")
     if counts is None:
         return None
-    return int(sum(v for k, v in counts.items() if k not in ("solved", "acceptable", "n/a")))
+    return int(sum(v for k, v in counts.items() if k not in (*SUCCESS, NO_NLP)))
 
 
 def run_status(summary: Mapping | None) -> tuple[str, str]:
