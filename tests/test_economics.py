@@ -17,7 +17,7 @@ from ccmpc import processes
 from ccmpc.control.economics import PriceProfile, stage_weights
 from ccmpc.control.mpc import ImplicitContractionMPC
 from ccmpc.control.result import Segment
-from ccmpc.report import tables as ct
+from ccmpc.report import specs, tables
 from ccmpc.simulation import (
     ContractionPolicy,
     Disturbance,
@@ -27,6 +27,7 @@ from ccmpc.simulation import (
     summarise,
 )
 from ccmpc.study import config as cc
+from ccmpc.study import runs as cr
 
 BETA = 0.3
 REGION = [[0.5, 10.0], [0.5, 10.0]]
@@ -259,23 +260,23 @@ def test_bad_issue12_config_names_its_field(path, value, field):
 
 def test_issue12_runs_and_their_case_slices():
     cfg = cc.validate(_cfg())
-    ids = [r["id"] for r in cc.runs(cfg)]
+    ids = [r.id for r in cr.runs(cfg)]
     assert len(ids) == len(set(ids))
-    short = cc.run_spec(cfg, "baseline-short_horizon")
+    short = cr.run_spec(cfg, "baseline-short_horizon").as_dict()
     assert short["segments"] == [{"tau": 1.0, "N": 4, "beta": 0.3}]  # 4 decisions of 1 s
-    n_sweep = len(cc.sweep_points(cfg))
+    n_sweep = len(cr.sweep_points(cfg))
     priced_sweep = [i for i in ids if i.startswith("scenario-priced/sweep/")]
     assert len(priced_sweep) == n_sweep
-    case = cc.case_config(cfg, priced_sweep[0])
+    case = cr.case_config(cfg, priced_sweep[0])
     assert case["scenario"]["price"] == cfg["scenarios"]["priced"]["price"]
-    assert case["run"]["segments"] == cc.run_spec(cfg, priced_sweep[0].split("/", 1)[1]
-                                                  )["segments"]
-    rob = cc.case_config(cfg, "robust-valve/main")
+    base = cr.run_spec(cfg, priced_sweep[0]).base
+    assert case["run"]["segments"] == cr.run_spec(cfg, base).as_dict()["segments"]
+    rob = cr.case_config(cfg, "robust-valve/main")
     assert rob["plant"]["discretisation"] == "exact" and cfg["plant"]["discretisation"] == "euler"
     assert rob["perturbation"]["disturbance"] == {"t": 60.0, "params": {"sigma2": 0.2136}}
-    assert cc.case_config(cfg, "robust-noise/main")["perturbation"]["noise_std"] == 0.05
-    assert "perturbation" not in cc.case_config(cfg, "main")
-    assert "price" not in cc.case_config(cfg, "main")["scenario"]  # the paper's stays as is
+    assert cr.case_config(cfg, "robust-noise/main")["perturbation"]["noise_std"] == 0.05
+    assert "perturbation" not in cr.case_config(cfg, "main")
+    assert "price" not in cr.case_config(cfg, "main")["scenario"]  # the paper's stays as is
 
 
 def _summary(rid, controller, segs, **kw):
@@ -290,8 +291,8 @@ def _summary(rid, controller, segs, **kw):
 
 def test_equal_effort_robustness_and_scenario_sweep_tables():
     cfg = cc.validate(_cfg())
-    ctx = ct.study_context(cfg)
-    segs_main = cc.segments(cfg)
+    ctx = specs.study_context(cfg)
+    segs_main = cr.segments(cfg)
     short = [{"tau": 1.0, "N": 4, "beta": 0.3}]
     long = [{"tau": 1.0, "N": 31, "beta": 0.3}]
     summ = {
@@ -309,7 +310,7 @@ def test_equal_effort_robustness_and_scenario_sweep_tables():
                                                "held_steps": 90, "required_ratio": 0.83666},
                                         audit_fraction=0.9, inputs_in_U=True),
     }
-    ee = ct.equal_effort_table(ctx, summ)
+    ee = tables.equal_effort_table(ctx, summ)
     assert list(ee.columns[:9]) == ["controller", "scenario", "decisions", "lookahead_s",
                                     "energy_cost", "iae", "median_s", "p95_s",
                                     "audit_fraction"]
@@ -322,28 +323,28 @@ def test_equal_effort_robustness_and_scenario_sweep_tables():
     assert priced.loc["short_horizon", "energy_cost_vs_main"] == pytest.approx(1330 / 1400)
     assert priced.loc["contraction_controller", "status"] == "missing"
     assert set(ee["scenario"]) == {"paper", "falling", "priced"}
-    rob = ct.robustness_table(ctx, summ).set_index("run")
+    rob = tables.robustness_table(ctx, summ).set_index("run")
     row = rob.loc["robust-valve/main"]
     assert row["plant"] == "exact" and row["disturbance"] == "sigma2 = 0.2136 from t = 60"
     assert row["iae_vs_nominal"] == pytest.approx(100.0 / 80.0)
     assert row["worst_ratio"] == 0.9 and bool(row["inputs_in_U"])
     assert rob.loc["robust-noise/main", "noise_std"] == "0.05"
     assert rob.loc["robust-noise/main", "status"] == "missing"
-    sw = ct.scenario_sweep_table(ctx, summ)
+    sw = tables.scenario_sweep_table(ctx, summ)
     assert set(sw["scenario"]) == {"paper", "priced"}
     assert len(sw) == 2 * len(ctx["sweep_points"])
 
 
 def test_scenario_sweep_relative_columns():
     cfg = cc.validate(_cfg())
-    ctx = ct.study_context(cfg)
+    ctx = specs.study_context(cfg)
     summ = {}
     for k, p in enumerate(ctx["sweep_points"]):
         for scen in ("paper", "priced"):
             rid = f"sweep/{p['id']}" if scen == "paper" else f"scenario-priced/sweep/{p['id']}"
             summ[rid] = _summary(rid, "mpc", p["segments"], energy_cost=100.0 + k,
                                  iae=50.0 + (k % 3))
-    sw = ct.scenario_sweep_table(ctx, summ)
+    sw = tables.scenario_sweep_table(ctx, summ)
     for _, grp in sw.groupby(["scenario", "beta"]):
         assert grp["energy_cost_vs_best"].min() == 0.0
         best = grp["energy_cost"].min()
