@@ -102,8 +102,8 @@ def test_stage4_tables_and_figures(study):
 
 
 def test_priced_scenario_and_robustness_runs(study):
-    """The priced scenario and robustness through the pipeline: the priced scenario's runs and the robustness run, their
-    tables and figures."""
+    """The priced scenario and robustness through the pipeline: the priced scenario's runs and
+    the robustness run, their tables and figures."""
     priced = _json(study / "results/sims/scenario-priced/main/summary.json")
     assert priced["config"]["scenario"]["price"][1] == {"t": 25.0, "p": 5.0}
     assert priced["energy_cost"] > priced["control_energy"]  # the peak is charged at 5

@@ -31,6 +31,7 @@ import numpy as np
 import pytest
 
 from ccmpc import verify as cv
+from ccmpc.control.status import SUCCESS
 from ccmpc.processes import MODELS, make_process, params_with_defaults, register
 from ccmpc.processes.base import Process, RoutePolys, SOSRoute, Variable, vec
 from ccmpc.simulation import run_case
@@ -402,7 +403,7 @@ def test_main_run_solves_every_step_and_passes_the_audit(registered, metrics):
     traj = result.trajectory
     applied = traj.iloc[:-1]
     assert len(applied) == round(cfg["scenario"]["t_end"] / DT)
-    assert applied["status"].isin(["solved", "acceptable"]).all(), summary["status_counts"]
+    assert applied["status"].isin(SUCCESS).all(), summary["status_counts"]
     assert summary["solved_fraction"] == 1.0 and summary["fallback_steps"] == 0
     u = applied["u"].to_numpy()
     assert np.all((u >= U_BOUNDS[0][0]) & (u <= U_BOUNDS[0][1]))
