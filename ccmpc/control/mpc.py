@@ -231,8 +231,9 @@ class ImplicitContractionMPC:
                 if i == 0 and j == 0 and self.margin:
                     # sqrt(du^2 + eps^2) >= |du|: a smooth upper bound, so still sound
                     du = ca.sqrt((u - m_us) ** 2 + ca.DM(eps_u) ** 2)
-                    g.append((ca.sqrt(ca.fmax(D_next, 0.0)) + ca.dot(m_gu, du) - m_a)
-                             / ca.sqrt(E_ref))
+                    # sqrt(D + 1e-14 E_ref) >= d: smooth at D = 0, and an upper bound
+                    d_next = ca.sqrt(ca.fmax(D_next, 0.0) + 1e-14 * E_ref)
+                    g.append((d_next + ca.dot(m_gu, du) - m_a) / ca.sqrt(E_ref))
                 elif i == 0 and j == 0:
                     g.append((D_next - E1_rhs) / E_ref)
                 else:
@@ -626,7 +627,7 @@ class ImplicitContractionMPC:
         cells met by the geodesic from ``x_k`` to ``x*`` (the MPC's own, just computed)."""
         path = np.asarray(self._path0, float)[0]
         S = interpolation_matrix(path.shape[0] - 1, np.linspace(0.0, 1.0, 8 * path.shape[0]))
-        gx, gu = self.model_error.gammas(S @ path)
+        gx, gu = self.model_error.gammas(S @ path, self.segments[0].metric.M)
         self._margin_gx, self._margin_gu = float(gx), np.asarray(gu, float)
         self._margin_us = np.asarray(u_star, float).copy()
         self._margin_a = max(0.0, (self.rate_c - gx) * d0)

@@ -214,24 +214,42 @@ class ModelErrorBound:
         k = np.floor((x - self.region[:, 0]) / self.width).astype(int)
         return np.clip(k, 0, self.cells - 1)
 
-    def cells_of(self, path: np.ndarray) -> np.ndarray:
-        """Indices ``(K, n)`` of the cells met by a sampled path ``(S, n)``."""
+    def segment_cells(self, path: np.ndarray) -> list[np.ndarray]:
+        """For each segment of a sampled path ``(S, n)``, the indices of the cells its bounding
+        box touches (a fine sampling keeps every cell the continuous path crosses)."""
         path = np.atleast_2d(np.asarray(path, float))
-        lo = np.minimum(path[:-1], path[1:]) if len(path) > 1 else path
-        hi = np.maximum(path[:-1], path[1:]) if len(path) > 1 else path
-        a, b = self._index(lo), self._index(hi)
-        out = set()
-        for i, j in zip(a, b, strict=True):
-            for idx in itertools.product(*[range(p, q + 1) for p, q in zip(i, j, strict=True)]):
-                out.add(idx)
-        return np.array(sorted(out), int).reshape(-1, self.n)
+        if len(path) == 1:
+            return [self._index(path)]
+        a = self._index(np.minimum(path[:-1], path[1:]))
+        b = self._index(np.maximum(path[:-1], path[1:]))
+        return [np.array(list(itertools.product(*[range(p, q + 1) for p, q in
+                                                  zip(i, j, strict=True)])), int)
+                for i, j in zip(a, b, strict=True)]
 
-    def gammas(self, path: np.ndarray) -> tuple[float, np.ndarray]:
-        """``(Gamma_x, Gamma_u)`` over the cells a path visits."""
-        idx = tuple(self.cells_of(path).T)
-        return float(self.gamma_x[idx].max()), self.gamma_u[idx].max(axis=0)
+    def gammas(self, path: np.ndarray, M: Any = None) -> tuple[float, np.ndarray]:
+        """``(Gamma_x, Gamma_u)`` of a path from ``x*`` to ``x`` sampled at uniform ``s``.
 
-    def bound(self, path: np.ndarray, length: float, du: Any) -> float:
-        """The bound on ``d(phi_p(x, u), phi_m(x, u))`` for a path from ``x*`` to ``x``."""
-        gx, gu = self.gammas(path)
+        ``Gamma_x`` is the path integral of the cells' bounds, ``int g(c(s)) |c'|_M ds``,
+        divided by the path's length (each segment's bound the largest of the cells its box
+        touches, weighted by its length in ``M`` at its midpoint; without ``M`` the largest
+        bound along the path); ``Gamma_u`` the mean over ``s`` of the segments' bounds
+        (``u(s)`` moves uniformly in ``s``).
+        """
+        cells = self.segment_cells(path)
+        gx = np.array([self.gamma_x[tuple(c.T)].max() for c in cells])
+        gu = np.array([self.gamma_u[tuple(c.T)].max(axis=0) for c in cells])
+        path = np.atleast_2d(np.asarray(path, float))
+        if M is None or len(path) < 2:
+            return float(gx.max()), gu.max(axis=0)
+        dx = np.diff(path, axis=0)
+        Mm = np.asarray(M(0.5 * (path[:-1] + path[1:])), float)
+        ell = np.sqrt(np.maximum(np.einsum("si,sij,sj->s", dx, Mm, dx), 0.0))
+        if ell.sum() <= 0:
+            return float(gx.max()), gu.max(axis=0)
+        return float(gx @ ell / ell.sum()), gu.mean(axis=0)
+
+    def bound(self, path: np.ndarray, length: float, du: Any, M: Any = None) -> float:
+        """The bound on ``d(phi_p(x, u), phi_m(x, u))`` for a path from ``x*`` to ``x`` of
+        length at most ``length``, with ``du = u - u*``."""
+        gx, gu = self.gammas(path, M)
         return gx * float(length) + float(gu @ np.abs(np.asarray(du, float).reshape(-1)))

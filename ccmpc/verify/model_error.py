@@ -40,7 +40,7 @@ def recheck(bound: ModelErrorBound, metric: Any, model: Process, plant: Process,
         us = model.equilibrium_input(XS[i])
         geo = distance.fresh(XS[i], X[i])
         E = interpolation_matrix(len(geo.path) - 1, np.linspace(0.0, 1.0, path_points))
-        b = bound.bound(E @ geo.path, geo.distance, Us[i] - us)
+        b = bound.bound(E @ geo.path, geo.distance, Us[i] - us, metric.M)
         obs = distance.fresh(xm[i], xp[i]).distance
         r = obs / b if b > 0 else (0.0 if obs == 0 else math.inf)
         ratios.append(r)
