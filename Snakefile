@@ -1,16 +1,21 @@
 # ccmpc: contraction-constrained multi-timescale MPC study. The workflow wires; ccmpc computes.
 # Stages (one rule file each): 1 synthesis, 2 verification, 3 simulation, 4 tables/figures.
 #
-# A study is one config file: `snakemake --cores 2` runs config/config.yaml (the paper's coupled
-# tanks), `snakemake --cores 2 --configfile config/cstr.yaml` the CSTR study. A --configfile
-# *replaces* config/config.yaml (a study names every section it needs; schema defaults fill the
-# rest); `--config key=value` still overrides on top. Each study writes under its own `workdir`.
+# A study is config/config.yaml (the paper's coupled tanks) unless a --configfile names its own
+# process: one rule (ccmpc/study/overlay.py) decides. A config file with `plant: {model: ...}` is a
+# whole study and stands alone (config/cstr.yaml, config/quick.yaml; schema defaults fill the
+# rest); any other file is an overlay laid over config/config.yaml (or over the study given before
+# it), in order, mappings merged key by key and other values (lists too) replaced; `--config
+# key=value` goes on top. `snakemake --configfile my.yaml` with `my.yaml` holding `mpc: {beta: 0.4}`
+# runs the tank study with that change (and reruns only the jobs it changes). Each study writes
+# under its own `workdir`.
 import os
 import sys
 
 from snakemake.utils import validate
 
 from ccmpc.study import config as ccmpc_config
+from ccmpc.study import overlay as ccmpc_overlay
 
 DEFAULT_CONFIG = os.path.join(workflow.basedir, "config", "config.yaml")  # absolute: see workdir
 
@@ -18,22 +23,23 @@ DEFAULT_CONFIG = os.path.join(workflow.basedir, "config", "config.yaml")  # abso
 configfile: DEFAULT_CONFIG
 
 
-if workflow.overwrite_configfiles:
-    config.clear()
-    config.update(ccmpc_config.copy_tree(workflow.config_settings.overwrite_config))
-    # the report lists the study's own config files, not the default they replaced
-    workflow.configfiles[:] = [f for f in workflow.configfiles
-                               if os.path.abspath(f) != DEFAULT_CONFIG]
-
 try:
+    if workflow.overwrite_configfiles:
+        composed, used = ccmpc_overlay.compose(
+            DEFAULT_CONFIG, workflow.overwrite_configfiles, workflow.config_settings.config,
+            replace=workflow.config_settings.replace_workflow_config)
+        config.clear()
+        config.update(composed)
+        workflow.configfiles[:] = used  # the report lists the files the study is made of
     config = ccmpc_config.validate(config)
 except ccmpc_config.ConfigError as err:
     sys.stderr.write(f"{err}\n")
     sys.exit(1)
 
-# The schema check again through Snakemake's own validator (the workflow convention); the
-# library's validator above has already given any error its one-line form.
-validate(config, "workflow/schemas/config.schema.yaml")
+# The schema check again through Snakemake's own validator (the workflow convention), against the
+# package's schema (workflow/schemas/config.schema.yaml links to it); the library's validator
+# above has already given any error its one-line form.
+validate(config, str(ccmpc_config.SCHEMA_PATH))
 
 workdir: config["workdir"]
 

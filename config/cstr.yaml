@@ -1,8 +1,10 @@
 # The exothermic CSTR of Henson & Seborg through the same pipeline:
 #   snakemake --cores 2 --configfile config/cstr.yaml
-# A --configfile replaces config/config.yaml; this study writes under studies/cstr/.
-# Units: concentration mol/L, temperatures K, time min. Validated by workflow/schemas/ and by the
-# process's own parameter schema (ccmpc/processes/cstr.py).
+# A whole study (it names plant.model): it stands alone, not laid over config/config.yaml; it
+# writes under studies/cstr/.
+# Units: concentration mol/L, temperatures K, time min. Validated by the schema
+# (ccmpc/study/config.schema.yaml) and by the process's own parameter schema
+# (ccmpc/processes/cstr.py).
 workdir: studies/cstr
 plant:
   model: cstr

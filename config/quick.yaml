@@ -1,8 +1,8 @@
 # A small variant of config/config.yaml for the end-to-end test: two sweep points (one without a
 # degree-2 certificate), coarse verification, a shorter horizon and scenario, one short falling
 # scenario for the main MPC.
-# Note: `snakemake --configfile config/quick.yaml` replaces config/config.yaml (the Snakefile's
-# `configfile:`): every section the study needs is set here, schema defaults fill the rest.
+# A whole study (it names plant.model): `snakemake --configfile config/quick.yaml` does not lay it
+# over config/config.yaml; every section the study needs is set here, schema defaults fill the rest.
 plant:
   model: coupled_tanks
   params: {alpha1: 155.0, alpha2: 15.5, sigma1: 0.178, sigma2: 0.178, kp: 13.2, g: 980.0}

@@ -8,6 +8,7 @@ against the disturbed process stepped by hand, the noise against a second run of
 
 import copy
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -218,7 +219,8 @@ def test_noise_same_seed_same_run(paper_config, paper_metrics):
 def _cfg():
     import yaml
 
-    return yaml.safe_load((cc.SCHEMA_PATH.parents[2] / "config" / "config.yaml").read_text())
+    config_yaml = Path(__file__).resolve().parents[1] / "config" / "config.yaml"
+    return yaml.safe_load(config_yaml.read_text())
 
 
 @pytest.mark.parametrize(("path", "value", "field"), [

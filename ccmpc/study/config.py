@@ -1,6 +1,7 @@
 """Study configuration: loading, schema and semantic validation, the config-to-objects step.
 
-The JSON schema (``workflow/schemas/config.schema.yaml``) checks types, enums, signs and unknown
+The JSON schema (``config.schema.yaml``, package data beside this module; the workflow's
+``workflow/schemas/config.schema.yaml`` links to it) checks types, enums, signs and unknown
 keys; :func:`validate` then checks what a schema cannot express (interval order, region inside
 bounds, targets that are equilibria reachable with ``u`` in ``U``, ...). Every failure raises
 :class:`ConfigError` whose message is one line naming the offending field.
@@ -11,6 +12,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Mapping
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +23,7 @@ import yaml
 from ccmpc.processes import MODELS, make_process, params_with_defaults
 from ccmpc.processes.base import Process
 
-SCHEMA_PATH = Path(__file__).resolve().parents[2] / "workflow" / "schemas" / "config.schema.yaml"
+SCHEMA_PATH = resources.files("ccmpc.study") / "config.schema.yaml"  # package data
 
 
 class ConfigError(ValueError):
@@ -41,9 +43,10 @@ def copy_tree(obj: Any) -> Any:
     return obj
 
 
-def load_schema(path: str | Path = SCHEMA_PATH) -> dict:
-    """The study's JSON schema (YAML file; libyaml's loader when there, ten times faster)."""
-    return yaml.load(Path(path).read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+def load_schema(path: str | Path | None = None) -> dict:
+    """The study's JSON schema (default: the package's; libyaml's loader, ten times faster)."""
+    text = (SCHEMA_PATH if path is None else Path(path)).read_text(encoding="utf-8")
+    return yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
 
 
 def load(path: str | Path) -> dict:

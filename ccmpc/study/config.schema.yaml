@@ -1,0 +1,314 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+title: ccmpc study configuration
+description: >
+  The contraction-constrained multi-timescale MPC study (McCloy, Wei & Bao). Units are those of
+  the process (plant.model): for the paper's coupled tanks levels in cm, time in s, pump voltage
+  in V; for the CSTR concentration in mol/L, temperatures in K, time in min.
+type: object
+additionalProperties: false
+required: [plant, bounds, region, scenario, mpc, sweep]
+$defs:
+  posnum: {type: number, exclusiveMinimum: 0}
+  interval:
+    type: array
+    minItems: 2
+    maxItems: 2
+    items: {type: number}
+  box:
+    type: array
+    minItems: 1
+    items: {$ref: "#/$defs/interval"}
+  vector:
+    type: array
+    minItems: 1
+    items: {type: number}
+  target_vector:
+    type: array
+    minItems: 1
+    items: {type: [number, "null"]}
+    description: "an equilibrium; null components are completed by the process (complete_target)"
+  beta: {type: number, exclusiveMinimum: 0, maximum: 1}
+  segment:
+    type: object
+    additionalProperties: false
+    required: [tau, N]
+    properties:
+      tau: {$ref: "#/$defs/posnum", description: "time interval tau_i (process time unit)"}
+      N: {type: integer, minimum: 1, description: "number of predicted steps N_i"}
+      beta: {$ref: "#/$defs/beta", description: "contraction rate of this segment (default mpc.beta)"}
+  targets:
+    type: array
+    minItems: 1
+    description: "equilibrium targets, each revealed when it takes effect at t (first at t = 0)"
+    items:
+      type: object
+      additionalProperties: false
+      required: [t, x]
+      properties:
+        t: {type: number, minimum: 0}
+        x: {$ref: "#/$defs/target_vector"}
+  price:
+    type: array
+    minItems: 1
+    description: >
+      a known price profile p(t), piecewise constant: each entry's p holds from its t until the
+      next entry's (first at t = 0, times increasing). The MPC then minimises the priced cost
+      sum_j pbar_j (tau_j / tau_Delta) l(x_j, u_j), pbar_j the mean price over predicted step
+      j's own interval (ccmpc.economics); without a price, (multi_cost) as in the paper
+    items:
+      type: object
+      additionalProperties: false
+      required: [t, p]
+      properties:
+        t: {type: number, minimum: 0}
+        p: {$ref: "#/$defs/posnum"}
+  scenario:
+    type: object
+    additionalProperties: false
+    required: [x0, t_end, targets]
+    properties:
+      x0: {$ref: "#/$defs/vector"}
+      t_end: {$ref: "#/$defs/posnum"}
+      targets: {$ref: "#/$defs/targets"}
+      price: {$ref: "#/$defs/price"}
+  named_scenario:
+    type: object
+    additionalProperties: false
+    required: [x0, t_end, targets]
+    description: "a scenario (the shape of scenario) and the base runs that use it"
+    properties:
+      x0: {$ref: "#/$defs/vector"}
+      t_end: {$ref: "#/$defs/posnum"}
+      targets: {$ref: "#/$defs/targets"}
+      price: {$ref: "#/$defs/price"}
+      runs:
+        type: array
+        minItems: 1
+        uniqueItems: true
+        default: [main]
+        description: >
+          the base runs simulated on this scenario: main, baseline-<name> of a configured
+          baseline, and sweep (every sweep point); each is the closed-loop run
+          scenario-<id>/<base run> (scenario-<id>/sweep/<point> for the sweep)
+        items: {type: string, pattern: "^(main|baseline-[a-z_]+|sweep)$"}
+  robustness_case:
+    type: object
+    additionalProperties: false
+    description: >
+      a perturbation of the paper's scenario: the plant's discretisation, an unmeasured step in
+      plant parameters and Gaussian measurement noise (seeded); the MPC still predicts with
+      mpc.discretisation and the nominal parameters
+    properties:
+      plant: {type: string, enum: [euler, exact], default: exact,
+              description: "the plant's discretisation in this run (exact: the ODE integrated)"}
+      disturbance:
+        type: object
+        additionalProperties: false
+        required: [t]
+        minProperties: 2
+        description: >
+          from time t on (unknown to the MPC): the plant's parameters params, and/or a constant
+          rate added to the plant's vector field, x' = f_c(x) + B_c u + rate (an unmeasured
+          inflow or outflow, one value per state in state units per time unit)
+        properties:
+          t: {type: number, minimum: 0}
+          params: {type: object, minProperties: 1}
+          rate: {type: array, minItems: 1, items: {type: number}}
+      noise_std:
+        description: "standard deviation of the measurement noise, one per state or one for all"
+        oneOf:
+          - {type: number, minimum: 0}
+          - {type: array, minItems: 1, items: {type: number, minimum: 0}}
+      seed: {type: integer, minimum: 0, default: 0, description: "seed of the noise"}
+properties:
+  workdir:
+    type: string
+    minLength: 1
+    default: "."
+    description: >
+      the study's own directory (Snakemake workdir): results/, logs/, benchmarks/ and .snakemake/
+      live under it, so studies of different processes share a checkout without overwriting
+  plant:
+    type: object
+    additionalProperties: false
+    required: [model]
+    properties:
+      model: {type: string, description: "process module (ccmpc.processes.MODELS): coupled_tanks | cstr"}
+      params: {type: object, default: {},
+               description: "process parameters, validated by the process's own PARAMS_SCHEMA"}
+      discretisation: {type: string, enum: [euler, exact], default: euler}
+      dt: {$ref: "#/$defs/posnum", default: 1.0, description: "tau_Delta, sampling period (process time unit)"}
+  bounds:
+    type: object
+    additionalProperties: false
+    required: [x, u]
+    properties:
+      x: {$ref: "#/$defs/box"}
+      u: {$ref: "#/$defs/box"}
+  region:
+    type: object
+    additionalProperties: false
+    required: [x]
+    properties:
+      x: {$ref: "#/$defs/box", description: "contraction region (synthesis and verification)"}
+  scenario:
+    $ref: "#/$defs/scenario"
+    description: "the paper's closed-loop scenario, run by main, the baselines, sweep and scaling"
+  scenarios:
+    type: object
+    default: {}
+    description: >
+      additional named scenarios: id (lowercase identifier) -> a scenario of the shape of
+      scenario plus runs, the base runs that use it (run ids scenario-<id>/<base run>)
+    propertyNames: {pattern: "^[a-z][a-z0-9_]*$"}
+    additionalProperties: {$ref: "#/$defs/named_scenario"}
+  mpc:
+    type: object
+    additionalProperties: false
+    required: [cost, beta, segments]
+    properties:
+      cost: {type: string, enum: [input_energy],
+             description: "l = |(u - u_ref) / u_scale|^2 per predicted step (the paper: ||u||^2)"}
+      u_ref: {$ref: "#/$defs/vector", description: "reference input of the cost (default 0)"}
+      u_scale: {type: array, minItems: 1, items: {$ref: "#/$defs/posnum"},
+                description: "scale of the input in the cost (default 1)"}
+      beta: {$ref: "#/$defs/beta"}
+      segments: {type: array, minItems: 1, items: {$ref: "#/$defs/segment"}}
+      discretisation: {type: string, enum: [euler, exact], default: euler,
+                       description: "prediction model, chosen independently of the plant"}
+      geodesic_degree: {type: integer, minimum: 2, maximum: 32, default: 6,
+                        description: "degree of the MPC's paths: the implicit distance's (or the paths formulation's path variables); the audit has its own, audit.geodesic_degree"}
+      penalty: {$ref: "#/$defs/posnum", default: 1.0e+4,
+                description: "exact-penalty weight on the relative contraction-constraint slacks"}
+      max_iter: {type: integer, minimum: 1, default: 200}
+      plan_constraints: {type: string, enum: [absolute, relative], default: relative,
+                         description: "later contraction constraints relative to d_1(x_k, x*)^2 (the solver's tolerance is relative: sound near the target), or in energy units (the paths formulation's former default)"}
+      newton: {type: boolean, default: true,
+               description: "warm steps: Newton on the KKT system with the previous active set, verified, else IPOPT (ccmpc.kkt)"}
+      formulation:
+        type: string
+        enum: [implicit, paths]
+        default: implicit
+        description: "how the contraction distances enter the NLP: implicit (d_i^2 of every predicted state by the region-boxed geodesic solver, an implicit function with IFT derivatives: ccmpc.mpc_implicit) or paths (path nodes as NLP variables with first-order conditions: ccmpc.mpc, the former core, kept for comparison)"
+  baselines:
+    type: array
+    default: [single_timescale, short_horizon, unconstrained, contraction_controller]
+    uniqueItems: true
+    description: >
+      single_timescale: MPC(tau_Delta) with the main MPC's k_hat (equal lookahead);
+      short_horizon: MPC(tau_Delta) with N = sum_i N_i, the main MPC's number of decisions
+      (equal solve effort, lookahead N tau_Delta); unconstrained: the economic MPC without
+      contraction constraints; contraction_controller: (ctl int taus) alone
+    items: {type: string, enum: [single_timescale, short_horizon, unconstrained,
+                                 contraction_controller]}
+  robustness:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: >
+      model mismatch, disturbances and noise: every base run in runs repeated on the paper's
+      scenario under every case, as the run robust-<case>/<base run> (table robustness.csv)
+    properties:
+      runs:
+        type: array
+        minItems: 1
+        uniqueItems: true
+        default: [main]
+        items: {type: string, pattern: "^(main|baseline-[a-z_]+)$"}
+      cases:
+        type: object
+        default: {}
+        propertyNames: {pattern: "^[a-z][a-z0-9_]*$"}
+        additionalProperties: {$ref: "#/$defs/robustness_case"}
+  synthesis:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      W_degree: {type: integer, minimum: 0, maximum: 6, default: 2,
+                 description: "degree of W in the states u does not move (tanks: x2; CSTR: c_A)"}
+      L_degree: {type: integer, minimum: 0, maximum: 8, default: 4,
+                 description: "degree of L in the route coordinates z (tanks: sqrt(x))"}
+      objective: {type: string, enum: [condition_number, L_norm], default: condition_number}
+      margin: {$ref: "#/$defs/posnum", default: 1.0e-3, description: "strictness margin r"}
+      L_form: {type: string, enum: [polynomial, rational], default: polynomial,
+               description: "L(z) polynomial, or Lt(z) / (a b), the congruence factors (tanks: z1 z2)"}
+      basis: {type: string, enum: [newton, full], default: newton,
+              description: "Gram bases: block-wise Newton polytope (smaller) or full"}
+      w_lo: {$ref: "#/$defs/posnum", default: 1.0, description: "W >= w_lo I on the region"}
+      polish: {type: string, enum: [always, needed, never], default: always,
+               description: "re-solve with the objective relaxed for an interior certificate"}
+      objective_slack: {type: number, minimum: 0, exclusiveMaximum: 1, default: 0.01}
+      fallback_degrees:
+        type: array
+        default: []
+        description: "[W_degree, L_degree] pairs tried in order when the main degrees fail"
+        items:
+          type: array
+          minItems: 2
+          maxItems: 2
+          items: {type: integer, minimum: 0, maximum: 10}
+      bounds_grid: {type: integer, minimum: 3, default: 2001}
+      check_grid: {type: integer, minimum: 2, default: 101}
+      solver: {type: object, default: {}, description: "Clarabel settings passed through"}
+  verification:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      grid: {type: integer, minimum: 2, default: 80, description: "grid points per state axis"}
+      random: {type: integer, minimum: 0, default: 4000, description: "extra random states"}
+      pairs: {type: integer, minimum: 1, default: 1000, description: "sampled (x, x*) pairs"}
+      u_grid: {type: integer, minimum: 2, default: 401, description: "inputs searched in U"}
+      seed: {type: integer, minimum: 0, default: 0}
+  audit:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      geodesic_degree: {type: integer, minimum: 2, maximum: 48, default: 16}
+  scaling:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: >
+      the solve-time scaling study (results/tables/solve_time_scaling.csv and .png): solve time
+      against k_hat for the single- and multi-timescale MPC, and against the number of
+      timescales p at a fixed k_hat. A point that is the same closed loop as another run (main,
+      a baseline, a sweep run) reuses that run.
+    properties:
+      k_hat:
+        type: array
+        default: [6, 11, 21, 31, 51, 101]
+        uniqueItems: true
+        items: {type: integer, minimum: 1}
+        description: >
+          horizons of the single-timescale MPC(tau_Delta), N = k_hat steps of plant.dt (runs
+          scaling/single-k<k>; the single_timescale baseline's k_hat is added when configured)
+      N_last:
+        type: array
+        default: [1, 2, 3, 5, 10]
+        uniqueItems: true
+        items: {type: integer, minimum: 1}
+        description: >
+          the multi-timescale series: mpc.segments with the last segment's N set to each value,
+          k_hat = sum_i N_i tau_i / tau_Delta (runs scaling/multi-k<k>; the main MPC is added);
+          needs at least two mpc.segments
+      timescales:
+        type: array
+        default: []
+        description: >
+          the timescale-count series: lists of segments (tau_1 = plant.dt, taus increasing,
+          whole multiples of plant.dt; beta defaults to mpc.beta), all with the same k_hat, one
+          point at p = the list's length each (runs scaling/p<p>-k<k>-<N>x<tau>_...)
+        items: {type: array, minItems: 1, items: {$ref: "#/$defs/segment"}}
+  sweep:
+    type: object
+    additionalProperties: false
+    required: [beta, N2, tau2]
+    properties:
+      beta: {type: array, minItems: 1, uniqueItems: true, items: {$ref: "#/$defs/beta"}}
+      N1: {type: array, minItems: 1, uniqueItems: true, items: {type: integer, minimum: 1}}
+      N2: {type: array, minItems: 1, uniqueItems: true, items: {type: integer, minimum: 1}}
+      tau1: {type: array, minItems: 1, uniqueItems: true, items: {$ref: "#/$defs/posnum"}}
+      tau2: {type: array, minItems: 1, uniqueItems: true, items: {$ref: "#/$defs/posnum"}}
