@@ -50,6 +50,7 @@ rule tabulate:
         # growth alone, for the figure's caption
         solve_time_scaling_growth=ccmpc_tables.growth_file(),
     params:
+        code=CODE["tabulate"],
         context=STAGE4_CONTEXT,
     log:
         "logs/tabulate/tabulate.log",
@@ -76,6 +77,7 @@ rule plot_simulation:
                            "file": "simulation.png"}),
         svg=ccmpc_tables.figure_file("simulation", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="simulation",
         runs=STAGE4_COMPARED,
         context=STAGE4_CONTEXT,
@@ -108,6 +110,7 @@ use rule plot_simulation as plot_scenario with:
                    labels={"figure": "scenario {scenario}", "file": "scenario-{scenario}.png"}),
         svg=ccmpc_tables.scenario_figure_file("{scenario}", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="scenario",
         scenario=lambda w: w.scenario,
         runs=lambda w: [r["base"]
@@ -133,6 +136,7 @@ rule plot_distance:
                    labels={"figure": ccmpc_tables.FIGURES["distance"], "file": "distance.png"}),
         svg=ccmpc_tables.figure_file("distance", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="distance",
         runs=STAGE4_COMPARED,
         context=STAGE4_CONTEXT,
@@ -160,6 +164,7 @@ rule plot_sweep:
                            "file": "sweep_heatmaps.png"}),
         svg=ccmpc_tables.figure_file("sweep_heatmaps", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="sweep_heatmaps",
         context=STAGE4_CONTEXT,
     log:
@@ -187,6 +192,7 @@ rule plot_solve_time_scaling:
                            "file": "solve_time_scaling.png"}),
         svg=ccmpc_tables.figure_file("solve_time_scaling", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="solve_time_scaling",
         context=STAGE4_CONTEXT,
     log:
@@ -214,6 +220,7 @@ use rule plot_sweep as plot_equal_effort with:
                            "file": "equal_effort.png"}),
         svg=ccmpc_tables.figure_file("equal_effort", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="equal_effort",
         context=STAGE4_CONTEXT,
     log:
@@ -234,6 +241,7 @@ use rule plot_sweep as plot_scenario_sweep with:
                            "file": "scenario_sweep.png"}),
         svg=ccmpc_tables.figure_file("scenario_sweep", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="scenario_sweep",
         context=STAGE4_CONTEXT,
     log:
@@ -255,6 +263,7 @@ rule plot_sweep_runs:
                         labels=ccmpc_tables.sweep_point_labels(p, config["sweep"]))
                  for p in STAGE4_SWEEP],
     params:
+        code=CODE["plot_figures"],
         figure="sweep_runs",
         context=STAGE4_CONTEXT,
     log:

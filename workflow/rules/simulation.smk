@@ -29,6 +29,7 @@ rule simulate_closed_loop:
                          labels={"run": "{run}", "file": "recording"}),
         plan="results/sims/{run}/plan.npz",
     params:
+        code=CODE["simulate_closed_loop"],
         case=lambda w: ccmpc_config.case_config(config, w.run),
     log:
         "logs/simulate_closed_loop/{run}.log",

@@ -11,6 +11,7 @@ rule synthesise_metric:
     output:
         "results/metrics/tau{tau}_beta{beta}.json",
     params:
+        code=CODE["synthesise_metric"],
         plant=config["plant"],
         region=config["region"],
         bounds=config["bounds"],

@@ -19,6 +19,7 @@ rule verify_metric:
         ),
         pairs="results/verification/tau{tau}_beta{beta}_pairs.csv",
     params:
+        code=CODE["verify_metric"],
         plant=config["plant"],
         region=config["region"],
         bounds=config["bounds"],

@@ -21,6 +21,8 @@ logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
                     format="%(asctime)s %(levelname)s %(message)s")
 log = logging.getLogger("plot_figures")
 ctx = smk.params.context
+# the figures record the code version (ccmpc.study.provenance) beside the config slice
+meta_ctx = {**ctx, "code": smk.params.code}
 which = smk.params.figure
 sources = [str(p) for p in smk.input]
 proc = tables.process_of(ctx)  # names and labels from the process description
@@ -51,7 +53,7 @@ if which in ("simulation", "distance"):
     draw = plots.simulation_figure if which == "simulation" else plots.distance_figure
     fig = draw(runs, ctx)
     plots.save_all(fig, [smk.output.png, smk.output.svg],
-                   plots.figure_metadata(TITLES[which], ctx, sources))
+                   plots.figure_metadata(TITLES[which], meta_ctx, sources))
 elif which == "scenario":  # params.runs: the base run of each run, for styles and labels
     loaded = load_runs(smk.input.summaries, smk.input.trajectories)
     runs = [(base, plots.run_label(base, summ), traj)
@@ -59,7 +61,7 @@ elif which == "scenario":  # params.runs: the base run of each run, for styles a
     sid = smk.params.scenario
     fig = plots.scenario_figure(runs, ctx, sid)
     plots.save_all(fig, [smk.output.png, smk.output.svg],
-                   plots.figure_metadata(f"Named scenario {sid}: {TITLES['simulation']}", ctx,
+                   plots.figure_metadata(f"Named scenario {sid}: {TITLES['simulation']}", meta_ctx,
                                          sources))
 elif which in ("sweep_heatmaps", "solve_time_scaling", "equal_effort", "scenario_sweep"):
     df = tables.read_table(smk.input.table)
@@ -68,14 +70,14 @@ elif which in ("sweep_heatmaps", "solve_time_scaling", "equal_effort", "scenario
             "scenario_sweep": plots.scenario_sweep_figure}[which]
     fig = draw(df, ctx)
     plots.save_all(fig, [smk.output.png, smk.output.svg],
-                   plots.figure_metadata(TITLES[which], ctx, sources))
+                   plots.figure_metadata(TITLES[which], meta_ctx, sources))
 elif which == "sweep_runs":
     loaded = load_runs(smk.input.summaries, smk.input.trajectories)
     for (summ, traj), out, sp in zip(loaded, smk.output.figures, smk.input.summaries,
                                      strict=True):
         fig = plots.run_figure(traj, summ, ctx)
         plots.save_figure(fig, out, plots.figure_metadata(
-            f"Closed-loop run {summ.get('run_id')}", ctx, [sp]))
+            f"Closed-loop run {summ.get('run_id')}", meta_ctx, [sp]))
         log.info("%s (%s) -> %s", summ.get("run_id"), summ.get("status"), out)
 else:
     raise ValueError(f"plot_figures: unknown figure {which!r}")

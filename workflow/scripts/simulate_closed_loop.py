@@ -53,14 +53,17 @@ else:
              spec["id"], 1e3 * stats["solve_time_s"]["median"], stats["solved_fraction"],
              stats["iae"], stats["audit_fraction"])
 summary["wall_time_s"] = time.perf_counter() - t0
+summary["code"] = smk.params.code  # the ccmpc modules that made it (ccmpc.study.provenance)
 
 # every artifact carries the config that produced it: Parquet file metadata (pandas attrs) and,
 # in the NPZ, the JSON text as a uint8 array (no pickle needed to read it back)
 config_json = json.dumps(io.to_jsonable(case), sort_keys=True)
 traj.attrs["ccmpc_config"] = config_json
+traj.attrs["ccmpc_code"] = smk.params.code
 io.write_atomic(out_traj, lambda tmp: traj.to_parquet(tmp, index=False))
 io.write_npz_atomic(out_plan, **plans,
-                    config_json=np.frombuffer(config_json.encode(), dtype=np.uint8))
+                    config_json=np.frombuffer(config_json.encode(), dtype=np.uint8),
+                    code=np.frombuffer(smk.params.code.encode(), dtype=np.uint8))
 record.write_recording(out_rrd, traj, plans, meta)
 io.write_json_atomic(out_summary, summary)
 sys.exit(0)

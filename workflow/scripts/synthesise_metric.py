@@ -35,6 +35,7 @@ except ValueError as err:  # invalid config (e.g. a non-Euler model): one line, 
     log.error("%s", err)
     sys.exit(f"synthesise_metric: {err}")
 
+doc["code"] = smk.params.code  # the ccmpc modules that made it (ccmpc.study.provenance)
 metrics.write(smk.output[0], doc)
 sv, mg = doc["solver"], doc["margin"]
 log.info(

@@ -16,12 +16,14 @@ logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
 log = logging.getLogger("tabulate")
 
 ctx = smk.params.context
+# the sidecars record the code version (ccmpc.study.provenance) beside the config slice
+meta_ctx = {**ctx, "code": smk.params.code}
 summaries, metrics, verifications = (list(smk.input.summaries), list(smk.input.metrics),
                                      list(smk.input.verifications))
 built = tables.build_all(ctx, summaries, metrics, verifications)
 sources = summaries + metrics + verifications
 for name, df in built.items():
-    tables.write_table(df, smk.output[name], name=name, context=ctx, sources=sources,
+    tables.write_table(df, smk.output[name], name=name, context=meta_ctx, sources=sources,
                        meta_path=smk.output[f"{name}_meta"], html_path=smk.output[f"{name}_html"])
     not_done = int((df["status"] != "completed").sum()) if "status" in df.columns else 0
     log.info("%s: %d rows (%d not completed) -> %s", name, len(df), not_done, smk.output[name])

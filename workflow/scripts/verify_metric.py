@@ -62,8 +62,9 @@ except ValueError as err:  # a malformed artifact or plant: one line naming the 
 meta_metric = {"file": metric_path.name, "status": metric.status,
                "certified": bool(metric.certified), "margin": metric.margin,
                "m_lo": metric.m_lo, "m_hi": metric.m_hi, "region": metric.region}
-fig_meta = plots.figure_metadata(f"verification tau={tau:g} beta={beta:g}", config_used,
-                                 [str(metric_path)])
+code = smk.params.code  # the ccmpc modules that made the outputs (ccmpc.study.provenance)
+fig_meta = plots.figure_metadata(f"verification tau={tau:g} beta={beta:g}",
+                                 {**config_used, "code": code}, [str(metric_path)])
 
 
 def write_pairs(df: pd.DataFrame) -> None:
@@ -74,7 +75,7 @@ if not metric.certified:
     log.info("not verified: synthesis status %s (%s)", metric.status, metric.reason)
     summary = {"status": "not_verified", "tau": tau, "beta": beta, "metric": meta_metric,
                "synthesis_status": metric.status, "reason": metric.reason,
-               "config": config_used, "time_s": time.perf_counter() - t_start}
+               "config": config_used, "code": code, "time_s": time.perf_counter() - t_start}
     write_pairs(pd.DataFrame(columns=verify.pair_columns(process.n)))
     plots.save_figure(figure.not_verified_figure(tau, beta, metric.status, metric.reason,
                                                  process.time_unit), out_png, fig_meta)
@@ -89,7 +90,8 @@ lmi, feas = result["lmi"], result["feasibility"]
 summary = {"status": "completed", "tau": tau, "beta": beta, "metric": meta_metric,
            "discretisation": process.discretisation, "verdict": result["verdict"],
            "findings": result["findings"], "lmi": lmi.summary(),
-           "feasibility": feas.summary(), "time_s": result["time_s"], "config": config_used}
+           "feasibility": feas.summary(), "time_s": result["time_s"], "config": config_used,
+           "code": code}
 log.info("tau=%g beta=%g: LMI min eig %.3g (fraction > 0: %.4f), feasible %.4f, worst margin "
          "%.3g, controller feasible %s, %.1f s", tau, beta, lmi.min_eig, lmi.fraction_pd,
          feas.fraction_feasible, feas.worst_margin, feas.controller.get("fraction_feasible"),

@@ -1,0 +1,117 @@
+"""The version of the code behind an artifact: a content hash of the ``ccmpc`` modules a job uses.
+
+:func:`modules_of` reads a stage script and follows its imports of ``ccmpc`` statically (``ast``:
+``import ccmpc.x``, ``from ccmpc.x import y``, ``from . import y``, imports inside functions too,
+each package's ``__init__`` included); :func:`code_hash` hashes those files' bytes. The workflow
+passes the hash to each rule as ``params.code``, so Snakemake's params rerun trigger reruns exactly
+the jobs whose code changed, and each script writes it into its artifacts' metadata.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+from collections.abc import Iterable
+from pathlib import Path
+
+__all__ = ["PACKAGE", "code_hash", "module_file", "modules_of", "script_hash"]
+
+PACKAGE = "ccmpc"
+_ROOT = Path(__file__).resolve().parents[1]  # the ccmpc package directory in use
+
+
+def module_file(module: str, root: Path = _ROOT) -> Path | None:
+    """The source file of a ``ccmpc`` module (a package's ``__init__.py``), or None."""
+    parts = module.split(".")
+    if parts[0] != PACKAGE:
+        return None
+    base = root.joinpath(*parts[1:])
+    for path in (base / "__init__.py", base.with_suffix(".py")):
+        if path.is_file():
+            return path
+    return None
+
+
+def _imported(tree: ast.AST, module: str, is_package: bool) -> set[str]:
+    """The module names one parsed file imports (candidates; not all of them exist)."""
+    package = module if is_package else module.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: from the module's package, `level - 1` packages up
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(anchor + ([node.module] if node.module else []))
+            else:
+                base = node.module or ""
+            out.add(base)
+            out.update(f"{base}.{alias.name}" for alias in node.names)  # submodules imported
+    return out
+
+
+def _parents(module: str) -> list[str]:
+    """``a.b.c`` -> ``[a, a.b, a.b.c]``: importing a module runs every package above it."""
+    parts = module.split(".")
+    return [".".join(parts[: i + 1]) for i in range(len(parts))]
+
+
+def _closure(start: tuple[str, ...], root: Path) -> tuple[str, ...]:
+    seen: set[str] = set()
+    todo = [m for name in start for m in _parents(name)]
+    while todo:
+        name = todo.pop()
+        path = module_file(name, root)
+        if name in seen or path is None:
+            continue
+        seen.add(name)
+        tree = ast.parse(path.read_bytes(), filename=str(path))
+        for imported in _imported(tree, name, path.name == "__init__.py"):
+            if imported.split(".")[0] == PACKAGE:
+                todo.extend(_parents(imported))
+    return tuple(sorted(seen))
+
+
+def modules_of(script_path: str | Path, root: Path = _ROOT) -> list[str]:
+    """Every ``ccmpc`` module a script runs: the transitive closure of its imports.
+
+    Parameters
+    ----------
+    script_path
+        A Python file (e.g. ``workflow/scripts/simulate_closed_loop.py``).
+    root
+        The ``ccmpc`` package directory whose files are followed (default: the one in use).
+
+    Returns
+    -------
+    list of str
+        Sorted dotted module names, packages' ``__init__`` included (``ccmpc``,
+        ``ccmpc.control``, ``ccmpc.control.mpc``, ...).
+    """
+    path = Path(script_path)
+    tree = ast.parse(path.read_bytes(), filename=str(path))
+    start = tuple(sorted(m for m in _imported(tree, "__main__", False)
+                         if m.split(".")[0] == PACKAGE))
+    return list(_closure(start, Path(root)))
+
+
+def code_hash(modules: Iterable[str], root: Path = _ROOT) -> str:
+    """SHA-256 (hex) of the modules' names and bytes, in sorted order.
+
+    Raises
+    ------
+    ValueError
+        A module that has no source file under ``root``.
+    """
+    digest = hashlib.sha256()
+    for module in sorted(set(modules)):
+        path = module_file(module, root)
+        if path is None:
+            raise ValueError(f"code_hash: no source file for module {module!r} under {root}")
+        digest.update(module.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+def script_hash(script_path: str | Path, root: Path = _ROOT) -> str:
+    """:func:`code_hash` of :func:`modules_of` a script: the code version of its artifacts."""
+    return code_hash(modules_of(script_path, root), root)
