@@ -147,14 +147,15 @@ def test_snakemake_lays_an_overlay_over_the_default_study(tmp_path):
 @pytest.mark.e2e
 def test_an_overlay_reruns_exactly_the_jobs_it_changes(quick_study, tmp_path):
     """Over the finished quick study, an overlay changing the falling scenario's end reruns
-    that scenario's run and the stage-4 jobs that read it, nothing else."""
+    that scenario's run and stage 4 (whose context is the study's config), nothing else."""
     work = tmp_path / "work"
     shutil.copytree(quick_study, work, symlinks=True)
     assert _jobs(run_snakemake(work, "-n", "--cores", "1", *QUICK)) == {}
     my = _write(tmp_path / "my.yaml", {"scenarios": {"falling": {"t_end": 30.0}}})
-    jobs = _jobs(run_snakemake(work, "-n", "--cores", "1", *QUICK, str(my)))
-    assert jobs.pop("simulate_closed_loop") == 1
-    assert "synthesise_metric" not in jobs and "verify_metric" not in jobs
-    assert set(jobs) <= {"tabulate", "plot_scenario", "plot_scenario_sweep", "plot_equal_effort",
-                         "plot_sweep", "plot_solve_time_scaling", "plot_sweep_runs", "all"}
-    assert jobs["tabulate"] == 1 and jobs["plot_scenario"] == 1
+    proc = run_snakemake(work, "-n", "--cores", "1", *QUICK, str(my))
+    jobs = _jobs(proc)
+    assert jobs.pop("simulate_closed_loop") == 1 and jobs.pop("all") == 1
+    assert re.findall(r"wildcards: run=(\S+)", proc.stdout) == ["scenario-falling/main"]
+    rules = (ROOT / "workflow/rules/figures.smk").read_text()
+    stage4 = re.findall(r"^(?:use rule \w+ as |rule )(\w+)", rules, flags=re.M)
+    assert jobs and set(jobs) <= set(stage4) and jobs["tabulate"] == 1

@@ -118,7 +118,7 @@ def _code_changed(jobs) -> dict[str, int]:
     """``{rule: jobs}`` of the jobs rerun because their params (their code) changed."""
     out: dict[str, int] = {}
     for rule, _, reason in jobs:
-        if reason.startswith("Params have changed"):
+        if "Params have changed" in reason:
             out[rule] = out.get(rule, 0) + 1
     return out
 
@@ -151,8 +151,8 @@ def _script_of(rule: str) -> str:
 @pytest.mark.parametrize("module", ["ccmpc.control.mpc", "ccmpc.report.tables",
                                     "ccmpc.synthesis.dccm"])
 def test_editing_a_module_reruns_the_jobs_whose_code_uses_it(quick_study, tmp_path, module):
-    """Over the finished quick study: a module edited, the jobs rerun for changed params are
-    exactly those whose script imports it; the MPC reruns every simulation, not one synthesis."""
+    """Over the finished quick study: a module edited, every job whose script imports it reruns,
+    and only such jobs for changed params; the MPC reruns every simulation, not one synthesis."""
     work = tmp_path / "work"
     pkg, env = _scratch(work, tmp_path, quick_study)
     assert _dry_run(work, env, *QUICK) == []
@@ -161,15 +161,16 @@ def test_editing_a_module_reruns_the_jobs_whose_code_uses_it(quick_study, tmp_pa
                                                      root=pkg)
     _edit(pkg, module)
     jobs = _dry_run(work, env, *QUICK)
-    changed = _code_changed(jobs)
+    listed = {rule for rule, _, _ in jobs} - {"all"}
+    changed = _code_changed(jobs)  # the others rerun after their inputs (not asked for params)
     rules = {rule for rule, _, _ in _dry_run(work, env, "--forceall", *QUICK)} - {"all"}
     using = {rule for rule in rules
              if module in provenance.modules_of(SCRIPTS / f"{_script_of(rule)}.py", root=pkg)}
-    assert set(changed) == using
+    assert using <= listed and set(changed) <= using and changed
     if module == "ccmpc.control.mpc":
         runs = len(list((work / "results/sims").glob("**/summary.json")))
         assert changed["simulate_closed_loop"] == runs
-        assert "synthesise_metric" not in {rule for rule, _, _ in jobs}
+        assert "synthesise_metric" not in listed
     if module == "ccmpc.synthesis.dccm":
         metrics = len(list((work / "results/metrics").glob("*.json")))
         assert changed == {"synthesise_metric": metrics}
