@@ -387,3 +387,21 @@ def test_invalid_cstr_config_is_rejected_naming_its_field(mutate, field):
     with pytest.raises(cc.ConfigError) as info:
         cc.validate(cfg)
     assert info.value.field == field, str(info.value)
+
+
+def test_the_schema_is_package_data():
+    assert cc.SCHEMA_PATH.is_file() and cc.SCHEMA_PATH.parent == Path(cc.__file__).parent
+    workflow_schema = ROOT / "workflow" / "schemas" / "config.schema.yaml"
+    assert cc.load_schema() == cc.load_schema(workflow_schema)
+
+
+def test_snakemake_dry_run_rejects_a_bad_overlay_in_one_line(tmp_path):
+    path = tmp_path / "my.yaml"
+    path.write_text("mpc: {beta: 1.5}\n")  # laid over config/config.yaml, then validated
+    snakemake = Path(sys.executable).parent / "snakemake"
+    proc = subprocess.run([str(snakemake), "-n", "--cores", "1", "--configfile", str(path)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    lines = [ln for ln in (proc.stdout + proc.stderr).splitlines() if "config error" in ln]
+    assert lines == ["config error: mpc.beta: 1.5 is greater than the maximum of 1"]
+    assert "Traceback" not in proc.stdout + proc.stderr

@@ -133,9 +133,12 @@ def test_snakemake_lays_an_overlay_over_the_default_study(tmp_path):
     work = copy_workflow(tmp_path / "work")
     my = _write(tmp_path / "my.yaml", {"mpc": {"beta": 0.4}})
     proc = run_snakemake(work, "-n", "--cores", "1", "--configfile", str(my), timeout=300)
-    default = _jobs(run_snakemake(work, "-n", "--cores", "1", timeout=300))
-    assert _jobs(proc) == default  # the same study with another beta: the same jobs
-    assert "config error" not in proc.stderr
+    default = run_snakemake(work, "-n", "--cores", "1", timeout=300)
+    jobs, default_jobs = _jobs(proc), _jobs(default)
+    # the tank study with the main MPC's beta 0.4: its own metrics, the same rules
+    assert "results/metrics/tau1_beta0.4.json" in proc.stdout
+    assert "results/metrics/tau1_beta0.4.json" not in default.stdout
+    assert set(jobs) == set(default_jobs) and jobs["plot_sweep"] == 1
     # an overlay naming an unknown key fails in one line naming it
     bad = _write(tmp_path / "bad.yaml", {"mpc": {"betta": 0.4}})
     proc = run_snakemake(work, "-n", "--cores", "1", "--configfile", str(bad), timeout=300)
