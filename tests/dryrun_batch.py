@@ -1,17 +1,18 @@
-"""Run ``snakemake -n --cores 1 --configfile <file>`` for many config files, one process each.
+"""Run ``snakemake -n --cores 1 --replace-workflow-config --configfile <file>`` for many config
+files, one process each (each file a whole study, never an overlay of config/config.yaml).
 
 Usage: ``python tests/dryrun_batch.py WORKDIR JOBS < files.json > results.json``; ``files.json``
 is a JSON list of config paths, the output a JSON list of ``{"path", "returncode", "stderr",
 "stdout", "seconds"}`` in the same order.
 
 Each config is a real Snakemake command line: a child process (``os.fork``) runs Snakemake's own
-entry point, ``snakemake.cli.main(["-n", "--cores", "1", "--configfile", path])``, in
-``WORKDIR``, with its stdout and stderr in files of their own and its exit status as the
-return code. It parses the Snakefile, validates the config and, if that passes, builds the
-dry-run DAG, exactly as the ``snakemake`` console script does. What is shared is only the
-interpreter start and the module imports (done once here, before forking, about 2.5 s), which
-is what makes several hundred dry runs affordable in the test suite. ``JOBS`` children run at
-once.
+entry point, ``snakemake.cli.main(["-n", "--cores", "1", "--replace-workflow-config",
+"--configfile", path])``, in ``WORKDIR``, with its stdout and stderr in files of their own and
+its exit status as the return code. It parses the Snakefile, validates the config and, if that
+passes, builds the dry-run DAG, exactly as the ``snakemake`` console script does. What is shared
+is only the interpreter start and the module imports (done once here, before forking, about
+2.5 s), which is what makes several hundred dry runs affordable in the test suite. ``JOBS``
+children run at once.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ def _child(path: str, out: str, err: str) -> None:  # pragma: no cover - runs in
 
     code = 0
     try:
-        main(["-n", "--cores", "1", "--configfile", path])
+        main(["-n", "--cores", "1", "--replace-workflow-config", "--configfile", path])
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except BaseException:  # an exception Snakemake itself did not handle: show it, as Python would
@@ -51,13 +52,17 @@ def main() -> None:
     workdir, jobs = sys.argv[1], int(sys.argv[2])
     paths = json.load(sys.stdin)
     # the imports a snakemake command line makes, once (the children inherit them)
-    import ccmpc.config  # noqa: F401  (the Snakefile's import)
     import smart_open  # noqa: F401  (imported when Snakemake opens the Snakefile)
     import snakemake.api  # noqa: F401
     import snakemake.cli
     import snakemake.dag  # noqa: F401
     import snakemake.report  # noqa: F401
     import snakemake.workflow  # noqa: F401
+
+    import ccmpc.report.tables  # noqa: F401  (the Snakefile's imports)
+    import ccmpc.study.config  # noqa: F401
+    import ccmpc.study.overlay  # noqa: F401
+    import ccmpc.study.provenance  # noqa: F401
 
     snakemake.cli.get_argument_parser()  # loads the plugin registries
     os.chdir(workdir)

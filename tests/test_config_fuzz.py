@@ -12,10 +12,12 @@ equilibrium target computed by the process, another ``x0``, other target times, 
 values, an optional section left out) must be accepted (exit 0).
 
 Every config is first validated in-process through the Snakefile's own code path
-(``ccmpc.config.copy_tree`` then ``ccmpc.config.validate``), so that hypothesis shrinks a
-failure to its simplest form; then all of them run as ``snakemake -n --cores 1 --configfile
-<file>`` by :mod:`dryrun_batch` (Snakemake's entry point in one forked process per config, two
-at a time, in a scratch copy of the workflow).
+(``ccmpc.study.config.copy_tree`` then ``ccmpc.study.config.validate``), so that hypothesis
+shrinks a failure to its simplest form; then all of them run as ``snakemake -n --cores 1
+--replace-workflow-config --configfile <file>`` by :mod:`dryrun_batch` (Snakemake's entry point
+in one forked process per config, two at a time, in a scratch copy of the workflow). The flag
+keeps each file a whole study: a mutation deleting ``plant.model`` would otherwise make it an
+overlay of config/config.yaml (:mod:`ccmpc.study.overlay`).
 """
 
 from __future__ import annotations
