@@ -1,4 +1,4 @@
-"""Benchmark: the paper's Table I side by side in one run (issue 5, item 7; issue 11).
+"""Benchmark: the paper's Table I side by side in one run, with the former MPC core.
 
 Per-step solve time of MPC(tau_1, tau_2) and MPC(tau_Delta) at the same k_hat on the paper's
 closed-loop scenario, with their ratio. Uses the stage-1 metrics in results/metrics/ when they
@@ -13,22 +13,25 @@ import tempfile
 import time
 from pathlib import Path
 
+from paths_mpc import PATHS_CHANGE, run_paths_case
+
 from ccmpc import processes
 from ccmpc.simulation import run_case
 from ccmpc.study import config as cc
+from ccmpc.study import runs as cr
 from ccmpc.synthesis import dccm as cm
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def load_or_synthesise(cfg: dict, tau: float, beta: float):
-    path = ROOT / cc.metric_file(tau, beta)
+    path = ROOT / cr.metric_file(tau, beta)
     if path.exists():
         return cm.load(path)
     process = processes.process_from(cfg, "mpc")
     doc = cm.synthesise(process, tau, beta, cfg["region"], cfg["synthesis"],
                         bounds=cfg["bounds"], plant=cfg["plant"])
-    out = Path(tempfile.gettempdir()) / f"ccmpc_bench_tau{cc.fmt(tau)}_beta{cc.fmt(beta)}.json"
+    out = Path(tempfile.gettempdir()) / f"ccmpc_bench_tau{cr.fmt(tau)}_beta{cr.fmt(beta)}.json"
     cm.write(out, doc)
     return cm.load(out)
 
@@ -39,21 +42,19 @@ def main() -> None:
     mpc0 = dict(cfg["mpc"])
     # Table I's two rows with the MPC core of the study (the implicit distances, relative plan
     # constraints), then the same two with the former core (path variables with first-order
-    # conditions, absolute plan constraints, degree 4), side by side in one run (issue 11)
-    variants = [("", {}),
-                (" paths", {"formulation": "paths", "plan_constraints": "absolute",
-                            "geodesic_degree": 4})]
-    for suffix, change in variants:
+    # conditions, absolute plan constraints, degree 4: bench/paths_mpc.py), side by side
+    variants = [("", {}, run_case), (" paths", PATHS_CHANGE, run_paths_case)]
+    for suffix, change, run in variants:
         for run_id in ("main", "baseline-single_timescale"):
             cfg["mpc"] = {**mpc0, **change}
-            spec = cc.run_spec(cfg, run_id)
+            spec = cr.run_spec(cfg, run_id).as_dict()
             metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
             t0 = time.perf_counter()
-            res, summary = run_case(spec, cc.case_config(cfg, run_id), metrics)
+            res, summary = run(spec, cr.case_config(cfg, run_id), metrics)
             wall = time.perf_counter() - t0
             segs = spec["segments"]
-            name = "MPC(" + ",".join(cc.fmt(s["tau"]) for s in segs) + ")" + suffix
-            rows.append((name, cc.predicted_steps(segs, cfg["plant"]["dt"]),
+            name = "MPC(" + ",".join(cr.fmt(s["tau"]) for s in segs) + ")" + suffix
+            rows.append((name, cr.predicted_steps(segs, cfg["plant"]["dt"]),
                          summary["solve_time_s"], summary, wall))
     cfg["mpc"] = mpc0
     print(f"{'method':<16} {'k_hat':>5} {'mean ms':>9} {'median ms':>9} {'p95 ms':>9} "
@@ -73,7 +74,7 @@ def main() -> None:
     print(f"ratio MPC(tau_Delta) / MPC(tau_1,tau_2): mean {ratio_mean:.1f}, median "
           f"{ratio_median:.1f}   (paper, Table I: 3.106 s / 0.425 s = 7.3); former core: mean "
           f"{old_mean:.1f}")
-    print(f"issue 11 targets: MPC(1,10) median <= 1 ms: {1e3 * rows[0][2]['median']:.2f} ms, "
+    print(f"targets: MPC(1,10) median <= 1 ms: {1e3 * rows[0][2]['median']:.2f} ms, "
           f"p95 <= 5 ms: {1e3 * rows[0][2]['p95']:.2f} ms; MPC(1) k_hat=31 median <= 20 ms: "
           f"{1e3 * rows[1][2]['median']:.2f} ms; main IAE within 2 % of 84.4: "
           f"{rows[0][3]['iae']:.2f}")

@@ -3,7 +3,7 @@
 Each fault (an MPC solver failure, an infeasible NLP, a geodesic failure, NaN from the
 prediction model) must be recorded with its status in the trajectory, answered by the
 fallback (the saturated contraction controller), keep the applied input in ``U``, raise
-nothing, and be counted as a failed step by :func:`ccmpc.simulate.summarise`. A first-step
+nothing, and be counted as a failed step by :func:`ccmpc.simulation.summarise`. A first-step
 contraction constraint that no ``u`` in ``U`` meets is not a failure: the MPC relaxes it
 (phase 1) and records the step as ``relaxed``.
 """
@@ -21,14 +21,14 @@ from ccmpc import processes
 from ccmpc import simulation as sim
 from ccmpc.processes.base import is_casadi
 from ccmpc.processes.coupled_tanks import CoupledTanks
-from ccmpc.report import tables
-from ccmpc.study import config as cc
+from ccmpc.report import specs, tables
+from ccmpc.study import runs as cr
 
 FAULT_STEPS = (3, 6)
 
 
 def _spec(cfg, **seg_beta):
-    spec = copy.deepcopy(cc.run_spec(cfg, "main"))
+    spec = copy.deepcopy(cr.run_spec(cfg, "main").as_dict())
     for s in spec["segments"]:
         s["beta"] = seg_beta.get("beta", s["beta"])
     return spec
@@ -84,7 +84,7 @@ def _check_failures(traj, cfg, steps, status):
     assert summary["failures"] == ({status: len(steps)} if steps else {})
     assert summary["solved_fraction"] == pytest.approx(1 - len(steps) / len(applied))
     # the report's baselines table counts them too
-    row = tables.baselines_table(tables.study_context(cfg),
+    row = tables.baselines_table(specs.study_context(cfg),
                                  {"main": dict(summary, status="completed")}).iloc[0]
     assert row["failed_steps"] == len(steps) and row["fallback_steps"] == len(steps)
     return summary
@@ -147,14 +147,15 @@ def test_infeasible_nlp_falls_back(paper_config, paper_metrics):
 
 def test_unmeetable_contraction_constraint_is_relaxed_not_failed(paper_config, paper_metrics):
     """beta = 0.99 asks for d(x+) <= 0.1 d(x) in one second: no u in U achieves it, so
-    phase 1 applies the least-violating input and the step is recorded as relaxed (solved,
-    no fallback): a legitimate outcome, not a failure."""
+    phase 1 applies the least-violating input and the step is recorded as relaxed (status
+    ``relaxed``, a success, no fallback): a legitimate outcome, not a failure."""
     cfg = paper_config
     spec = _spec(cfg, beta=0.99)
     policy = sim.build_policy(spec, cfg, _metrics(paper_metrics, spec))
     traj = _run(cfg, policy, t_end=4.0)
     applied = traj.iloc[:-1]
     assert applied["relaxed"].all() and applied["status"].isin(sim.SUCCESS).all()
+    assert (applied["status"] == "relaxed").all()  # its own status, not IPOPT's acceptable
     assert not applied["fallback"].any()
     summary = _check_failures(traj, cfg, (), "")
     assert summary["relaxed_steps"] == len(applied) and summary["failed_steps"] == 0
