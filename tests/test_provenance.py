@@ -35,10 +35,9 @@ def test_the_simulation_uses_the_mpc():
             "ccmpc.geodesic.implicit", "ccmpc.synthesis.metric"} <= mods
 
 
-@pytest.mark.xfail(strict=True, reason="report/recording.py imports report/tables.py for units "
-                   "and column names; remove this mark once it imports only the light modules")
 def test_the_simulation_does_not_use_the_tables():
-    assert "ccmpc.report.tables" not in _modules("simulate_closed_loop")
+    mods = _modules("simulate_closed_loop")
+    assert "ccmpc.report.tables" not in mods and "ccmpc.report.figures" not in mods
 
 
 def test_every_stage_script_has_a_closure_and_a_hash():
