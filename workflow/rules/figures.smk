@@ -33,6 +33,7 @@ rule tabulate:
         # measured growth alone, for the figure's caption
         solve_time_scaling_growth=ccmpc_runs.growth_file(),
     params:
+        code=CODE["tabulate"],
         context=STAGE4_CONTEXT,
     log:
         "logs/tabulate/tabulate.log",
@@ -55,6 +56,7 @@ rule plot_simulation:
         png=figure_report("simulation"),
         svg=ccmpc_runs.figure_file("simulation", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="simulation",
         runs=STAGE4_COMPARED,
         context=STAGE4_CONTEXT,
@@ -81,6 +83,7 @@ use rule plot_simulation as plot_scenario with:
         png=figure_report("scenario"),
         svg=ccmpc_runs.scenario_figure_file("{scenario}", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="scenario",
         scenario=lambda w: w.scenario,
         runs=lambda w: [r["base"] for r in scenario_runs(w)],
@@ -102,6 +105,7 @@ rule plot_distance:
         png=figure_report("distance"),
         svg=ccmpc_runs.figure_file("distance", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="distance",
         runs=STAGE4_COMPARED,
         context=STAGE4_CONTEXT,
@@ -125,6 +129,7 @@ rule plot_sweep:
         png=figure_report("sweep_heatmaps"),
         svg=ccmpc_runs.figure_file("sweep_heatmaps", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="sweep_heatmaps",
         context=STAGE4_CONTEXT,
     log:
@@ -148,6 +153,7 @@ rule plot_solve_time_scaling:
         png=figure_report("solve_time_scaling"),
         svg=ccmpc_runs.figure_file("solve_time_scaling", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="solve_time_scaling",
         context=STAGE4_CONTEXT,
     log:
@@ -171,6 +177,7 @@ use rule plot_sweep as plot_equal_effort with:
         png=figure_report("equal_effort"),
         svg=ccmpc_runs.figure_file("equal_effort", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="equal_effort",
         context=STAGE4_CONTEXT,
     log:
@@ -187,6 +194,7 @@ use rule plot_sweep as plot_scenario_sweep with:
         png=figure_report("scenario_sweep"),
         svg=ccmpc_runs.figure_file("scenario_sweep", "svg"),
     params:
+        code=CODE["plot_figures"],
         figure="scenario_sweep",
         context=STAGE4_CONTEXT,
     log:
@@ -209,6 +217,7 @@ rule plot_sweep_runs:
                         labels=ccmpc_specs.sweep_point_labels(p, config["sweep"]))
                  for p in STAGE4_SWEEP],
     params:
+        code=CODE["plot_figures"],
         figure="sweep_runs",
         context=STAGE4_CONTEXT,
     log:

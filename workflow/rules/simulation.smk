@@ -29,6 +29,7 @@ rule simulate_closed_loop:
                          labels={"run": "{run}", "file": "recording"}),
         plan=ccmpc_runs.sim_file("{run}", "plan"),
     params:
+        code=CODE["simulate_closed_loop"],
         case=run_case,
     log:
         "logs/simulate_closed_loop/{run}.log",

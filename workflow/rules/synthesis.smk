@@ -11,6 +11,7 @@ rule synthesise_metric:
     output:
         ccmpc_runs.metric_file("{tau}", "{beta}"),
     params:
+        code=CODE["synthesise_metric"],
         plant=config["plant"],
         region=config["region"],
         bounds=config["bounds"],

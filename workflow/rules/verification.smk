@@ -19,6 +19,7 @@ rule verify_metric:
         ),
         pairs=ccmpc_runs.verification_file("{tau}", "{beta}", "pairs"),
     params:
+        code=CODE["verify_metric"],
         plant=config["plant"],
         region=config["region"],
         bounds=config["bounds"],
