@@ -16,7 +16,7 @@ from pathlib import Path
 
 from bench_mpc import load_or_synthesise
 
-from ccmpc.simulation import run_case
+from ccmpc.simulation.case import run_case
 from ccmpc.study import config as cc
 from ccmpc.study import runs as cr
 

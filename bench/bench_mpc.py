@@ -16,7 +16,7 @@ from pathlib import Path
 from paths_mpc import PATHS_CHANGE, run_paths_case
 
 from ccmpc import processes
-from ccmpc.simulation import run_case
+from ccmpc.simulation.case import run_case
 from ccmpc.study import config as cc
 from ccmpc.study import runs as cr
 from ccmpc.synthesis import dccm as cm

@@ -666,7 +666,7 @@ def run_paths_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[Any, dict
     """:func:`ccmpc.simulation.run_case` with the former core as the run's policy."""
     from unittest import mock
 
-    from ccmpc.simulation import run_case
+    from ccmpc.simulation.case import run_case
 
     with mock.patch("ccmpc.simulation.case.build_policy", paths_policy):
         return run_case(spec, cfg, metrics)

@@ -22,6 +22,7 @@ from ccmpc import simulation as sim
 from ccmpc.processes.base import is_casadi
 from ccmpc.processes.coupled_tanks import CoupledTanks
 from ccmpc.report import specs, tables
+from ccmpc.simulation import case
 from ccmpc.study import runs as cr
 
 FAULT_STEPS = (3, 6)
@@ -114,7 +115,7 @@ class _FailingSolver:
 def test_mpc_solver_failure_falls_back(paper_config, paper_metrics, how):
     cfg = paper_config
     spec = _spec(cfg)
-    policy = sim.build_policy(spec, cfg, _metrics(paper_metrics, spec))
+    policy = case.build_policy(spec, cfg, _metrics(paper_metrics, spec))
     counter = StepCounter(policy)
     mpc = policy.mpc
     mpc.solver = _FailingSolver(mpc.solver, counter, how)
@@ -140,7 +141,7 @@ def test_infeasible_nlp_falls_back(paper_config, paper_metrics):
     cfg = copy.deepcopy(paper_config)
     cfg["bounds"]["u"] = [[9.0, 10.0]]
     spec = _spec(cfg)
-    policy = sim.build_policy(spec, cfg, _metrics(paper_metrics, spec))
+    policy = case.build_policy(spec, cfg, _metrics(paper_metrics, spec))
     traj = _run(cfg, policy, t_end=3.0, x0=[9.9, 9.9])
     _check_failures(traj, cfg, (0, 1, 2), "infeasible")
 
@@ -151,7 +152,7 @@ def test_unmeetable_contraction_constraint_is_relaxed_not_failed(paper_config, p
     ``relaxed``, a success, no fallback): a legitimate outcome, not a failure."""
     cfg = paper_config
     spec = _spec(cfg, beta=0.99)
-    policy = sim.build_policy(spec, cfg, _metrics(paper_metrics, spec))
+    policy = case.build_policy(spec, cfg, _metrics(paper_metrics, spec))
     traj = _run(cfg, policy, t_end=4.0)
     applied = traj.iloc[:-1]
     assert applied["relaxed"].all() and applied["status"].isin(sim.SUCCESS).all()
@@ -169,7 +170,7 @@ def test_geodesic_failure_falls_back(paper_config, paper_metrics, how):
     distance."""
     cfg = paper_config
     spec = _spec(cfg)
-    policy = sim.build_policy(spec, cfg, _metrics(paper_metrics, spec))
+    policy = case.build_policy(spec, cfg, _metrics(paper_metrics, spec))
     counter = StepCounter(policy)
     for sd in policy.mpc._sd:
         real = sd.solve
@@ -214,7 +215,7 @@ def test_nan_from_the_prediction_model_falls_back(paper_config, paper_metrics, m
         return _NaNTanks(**c["plant"]["params"]) if which == "mpc" else real(c, which)
 
     monkeypatch.setattr(processes, "process_from", process_from)
-    policy = sim.build_policy(spec, cfg, _metrics(paper_metrics, spec))
+    policy = case.build_policy(spec, cfg, _metrics(paper_metrics, spec))
     monkeypatch.undo()
     traj = _run(cfg, policy, t_end=9.0)
     applied = traj.iloc[:-1]
@@ -230,7 +231,7 @@ def test_nan_from_the_plant_stops_with_one_clear_error(paper_config, paper_metri
     stops with one error naming the time, not deep inside a controller."""
     cfg = paper_config
     spec = _spec(cfg)
-    policy = sim.build_policy(spec, cfg, _metrics(paper_metrics, spec))
+    policy = case.build_policy(spec, cfg, _metrics(paper_metrics, spec))
     plant = _NaNTanks(**cfg["plant"]["params"])
     scen = sim.Scenario.from_config(dict(cfg["scenario"], t_end=9.0))
     with pytest.raises(RuntimeError, match=r"plant: non-finite state .* at t = \d"):
@@ -238,7 +239,7 @@ def test_nan_from_the_plant_stops_with_one_clear_error(paper_config, paper_metri
 
 
 def test_summary_counts_failures_by_status():
-    traj = sim.empty_trajectory(2, 1)
+    traj = case.empty_trajectory(2, 1)
     rows = []
     for k, (status, fb) in enumerate([("solved", False), ("max_iter", True),
                                       ("acceptable", False), ("infeasible", True),

@@ -12,7 +12,7 @@ from ccmpc.control.mpc import ImplicitContractionMPC
 from ccmpc.control.result import Segment
 from ccmpc.control.settings import EconomicMPCSettings, MPCSettings
 from ccmpc.geodesic import GeodesicSolver
-from ccmpc.simulation import run_case
+from ccmpc.simulation.case import run_case
 from ccmpc.study import runs as cr
 
 BETA = 0.3

@@ -13,8 +13,8 @@ from report_browser import build_synthetic_tables
 
 from ccmpc import io
 from ccmpc.processes import make_process
+from ccmpc.report import canvas, specs, tables
 from ccmpc.report import figures as plots
-from ccmpc.report import specs, tables
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -47,7 +47,7 @@ def _check_png_svg(png, svg, fig, title):
         w, h = im.size
         text = dict(im.text)
     fw, fh = fig.get_size_inches()
-    assert (w, h) == (round(fw * plots.PNG_DPI), round(fh * plots.PNG_DPI))
+    assert (w, h) == (round(fw * canvas.PNG_DPI), round(fh * canvas.PNG_DPI))
     assert w >= 1200  # 7 in at 200 dpi: print resolution
     assert text["Title"] == title
     desc = json.loads(text["Description"])
@@ -77,7 +77,7 @@ def test_scenario_figure_draws_the_named_scenario(study, tmp_path):
     assert axes[0].get_lines()[1].get_color() == "black"  # styled as the main run
     assert fig.legends[0].get_title().get_text() == "scenario falling"
     png, svg = tmp_path / "scenario-falling.png", tmp_path / "scenario-falling.svg"
-    plots.save_all(fig, [png, svg], plots.figure_metadata("falling", study["ctx"]))
+    canvas.save_all(fig, [png, svg], canvas.figure_metadata("falling", study["ctx"]))
     _check_png_svg(png, svg, fig, "falling")
     desc = json.loads(Image.open(png).text["Description"])
     assert desc["config"]["scenarios"]["falling"]["x0"] == [5.0, 5.0]
@@ -98,9 +98,9 @@ def test_simulation_figure_png_and_svg(study, tmp_path):
     lo, hi = axes[2].get_ylim()
     assert lo < 0.0 and hi > 10.0
     assert axes[0].get_xlim() == (0.0, study["ctx"]["scenario"]["t_end"])
-    meta = plots.figure_metadata("simulation", study["ctx"], ["a", "b"])
+    meta = canvas.figure_metadata("simulation", study["ctx"], ["a", "b"])
     png, svg = tmp_path / "sim.png", tmp_path / "sim.svg"
-    plots.save_all(fig, [png, svg], meta)
+    canvas.save_all(fig, [png, svg], meta)
     svg_text = _check_png_svg(png, svg, fig, "simulation")
     assert "upper tank level" in svg_text  # text kept as text (svg.fonttype none)
     # names and units from the process description of the context
@@ -127,7 +127,7 @@ def test_distance_figure_is_log_with_envelope(study, tmp_path):
     _, traj = study["run"]("main")
     np.testing.assert_allclose(np.asarray(env.get_ydata(), float), traj["envelope"])
     png, svg = tmp_path / "d.png", tmp_path / "d.svg"
-    plots.save_all(fig, [png, svg], plots.figure_metadata("distance", study["ctx"]))
+    canvas.save_all(fig, [png, svg], canvas.figure_metadata("distance", study["ctx"]))
     _check_png_svg(png, svg, fig, "distance")
 
 
@@ -161,7 +161,7 @@ def test_sweep_heatmaps_mark_infeasible_and_not_run_cells(study, tmp_path):
     row = df[(df["beta"] == 0.5) & (df["N2"] == 1) & (df["tau2"] == 5.0)].iloc[0]
     assert vals[0][0] == row["iae"]
     png, svg = tmp_path / "s.png", tmp_path / "s.svg"
-    plots.save_all(fig, [png, svg], plots.figure_metadata("sweep", study["ctx"]))
+    canvas.save_all(fig, [png, svg], canvas.figure_metadata("sweep", study["ctx"]))
     svg_text = _check_png_svg(png, svg, fig, "sweep")
     assert svg_text.count(">infeasible<") == 6 and svg_text.count(">not run<") == 3
 
@@ -211,7 +211,7 @@ def test_scaling_figure(study, tmp_path):
     assert notes[2] == "MPC(1,5,10)\n1x1+2x5+2x10\nN=5"
     assert "31" in axp.get_title()
     png, svg = tmp_path / "k.png", tmp_path / "k.svg"
-    plots.save_all(fig, [png, svg], plots.figure_metadata("scaling", ctx))
+    canvas.save_all(fig, [png, svg], canvas.figure_metadata("scaling", ctx))
     _check_png_svg(png, svg, fig, "scaling")
     # the synthetic study has no timescales series: one panel
     fig = plots.scaling_figure(study["built"]["solve_time_scaling"], study["ctx"])
@@ -244,10 +244,10 @@ def test_run_figure_of_a_run_that_did_not_happen_shows_the_reason(study):
 
 
 def test_save_figure_rejects_other_formats_and_leaves_no_temp_file(study, tmp_path):
-    fig = plots.new_figure(2.0)
+    fig = canvas.new_figure(2.0)
     with pytest.raises(ValueError, match="unsupported figure format"):
-        plots.save_figure(fig, tmp_path / "x.jpg", {})
-    plots.save_figure(fig, tmp_path / "x.png", plots.figure_metadata("t", study["ctx"]))
+        canvas.save_figure(fig, tmp_path / "x.jpg", {})
+    canvas.save_figure(fig, tmp_path / "x.png", canvas.figure_metadata("t", study["ctx"]))
     assert [p.name for p in tmp_path.iterdir()] == ["x.png"]
 
 
@@ -255,7 +255,7 @@ def test_figures_do_not_touch_pyplot_state():
     import matplotlib.pyplot as plt
 
     before = plt.get_fignums()
-    plots.new_figure(2.0)
+    canvas.new_figure(2.0)
     assert plt.get_fignums() == before
     assert mpl.rcParams["svg.fonttype"] == mpl.rcParamsDefault["svg.fonttype"]
 
@@ -316,7 +316,7 @@ def test_cstr_simulation_figure_has_the_cstr_names_and_units(cstr, tmp_path):
     lo, hi = axes[2].get_ylim()
     assert lo < 280.0 and hi > 320.0
     png, svg = tmp_path / "cstr_sim.png", tmp_path / "cstr_sim.svg"
-    plots.save_all(fig, [png, svg], plots.figure_metadata("simulation", cstr["ctx"]))
+    canvas.save_all(fig, [png, svg], canvas.figure_metadata("simulation", cstr["ctx"]))
     assert "mol/L" in svg.read_text() and "[min]" in svg.read_text()
     words = " ".join(t.get_text() for t in fig.findobj(mpl.text.Text))
     assert "[cm]" not in words and "[V]" not in words and "[s]" not in words

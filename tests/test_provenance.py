@@ -40,6 +40,15 @@ def test_the_simulation_does_not_use_the_tables():
     assert "ccmpc.report.tables" not in mods and "ccmpc.report.figures" not in mods
 
 
+def test_verification_uses_neither_the_mpc_nor_the_tables():
+    """A change in the MPC or the table code does not rerun verification: its figure's canvas
+    is a module of its own, and the verification checks the contraction controller only."""
+    mods = provenance.modules_of(SCRIPTS / "verify_metric.py")
+    assert "ccmpc.verify.feasibility" in mods and "ccmpc.report.canvas" in mods
+    assert not {"ccmpc.control.mpc", "ccmpc.report.tables", "ccmpc.report.figures",
+                "ccmpc.simulation"} & set(mods)
+
+
 def test_every_stage_script_has_a_closure_and_a_hash():
     for script in sorted(SCRIPTS.glob("*.py")):
         mods = provenance.modules_of(script)

@@ -34,7 +34,7 @@ from ccmpc import verify as cv
 from ccmpc.control.status import SUCCESS
 from ccmpc.processes import MODELS, make_process, params_with_defaults, register
 from ccmpc.processes.base import Process, RoutePolys, SOSRoute, Variable, vec
-from ccmpc.simulation import run_case
+from ccmpc.simulation.case import run_case
 from ccmpc.study import config as cc
 from ccmpc.study import runs as cr
 from ccmpc.synthesis import dccm as cm

@@ -15,7 +15,7 @@ from matplotlib.colors import Normalize, TwoSlopeNorm
 from matplotlib.figure import Figure
 
 from ccmpc.processes.base import Process, Variable
-from ccmpc.report import figures as plots
+from ccmpc.report import canvas as plots
 from ccmpc.verify.feasibility import FeasibilityResult
 from ccmpc.verify.lmi import LMIResult
 

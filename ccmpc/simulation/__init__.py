@@ -2,12 +2,12 @@
 
 :mod:`~ccmpc.simulation.loop` runs a policy against a plant with targets revealed in time,
 :mod:`~ccmpc.simulation.audit` checks the contraction inequality with an independent distance,
-:mod:`~ccmpc.simulation.case` builds one run from its config, and
+:mod:`~ccmpc.simulation.case` builds one run from its config (imported on its own: it
+builds the controllers), and
 :mod:`~ccmpc.simulation.columns` names the trajectory's columns and step statuses.
 """
 
 from ccmpc.simulation.audit import audit, summarise
-from ccmpc.simulation.case import build_policy, cost_from, empty_trajectory, run_case
 from ccmpc.simulation.columns import (
     COLUMNS,
     FAILED_STATUSES,
@@ -31,6 +31,5 @@ from ccmpc.simulation.loop import (
 __all__ = [
     "COLUMNS", "FAILED_STATUSES", "NO_NLP", "SUCCESS", "Action", "ContractionPolicy",
     "Disturbance", "MPCPolicy", "MeasurementNoise", "Policy", "Scenario", "SimResult", "audit",
-    "build_policy", "cost_from", "disturbance_text", "empty_trajectory", "run_case", "simulate",
-    "summarise", "trajectory_columns",
+    "disturbance_text", "simulate", "summarise", "trajectory_columns",
 ]

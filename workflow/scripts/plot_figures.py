@@ -13,8 +13,8 @@ import sys
 import pandas as pd
 
 from ccmpc import io
+from ccmpc.report import canvas, specs, tables, units
 from ccmpc.report import figures as plots
-from ccmpc.report import specs, tables, units
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
@@ -48,16 +48,16 @@ if which in ("simulation", "distance"):
             for rid, (summ, traj) in zip(smk.params.runs, loaded, strict=True)]
     draw = plots.simulation_figure if which == "simulation" else plots.distance_figure
     fig = draw(runs, ctx)
-    plots.save_all(fig, [smk.output.png, smk.output.svg],
-                   plots.figure_metadata(TITLES[which], meta_ctx, sources))
+    canvas.save_all(fig, [smk.output.png, smk.output.svg],
+                   canvas.figure_metadata(TITLES[which], meta_ctx, sources))
 elif which == "scenario":  # params.runs: the base run of each run, for styles and labels
     loaded = load_runs(smk.input.summaries, smk.input.trajectories)
     runs = [(base, plots.run_label(base, summ), traj)
             for base, (summ, traj) in zip(smk.params.runs, loaded, strict=True)]
     sid = smk.params.scenario
     fig = plots.scenario_figure(runs, ctx, sid)
-    plots.save_all(fig, [smk.output.png, smk.output.svg],
-                   plots.figure_metadata(specs.SCENARIO_FIGURE.title.format(
+    canvas.save_all(fig, [smk.output.png, smk.output.svg],
+                   canvas.figure_metadata(specs.SCENARIO_FIGURE.title.format(
                        scenario=sid, simulation=TITLES["simulation"]), meta_ctx, sources))
 elif which in ("sweep_heatmaps", "solve_time_scaling", "equal_effort", "scenario_sweep"):
     df = tables.read_table(smk.input.table)
@@ -65,14 +65,14 @@ elif which in ("sweep_heatmaps", "solve_time_scaling", "equal_effort", "scenario
             "equal_effort": plots.equal_effort_figure,
             "scenario_sweep": plots.scenario_sweep_figure}[which]
     fig = draw(df, ctx)
-    plots.save_all(fig, [smk.output.png, smk.output.svg],
-                   plots.figure_metadata(TITLES[which], meta_ctx, sources))
+    canvas.save_all(fig, [smk.output.png, smk.output.svg],
+                   canvas.figure_metadata(TITLES[which], meta_ctx, sources))
 elif which == "sweep_runs":
     loaded = load_runs(smk.input.summaries, smk.input.trajectories)
     for (summ, traj), out, sp in zip(loaded, smk.output.figures, smk.input.summaries,
                                      strict=True):
         fig = plots.run_figure(traj, summ, ctx)
-        plots.save_figure(fig, out, plots.figure_metadata(
+        canvas.save_figure(fig, out, canvas.figure_metadata(
             specs.SWEEP_RUN_FIGURE.title.format(run=summ.get("run_id")), meta_ctx, [sp]))
         log.info("%s (%s) -> %s", summ.get("run_id"), summ.get("status"), out)
 else:

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ccmpc import io, processes, simulation
+from ccmpc import io, processes
 from ccmpc.report import recording as record
+from ccmpc.simulation import case as simulation
 from ccmpc.synthesis import metric
 
 smk = snakemake  # noqa: F821 - injected by Snakemake

@@ -28,7 +28,7 @@ import pandas as pd  # noqa: E402
 
 from ccmpc import io, verify  # noqa: E402
 from ccmpc.processes import make_process  # noqa: E402
-from ccmpc.report import figures as plots  # noqa: E402
+from ccmpc.report import canvas as plots  # noqa: E402
 from ccmpc.report import verification_figure as figure  # noqa: E402
 from ccmpc.synthesis import metric as metric_io  # noqa: E402
 
