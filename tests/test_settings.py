@@ -9,6 +9,7 @@ from ccmpc.control.settings import (
     PROBLEM_KEYS,
     ContractionControllerSettings,
     EconomicMPCSettings,
+    MarginSettings,
     MPCSettings,
 )
 from ccmpc.geodesic import DEFAULT_DEGREE
@@ -29,8 +30,19 @@ def test_every_schema_default_of_mpc_is_the_dataclass_default():
     with_default = {k: v["default"] for k, v in schema.items() if "default" in v}
     assert with_default, "the schema's mpc section has no defaults"
     for key, value in with_default.items():
+        if key == "margin":  # a nested section: its own defaults, below
+            continue
         assert key in ours, f"mpc.{key}: a schema default that MPCSettings does not have"
         assert ours[key] == value and type(ours[key]) is type(value), key
+
+
+def test_every_schema_default_of_the_margin_is_the_dataclass_default():
+    schema = cc.load_schema()["$defs"]["margin"]["properties"]
+    ours = _defaults(MarginSettings)
+    assert set(schema) == set(ours)
+    for key, sub in schema.items():
+        assert ours[key] == sub["default"], key
+    assert MPCSettings().margin == MarginSettings()
 
 
 def test_every_schema_key_of_mpc_is_a_setting_or_problem_data():
@@ -50,7 +62,10 @@ def test_from_config_gives_the_validated_values(name):
     cfg = cc.load(cc.SCHEMA_PATH.parents[2] / "config" / name)
     s = MPCSettings.from_config(cfg["mpc"])
     for key, value in cfg["mpc"].items():
-        if key not in PROBLEM_KEYS:
+        if key == "margin":
+            assert s.margin == MarginSettings.from_config(value)
+            assert dataclasses.asdict(s.margin).keys() == value.keys()
+        elif key not in PROBLEM_KEYS:
             assert getattr(s, key) == value, key
     e = EconomicMPCSettings.from_config(cfg["mpc"])
     assert (e.max_iter, e.newton) == (cfg["mpc"]["max_iter"], cfg["mpc"]["newton"])

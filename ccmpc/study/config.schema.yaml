@@ -91,6 +91,24 @@ $defs:
           baseline, and sweep (every sweep point); each is the closed-loop run
           scenario-<id>/<base run> (scenario-<id>/sweep/<point> for the sweep)
         items: {type: string, pattern: "^(main|baseline-[a-z_]+|sweep)$"}
+  margin:
+    type: object
+    additionalProperties: false
+    description: >
+      the model-error margin of the first step's contraction constraint
+      (ccmpc.control.settings.MarginSettings): tightened by the metric's certified one-step
+      bound d(x+_plant, x+_model) <= Gamma_x d(x, x*) + Gamma_u |u - u*| so that the plant,
+      not only the model, contracts
+    properties:
+      enabled: {type: boolean, default: false,
+                description: "tighten the first step's constraint (off: the paper's formulation)"}
+      constraint_beta: {oneOf: [{$ref: "#/$defs/beta"}, {type: "null"}], default: null,
+                        description: "the rate sqrt(1 - beta_c) the tightened constraint demands of the plant (null: the segment's beta); above beta it leaves room for a declared disturbance"}
+      metric_beta: {oneOf: [{$ref: "#/$defs/beta"}, {type: "null"}], default: null,
+                    description: "synthesise the first segment's metric for this beta (a faster certified rate than demanded: room for the margin); null: the segment's own"}
+      disturbance_bound: {oneOf: [{type: array, minItems: 1, items: {type: number, minimum: 0}}, {type: "null"}],
+                          default: null,
+                          description: "declared bound |w_i| <= wbar_i of an additive disturbance of the vector field (state units per time unit), checked against the case's disturbance"}
   robustness_case:
     type: object
     additionalProperties: false
@@ -101,6 +119,7 @@ $defs:
     properties:
       plant: {type: string, enum: [euler, exact], default: exact,
               description: "the plant's discretisation in this run (exact: the ODE integrated)"}
+      margin: {$ref: "#/$defs/margin", description: "the MPC's model-error margin in this case's runs (overrides mpc.margin)"}
       disturbance:
         type: object
         additionalProperties: false
@@ -190,6 +209,7 @@ properties:
         enum: [implicit]
         default: implicit
         description: "how the contraction distances enter the NLP: implicit (d_i^2 of every predicted state by the region-boxed geodesic solver, an implicit function with IFT derivatives: ccmpc.control.mpc); the former paths formulation is bench/paths_mpc.py"
+      margin: {$ref: "#/$defs/margin", default: {}}
   baselines:
     type: array
     default: [single_timescale, short_horizon, unconstrained, contraction_controller]
@@ -251,6 +271,21 @@ properties:
       bounds_grid: {type: integer, minimum: 3, default: 2001}
       check_grid: {type: integer, minimum: 2, default: 101}
       solver: {type: object, default: {}, description: "Clarabel settings passed through"}
+  model_error:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: >
+      the certified one-step model-error bound of every metric (ccmpc.synthesis.model_error):
+      the Euler model against the ODE's flow, cellwise over the region, stored in the metric
+      artifact and re-checked by verification on fresh samples of the true plant
+    properties:
+      cells: {type: integer, minimum: 1, maximum: 64, default: 24, description: "cells per state of the region's grid"}
+      z_samples: {type: integer, minimum: 2, maximum: 9, default: 3, description: "samples per axis of a cell"}
+      u_samples: {type: integer, minimum: 2, maximum: 41, default: 5, description: "samples per input of U"}
+      w_samples: {type: integer, minimum: 1, maximum: 41, default: 9, description: "samples per axis of W's states (where the metric is evaluated at x+)"}
+      lipschitz_factor: {type: number, minimum: 1, default: 2.0, description: "safety factor on the estimated Lipschitz constants of the covering correction"}
+      recheck_samples: {type: integer, minimum: 0, default: 400, description: "fresh random (x, x*, u) samples of the true plant in verification"}
   verification:
     type: object
     additionalProperties: false

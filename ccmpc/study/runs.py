@@ -13,7 +13,7 @@ from __future__ import annotations
 import copy
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -242,8 +242,9 @@ class RunSpec:
 
     @property
     def metric_files(self) -> list[str]:
-        """The metric artifact of each segment, in segment order."""
-        return [metric_file(s["tau"], s["beta"]) for s in self.segments]
+        """The metric artifact of each segment, in segment order (a segment's ``metric_beta``,
+        set by a model-error margin, names a metric certified for a faster rate)."""
+        return [metric_file(s["tau"], s.get("metric_beta", s["beta"])) for s in self.segments]
 
     @property
     def needed_metric_files(self) -> list[str]:
@@ -313,7 +314,8 @@ def _base_runs(cfg: Mapping) -> list[RunSpec]:
     segs = segments(cfg)
     dt = float(cfg["plant"]["dt"])
     beta = float(cfg["mpc"]["beta"])
-    out = [RunSpec("main", "mpc", segs)]
+    margin = margin_of(cfg)
+    out = [RunSpec("main", "mpc", _margin_segments(segs, "mpc", margin))]
     for name in cfg["baselines"]:
         if name == "single_timescale":
             controller, own = "mpc", [{"tau": dt, "N": predicted_steps(segs, dt), "beta": beta}]
@@ -323,7 +325,8 @@ def _base_runs(cfg: Mapping) -> list[RunSpec]:
             controller, own = "unconstrained", segs
         else:
             controller, own = "contraction_controller", [{"tau": dt, "N": 1, "beta": beta}]
-        out.append(RunSpec(compose_run_id("baseline", name), controller, own))
+        out.append(RunSpec(compose_run_id("baseline", name), controller,
+                           _margin_segments(own, controller, margin)))
     out += [RunSpec(compose_run_id("sweep", p["id"]), "mpc", p["segments"])
             for p in sweep_points(cfg)]
     return out
@@ -427,18 +430,40 @@ def scenario_runs(cfg: Mapping) -> list[RunSpec]:
     return out
 
 
+def margin_of(cfg: Mapping, case: str | None = None) -> dict:
+    """The model-error margin (``mpc.margin``) of the runs of a robustness case (its own
+    ``margin`` laid over ``mpc.margin``) or, without a case, of the study's other runs."""
+    out = dict(cfg["mpc"].get("margin") or {})
+    if case is not None:
+        out.update(cfg.get("robustness", {}).get("cases", {}).get(case, {}).get("margin") or {})
+    return out
+
+
+def _margin_segments(segs: Sequence[Mapping], controller: str, margin: Mapping) -> list[dict]:
+    """The segments of an MPC run under a margin: the first one's ``metric_beta``."""
+    segs = [dict(s) for s in segs]
+    mb = margin.get("metric_beta")
+    if controller == "mpc" and margin.get("enabled") and mb is not None and segs:
+        segs[0]["metric_beta"] = float(mb)
+    return segs
+
+
 def robustness_runs(cfg: Mapping) -> list[RunSpec]:
     """The robustness runs (``robustness``): for every case and every base run in
-    ``robustness.runs``, the base run on the paper's scenario under that case."""
+    ``robustness.runs``, the base run on the paper's scenario under that case (and the case's
+    model-error margin)."""
     rob = cfg.get("robustness", {})
     base = {r.id: r for r in _base_runs(cfg)}
     out = []
     for cid in rob.get("cases", {}):
+        margin = margin_of(cfg, cid)
         for j, bid in enumerate(rob.get("runs", ["main"])):
             if bid not in base:
                 raise ConfigError(f"robustness.runs[{j}]", f"no run {bid!r} in this config")
-            out.append(RunSpec(compose_run_id("robust", case=cid, base=bid),
-                               base[bid].controller, base[bid].segments))
+            b = base[bid]
+            segs = [{k: v for k, v in s.items() if k != "metric_beta"} for s in b.segments]
+            out.append(RunSpec(compose_run_id("robust", case=cid, base=bid), b.controller,
+                               _margin_segments(segs, b.controller, margin)))
     return out
 
 
@@ -480,8 +505,12 @@ def single_timescale_run_id(cfg: Mapping) -> str | None:
 
 
 def metric_pairs(cfg: Mapping) -> list[tuple[float, float]]:
-    """Every ``(tau, beta)`` the study needs a metric for: MPC, baselines, sweep, scaling."""
+    """Every ``(tau, beta)`` the study needs a metric for: MPC, baselines, sweep, scaling, and
+    the faster metrics of the model-error margins (``metric_beta``)."""
     pairs = {(s["tau"], s["beta"]) for s in segments(cfg)}
+    for spec in runs(cfg):
+        pairs.update((float(s["tau"]), float(s["metric_beta"])) for s in spec.segments
+                     if "metric_beta" in s)
     pairs.add((float(cfg["plant"]["dt"]), float(cfg["mpc"]["beta"])))
     for point in sweep_points(cfg):
         pairs.update((s["tau"], s["beta"]) for s in point["segments"])
@@ -505,8 +534,10 @@ def case_config(cfg: Mapping, run_id: str) -> dict:
     case = {**{k: copy.deepcopy(cfg[k]) for k in keys}, "mpc": mpc, "run": spec.as_dict()}
     if spec.scenario is not None:
         case["scenario"] = named_scenario(cfg, spec.scenario)
-    if spec.case is not None:  # the plant as the case has it, and its perturbation
+    if spec.case is not None:  # the plant as the case has it, its perturbation and margin
         rc = copy.deepcopy(cfg["robustness"]["cases"][spec.case])
         case["plant"]["discretisation"] = rc.pop("plant", "exact")
+        rc.pop("margin", None)
         case["perturbation"] = rc
+        case["mpc"]["margin"] = margin_of(cfg, spec.case)
     return case

@@ -41,7 +41,7 @@ from ccmpc.processes.base import Process
 
 __all__ = ["DEFAULT_CELLS", "ModelErrorBound", "model_error_bound"]
 
-DEFAULT_CELLS = 12
+DEFAULT_CELLS = 24
 """Cells per state of the grid of the region."""
 
 

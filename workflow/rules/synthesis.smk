@@ -1,10 +1,9 @@
 # Stage 1: SOS synthesis of one discrete-time control contraction metric per (tau, beta):
-# (tractable_con) certified by the sum-of-squares programme (min:sos). Each artifact is
+# (tractable_con) certified by the sum-of-squares programme (min:sos), with the metric's
+# certified one-step model-error bound (ccmpc.synthesis.model_error). Each artifact is
 # synthesised once and cached; infeasibility or a solver failure is a status in the JSON.
-#
-# Resources (benchmarks/synthesise_metric/*.tsv, max_rss and s, two jobs at once on 2 cores):
-# 2.5-15.7 s and 149-203 MB per metric over the tank, CSTR and quick studies (about 25 s for
-# tau = 20 at the fallback degree 4, README): one core, mem_mb 500, runtime 10 min.
+# Resources: seconds per metric (about 25 s for tau = 20 at the fallback degree 4; measured
+# in docs/cluster.md): one core, mem_mb 500, runtime 10 min.
 
 
 rule synthesise_metric:
@@ -16,6 +15,7 @@ rule synthesise_metric:
         region=config["region"],
         bounds=config["bounds"],
         synthesis=config["synthesis"],
+        model_error=config["model_error"],
     log:
         "logs/synthesise_metric/tau{tau}_beta{beta}.log",
     benchmark:

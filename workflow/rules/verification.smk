@@ -24,6 +24,7 @@ rule verify_metric:
         region=config["region"],
         bounds=config["bounds"],
         verification=config["verification"],
+        model_error=config["model_error"],
     log:
         "logs/verify_metric/tau{tau}_beta{beta}.log",
     benchmark:

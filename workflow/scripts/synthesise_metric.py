@@ -1,7 +1,9 @@
 """Stage 1: synthesise one metric by SOS (min:sos) -> results/metrics/tau{tau}_beta{beta}.json.
 
 Thin: parses the wildcards, builds the process from ``plant``, calls
-:func:`ccmpc.metrics.synthesise` and writes the artifact atomically. Infeasible or failed
+:func:`ccmpc.synthesis.dccm.synthesise`, adds a certified metric's one-step model-error bound
+(:func:`ccmpc.synthesis.model_error.model_error_bound`: the Euler model against the exact
+flow) and writes the artifact atomically. Infeasible or failed
 syntheses are artifacts with that status (the job succeeds); an invalid config (e.g. a non-Euler
 plant model, which the SOS route cannot use) fails the job with a one-line error in the log.
 """
@@ -12,6 +14,8 @@ import time
 
 from ccmpc.processes import make_process
 from ccmpc.synthesis import dccm as metrics
+from ccmpc.synthesis import metric as metric_io
+from ccmpc.synthesis.model_error import model_error_bound
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 logging.basicConfig(
@@ -35,6 +39,16 @@ except ValueError as err:  # invalid config (e.g. a non-Euler model): one line, 
     log.error("%s", err)
     sys.exit(f"synthesise_metric: {err}")
 
+me = dict(smk.params.model_error)
+me.pop("recheck_samples", None)  # verification's
+if doc["status"] == "optimal":
+    model = make_process(plant["model"], plant["params"], "euler")
+    exact = make_process(plant["model"], plant["params"], "exact")
+    doc["model_error"] = model_error_bound(metric_io.Metric(doc, smk.output[0]), model, exact,
+                                           region["x"], bounds["u"], **me)
+    log.info("model error: Gamma_x max %.4g, Gamma_u max %s, disturbance gain %.4g (%.2fs)",
+             doc["model_error"]["gamma_x_max"], doc["model_error"]["gamma_u_max"],
+             doc["model_error"]["disturbance_gain"], doc["model_error"]["time_s"])
 doc["code"] = smk.params.code  # the ccmpc modules that made it (ccmpc.study.provenance)
 metrics.write(smk.output[0], doc)
 sv, mg = doc["solver"], doc["margin"]

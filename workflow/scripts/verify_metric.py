@@ -24,13 +24,17 @@ import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 
+import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from ccmpc import io, verify  # noqa: E402
+from ccmpc.geodesic import DEFAULT_DEGREE, MultiStartDistance  # noqa: E402
 from ccmpc.processes import make_process  # noqa: E402
 from ccmpc.report import canvas as plots  # noqa: E402
 from ccmpc.report import verification_figure as figure  # noqa: E402
 from ccmpc.synthesis import metric as metric_io  # noqa: E402
+from ccmpc.synthesis.model_error import ModelErrorBound  # noqa: E402
+from ccmpc.verify.model_error import recheck  # noqa: E402
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
@@ -97,6 +101,20 @@ log.info("tau=%g beta=%g: LMI min eig %.3g (fraction > 0: %.4f), feasible %.4f, 
          feas.fraction_feasible, feas.worst_margin, feas.controller.get("fraction_feasible"),
          result["time_s"]["total"])
 
+samples = int(smk.params.model_error.get("recheck_samples", 0))
+if "model_error" in metric.doc and samples > 0:  # the bound against fresh plant samples
+    t_me = time.perf_counter()
+    model = make_process(plant["model"], plant["params"], "euler")
+    exact = make_process(plant["model"], plant["params"], "exact")
+    bound = ModelErrorBound(metric.doc["model_error"], str(metric_path))
+    summary["model_error"] = recheck(
+        bound, metric, model, exact, region["x"], bounds["u"], samples,
+        np.random.default_rng(settings.seed + 1),
+        MultiStartDistance(metric, process.n, DEFAULT_DEGREE, np.asarray(region["x"], float)))
+    summary["model_error"]["time_s"] = time.perf_counter() - t_me
+    log.info("model-error bound on %d fresh plant samples: worst observed/bound %.4f, "
+             "exceeded %d", summary["model_error"]["checked"],
+             summary["model_error"]["worst_ratio"], summary["model_error"]["exceeded"])
 plots.save_figure(figure.verification_figure(lmi, feas, process, tau, beta), out_png, fig_meta)
 summary["time_s"]["script"] = time.perf_counter() - t_start
 write_pairs(verify.pairs_frame(feas, process.n))
