@@ -61,6 +61,25 @@ robustness:
     valve: {plant: exact, disturbance: {t: 60.0, params: {sigma2: 0.2136}}}
     noise: {plant: exact, noise_std: 0.05, seed: 1}
     noise_seed2: {plant: exact, noise_std: 0.05, seed: 2}
+    # The model-error margin (mpc.margin): the first step's constraint tightened by the metric's
+    # certified one-step bound d(x+_plant, x+_model) <= Gamma_x d + Gamma_u |u - u*|, so that the
+    # plant itself contracts at sqrt(1 - beta). The beta = 0.3 metric leaves no room near the
+    # targets (its best one-step rate there is about 0.805, the margin asks 0.80), so the first
+    # segment's metric is certified for beta = 0.35 (metric_beta) while the constraint still
+    # demands sqrt(1 - 0.3) of the plant. With a declared disturbance the guarantee is a ball:
+    # the constraint demands sqrt(1 - constraint_beta) < sqrt(1 - beta) and outside
+    # r = dbar / (sqrt(1 - beta) - sqrt(1 - constraint_beta)) the plant contracts at
+    # sqrt(1 - beta). The valve's bound is the largest change of the vector field it causes
+    # over the region (0.25 cm/s in x2, checked by the config validation).
+    exact_margin: {plant: exact, margin: {enabled: true, metric_beta: 0.35}}
+    leak_margin:
+      plant: exact
+      disturbance: {t: 60.0, rate: [0.0, -0.05]}
+      margin: {enabled: true, metric_beta: 0.5, constraint_beta: 0.4, disturbance_bound: [0.0, 0.05]}
+    valve_margin:
+      plant: exact
+      disturbance: {t: 60.0, params: {sigma2: 0.2136}}
+      margin: {enabled: true, metric_beta: 0.5, constraint_beta: 0.4, disturbance_bound: [0.0, 0.25]}
 mpc:
   cost: input_energy           # l = ||u||^2, the paper's economic cost
   beta: 0.3

@@ -46,6 +46,9 @@ robustness:
     exact: {plant: exact}
     warm_feed: {plant: exact, disturbance: {t: 3.0, params: {T_f: 355.0}}}
     noise: {plant: exact, noise_std: [0.005, 0.5], seed: 1}
+    # the model-error margin (mpc.margin; see config/config.yaml), the tau_1 metric certified
+    # for beta = 0.2 (metric_beta) while the constraint demands sqrt(1 - 0.1) of the plant
+    exact_margin: {plant: exact, margin: {enabled: true, metric_beta: 0.2}}
 mpc:
   cost: input_energy           # l = ((T_c - 300 K) / 10 K)^2: coolant away from its supply
   u_ref: [300.0]               # temperature costs chilling or heating energy

@@ -21,5 +21,11 @@ mpc:
 synthesis: {W_degree: 2, L_degree: 4, objective: condition_number, margin: 1.0e-3,
             fallback_degrees: []}
 verification: {grid: 20, random: 200, pairs: 60, u_grid: 101}
+model_error: {cells: 12, recheck_samples: 60}
+# the exact plant with the model-error margin (mpc.margin)
+robustness:
+  runs: [main]
+  cases:
+    exact_margin: {plant: exact, margin: {enabled: true, metric_beta: 0.2}}
 scaling: {k_hat: [6], N_last: [2], timescales: []}   # N_last = 2 is the main run
 sweep: {beta: [0.1], N2: [2], tau2: [0.25]}

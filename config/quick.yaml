@@ -34,11 +34,15 @@ robustness:
   runs: [main]
   cases:
     all: {plant: exact, disturbance: {t: 25.0, rate: [0.0, -0.05]}, noise_std: 0.05, seed: 1}
+    # the exact plant with and without the model-error margin (mpc.margin)
+    exact: {plant: exact}
+    exact_margin: {plant: exact, margin: {enabled: true, metric_beta: 0.35}}
 mpc:
   cost: input_energy
   beta: 0.3
   segments: [{tau: 1.0, N: 1}, {tau: 10.0, N: 1}]   # k_hat = 11 keeps MPC(1) quick
 synthesis: {W_degree: 2, L_degree: 4, objective: condition_number, margin: 1.0e-3, fallback_degrees: []}
 verification: {grid: 20, random: 200, pairs: 100, u_grid: 101}
+model_error: {recheck_samples: 100}
 sweep: {beta: [0.3], N2: [1], tau2: [10.0, 20.0]}   # tau2 = 20 has no degree-2 certificate: tests the infeasible path
 scaling: {k_hat: [6], N_last: [1], timescales: []}   # N_last = 1 is the main run

@@ -130,6 +130,30 @@ def test_priced_scenario_and_robustness_runs(study):
         assert (study / f"results/figures/{name}.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_the_margin_makes_the_plant_contract(study):
+    """The model-error margin through the pipeline: the metric carries its certified bound,
+    verification re-checks it on fresh plant samples (never exceeded), and on the exact plant
+    the main MPC with the margin contracts on every eligible step, where without it the
+    model's active constraint fails on the plant; the robustness table pairs the two."""
+    metric = _json(study / "results/metrics/tau1_beta0.35.json")
+    assert metric["model_error"]["gamma_x_max"] > 0 and metric["model_error"]["plant"][
+        "discretisation"] == "exact"
+    ver = _json(study / "results/verification/tau1_beta0.35.json")["model_error"]
+    assert ver["checked"] > 50 and ver["exceeded"] == 0 and ver["worst_ratio"] <= 1.0
+    on = _json(study / "results/sims/robust-exact_margin/main/summary.json")
+    off = _json(study / "results/sims/robust-exact/main/summary.json")
+    assert on["margin"]["enabled"] and not off["margin"]["enabled"]
+    assert on["config"]["run"]["metric_files"][0].endswith("tau1_beta0.35.json")
+    a = on["audit"]
+    assert a["eligible_steps"] >= 20 and a["held_steps"] == a["eligible_steps"]
+    assert off["audit"]["held_steps"] < off["audit"]["eligible_steps"]
+    rob = pd.read_csv(study / "results/tables/robustness.csv").set_index("run")
+    row = rob.loc["robust-exact_margin/main"]
+    assert bool(row["margin"]) and row["no_margin_run"] == "robust-exact/main"
+    assert row["energy_cost_vs_no_margin"] == pytest.approx(
+        on["energy_cost"] / off["energy_cost"])
+
+
 def test_second_run_does_nothing(study):
     proc = subprocess.run([SNAKEMAKE, "-n", "--cores", "2", "--configfile", "config/quick.yaml"],
                           cwd=study, capture_output=True, text=True, timeout=300)

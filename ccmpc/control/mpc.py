@@ -40,6 +40,7 @@ independent plan check of :mod:`ccmpc.simulation` measures what remains (``plan_
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from types import SimpleNamespace
@@ -300,6 +301,7 @@ class ImplicitContractionMPC:
         self._feasible_u = None
         self._last_lam = None
         self._relaxed = False
+        self.margin_log: list[dict] = []  # each solved step's margin (MPCResult.margin)
         for a in self._accurate + self._minimal:
             a.reset()
 
@@ -394,7 +396,7 @@ class ImplicitContractionMPC:
         p[2 * self.n:self._p_base] = [E0, max(E0, self.energy_floor), E1_rhs]
         p[self._np - self.N:] = self.stage_weights(t)
         if self.margin:
-            self._set_margin(p, d0, u_star)
+            self._set_margin(p, x, d0, u_star)
         self._problem = (x, x_star, u_star, p, E0, d0)
         if E0 <= self.energy_floor:
             return self._at_target(x, x_star, u_star, E0, d0, t0)
@@ -614,6 +616,7 @@ class ImplicitContractionMPC:
             res._rhs0 = max(0.0, self._margin_a - du) ** 2
             res.margin = {"gamma_x": self._margin_gx, "a": self._margin_a,
                           "gamma_u": self._margin_gu.tolist(), "du_term": du}
+            self.margin_log.append(res.margin)
         else:
             res._rhs0 = E1_rhs if relaxed else (1.0 - self.segments[0].beta) * E0
         res.relaxed = relaxed
@@ -622,12 +625,17 @@ class ImplicitContractionMPC:
         return res
 
     # ----------------------------------------------------------------------------------------
-    def _set_margin(self, p: np.ndarray, d0: float, u_star: np.ndarray) -> None:
+    def _set_margin(self, p: np.ndarray, x: np.ndarray, d0: float, u_star: np.ndarray) -> None:
         """The margin's parameters at the measured state: ``Gamma_x``, ``Gamma_u`` over the
-        cells met by the geodesic from ``x_k`` to ``x*`` (the MPC's own, just computed)."""
+        cells met by the geodesic from ``x_k`` to ``x*`` (the MPC's own, just computed), the
+        metric compared with the box of the next states for every ``u`` in ``U``."""
         path = np.asarray(self._path0, float)[0]
         S = interpolation_matrix(path.shape[0] - 1, np.linspace(0.0, 1.0, 8 * path.shape[0]))
-        gx, gu = self.model_error.gammas(S @ path, self.segments[0].metric.M)
+        tau = self.segments[0].tau
+        X1 = np.array([np.asarray(self.process.step(x, np.array(c), tau), float).ravel()
+                       for c in itertools.product(*self.u_bounds)])
+        w_box = self.model_error.next_box(x, np.column_stack([X1.min(0), X1.max(0)]))
+        gx, gu = self.model_error.gammas(S @ path, self.segments[0].metric.M, w_box)
         self._margin_gx, self._margin_gu = float(gx), np.asarray(gu, float)
         self._margin_us = np.asarray(u_star, float).copy()
         self._margin_a = max(0.0, (self.rate_c - gx) * d0)

@@ -57,6 +57,10 @@ _SHORT = {
     "inputs_in_U": "u in U",
     "noise_std": "noise σ",
     "plan_excess_max": "max plan excess",
+    "margin": "margin",
+    "gamma_x_median": "Γₓ (median)",
+    "ball_radius": "ball r",
+    "energy_cost_vs_no_margin": "energy × no margin",
 }
 
 

@@ -170,6 +170,20 @@ ROBUSTNESS_COLUMNS = [
     "audit_required_ratio",
     "fallback_steps",
     "all_targets_within_1pct",
+    "margin",
+    "constraint_beta",
+    "metric_beta",
+    "gamma_x_median",
+    "gamma_x_max",
+    "gamma_u_max",
+    "disturbance_bound",
+    "ball_radius",
+    "ball_steps",
+    "ball_held_steps",
+    "energy_cost",
+    "no_margin_run",
+    "energy_cost_vs_no_margin",
+    "iae_vs_no_margin",
     "status",
     "reason",
 ]
@@ -307,6 +321,25 @@ DESCRIPTIONS = {
                             "bound holds only unsaturated)",
     "audit_held_steps": "audited steps where d(x_k+1, x*) <= sqrt(1 - beta) d(x_k, x*) held on "
                         "the real plant",
+    "margin": "the first step's constraint tightened by the metric's certified one-step "
+              "model-error bound (mpc.margin), so that the plant contracts",
+    "constraint_beta": "beta_c: the tightened constraint demands d(x_k+1) <= sqrt(1 - beta_c) "
+                       "d(x_k) of the plant (empty: the segment's beta)",
+    "metric_beta": "the beta the first segment's metric was certified for (empty: the "
+                   "segment's)",
+    "gamma_x_median": "median over the solved steps of Gamma_x, the bound's state term "
+                      "(d(x+_plant, x+_model) <= Gamma_x d(x, x*) + Gamma_u |u - u*|)",
+    "gamma_x_max": "largest Gamma_x over the solved steps",
+    "gamma_u_max": "largest Gamma_u (per unit of |u - u*|) over the solved steps",
+    "disturbance_bound": "the declared bound |w_i| <= wbar_i of the additive disturbance",
+    "ball_radius": "r = dbar / (sqrt(1 - beta) - sqrt(1 - beta_c)): outside it the plant "
+                   "contracts at sqrt(1 - beta), inside it stays (0: no disturbance declared)",
+    "ball_steps": "audited steps that started inside the invariant ball",
+    "ball_held_steps": "of those, steps whose next distance stayed within r",
+    "no_margin_run": "the same controller under the same perturbation without the margin",
+    "energy_cost_vs_no_margin": "energy_cost divided by that of no_margin_run (the price of "
+                                "the guarantee)",
+    "iae_vs_no_margin": "iae divided by that of no_margin_run",
     "energy_cost_vs_best": "energy_cost / (least energy_cost of the completed points with the "
                            "same scenario and beta) - 1",
     "iae_vs_best": "iae / (least iae of the completed points with the same scenario and "
@@ -550,6 +583,11 @@ _HTML_COLUMNS = {
         "audit_fraction",
         "worst_ratio",
         "audit_required_ratio",
+        "margin",
+        "gamma_x_median",
+        "ball_radius",
+        "energy_cost",
+        "energy_cost_vs_no_margin",
         "inputs_in_U",
         "status",
     ],

@@ -404,16 +404,64 @@ def robustness_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataF
             "audit_required_ratio": as_number(audit.get("required_ratio")),
             "fallback_steps": s.get("fallback_steps"),
             "all_targets_within_1pct": s.get("all_targets_within_1pct"),
+            **_margin_columns(ctx, entry, s, summaries),
             "status": status,
             "reason": reason,
         })
     df = pd.DataFrame(rows, columns=ROBUSTNESS_COLUMNS)
     for col in ("seed", "relaxed_steps", "audit_eligible_steps", "audit_held_steps",
-                "fallback_steps"):
+                "fallback_steps", "ball_steps", "ball_held_steps"):
         df[col] = df[col].astype("Int64")
-    for col in ("inputs_in_U", "all_targets_within_1pct"):
+    for col in ("inputs_in_U", "all_targets_within_1pct", "margin"):
         df[col] = df[col].astype("boolean")
     return df
+
+
+def _same_perturbation(a: Mapping, b: Mapping) -> bool:
+    """Two robustness cases that differ at most in their margin."""
+    def strip(c: Mapping) -> dict:
+        return {k: v for k, v in c.items() if k != "margin"}
+    return strip(a) == strip(b)
+
+
+def _margin_columns(ctx: Mapping, entry: Mapping, s: Mapping,
+                    summaries: Mapping[str, Mapping]) -> dict:
+    """A robustness run's model-error margin, and its price against the same controller under
+    the same perturbation without the margin (another case of the config)."""
+    mg = s.get("margin") or {}
+    on = bool(mg.get("enabled"))
+    cases = ctx["robustness"]["cases"]
+    mine = cases[entry["case"]]
+    other = None
+    if on:
+        for e in ctx.get("robustness_runs", []):
+            c = cases[e["case"]]
+            if (e["base"] == entry["base"] and e["case"] != entry["case"]
+                    and not (c.get("margin") or {}).get("enabled")
+                    and _same_perturbation(c, mine)):
+                other = e["run_id"]
+                break
+    o = summaries.get(other) or {} if other else {}
+    gu = mg.get("gamma_u_max")
+    wbar = mg.get("disturbance_bound")
+    return {
+        "margin": on,
+        "constraint_beta": as_number(mg.get("constraint_beta")) if on else NAN,
+        "metric_beta": as_number(mg.get("metric_beta")) if on else NAN,
+        "gamma_x_median": as_number(mg.get("gamma_x_median")) if on else NAN,
+        "gamma_x_max": as_number(mg.get("gamma_x_max")) if on else NAN,
+        "gamma_u_max": (", ".join(f"{float(v):.4g}" for v in gu) if on and gu else ""),
+        "disturbance_bound": (", ".join(f"{float(v):g}" for v in wbar) if on and wbar else ""),
+        "ball_radius": as_number(mg.get("ball_radius")) if on else NAN,
+        "ball_steps": (s.get("audit") or {}).get("ball_steps") if on else None,
+        "ball_held_steps": (s.get("audit") or {}).get("ball_held_steps") if on else None,
+        "energy_cost": as_number(s.get("energy_cost")),
+        "no_margin_run": other or "",
+        "energy_cost_vs_no_margin": safe_ratio(as_number(s.get("energy_cost")),
+                                               as_number(o.get("energy_cost"))) if other else NAN,
+        "iae_vs_no_margin": safe_ratio(as_number(s.get("iae")), as_number(o.get("iae")))
+        if other else NAN,
+    }
 
 
 def scenario_sweep_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:

@@ -26,7 +26,7 @@ __all__ = [
 
 def audit(
     trajectory: pd.DataFrame, solver: Any, beta: float, rtol: float = 1e-6,
-    u_bounds: Any = None,
+    u_bounds: Any = None, ball_radius: float = 0.0,
 ) -> dict:
     """Certificate audit of a run with an independent geodesic solver (higher degree).
 
@@ -40,6 +40,11 @@ def audit(
     ``x_{k+1}`` whose length the LMI bounds by ``sqrt(1 - beta) d_k``; a saturated input voids
     that bound, so those steps are counted as ``saturated_steps`` and not audited.
     ``basis`` says which rule was applied.
+
+    With a declared disturbance bound the guarantee is an invariant ball of radius
+    ``ball_radius``: steps starting inside it are not eligible; instead ``ball_steps`` counts
+    them and ``ball_held_steps`` those whose next distance stays within the radius;
+    ``ball_exits`` counts the steps of any status that left the ball (target unchanged).
     """
     solver.reset()
     names = state_names(trajectory)
@@ -54,7 +59,12 @@ def audit(
         interior = np.all((U > ub[:, 0] + margin) & (U < ub[:, 1] - margin), axis=1)
     else:
         interior = np.zeros(len(trajectory), bool)
-    eligible = held = relaxed = saturated = unconstrained = 0
+    eligible = held = relaxed = saturated = unconstrained = ball = ball_held = 0
+    r = float(ball_radius)
+    # once inside the ball the distance stays inside, whatever the step's status
+    exits = sum(1 for k in range(len(trajectory) - 1)
+                if r > 0 and d[k] < r and d[k + 1] > r * (1 + rtol)
+                and trajectory.iloc[k]["target_index"] == trajectory.iloc[k + 1]["target_index"])
     worst = -np.inf
     for k in range(len(trajectory) - 1):
         row = trajectory.iloc[k]
@@ -69,6 +79,10 @@ def audit(
             continue
         elif bool(row["relaxed"]) or not row["slack"] == 0.0:
             relaxed += 1
+            continue
+        if r > 0 and d[k] < r:  # inside the invariant ball: it must stay inside
+            ball += 1
+            ball_held += int(d[k + 1] <= r * (1 + rtol))
             continue
         eligible += 1
         ok = d[k + 1] <= rate * d[k] * (1 + rtol) + 1e-12
@@ -85,6 +99,10 @@ def audit(
         "basis": "unsaturated steps" if unconstrained else "hard constraint",
         "worst_ratio": float(worst) if eligible else float("nan"),
         "required_ratio": rate,
+        "ball_radius": r,
+        "ball_steps": ball,
+        "ball_held_steps": ball_held,
+        "ball_exits": exits,
         "audit_degree": solver.degree,
         "rtol": rtol,
     }

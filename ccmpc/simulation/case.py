@@ -137,11 +137,50 @@ def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict
                                   and np.all(U <= ub[:, 1]))
     audit_solver = MultiStartDistance(metrics[0], plant.n, cfg["audit"]["geodesic_degree"],
                                       region)
-    aud = audit(result.trajectory, audit_solver, beta, u_bounds=cfg["bounds"]["u"])
+    margin = margin_summary(policy, cfg, metrics[0], beta)
+    aud = audit(result.trajectory, audit_solver, beta, u_bounds=cfg["bounds"]["u"],
+                ball_radius=margin["ball_radius"] if margin["enabled"] else 0.0)
     result.trajectory["audit_distance"] = aud.pop("audit_distance")
     summary["audit"] = aud
+    summary["margin"] = margin
     summary["audit_fraction"] = aud["audit_fraction"]
     return result, summary
+
+
+def margin_summary(policy: Policy, cfg: dict, metric: Any, beta: float) -> dict:
+    """The model-error margin of a run (``mpc.margin``): its settings, the rates, the
+    declared disturbance's effect ``dbar = gain |S^-1 wbar|_2`` on one step and the invariant ball's
+    radius ``r = dbar / (sqrt(1 - beta) - sqrt(1 - beta_c))``, and the per-step ``Gamma_x``
+    (median and largest over the solved steps)."""
+    mg = dict(cfg["mpc"].get("margin") or {})
+    out = {"enabled": bool(mg.get("enabled")) and isinstance(policy, MPCPolicy)
+           and hasattr(policy.mpc, "margin_log"),
+           "constraint_beta": mg.get("constraint_beta"), "metric_beta": mg.get("metric_beta"),
+           "disturbance_bound": mg.get("disturbance_bound"), "ball_radius": 0.0}
+    if not out["enabled"]:
+        out["enabled"] = False
+        return out
+    bound = (metric.doc or {}).get("model_error", {})
+    rate_d = float(np.sqrt(1.0 - beta))
+    rate_c = float(policy.mpc.rate_c)
+    wbar = np.asarray(mg.get("disturbance_bound") or np.zeros(metric.n), float)
+    scale = np.asarray(bound.get("disturbance_scale", np.ones(metric.n)), float)
+    delta = float(bound.get("disturbance_gain", 0.0)) * float(np.linalg.norm(wbar / scale))
+    radius = 0.0 if delta == 0 else (delta / (rate_d - rate_c) if rate_d > rate_c
+                                     else float("inf"))
+    log = policy.mpc.margin_log
+    gx = np.array([m["gamma_x"] for m in log], float)
+    out.update({
+        "demanded_rate": rate_d, "constraint_rate": rate_c,
+        "disturbance_gain": float(bound.get("disturbance_gain", float("nan"))),
+        "disturbance_step": delta, "ball_radius": radius,
+        "gamma_x_median": float(np.median(gx)) if len(gx) else float("nan"),
+        "gamma_x_max": float(gx.max()) if len(gx) else float("nan"),
+        "gamma_u_max": (np.max([m["gamma_u"] for m in log], axis=0).tolist() if log else None),
+        "bound_gamma_x_max": bound.get("gamma_x_max"),
+        "steps": len(log),
+    })
+    return out
 
 
 def empty_trajectory(n: int = 2, m: int = 1) -> pd.DataFrame:

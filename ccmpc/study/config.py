@@ -208,6 +208,7 @@ def validate(cfg: Any) -> dict:
                                                         f"(main, a configured baseline or "
                                                         f"sweep: {', '.join(base_ids)}, sweep)")
     _validate_robustness(cfg, base_ids, n)
+    _validate_margin(cfg, "mpc.margin", cfg["mpc"].get("margin", {}), n)
     for key in ("u_ref", "u_scale"):
         vals = cfg["mpc"].get(key)
         if vals is not None and len(vals) != m:
@@ -325,6 +326,69 @@ def _validate_robustness(cfg: dict, base_ids: list[str], n: int) -> None:
         if isinstance(std, list) and len(std) not in (1, n):
             raise ConfigError(f"{f}.noise_std", f"needs 1 or {n} components (one per state), "
                                                 f"got {len(std)}")
+        if case.get("margin"):
+            margin = {**cfg["mpc"].get("margin", {}), **case["margin"]}
+            _validate_margin(cfg, f"{f}.margin", margin, n)
+            _check_disturbance_bound(cfg, f, dist, margin, n)
+
+
+def _validate_margin(cfg: dict, field: str, margin: dict, n: int) -> None:
+    """A model-error margin (``mpc.margin`` or a case's): its rates are at least the first
+    segment's ``beta`` (``constraint_beta`` above it when a disturbance is declared: the
+    invariant ball needs the room), and the disturbance bound has one value per state."""
+    if not margin.get("enabled"):
+        return
+    beta = float(cfg["mpc"]["segments"][0].get("beta", cfg["mpc"]["beta"]))
+    for key in ("constraint_beta", "metric_beta"):
+        v = margin.get(key)
+        if v is not None and v < beta:
+            raise ConfigError(f"{field}.{key}", f"{v:g} is below the first segment's beta "
+                                                f"{beta:g} (the rate it must at least demand)")
+    wbar = margin.get("disturbance_bound")
+    if wbar is not None:
+        if len(wbar) != n:
+            raise ConfigError(f"{field}.disturbance_bound", f"needs {n} components (one per "
+                                                            f"state), got {len(wbar)}")
+        cb = margin.get("constraint_beta")
+        if any(w > 0 for w in wbar) and (cb is None or not cb > beta):
+            raise ConfigError(f"{field}.constraint_beta",
+                              f"must exceed the first segment's beta {beta:g} when a "
+                              "disturbance is declared (the invariant ball's room)")
+
+
+def _check_disturbance_bound(cfg: dict, f: str, dist: dict | None, margin: dict, n: int) -> None:
+    """The case's disturbance within its declared bound: a ``rate`` component by component; a
+    change of ``params`` as the largest change of the vector field over the region (sampled on
+    a grid of 21 points per state)."""
+    wbar = margin.get("disturbance_bound")
+    if not dist:
+        return
+    if wbar is None:
+        if margin.get("enabled"):
+            raise ConfigError(f"{f}.margin.disturbance_bound",
+                              "the case has a disturbance: declare its bound")
+        return
+    wbar = np.asarray(wbar, float)
+    w = np.zeros(n)
+    if dist.get("rate") is not None:
+        w += np.abs(np.asarray(dist["rate"], float))
+    if dist.get("params"):
+        model = cfg["plant"]["model"]
+        nominal = make_process(model, cfg["plant"]["params"], "euler")
+        moved = make_process(model, params_with_defaults(
+            model, {**cfg["plant"]["params"], **dist["params"]}), "euler")
+        box = np.asarray(cfg["region"]["x"], float)
+        axes = [np.linspace(lo, hi, 21) for lo, hi in box]
+        X = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
+        w += np.abs(moved.rhs_batch(X)[0] - nominal.rhs_batch(X)[0]).max(axis=0)
+        umax = np.abs(np.asarray(cfg["bounds"]["u"], float)).max(axis=1)
+        w += np.abs(np.asarray(moved.B_c, float) - np.asarray(nominal.B_c, float)) @ umax
+    over = np.flatnonzero(w > wbar * (1 + 1e-12))
+    if len(over):
+        i = int(over[0])
+        raise ConfigError(f"{f}.margin.disturbance_bound",
+                          f"component {i} is {wbar[i]:g}, but the case's disturbance reaches "
+                          f"{w[i]:.4g} over the region")
 
 
 def _validate_scaling(cfg: dict) -> None:

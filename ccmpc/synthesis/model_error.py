@@ -22,9 +22,11 @@ on a tensor grid of samples (of ``z``, ``u`` and ``W``'s states for ``w``) plus 
 correction ``sum_a Lhat_a h_a / 2`` (``h_a`` the spacing of axis ``a``, ``Lhat_a`` the largest
 finite-difference slope along it, times a safety factor). A bounded additive disturbance
 ``|w_d|_2 <= wbar`` of the vector field moves the flow by at most
-``tau exp(tau mu) sqrt(lambda_max M) wbar`` (Gronwall, ``mu`` the largest logarithmic norm of
-``df_c/dx`` over the region). :func:`ccmpc.verify.model_error.recheck` tests the bound on fresh
-random samples of the true plant.
+``tau exp(tau mu) sqrt(lambda_max(S M S)) |S^-1 wbar|_2`` (Gronwall in the norm
+``|S^-1 v|_2``, ``S`` the region's half-widths, ``mu`` the largest logarithmic norm of
+``df_c/dx`` over the region in that norm; the step must stay in the region).
+:func:`ccmpc.verify.model_error.recheck` tests the bound on fresh random samples of the true
+plant.
 """
 
 from __future__ import annotations
@@ -115,45 +117,52 @@ def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, 
     offs = [_axis(0.0, float(cw), z_samples) for cw in cell_w]
     ugrid = [_axis(lo, hi, u_samples) for lo, hi in U]
     wst = list(metric.w_states)
-    wgrid = [_axis(region[j, 0], region[j, 1], w_samples) for j in wst]
     Uall = np.array(list(itertools.product(*ugrid)), float).reshape(-1, m)
-    Wpts = np.array(list(itertools.product(*wgrid)), float).reshape(-1, len(wst))
-    wx = np.tile(region.mean(axis=1), (len(Wpts), 1))
-    wx[:, wst] = Wpts
-    Mw_half, _ = _sqrtm(metric.M(wx))                        # (Q_w, n, n)
-    lam_max = float(np.linalg.eigvalsh(metric.M(wx)).max())
     corners = np.array(list(itertools.product(*[e[:-1] for e in edges])), float)  # (C, n)
     off = np.array(list(itertools.product(*offs)), float)    # (Q_z, n)
     Z = corners[:, None, :] + off[None, :, :]                 # (C, Q_z, n)
     C, Qz, Qu = len(corners), len(off), len(Uall)
     Zf = np.repeat(Z.reshape(-1, n), Qu, axis=0)
     Uf = np.tile(Uall, (C * Qz, 1))
-    _, Ap, Bp = plant.batch_step(Zf, Uf, tau)
-    _, Am, Bm = model.batch_step(Zf, Uf, tau)
+    with np.errstate(all="ignore"):  # a runaway flow overflows: no finite bound there
+        xp, Ap, Bp = plant.batch_step(Zf, Uf, tau)
+        xm, Am, Bm = model.batch_step(Zf, Uf, tau)
     Jx = (Ap - Am).reshape(C, Qz, Qu, n, n)
     Ju = (Bp - Bm).reshape(C, Qz, Qu, n, m)
-    _, Mz_inv = _sqrtm(metric.M(Z.reshape(-1, n)))
-    G = Jx @ Mz_inv.reshape(C, Qz, 1, n, n)                  # J_x M(z)^-1/2
-    # ||M(w)^1/2 G||_2 for every w: sqrt(lambda_max(G^T M(w) G))
-    Mw = np.einsum("wik,wkj->wij", Mw_half, Mw_half)
-    GtMG = np.einsum("czuki,wkl,czulj->czuwij", G, Mw, G)
-    vx = np.sqrt(np.maximum(np.linalg.eigvalsh(GtMG)[..., -1], 0.0))   # (C, Qz, Qu, Qw)
-    vu = np.linalg.norm(np.einsum("wik,czukj->czuwij", Mw_half, Ju), axis=-2)  # (C,Qz,Qu,Qw,m)
-    # the tensor axes of one cell: z (n axes), u (m axes), w (len(wst) axes)
-    shape = ([z_samples] * n if z_samples > 1 else [1] * n) + [len(g) for g in ugrid] + \
-        [len(g) for g in wgrid]
-    spacing = ([float(cw) / (z_samples - 1) if z_samples > 1 else float(cw) for cw in cell_w]
-               + [float(g[1] - g[0]) if len(g) > 1 else 0.0 for g in ugrid]
-               + [float(g[1] - g[0]) if len(g) > 1 else 0.0 for g in wgrid])
-    # a single sample per axis gives no slope: its half-width enters with the largest slope
+    Mz_half, Mz_inv = _sqrtm(metric.M(Z.reshape(-1, n)))
+    Mz_half, Mz_inv = Mz_half.reshape(C, Qz, 1, n, n), Mz_inv.reshape(C, Qz, 1, n, n)
+    # local terms, w = z: ||M(z)^1/2 J_x M(z)^-1/2||_2 and |M(z)^1/2 J_u e_j|
+    with np.errstate(all="ignore"):
+        Gx = np.nan_to_num(Mz_half @ Jx @ Mz_inv, nan=np.inf, posinf=np.inf, neginf=np.inf)
+        vx = _spectral_norm(Gx)                                  # (C, Qz, Qu)
+        vu = np.linalg.norm(Mz_half @ Ju, axis=-2)               # (C, Qz, Qu, m)
+        ve = np.abs(xp - xm).reshape(C, Qz, Qu, n)
+    shape = [z_samples] * n + [len(g) for g in ugrid]
+    spacing = ([float(cw) / (z_samples - 1) for cw in cell_w]
+               + [float(g[1] - g[0]) if len(g) > 1 else 0.0 for g in ugrid])
     if z_samples < 2:
         raise ValueError("z_samples must be at least 2 (the covering needs slopes)")
-    gx = _covering(vx.reshape(C, *shape), spacing, lipschitz_factor)
-    gu = np.stack([_covering(vu[..., j].reshape(C, *shape), spacing, lipschitz_factor)
-                   for j in range(m)], axis=-1)
+    with np.errstate(all="ignore"):
+        hx = _covering(vx.reshape(C, *shape), spacing, lipschitz_factor)
+        hu = np.stack([_covering(vu[..., j].reshape(C, *shape), spacing, lipschitz_factor)
+                       for j in range(m)], axis=-1)
+        he = np.stack([_covering(ve[..., i].reshape(C, *shape), spacing, lipschitz_factor)
+                       for i in range(n)], axis=-1)
+    # the metric's distortion between cells of W's states: ||M(w)^1/2 M(z)^-1/2||_2
+    kappa, wcell = _distortion(metric, region, cells, wst, w_samples, lipschitz_factor)
+    worst = kappa.max(axis=0)[wcell]                  # over every w in the region
+    gx, gu = hx * worst, hu * worst[:, None]
     # disturbance: tau exp(tau mu) sqrt(lambda_max M), mu the largest log-norm of df_c/dx
-    mu = _log_norm_bound(model, region, 4 * cells + 1, lipschitz_factor)
-    gain = tau * math.exp(max(tau * mu, 0.0)) * math.sqrt(lam_max)
+    scale = 0.5 * (region[:, 1] - region[:, 0])  # S = diag(h): a norm of comparable units
+    mu = _log_norm_bound(model, region, 4 * cells + 1, lipschitz_factor, scale)
+    wx = np.tile(region.mean(axis=1), (w_samples ** len(wst), 1))
+    if wst:
+        wx[:, wst] = np.array(list(itertools.product(
+            *[_axis(region[j, 0], region[j, 1], w_samples) for j in wst])), float)
+    Ms = scale[None, :, None] * metric.M(wx) * scale[None, None, :]
+    lam_s = float(np.linalg.eigvalsh(Ms).max())
+    gain = tau * math.exp(max(tau * mu, 0.0)) * math.sqrt(lam_s)
+    finite = np.isfinite(gx) & np.all(np.isfinite(gu), axis=-1)
     return {
         "method": "cellwise supremum of ||M(w)^1/2 (dphi_plant - dphi_model) M(z)^-1/2|| on a "
                   "tensor sample grid plus a Lipschitz covering correction",
@@ -165,22 +174,72 @@ def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, 
         "cells": [int(cells)] * n,
         "samples": {"z": int(z_samples), "u": int(u_samples), "w": int(w_samples)},
         "lipschitz_factor": float(lipschitz_factor),
-        "gamma_x": gx.tolist(),
-        "gamma_u": gu.tolist(),
-        "gamma_x_max": float(gx.max()),
-        "gamma_u_max": gu.max(axis=0).tolist(),
+        # null: no finite bound in that cell (e.g. a thermal runaway within the step)
+        "gamma_x": [float(v) if ok else None for v, ok in zip(gx, finite, strict=True)],
+        "gamma_u": [[float(v) for v in row] if ok else None
+                    for row, ok in zip(gu, finite, strict=True)],
+        "unbounded_cells": int((~finite).sum()),
+        "h_x": [float(v) if ok else None for v, ok in zip(hx, finite, strict=True)],
+        "h_u": [[float(v) for v in row] if ok else None for row, ok in zip(hu, finite,
+                                                                           strict=True)],
+        "error_abs": [[float(v) for v in row] if ok else None for row, ok in zip(he, finite,
+                                                                                strict=True)],
+        "kappa": kappa.tolist(),
+        "w_states": [int(j) for j in wst],
+        "gamma_x_max": float(gx[finite].max()) if finite.any() else None,
+        "gamma_u_max": gu[finite].max(axis=0).tolist() if finite.any() else None,
         "disturbance_gain": gain,
+        "disturbance_scale": scale.tolist(),
         "log_norm": mu,
         "time_s": time.perf_counter() - t0,
     }
 
 
-def _log_norm_bound(model: Process, region: np.ndarray, q: int, factor: float) -> float:
-    """An upper bound of ``mu_2(df_c/dx) = lambda_max((J + J^T) / 2)`` over the region: its
-    maximum on a ``q``-point grid per axis plus the covering correction."""
+def _spectral_norm(A: np.ndarray) -> np.ndarray:
+    """``||A||_2`` of a batch, ``inf`` where an entry is not finite."""
+    ok = np.all(np.isfinite(A), axis=(-2, -1))
+    out = np.full(A.shape[:-2], np.inf)
+    out[ok] = np.linalg.norm(A[ok], 2, axis=(-2, -1))
+    return out
+
+
+def _distortion(metric: Any, region: np.ndarray, cells: int, wst: list[int], q: int,
+                factor: float) -> tuple[np.ndarray, np.ndarray]:
+    """``kappa[a, b] = sup ||M(w)^1/2 M(z)^-1/2||_2`` over ``w`` in cell ``a`` and ``z`` in cell
+    ``b`` of the grid of ``W``'s states (``M`` depends on those only), from ``q`` samples per
+    axis of each cell plus the covering correction; and each region cell's index in that grid.
+    Constant ``W``: ``[[1]]``."""
+    n = metric.n
+    full = np.array(list(itertools.product(*[range(cells)] * n)), int)
+    if not wst:
+        return np.ones((1, 1)), np.zeros(len(full), int)
+    nw = len(wst)
+    wcell = np.ravel_multi_index(full[:, wst].T, (cells,) * nw)
+    width = (region[wst, 1] - region[wst, 0]) / cells
+    idx = np.array(list(itertools.product(*[range(cells)] * nw)), int)          # (Cw, nw)
+    off = np.array(list(itertools.product(*[_axis(0.0, float(h), q) for h in width])))
+    pts = region[wst, 0][None, None, :] + idx[:, None, :] * width + off[None]      # (Cw, Q, nw)
+    X = np.tile(region.mean(axis=1), (pts.shape[0] * pts.shape[1], 1))
+    X[:, wst] = pts.reshape(-1, nw)
+    half, inv = _sqrtm(metric.M(X))
+    Cw, Q = pts.shape[0], pts.shape[1]
+    half, inv = half.reshape(Cw, Q, n, n), inv.reshape(Cw, Q, n, n)
+    vals = np.linalg.norm(np.einsum("aqij,bpjk->abqpik", half, inv), 2, axis=(-2, -1))
+    spacing = [float(h) / (q - 1) if q > 1 else 0.0 for h in width] * 2
+    shape = [q] * nw + [q] * nw
+    kappa = _covering(vals.reshape(Cw * Cw, *shape), spacing, factor).reshape(Cw, Cw)
+    return np.maximum(kappa, 1.0), wcell
+
+
+def _log_norm_bound(model: Process, region: np.ndarray, q: int, factor: float,
+                    scale: np.ndarray) -> float:
+    """An upper bound over the region of the logarithmic norm of ``df_c/dx`` in the norm
+    ``|S^-1 v|_2`` (``S = diag(scale)``): ``lambda_max`` of the symmetric part of
+    ``S^-1 J S``, its maximum on a ``q``-point grid per axis plus the covering correction."""
     axes = [_axis(lo, hi, q) for lo, hi in region]
     grid = np.array(list(itertools.product(*axes)))
     _, J = model.rhs_batch(grid)
+    J = J * scale[None, None, :] / scale[None, :, None]
     mu = np.linalg.eigvalsh(0.5 * (J + np.swapaxes(J, 1, 2)))[:, -1]
     spacing = [float(ax[1] - ax[0]) for ax in axes]
     return float(_covering(mu.reshape(1, *[q] * len(axes)), spacing, factor)[0])
@@ -191,7 +250,9 @@ class ModelErrorBound:
 
     ``bound(path, length, du)`` is ``Gamma_x(path) length + sum_j Gamma_u,j(path) |du_j|``,
     with the suprema over every cell the path visits (consecutive samples of the path and the
-    cells their bounding boxes touch).
+    cells their bounding boxes touch). With the box of the next states (:meth:`next_box`) the
+    metric is compared only between that box and the path:
+    ``||M(w)^1/2 J M(z)^-1/2|| <= kappa(w, z) ||M(z)^1/2 J M(z)^-1/2||``.
     """
 
     def __init__(self, doc: Mapping, source: str = "<model_error>") -> None:
@@ -199,14 +260,27 @@ class ModelErrorBound:
             self.region = np.asarray(doc["region"], float)
             self.cells = np.asarray(doc["cells"], int)
             self.n = len(self.cells)
-            self.gamma_x = np.asarray(doc["gamma_x"], float).reshape(tuple(self.cells))
-            gu = np.asarray(doc["gamma_u"], float)
-            self.m = gu.shape[-1]
-            self.gamma_u = gu.reshape(*self.cells, self.m)
+            gx = [math.inf if v is None else float(v) for v in doc["gamma_x"]]
+            self.gamma_x = np.asarray(gx, float).reshape(tuple(self.cells))
+            m = len(next(r for r in doc["gamma_u"] if r is not None))
+            gu = [[math.inf] * m if r is None else r for r in doc["gamma_u"]]
+            self.m = m
+            self.gamma_u = np.asarray(gu, float).reshape(*self.cells, self.m)
             self.disturbance_gain = float(doc["disturbance_gain"])
+            self.disturbance_scale = np.asarray(doc["disturbance_scale"], float)
+            shape = tuple(self.cells)
+            self.h_x = np.asarray([math.inf if v is None else float(v) for v in doc["h_x"]],
+                                  float).reshape(shape)
+            self.h_u = np.asarray([[math.inf] * m if r is None else r for r in doc["h_u"]],
+                                  float).reshape(*shape, m)
+            self.error_abs = np.asarray(
+                [[math.inf] * self.n if r is None else r for r in doc["error_abs"]],
+                float).reshape(*shape, self.n)
+            self.kappa = np.asarray(doc["kappa"], float)
+            self.w_states = [int(j) for j in doc["w_states"]]
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{source}: model_error: {exc}") from None
-        if self.region.shape != (self.n, 2) or not np.all(np.isfinite(self.gamma_x)):
+        if self.region.shape != (self.n, 2) or np.any(np.isnan(self.gamma_x)):
             raise ValueError(f"{source}: model_error: region or gamma_x malformed")
         self.width = (self.region[:, 1] - self.region[:, 0]) / self.cells
 
@@ -226,7 +300,42 @@ class ModelErrorBound:
                                                   zip(i, j, strict=True)])), int)
                 for i, j in zip(a, b, strict=True)]
 
-    def gammas(self, path: np.ndarray, M: Any = None) -> tuple[float, np.ndarray]:
+    def next_box(self, x: Any, model_box: Any) -> np.ndarray:
+        """A box holding the plant's and the model's next states from ``x`` for every ``u`` in
+        ``U``: the model's (``model_box``, exact for a model affine in ``u``) widened by the
+        largest one-step error of ``x``'s cell."""
+        e = self.error_abs[tuple(self._index(np.asarray(x, float)))]
+        box = np.asarray(model_box, float)
+        return np.column_stack([box[:, 0] - e, box[:, 1] + e])
+
+    def _w_factor(self, w_box: Any) -> np.ndarray:
+        """Per cell of ``W``'s states ``b``: ``max_a kappa[a, b]`` over the cells ``a`` that
+        ``w_box`` meets (clipped to the region); all of them without a box."""
+        if not self.w_states:
+            return np.ones(1)
+        if w_box is None:
+            return self.kappa.max(axis=0)
+        box = np.asarray(w_box, float)[self.w_states]
+        lo = self._index_w(box[:, 0])
+        hi = self._index_w(box[:, 1])
+        rows = [np.ravel_multi_index(i, (int(self.cells[0]),) * len(self.w_states))
+                for i in itertools.product(*[range(a, b + 1) for a, b in zip(lo, hi,
+                                                                             strict=True)])]
+        return self.kappa[rows].max(axis=0)
+
+    def _index_w(self, v: np.ndarray) -> np.ndarray:
+        ws = self.w_states
+        k = np.floor((v - self.region[ws, 0]) / self.width[ws]).astype(int)
+        return np.clip(k, 0, self.cells[ws] - 1)
+
+    def _wcell(self, idx: np.ndarray) -> np.ndarray:
+        if not self.w_states:
+            return np.zeros(len(idx), int)
+        return np.ravel_multi_index(idx[:, self.w_states].T,
+                                    (int(self.cells[0]),) * len(self.w_states))
+
+    def gammas(self, path: np.ndarray, M: Any = None,
+               w_box: Any = None) -> tuple[float, np.ndarray]:
         """``(Gamma_x, Gamma_u)`` of a path from ``x*`` to ``x`` sampled at uniform ``s``.
 
         ``Gamma_x`` is the path integral of the cells' bounds, ``int g(c(s)) |c'|_M ds``,
@@ -236,8 +345,14 @@ class ModelErrorBound:
         (``u(s)`` moves uniformly in ``s``).
         """
         cells = self.segment_cells(path)
-        gx = np.array([self.gamma_x[tuple(c.T)].max() for c in cells])
-        gu = np.array([self.gamma_u[tuple(c.T)].max(axis=0) for c in cells])
+        if w_box is None:  # the stored bounds: every w in the region
+            gx = np.array([self.gamma_x[tuple(c.T)].max() for c in cells])
+            gu = np.array([self.gamma_u[tuple(c.T)].max(axis=0) for c in cells])
+        else:  # kappa(w, z) h(z) with w in the box of the next states
+            f = self._w_factor(w_box)
+            gx = np.array([(self.h_x[tuple(c.T)] * f[self._wcell(c)]).max() for c in cells])
+            gu = np.array([(self.h_u[tuple(c.T)] * f[self._wcell(c)][:, None]).max(axis=0)
+                           for c in cells])
         path = np.atleast_2d(np.asarray(path, float))
         if M is None or len(path) < 2:
             return float(gx.max()), gu.max(axis=0)
@@ -248,8 +363,12 @@ class ModelErrorBound:
             return float(gx.max()), gu.max(axis=0)
         return float(gx @ ell / ell.sum()), gu.mean(axis=0)
 
-    def bound(self, path: np.ndarray, length: float, du: Any, M: Any = None) -> float:
+    def bound(self, path: np.ndarray, length: float, du: Any, M: Any = None,
+              w_box: Any = None) -> float:
         """The bound on ``d(phi_p(x, u), phi_m(x, u))`` for a path from ``x*`` to ``x`` of
-        length at most ``length``, with ``du = u - u*``."""
-        gx, gu = self.gammas(path, M)
+        length at most ``length``, with ``du = u - u*`` (``w_box``: a box holding both next
+        states, :meth:`next_box`)."""
+        gx, gu = self.gammas(path, M, w_box)
+        if not np.isfinite(gx):
+            return math.inf
         return gx * float(length) + float(gu @ np.abs(np.asarray(du, float).reshape(-1)))

@@ -1,0 +1,171 @@
+"""The certified one-step model-error bound (ccmpc.synthesis.model_error) and the margin it gives
+the MPC's first constraint: against a closed form (a linear process, whose exact flow is the
+matrix exponential), against fresh random samples of the true plant, and in closed loop."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import casadi as ca
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from ccmpc import processes
+from ccmpc.control.mpc import ImplicitContractionMPC
+from ccmpc.control.result import Segment
+from ccmpc.control.settings import MarginSettings, MPCSettings
+from ccmpc.geodesic import MultiStartDistance
+from ccmpc.processes.base import Process, Variable
+from ccmpc.simulation import MPCPolicy, Scenario, simulate
+from ccmpc.synthesis.model_error import ModelErrorBound, model_error_bound
+from ccmpc.verify.model_error import recheck
+
+A_LIN = np.array([[-0.4, 0.0], [0.3, -0.6]])
+B_LIN = np.array([[0.5], [0.0]])
+REGION = np.array([[-2.0, 2.0], [-2.0, 2.0]])
+U_BOX = np.array([[-3.0, 3.0]])
+
+
+@dataclass
+class Linear(Process):
+    """``x' = A x + B u``: the exact flow over ``tau`` is ``e^(A tau) x + int e^(A s) ds B u``."""
+
+    name: ClassVar[str] = "linear_test"
+    n: ClassVar[int] = 2
+    m: ClassVar[int] = 1
+    states: ClassVar[tuple] = (Variable("x1", "x1", "-"), Variable("x2", "x2", "-"))
+    inputs: ClassVar[tuple] = (Variable("u", "u", "-"),)
+
+    def rhs_drift(self, x):
+        if isinstance(x, (ca.SX, ca.MX, ca.DM)):
+            return ca.mtimes(ca.DM(A_LIN), x)
+        return A_LIN @ np.asarray(x, float)
+
+    @property
+    def B_c(self) -> np.ndarray:
+        return B_LIN
+
+    def rhs_batch(self, X):
+        X = np.atleast_2d(X)
+        return X @ A_LIN.T, np.broadcast_to(A_LIN, (len(X), 2, 2)).copy()
+
+    def sample_equilibria(self, region, n, rng):
+        # x' = 0: x2 = (0.3 / 0.6) x1 with u = 0.8 x1
+        x1 = rng.uniform(-1.5, 1.5, n)
+        return np.column_stack([x1, 0.5 * x1])
+
+
+class ConstantMetric:
+    """``M = P`` constant (the distance is ``|x - y|_P``, geodesics straight lines)."""
+
+    def __init__(self, P: np.ndarray, tau: float, beta: float) -> None:
+        self.P, self.tau, self.beta, self.n, self.m = np.asarray(P, float), tau, beta, 2, 1
+        self.w_states: tuple = ()
+        self.region = REGION.tolist()
+        self.doc: dict = {}
+        self.source = "<constant metric>"
+
+    def M(self, x):
+        x = np.asarray(x, float)
+        return np.broadcast_to(self.P, (*x.shape[:-1], 2, 2)).copy()
+
+    def M_casadi(self, x):
+        return ca.DM(self.P)
+
+    def W(self, x):
+        return np.linalg.inv(self.M(x))
+
+
+def _exact_jacobians(tau: float) -> tuple[np.ndarray, np.ndarray]:
+    big = np.zeros((3, 3))
+    big[:2, :2], big[:2, 2:] = A_LIN, B_LIN
+    E = expm(big * tau)
+    return E[:2, :2], E[:2, 2:]
+
+
+@pytest.mark.parametrize("tau", [0.5, 1.0])
+def test_bound_equals_the_closed_form_for_a_linear_process(tau):
+    """Linear dynamics, constant metric: ``J_x = e^(A tau) - I - tau A`` and
+    ``J_u = int e^(A s) ds B - tau B`` are constant, the covering correction vanishes, and the
+    bound is ``||P^1/2 J_x P^-1/2||_2`` and ``|P^1/2 J_u|`` exactly (the RK4 plant to 1e-9)."""
+    P = np.array([[2.0, 0.3], [0.3, 1.0]])
+    met = ConstantMetric(P, tau, 0.2)
+    model, plant = Linear(discretisation="euler"), Linear(discretisation="exact")
+    doc = model_error_bound(met, model, plant, REGION, U_BOX, cells=4)
+    Ax, Bu = _exact_jacobians(tau)
+    Jx, Ju = Ax - np.eye(2) - tau * A_LIN, Bu - tau * B_LIN
+    lam, V = np.linalg.eigh(P)
+    half, inv = V @ np.diag(np.sqrt(lam)) @ V.T, V @ np.diag(1 / np.sqrt(lam)) @ V.T
+    gx = np.linalg.norm(half @ Jx @ inv, 2)
+    gu = np.linalg.norm(half @ Ju)
+    assert np.allclose(doc["gamma_x"], gx, rtol=1e-7, atol=1e-12)
+    assert np.allclose(np.asarray(doc["gamma_u"]).ravel(), gu, rtol=1e-7, atol=1e-12)
+    assert doc["unbounded_cells"] == 0 and np.allclose(doc["kappa"], 1.0)
+
+
+def test_the_linear_bound_is_never_exceeded_and_nearly_attained():
+    """Fresh random samples of the exact (RK4) plant: observed / bound never above 1, and the
+    worst close to 1 (the bound of a linear error map is its operator norm)."""
+    P = np.array([[2.0, 0.3], [0.3, 1.0]])
+    met = ConstantMetric(P, 1.0, 0.2)
+    model, plant = Linear(discretisation="euler"), Linear(discretisation="exact")
+    bound = ModelErrorBound(model_error_bound(met, model, plant, REGION, U_BOX, cells=4))
+    out = recheck(bound, met, model, plant, REGION, U_BOX, 300, np.random.default_rng(3),
+                  MultiStartDistance(met, 2, 8, REGION))
+    assert out["checked"] > 200 and out["exceeded"] == 0
+    assert 0.3 < out["worst_ratio"] <= 1.0
+
+
+def test_the_tanks_bound_holds_on_fresh_plant_samples(paper_config, paper_metrics):
+    """The tank metric (tau = 1 s, beta = 0.3): the bound against 200 fresh samples of the
+    exact plant (the ODE by RK4), with an independent distance of another degree."""
+    met = paper_metrics[(1.0, 0.3)]
+    cfg = paper_config
+    model = processes.process_from(cfg, "mpc")
+    plant = processes.make_process(cfg["plant"]["model"], cfg["plant"]["params"], "exact")
+    doc = model_error_bound(met, model, plant, cfg["region"]["x"], cfg["bounds"]["u"], cells=12)
+    assert doc["unbounded_cells"] == 0 and 0 < doc["gamma_x_max"] < 1.0
+    bound = ModelErrorBound(doc)
+    out = recheck(bound, met, model, plant, cfg["region"]["x"], cfg["bounds"]["u"], 200,
+                  np.random.default_rng(11),
+                  MultiStartDistance(met, 2, 10, np.asarray(cfg["region"]["x"], float)))
+    assert out["checked"] >= 150 and out["exceeded"] == 0 and out["worst_ratio"] < 1.0
+
+
+def test_a_malformed_bound_names_its_source():
+    with pytest.raises(ValueError, match=r"m\.json: model_error"):
+        ModelErrorBound({"region": [[0, 1]]}, "m.json")
+
+
+def test_the_margin_makes_the_exact_plant_contract():
+    """The linear process with the MPC on its Euler model and the plant its exact flow: with
+    the margin every step solved without relaxation contracts at sqrt(1 - beta) on the plant
+    (distance in the constant metric: closed form), without it the model's active constraint
+    is violated on the plant."""
+    beta, tau = 0.3, 1.0
+    P = np.eye(2)
+    met = ConstantMetric(P, tau, beta)
+    model, plant = Linear(discretisation="euler"), Linear(discretisation="exact")
+    met.doc = {"model_error": model_error_bound(met, model, plant, REGION, U_BOX, cells=8)}
+    rate = math.sqrt(1 - beta)
+    scen = Scenario.from_config({"x0": [-1.5, -0.75], "t_end": 12.0,
+                                 "targets": [{"t": 0.0, "x": [1.0, 0.5]}]})
+    ratios = {}
+    for on in (False, True):
+        settings = MPCSettings(margin=MarginSettings(enabled=on))
+        segs = [Segment(tau, 1, beta, met), Segment(tau, 2, beta, met)]
+        mpc = ImplicitContractionMPC(model, segs,
+                                     REGION, U_BOX, path_bounds=REGION, settings=settings,
+                                     model_error=ModelErrorBound(met.doc["model_error"]))
+        res = simulate(plant, MPCPolicy(mpc, name="mpc"), scen, 1.0, U_BOX)
+        tr = res.trajectory
+        x = tr[["x1", "x2"]].to_numpy()
+        d = np.linalg.norm(x - np.array([1.0, 0.5]), axis=1)  # |.|_P with P = I
+        ok = (~tr["relaxed"].to_numpy()[:-1]) & (d[:-1] > 1e-6)
+        ratios[on] = (d[1:] / np.maximum(d[:-1], 1e-300))[ok]
+    assert len(ratios[True]) >= 5
+    assert ratios[True].max() <= rate * (1 + 1e-6)
+    assert ratios[False].max() > rate  # the paper's formulation: the model contracts, not the plant
