@@ -1,7 +1,9 @@
 """Every results/tables/*.csv of two study folders, timing columns dropped, compared exactly."""
 import sys
 from pathlib import Path
+
 import pandas as pd
+
 TIMING = {"mean_s", "median_s", "p95_s", "max_s", "median_s_vs_main", "mean_ratio"}
 a, b = Path(sys.argv[1]), Path(sys.argv[2])
 bad = 0
