@@ -37,6 +37,7 @@ import rerun.blueprint as rrb
 import yaml
 from rerun.error_utils import catch_and_log_exceptions
 
+from ccmpc.control.status import Status
 from ccmpc.io import atomic_path, to_jsonable
 from ccmpc.report import units
 
@@ -71,20 +72,24 @@ _C_GREY = (150, 150, 150)
 _C_NOW = (220, 220, 220)
 
 _STATUS_LEVEL = {
-    "solved": "INFO",
-    "n/a": "DEBUG",
-    "acceptable": "WARN",
-    "infeasible": "ERROR",
-    "max_iter": "ERROR",
-    "solver_failed": "ERROR",
+    Status.SOLVED: "INFO",
+    Status.RELAXED: "INFO",
+    Status.NO_NLP: "DEBUG",
+    Status.ACCEPTABLE: "WARN",
+    Status.INFEASIBLE: "ERROR",
+    Status.MAX_ITER: "ERROR",
+    Status.SOLVER_FAILED: "ERROR",
+    Status.GEODESIC_FAILED: "ERROR",
 }
 _STATUS_COLOR = {
-    "solved": (44, 160, 44),
-    "acceptable": (255, 200, 0),
-    "n/a": (150, 150, 150),
-    "infeasible": (214, 39, 40),
-    "max_iter": (255, 127, 14),
-    "solver_failed": (140, 20, 20),
+    Status.SOLVED: (44, 160, 44),
+    Status.RELAXED: (120, 190, 60),
+    Status.ACCEPTABLE: (255, 200, 0),
+    Status.NO_NLP: (150, 150, 150),
+    Status.INFEASIBLE: (214, 39, 40),
+    Status.MAX_ITER: (255, 127, 14),
+    Status.SOLVER_FAILED: (140, 20, 20),
+    Status.GEODESIC_FAILED: (120, 40, 120),
 }
 
 _LINE = rr.Radius.ui_points(1.5)
