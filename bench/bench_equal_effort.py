@@ -1,4 +1,4 @@
-"""Benchmark: equal effort and equal lookahead side by side in one run (issue 12).
+"""Benchmark: equal effort and equal lookahead side by side in one run.
 
 On the priced scenario (config ``scenarios.priced``) and on the paper's, the main MPC(1,10)
 (4 decisions, 31 s ahead), MPC(1) with N = 4 (4 decisions, 4 s ahead: the ``short_horizon``

@@ -1,4 +1,4 @@
-"""Profile: where a step of the main MPC's solve goes (issue 11, item 3).
+"""Profile: where a step of the main MPC's solve goes.
 
 Runs the main closed loop (config/config.yaml: the implicit core) with timers around the parts
 of a solve and splits the solve time of all steps, each part counted without the parts it calls:

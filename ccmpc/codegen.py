@@ -26,6 +26,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+__all__ = [
+    "Evaluator", "FLAGS", "cache_dir", "compiled", "enabled",
+]
+
+
 FLAGS = ("-O1", "-shared", "-fPIC")
 """``-O1``: half the compile time of ``-O2`` for about 10 % slower code (measured on the
 geodesic Newton step of degree 6: 9 s against 18 s, 72 against 64 us for four paths)."""

@@ -18,6 +18,12 @@ from typing import Any
 
 import numpy as np
 
+__all__ = [
+    "atomic_path", "read_json", "to_jsonable", "write_atomic", "write_json_atomic",
+    "write_npz_atomic",
+]
+
+
 _PART = ".part-"  # temporary files are ``.<name>.part-<random><suffix>`` beside ``<name>``
 
 

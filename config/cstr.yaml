@@ -23,7 +23,7 @@ scenario:
   # Targets are equilibria: the process completes T from c_A (null). Low conversion on the
   # stable branch, then the open-loop unstable nominal point, then high conversion.
   targets: [{t: 0.0, x: [0.75, null]}, {t: 2.0, x: [0.5, null]}, {t: 4.0, x: [0.3, null]}]
-# issue 12 for the CSTR: the coolant's energy at a known price (1, and 5 in three peaks, each
+# the priced scenario for the CSTR: the coolant's energy at a known price (1, and 5 in three peaks, each
 # starting 0.5 min after a target change and lasting 1 min). When a target is revealed the
 # 1.1 min lookahead of MPC(0.05,0.25) and MPC(0.05) with N = 22 sees the peak coming; the
 # 0.3 min lookahead of MPC(0.05) with N = 6 (the same 6 decisions: equal effort) only 0.2 min

@@ -21,7 +21,7 @@ scenarios:
     t_end: 40.0
     targets: [{t: 0.0, x: [3.75, 3.75]}, {t: 20.0, x: [2.5, 2.5]}]
     runs: [main]
-  # issue 12: a price peak 5 s after the target change (seen by MPC(1,10)'s 11 s lookahead at
+  # a price peak 5 s after the target change (seen by MPC(1,10)'s 11 s lookahead at
   # once, by the equal-effort MPC(1) with N = 2 only 3 s later)
   priced:
     x0: [1.0, 1.0]

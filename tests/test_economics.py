@@ -1,4 +1,4 @@
-"""Issue 12: the priced cost with a forecast, model mismatch, disturbances and noise.
+"""The priced cost with a forecast, model mismatch, disturbances and noise.
 
 Each routine is checked against something independent: the price integral against a fine
 Riemann sum, the MPC's weighting against its scale invariance and against a direct evaluation

@@ -39,6 +39,12 @@ from typing import Any, ClassVar
 import casadi as ca
 import numpy as np
 
+__all__ = [
+    "DISCRETISATIONS", "Process", "RoutePolys", "SOSRoute", "SQRT_FLOOR", "Variable", "is_casadi",
+    "vec",
+]
+
+
 DISCRETISATIONS = ("euler", "exact")
 SQRT_FLOOR = 1e-10
 

@@ -23,6 +23,11 @@ import numpy as np
 
 from ccmpc.processes.base import SQRT_FLOOR, Process, RoutePolys, SOSRoute, Variable, is_casadi, vec
 
+__all__ = [
+    "CoupledTanks", "PARAMS_SCHEMA", "x2_next_range",
+]
+
+
 _POS = {"type": "number", "exclusiveMinimum": 0}
 PARAMS_SCHEMA = {
     "type": "object",

@@ -32,6 +32,11 @@ from numpy.polynomial import chebyshev as cheb
 
 from ccmpc.processes.base import Process, RoutePolys, SOSRoute, Variable, is_casadi, vec
 
+__all__ = [
+    "CSTR", "PARAMS_SCHEMA",
+]
+
+
 _POS = {"type": "number", "exclusiveMinimum": 0}
 PARAMS_SCHEMA = {
     "type": "object",

@@ -39,6 +39,14 @@ from ccmpc.report.canvas import RC, WIDTH, new_figure
 from ccmpc.report.summaries import run_segments
 from ccmpc.study import runs as cr
 
+__all__ = [
+    "BOUND_STYLE", "EQUAL_EFFORT_STYLE", "PRICE_STYLE", "SERIES_STYLE", "STATE_COLORS", "STYLES",
+    "TARGET_STYLE", "cell_state", "distance_figure", "equal_effort_figure", "heat_metrics",
+    "log_axis", "run_figure", "run_label", "scaling_figure", "scenario_figure",
+    "scenario_sweep_figure", "simulation_figure", "sweep_figure", "sweep_grid", "symbol",
+]
+
+
 # Line styles: the main MPC stands out, baselines are thinner and dashed, colour-blind safe.
 # (by role: ``main`` or the baseline's name)
 STYLES = {

@@ -19,6 +19,11 @@ from ccmpc.report import canvas as plots
 from ccmpc.verify.feasibility import FeasibilityResult
 from ccmpc.verify.lmi import LMIResult
 
+__all__ = [
+    "draw", "not_verified_figure", "state_label", "verification_figure",
+]
+
+
 
 def state_label(var: Variable) -> str:
     """``$x_{1}$ [cm]`` for a state ``x1`` in cm; names become mathtext (``c_A`` -> ``$c_A$``)."""

@@ -21,6 +21,12 @@ from ccmpc.simulation.loop import (
     simulate,
 )
 
+__all__ = [
+    "build_policy", "cost_from", "empty_trajectory", "margin_summary", "perturbations_from",
+    "price_from", "run_case",
+]
+
+
 
 def cost_from(cfg: dict) -> Any:
     """The MPC's economic cost ``l(x, u, tau)`` of the config (``mpc.cost``, ``u_ref``,

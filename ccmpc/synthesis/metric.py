@@ -25,6 +25,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+__all__ = [
+    "COORDINATE_MAPS", "Metric", "SCHEMA_VERSION", "SQRT_FLOOR", "load", "write",
+]
+
+
 SCHEMA_VERSION = 2
 SQRT_FLOOR = 1e-12
 """``sqrt(max(x, SQRT_FLOOR))`` in the ``sqrt`` coordinate map (NumPy and CasADi alike)."""

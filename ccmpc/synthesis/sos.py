@@ -25,6 +25,11 @@ from scipy.optimize import linprog
 
 from ccmpc.polynomial import Poly, PolyMat, encode, monomials, widen
 
+__all__ = [
+    "CERTIFIED_STATUS", "SOSProgram", "SOSResult",
+]
+
+
 CERTIFIED_STATUS = "optimal"
 """The only cvxpy status accepted as a certificate (``optimal_inaccurate`` is not)."""
 

@@ -8,6 +8,11 @@ import numpy as np
 
 from ccmpc.processes.base import Process
 
+__all__ = [
+    "JACOBIAN_METHODS", "as_box", "batch_dynamics", "inside", "nanmean",
+]
+
+
 JACOBIAN_METHODS = ("auto", "closed_form", "casadi")
 
 

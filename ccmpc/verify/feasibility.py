@@ -35,6 +35,13 @@ from ccmpc.geodesic import DEFAULT_DEGREE, GeodesicResult, MultiStartDistance
 from ccmpc.processes.base import Process
 from ccmpc.verify.common import as_box, batch_dynamics, inside, nanmean
 
+__all__ = [
+    "BOOLEAN_COLUMNS", "FeasibilityResult", "NextDistance", "PAIR_COLUMNS", "admissible_inputs",
+    "check_feasibility", "default_controller", "minimise_next_distance", "pair_columns",
+    "pairs_frame", "sample_pairs", "visiting_order",
+]
+
+
 if TYPE_CHECKING:
     import pandas as pd
 

@@ -19,6 +19,12 @@ import numpy as np
 from ccmpc.processes.base import Process
 from ccmpc.verify.common import as_box, batch_dynamics, inside
 
+__all__ = [
+    "LMIResult", "MetricBatch", "check_lmi", "grid_axes", "lmi_min_eigenvalues",
+    "numpy_casadi_discrepancy", "omega", "sample_lmi_points",
+]
+
+
 if TYPE_CHECKING:
     from ccmpc.verify import Settings
 

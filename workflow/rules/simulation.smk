@@ -12,7 +12,7 @@
 # single-k101 165 s, about 5 min with earlier code; CSTR single-k42 162 s); max_rss 189-376 MB
 # (the largest a CSTR sweep cell). One core each, mem_mb 1000, runtime 15 min up to 32
 # decisions and 60 min above (at least 8 times the slowest measured run of each class). The
-# priced and robustness runs (issue 12), measured with four jobs' load on the 2 cores: up to
+# priced and robustness runs, measured with four jobs' load on the 2 cores: up to
 # 298 s (CSTR scenario-priced/baseline-single_timescale, 22 decisions), max_rss 227 MB.
 SIMULATION_LONG_DECISIONS = 32
 
