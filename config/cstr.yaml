@@ -19,10 +19,12 @@ bounds: {x: [[0.0, 1.0], [300.0, 400.0]], u: [[280.0, 320.0]]}   # coolant 280-3
 region: {x: [[0.2, 0.8], [330.0, 370.0]]}
 scenario:
   x0: [0.78, 333.0]
-  t_end: 6.0
+  t_end: 12.0
   # Targets are equilibria: the process completes T from c_A (null). Low conversion on the
-  # stable branch, then the open-loop unstable nominal point, then high conversion.
-  targets: [{t: 0.0, x: [0.75, null]}, {t: 2.0, x: [0.5, null]}, {t: 4.0, x: [0.3, null]}]
+  # stable branch, then the open-loop unstable nominal point, then high conversion. Four
+  # minutes each: the economic optimum contracts at the demanded rate sqrt(1 - 0.1) per 3 s,
+  # and a 50-67 % change of c_A needs 74-80 such steps (3.7-4.0 min) to come within 1 %.
+  targets: [{t: 0.0, x: [0.75, null]}, {t: 4.0, x: [0.5, null]}, {t: 8.0, x: [0.3, null]}]
 # the priced scenario for the CSTR: the coolant's energy at a known price (1, and 5 in three peaks, each
 # starting 0.5 min after a target change and lasting 1 min). When a target is revealed the
 # 1.1 min lookahead of MPC(0.05,0.25) and MPC(0.05) with N = 22 sees the peak coming; the
@@ -44,7 +46,7 @@ robustness:
   runs: [main, baseline-short_horizon, baseline-contraction_controller]
   cases:
     exact: {plant: exact}
-    warm_feed: {plant: exact, disturbance: {t: 3.0, params: {T_f: 355.0}}}
+    warm_feed: {plant: exact, disturbance: {t: 6.0, params: {T_f: 355.0}}}
     noise: {plant: exact, noise_std: [0.005, 0.5], seed: 1}
     # the model-error margin (mpc.margin; see config/config.yaml), the tau_1 metric certified
     # for beta = 0.2 (metric_beta) while the constraint demands sqrt(1 - 0.1) of the plant
