@@ -94,7 +94,11 @@ def _walk(node: Any, path: tuple = ()):
 
 
 def _nullable(path: tuple) -> bool:
-    """A target's component (``null``: completed by the process)."""
+    """A target's component (``null``: completed by the process), or a margin's rate or
+    disturbance bound (``null``: the segment's own / none declared)."""
+    if len(path) >= 2 and path[-2] == "margin" and path[-1] in (
+            "constraint_beta", "metric_beta", "disturbance_bound"):
+        return True
     return len(path) >= 2 and path[-2] == "x" and any(p == "targets" for p in path)
 
 

@@ -333,27 +333,15 @@ def _validate_robustness(cfg: dict, base_ids: list[str], n: int) -> None:
 
 
 def _validate_margin(cfg: dict, field: str, margin: dict, n: int) -> None:
-    """A model-error margin (``mpc.margin`` or a case's): its rates are at least the first
-    segment's ``beta`` (``constraint_beta`` above it when a disturbance is declared: the
-    invariant ball needs the room), and the disturbance bound has one value per state."""
+    """A model-error margin (``mpc.margin`` or a case's): its disturbance bound has one value
+    per state. (Rates are not constrained: a ``constraint_beta`` not above ``beta`` leaves no
+    room for a declared disturbance, and the run reports the ball's radius as infinite.)"""
     if not margin.get("enabled"):
         return
-    beta = float(cfg["mpc"]["segments"][0].get("beta", cfg["mpc"]["beta"]))
-    for key in ("constraint_beta", "metric_beta"):
-        v = margin.get(key)
-        if v is not None and v < beta:
-            raise ConfigError(f"{field}.{key}", f"{v:g} is below the first segment's beta "
-                                                f"{beta:g} (the rate it must at least demand)")
     wbar = margin.get("disturbance_bound")
-    if wbar is not None:
-        if len(wbar) != n:
-            raise ConfigError(f"{field}.disturbance_bound", f"needs {n} components (one per "
-                                                            f"state), got {len(wbar)}")
-        cb = margin.get("constraint_beta")
-        if any(w > 0 for w in wbar) and (cb is None or not cb > beta):
-            raise ConfigError(f"{field}.constraint_beta",
-                              f"must exceed the first segment's beta {beta:g} when a "
-                              "disturbance is declared (the invariant ball's room)")
+    if wbar is not None and len(wbar) != n:
+        raise ConfigError(f"{field}.disturbance_bound", f"needs {n} components (one per "
+                                                        f"state), got {len(wbar)}")
 
 
 def _check_disturbance_bound(cfg: dict, f: str, dist: dict | None, margin: dict, n: int) -> None:
