@@ -264,7 +264,8 @@ def test_study_helpers():
     assert len(points) == 27 and len({p["id"] for p in points}) == 27
     pairs = cr.metric_pairs(cfg)
     assert (1.0, 0.3) in pairs and (10.0, 0.3) in pairs and (20.0, 0.5) in pairs
-    assert len(pairs) == len(set(pairs)) == 12
+    # the sweep's 12 and the margin cases' metric_beta 0.35 (0.5 is the sweep's)
+    assert (1.0, 0.35) in pairs and len(pairs) == len(set(pairs)) == 13
     assert cr.fmt(10.0) == "10" and cr.fmt(0.3) == "0.3"
 
 
@@ -309,7 +310,8 @@ def test_scaling_metrics_are_synthesised_and_defaults_filled():
     assert out["scaling"]["N_last"] == [1, 2, 3, 5, 10]
     pairs = cr.metric_pairs(out)
     assert (4.0, 0.3) in pairs and (10.0, 0.5) in pairs  # only the scaling runs need these
-    assert pairs == [(1.0, 0.3), (4.0, 0.3), (10.0, 0.3), (10.0, 0.5)]
+    # (1, 0.35) and (1, 0.5): the robustness cases' faster margin metrics (metric_beta)
+    assert pairs == [(1.0, 0.3), (1.0, 0.35), (1.0, 0.5), (4.0, 0.3), (10.0, 0.3), (10.0, 0.5)]
     # without the single_timescale baseline, MPC(1) at the main k_hat is a scaling run of its own
     cfg = copy.deepcopy(BASE)
     cfg["baselines"] = ["unconstrained"]
