@@ -90,5 +90,6 @@ def test_the_installed_package_runs_the_first_stage(wheel, tmp_path):
                           text=True, timeout=900, stdin=subprocess.DEVNULL)
     assert proc.returncode == 0, proc.stderr[-4000:]
     metrics = sorted(p.name for p in (work / "results" / "metrics").glob("*.json"))
-    assert metrics == ["tau10_beta0.3.json", "tau1_beta0.3.json", "tau20_beta0.3.json"]
+    assert metrics == ["tau10_beta0.3.json", "tau1_beta0.3.json", "tau1_beta0.35.json",
+                       "tau20_beta0.3.json"]
     assert not (work / "results" / "verification").exists()

@@ -33,7 +33,10 @@ def test_every_run_id_round_trips_through_compose_and_parse(study):
         if spec.base is not None:  # a scenario's or robustness case's run repeats a base run
             base = cr.run_spec(cfg, spec.base)
             assert base.kind in ("main", "baseline", "sweep")
-            assert (spec.controller, spec.segments) == (base.controller, base.segments)
+            # the same horizon; a case's margin may certify the first metric for a faster rate
+            plain = tuple({k: v for k, v in s.items() if k != "metric_beta"}
+                          for s in spec.segments)
+            assert (spec.controller, plain) == (base.controller, base.segments)
             assert spec.role == base.role
         assert cr.run_spec(cfg, spec.id) == spec
     assert len({hash(r) for r in runs}) == len(runs)  # a RunSpec can key a dict or a set
