@@ -16,7 +16,6 @@ from snakemake.utils import validate
 
 from ccmpc.study import config as ccmpc_config
 from ccmpc.study import overlay as ccmpc_overlay
-from ccmpc.study import provenance as ccmpc_provenance
 
 DEFAULT_CONFIG = os.path.join(workflow.basedir, "config", "config.yaml")  # absolute: see workdir
 
@@ -41,14 +40,6 @@ except ccmpc_config.ConfigError as err:
 # package's schema (workflow/schemas/config.schema.yaml links to it); the library's validator
 # above has already given any error its one-line form.
 validate(config, str(ccmpc_config.SCHEMA_PATH))
-
-# The version of the code behind each artifact: per stage script, a hash of the ccmpc modules it
-# imports (transitively). Each rule passes its script's hash as `params.code`, so a change in a
-# module reruns exactly the jobs whose scripts use it (Snakemake's params rerun trigger), and each
-# script records the hash in its artifacts' metadata.
-SCRIPTS_DIR = os.path.join(workflow.basedir, "workflow", "scripts")
-CODE = {name[:-3]: ccmpc_provenance.script_hash(os.path.join(SCRIPTS_DIR, name))
-        for name in sorted(os.listdir(SCRIPTS_DIR)) if name.endswith(".py")}
 
 workdir: config["workdir"]
 

@@ -7,7 +7,16 @@
 import os
 
 from ccmpc.report import specs as ccmpc_specs
+from ccmpc.study import provenance as ccmpc_provenance
 from ccmpc.study import runs as ccmpc_runs
+
+# The version of the code behind each artifact: per stage script, a hash of the ccmpc modules it
+# imports (transitively). Each rule passes its script's hash as `params.code`, so a change in a
+# module reruns exactly the jobs whose scripts use it (Snakemake's params rerun trigger), and each
+# script records the hash in its artifacts' metadata.
+SCRIPTS_DIR = os.path.join(workflow.basedir, "workflow", "scripts")
+CODE = {name[:-3]: ccmpc_provenance.script_hash(os.path.join(SCRIPTS_DIR, name))
+        for name in sorted(os.listdir(SCRIPTS_DIR)) if name.endswith(".py")}
 
 RUNS = {spec.id: spec for spec in ccmpc_runs.runs(config)}
 RUN_IDS = list(RUNS)
