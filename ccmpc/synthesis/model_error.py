@@ -144,6 +144,12 @@ def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, 
         raise ValueError("z_samples must be at least 2 (the covering needs slopes)")
     with np.errstate(all="ignore"):
         hx = _covering(vx.reshape(C, *shape), spacing, lipschitz_factor)
+        # an interval enclosure of G = M^1/2 J_x M^-1/2, entry by entry (for a path's direction)
+        Gf = Gx.reshape(C, Qz * Qu, n * n)
+        g_hi = np.stack([_covering(Gf[..., k].reshape(C, *shape), spacing, lipschitz_factor)
+                         for k in range(n * n)], axis=-1)
+        g_lo = -np.stack([_covering(-Gf[..., k].reshape(C, *shape), spacing, lipschitz_factor)
+                          for k in range(n * n)], axis=-1)
         hu = np.stack([_covering(vu[..., j].reshape(C, *shape), spacing, lipschitz_factor)
                        for j in range(m)], axis=-1)
         he = np.stack([_covering(ve[..., i].reshape(C, *shape), spacing, lipschitz_factor)
@@ -162,7 +168,8 @@ def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, 
     Ms = scale[None, :, None] * metric.M(wx) * scale[None, None, :]
     lam_s = float(np.linalg.eigvalsh(Ms).max())
     gain = tau * math.exp(max(tau * mu, 0.0)) * math.sqrt(lam_s)
-    finite = np.isfinite(gx) & np.all(np.isfinite(gu), axis=-1)
+    finite = (np.isfinite(gx) & np.all(np.isfinite(gu), axis=-1)
+              & np.all(np.isfinite(g_lo), axis=-1) & np.all(np.isfinite(g_hi), axis=-1))
     return {
         "method": "cellwise supremum of ||M(w)^1/2 (dphi_plant - dphi_model) M(z)^-1/2|| on a "
                   "tensor sample grid plus a Lipschitz covering correction",
@@ -180,6 +187,10 @@ def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, 
                     for row, ok in zip(gu, finite, strict=True)],
         "unbounded_cells": int((~finite).sum()),
         "h_x": [float(v) if ok else None for v, ok in zip(hx, finite, strict=True)],
+        "G_lo": [[float(v) for v in row] if ok else None for row, ok in zip(g_lo, finite,
+                                                                            strict=True)],
+        "G_hi": [[float(v) for v in row] if ok else None for row, ok in zip(g_hi, finite,
+                                                                            strict=True)],
         "h_u": [[float(v) for v in row] if ok else None for row, ok in zip(hu, finite,
                                                                            strict=True)],
         "error_abs": [[float(v) for v in row] if ok else None for row, ok in zip(he, finite,
@@ -277,6 +288,12 @@ class ModelErrorBound:
                 [[math.inf] * self.n if r is None else r for r in doc["error_abs"]],
                 float).reshape(*shape, self.n)
             self.kappa = np.asarray(doc["kappa"], float)
+            nn = self.n * self.n
+            lo = [[-math.inf] * nn if r is None else r for r in doc["G_lo"]]
+            hi = [[math.inf] * nn if r is None else r for r in doc["G_hi"]]
+            lo = np.asarray(lo, float).reshape(*shape, self.n, self.n)
+            hi = np.asarray(hi, float).reshape(*shape, self.n, self.n)
+            self.G_mid, self.G_rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
             self.w_states = [int(j) for j in doc["w_states"]]
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{source}: model_error: {exc}") from None
@@ -307,6 +324,26 @@ class ModelErrorBound:
         e = self.error_abs[tuple(self._index(np.asarray(x, float)))]
         box = np.asarray(model_box, float)
         return np.column_stack([box[:, 0] - e, box[:, 1] + e])
+
+    def _directional(self, path: np.ndarray, cells: list[np.ndarray], f: np.ndarray,
+                     M: Any) -> np.ndarray:
+        """Per segment, ``max_c kappa_c || |G_mid v| + G_rad |v| ||_2`` over its cells ``c``:
+        a bound of ``|G v|`` for every ``G`` in the cell's interval enclosure, ``v`` the unit
+        direction of the segment in ``M`` at its midpoint (``M^1/2 dx / |dx|_M``)."""
+        mid = 0.5 * (path[:-1] + path[1:])
+        lam, V = np.linalg.eigh(np.asarray(M(mid), float))
+        half = np.einsum("sik,sk,sjk->sij", V, np.sqrt(np.maximum(lam, 0.0)), V)
+        v = np.einsum("sij,sj->si", half, np.diff(path, axis=0))
+        nv = np.linalg.norm(v, axis=1, keepdims=True)
+        v = np.where(nv > 0, v / np.where(nv > 0, nv, 1.0), 0.0)
+        out = np.empty(len(cells))
+        for s, c in enumerate(cells):
+            idx = tuple(c.T)
+            Gm, Gr = self.G_mid[idx], self.G_rad[idx]                      # (K, n, n)
+            b = np.abs(np.einsum("kij,j->ki", Gm, v[s])) + np.einsum("kij,j->ki", Gr,
+                                                                       np.abs(v[s]))
+            out[s] = float((np.linalg.norm(b, axis=1) * f[self._wcell(c)]).max())
+        return out
 
     def _w_factor(self, w_box: Any) -> np.ndarray:
         """Per cell of ``W``'s states ``b``: ``max_a kappa[a, b]`` over the cells ``a`` that
@@ -348,9 +385,11 @@ class ModelErrorBound:
         if w_box is None:  # the stored bounds: every w in the region
             gx = np.array([self.gamma_x[tuple(c.T)].max() for c in cells])
             gu = np.array([self.gamma_u[tuple(c.T)].max(axis=0) for c in cells])
-        else:  # kappa(w, z) h(z) with w in the box of the next states
+        else:  # kappa(w, z) |G(z) v| with w in the box of the next states, v the direction
             f = self._w_factor(w_box)
             gx = np.array([(self.h_x[tuple(c.T)] * f[self._wcell(c)]).max() for c in cells])
+            if M is not None and len(np.atleast_2d(path)) > 1:
+                gx = np.minimum(gx, self._directional(np.atleast_2d(path), cells, f, M))
             gu = np.array([(self.h_u[tuple(c.T)] * f[self._wcell(c)][:, None]).max(axis=0)
                            for c in cells])
         path = np.atleast_2d(np.asarray(path, float))
