@@ -40,7 +40,6 @@ independent plan check of :mod:`ccmpc.simulation` measures what remains (``plan_
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from types import SimpleNamespace
@@ -631,10 +630,7 @@ class ImplicitContractionMPC:
         metric compared with the box of the next states for every ``u`` in ``U``."""
         path = np.asarray(self._path0, float)[0]
         S = interpolation_matrix(path.shape[0] - 1, np.linspace(0.0, 1.0, 8 * path.shape[0]))
-        tau = self.segments[0].tau
-        X1 = np.array([np.asarray(self.process.step(x, np.array(c), tau), float).ravel()
-                       for c in itertools.product(*self.u_bounds)])
-        w_box = self.model_error.next_box(x, np.column_stack([X1.min(0), X1.max(0)]))
+        w_box = self.model_error.next_box(x, self.process, self.segments[0].tau, self.u_bounds)
         gx, gu = self.model_error.gammas(S @ path, self.segments[0].metric.M, w_box)
         self._margin_gx, self._margin_gu = float(gx), np.asarray(gu, float)
         self._margin_us = np.asarray(u_star, float).copy()
@@ -648,6 +644,24 @@ class ImplicitContractionMPC:
         return float(np.sqrt(max(float(r.value[0]), 0.0))
                      + self._margin_gu @ np.abs(np.asarray(u, float) - u_star))
 
+    def _phase1_candidates(self, x: np.ndarray, x_star: np.ndarray, u_star: np.ndarray,
+                           per_axis: int, random: int) -> tuple[np.ndarray, Any]:
+        """Phase 1's starting inputs: a grid of ``U`` (``per_axis`` points per input for
+        ``m <= 2``, else ``random`` quasi-random points), ``u*`` and the last input; and the
+        squared distances of their model steps ``D_1(F(x_k, u))``."""
+        lo, hi = self.u_bounds[:, 0], self.u_bounds[:, 1]
+        m = self.m
+        if m <= 2:
+            axes = [np.linspace(lo[i], hi[i], per_axis) for i in range(m)]
+            grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, m)
+        else:
+            grid = lo + (hi - lo) * np.random.default_rng(0).random((random, m))
+        cands = np.vstack([grid, np.clip(u_star, lo, hi)]
+                          + ([np.clip(self._last_u, lo, hi)] if self._last_u is not None else []))
+        step = self.process.casadi_step(self.segments[0].tau)
+        Xn = np.array(step.map(len(cands))(np.tile(x, (len(cands), 1)).T, cands.T)).T
+        return cands, self._sd[0].solve(Xn, x_star, starts=2)
+
     def _least_first_margin(self, x: np.ndarray, x_star: np.ndarray,
                             u_star: np.ndarray) -> tuple[float, np.ndarray]:
         """Phase 1 with the margin: ``min_{u in U} d_1(F(x_k, u)) + Gamma_u |u - u*|`` from
@@ -655,16 +669,7 @@ class ImplicitContractionMPC:
         (steps halved to 1e-9 of ``U``'s width). Returns the least value and its input."""
         lo, hi = self.u_bounds[:, 0], self.u_bounds[:, 1]
         m = self.m
-        if m <= 2:
-            axes = [np.linspace(lo[i], hi[i], 21) for i in range(m)]
-            grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, m)
-        else:
-            grid = lo + (hi - lo) * np.random.default_rng(0).random((128, m))
-        cands = np.vstack([grid, np.clip(u_star, lo, hi)]
-                          + ([np.clip(self._last_u, lo, hi)] if self._last_u is not None else []))
-        step = self.process.casadi_step(self.segments[0].tau)
-        Xn = np.array(step.map(len(cands))(np.tile(x, (len(cands), 1)).T, cands.T)).T
-        r0 = self._sd[0].solve(Xn, x_star, starts=2)
+        cands, r0 = self._phase1_candidates(x, x_star, u_star, 21, 128)
         vals = (np.sqrt(np.maximum(r0.value, 0.0))
                 + np.abs(cands - u_star) @ self._margin_gu)
         vals = np.where(r0.converged, vals, np.inf)
@@ -724,18 +729,7 @@ class ImplicitContractionMPC:
         lo, hi = self.u_bounds[:, 0], self.u_bounds[:, 1]
         # D_1(F(x, u)) is not convex in u: start from the best of a grid of U (11 points per
         # input for m <= 2, else 64 quasi-random points), u* and the last input
-        m = self.m
-        if m <= 2:
-            axes = [np.linspace(lo[i], hi[i], 11) for i in range(m)]
-            grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, m)
-        else:
-            grid = lo + (hi - lo) * np.random.default_rng(0).random((64, m))
-        cands = np.vstack([grid, np.clip(u_star, lo, hi)]
-                          + ([np.clip(self._last_u, lo, hi)] if self._last_u is not None else []))
-        step = self.process.casadi_step(self.segments[0].tau)
-        Xn = np.array(step.map(len(cands))(np.tile(x, (len(cands), 1)).T, cands.T)).T
-        sd = self._sd[0]
-        r0 = sd.solve(Xn, x_star, starts=2)
+        cands, r0 = self._phase1_candidates(x, x_star, u_star, 11, 64)
         vals = np.where(r0.converged, r0.value, np.inf)
         u = cands[int(np.argmin(vals))].copy()
         r, Fu = self._first_energy(x, x_star, u)

@@ -317,13 +317,15 @@ class ModelErrorBound:
                                                   zip(i, j, strict=True)])), int)
                 for i, j in zip(a, b, strict=True)]
 
-    def next_box(self, x: Any, model_box: Any) -> np.ndarray:
+    def next_box(self, x: Any, model: Process, tau: float, u_bounds: Any) -> np.ndarray:
         """A box holding the plant's and the model's next states from ``x`` for every ``u`` in
-        ``U``: the model's (``model_box``, exact for a model affine in ``u``) widened by the
-        largest one-step error of ``x``'s cell."""
-        e = self.error_abs[tuple(self._index(np.asarray(x, float)))]
-        box = np.asarray(model_box, float)
-        return np.column_stack([box[:, 0] - e, box[:, 1] + e])
+        ``U``: the model's (its steps at ``U``'s corners, exact for a model affine in ``u``)
+        widened by the largest one-step error of ``x``'s cell."""
+        x = np.asarray(x, float)
+        X1 = np.array([np.asarray(model.step(x, np.array(c), tau), float).ravel()
+                       for c in itertools.product(*np.asarray(u_bounds, float))])
+        e = self.error_abs[tuple(self._index(x))]
+        return np.column_stack([X1.min(axis=0) - e, X1.max(axis=0) + e])
 
     def _directional(self, path: np.ndarray, cells: list[np.ndarray], f: np.ndarray,
                      M: Any) -> np.ndarray:

@@ -3,7 +3,6 @@ fresh random samples of the true plant, with an independent region-bounded dista
 
 from __future__ import annotations
 
-import itertools
 import math
 from typing import Any
 
@@ -41,9 +40,7 @@ def recheck(bound: ModelErrorBound, metric: Any, model: Process, plant: Process,
         us = model.equilibrium_input(XS[i])
         geo = distance.fresh(XS[i], X[i])
         E = interpolation_matrix(len(geo.path) - 1, np.linspace(0.0, 1.0, path_points))
-        X1 = np.array([model.step(X[i], np.array(c), tau)
-                       for c in itertools.product(*U)])
-        w_box = bound.next_box(X[i], np.column_stack([X1.min(0), X1.max(0)]))
+        w_box = bound.next_box(X[i], model, tau, U)
         b = bound.bound(E @ geo.path, geo.distance, Us[i] - us, metric.M, w_box)
         obs = distance.fresh(xm[i], xp[i]).distance
         r = obs / b if b > 0 else (0.0 if obs == 0 else math.inf)
