@@ -329,9 +329,9 @@ def test_cstr_scaling_series_use_segment_betas():
     cfg = cc.load(ROOT / "config" / "cstr.yaml")
     points = cr.scaling_points(cfg)
     multi = [p for p in points if p["series"] == "multi-timescale"]
-    assert [p["k_hat"] for p in multi] == [7, 12, 22, 32, 42]  # 2 + 5 N2
-    assert all([s["beta"] for s in p["segments"]] == [0.1, 0.3] for p in multi)
-    assert {p["k_hat"] for p in points if p["series"] == "timescales"} == {22}
+    assert [p["k_hat"] for p in multi] == [14, 24, 44, 64]  # 4 + 10 N2
+    assert all([s["beta"] for s in p["segments"]] == [0.05, 0.3] for p in multi)
+    assert {p["k_hat"] for p in points if p["series"] == "timescales"} == {44}
     assert (0.1, 0.1) in cr.metric_pairs(cfg)  # the middle timescale of p = 3
     assert [p["run_id"] for p in points if p["series"] == "timescales"][:2] == [
         "baseline-single_timescale", "main"]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import ClassVar
 
 import casadi as ca
@@ -106,6 +107,40 @@ def test_bound_equals_the_closed_form_for_a_linear_process(tau):
     assert doc["unbounded_cells"] == 0 and np.allclose(doc["kappa"], 1.0)
 
 
+def test_the_path_form_equals_the_closed_form_for_a_linear_process():
+    """Linear dynamics, constant metric: ``G = P^1/2 J_x P^-1/2`` is constant and does not move
+    with ``u``, so the path form is ``|G v|`` for the straight path's unit direction ``v`` (no
+    covering correction, no input term) and the input term is ``|P^1/2 J_u|`` exactly."""
+    tau = 1.0
+    P = np.array([[2.0, 0.3], [0.3, 1.0]])
+    met = ConstantMetric(P, tau, 0.2)
+    model, plant = Linear(discretisation="euler"), Linear(discretisation="exact")
+    doc = model_error_bound(met, model, plant, REGION, U_BOX, cells=4)
+    assert np.allclose(doc["G_u_lo"], 0.0, atol=1e-9) and np.allclose(doc["G_u_hi"], 0.0,
+                                                                       atol=1e-9)
+    bound = ModelErrorBound(doc, model=model, plant=plant)
+    assert bound.path_form and not ModelErrorBound(doc).path_form
+    Ax, Bu = _exact_jacobians(tau)
+    lam, V = np.linalg.eigh(P)
+    half, inv = V @ np.diag(np.sqrt(lam)) @ V.T, V @ np.diag(1 / np.sqrt(lam)) @ V.T
+    G = half @ (Ax - np.eye(2) - tau * A_LIN) @ inv
+    gu_exact = np.linalg.norm(half @ (Bu - tau * B_LIN))
+    x_star, x = np.array([0.4, 0.2]), np.array([-1.0, 1.3])
+    path = x_star + np.linspace(0.0, 1.0, 33)[:, None] * (x - x_star)
+    v = half @ (x - x_star)
+    length = float(np.linalg.norm(v))
+    gx, gu = bound.gammas(path, met.M, None, u_star=[0.32], length=length)
+    assert gx == pytest.approx(np.linalg.norm(G @ v) / length, rel=1e-7)
+    assert gu[0] == pytest.approx(gu_exact, rel=1e-7)
+    gx_cells, _ = bound.gammas(path, met.M, None)
+    assert gx <= gx_cells * (1 + 1e-9)  # the direction's norm, not the operator norm
+    # and the bound itself: the plant's and the model's next states, exactly
+    u = np.array([1.7])
+    e = Ax @ x + Bu @ u - (x + tau * (A_LIN @ x + B_LIN @ u))
+    b = bound.bound(path, length, u - 0.32, met.M, None, u_star=[0.32])
+    assert np.linalg.norm(half @ e) <= b * (1 + 1e-9)
+
+
 def test_the_linear_bound_is_never_exceeded_and_nearly_attained():
     """Fresh random samples of the exact (RK4) plant: observed / bound never above 1, and the
     worst close to 1 (the bound of a linear error map is its operator norm)."""
@@ -132,7 +167,33 @@ def test_the_tanks_bound_holds_on_fresh_plant_samples(paper_config, paper_metric
     out = recheck(bound, met, model, plant, cfg["region"]["x"], cfg["bounds"]["u"], 200,
                   np.random.default_rng(11),
                   MultiStartDistance(met, 2, 10, np.asarray(cfg["region"]["x"], float)))
-    assert out["checked"] >= 150 and out["exceeded"] == 0 and out["worst_ratio"] < 1.0
+    assert out["form"] == "path" and out["checked"] >= 150
+    assert out["exceeded"] == 0 and out["worst_ratio"] < 1.0
+    assert out["cells_exceeded"] == 0 and out["cells_worst_ratio"] <= out["worst_ratio"]
+
+
+def test_the_cstr_path_bound_holds_on_fresh_plant_samples():
+    """The CSTR (Arrhenius kinetics; its flow's derivative moves with the coolant temperature):
+    a metric certified at tau = 1.5 s, the path form against 400 fresh samples of the exact
+    plant with an independent distance, never exceeded; tighter than the cells in median."""
+    from ccmpc.study import config as cc
+    from ccmpc.synthesis import dccm
+    from ccmpc.synthesis.metric import Metric
+
+    cfg = cc.load(Path(__file__).resolve().parent.parent / "config" / "cstr.yaml")
+    model = processes.process_from(cfg, "mpc")
+    plant = processes.make_process("cstr", cfg["plant"]["params"], "exact")
+    doc = dccm.synthesise(model, 0.025, 0.05, cfg["region"], cfg["synthesis"],
+                          bounds=cfg["bounds"], plant=cfg["plant"])
+    assert doc["status"] == "optimal"
+    met = Metric(doc, "<cstr>")
+    region = np.asarray(cfg["region"]["x"], float)
+    me = model_error_bound(met, model, plant, region, cfg["bounds"]["u"], cells=12)
+    out = recheck(ModelErrorBound(me), met, model, plant, region, cfg["bounds"]["u"], 400,
+                  np.random.default_rng(5), MultiStartDistance(met, 2, 10, region))
+    assert out["form"] == "path" and out["checked"] >= 250
+    assert out["exceeded"] == 0 and out["cells_exceeded"] == 0
+    assert out["median_ratio"] > 0.02  # not vacuous
 
 
 def test_a_malformed_bound_names_its_source():
@@ -140,7 +201,8 @@ def test_a_malformed_bound_names_its_source():
         ModelErrorBound({"region": [[0, 1]]}, "m.json")
 
 
-def test_the_margin_makes_the_exact_plant_contract():
+@pytest.mark.parametrize("form", ["cells", "path"])
+def test_the_margin_makes_the_exact_plant_contract(form):
     """The linear process with the MPC on its Euler model and the plant its exact flow: with
     the margin every step solved without relaxation contracts at sqrt(1 - beta) on the plant
     (distance in the constant metric: closed form), without it the model's active constraint
@@ -159,7 +221,10 @@ def test_the_margin_makes_the_exact_plant_contract():
         segs = [Segment(tau, 1, beta, met), Segment(tau, 2, beta, met)]
         mpc = ImplicitContractionMPC(model, segs,
                                      REGION, U_BOX, path_bounds=REGION, settings=settings,
-                                     model_error=ModelErrorBound(met.doc["model_error"]))
+                                     model_error=ModelErrorBound(
+                                         met.doc["model_error"],
+                                         **({"model": model, "plant": plant}
+                                            if form == "path" else {})))
         res = simulate(plant, MPCPolicy(mpc, name="mpc"), scen, 1.0, U_BOX)
         tr = res.trajectory
         x = tr[["x1", "x2"]].to_numpy()

@@ -473,11 +473,23 @@ class ImplicitContractionMPC:
         elif self.margin and not self._hard_feasible(x, x_star, u_star, E1_rhs):
             v_min, u_p1 = self._least_first_margin(x, x_star, u_star)
             relaxed = v_min * (1.0 + self.phase1_tol) > self._margin_a
-            if relaxed:  # as below: the least violation applied, the constraint lifted
-                self._margin_a = v_min * (1.0 + self.phase1_tol)
+            if relaxed:
+                # no u in U meets the tightened constraint: the step keeps the model's own
+                # (the paper's, d_1(x_1) <= sqrt(1 - beta_c) d_1(x_k)) and is counted relaxed;
+                # the greedy least violation of the tightened one would be applied step after
+                # step, however the plan behind it fares (on the CSTR it heats into a runaway)
+                self._margin_a = self.rate_c * d0
+                self._margin_gu = np.zeros(self.m)
+                p[self._p_margin] = self._margin_a
+                p[self._p_margin + 1:self._p_margin + 1 + self.m] = 0.0
                 E1_rhs = self._margin_a ** 2
-                p[self._p_margin] = self._margin_a + 1e3 * math.sqrt(p[self._p_base - 2])
-                u_fix = u_p1
+                if not self._hard_feasible(x, x_star, u_star, E1_rhs):
+                    E1_min, u_p1 = self._least_first_energy(x, x_star, u_star)
+                    if E1_min * (1.0 + self.phase1_tol) > E1_rhs:  # as below, without margin
+                        self._margin_a = math.sqrt(E1_min * (1.0 + self.phase1_tol))
+                        E1_rhs = self._margin_a ** 2
+                        p[self._p_margin] = self._margin_a + 1e3 * math.sqrt(p[self._p_base - 2])
+                        u_fix = u_p1
         elif not self.margin and not self._hard_feasible(x, x_star, u_star, E1_rhs):
             E1_min, u_p1 = self._least_first_energy(x, x_star, u_star)
             relaxed = E1_min * (1.0 + self.phase1_tol) > E1_rhs
@@ -625,13 +637,15 @@ class ImplicitContractionMPC:
 
     # ----------------------------------------------------------------------------------------
     def _set_margin(self, p: np.ndarray, x: np.ndarray, d0: float, u_star: np.ndarray) -> None:
-        """The margin's parameters at the measured state: ``Gamma_x``, ``Gamma_u`` over the
-        cells met by the geodesic from ``x_k`` to ``x*`` (the MPC's own, just computed), the
-        metric compared with the box of the next states for every ``u`` in ``U``."""
+        """The margin's parameters at the measured state: ``Gamma_x``, ``Gamma_u`` along the
+        geodesic from ``x_k`` to ``x*`` (the MPC's own, just computed; the bound's path form at
+        ``u*`` when the plant's flow is attached, else its cells), the metric compared with the
+        box of the next states for every ``u`` in ``U``."""
         path = np.asarray(self._path0, float)[0]
         S = interpolation_matrix(path.shape[0] - 1, np.linspace(0.0, 1.0, 8 * path.shape[0]))
         w_box = self.model_error.next_box(x, self.process, self.segments[0].tau, self.u_bounds)
-        gx, gu = self.model_error.gammas(S @ path, self.segments[0].metric.M, w_box)
+        gx, gu = self.model_error.gammas(S @ path, self.segments[0].metric.M, w_box,
+                                         u_star=u_star, length=d0)
         self._margin_gx, self._margin_gu = float(gx), np.asarray(gu, float)
         self._margin_us = np.asarray(u_star, float).copy()
         self._margin_a = max(0.0, (self.rate_c - gx) * d0)

@@ -167,6 +167,8 @@ ROBUSTNESS_COLUMNS = [
     "iae_vs_nominal",
     "audit_eligible_steps",
     "audit_held_steps",
+    "moving_steps",
+    "eligible_fraction",
     "audit_required_ratio",
     "fallback_steps",
     "all_targets_within_1pct",
@@ -334,6 +336,11 @@ DESCRIPTIONS = {
     "disturbance_bound": "the declared bound |w_i| <= wbar_i of the additive disturbance",
     "ball_radius": "r = dbar / (sqrt(1 - beta) - sqrt(1 - beta_c)): outside it the plant "
                    "contracts at sqrt(1 - beta), inside it stays (0: no disturbance declared)",
+    "moving_steps": "steps with the target unchanged that were not already at it "
+                    "(d(x_k, x*) above the MPC's at-target distance)",
+    "eligible_fraction": "audit_eligible_steps / moving_steps: the share of the steps that "
+                         "matter that were solved with the hard (tightened) constraint and "
+                         "audited",
     "ball_steps": "audited steps that started inside the invariant ball",
     "ball_held_steps": "of those, steps whose next distance stayed within r",
     "no_margin_run": "the same controller under the same perturbation without the margin",

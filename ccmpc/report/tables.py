@@ -401,6 +401,8 @@ def robustness_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataF
             "iae_vs_nominal": safe_ratio(as_number(s.get("iae")), as_number(nominal.get("iae"))),
             "audit_eligible_steps": audit.get("eligible_steps"),
             "audit_held_steps": audit.get("held_steps"),
+            "moving_steps": audit.get("moving_steps"),
+            "eligible_fraction": as_number(audit.get("eligible_fraction")),
             "audit_required_ratio": as_number(audit.get("required_ratio")),
             "fallback_steps": s.get("fallback_steps"),
             "all_targets_within_1pct": s.get("all_targets_within_1pct"),
@@ -410,7 +412,7 @@ def robustness_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataF
         })
     df = pd.DataFrame(rows, columns=ROBUSTNESS_COLUMNS)
     for col in ("seed", "relaxed_steps", "audit_eligible_steps", "audit_held_steps",
-                "fallback_steps", "ball_steps", "ball_held_steps"):
+                "moving_steps", "fallback_steps", "ball_steps", "ball_held_steps"):
         df[col] = df[col].astype("Int64")
     for col in ("inputs_in_U", "all_targets_within_1pct", "margin"):
         df[col] = df[col].astype("boolean")

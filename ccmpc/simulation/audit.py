@@ -26,7 +26,7 @@ __all__ = [
 
 def audit(
     trajectory: pd.DataFrame, solver: Any, beta: float, rtol: float = 1e-6,
-    u_bounds: Any = None, ball_radius: float = 0.0,
+    u_bounds: Any = None, ball_radius: float = 0.0, at_target: float = 1e-5,
 ) -> dict:
     """Certificate audit of a run with an independent geodesic solver (higher degree).
 
@@ -45,6 +45,11 @@ def audit(
     ``ball_radius``: steps starting inside it are not eligible; instead ``ball_steps`` counts
     them and ``ball_held_steps`` those whose next distance stays within the radius;
     ``ball_exits`` counts the steps of any status that left the ball (target unchanged).
+
+    ``moving_steps`` counts the steps with the target unchanged that are not already at it
+    (``d_k > at_target``, the MPC's at-target distance ``sqrt(energy_floor)``), and
+    ``eligible_fraction`` is ``eligible_steps / moving_steps``: the share of the steps that
+    matter on which the guarantee was demanded and audited.
     """
     solver.reset()
     names = state_names(trajectory)
@@ -66,10 +71,12 @@ def audit(
                 if r > 0 and d[k] < r and d[k + 1] > r * (1 + rtol)
                 and trajectory.iloc[k]["target_index"] == trajectory.iloc[k + 1]["target_index"])
     worst = -np.inf
+    moving = 0
     for k in range(len(trajectory) - 1):
         row = trajectory.iloc[k]
         if row["target_index"] != trajectory.iloc[k + 1]["target_index"]:
             continue
+        moving += int(d[k] > at_target)
         if row["status"] == NO_NLP:  # the contraction controller alone: no hard constraint
             unconstrained += 1
             if not interior[k]:
@@ -103,6 +110,8 @@ def audit(
         "ball_steps": ball,
         "ball_held_steps": ball_held,
         "ball_exits": exits,
+        "moving_steps": moving,
+        "eligible_fraction": eligible / moving if moving else float("nan"),
         "audit_degree": solver.degree,
         "rtol": rtol,
     }

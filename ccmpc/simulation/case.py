@@ -79,7 +79,7 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
     from ccmpc.control.mpc import ImplicitContractionMPC
     from ccmpc.control.result import Segment
     from ccmpc.control.settings import EconomicMPCSettings, MPCSettings
-    from ccmpc.processes import process_from
+    from ccmpc.processes import make_process, process_from
     from ccmpc.synthesis.model_error import ModelErrorBound
 
     plant = process_from(cfg, "plant")
@@ -106,7 +106,9 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
         if doc is None:
             raise ValueError(f"{metrics[0].source}: mpc.margin needs the metric's model_error "
                              "bound (synthesise the metric again)")
-        bound = ModelErrorBound(doc, metrics[0].source)
+        # the nominal ODE's flow: the bound's path form evaluates its derivative on the path
+        exact = make_process(cfg["plant"]["model"], cfg["plant"]["params"], "exact")
+        bound = ModelErrorBound(doc, metrics[0].source, model=model, plant=exact)
     mpc = ImplicitContractionMPC(model, segs, cfg["bounds"]["x"], u_bounds,
                                  path_bounds=cfg["region"]["x"], cost=cost_from(cfg),
                                  price=price_from(cfg), settings=settings, model_error=bound)
@@ -124,6 +126,7 @@ def _path_box(metrics: list[Any]) -> np.ndarray | None:
 
 def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict]:
     """Build, simulate, summarise and audit one run; returns the result and its summary."""
+    from ccmpc.control.settings import MPCSettings
     from ccmpc.processes import process_from
 
     plant = process_from(cfg, "plant")
@@ -145,7 +148,8 @@ def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict
                                       region)
     margin = margin_summary(policy, cfg, metrics[0], beta)
     aud = audit(result.trajectory, audit_solver, beta, u_bounds=cfg["bounds"]["u"],
-                ball_radius=margin["ball_radius"] if margin["enabled"] else 0.0)
+                ball_radius=margin["ball_radius"] if margin["enabled"] else 0.0,
+                at_target=float(np.sqrt(MPCSettings.from_config(cfg["mpc"]).energy_floor)))
     result.trajectory["audit_distance"] = aud.pop("audit_distance")
     summary["audit"] = aud
     summary["margin"] = margin

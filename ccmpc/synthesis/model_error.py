@@ -31,6 +31,7 @@ plant.
 
 from __future__ import annotations
 
+import copy
 import itertools
 import math
 import time
@@ -154,6 +155,8 @@ def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, 
                        for j in range(m)], axis=-1)
         he = np.stack([_covering(ve[..., i].reshape(C, *shape), spacing, lipschitz_factor)
                        for i in range(n)], axis=-1)
+        gu_lo, gu_hi = _input_slopes(Gx.reshape(C, Qz, *[len(g) for g in ugrid], n, n),
+                                     [z_samples] * n, spacing[:n], ugrid, lipschitz_factor)
     # the metric's distortion between cells of W's states: ||M(w)^1/2 M(z)^-1/2||_2
     kappa, wcell = _distortion(metric, region, cells, wst, w_samples, lipschitz_factor)
     worst = kappa.max(axis=0)[wcell]                  # over every w in the region
@@ -169,7 +172,9 @@ def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, 
     lam_s = float(np.linalg.eigvalsh(Ms).max())
     gain = tau * math.exp(max(tau * mu, 0.0)) * math.sqrt(lam_s)
     finite = (np.isfinite(gx) & np.all(np.isfinite(gu), axis=-1)
-              & np.all(np.isfinite(g_lo), axis=-1) & np.all(np.isfinite(g_hi), axis=-1))
+              & np.all(np.isfinite(g_lo), axis=-1) & np.all(np.isfinite(g_hi), axis=-1)
+              & np.all(np.isfinite(gu_lo), axis=(-2, -1))
+              & np.all(np.isfinite(gu_hi), axis=(-2, -1)))
     return {
         "method": "cellwise supremum of ||M(w)^1/2 (dphi_plant - dphi_model) M(z)^-1/2|| on a "
                   "tensor sample grid plus a Lipschitz covering correction",
@@ -193,6 +198,10 @@ def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, 
                                                                             strict=True)],
         "h_u": [[float(v) for v in row] if ok else None for row, ok in zip(hu, finite,
                                                                            strict=True)],
+        # an interval enclosure of dG/du_j over the cell and U (m x n^2 per cell): how far
+        # G(z, u) can move from G(z, u*) (the path form of ModelErrorBound.gammas)
+        "G_u_lo": [r.tolist() if ok else None for r, ok in zip(gu_lo, finite, strict=True)],
+        "G_u_hi": [r.tolist() if ok else None for r, ok in zip(gu_hi, finite, strict=True)],
         "error_abs": [[float(v) for v in row] if ok else None for row, ok in zip(he, finite,
                                                                                 strict=True)],
         "kappa": kappa.tolist(),
@@ -204,6 +213,30 @@ def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, 
         "log_norm": mu,
         "time_s": time.perf_counter() - t0,
     }
+
+
+def _input_slopes(G: np.ndarray, zshape: list[int], zspacing: list[float],
+                  ugrid: list[np.ndarray], factor: float) -> tuple[np.ndarray, np.ndarray]:
+    """An interval enclosure of ``dG/du_j`` per cell, entry by entry, from the samples
+    ``G (C, Q_z, q_1, ..., q_m, n, n)``: the difference quotients along ``u_j`` (the mean
+    derivative between neighbouring samples), their extremes over the cell and ``U`` plus
+    the covering correction (which also bounds the derivative's move within a difference
+    interval). Returns ``(lo, hi)``, each ``(C, m, n * n)``; an input with one sample: 0."""
+    C, m, n = G.shape[0], len(ugrid), G.shape[-1]
+    lo, hi = np.zeros((C, m, n * n)), np.zeros((C, m, n * n))
+    for j, g in enumerate(ugrid):
+        if len(g) < 2:
+            continue
+        h = float(g[1] - g[0])
+        D = np.diff(G, axis=2 + j) / h
+        shape = list(zshape) + [len(q) - (1 if i == j else 0) for i, q in enumerate(ugrid)]
+        spacing = list(zspacing) + [float(q[1] - q[0]) if len(q) > 1 else 0.0 for q in ugrid]
+        Df = D.reshape(C, -1, n * n)
+        for k in range(n * n):
+            vals = Df[..., k].reshape(C, *shape)
+            hi[:, j, k] = _covering(vals, spacing, factor)
+            lo[:, j, k] = -_covering(-vals, spacing, factor)
+    return lo, hi
 
 
 def _spectral_norm(A: np.ndarray) -> np.ndarray:
@@ -266,8 +299,12 @@ class ModelErrorBound:
     ``||M(w)^1/2 J M(z)^-1/2|| <= kappa(w, z) ||M(z)^1/2 J M(z)^-1/2||``.
     """
 
-    def __init__(self, doc: Mapping, source: str = "<model_error>") -> None:
+    def __init__(self, doc: Mapping, source: str = "<model_error>", *,
+                 model: Process | None = None, plant: Process | None = None) -> None:
+        self.model, self.plant = model, plant
         try:
+            self.tau = float(doc["tau"])
+            self.lipschitz_factor = float(doc["lipschitz_factor"])
             self.region = np.asarray(doc["region"], float)
             self.cells = np.asarray(doc["cells"], int)
             self.n = len(self.cells)
@@ -295,6 +332,15 @@ class ModelErrorBound:
             hi = np.asarray(hi, float).reshape(*shape, self.n, self.n)
             self.G_mid, self.G_rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
             self.w_states = [int(j) for j in doc["w_states"]]
+            self.Gu_mid = self.Gu_rad = None  # absent in an artifact made before the path form
+            if doc.get("G_u_lo") is not None:
+                bad = [[-math.inf] * nn] * m
+                lo = np.asarray([bad if r is None else r for r in doc["G_u_lo"]], float)
+                hi = np.asarray([[[math.inf] * nn] * m if r is None else r
+                                 for r in doc["G_u_hi"]], float)
+                lo = lo.reshape(*shape, m, self.n, self.n)
+                hi = hi.reshape(*shape, m, self.n, self.n)
+                self.Gu_mid, self.Gu_rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{source}: model_error: {exc}") from None
         if self.region.shape != (self.n, 2) or np.any(np.isnan(self.gamma_x)):
@@ -317,6 +363,13 @@ class ModelErrorBound:
                                                   zip(i, j, strict=True)])), int)
                 for i, j in zip(a, b, strict=True)]
 
+    def _padded_cells(self, path: np.ndarray) -> np.ndarray:
+        """:meth:`segment_cells` as one array ``(segments, K, n)``, each segment's list padded
+        with repeats of its first cell (maxima over ``K`` are unchanged)."""
+        cells = self.segment_cells(path)
+        K = max(len(c) for c in cells)
+        return np.stack([np.vstack([c, np.repeat(c[:1], K - len(c), axis=0)]) for c in cells])
+
     def next_box(self, x: Any, model: Process, tau: float, u_bounds: Any) -> np.ndarray:
         """A box holding the plant's and the model's next states from ``x`` for every ``u`` in
         ``U``: the model's (its steps at ``U``'s corners, exact for a model affine in ``u``)
@@ -327,25 +380,25 @@ class ModelErrorBound:
         e = self.error_abs[tuple(self._index(x))]
         return np.column_stack([X1.min(axis=0) - e, X1.max(axis=0) + e])
 
-    def _directional(self, path: np.ndarray, cells: list[np.ndarray], f: np.ndarray,
-                     M: Any) -> np.ndarray:
-        """Per segment, ``max_c kappa_c || |G_mid v| + G_rad |v| ||_2`` over its cells ``c``:
-        a bound of ``|G v|`` for every ``G`` in the cell's interval enclosure, ``v`` the unit
-        direction of the segment in ``M`` at its midpoint (``M^1/2 dx / |dx|_M``)."""
+    @staticmethod
+    def _directions(path: np.ndarray, M: Any) -> np.ndarray:
+        """The unit direction of each segment in ``M`` at its midpoint, ``M^1/2 dx / |dx|_M``."""
         mid = 0.5 * (path[:-1] + path[1:])
         lam, V = np.linalg.eigh(np.asarray(M(mid), float))
         half = np.einsum("sik,sk,sjk->sij", V, np.sqrt(np.maximum(lam, 0.0)), V)
         v = np.einsum("sij,sj->si", half, np.diff(path, axis=0))
         nv = np.linalg.norm(v, axis=1, keepdims=True)
-        v = np.where(nv > 0, v / np.where(nv > 0, nv, 1.0), 0.0)
-        out = np.empty(len(cells))
-        for s, c in enumerate(cells):
-            idx = tuple(c.T)
-            Gm, Gr = self.G_mid[idx], self.G_rad[idx]                      # (K, n, n)
-            b = np.abs(np.einsum("kij,j->ki", Gm, v[s])) + np.einsum("kij,j->ki", Gr,
-                                                                       np.abs(v[s]))
-            out[s] = float((np.linalg.norm(b, axis=1) * f[self._wcell(c)]).max())
-        return out
+        return np.where(nv > 0, v / np.where(nv > 0, nv, 1.0), 0.0)
+
+    @staticmethod
+    def _directional(v: np.ndarray, Gm: np.ndarray, Gr: np.ndarray,
+                     fw: np.ndarray) -> np.ndarray:
+        """Per segment ``s``, ``max_k fw[s, k] || |Gm[s, k] v_s| + Gr[s, k] |v_s| ||_2``: a
+        bound of ``|G v_s|`` for every ``G`` in the interval enclosures ``(Gm, Gr)`` of the
+        segment's cells ``k`` (``(S, K, n, n)``), weighted by their metric factors ``fw``."""
+        b = (np.abs(np.einsum("skij,sj->ski", Gm, v))
+             + np.einsum("skij,sj->ski", Gr, np.abs(v)))
+        return (np.linalg.norm(b, axis=-1) * fw).max(axis=1)
 
     def _w_factor(self, w_box: Any) -> np.ndarray:
         """Per cell of ``W``'s states ``b``: ``max_a kappa[a, b]`` over the cells ``a`` that
@@ -373,43 +426,96 @@ class ModelErrorBound:
         return np.ravel_multi_index(idx[:, self.w_states].T,
                                     (int(self.cells[0]),) * len(self.w_states))
 
-    def gammas(self, path: np.ndarray, M: Any = None,
-               w_box: Any = None) -> tuple[float, np.ndarray]:
+    def attached(self, model: Process, plant: Process) -> ModelErrorBound:
+        """A copy with the model and the plant attached (the path form of :meth:`gammas`)."""
+        other = copy.copy(self)
+        other.model, other.plant = model, plant
+        return other
+
+    @property
+    def path_form(self) -> bool:
+        """True when the bound can be evaluated along a path at ``u*`` (:meth:`gammas` with
+        ``u_star``): the model and the plant are attached and the artifact has ``G_u_lip``."""
+        return self.model is not None and self.plant is not None and self.Gu_mid is not None
+
+    def gammas(self, path: np.ndarray, M: Any = None, w_box: Any = None,
+               u_star: Any = None, length: float | None = None) -> tuple[float, np.ndarray]:
         """``(Gamma_x, Gamma_u)`` of a path from ``x*`` to ``x`` sampled at uniform ``s``.
 
-        ``Gamma_x`` is the path integral of the cells' bounds, ``int g(c(s)) |c'|_M ds``,
-        divided by the path's length (each segment's bound the largest of the cells its box
-        touches, weighted by its length in ``M`` at its midpoint; without ``M`` the largest
-        bound along the path); ``Gamma_u`` the mean over ``s`` of the segments' bounds
-        (``u(s)`` moves uniformly in ``s``).
+        ``Gamma_x`` is the path integral of the segments' bounds, ``int g(c(s)) |c'|_M ds``,
+        divided by the path's length (each segment weighted by its length in ``M`` at its
+        midpoint; without ``M`` the largest bound along the path); ``Gamma_u`` the mean over
+        ``s`` of the segments' bounds (``u(s)`` moves uniformly in ``s``).
+
+        The cell form (no ``u_star``): each segment's bound is the largest of the cells its box
+        touches, a supremum over all of ``U``. The path form (``u_star``, :attr:`path_form`):
+        ``|G(c(s), u*) v(s)|`` evaluated on the path itself (the plant's and the model's exact
+        derivatives at ``u*``) with the covering correction along ``s``, and the move of ``G``
+        from ``u*`` to ``u`` by the cells' enclosure of ``dG/du`` along ``v``: that term, times
+        the path's length (``length``, default the sampled path's), is added to ``Gamma_u``.
         """
-        cells = self.segment_cells(path)
-        if w_box is None:  # the stored bounds: every w in the region
-            gx = np.array([self.gamma_x[tuple(c.T)].max() for c in cells])
-            gu = np.array([self.gamma_u[tuple(c.T)].max(axis=0) for c in cells])
-        else:  # kappa(w, z) |G(z) v| with w in the box of the next states, v the direction
-            f = self._w_factor(w_box)
-            gx = np.array([(self.h_x[tuple(c.T)] * f[self._wcell(c)]).max() for c in cells])
-            if M is not None and len(np.atleast_2d(path)) > 1:
-                gx = np.minimum(gx, self._directional(np.atleast_2d(path), cells, f, M))
-            gu = np.array([(self.h_u[tuple(c.T)] * f[self._wcell(c)][:, None]).max(axis=0)
-                           for c in cells])
         path = np.atleast_2d(np.asarray(path, float))
-        if M is None or len(path) < 2:
-            return float(gx.max()), gu.max(axis=0)
-        dx = np.diff(path, axis=0)
-        Mm = np.asarray(M(0.5 * (path[:-1] + path[1:])), float)
-        ell = np.sqrt(np.maximum(np.einsum("si,sij,sj->s", dx, Mm, dx), 0.0))
-        if ell.sum() <= 0:
+        idx = self._padded_cells(path)                                   # (S - 1, K, n)
+        at = tuple(idx[..., a] for a in range(self.n))
+        f = self.kappa.max(axis=0) if w_box is None else self._w_factor(w_box)
+        fw = f[self._wcell(idx.reshape(-1, self.n))].reshape(idx.shape[:2])
+        ell = None
+        if M is not None and len(path) > 1:
+            dx = np.diff(path, axis=0)
+            Mm = np.asarray(M(0.5 * (path[:-1] + path[1:])), float)
+            ell = np.sqrt(np.maximum(np.einsum("si,sij,sj->s", dx, Mm, dx), 0.0))
+            if ell.sum() <= 0:
+                ell = None
+        if ell is not None and u_star is not None and self.path_form:
+            v = self._directions(path, M)
+            gx = self._on_path(path, M, np.asarray(u_star, float).reshape(-1)) * fw.max(axis=1)
+            lip = np.stack([self._directional(v, self.Gu_mid[at][..., j, :, :],
+                                              self.Gu_rad[at][..., j, :, :], fw)
+                            for j in range(self.m)], axis=-1)              # (S - 1, m)
+            gu = (self.h_u[at] * fw[..., None]).max(axis=1)
+            L = float(ell.sum()) if length is None else float(length)
+            w = ell / ell.sum()
+            return float(gx @ w), gu.mean(axis=0) + (lip.T @ w) * L
+        if w_box is None:  # the stored bounds: every w in the region
+            gx = self.gamma_x[at].max(axis=1)
+            gu = self.gamma_u[at].max(axis=1)
+        else:  # kappa(w, z) |G(z) v| with w in the box of the next states, v the direction
+            gx = (self.h_x[at] * fw).max(axis=1)
+            if ell is not None:
+                gx = np.minimum(gx, self._directional(self._directions(path, M),
+                                                      self.G_mid[at], self.G_rad[at], fw))
+            gu = (self.h_u[at] * fw[..., None]).max(axis=1)
+        if ell is None:
             return float(gx.max()), gu.max(axis=0)
         return float(gx @ ell / ell.sum()), gu.mean(axis=0)
 
+    def _on_path(self, path: np.ndarray, M: Any, u_star: np.ndarray) -> np.ndarray:
+        """Per segment of ``path (S, n)``, a bound of ``|G(c(s), u*) v(s)|`` over the segment:
+        the larger of its end values plus ``lipschitz_factor`` times the largest change
+        between neighbouring samples (the segment and its two neighbours) over two, with
+        ``G = M^1/2 (dphi_plant - dphi_model) M^-1/2`` and ``v`` the unit tangent in ``M``."""
+        S = len(path)
+        U = np.tile(u_star, (S, 1))
+        with np.errstate(all="ignore"):
+            _, Ap, _ = self.plant.batch_step(path, U, self.tau)
+            _, Am, _ = self.model.batch_step(path, U, self.tau)
+            half, inv = _sqrtm(np.asarray(M(path), float))
+            G = half @ (Ap - Am) @ inv
+            t = np.einsum("sij,sj->si", half, np.gradient(path, axis=0))
+            nt = np.linalg.norm(t, axis=1, keepdims=True)
+            v = np.where(nt > 0, t / np.where(nt > 0, nt, 1.0), 0.0)
+            phi = np.linalg.norm(np.einsum("sij,sj->si", G, v), axis=1)
+        phi = np.where(np.isfinite(phi), phi, np.inf)
+        dphi = np.abs(np.diff(phi))
+        wide = np.maximum(dphi, np.maximum(np.r_[dphi[:1], dphi[:-1]], np.r_[dphi[1:], dphi[-1:]]))
+        return np.maximum(phi[:-1], phi[1:]) + self.lipschitz_factor * wide / 2.0
+
     def bound(self, path: np.ndarray, length: float, du: Any, M: Any = None,
-              w_box: Any = None) -> float:
+              w_box: Any = None, u_star: Any = None) -> float:
         """The bound on ``d(phi_p(x, u), phi_m(x, u))`` for a path from ``x*`` to ``x`` of
         length at most ``length``, with ``du = u - u*`` (``w_box``: a box holding both next
-        states, :meth:`next_box`)."""
-        gx, gu = self.gammas(path, M, w_box)
+        states, :meth:`next_box`; ``u_star``: the path form of :meth:`gammas`)."""
+        gx, gu = self.gammas(path, M, w_box, u_star=u_star, length=length)
         if not np.isfinite(gx):
             return math.inf
         return gx * float(length) + float(gu @ np.abs(np.asarray(du, float).reshape(-1)))

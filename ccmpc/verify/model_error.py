@@ -23,7 +23,9 @@ def recheck(bound: ModelErrorBound, metric: Any, model: Process, plant: Process,
     region are skipped (outside the bound's scope).
 
     ``distance`` is a :class:`ccmpc.geodesic.MultiStartDistance` (region-bounded, independent
-    of the bound's grid). Returns counts and the worst ratio of observed to bounded error.
+    of the bound's grid). Returns counts and the worst ratio of observed to bounded error, for the
+    form the MPC uses (``form``: the path form at ``u*`` when the artifact has it) and for the
+    stored cells (``cells_worst_ratio``, ``cells_exceeded``).
     """
     region = np.asarray(region, float)
     U = np.asarray(u_bounds, float)
@@ -35,20 +37,29 @@ def recheck(bound: ModelErrorBound, metric: Any, model: Process, plant: Process,
     xm, _, _ = model.batch_step(X, Us, tau)
     inside = np.all((xp >= region[:, 0]) & (xp <= region[:, 1])
                     & (xm >= region[:, 0]) & (xm <= region[:, 1]), axis=1)
-    ratios, worst = [], None
+    on_path = bound.attached(model, plant)
+    ratios, worst, cell_ratios = [], None, []
     for i in np.flatnonzero(inside):
         us = model.equilibrium_input(XS[i])
         geo = distance.fresh(XS[i], X[i])
         E = interpolation_matrix(len(geo.path) - 1, np.linspace(0.0, 1.0, path_points))
         w_box = bound.next_box(X[i], model, tau, U)
-        b = bound.bound(E @ geo.path, geo.distance, Us[i] - us, metric.M, w_box)
         obs = distance.fresh(xm[i], xp[i]).distance
+        bc = bound.bound(E @ geo.path, geo.distance, Us[i] - us, metric.M, w_box)
+        cell_ratios.append(obs / bc if bc > 0 else (0.0 if obs == 0 else math.inf))
+        b = bc
+        if on_path.path_form:  # the form the MPC uses: evaluated on the path at u*
+            b = on_path.bound(E @ geo.path, geo.distance, Us[i] - us, metric.M, w_box,
+                              u_star=us)
         r = obs / b if b > 0 else (0.0 if obs == 0 else math.inf)
         ratios.append(r)
         if worst is None or r > worst[0]:
             worst = (r, X[i].tolist(), XS[i].tolist(), Us[i].tolist(), obs, b)
-    ratios = np.asarray(ratios)
+    ratios, cell_ratios = np.asarray(ratios), np.asarray(cell_ratios)
     return {
+        "form": "path" if on_path.path_form else "cells",
+        "cells_worst_ratio": float(cell_ratios.max()) if len(cell_ratios) else float("nan"),
+        "cells_exceeded": int(np.sum(cell_ratios > 1.0)),
         "samples": int(samples),
         "checked": int(len(ratios)),
         "outside_region": int(samples - inside.sum()),
