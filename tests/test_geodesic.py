@@ -474,3 +474,40 @@ def test_squared_distance_compiled_equals_virtual_machine() -> None:
     b = SquaredDistance(metric_shear, 2, 5, None, compile=False).solve(pts[:5], pts[5], starts=2)
     np.testing.assert_allclose(a.value, b.value, rtol=1e-12)
     np.testing.assert_allclose(a.hess, b.hess, rtol=1e-8, atol=1e-10)
+
+
+def test_box_solver_stops_at_rounding_level_on_a_stiff_metric():
+    """The CSTR's metric (cond M up to 4400, T in kelvin beside c_A in mol/L): the gradient of
+    the discrete energy can stall just above the tolerance; the box solver stops once its
+    Newton decrement is at rounding level. Every start of the multi-start converges in a few
+    iterations (before, some ran all 60 with 40 halvings each), and the distance is the one of
+    an independent solve at a higher degree to its discretisation error."""
+    from pathlib import Path
+
+    from ccmpc import processes
+    from ccmpc.geodesic import BoxGeodesicSolver, MultiStartDistance, multistart_solve
+    from ccmpc.study import config as cc
+    from ccmpc.synthesis import dccm
+    from ccmpc.synthesis.metric import Metric
+
+    cfg = cc.load(Path(__file__).resolve().parent.parent / "config" / "cstr.yaml")
+    model = processes.process_from(cfg, "mpc")
+    doc = dccm.synthesise(model, 0.025, 0.05, cfg["region"], cfg["synthesis"],
+                          bounds=cfg["bounds"], plant=cfg["plant"])
+    met = Metric(doc, "<cstr>")
+    region = np.asarray(cfg["region"]["x"], float)
+    solver = BoxGeodesicSolver(met.M_casadi, 2, 8, region)
+    fine = MultiStartDistance(met, 2, 14, region)
+    rng = np.random.default_rng(4)
+    x_star = np.array([0.75, 335.26774206])
+    iters = []
+    for _ in range(25):
+        x = np.clip(x_star + rng.normal(size=2) * [0.02, 0.6], region[:, 0], region[:, 1])
+        for z0 in [solver.line_interior(x, x_star)] + [solver.corner_start(x, x_star, a)
+                                                        for a in range(2)]:
+            r = solver.solve(x, x_star, init=z0)
+            assert r.converged
+            iters.append(r.iterations)
+        best = multistart_solve(solver, x, x_star)
+        assert best.distance == pytest.approx(fine.distance(x, x_star), rel=1e-5)
+    assert max(iters) <= 20 and np.mean(iters) <= 6

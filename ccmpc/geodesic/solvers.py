@@ -482,6 +482,12 @@ class BoxGeodesicSolver(GeodesicSolver):
             Hf = H if all_free else H[np.ix_(free, free)]
             gf = g if all_free else g[free]
             step_f = self._newton_step(Hf, gf)
+            if (-float(gf @ step_f) <= 1e-14 * max(abs(E), 1e-300)
+                    and pgn <= 1e-6 * max(1.0, math.sqrt(max(E, 0.0)))):
+                # the Newton decrement is at rounding level: the energy is minimal to working
+                # precision (a stiff metric's gradient can stall just above ``tol``)
+                converged = True
+                break
             if all_free:
                 step = step_f
             else:
