@@ -1,11 +1,13 @@
-"""Benchmark: the paper's Table I side by side in one run, with the former MPC core.
+"""Benchmark: the paper's Table I side by side in one run, with today's and the former cores.
 
 Per-step solve time of MPC(tau_1, tau_2) and MPC(tau_Delta) at the same k_hat on the paper's
-closed-loop scenario, with their ratio. Uses the stage-1 metrics in results/metrics/ when they
+closed-loop scenario, with their ratio, for the study's core (cold steps by the SQP,
+``mpc.nlp_solver: sqpmethod``) and the same core with IPOPT for its cold steps (``ipopt``, the
+core before the SQP); the same MPC(tau_1, tau_2) as a straightforward CasADi ``Opti`` + IPOPT
+formulation (bench/opti_mpc.py) runs beside them. ``BENCH_PATHS=1`` adds the former
+path-variable core (bench/paths_mpc.py). ``BENCH_REPEATS=k`` runs every closed loop ``k`` times:
+each figure is the median over the runs. Uses the stage-1 metrics in results/metrics/ when they
 exist (run the pipeline first for the exact artifacts), otherwise synthesises them here.
-A third core, the same MPC(tau_1, tau_2) as a straightforward CasADi ``Opti`` + IPOPT formulation
-(bench/opti_mpc.py), runs beside them: the project's core against it in mean and p95. With
-``BENCH_REPEATS=k`` every closed loop runs ``k`` times and each figure is the median of the runs.
 Run: python bench/bench_mpc.py [config.yaml]
 """
 
@@ -44,15 +46,15 @@ def load_or_synthesise(cfg: dict, tau: float, beta: float):
 
 def main() -> None:
     cfg = cc.load(sys.argv[1] if len(sys.argv) > 1 else ROOT / "config" / "config.yaml")
-    rows = []
     mpc0 = dict(cfg["mpc"])
-    # Table I's two rows with the MPC core of the study (the implicit distances, relative plan
-    # constraints), then the same two with the former core (path variables with first-order
-    # conditions, absolute plan constraints, degree 4: bench/paths_mpc.py), side by side
-    variants = [("", {}, run_case, ("main", "baseline-single_timescale")),
-                (" paths", PATHS_CHANGE, run_paths_case, ("main", "baseline-single_timescale")),
+    both = ("main", "baseline-single_timescale")
+    variants = [("", {}, run_case, both),
+                (" ipopt", {"nlp_solver": "ipopt"}, run_case, both),
                 (" Opti", {}, run_opti_case, ("main",))]
+    if os.environ.get("BENCH_PATHS") == "1":
+        variants.append((" paths", PATHS_CHANGE, run_paths_case, both))
     repeats = max(1, int(os.environ.get("BENCH_REPEATS", "1")))
+    rows = {}
     for suffix, change, run, run_ids in variants:
         for run_id in run_ids:
             cfg["mpc"] = {**mpc0, **change}
@@ -67,37 +69,37 @@ def main() -> None:
             st = {k: statistics.median(t[k] for t in times) for k in times[0]}
             segs = spec["segments"]
             name = "MPC(" + ",".join(cr.fmt(s["tau"]) for s in segs) + ")" + suffix
-            rows.append((name, cr.predicted_steps(segs, cfg["plant"]["dt"]), st, summary,
-                         statistics.median(walls)))
+            rows[(suffix, run_id)] = (name, cr.predicted_steps(segs, cfg["plant"]["dt"]), st,
+                                      summary, statistics.median(walls))
     cfg["mpc"] = mpc0
-    print(f"{'method':<16} {'k_hat':>5} {'mean ms':>9} {'median ms':>9} {'p95 ms':>9} "
+    print(f"{'method':<18} {'k_hat':>5} {'mean ms':>9} {'median ms':>9} {'p95 ms':>9} "
           f"{'max ms':>9} {'solved':>7} {'relaxed':>7} {'newton':>7} {'resolved':>8} "
-          f"{'plan viol':>9} {'excess':>9} {'IAE':>8} {'wall s':>7}")
-    for name, k, st, summary, wall in rows:
+          f"{'plan viol':>9} {'excess':>9} {'IAE':>8} {'cost':>8} {'wall s':>7}")
+    for name, k, st, summary, wall in rows.values():
         pc = summary.get("plan_check") or {"violating_steps": 0, "checked_steps": 0}
-        print(f"{name:<16} {k:>5} {1e3 * st['mean']:>9.2f} {1e3 * st['median']:>9.2f} "
+        print(f"{name:<18} {k:>5} {1e3 * st['mean']:>9.2f} {1e3 * st['median']:>9.2f} "
               f"{1e3 * st['p95']:>9.2f} {1e3 * st['max']:>9.2f} "
               f"{summary['solved_fraction']:>7.3f} {summary['relaxed_steps']:>7d} "
               f"{summary.get('newton_steps', 0):>7d} {summary.get('resolved_steps', 0):>8d} "
               f"{pc['violating_steps']:>4d}/{pc['checked_steps']:<4d} "
               f"{summary.get('plan_excess_max', float('nan')):>9.1e} {summary['iae']:>8.2f} "
-              f"{wall:>7.1f}")
-    ratio_mean = rows[1][2]["mean"] / rows[0][2]["mean"]
-    ratio_median = rows[1][2]["median"] / rows[0][2]["median"]
-    old_mean = rows[3][2]["mean"] / rows[2][2]["mean"]
-    print(f"ratio MPC(tau_Delta) / MPC(tau_1,tau_2): mean {ratio_mean:.1f}, median "
-          f"{ratio_median:.1f}   (paper, Table I: 3.106 s / 0.425 s = 7.3); former core: mean "
-          f"{old_mean:.1f}")
-    opti = rows[4][2]
-    print(f"Opti + IPOPT / MPC(tau_1,tau_2): mean {opti['mean'] / rows[0][2]['mean']:.1f}x "
-          f"(target >= 50), p95 {opti['p95'] / rows[0][2]['p95']:.1f}x (target >= 20), median "
-          f"{opti['median'] / rows[0][2]['median']:.1f}x; repeats {repeats}")
-    m0, s1 = rows[0][2], rows[1][2]
+              f"{summary['economic_cost']:>8.2f} {wall:>7.1f}")
+    main, single = rows[("", "main")], rows[("", "baseline-single_timescale")]
+    m0, s1 = main[2], single[2]
+    for suffix, label in (("", "SQP cold steps"), (" ipopt", "IPOPT cold steps")):
+        a, b = rows[(suffix, "main")][2], rows[(suffix, "baseline-single_timescale")][2]
+        print(f"ratio MPC(tau_Delta) / MPC(tau_1,tau_2), {label}: mean "
+              f"{b['mean'] / a['mean']:.1f}, median {b['median'] / a['median']:.1f}   "
+              f"(paper, Table I: 3.106 s / 0.425 s = 7.3)")
+    opti = rows[(" Opti", "main")][2]
+    print(f"Opti + IPOPT / MPC(tau_1,tau_2): mean {opti['mean'] / m0['mean']:.1f}x "
+          f"(target >= 50), p95 {opti['p95'] / m0['p95']:.1f}x (target >= 20), median "
+          f"{opti['median'] / m0['median']:.1f}x; repeats {repeats}")
     print(f"targets: MPC(1,10) median <= 1 ms: {1e3 * m0['median']:.2f}, mean <= 1.5 ms: "
           f"{1e3 * m0['mean']:.2f}, p95 <= 5 ms: {1e3 * m0['p95']:.2f}, max <= 20 ms: "
           f"{1e3 * m0['max']:.2f}; MPC(1) k_hat=31 mean <= 15 ms: {1e3 * s1['mean']:.2f}; "
-          f"ratio of means >= 7.3: {ratio_mean:.1f}; main IAE within 0.5 % of 84.35: "
-          f"{rows[0][3]['iae']:.2f}, economic cost of 987.15: {rows[0][3]['economic_cost']:.2f}")
+          f"main IAE within 0.5 % of 84.35: {main[3]['iae']:.2f}, economic cost of 987.15: "
+          f"{main[3]['economic_cost']:.2f}")
 
 if __name__ == "__main__":
     main()

@@ -371,7 +371,7 @@ def test_cstr_study_config_and_its_completed_targets():
     for tgt in cfg["scenario"]["targets"]:
         assert None not in tgt["x"] and p.equilibrium_residual(tgt["x"]) < 1e-9
     assert cfg["scenario"]["targets"][1]["x"][1] == pytest.approx(350.0, abs=2e-3)
-    assert [s["beta"] for s in cr.segments(cfg)] == [0.1, 0.3]
+    assert [s["beta"] for s in cr.segments(cfg)] == [0.05, 0.3]
 
 
 @pytest.mark.parametrize("mutate, field", [

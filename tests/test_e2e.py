@@ -217,7 +217,7 @@ def cstr_study(study) -> Path:
 
 def test_cstr_study_end_to_end(cstr_study):
     res = cstr_study / "results"
-    for name in ("tau0.05_beta0.1", "tau0.25_beta0.3"):
+    for name in ("tau0.025_beta0.05", "tau0.25_beta0.3"):
         metric = _json(res / f"metrics/{name}.json")
         assert metric["status"] == "optimal" and metric["model"]["name"] == "cstr"
         assert metric["approximation"]["max_rel_error"] < 1e-3  # the Arrhenius model's error
@@ -232,10 +232,20 @@ def test_cstr_study_end_to_end(cstr_study):
     assert np.all((u >= 280) & (u <= 320))
     assert traj["ref_x2"].iloc[-1] == pytest.approx(350.0, abs=2e-3)  # T completed from c_A
     table = pd.read_csv(res / "tables/computation_time.csv")
-    assert len(table) == 2 and set(table["predicted_steps"]) == {11}
+    assert len(table) == 2 and set(table["predicted_steps"]) == {22}
     assert len(pd.read_csv(res / "tables/sweep.csv")) == 1
     for name in ("simulation", "distance", "sweep_heatmaps", "solve_time_scaling"):
         assert (res / f"figures/{name}.png").read_bytes()[:4] == b"\x89PNG"
+    # the model-error margin on the exact plant: every eligible step contracts on the plant
+    # (the bound's path form); the quick scenario's one-minute windows are mostly the
+    # saturated approach after a target change, where steps are relaxed (the full study:
+    # 99 % of its moving steps eligible), so at least 80 % here
+    on = _json(res / "sims/robust-exact_margin/main/summary.json")
+    a = on["audit"]
+    assert on["margin"]["enabled"] and a["held_steps"] == a["eligible_steps"] >= 50
+    assert a["eligible_fraction"] >= 0.8
+    ver = _json(res / "verification/tau0.025_beta0.05.json")["model_error"]
+    assert ver["form"] == "path" and ver["exceeded"] == 0 and ver["cells_exceeded"] == 0
     proc = subprocess.run([SNAKEMAKE, "-n", "--cores", "2", "--configfile",
                            "config/cstr_quick.yaml"], cwd=cstr_study.parent.parent,
                           capture_output=True, text=True, timeout=300)

@@ -92,8 +92,8 @@ def _check_failures(traj, cfg, steps, status):
 
 
 class _FailingSolver:
-    """An IPOPT ``nlpsol`` that fails on the faulty steps: raises (as CasADi does on a NaN
-    evaluation) or returns with IPOPT's ``Restoration_Failed``."""
+    """An ``nlpsol`` (IPOPT or the SQP) that fails on the faulty steps: raises (as CasADi does
+    on a NaN evaluation) or returns with the status ``Restoration_Failed``."""
 
     def __init__(self, real, counter, how):
         self.real, self.counter, self.how, self._failed = real, counter, how, False
@@ -120,6 +120,8 @@ def test_mpc_solver_failure_falls_back(paper_config, paper_metrics, how):
     mpc = policy.mpc
     mpc.solver = _FailingSolver(mpc.solver, counter, how)
     mpc.solver_cold = _FailingSolver(mpc.solver_cold, counter, how)
+    if mpc.solver_sqp is not None:  # the SQP tried first (mpc.nlp_solver)
+        mpc.solver_sqp = _FailingSolver(mpc.solver_sqp, counter, how)
     newton = mpc._newton.solve
 
     def no_newton(*args, **kwargs):  # the warm Newton step fails too on the faulty steps

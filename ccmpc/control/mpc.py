@@ -28,9 +28,10 @@ every evaluation. At ``x = xb`` the model's value, gradient and Hessian are exac
 ``D``; so the Newton iteration on the KKT equations (:class:`ccmpc.control.kkt.ActiveSetNewton`,
 with the parameters refreshed before every evaluation) is Newton's method on the true problem, and
 its final checks (feasibility, multiplier signs, second-order sufficiency) are made with the
-true ``D``. Cold steps (first step, a new target, a rejected Newton result) run IPOPT on the
-model (Hessians projected to be positive semidefinite, so the model is a convex quadratic),
-re-expand it at IPOPT's solution, and finish with the Newton iteration on the true problem.
+true ``D``. Cold steps (first step, a new target, a rejected Newton result) run the general NLP
+solver (``mpc.nlp_solver``: CasADi's exact-Hessian SQP with the ``qrqp`` QP solver, or IPOPT) on
+the model (Hessians projected to be positive semidefinite, so the model is a convex quadratic),
+re-expand it at that solution, and finish with the Newton iteration on the true problem.
 
 Minimality: at the first evaluation of each step every slot's path starts from the least energy
 among its last path shifted to the new endpoints, the straight line and the L-shaped paths
@@ -51,13 +52,20 @@ import numpy as np
 from ccmpc.control.economics import CostFn, PriceProfile, input_energy, stage_weights
 from ccmpc.control.kkt import ActiveSetNewton
 from ccmpc.control.result import MPCResult, Segment
-from ccmpc.control.settings import MPCSettings, cold_options, ipopt_options
+from ccmpc.control.settings import MPCSettings, cold_options, ipopt_options, sqp_options
 from ccmpc.control.status import SUCCESS, Status, from_ipopt
 from ccmpc.geodesic import MultiStartDistance, SquaredDistance, cgl_nodes, interpolation_matrix
 from ccmpc.processes.base import Process
 from ccmpc.synthesis.model_error import ModelErrorBound
 
 __all__ = ["PLAN_TOL", "UNROLL", "ImplicitContractionMPC"]
+
+SQP_MAX_ITER = 20
+"""Iterations of the SQP (``mpc.nlp_solver``) before IPOPT takes over."""
+
+SQP_MAX_SIZE = 100
+"""``mpc.nlp_solver: auto`` uses the SQP for NLPs of at most this many variables plus
+constraints (MPC(1,10) of the tanks: 27; MPC(1) with N = 31: 278, where IPOPT is faster)."""
 
 PLAN_TOL = 1e-10
 """Tolerance of the planned (later) relative contraction constraints, in units of ``E_ref``."""
@@ -267,6 +275,15 @@ class ImplicitContractionMPC:
         opts = ipopt_options(self.settings.max_iter, self.settings.tol, self.settings.ipopt)
         self.solver = ca.nlpsol("ccmpc_implicit", "ipopt", nlp, opts)
         self.solver_cold = ca.nlpsol("ccmpc_implicit_cold", "ipopt", nlp, cold_options(opts))
+        # the SQP (mpc.nlp_solver): tried first on the convex model; IPOPT where it fails
+        # (at most SQP_MAX_ITER iterations: where it converges it needs a handful). auto: the
+        # SQP for small NLPs only, where its dense QPs beat IPOPT's overhead
+        use_sqp = (self.settings.nlp_solver == "sqpmethod"
+                   or (self.settings.nlp_solver == "auto" and nw + len(lbg) <= SQP_MAX_SIZE))
+        self.solver_sqp = (ca.nlpsol("ccmpc_implicit_sqp", "sqpmethod", nlp,
+                                     sqp_options(min(self.settings.max_iter, SQP_MAX_ITER),
+                                                 self.settings.tol))
+                           if use_sqp else None)
         self._lbw, self._ubw = np.array(lbw), np.array(ubw)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
         self.nw, self.ng = nw, len(lbg)
@@ -540,18 +557,27 @@ class ImplicitContractionMPC:
                 self._fixed = [None] * len(self.segments)
                 self._fresh = True
         iterations, status, sol = 0, Status.SOLVER_FAILED, None
+        out = None
         retried = False
         for _ in range(self.rounds + 1):
             self._refresh(w, p, psd=True)
-            solver = self.solver if args else self.solver_cold
-            try:
-                out = solver(x0=w, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
-                             ubg=self._ubg, p=p, **args)
-            except RuntimeError:  # pragma: no cover - NaN in an evaluation
+            solvers = [self.solver if args else self.solver_cold]
+            if self.solver_sqp is not None:
+                solvers.insert(0, self.solver_sqp)
+            for solver in solvers:  # the SQP, and IPOPT where it fails
+                try:
+                    out = solver(x0=w, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
+                                 ubg=self._ubg, p=p, **args)
+                except RuntimeError:  # pragma: no cover - NaN in an evaluation
+                    out, status = None, Status.SOLVER_FAILED
+                    continue
+                stats = solver.stats()
+                iterations += int(stats.get("iter_count", 0))
+                status = from_ipopt(stats)
+                if status in SUCCESS:
+                    break
+            if out is None:
                 break
-            stats = solver.stats()
-            iterations += int(stats.get("iter_count", 0))
-            status = from_ipopt(stats)
             if status not in SUCCESS:
                 if args and not retried:
                     # the model expanded at the warm start can be infeasible where the true

@@ -11,6 +11,7 @@ from ccmpc.geodesic import DEFAULT_DEGREE
 
 __all__ = [
     "FORMULATIONS",
+    "NLP_SOLVERS",
     "PLAN_CONSTRAINTS",
     "PROBLEM_KEYS",
     "ContractionControllerSettings",
@@ -19,11 +20,16 @@ __all__ = [
     "MarginSettings",
     "cold_options",
     "ipopt_options",
+    "sqp_options",
 ]
 
 PLAN_CONSTRAINTS = ("absolute", "relative")
 """How the later (planned) contraction constraints are imposed: ``E+ - (1 - beta) E <= s E_ref``
 in energy units (``absolute``), or divided by ``E_ref = d_1(x_k, x*)^2`` (``relative``)."""
+
+NLP_SOLVERS = ("auto", "ipopt", "sqpmethod")
+"""The general NLP solvers of the implicit MPC (``mpc.nlp_solver``)."""
+
 
 FORMULATIONS = ("implicit",)
 """How the distances enter the NLP: ``implicit`` (each squared distance an implicit function of
@@ -47,6 +53,17 @@ def ipopt_options(max_iter: int, tol: float, extra: Mapping[str, Any] | None = N
             "ipopt.linear_solver": "mumps", "error_on_fail": False}
     opts.update(extra or {})
     return opts
+
+
+def sqp_options(max_iter: int, tol: float) -> dict:
+    """CasADi ``nlpsol`` options of ``sqpmethod`` with the ``qrqp`` QP solver: exact Hessian,
+    eigenvalues clipped where it is not positive definite, silent, no exception on failure."""
+    return {"print_time": False, "print_header": False, "print_iteration": False,
+            "print_status": False, "error_on_fail": False, "qpsol": "qrqp",
+            "qpsol_options": {"print_iter": False, "print_header": False,
+                              "error_on_fail": False},
+            "max_iter": int(max_iter), "tol_du": float(tol), "tol_pr": float(tol),
+            "hessian_approximation": "exact", "convexify_strategy": "eigen-clip"}
 
 
 def cold_options(opts: Mapping[str, Any]) -> dict:
@@ -126,6 +143,11 @@ class MPCSettings:
     newton : bool
         Warm steps: Newton on the KKT system with the previous active set
         (:class:`ccmpc.control.kkt.ActiveSetNewton`), accepted only when verified, else IPOPT.
+    nlp_solver : str
+        The general NLP solver (cold steps, unverified warm steps): ``sqpmethod`` (CasADi's SQP
+        with the ``qrqp`` QP solver, exact Hessian; IPOPT where it fails), ``ipopt`` alone, or
+        ``auto`` (the SQP for NLPs of at most ``SQP_MAX_SIZE`` variables plus constraints);
+        :data:`NLP_SOLVERS`.
     formulation : str
         How the distances enter the NLP; only ``implicit`` (:data:`FORMULATIONS`).
     distance_degree : int or None
@@ -155,6 +177,7 @@ class MPCSettings:
     max_iter: int = 200
     plan_constraints: str = "relative"
     newton: bool = True
+    nlp_solver: str = "auto"
     formulation: str = "implicit"
     distance_degree: int | None = None
     energy_floor: float = 1e-10
@@ -171,6 +194,8 @@ class MPCSettings:
         if self.plan_constraints not in PLAN_CONSTRAINTS:
             raise ValueError(f"mpc.plan_constraints: {self.plan_constraints!r} is not one of "
                              f"{PLAN_CONSTRAINTS}")
+        if self.nlp_solver not in NLP_SOLVERS:
+            raise ValueError(f"mpc.nlp_solver: {self.nlp_solver!r} is not one of {NLP_SOLVERS}")
         if self.formulation not in FORMULATIONS:
             raise ValueError(f"mpc.formulation: {self.formulation!r} is not one of "
                              f"{FORMULATIONS} (the paths formulation is bench/paths_mpc.py)")
