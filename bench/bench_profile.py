@@ -5,8 +5,9 @@ of a solve and splits the solve time of all steps, each part counted without the
 compiled geodesic evaluations (the batched Newton step and energies of ``SquaredDistance``),
 compiled KKT evaluations (the active-set Newton step), other compiled evaluations (the careful
 geodesic method's pointwise integrand, other solvers), dense linear algebra (LAPACK through
-NumPy/SciPy), IPOPT (cold and relaxed steps; its own evaluations included), and the Python that
-remains (NumPy glue, checks, bookkeeping). Run: python bench/bench_profile.py [config] [run id]
+NumPy/SciPy), IPOPT and the SQP (cold and relaxed steps; their own evaluations included), and
+the Python that remains (NumPy glue, checks, bookkeeping).
+Run: python bench/bench_profile.py [config] [run id]
 """
 
 from __future__ import annotations
@@ -57,12 +58,12 @@ def evaluator_group(name: str) -> str:
     return "other compiled evaluations"
 
 
-class _IpoptTimer:
-    def __init__(self, solver):
-        self.solver = solver
+class _SolverTimer:
+    def __init__(self, solver, group):
+        self.solver, self.group = solver, group
 
     def __call__(self, *a, **k):
-        return timed("IPOPT", self.solver)(*a, **k)
+        return timed(self.group, self.solver)(*a, **k)
 
     def stats(self):
         return self.solver.stats()
@@ -78,8 +79,10 @@ def install(mpc) -> None:
                        (kkt, ("dgesv",)), (geo.solvers, ("dpotrf", "dpotrs"))):
         for name in names:
             setattr(mod, name, timed("dense linear algebra", getattr(mod, name)))
-    mpc.solver = _IpoptTimer(mpc.solver)
-    mpc.solver_cold = _IpoptTimer(mpc.solver_cold)
+    mpc.solver = _SolverTimer(mpc.solver, "IPOPT")
+    mpc.solver_cold = _SolverTimer(mpc.solver_cold, "IPOPT")
+    if getattr(mpc, "solver_sqp", None) is not None:
+        mpc.solver_sqp = _SolverTimer(mpc.solver_sqp, "SQP (sqpmethod, qrqp)")
 
 
 def main() -> None:
@@ -113,7 +116,7 @@ def main() -> None:
           f"(timers included)")
     for group in ("compiled geodesic steps", "compiled KKT evaluations",
                   "other compiled evaluations", "dense linear algebra", "IPOPT",
-                  "Python (glue, checks)"):
+                  "SQP (sqpmethod, qrqp)", "Python (glue, checks)"):
         t = TIMES.get(group, 0.0)
         print(f"  {group:<28} {1e3 * t / len(times):8.3f} ms/step  {100 * t / total:5.1f} %  "
               f"({CALLS.get(group, 0)} calls)")

@@ -178,6 +178,10 @@ def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, 
     return {
         "method": "cellwise supremum of ||M(w)^1/2 (dphi_plant - dphi_model) M(z)^-1/2|| on a "
                   "tensor sample grid plus a Lipschitz covering correction",
+        "path_form": "what the MPC evaluates: |G(c(s), u*) v(s)| on its geodesic c from x* to x "
+                     "(the plant's and the model's exact derivatives at u*, covered along s) "
+                     "plus the move of G with u from the cells' enclosure G_u_lo/G_u_hi of "
+                     "dG/du, times kappa (ccmpc.synthesis.model_error.ModelErrorBound.gammas)",
         "model": model.discretisation,
         "plant": {"discretisation": plant.discretisation,
                   "substeps": int(plant.substeps(tau))},
