@@ -17,11 +17,13 @@ import jsonschema
 from ccmpc.processes.base import Process
 from ccmpc.processes.coupled_tanks import CoupledTanks
 from ccmpc.processes.cstr import CSTR
+from ccmpc.processes.quadtank import QuadTank
 
-__all__ = ["CSTR", "MODELS", "CoupledTanks", "make_process", "params_with_defaults", "process_from",
-           "register"]
+__all__ = ["CSTR", "MODELS", "CoupledTanks", "QuadTank", "make_process", "params_with_defaults",
+           "process_from", "register"]
 
-MODELS: dict[str, type[Process]] = {CoupledTanks.name: CoupledTanks, CSTR.name: CSTR}
+MODELS: dict[str, type[Process]] = {CoupledTanks.name: CoupledTanks, CSTR.name: CSTR,
+                                   QuadTank.name: QuadTank}
 
 
 def register(cls: type[Process]) -> type[Process]:
