@@ -110,6 +110,8 @@ def _kill_part_way(proc: subprocess.Popen, work: Path, log: Path, sig: signal.Si
         if proc.poll() is None:  # whatever happened above, nothing of this run survives
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=60)
+    # the jobs that ended after the signal (SIGINT lets running jobs finish) count too
+    finished = len(re.findall(r"^Finished jobid: ", log.read_text(), re.M))
     return finished, hit
 
 
