@@ -57,6 +57,21 @@ def test_active_set_update_adds_a_violated_constraint_and_frees_a_bound():
     np.testing.assert_allclose(res.f, float(sol["f"]), atol=1e-8)
 
 
+@pytest.mark.parametrize("a", [3.0, -3.0])
+def test_a_variable_held_by_equal_bounds_takes_a_multiplier_of_either_sign(a):
+    """``x`` held at 1 by ``lbw = ubw = 1`` (an input fixed, as on a relaxed MPC step): the
+    multiplier of that bound is an equality's and may have either sign. Closed form of
+    ``min (x - a)^2 + (y - x)^2``, ``x = 1``: ``y = 1``, ``lam_x = -2 (1 - a)``. Before, a negative
+    multiplier was taken for a wrong-signed active bound and the solve was rejected."""
+    w, p = ca.SX.sym("w", 2), ca.SX.sym("a")
+    nlp = {"x": w, "p": p, "f": (w[0] - p) ** 2 + (w[1] - w[0]) ** 2, "g": w[1]}
+    newton = ActiveSetNewton(nlp, [1.0, -np.inf], [1.0, np.inf], [-10.0], [10.0])
+    res = newton.solve([1.0, 0.5], [0.0, 0.0], [0.0], [a])
+    assert res.success, res.reason
+    np.testing.assert_allclose(res.w, [1.0, 1.0], atol=1e-10)
+    np.testing.assert_allclose(res.lam_x, [-2.0 * (1.0 - a), 0.0], atol=1e-9)
+
+
 def test_a_saddle_point_is_rejected():
     """min -x^2 on [-1, 1] from x = 0.1 interior: Newton finds the stationary point x = 0, a
     maximum; second-order sufficiency fails, so the caller must use a general solver."""

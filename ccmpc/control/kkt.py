@@ -175,8 +175,11 @@ class ActiveSetNewton:
         with np.errstate(invalid="ignore"):
             act = self.eq | (np.isfinite(b) & (np.abs(lam_g0) > np.abs(self._g0 - b)))
         w_bound = np.where(lam_x0 > 0, ubw, lbw)
+        # a variable with equal bounds (e.g. an input held at a value) is fixed, and its
+        # multiplier may have either sign: an equality, not an active inequality
+        eq_w = lbw == ubw
         with np.errstate(invalid="ignore"):
-            fixed = np.isfinite(w_bound) & (np.abs(lam_x0) > np.abs(w - w_bound))
+            fixed = eq_w | (np.isfinite(w_bound) & (np.abs(lam_x0) > np.abs(w - w_bound)))
         lam = np.where(act, lam_g0, 0.0)
         it = 0
         for rnd in range(self.max_rounds + 1):
@@ -194,7 +197,7 @@ class ActiveSetNewton:
             upper = b == ubg
             wrong = ineq & ((upper & (lam < 0)) | (~upper & (lam > 0)))
             at_upper = w_bound == ubw
-            wrong_x = fixed & ((at_upper & (lam_x < 0)) | (~at_upper & (lam_x > 0)))
+            wrong_x = fixed & ~eq_w & ((at_upper & (lam_x < 0)) | (~at_upper & (lam_x > 0)))
             if not (above.any() or below.any() or out_up.any() or out_lo.any() or wrong.any()
                     or wrong_x.any()):
                 reason = self._second_order()
