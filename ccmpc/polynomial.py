@@ -30,10 +30,13 @@ def monomials(nvars: int, degree: int, min_degree: int = 0) -> np.ndarray:
     """Exponents of the monomials in ``nvars`` variables of degree ``min_degree..degree``.
 
     Returns an integer array of shape ``(N, nvars)`` in graded order (by total degree, then
-    lexicographically decreasing), e.g. ``monomials(2, 1) = [[0, 0], [1, 0], [0, 1]]``.
+    lexicographically decreasing), e.g. ``monomials(2, 1) = [[0, 0], [1, 0], [0, 1]]``. With no
+    variables the only monomial is the constant: ``monomials(0, d)`` has shape ``(1, 0)``.
     """
-    if nvars < 1 or degree < 0:
-        raise ValueError(f"monomials: need nvars >= 1 and degree >= 0, got {nvars}, {degree}")
+    if nvars < 0 or degree < 0:
+        raise ValueError(f"monomials: need nvars >= 0 and degree >= 0, got {nvars}, {degree}")
+    if nvars == 0:
+        return np.zeros((1 if min_degree <= 0 else 0, 0), np.int64)
     out: list[tuple[int, ...]] = []
 
     def rec(prefix: tuple[int, ...], left: int, k: int) -> None:
@@ -196,18 +199,23 @@ class Poly:
             out = out * self
         return out
 
-    def compose(self, subs: Sequence[Poly]) -> Poly:
+    def compose(self, subs: Sequence[Poly], nvars: int | None = None) -> Poly:
         """Substitute the constant polynomial ``subs[i]`` for variable ``x_i``.
 
-        ``subs`` all live in the same (new) variables; the result has their number of variables
-        and the same parameter dependence as ``self``. Used for the scaling ``z = c + h s`` and
+        ``subs`` all live in the same (new) variables, ``nvars`` of them (default: those of
+        ``subs[0]``; needed when ``subs`` is empty, i.e. ``self`` has no variables); the result
+        has the same parameter dependence as ``self``. Used for the scaling ``z = c + h s`` and
         for ``W(x+)``.
         """
         if len(subs) != self.nvars:
             raise ValueError(f"compose: need {self.nvars} substitutions, got {len(subs)}")
         if any(s.is_parametric for s in subs):
             raise ValueError("compose: substitutions must be constant polynomials")
-        nnew = subs[0].nvars
+        if nvars is None and not subs:
+            raise ValueError("compose: no substitutions: give nvars")
+        nnew = subs[0].nvars if nvars is None else int(nvars)
+        if any(s.nvars != nnew for s in subs):
+            raise ValueError(f"compose: substitutions must all be in {nnew} variables")
         powers: list[list[Poly]] = []
         for i, s in enumerate(subs):
             pw = [Poly.constant(nnew, 1.0)]
@@ -334,9 +342,9 @@ class PolyMat:
             out.append(row)
         return PolyMat(out)
 
-    def compose(self, subs: Sequence[Poly]) -> PolyMat:
+    def compose(self, subs: Sequence[Poly], nvars: int | None = None) -> PolyMat:
         """Entry-wise :meth:`Poly.compose`."""
-        return PolyMat([[e.compose(subs) for e in row] for row in self.entries])
+        return PolyMat([[e.compose(subs, nvars) for e in row] for row in self.entries])
 
     def value(self, theta: np.ndarray | None) -> PolyMat:
         """Entry-wise :meth:`Poly.value`."""
@@ -397,11 +405,11 @@ class BoxScaling:
 
     def to_scaled(self, p: Poly | PolyMat) -> Poly | PolyMat:
         """``p(z)`` rewritten as a polynomial in ``s``: ``p(c + h s)``."""
-        return p.compose(self.z_of_s())
+        return p.compose(self.z_of_s(), self.n)
 
     def to_unscaled(self, p: Poly | PolyMat) -> Poly | PolyMat:
         """``q(s)`` rewritten as a polynomial in ``z``: ``q((z - c) / h)``."""
-        return p.compose(self.s_of_z())
+        return p.compose(self.s_of_z(), self.n)
 
     def scaled_box(self) -> list[Poly]:
         """Putinar description of the box in ``s``: ``g_i(s) = 1 - s_i^2 >= 0``.

@@ -220,3 +220,68 @@ def test_sos_route_is_the_euler_model_exactly():
     assert max(e.degree for row in pieces.abA.entries for e in row) == 4
     with pytest.raises(ValueError, match="must be positive"):
         p.sos_route(tau, np.array([[0.0, 20], [5, 20], [0.5, 12], [0.5, 12]]))
+
+
+U_BOX = np.array([[0.0, 10.0], [0.0, 10.0]])
+SYNTHESIS = {"W_degree": 0, "L_degree": 2, "objective": "condition_number", "margin": 1.0e-3,
+             "check_grid": 11}  # 11^4 points for the artifact's sampled check
+
+
+@pytest.fixture(scope="module")
+def constant_w_metric(tmp_path_factory):
+    """The constant-W metric at tau = 10 s, beta = 0.1 (P-), written and loaded back."""
+    from ccmpc.synthesis import dccm
+    from ccmpc.synthesis.metric import load
+
+    p = make_process("quadtank", {}, "euler")
+    doc = dccm.synthesise(p, 10.0, 0.1, {"x": REGION.tolist()}, SYNTHESIS,
+                          bounds={"x": REGION.tolist(), "u": U_BOX.tolist()})
+    path = tmp_path_factory.mktemp("quadtank") / "tau10_beta0.1.json"
+    dccm.write(path, doc)
+    return doc, load(path)
+
+
+def test_constant_w_synthesis_certifies_and_loads(constant_w_metric):
+    doc, met = constant_w_metric
+    assert doc["status"] == "optimal" and met.certified, doc["reason"]
+    assert doc["W"]["variables"] == [] and met.w_states == ()
+    assert doc["degrees"]["W"] == 0 and doc["margin"]["certified"] > 0
+    assert set(doc["problem_size"]["gram_sizes"]["W_lower"]) == {"sigma0"}  # a plain LMI
+    X = _points(np.random.default_rng(3), 50)
+    M = met.M(X)
+    np.testing.assert_allclose(M, np.broadcast_to(M[0], M.shape), rtol=0, atol=0)
+    np.testing.assert_array_equal(met.W(X[0]), met.W(X[0]).T)
+    np.testing.assert_allclose(M[0], M[0].T, rtol=0, atol=1e-15)
+    ev = np.linalg.eigvalsh(M[0])
+    assert ev[0] > 0 and math.isclose(1 / ev[-1], 1 / met.m_hi, rel_tol=1e-9)
+    assert math.isclose(1 / ev[0], 1 / met.m_lo, rel_tol=1e-9)
+    np.testing.assert_allclose(np.array(met.W_casadi(ca.DM(X[0]))), met.W(X[0]), rtol=1e-15)
+
+
+def test_constant_w_metric_contracts_the_euler_model_on_region_times_u(constant_w_metric):
+    """(tractable_con) at 2000 random (x, u), in NumPy from the paper's equations (1)."""
+    _, met = constant_w_metric
+    tau, beta = 10.0, 0.1
+    P = params_with_defaults("quadtank", {})
+    s2g = math.sqrt(2 * P["g"])
+    g1, g2, k1, k2 = P["gamma1"], P["gamma2"], P["k1"], P["k2"]
+    Bc = np.array([[g1 * k1 / P["A1"], 0], [0, g2 * k2 / P["A2"]],
+                   [0, (1 - g2) * k2 / P["A3"]], [(1 - g1) * k1 / P["A4"], 0]])
+    rng = np.random.default_rng(11)
+    X = _points(rng, 2000)
+    U = rng.uniform(U_BOX[:, 0], U_BOX[:, 1], size=(2000, 2))
+    r = s2g * np.sqrt(X)
+    f = np.stack([(-P["a1"] * r[:, 0] + P["a3"] * r[:, 2]) / P["A1"],
+                  (-P["a2"] * r[:, 1] + P["a4"] * r[:, 3]) / P["A2"],
+                  -P["a3"] * r[:, 2] / P["A3"], -P["a4"] * r[:, 3] / P["A4"]], axis=1)
+    Xn = X + tau * (f + U @ Bc.T)
+    J = np.zeros((2000, 4, 4))  # d/dh of c sqrt(h) is c sqrt(2 g) / (2 sqrt(2 g h))
+    for i, (a, A) in enumerate([("a1", "A1"), ("a2", "A2"), ("a3", "A3"), ("a4", "A4")]):
+        J[:, i, i] = -P[a] * s2g**2 / (2 * r[:, i] * P[A])
+    J[:, 0, 2] = P["a3"] * s2g**2 / (2 * r[:, 2] * P["A1"])
+    J[:, 1, 3] = P["a4"] * s2g**2 / (2 * r[:, 3] * P["A2"])
+    A = np.eye(4) + tau * J
+    W, Wn, L = met.W(X), met.W(Xn), met.L(X)
+    G = A @ W + (tau * Bc) @ L
+    Om = np.block([[Wn, G], [np.swapaxes(G, 1, 2), (1 - beta) * W]])
+    assert np.linalg.eigvalsh(Om)[:, 0].min() > 0

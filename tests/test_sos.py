@@ -133,3 +133,21 @@ def test_solver_exception_is_a_status():
     res = prog.solve({"max_iter": "many"})
     assert res.status == "solver_failed" and not res.certified
     assert res.message
+
+
+def test_no_variables_constant_polynomials_and_an_lmi():
+    """Zero variables: one monomial (the constant), substitution into none, an LMI as SOS."""
+    assert monomials(0, 3).shape == (1, 0) and monomials(0, 2, min_degree=1).shape == (0, 0)
+    c = Poly.constant(0, 2.5)
+    p = c.compose([], nvars=2)
+    assert p.nvars == 2 and p.degree == 0 and p(np.array([0.3, -0.7])) == 2.5
+    with pytest.raises(ValueError, match="give nvars"):
+        c.compose([])
+    prog = SOSProgram()
+    W = prog.new_symmetric(2, monomials(0, 0))
+    A = np.array([[2.0, 1.0], [1.0, 2.0]])
+    prog.add_sos(W - PolyMat.constant(0, A), name="lower")
+    prog.minimize(W[0, 0] + W[1, 1])
+    res = prog.solve()
+    assert res.certified and res.size["gram_sizes"]["lower"] == {"sigma0": 2}
+    np.testing.assert_allclose(W.value(res.theta)(np.zeros(0)), A, atol=1e-6)

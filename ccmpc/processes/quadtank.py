@@ -323,7 +323,7 @@ class QuadTank(Process):
         ``B_c`` has no zero row (each pump fills a lower and an upper tank), so no state is
         ``u``-free and ``W`` must not depend on any: ``w_states = ()``, ``W`` constant
         (``W(x+) = W``). ``congruence_min_sq = min(lo1 lo3, lo2 lo4)`` bounds ``min(a, b)^2``.
-        (:func:`ccmpc.synthesis.dccm.synthesise` needs ``w_states = ()`` supported for this.)
+        (:func:`ccmpc.synthesis.dccm.synthesise` then imposes the ``W`` bounds as plain LMIs.)
         """
         region = np.asarray(region, float)
         if region.shape != (4, 2):

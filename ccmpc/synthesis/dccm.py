@@ -11,7 +11,8 @@ sum-of-squares programme in the spirit of (min:sos), for any process, from its p
 that :mod:`ccmpc.synthesis.metric` loads. The programme:
 
 * ``W = W(w)`` of the states ``w`` that ``u`` does not move in one step, so ``W(x+)`` is free of
-  ``u`` and the programme has no ``u``; ``L`` polynomial of degree ``L_degree``, or
+  ``u`` and the programme has no ``u`` (no such states: ``W`` constant, its bounds plain LMIs,
+  ``W_degree`` immaterial); ``L`` polynomial of degree ``L_degree``, or
   ``Lt(z) / (a b)`` (``L_form: rational``).
 * The congruence ``T = diag(a I, b I)`` of the route makes ``T (Omega - r I) T`` polynomial; it is
   imposed matrix-SOS on the box by Putinar multipliers, so ``Omega >= r I`` with margin ``r``.
@@ -180,8 +181,8 @@ def _build(route: SOSRoute, n: int, m: int, beta: float, lo: np.ndarray, hi: np.
     q_of_s = [(w - float(c)) * (1.0 / float(h)) for w, c, h in zip(rp.w_now, cx, hx, strict=True)]
     qn_of_s = [(w - float(c)) * (1.0 / float(h)) for w, c, h in zip(rp.w_next, cx, hx,
                                                                      strict=True)]
-    W = Wq.compose(q_of_s)  # W(w(z)) in s
-    Wn = Wq.compose(qn_of_s)  # W(w+(z)) in s
+    W = Wq.compose(q_of_s, nz)  # W(w(z)) in s
+    Wn = Wq.compose(qn_of_s, nz)  # W(w+(z)) in s
     if route.state_scale is not None:  # W = S Wt S
         W, Wn = _scaled(W, route.state_scale), _scaled(Wn, route.state_scale)
     ab = rp.a * rp.b
@@ -247,10 +248,10 @@ def _matrix_terms(P: PolyMat, exps: np.ndarray) -> list[dict]:
 
 def _extract(pg: _Programme, theta: np.ndarray, s: SynthesisSettings) -> tuple[list, list]:
     """``W`` terms in the W-states and ``L`` terms in ``z`` (unscaled) from the parameter values."""
-    W_w = pg.Wq.value(theta).compose(pg.xscale.s_of_z())
+    W_w = pg.xscale.to_unscaled(pg.Wq.value(theta))
     if pg.route.state_scale is not None:
         W_w = _scaled(W_w, pg.route.state_scale)
-    L_z = pg.L.value(theta).compose(pg.zscale.s_of_z())
+    L_z = pg.zscale.to_unscaled(pg.L.value(theta))
     wexp = monomials(len(pg.route.w_states), s.W_degree)
     lexp = monomials(len(pg.route.z_lo), s.L_degree)
     return _matrix_terms(W_w, wexp), _matrix_terms(L_z, lexp)
@@ -289,9 +290,13 @@ def _w_points(metric: Metric, w: np.ndarray) -> np.ndarray:
 
 def _lambda_extremes(metric: Metric, box: np.ndarray, n: int) -> tuple[float, float]:
     """Extreme eigenvalues of ``W`` on the box of its states: a grid (``n`` points along one
-    state; ``n^(1/k)`` per axis for ``k`` states), refined by bounded search when ``k = 1``."""
-    box = np.atleast_2d(np.asarray(box, float))
+    state; ``n^(1/k)`` per axis for ``k`` states), refined by bounded search when ``k = 1``;
+    exact for a constant ``W`` (``k = 0``)."""
+    box = np.asarray(box, float).reshape(-1, 2)
     k = box.shape[0]
+    if k == 0:
+        ev = np.linalg.eigvalsh(metric.W(np.ones(metric.n)))
+        return float(ev[0]), float(ev[-1])
     if k > 1:
         per = max(3, int(round(n ** (1.0 / k))))
         axes = [np.linspace(a, b, per) for a, b in box]

@@ -9,7 +9,8 @@ verification jobs stay light.
 Representation (``schema_version`` 2):
 
 * ``W(x) = sum_k C_k prod_j x_{v_j}^{e_kj}``: a symmetric ``n x n`` polynomial in the states
-  ``W.variables`` (plant coordinates), those ``u`` does not move in one step.
+  ``W.variables`` (plant coordinates), those ``u`` does not move in one step; none (``[]``):
+  ``W`` constant.
 * ``L(x) = sum_a C_a z^a / den(z)``, ``(m, n)``, in the coordinates
   ``z_i = (g_i(x_{state_i}) - center_i) / scale_i`` (``L.coordinates``; ``g_i`` one of
   :data:`COORDINATE_MAPS`) with ``den`` the polynomial ``L.denominator`` (1 if absent).
@@ -181,7 +182,7 @@ class Metric:
             if not isinstance(W, Mapping):
                 raise _fail(src, "W", "must be a mapping {variables, terms}")
             var = W.get("variables")
-            if (not isinstance(var, list) or not var or not all(
+            if (not isinstance(var, list) or not all(
                     isinstance(v, int) and not isinstance(v, bool) and 0 <= v < n for v in var)):
                 raise _fail(src, "W.variables", f"must be state indices in [0, {n}), got {var!r}")
             self.w_states = tuple(var)

@@ -41,7 +41,9 @@ class _NewtonPolytope:
     """Convex hull of exponent points, with an exact LP membership test (cached)."""
 
     def __init__(self, points: np.ndarray) -> None:
-        self.points = np.unique(np.asarray(points, np.int64).reshape(-1, points.shape[-1]), axis=0)
+        pts = np.asarray(points, np.int64)
+        pts = pts if pts.ndim == 2 else pts.reshape(-1, pts.shape[-1])  # (k, 0): no variables
+        self.points = np.unique(pts, axis=0)
         self._cache: dict[tuple[int, ...], bool] = {}
 
     def contains(self, q: np.ndarray) -> bool:
@@ -222,7 +224,7 @@ class SOSProgram:
                     if basis == "full" or all(hulls[i].contains(2 * b + e) for e in shifts):
                         blk.append(i)
                         exps.append(b)
-            return np.array(blk, np.int64), np.array(exps, np.int64).reshape(-1, nv)
+            return np.array(blk, np.int64), np.array(exps, np.int64).reshape(len(exps), nv)
 
         grams: list[tuple[str, Poly | None, np.ndarray, np.ndarray]] = []
         blk0, exps0 = gram_basis(None, half)
