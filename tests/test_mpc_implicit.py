@@ -144,3 +144,21 @@ def test_statuses_are_plain_strings(implicit):
     mpc.reset()
     res = mpc.solve(x_star.copy(), x_star)
     assert type(res.status) is str and res.status == Status.SOLVED == "solved"
+
+
+def test_near_the_target_the_warm_steps_are_newton_steps(implicit):
+    """Close to the target every step after the first is a verified Newton step: the warm
+    start is the last plan scaled towards the target by d_1(x_k) / d_1(x_{k-1}) (from the
+    unscaled plan, whose relative constraints start 1 - rho^2 off, the Newton step diverged
+    there and the SQP/IPOPT route took over)."""
+    plant, mpc, _, _ = implicit
+    x_star = np.array([2.5, 2.5])
+    x = x_star + np.array([0.004, -0.006])
+    mpc.reset()
+    newton = []
+    for _ in range(10):
+        res = mpc.solve(x, x_star)
+        assert res.success, res.status
+        newton.append(res.newton)
+        x = np.asarray(plant.step(x, res.u, 1.0), float)
+    assert all(newton[1:]), newton

@@ -317,6 +317,7 @@ class ImplicitContractionMPC:
         self._feasible_u = None
         self._last_lam = None
         self._relaxed = False
+        self._d_prev: float | None = None
         self.margin_log: list[dict] = []  # each solved step's margin (MPCResult.margin)
         for a in self._accurate + self._minimal:
             a.reset()
@@ -427,12 +428,39 @@ class ImplicitContractionMPC:
         ``p``: the finished result when it verifies with converged distances, else None."""
         if self._warm is None or self._newton is None:
             return None
-        nr = self._newton.solve(self._warm["x"], self._warm["lam_x"], self._warm["lam_g"], p)
+        lam_x, lam_g = self._warm["lam_x"], self._warm["lam_g"]
+        nr = None
+        w_h = self._homothetic_start(x_star, d0)
+        if w_h is not None:
+            nr = self._newton.solve(w_h, lam_x, lam_g, p)
+        if nr is None or not (nr.success and self._dist_ok):
+            nr = self._newton.solve(self._warm["x"], lam_x, lam_g, p)
         if not (nr.success and self._dist_ok):
             return None
         sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
         return self._finish_implicit(x, x_star, E0, d0, sol, Status.SOLVED, nr.iterations, t0,
                                      relaxed=relaxed, newton=True, E1_rhs=E1_rhs)
+
+    def _homothetic_start(self, x_star: np.ndarray, d0: float) -> np.ndarray | None:
+        """The last solution scaled towards the target by ``rho = d_1(x_k) / d_1(x_{k-1})``:
+        every planned state ``x* + rho (x_j - x*)``, every input ``u* + rho (u_j - u*)`` (the
+        target unchanged). Where the dynamics are nearly linear about the target the new
+        optimum is close to it; the unscaled plan starts the relative constraints 1 - rho^2 off
+        (0.3 at beta = 0.3), which near the target made the Newton step diverge. None without
+        a last distance."""
+        prev = self._d_prev
+        if prev is None or not (prev > 0 and np.isfinite(d0) and d0 > 0):
+            return None
+        rho = d0 / prev
+        if rho == 1.0:
+            return None
+        u_star = self._problem[2]
+        w = self._warm["x"].copy()
+        for sl in self._idx["x"]:
+            w[sl] = x_star + rho * (w[sl] - x_star)
+        for sl in self._idx["u"]:
+            w[sl] = np.clip(u_star + rho * (w[sl] - u_star), self._lbw[sl], self._ubw[sl])
+        return w
 
     def _at_target(self, x, x_star, u_star, E0, d0, t0) -> MPCResult:
         """At the target (``d_1(x_k, x*)^2 <= energy_floor``): the contraction constraints
@@ -623,6 +651,7 @@ class ImplicitContractionMPC:
     def _finish_implicit(self, x, x_star, E0, d0, sol, status, iterations, t0, *, relaxed,
                          newton, E1_rhs) -> MPCResult:
         elapsed = time.perf_counter() - t0
+        self._d_prev = d0  # the next warm step's homothetic start scales by d_1 against it
         ok = sol is not None and status in SUCCESS
         wopt = np.array(sol["x"]).ravel() if sol is not None else self._guess(x, np.zeros(self.m))
         slack = np.array([wopt[sl][0] for sl in self._idx["slack"]])
