@@ -349,18 +349,23 @@ def test_N_last_needs_a_multi_timescale_main_mpc():
     cc._validate_scaling(cfg)
 
 
+def _dry_run_errors(path: Path) -> list[str]:
+    """``snakemake -n --configfile path`` from the repository: it must fail without a traceback;
+    its lines that say "config error"."""
+    snakemake = Path(sys.executable).parent / "snakemake"
+    proc = subprocess.run([str(snakemake), "-n", "--cores", "1", "--configfile", str(path)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    assert "Traceback" not in proc.stdout + proc.stderr
+    return [ln for ln in (proc.stdout + proc.stderr).splitlines() if "config error" in ln]
+
+
 def test_snakemake_dry_run_rejects_bad_config_in_one_line(tmp_path):
     bad = copy.deepcopy(BASE)
     bad["mpc"]["beta"] = 1.5
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump(bad))
-    snakemake = Path(sys.executable).parent / "snakemake"
-    proc = subprocess.run([str(snakemake), "-n", "--cores", "1", "--configfile", str(path)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode != 0
-    lines = [ln for ln in (proc.stdout + proc.stderr).splitlines() if "config error" in ln]
-    assert lines == ["config error: mpc.beta: 1.5 is greater than the maximum of 1"]
-    assert "Traceback" not in proc.stdout + proc.stderr
+    assert _dry_run_errors(path) == ["config error: mpc.beta: 1.5 is greater than the maximum of 1"]
 
 
 def test_cstr_study_config_and_its_completed_targets():
@@ -403,10 +408,4 @@ def test_the_schema_is_package_data():
 def test_snakemake_dry_run_rejects_a_bad_overlay_in_one_line(tmp_path):
     path = tmp_path / "my.yaml"
     path.write_text("mpc: {beta: 1.5}\n")  # laid over config/config.yaml, then validated
-    snakemake = Path(sys.executable).parent / "snakemake"
-    proc = subprocess.run([str(snakemake), "-n", "--cores", "1", "--configfile", str(path)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode != 0
-    lines = [ln for ln in (proc.stdout + proc.stderr).splitlines() if "config error" in ln]
-    assert lines == ["config error: mpc.beta: 1.5 is greater than the maximum of 1"]
-    assert "Traceback" not in proc.stdout + proc.stderr
+    assert _dry_run_errors(path) == ["config error: mpc.beta: 1.5 is greater than the maximum of 1"]
