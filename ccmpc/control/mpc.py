@@ -510,8 +510,9 @@ class ImplicitContractionMPC:
 
     def _cold(self, x, x_star, u_star, p, E0, d0, E1_rhs, t0, target_changed, *,
               keep_paths: bool = False, relaxed: bool | None = None) -> MPCResult:
-        """Phase 1, then IPOPT on the (convex) model re-expanded at its solutions, each
-        finished by the Newton iteration on the true problem."""
+        """Phase 1, then the general NLP solver (``mpc.nlp_solver``: the SQP, IPOPT where it
+        fails) on the (convex) model re-expanded at its solutions, each finished by the Newton
+        iteration on the true problem (:meth:`_ipopt_rounds`)."""
         u_fix = None
         if relaxed is not None:  # a re-solve: phase 1 is done
             u_fix = self._u_fix if relaxed else None
