@@ -9,7 +9,7 @@ CONFIG ?= config/config.yaml
 # a study's report, relative to its workdir: reports/report.html (tanks), studies/cstr/reports/...
 REPORT ?= reports/report.html
 
-.PHONY: setup study study-cstr studies report test browser bench lint clean
+.PHONY: setup study study-cstr study-quadtank studies report test browser bench lint clean
 
 setup: $(STAMP)
 
@@ -27,7 +27,13 @@ study: $(STAMP)
 study-cstr:
 	$(MAKE) study CONFIG=config/cstr.yaml
 
-studies: study study-cstr
+# the quadruple tank (4 states, 2 pumps) in both of Johansson's settings: minimum phase
+# (studies/quadtank/) and non-minimum phase (studies/quadtank_nmp/)
+study-quadtank:
+	$(MAKE) study CONFIG=config/quadtank.yaml
+	$(MAKE) study CONFIG=config/quadtank_nmp.yaml
+
+studies: study study-cstr study-quadtank
 
 report: $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report $(REPORT)

@@ -250,3 +250,55 @@ def test_cstr_study_end_to_end(cstr_study):
                            "config/cstr_quick.yaml"], cwd=cstr_study.parent.parent,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and "Nothing to be done" in proc.stdout + proc.stderr
+
+
+@pytest.fixture(scope="module")
+def quadtank_study(study) -> Path:
+    """config/quadtank_quick.yaml (4 states, 2 pumps) run in the tank study's own checkout: it
+    writes under studies/quadtank_quick/ and leaves the tank study's artifacts untouched."""
+    before = _digests(study / "results")
+    proc = subprocess.run([SNAKEMAKE, "--cores", "2", "--configfile",
+                           "config/quadtank_quick.yaml"],
+                          cwd=study, capture_output=True, text=True, timeout=1500)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert _digests(study / "results") == before
+    return study / "studies" / "quadtank_quick"
+
+
+def test_quadtank_study_end_to_end(quadtank_study):
+    """n = 4 and m = 2 through every stage: constant-W metrics certified and verified on the
+    true model with the search over the 2-D input box, the closed loops with both pumps in U,
+    per-input columns, the audit, the margin on the exact plant, the tables and figures."""
+    res = quadtank_study / "results"
+    for name in ("tau5_beta0.1", "tau20_beta0.1"):
+        metric = _json(res / f"metrics/{name}.json")
+        assert metric["status"] == "optimal" and metric["model"]["name"] == "quadtank"
+        assert metric["degrees"]["W"] == 0 and metric["dimensions"] == {"n": 4, "m": 2}
+        ver = _json(res / f"verification/{name}.json")
+        assert ver["status"] == "completed" and ver["verdict"]["lmi_holds"]
+        feas = ver["feasibility"]
+        assert feas["n_pairs"] == 40 and 0.0 <= feas["fraction_feasible"] <= 1.0
+        assert feas["grid_check"]["max_improvement"] <= 1e-3 * max(1.0, feas["worst_margin"])
+        pairs = pd.read_csv(res / f"verification/{name}_pairs.csv")
+        assert {"u_min1", "u_min2", "x4", "xs4", "x_next4"} <= set(pairs.columns)
+    main = _json(res / "sims/main/summary.json")
+    assert main["solved_fraction"] >= 0.99 and main["audit_fraction"] == 1.0
+    assert main["inputs_in_U"] and main["all_targets_within_1pct"]
+    traj = pd.read_parquet(res / "sims/main/trajectory.parquet")
+    assert {"x1", "x2", "x3", "x4", "ref_x3", "ref_x4", "u1", "u2"} <= set(traj)
+    # h3, h4 of the last target completed on the equilibrium manifold from (h1, h2) = (10, 14)
+    from ccmpc.processes.quadtank import QuadTank
+
+    done = QuadTank().complete_target([10.0, 14.0, None, None])
+    assert traj[["ref_x3", "ref_x4"]].iloc[-1].to_numpy() == pytest.approx(done[2:], rel=1e-9)
+    for run in ("baseline-single_timescale", "baseline-short_horizon",
+                "baseline-contraction_controller", "baseline-unconstrained"):
+        s = _json(res / f"sims/{run}/summary.json")
+        assert s["status"] == "completed" and s["inputs_in_U"], run
+    on = _json(res / "sims/robust-exact_margin/main/summary.json")
+    assert on["margin"]["enabled"] and on["audit"]["held_steps"] == on["audit"]["eligible_steps"]
+    table = pd.read_csv(res / "tables/computation_time.csv")
+    assert len(table) == 2 and set(table["predicted_steps"]) == {9}
+    for name in ("simulation", "distance", "sweep_heatmaps", "solve_time_scaling"):
+        assert (res / f"figures/{name}.png").read_bytes()[:4] == b"\x89PNG"
+    assert (res / "sims/main/trajectory.rrd").stat().st_size > 10_000

@@ -434,3 +434,17 @@ def test_process_helpers():
     assert units.symbol("x1") == "x₁" and units.symbol("c_A") == "c_A"
     assert units.symbol("T_c") == "T_c" and units.symbol("x_12") == "x₁₂"
     assert units.process_of({"bounds": {"x": [[0, 1]], "u": [[0, 1]]}})["n"] == 1
+
+
+def test_process_html_introduces_any_process():
+    """The report's introduction comes from the process module (title, summary, names, units),
+    so the workflow description names no process; a process without a summary still gets one."""
+    from ccmpc.processes import make_process
+
+    page = html.process_html({"process": make_process("quadtank", {}).describe()})
+    assert "the quadruple-tank process" in page and "Johansson" in page
+    assert "4 states: h1 (level of tank 1 (lower left), cm)" in page and "2 inputs" in page
+    assert "v2 (voltage of pump 2, V)" in page and "time in s." in page
+    bare = dict(units.generic_process(3, 1), title="the demo process", summary="", time_unit="h")
+    page = html.process_html({"process": bare})
+    assert "the demo process" in page and "1 input:" in page and "equilibrium targets" in page

@@ -123,9 +123,10 @@ class RoutePolys:
 class Process:
     """A continuous-time process ``x' = f_c(x) + B_c u`` with a chosen discretisation.
 
-    Subclasses set ``name``, ``n``, ``m``, ``states``, ``inputs``, ``time_unit`` and
-    ``PARAMS_SCHEMA``, and define :meth:`rhs_drift`, :attr:`B_c`, :meth:`rhs_batch`,
-    :meth:`sample_equilibria` and :meth:`sos_route` (see the module docstring).
+    Subclasses set ``name``, ``n``, ``m``, ``states``, ``inputs``, ``time_unit``,
+    ``PARAMS_SCHEMA`` and (for the report) ``title`` and ``summary``, and define
+    :meth:`rhs_drift`, :attr:`B_c`, :meth:`rhs_batch`, :meth:`sample_equilibria` and
+    :meth:`sos_route` (see the module docstring).
     """
 
     discretisation: str = "euler"
@@ -137,6 +138,10 @@ class Process:
     inputs: ClassVar[tuple[Variable, ...]] = ()
     time_unit: ClassVar[str] = "s"
     PARAMS_SCHEMA: ClassVar[dict] = {"type": "object"}
+    title: ClassVar[str] = ""
+    """The process in a few words for the report's title, e.g. ``"an exothermic CSTR"``."""
+    summary: ClassVar[str] = ""
+    """One paragraph of plain text for the report: the process, its states, inputs and units."""
     _fn_cache: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -344,6 +349,8 @@ class Process:
             "states": [vars(s) for s in self.states],
             "inputs": [vars(s) for s in self.inputs],
             "time_unit": self.time_unit,
+            "title": self.title or f"the {self.name} process",
+            "summary": self.summary,
         }
 
     def _require_affine(self) -> None:

@@ -85,6 +85,13 @@ class CoupledTanks(Process):
     )
     inputs: ClassVar[tuple[Variable, ...]] = (Variable("u", "pump voltage", "V"),)
     time_unit: ClassVar[str] = "s"
+    title: ClassVar[str] = "the paper's coupled-tank process"
+    summary: ClassVar[str] = (
+        "The illustrative example of McCloy, Wei & Bao: a pump fills an upper tank that drains "
+        "through a lower tank; the levels x1, x2 (cm) must follow targets that are revealed only "
+        "when they take effect, while the economic cost ||u||^2 (pump energy, u the pump voltage "
+        "in V) is minimised. Time in s."
+    )
     PARAMS_SCHEMA: ClassVar[dict] = PARAMS_SCHEMA
 
     def __post_init__(self) -> None:

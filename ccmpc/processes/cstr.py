@@ -85,6 +85,14 @@ class CSTR(Process):
     )
     inputs: ClassVar[tuple[Variable, ...]] = (Variable("T_c", "coolant temperature", "K"),)
     time_unit: ClassVar[str] = "min"
+    title: ClassVar[str] = "an exothermic CSTR"
+    summary: ClassVar[str] = (
+        "The exothermic continuous stirred-tank reactor of Henson & Seborg: the concentration "
+        "c_A (mol/L) and the temperature T (K) of the reactor must follow equilibrium targets "
+        "that are revealed only when they take effect, with the coolant temperature T_c (K) as "
+        "input, while the economic cost l = |(u - u_ref) / u_scale|^2 of the configuration's mpc "
+        "section is minimised. The nominal operating point is open-loop unstable. Time in min."
+    )
     PARAMS_SCHEMA: ClassVar[dict] = PARAMS_SCHEMA
 
     def __post_init__(self) -> None:

@@ -146,6 +146,16 @@ class QuadTank(Process):
         Variable("v2", "voltage of pump 2", "V"),
     )
     time_unit: ClassVar[str] = "s"
+    title: ClassVar[str] = "the quadruple-tank process"
+    summary: ClassVar[str] = (
+        "The quadruple-tank process of Johansson (IEEE TCST 8(3), 2000): four tank levels h1..h4 "
+        "(cm; tanks 1 and 2 below, 3 and 4 above) and two pump voltages v1, v2 (V). Pump 1 feeds "
+        "tank 1 (fraction gamma1) and tank 4, pump 2 tank 2 (gamma2) and tank 3; tanks 3 and 4 "
+        "drain into 1 and 2. Targets are given for h1, h2 and completed on the equilibrium "
+        "manifold; the economic cost is the pump energy v1^2 + v2^2. gamma1 + gamma2 > 1 is "
+        "minimum phase; below 1 a multivariable zero in the right half-plane makes one direction "
+        "slow. Time in s."
+    )
     PARAMS_SCHEMA: ClassVar[dict] = PARAMS_SCHEMA
 
     def __post_init__(self) -> None:

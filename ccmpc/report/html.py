@@ -25,7 +25,7 @@ from ccmpc.report.units import (
 )
 from ccmpc.study import runs as cr
 
-__all__ = ["headline_html", "html_columns", "short_headers", "to_html"]
+__all__ = ["headline_html", "html_columns", "process_html", "short_headers", "to_html"]
 
 
 _SHORT = {
@@ -173,3 +173,23 @@ def headline_html(built: Mapping[str, pd.DataFrame], context: Mapping | None = N
                      ["controller", "iae", "control_energy", "median_s", "solved_fraction",
                       "audit_fraction", "status"], "Main MPC against the baselines", context)]
     return parts[0] + "\n".join(p.removeprefix('<meta charset="utf-8">\n') for p in parts[1:])
+
+
+def process_html(context: Mapping) -> str:
+    """The report's introduction of the process: its ``title`` and ``summary`` and a line with
+    the states, inputs and time unit (:meth:`ccmpc.processes.base.Process.describe`)."""
+    proc = context["process"]
+
+    def names(vs: list) -> str:
+        return ", ".join(f"{v['name']} ({v['label']}, {v['unit']})" if v.get("unit")
+                         else f"{v['name']} ({v['label']})" for v in vs)
+
+    summary = proc.get("summary") or (
+        "Its states must follow equilibrium targets that are revealed only when they take "
+        "effect, while the MPC's economic cost is minimised.")
+    return ('<meta charset="utf-8">\n<div class="ccmpc-process">\n'
+            f"<p><b>{html.escape(proc['title'])}</b> (<code>plant.model: "
+            f"{html.escape(proc['model'])}</code>). {html.escape(summary)}</p>\n"
+            f"<p>{proc['n']} states: {html.escape(names(proc['states']))}; {proc['m']} "
+            f"input{'s' if proc['m'] != 1 else ''}: {html.escape(names(proc['inputs']))}; "
+            f"time in {html.escape(proc['time_unit'])}.</p>\n</div>\n")

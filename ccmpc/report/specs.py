@@ -485,7 +485,7 @@ def sweep_point_labels(point: Mapping, sweep: Mapping) -> dict[str, str]:
 def stage4_outputs(cfg: Mapping) -> list[str]:
     """Every final output of stage 4 for ``cfg`` (the workflow's ``STAGE4_OUTPUTS``)."""
     return ([cr.table_file(n, e) for n in TABLES for e in ("csv", "meta.json", "html")]
-            + [cr.HEADLINE_FILE, cr.growth_file()]
+            + [cr.HEADLINE_FILE, cr.PROCESS_FILE, cr.growth_file()]
             + [cr.figure_file(n, e) for n in FIGURES for e in ("png", "svg")]
             + [cr.scenario_figure_file(sid, e) for sid in cfg.get("scenarios", {})
                for e in ("png", "svg")]

@@ -21,7 +21,7 @@ from typing import Any
 from ccmpc.study.errors import ConfigError
 
 __all__ = [
-    "HEADLINE_FILE", "KINDS", "METRIC_FILE", "NAME_PATTERN", "NUMBER_PATTERN", "RUN_ID_PATTERN",
+    "HEADLINE_FILE", "KINDS", "PROCESS_FILE", "METRIC_FILE", "NAME_PATTERN", "NUMBER_PATTERN", "RUN_ID_PATTERN",
     "RunSpec", "SCALING_SERIES", "SIM_FILES", "VERIFICATION_FILES", "base_run_ids", "case_config",
     "compose_run_id", "figure_file", "fmt", "growth_file", "is_close", "metric_file", "metric_key",
     "metric_pairs", "named_scenario", "parse_run_id", "predicted_steps", "robustness_runs",
@@ -137,6 +137,7 @@ VERIFICATION_FILES = {"summary": "results/verification/tau{tau}_beta{beta}.json"
                       "figure": "results/verification/tau{tau}_beta{beta}.png",
                       "pairs": "results/verification/tau{tau}_beta{beta}_pairs.csv"}
 HEADLINE_FILE = "results/tables/headline.html"
+PROCESS_FILE = "results/tables/process.html"
 _METRIC_NAME = re.compile(r"tau(?P<tau>[0-9.eE+\-]+)_beta(?P<beta>[0-9.eE+\-]+)\.json")
 
 

@@ -29,6 +29,7 @@ rule tabulate:
         **{f"{name}_meta": ccmpc_runs.table_file(name, "meta.json")
            for name in ccmpc_specs.TABLES},
         headline=ccmpc_runs.HEADLINE_FILE,
+        process=ccmpc_runs.PROCESS_FILE,  # the process as its module describes it
         # written by ccmpc.report.tables.write_table beside solve_time_scaling.html: the
         # measured growth alone, for the figure's caption
         solve_time_scaling_growth=ccmpc_runs.growth_file(),

@@ -27,6 +27,7 @@ for name, df in built.items():
                        meta_path=smk.output[f"{name}_meta"], html_path=smk.output[f"{name}_html"])
     not_done = int((df["status"] != "completed").sum()) if "status" in df.columns else 0
     log.info("%s: %d rows (%d not completed) -> %s", name, len(df), not_done, smk.output[name])
-text = html.headline_html(built, ctx)
-io.write_atomic(smk.output.headline, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+for path, text in ((smk.output.headline, html.headline_html(built, ctx)),
+                   (smk.output.process, html.process_html(ctx))):
+    io.write_atomic(path, lambda tmp, text=text: tmp.write_text(text, encoding="utf-8"))
 sys.exit(0)
