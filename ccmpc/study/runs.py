@@ -21,7 +21,8 @@ from typing import Any
 from ccmpc.study.errors import ConfigError
 
 __all__ = [
-    "HEADLINE_FILE", "KINDS", "PROCESS_FILE", "METRIC_FILE", "NAME_PATTERN", "NUMBER_PATTERN", "RUN_ID_PATTERN",
+    "HEADLINE_FILE", "KINDS", "METRIC_FILE", "NAME_PATTERN", "NUMBER_PATTERN", "PROCESS_FILE",
+    "RUN_ID_PATTERN",
     "RunSpec", "SCALING_SERIES", "SIM_FILES", "VERIFICATION_FILES", "base_run_ids", "case_config",
     "compose_run_id", "figure_file", "fmt", "growth_file", "is_close", "metric_file", "metric_key",
     "metric_pairs", "named_scenario", "parse_run_id", "predicted_steps", "robustness_runs",
