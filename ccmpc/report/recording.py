@@ -19,8 +19,13 @@ input ``u`` (``u1..um``). Entity paths use the trajectory's generic column names
                                         the predicted horizon at each step against time ahead
     config                              the run's config as YAML (Markdown)
 
-States that share a unit share one time-series view and one plan view; states of different
-units get one of each per state.
+Views: one time-series view per state with its target, or one for both states of a two-state
+process whose states share a unit (:func:`_state_groups`); one per input with its bounds; the
+distance and the solver (tabs); one plan view (value against time ahead) per state group and per
+input; the solver log, status lane and config (tabs). More than two state views are laid out in a
+two-column grid, in the time-series column and in the plan column alike. There is no
+phase-plane (``x1`` against ``x2``) view: the only 2-D views are the plan views, so nothing
+assumes two states or one input.
 """
 
 from __future__ import annotations
@@ -245,12 +250,13 @@ def _plans(plans: Mapping[str, np.ndarray], rows: int, proc: Mapping[str, Any]
     out = {"plan_t": plan_t, "plan_x": plan_x}
     if "plan_u" in plans and np.size(plans["plan_u"]):
         plan_u = np.asarray(plans["plan_u"], dtype=float)
-        if plan_u.ndim == 2 and m == 1:
+        if plan_u.ndim == 2 and m == 1:  # (T, H): one input without its axis
             plan_u = plan_u[:, :, None]
         if plan_u.shape != (steps, plan_t.size - 1, m):
+            short = f" or {(steps, plan_t.size - 1)}" if m == 1 else ""
             raise ValueError(
                 f"plans: plan_u has shape {np.shape(plans['plan_u'])}, expected "
-                f"{(steps, plan_t.size - 1, m)}"
+                f"{(steps, plan_t.size - 1, m)}{short} ({m} input(s))"
             )
         out["plan_u"] = plan_u
     return out
@@ -263,14 +269,29 @@ def _with_unit(name: str, unit: str) -> str:
     return f"{name} [{unit}]" if unit else name
 
 
+# at most this many states (of one unit) share a view; beyond it, one view per state
+SHARED_VIEW_MAX_STATES = 2
+# the columns of the grid that holds more than two state views (and their plan views)
+GRID_COLUMNS = 2
+
+
+def _title(var: Mapping[str, Any]) -> str:
+    """``Label name`` (e.g. ``Coolant temperature T_c``), or the name alone when it is its own
+    label (no process description)."""
+    label, name = var["label"], var["name"]
+    return name if label == name else f"{label[:1].upper()}{label[1:]} {name}"
+
+
 def _state_groups(proc: Mapping[str, Any], x_bounds: np.ndarray) -> list[dict[str, Any]]:
-    """States drawn together: all of them when they share a unit, else one group per state.
+    """States drawn together: both states of a two-state process when they share a unit, else
+    one group per state (different units, or more than :data:`SHARED_VIEW_MAX_STATES` states,
+    whose lines and targets in one view could not be told apart).
 
     Each group: ``cols`` (trajectory columns), ``idx``, ``unit``, ``range`` (bounds), ``title``
     and ``guides`` (entity of its plan-view axes)."""
     cols = units.state_columns(proc["n"])
     states = proc["states"]
-    if units.common_unit(states) is not None:
+    if len(states) <= SHARED_VIEW_MAX_STATES and units.common_unit(states) is not None:
         idx = list(range(len(cols)))
         names = ", ".join(s["name"] for s in states)
         return [{"cols": cols, "idx": idx, "unit": states[0]["unit"],
@@ -278,7 +299,7 @@ def _state_groups(proc: Mapping[str, Any], x_bounds: np.ndarray) -> list[dict[st
                  "title": f"States {names}", "guides": "plan/guides"}]
     return [{"cols": [c], "idx": [i], "unit": s["unit"],
              "range": (float(x_bounds[i, 0]), float(x_bounds[i, 1])),
-             "title": f"{s['label'][:1].upper()}{s['label'][1:]} {s['name']}",
+             "title": _title(s),
              "guides": f"plan/guides_{c}"}
             for i, (c, s) in enumerate(zip(cols, states, strict=True))]
 
@@ -635,21 +656,25 @@ def _blueprint(
     x_bounds: np.ndarray,
     u_bounds: np.ndarray,
 ) -> rrb.Blueprint:
-    """Two columns: time series on the left; plan, solver status and config on the right."""
+    """Two columns: time series on the left; plan, solver status and config on the right.
+
+    The state views (and the state plan views) come first in their column, in a grid of
+    :data:`GRID_COLUMNS` columns when there are more than two of them (:func:`_stack`)."""
     tu = proc.get("time_unit", "")
     groups = _state_groups(proc, x_bounds)
-    left: list[rrb.Container | rrb.View] = []
-    for g in groups:
-        contents = [f"$origin/{c}" for c in g["cols"]] + [f"$origin/ref_{c}" for c in g["cols"]]
-        left.append(rrb.TimeSeriesView(
+    left: list[rrb.Container | rrb.View] = _stack([
+        rrb.TimeSeriesView(
             origin="states",
             name=_with_unit(f"{g['title']} vs targets", g["unit"]),
-            contents=contents,
+            contents=[f"$origin/{c}" for c in g["cols"]]
+            + [f"$origin/ref_{c}" for c in g["cols"]],
             axis_y=rrb.ScalarAxis(range=_padded(*g["range"])),
-        ))
+        )
+        for g in groups
+    ], "States")
     for j, (col, var) in enumerate(zip(units.input_columns(proc["m"]), proc["inputs"],
                                        strict=True)):
-        label = f"{var['label'][:1].upper()}{var['label'][1:]} {var['name']}"
+        label = _title(var)
         left.append(rrb.TimeSeriesView(
             origin="input",
             name=_with_unit(label, var["unit"]),
@@ -686,12 +711,14 @@ def _blueprint(
     if plan:
         window = _plan_window(plan["plan_t"])
         ahead = f"time ahead{' [' + tu + ']' if tu else ''}"
+        plan_views = []
         for g in groups:
             unit = f", {g['unit']}" if g["unit"] else ""
             names = ", ".join(proc["states"][i]["name"] for i in g["idx"])
             contents = [f"+ plan/{p}{c}" for c in g["cols"] for p in ("", "past/", "ref/")]
-            right.append(_plan_view(f"Plan: {names} ({ahead}{unit})",
-                                    contents + [f"+ {g['guides']}"], window, g["range"]))
+            plan_views.append(_plan_view(f"Plan: {names} ({ahead}{unit})",
+                                         contents + [f"+ {g['guides']}"], window, g["range"]))
+        right += _stack(plan_views, "Plans of the states")
         if "plan_u" in plan:
             for j, (col, var) in enumerate(zip(units.input_columns(proc["m"]), proc["inputs"],
                                                strict=True)):
@@ -710,11 +737,26 @@ def _blueprint(
         )
     )
     return rrb.Blueprint(
-        rrb.Horizontal(rrb.Vertical(*left), rrb.Vertical(*right), column_shares=[3, 2]),
+        rrb.Horizontal(_column(left), _column(right), column_shares=[3, 2]),
         rrb.TimePanel(timeline=TIMELINE),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )
+
+
+def _stack(views: list[rrb.View], name: str) -> list[rrb.Container | rrb.View]:
+    """The views as they are (up to two), or one grid of :data:`GRID_COLUMNS` columns."""
+    if len(views) <= 2:
+        return list(views)
+    return [rrb.Grid(*views, grid_columns=GRID_COLUMNS, name=name)]
+
+
+def _column(items: list[rrb.Container | rrb.View]) -> rrb.Vertical:
+    """One column; a grid of :func:`_stack` gets one share per row of views, so that its
+    views are as tall as the others (no shares when there is no grid)."""
+    rows = [-(-len(i.contents) // GRID_COLUMNS) if isinstance(i, rrb.Grid) else 1
+            for i in items]
+    return rrb.Vertical(*items, row_shares=rows if max(rows) > 1 else None)
 
 
 def _plan_view(
