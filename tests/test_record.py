@@ -14,6 +14,7 @@ import pytest
 import rerun as rr
 import yaml
 from rerun.chunk import RrdReader
+from rerun_browser import QUADTANK_PLAN_T, blueprint_layout, outline, quadtank_run, view_by_name
 
 from ccmpc.report import recording as record
 
@@ -353,11 +354,150 @@ def test_three_states_two_inputs(tmp_path):
     record.write_recording(tmp_path / "r3.rrd", traj, plans, meta)
     _, chunks = _read(tmp_path / "r3.rrd")
     for entity in ("states/x3", "states/ref_x3", "input/u1", "input/u2", "input/u2_min",
-                   "input/u2_max", "plan/x3", "plan/u1", "plan/u2", "plan/u2_guides"):
+                   "input/u2_max", "plan/x3", "plan/u1", "plan/u2", "plan/u2_guides",
+                   "plan/guides_x1", "plan/guides_x3"):
         assert entity in chunks, entity
+    assert "plan/guides" not in chunks  # three states: a plan view (and axes) each
     _, u2_min = _temporal(chunks, "input/u2_min", "Scalars:scalars")
     assert {v[0] for v in u2_min} == {-1.0}
     with pytest.raises(ValueError, match="2 states and 1 inputs, but .* give 3 and 2"):
         record.write_recording(tmp_path / "bad.rrd", traj, plans, {**meta, "process": CSTR})
     with pytest.raises(ValueError, match="x3"):
         record.write_recording(tmp_path / "bad.rrd", traj.drop(columns="x3"), plans, meta)
+
+
+# ----------------------------------------------------------------------------- n = 4, m = 2
+def _quadtank(tmp_path: Path) -> tuple[Path, pd.DataFrame, dict, dict]:
+    traj, plans, meta = quadtank_run()
+    path = tmp_path / "quadtank.rrd"
+    record.write_recording(path, traj, plans, meta)
+    return path, traj, plans, meta
+
+
+def test_quadtank_recording_has_every_state_and_input(tmp_path):
+    """Four levels in cm and two pumps: one series per state and target, one per input with its
+    bounds, the plans of each, read back with their values and names."""
+    path, traj, plans, meta = _quadtank(tmp_path)
+    _, chunks = _read(path)
+    for i in range(1, 5):
+        for entity in (f"states/x{i}", f"states/ref_x{i}", f"plan/x{i}", f"plan/past/x{i}",
+                       f"plan/ref/x{i}", f"plan/guides_x{i}"):
+            assert entity in chunks, entity
+        assert _static(chunks, f"states/x{i}", "SeriesLines:names") == [[f"h{i} [cm]"]]
+        _, x = _temporal(chunks, f"states/x{i}", "Scalars:scalars")
+        np.testing.assert_allclose([v[0] for v in x], traj[f"x{i}"])
+        (labels,) = _static(chunks, f"plan/guides_x{i}", "LineStrips2D:labels")
+        assert labels == ["0 cm", "30 cm", "now", "+5 s", "+25 s", "+45 s"]
+    assert "plan/guides" not in chunks  # no shared plan axes: each level has its own view
+    for j in (1, 2):
+        for entity in (f"input/u{j}", f"input/u{j}_min", f"input/u{j}_max", f"plan/u{j}",
+                       f"plan/past/u{j}", f"plan/u{j}_guides"):
+            assert entity in chunks, entity
+        assert _static(chunks, f"input/u{j}", "SeriesLines:names") == [[f"v{j} [V]"]]
+        _, u = _temporal(chunks, f"input/u{j}", "Scalars:scalars")
+        np.testing.assert_allclose([v[0] for v in u], traj[f"u{j}"][:-1])
+        _, u_max = _temporal(chunks, f"input/u{j}_max", "Scalars:scalars")
+        assert {v[0] for v in u_max} == {10.0}
+    assert "input/u" not in chunks
+    # the plans of the fourth level and of the second pump, step 7 (the 7th drawn: step 3 is
+    # the fallback's NaN plan): strips through (time ahead, value), the input a staircase
+    _, strips = _temporal(chunks, "plan/x4", "LineStrips2D:strips")
+    assert len(strips) == len(traj) - 2
+    np.testing.assert_allclose(strips[6][0], np.column_stack([QUADTANK_PLAN_T,
+                                                              plans["plan_x"][7, :, 3]]),
+                               rtol=1e-6)
+    _, stairs = _temporal(chunks, "plan/u2", "LineStrips2D:strips")
+    pu = plans["plan_u"][7, :, 1]
+    np.testing.assert_allclose(np.asarray(stairs[6][0])[:, 1], np.repeat(pu, 2), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(stairs[6][0])[[0, -1], 0], [0.0, 45.0])
+    for entity in ("distance/d", "distance/log10_envelope", "solver/status", "config"):
+        assert entity in chunks, entity
+
+
+def test_quadtank_blueprint_one_view_per_state_and_per_input(tmp_path):
+    """The blueprint of an n = 4, m = 2 recording: a 2 x 2 grid of level views (one each, not
+    one view of eight lines) beside the inputs' views with their bounds, the distance and the
+    solver; on the right the same grid of the levels' plans, the pumps' plans and the status."""
+    path, _, _, meta = _quadtank(tmp_path)
+    layout = blueprint_layout(path)
+    states = [s["label"][:1].upper() + s["label"][1:] + f" {s['name']} vs targets [cm]"
+              for s in meta["process"]["states"]]
+    assert states[0] == "Level of tank 1 (lower left) h1 vs targets [cm]"
+    plans = [f"Plan: h{i} (time ahead [s], cm)" for i in range(1, 5)]
+    assert outline(layout) == ("Horizontal", None, [
+        ("Vertical", None, [
+            ("Grid", "States", states),
+            "Voltage of pump 1 v1 [V]", "Voltage of pump 2 v2 [V]",
+            ("Tabs", "Distance", ["log10 distance", "distance (linear)"]),
+            ("Tabs", "Solver", ["Solve time [ms]", "Iterations", "Slack", "Fallback"])]),
+        ("Vertical", None, [
+            ("Grid", "Plans of the states", plans),
+            "Plan: v1 (time ahead [s], V)", "Plan: v2 (time ahead [s], V)",
+            ("Tabs", "Status / config", ["Solver status", "Status lane", "Config"])])])
+    grids = [c for c in layout["containers"].values() if c["kind"] == "Grid"]
+    assert [g["grid_columns"] for g in grids] == [2, 2]
+    for i, name in enumerate(states, start=1):
+        view = view_by_name(layout, name)
+        assert (view["class"], view["origin"]) == ("TimeSeries", "states")
+        assert view["contents"] == [f"$origin/x{i}", f"$origin/ref_x{i}"]
+        assert view["axis_y"] == pytest.approx((-1.5, 31.5))
+        plan = view_by_name(layout, plans[i - 1])
+        assert (plan["class"], plan["origin"]) == ("2D", "plan")
+        assert plan["contents"] == [f"+ plan/x{i}", f"+ plan/past/x{i}", f"+ plan/ref/x{i}",
+                                    f"+ plan/guides_x{i}"]
+        assert plan["bounds"]["y_range"] == pytest.approx([-32.4, 2.4])
+    for j in (1, 2):
+        view = view_by_name(layout, f"Voltage of pump {j} v{j} [V]")
+        assert view["contents"] == [f"$origin/u{j}", f"$origin/u{j}_min", f"$origin/u{j}_max"]
+        assert view["axis_y"] == pytest.approx((-0.5, 10.5))
+        plan = view_by_name(layout, f"Plan: v{j} (time ahead [s], V)")
+        assert plan["contents"] == [f"+ plan/u{j}", f"+ plan/u{j}_guides", f"+ plan/past/u{j}"]
+    # no phase plane: the only 2-D views are the plans (value against time ahead)
+    two_d = sorted(v["name"] for v in layout["views"].values() if v["class"] == "2D")
+    assert two_d == sorted(plans + ["Plan: v1 (time ahead [s], V)",
+                                    "Plan: v2 (time ahead [s], V)"])
+    assert {v["class"] for v in layout["views"].values()} == {
+        "TimeSeries", "2D", "TextLog", "StateTimeline", "TextDocument"}
+
+
+def test_row_shares_only_with_a_grid(tmp_path):
+    """A column with a grid gives the grid one share per row of views, so that its views are as
+    tall as the others; the two-state layouts (tank, CSTR) keep their columns without shares."""
+    def shares(path: Path) -> list:
+        containers = blueprint_layout(path)["containers"].values()
+        return sorted((c["row_shares"] for c in containers if c["kind"] == "Vertical"),
+                      key=lambda s: len(s or []))
+
+    path, *_ = _quadtank(tmp_path)
+    assert shares(path) == [[2.0, 1.0, 1.0, 1.0], [2.0, 1.0, 1.0, 1.0, 1.0]]
+    traj, plans, meta = _cstr_run()
+    record.write_recording(tmp_path / "cstr.rrd", traj, plans, meta)
+    assert shares(tmp_path / "cstr.rrd") == [None, None]
+    traj, plans, meta = _run()
+    record.write_recording(tmp_path / "tank.rrd", traj, plans, meta)
+    assert shares(tmp_path / "tank.rrd") == [None, None]
+
+
+def test_generic_four_states_get_a_view_each(tmp_path):
+    """Without a process description four unitless states share a unit (none) but still get
+    one view each, titled by their names."""
+    traj, plans, meta = quadtank_run(12)
+    meta = {k: v for k, v in meta.items() if k != "process"}
+    record.write_recording(tmp_path / "g4.rrd", traj, plans, meta)
+    layout = blueprint_layout(tmp_path / "g4.rrd")
+    left = outline(layout)[2][0][2]
+    assert left[:3] == [("Grid", "States", [f"x{i} vs targets" for i in range(1, 5)]),
+                        "u1", "u2"]
+    _, chunks = _read(tmp_path / "g4.rrd")
+    assert _static(chunks, "states/x4", "SeriesLines:names") == [["x4"]]
+
+
+def test_plan_u_without_an_input_axis_only_for_one_input(tmp_path):
+    """``plan_u`` of shape (T, H) is one input's plan; with two inputs it is an error that says
+    the expected (T, H, m)."""
+    traj, plans, meta = quadtank_run(10)
+    flat = {**plans, "plan_u": plans["plan_u"][:, :, 0]}
+    with pytest.raises(ValueError, match=r"plan_u has shape \(10, 3\), expected \(10, 3, 2\) "
+                                         r"\(2 input\(s\)\)"):
+        record.write_recording(tmp_path / "bad.rrd", traj, flat, meta)
+    assert not (tmp_path / "bad.rrd").exists()
