@@ -368,3 +368,35 @@ def test_heat_maps_fall_back_to_the_summed_iae_for_older_summaries(cstr, study):
     assert [m[0] for m in metrics] == ["iae", "control_energy", "median_s"]
     assert metrics[0][1] == "IAE (mixed units: c_A mol/L min + T K min)"
     assert metrics[1][1] == "control energy [K² min]"
+
+
+def test_quadtank_figures_have_a_panel_per_state_and_per_input(study):
+    """Four levels of one unit and two pumps: one panel per state and per input, in the
+    closed-loop figure and in the per-run figure (which shares a panel only up to two states)."""
+    cfg = dict(study["cfg"], plant={"model": "quadtank", "params": {}, "discretisation": "euler",
+                                    "dt": 5.0},
+               bounds={"x": [[0.5, 30.0]] * 4, "u": [[0.0, 10.0]] * 2},
+               scenario={"x0": [8.0, 8.0, 0.976, 0.965], "t_end": 20.0,
+                         "targets": [{"t": 0.0, "x": [12.0, 12.0, None, None]}]})
+    ctx = specs.study_context(cfg)
+    proc = make_process("quadtank", {})
+    ref = proc.complete_target([12.0, 12.0, None, None])
+    x0 = np.array(cfg["scenario"]["x0"])
+    rows = []
+    for k in range(5):
+        x = ref + (x0 - ref) * 0.7 ** k
+        u = proc.equilibrium_input(ref) if k < 4 else [np.nan, np.nan]
+        rows.append({"t": 5.0 * k, **{f"x{i + 1}": x[i] for i in range(4)},
+                     **{f"ref_x{i + 1}": ref[i] for i in range(4)}, "u1": u[0], "u2": u[1],
+                     "status": "solved", "solve_time_s": 1e-3, "iterations": 3,
+                     "distance": 0.7 ** k, "envelope": 0.8 ** k, "slack": 0.0,
+                     "fallback": False, "target_index": 0})
+    traj = pd.DataFrame(rows)
+    summ = {"run_id": "main", "status": "completed",
+            "config": {"run": {"segments": [{"tau": 5.0, "N": 2, "beta": 0.1}]}}}
+    fig = plots.run_figure(traj, summ, ctx)
+    assert [ax.get_ylabel() for ax in fig.axes] == [
+        "h₁ [cm]", "h₂ [cm]", "h₃ [cm]", "h₄ [cm]", "v₁ [V]", "v₂ [V]", "d(x, x*)"]
+    fig = plots.simulation_figure([("main", "MPC(5,20) (main)", traj)], ctx)
+    assert [ax.get_ylabel() for ax in fig.axes] == [
+        "h₁ [cm]", "h₂ [cm]", "h₃ [cm]", "h₄ [cm]", "v₁ [V]", "v₂ [V]"]

@@ -648,9 +648,15 @@ def scaling_figure(df: pd.DataFrame, context: Mapping) -> Figure:
     return fig
 
 
+SHARED_PANEL_MAX_STATES = 2
+"""States of one unit share a panel of :func:`run_figure` up to this many (two levels, as in the
+recordings' views); more get a panel each."""
+
+
 def run_figure(traj: pd.DataFrame | None, summary: Mapping, context: Mapping) -> Figure:
-    """One closed-loop run: the states against their targets (one panel when they share a
-    unit, else one per state), the inputs, and the distance (log)."""
+    """One closed-loop run: the states against their targets (one panel when at most
+    ``SHARED_PANEL_MAX_STATES`` states share a unit, else one per state), one panel per input,
+    and the distance (log)."""
     run = summary.get("config", {}).get("run", {})
     segs = run.get("segments", [])
     title = f"{summary.get('run_id', '?')}"
@@ -660,7 +666,8 @@ def run_figure(traj: pd.DataFrame | None, summary: Mapping, context: Mapping) ->
     proc = units.process_of(context)
     xs_cols, us_cols = units.state_columns(proc), units.input_columns(proc)
     shared = units.common_unit(proc["states"])
-    state_groups = ([list(range(len(xs_cols)))] if shared is not None
+    state_groups = ([list(range(len(xs_cols)))]
+                    if shared is not None and len(xs_cols) <= SHARED_PANEL_MAX_STATES
                     else [[i] for i in range(len(xs_cols))])
     nax = len(state_groups) + len(us_cols) + 1
     fig = new_figure(4.2 / 3 * nax, width=6.0)
