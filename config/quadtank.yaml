@@ -27,11 +27,11 @@ scenario:
 scenarios:
   priced:
     x0: [8.0, 8.0, 0.976, 0.965]
-    t_end: 1200.0
-    targets: [{t: 0.0, x: [12.0, 12.0, null, null]}, {t: 400.0, x: [10.0, 14.0, null, null]},
-              {t: 800.0, x: [14.0, 10.0, null, null]}]
-    price: [{t: 0.0, p: 1.0}, {t: 30.0, p: 5.0}, {t: 150.0, p: 1.0}, {t: 430.0, p: 5.0},
-            {t: 550.0, p: 1.0}, {t: 830.0, p: 5.0}, {t: 950.0, p: 1.0}]
+    t_end: 1800.0
+    targets: [{t: 0.0, x: [12.0, 12.0, null, null]}, {t: 600.0, x: [10.0, 14.0, null, null]},
+              {t: 1200.0, x: [14.0, 10.0, null, null]}]
+    price: [{t: 0.0, p: 1.0}, {t: 30.0, p: 5.0}, {t: 150.0, p: 1.0}, {t: 630.0, p: 5.0},
+            {t: 750.0, p: 1.0}, {t: 1230.0, p: 5.0}, {t: 1350.0, p: 1.0}]
     runs: [main, baseline-short_horizon, baseline-single_timescale,
            baseline-contraction_controller, sweep]
 robustness:
