@@ -285,3 +285,14 @@ def test_constant_w_metric_contracts_the_euler_model_on_region_times_u(constant_
     G = A @ W + (tau * Bc) @ L
     Om = np.block([[Wn, G], [np.swapaxes(G, 1, 2), (1 - beta) * W]])
     assert np.linalg.eigvalsh(Om)[:, 0].min() > 0
+
+
+def test_too_large_check_grid_is_one_line_before_the_sos_solve():
+    """``synthesis.check_grid`` is per axis: 101^4 points (24 GB) are refused, not computed."""
+    from ccmpc.synthesis import dccm
+
+    p = make_process("quadtank", {}, "euler")
+    with pytest.raises(ValueError, match=r"^synthesis\.check_grid: 101\^4 = 1e8 points; "
+                                         r"at most 2e6$"):
+        dccm.synthesise(p, 10.0, 0.1, {"x": REGION.tolist()}, {**SYNTHESIS, "check_grid": 101})
+    assert dccm.check_grid_size(101, 2) == 101**2 and dccm.check_grid_size(11, 4) == 11**4

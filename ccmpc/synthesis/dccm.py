@@ -46,8 +46,8 @@ from ccmpc.processes.base import SOSRoute
 from ccmpc.synthesis.metric import SCHEMA_VERSION, Metric, load, write
 from ccmpc.synthesis.sos import SOSProgram, SOSResult
 
-__all__ = ["SCHEMA_VERSION", "Metric", "SynthesisSettings", "load", "omega_min_eig",
-           "synthesise", "write"]
+__all__ = ["MAX_CHECK_POINTS", "SCHEMA_VERSION", "Metric", "SynthesisSettings",
+           "check_grid_size", "load", "omega_min_eig", "synthesise", "write"]
 
 OBJECTIVES = ("condition_number", "L_norm")
 L_FORMS = ("polynomial", "rational")
@@ -57,6 +57,21 @@ _INFEASIBLE = ("infeasible", "infeasible_inaccurate", "unbounded", "unbounded_in
 # --------------------------------------------------------------------------------------------
 # settings
 # --------------------------------------------------------------------------------------------
+MAX_CHECK_POINTS = 2_000_000
+"""The most points of the artifact's sampled LMI check (``check_grid^n``)."""
+
+
+def check_grid_size(check_grid: int, n: int) -> int:
+    """``check_grid^n``, the sampled check's points; a one-line ``ValueError`` naming
+    ``synthesis.check_grid`` above :data:`MAX_CHECK_POINTS` (the total, not per axis)."""
+    total = int(check_grid) ** n
+    if total > MAX_CHECK_POINTS:
+        mant, exp = f"{total:.1e}".split("e")
+        raise ValueError(f"synthesis.check_grid: {check_grid}^{n} = "
+                         f"{mant.removesuffix('.0')}e{int(exp)} points; at most 2e6")
+    return total
+
+
 @dataclass(frozen=True)
 class SynthesisSettings:
     """The ``synthesis`` config slice with defaults (keys beyond the first four are optional).
@@ -463,6 +478,7 @@ def synthesise(
     if threads is not None and "max_threads" not in s.solver:
         s = replace(s, solver={**s.solver, "max_threads": int(threads)})
     box = _check_inputs(process, tau, beta, region)
+    check_grid_size(s.check_grid, int(process.n))
     tau, beta = float(tau), float(beta)
     lo, hi = box[:, 0], box[:, 1]
     route = process.sos_route(tau, box)

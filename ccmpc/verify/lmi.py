@@ -20,9 +20,13 @@ from ccmpc.processes.base import Process
 from ccmpc.verify.common import as_box, batch_dynamics, inside
 
 __all__ = [
-    "LMIResult", "MetricBatch", "check_lmi", "grid_axes", "lmi_min_eigenvalues",
-    "numpy_casadi_discrepancy", "omega", "sample_lmi_points",
+    "MAX_GRID_POINTS", "LMIResult", "MetricBatch", "check_grid_size", "check_lmi", "grid_axes",
+    "lmi_min_eigenvalues", "numpy_casadi_discrepancy", "omega", "sample_lmi_points",
 ]
+
+MAX_GRID_POINTS = 2_000_000
+"""The most points of the LMI check's grid (``grid^n`` states times ``lmi_inputs^m`` inputs);
+each holds a few ``2n x 2n`` matrices in memory at once."""
 
 
 if TYPE_CHECKING:
@@ -83,6 +87,22 @@ def omega(W: np.ndarray, W_next: np.ndarray, A: np.ndarray, B: np.ndarray, L: np
     return 0.5 * (out + np.swapaxes(out, 1, 2))
 
 
+def _sci(v: float) -> str:
+    """``3.2e7`` for 32000000 (two significant digits, no ``+0`` in the exponent)."""
+    mant, exp = f"{v:.1e}".split("e")
+    return f"{mant.removesuffix('.0')}e{int(exp)}"
+
+
+def check_grid_size(grid: int, n: int, lmi_inputs: int, m: int) -> int:
+    """The LMI grid's number of points, ``grid^n lmi_inputs^m``; a one-line ``ValueError``
+    naming ``verification.grid`` above :data:`MAX_GRID_POINTS` (the total, not per axis)."""
+    total = int(grid) ** n * int(lmi_inputs) ** m
+    if total > MAX_GRID_POINTS:
+        raise ValueError(f"verification.grid: {grid}^{n} states x {lmi_inputs}^{m} inputs = "
+                         f"{_sci(total)} points; at most {_sci(MAX_GRID_POINTS)}")
+    return total
+
+
 def grid_axes(region: np.ndarray, grid: int) -> list[np.ndarray]:
     """The ``grid`` values per state axis of the region (bounds included)."""
     return [np.linspace(lo, hi, grid) for lo, hi in region]
@@ -93,9 +113,11 @@ def sample_lmi_points(region: Any, u_bounds: Any, settings: Settings,
     """Points of ``region x U``: the state grid times ``lmi_inputs`` inputs, then random points.
 
     Returns ``(X (N, n), U (N, m), n_grid)`` with the first ``n_grid = grid^n lmi_inputs^m``
-    rows the grid (state-major: the inputs of one state are consecutive).
+    rows the grid (state-major: the inputs of one state are consecutive); a one-line
+    ``ValueError`` if that grid is too large (:func:`check_grid_size`).
     """
     region, u_bounds = as_box(region, "region"), as_box(u_bounds, "u_bounds")
+    check_grid_size(settings.grid, region.shape[0], settings.lmi_inputs, u_bounds.shape[0])
     axes = grid_axes(region, settings.grid)
     states = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
     u_axes = [np.linspace(lo, hi, settings.lmi_inputs) for lo, hi in u_bounds]
