@@ -289,6 +289,36 @@ def test_admissible_inputs_keep_the_next_state_in_X(tanks):
                                     xb) is None
 
 
+
+def test_scalar_search_numbers_are_unchanged_by_the_multi_input_search(tanks):
+    """m = 1 bit for bit: numbers written from the code before m >= 2 was searched (a46d1a3),
+    a state-dependent metric, the contraction controller and state bounds cutting into U."""
+    res = verify.check_feasibility(PolyMetric(W_CERT, L_CERT), tanks, REGION, U_BOUNDS, SMALL,
+                                   x_bounds=[[0.0, 8.0], [0.0, 10.0]])
+    P = res.pairs
+    assert list(P) == verify.PAIR_COLUMNS
+    assert res.fraction_feasible == 0.2
+    assert res.worst_margin == pytest.approx(-1.1732703068647403, rel=1e-13)
+    assert res.state_bounds["fraction_admissible"] == 0.675
+    assert res.state_bounds["worst_margin_in_X_admissible"] == pytest.approx(
+        -1.055261941155834, rel=1e-13)
+    expected = {"u_min": 134.15143386786363, "d_next_min": 106.68794193339801,
+                "d_next_ctrl": 106.69430076129068, "d_next_unsat": 78.42976664683371,
+                "d_next_min_in_X": 71.39819463017568, "u_grid_best": 10.0, "n_solves": 372.0,
+                "u_ctrl": 136.5995007505691}
+    for col, total in expected.items():
+        v = np.asarray(P[col], float)
+        assert float(v[np.isfinite(v)].sum()) == pytest.approx(total, rel=1e-13), col
+    assert P["u_min"][:4].tolist() == pytest.approx([0.0, 1.2953767991032483, 0.0, 0.0],
+                                                    rel=1e-13, abs=0)
+    v = P["d_next_min_in_X"]
+    cut = np.isfinite(v) & (v != P["d_next_min"])  # the one interval-restricted search
+    assert v[cut].tolist() == pytest.approx([2.209494478104341], rel=1e-13)
+    assert res.search["mean_solves_per_pair"] == 9.3
+    assert res.grid_check["max_improvement"] == 0.0
+    assert "u_grid_per_axis" not in res.grid_check and "pairs_not_at_kkt" not in res.search
+    assert "method" not in res.state_bounds
+
 # --- the CSTR: the verification is process-agnostic -----------------------------------------
 CSTR_REGION = [[0.2, 0.8], [330.0, 370.0]]
 CSTR_X_BOUNDS = [[0.0, 1.0], [300.0, 400.0]]
@@ -356,10 +386,15 @@ def test_cstr_verify_runs_with_generic_columns_units_and_figure():
     assert "min" in fig.get_suptitle()
 
 
-def test_pair_columns_are_generic_in_n():
+def test_pair_columns_are_generic_in_n_and_m():
     cols = verify.pair_columns(3)
     assert cols[:6] == ["x1", "x2", "x3", "xs1", "xs2", "xs3"]
     assert {"x_next1", "x_next2", "x_next3"} <= set(cols)
-    assert verify.pair_columns(2) == verify.PAIR_COLUMNS
+    assert verify.pair_columns(2) == verify.PAIR_COLUMNS == verify.pair_columns(2, 1)
+    inputs = ("u_star", "u_min", "u_ctrl", "u_ctrl_unsat", "u_grid_best")
+    assert set(inputs) <= set(cols)
+    # m >= 2: each input column becomes one per input, in place (u_star -> u_star1, u_star2)
+    assert verify.pair_columns(3, 2) == [
+        c for col in cols for c in ([f"{col}1", f"{col}2"] if col in inputs else [col])]
     with pytest.raises(ValueError, match="metric has n = 3"):
         verify.check_dimensions(SimpleNamespace(n=3, m=1, source="metric"), CSTR())

@@ -10,7 +10,8 @@ counterexample.
 * :mod:`ccmpc.verify.lmi`: the LMI (tractable_con) and the metric bounds ``m_lo <= M <= m_hi``
   at grid and random points of ``region x U`` (:func:`check_lmi`);
 * :mod:`ccmpc.verify.feasibility`: ``min_{u in U} d(F(x, u), x*)`` on pairs ``(x, x*)``, and the
-  contraction controller (ctl int taus) (:func:`check_feasibility`);
+  contraction controller (ctl int taus) (:func:`check_feasibility`); the search over ``m >= 2``
+  inputs is :mod:`ccmpc.verify.input_search`;
 * this module: :class:`Settings`, :func:`verify` (both checks, the verdict and the findings).
   The figure is :mod:`ccmpc.report.verification_figure`.
 """
@@ -40,14 +41,22 @@ from ccmpc.verify.feasibility import (
     admissible_inputs,
     check_feasibility,
     default_controller,
+    input_names,
     minimise_next_distance,
     pair_columns,
     pairs_frame,
     sample_pairs,
 )
+from ccmpc.verify.input_search import (
+    InputPolytope,
+    admissible_polytope,
+    minimise_over_box,
+    minimise_over_polytope,
+)
 from ccmpc.verify.lmi import (
     LMIResult,
     MetricBatch,
+    check_grid_size,
     check_lmi,
     grid_axes,
     lmi_min_eigenvalues,
@@ -58,12 +67,13 @@ from ccmpc.verify.lmi import (
 
 __all__ = [
     "BOOLEAN_COLUMNS", "MARGIN_RTOL", "PAIR_COLUMNS", "BoxGeodesicSolver", "FeasibilityResult",
-    "LMIResult", "MetricBatch", "MultiStartDistance", "NextDistance", "Settings",
-    "admissible_inputs", "as_box", "batch_dynamics", "check_dimensions", "check_feasibility",
-    "check_lmi", "default_controller", "findings", "grid_axes", "lmi_min_eigenvalues",
-    "make_geodesic_solver", "minimise_next_distance", "multistart_solve",
-    "numpy_casadi_discrepancy", "omega", "pair_columns", "pairs_frame", "sample_lmi_points",
-    "sample_pairs", "verdict", "verify",
+    "InputPolytope", "LMIResult", "MetricBatch", "MultiStartDistance", "NextDistance",
+    "Settings", "admissible_inputs", "admissible_polytope", "as_box", "batch_dynamics",
+    "check_dimensions", "check_feasibility", "check_grid_size", "check_lmi",
+    "default_controller", "findings", "grid_axes", "input_names", "lmi_min_eigenvalues",
+    "make_geodesic_solver", "minimise_next_distance", "minimise_over_box",
+    "minimise_over_polytope", "multistart_solve", "numpy_casadi_discrepancy", "omega",
+    "pair_columns", "pairs_frame", "sample_lmi_points", "sample_pairs", "verdict", "verify",
 ]
 
 MARGIN_RTOL = 1e-3

@@ -14,10 +14,13 @@ gives the free distance. A sample of margins is recomputed at a higher degree (`
 The search over a scalar ``u``: ``phi(u) = d(F(x, u), x*)^2`` is minimised over ``U`` by a
 safeguarded projected Newton iteration with the exact derivative from the envelope theorem,
 ``dphi/du = (dE/dx)(z*, x+, x*) dF/du``, a secant curvature, a bracket shrunk by the sign of
-``phi'`` and bisection for steps that leave it, stopped at a KKT point. Unimodality is not assumed
-blindly: the pairs with the smallest margins and as many random ones are re-searched by brute force
-over ``u_grid`` inputs, and the largest improvement the grid found is reported
-(``grid_check.max_improvement``). ``m > 1`` inputs raise ``NotImplementedError``.
+``phi'`` and bisection for steps that leave it, stopped at a KKT point. For ``m >= 2`` inputs the
+same ``phi`` and gradient feed a projected quasi-Newton method over the box ``U`` and, for the
+state-bounded search, over the polytope ``{u in U : F(x, u) in X}``
+(:mod:`ccmpc.verify.input_search`). Unimodality is not assumed blindly: the pairs with the
+smallest margins and as many random ones are re-searched by brute force over ``u_grid`` inputs
+(a tensor grid of ``k^m >= u_grid`` inputs for ``m >= 2``, visited in snake order), and the
+largest improvement the grid found is reported (``grid_check.max_improvement``).
 """
 
 from __future__ import annotations
@@ -34,10 +37,18 @@ import numpy as np
 from ccmpc.geodesic import DEFAULT_DEGREE, GeodesicResult, MultiStartDistance
 from ccmpc.processes.base import Process
 from ccmpc.verify.common import as_box, batch_dynamics, inside, nanmean
+from ccmpc.verify.input_search import (
+    admissible_polytope,
+    grid_per_axis,
+    minimise_over_box,
+    minimise_over_polytope,
+    tensor_grid,
+)
 
 __all__ = [
     "BOOLEAN_COLUMNS", "FeasibilityResult", "NextDistance", "PAIR_COLUMNS", "admissible_inputs",
-    "check_feasibility", "default_controller", "minimise_next_distance", "pair_columns",
+    "check_feasibility", "default_controller", "input_names", "minimise_next_distance",
+    "pair_columns",
     "pairs_frame", "sample_pairs", "visiting_order",
 ]
 
@@ -53,27 +64,40 @@ BOOLEAN_COLUMNS = ("feasible", "next_in_bounds", "next_in_region", "saturated", 
 """Per-pair columns holding 0/1 (NaN where not computed)."""
 
 
-def pair_columns(n: int) -> list[str]:
-    """Columns of the per-pair table (``feasibility.pairs``) for ``n`` states.
+def input_names(prefix: str, m: int) -> list[str]:
+    """``prefix`` for one input, else ``prefix1 .. prefixm`` (as the trajectory's ``u``,
+    ``u1 .. um``, :func:`ccmpc.simulation.columns.input_columns`)."""
+    return [prefix] if m == 1 else [f"{prefix}{j + 1}" for j in range(m)]
+
+
+def pair_columns(n: int, m: int = 1) -> list[str]:
+    """Columns of the per-pair table (``feasibility.pairs``) for ``n`` states, ``m`` inputs.
 
     ``x1..xn`` (the state), ``xs1..xsn`` (the target ``x*``), ``x_next1..x_nextn`` (``x+`` at the
-    minimising ``u``), then scalars; booleans as 0/1 (:data:`BOOLEAN_COLUMNS`).
+    minimising ``u``), the inputs ``u_star``, ``u_min``, ``u_ctrl``, ``u_ctrl_unsat``,
+    ``u_grid_best`` (``u_star1..u_starm`` etc. for ``m >= 2``), then scalars; booleans as 0/1
+    (:data:`BOOLEAN_COLUMNS`).
     """
     def vec(prefix: str) -> list[str]:
         return [f"{prefix}{i + 1}" for i in range(n)]
 
+    def inp(prefix: str) -> list[str]:
+        return input_names(prefix, m)
+
     return [
-        *vec("x"), *vec("xs"), "u_star", "d", "u_min", "d_next_min", "ratio_min", "margin",
-        "feasible", *vec("x_next"), "next_in_bounds", "next_in_region", "u_ctrl",
-        "u_ctrl_unsat", "saturated", "d_controller", "ctrl_geodesic_leaves_region",
-        "d_next_ctrl", "ratio_ctrl", "ctrl_feasible", "d_next_unsat", "unsat_feasible",
-        "n_solves", "converged", "grid_checked", "u_grid_best", "d_next_grid", "admissible",
-        "d_next_min_in_X", "margin_in_X", "feasible_in_X",
+        *vec("x"), *vec("xs"), *inp("u_star"), "d", *inp("u_min"), "d_next_min", "ratio_min",
+        "margin", "feasible", *vec("x_next"), "next_in_bounds", "next_in_region",
+        *inp("u_ctrl"), *inp("u_ctrl_unsat"), "saturated", "d_controller",
+        "ctrl_geodesic_leaves_region", "d_next_ctrl", "ratio_ctrl", "ctrl_feasible",
+        "d_next_unsat", "unsat_feasible", "n_solves", "converged", "grid_checked",
+        *inp("u_grid_best"), "d_next_grid", "admissible", "d_next_min_in_X", "margin_in_X",
+        "feasible_in_X",
     ]
 
 
 PAIR_COLUMNS = pair_columns(2)
-"""The per-pair columns of a two-state process (:func:`pair_columns` for any ``n``)."""
+"""The per-pair columns of a two-state, one-input process (:func:`pair_columns` for any
+``n``, ``m``)."""
 
 
 def _count(n: int) -> str:
@@ -146,22 +170,30 @@ class NextDistance:
         """Newton runs of the geodesic solvers so far."""
         return self.geo.n_solves
 
-    def __call__(self, x: np.ndarray, u: float, x_star: np.ndarray, fresh: bool = False,
-                 hint: GeodesicResult | None = None) -> tuple[float, float, dict]:
-        """``(phi, dphi/du, info)`` at ``u``; ``fresh`` starts a new continuation (``hint``:
-        see :meth:`~ccmpc.geodesic.MultiStartDistance.fresh`)."""
-        xn, _, B = batch_dynamics(self.process, x[None], np.array([[u]]), self.tau)
-        xn, B = xn[0], B[0, :, 0]
+    def __call__(self, x: np.ndarray, u: float | np.ndarray, x_star: np.ndarray,
+                 fresh: bool = False, hint: GeodesicResult | None = None
+                 ) -> tuple[float, float | np.ndarray, dict]:
+        """``(phi, dphi/du, info)`` at ``u`` (a float for ``m = 1``, else ``(m,)``, the
+        gradient likewise); ``fresh`` starts a new continuation (``hint``: see
+        :meth:`~ccmpc.geodesic.MultiStartDistance.fresh`)."""
+        m = self.process.m
+        U = np.array([[u]]) if m == 1 else np.asarray(u, float).reshape(1, m)
+        xn, _, B = batch_dynamics(self.process, x[None], U, self.tau)
+        xn, B = xn[0], (B[0, :, 0] if m == 1 else B[0])
         res = self.geo.fresh(xn, x_star, hint) if fresh else self.geo.follow(xn, x_star)
-        g = 0.0
+        g: float | np.ndarray = 0.0 if m == 1 else np.zeros(m)
         if res.distance > 0:
             dEdx = np.array(self._grad(res.path[1:-1].ravel(), xn, x_star)).ravel()
-            g = float(dEdx @ B)
+            g = float(dEdx @ B) if m == 1 else dEdx @ B
         return float(res.energy), g, {"x_next": xn, "B": B, "converged": bool(res.converged)}
 
-    def curvature(self, x_next: np.ndarray, B: np.ndarray) -> float:
-        """``2 B^T M(x+) B``: ``phi''`` for a constant metric (``x+`` affine in ``u``)."""
-        return float(2.0 * B @ np.asarray(self.metric.M(x_next), float) @ B)
+    def curvature(self, x_next: np.ndarray, B: np.ndarray) -> float | np.ndarray:
+        """``2 B^T M(x+) B``: ``phi''`` for a constant metric (``x+`` affine in ``u``); a float
+        for ``m = 1``, else the Gauss-Newton ``(m, m)`` Hessian."""
+        M = np.asarray(self.metric.M(x_next), float)
+        if B.ndim == 1:
+            return float(2.0 * B @ M @ B)
+        return 2.0 * B.T @ M @ B
 
 
 def minimise_next_distance(phi: NextDistance, x: np.ndarray, x_star: np.ndarray, lo: float,
@@ -279,11 +311,12 @@ class FeasibilityResult:
         return out
 
 
-def pairs_frame(feas: FeasibilityResult, n: int) -> pd.DataFrame:
-    """The per-pair table as a DataFrame (booleans and counts as nullable ``Int64``)."""
+def pairs_frame(feas: FeasibilityResult, n: int, m: int = 1) -> pd.DataFrame:
+    """The per-pair table as a DataFrame (booleans and counts as nullable ``Int64``), columns
+    :func:`pair_columns` ``(n, m)``."""
     import pandas as pd
 
-    frame = pd.DataFrame(feas.pairs, columns=pair_columns(n))
+    frame = pd.DataFrame(feas.pairs, columns=pair_columns(n, m))
     for col in (*BOOLEAN_COLUMNS, "n_solves"):
         frame[col] = frame[col].astype("Int64")
     return frame
@@ -312,52 +345,118 @@ def default_controller(metric: Any, process: Process, u_bounds: Any,
                                  n=process.n, degree=degree or DEFAULT_DEGREE, box=box)
 
 
+def _input(v: Any, m: int) -> float | np.ndarray:
+    """An input as the searches take it: a float for ``m = 1``, else an ``(m,)`` array."""
+    a = np.asarray(v, float)
+    return float(a.ravel()[0]) if m == 1 else a.reshape(m).copy()
+
+
+def _clip(v: Any, lo: Any, hi: Any, m: int) -> float | np.ndarray:
+    """``v`` clipped to ``U`` (a float for ``m = 1``)."""
+    return float(np.clip(v, lo, hi)) if m == 1 else np.clip(np.asarray(v, float), lo, hi)
+
+
+def _put(cols: dict, prefix: str, i: int, v: Any, m: int) -> None:
+    """Write input ``v`` to row ``i`` of the columns :func:`input_names` ``(prefix, m)``."""
+    if m == 1:
+        cols[prefix][i] = v
+    else:
+        for j, name in enumerate(input_names(prefix, m)):
+            cols[name][i] = v[j]
+
+
+def _search(phi: NextDistance, x: np.ndarray, xs: np.ndarray, lo: Any, hi: Any, u0: Any,
+            u_tol: Any, settings: Settings, hint: GeodesicResult) -> dict:
+    """``min_{u in U} d(F(x, u), x*)``: :func:`minimise_next_distance` for ``m = 1``,
+    :func:`~ccmpc.verify.input_search.minimise_over_box` otherwise."""
+    if np.ndim(lo) == 0:
+        return minimise_next_distance(phi, x, xs, lo, hi, u0, u_tol, settings.max_iter,
+                                      confirm=settings.confirm, hint=hint)
+    return minimise_over_box(phi, x, xs, lo, hi, u0, u_tol, settings.max_iter,
+                             confirm=settings.confirm, hint=hint)
+
+
+def _search_in_X(phi: NextDistance, x: np.ndarray, xs: np.ndarray, lo: Any, hi: Any,
+                 x_box: np.ndarray, res: dict, u_tol: Any, settings: Settings,
+                 hint: GeodesicResult) -> tuple[float, float]:
+    """``(admissible, min d+)`` with ``u`` restricted to ``{u in U : F(x, u) in X}`` (the MPC's
+    state bounds), NaN if not computed, ``inf`` if empty; the search starts from the
+    unrestricted minimiser ``res["u"]`` and is skipped when that one is admissible."""
+    process, tau = phi.process, phi.tau
+    if np.ndim(lo) == 0:  # an interval (admissible_inputs)
+        adm = admissible_inputs(process, x, tau, lo, hi, x_box)
+        if adm is None:
+            return np.nan, np.nan
+        if adm[0] > adm[1]:
+            return 0.0, np.inf
+        if adm[0] <= res["u"] <= adm[1]:
+            return 1.0, res["distance"]
+        res_x = minimise_next_distance(phi, x, xs, adm[0], adm[1],
+                                       float(np.clip(res["u"], *adm)), u_tol,
+                                       settings.max_iter, confirm=settings.confirm, hint=hint)
+        return 1.0, res_x["distance"]
+    poly = admissible_polytope(process, x, tau, lo, hi, x_box)
+    if poly is None:
+        return np.nan, np.nan
+    if not poly.nonempty():
+        return 0.0, np.inf
+    if poly.contains(res["u"]):
+        return 1.0, res["distance"]
+    res_x = minimise_over_polytope(phi, x, xs, poly, res["u"], u_tol, settings.max_iter,
+                                   confirm=settings.confirm, hint=hint)
+    return 1.0, res_x["distance"]
+
+
 def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
                       settings: Settings, x_bounds: Any | None = None, controller: Any = "auto",
                       tau: float | None = None, beta: float | None = None) -> FeasibilityResult:
     """Is (shrinking_Rdist) feasible with ``u`` in ``U`` at sampled pairs ``(x, x*)``?
 
-    For each pair: ``d = d(x, x*)``; ``min_u d(F(x, u), x*)`` (:func:`minimise_next_distance`);
-    the controller's saturated ``u`` and unsaturated ``u`` and the distances they reach.
-    ``margin = sqrt(1 - beta) d - min_u d+`` (negative: infeasible). ``controller`` is an object
-    with ``.control(x, x_star)`` returning ``.u, .u_unsat, .saturated``; ``"auto"`` builds the
-    contraction controller if ``ccmpc.controllers`` exists; ``None`` skips it.
+    For each pair: ``d = d(x, x*)``; ``min_u d(F(x, u), x*)`` (:func:`minimise_next_distance`
+    for ``m = 1``, :func:`~ccmpc.verify.input_search.minimise_over_box` for ``m >= 2``), also
+    with ``x+`` kept in ``X``; the controller's saturated ``u`` and unsaturated ``u`` and the
+    distances they reach. ``margin = sqrt(1 - beta) d - min_u d+`` (negative: infeasible).
+    ``controller`` is an object with ``.control(x, x_star)`` returning ``.u, .u_unsat,
+    .saturated``; ``"auto"`` builds the contraction controller if ``ccmpc.controllers`` exists;
+    ``None`` skips it.
     """
     tau = float(metric.tau if tau is None else tau)
     beta = float(metric.beta if beta is None else beta)
-    if process.m != 1:
-        raise NotImplementedError("the u search handles scalar inputs only (m = 1)")
     if settings.geodesic_box not in ("region", "none"):
         raise ValueError(f"geodesic_box must be 'region' or 'none', got {settings.geodesic_box!r}")
-    n = process.n
+    n, m = process.n, process.m
     region_a, u_box = as_box(region, "region"), as_box(u_bounds, "u_bounds")
     x_box = as_box(x_bounds, "x_bounds") if x_bounds is not None else region_a
-    lo, hi = float(u_box[0, 0]), float(u_box[0, 1])
+    if m == 1:
+        lo, hi = float(u_box[0, 0]), float(u_box[0, 1])
+    else:
+        lo, hi = u_box[:, 0].copy(), u_box[:, 1].copy()
     rate = math.sqrt(1.0 - beta)
-    u_tol = 1e-4 * (hi - lo) / (settings.u_grid - 1)
+    u_tol = 1e-4 * (hi - lo) / (settings.u_grid - 1)  # per input for m >= 2
     if isinstance(controller, str) and controller == "auto":
         controller = default_controller(metric, process, u_box, settings.geodesic_degree,
                                         region_a if settings.geodesic_box == "region" else None)
     rng = np.random.default_rng(settings.seed + 1)
     X, Xs, Us = sample_pairs(process, region_a, u_box, settings.pairs, rng)
     P = X.shape[0]
-    cols: dict[str, np.ndarray] = {c: np.full(P, np.nan) for c in pair_columns(n)}
+    cols: dict[str, np.ndarray] = {c: np.full(P, np.nan) for c in pair_columns(n, m)}
     for j in range(n):
         cols[f"x{j + 1}"], cols[f"xs{j + 1}"] = X[:, j], Xs[:, j]
-    cols["u_star"] = Us[:, 0]
+    for j, name in enumerate(input_names("u_star", m)):
+        cols[name] = Us[:, j]
 
     box = region_a if settings.geodesic_box == "region" else None
     dist = MultiStartDistance(metric, n, settings.geodesic_degree, box)
     phi = NextDistance(metric, process, tau, settings.geodesic_degree, box)
     t0 = time.perf_counter()
     t_ctrl = 0.0
-    n_unconv = 0
+    n_unconv = n_not_kkt = 0
     for i in visiting_order(X, Xs, region_a):
         x, xs = X[i], Xs[i]
         n0 = phi.n_solves + dist.n_solves
         r0 = dist.fresh(x, xs)
         d0, conv = r0.distance, bool(r0.converged)
-        u0 = float(np.clip(Us[i, 0], lo, hi))
+        u0 = _clip(Us[i, 0] if m == 1 else Us[i], lo, hi, m)
         if controller is not None:
             tc = time.perf_counter()
             c = controller.control(x, xs)
@@ -369,38 +468,27 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
             if geo is not None:
                 cols["ctrl_geodesic_leaves_region"][i] = float(
                     not np.all(inside(np.asarray(geo.path), region_a, tol=1e-9)))
-            u_c = float(np.asarray(c.u, float).ravel()[0])
-            u_un = float(np.asarray(c.u_unsat, float).ravel()[0])
-            cols["u_ctrl"][i], cols["u_ctrl_unsat"][i] = u_c, u_un
+            u_c, u_un = _input(c.u, m), _input(c.u_unsat, m)
+            _put(cols, "u_ctrl", i, u_c, m)
+            _put(cols, "u_ctrl_unsat", i, u_un, m)
             cols["saturated"][i] = float(bool(c.saturated))
-            u0 = float(np.clip(u_c, lo, hi))
-        res = minimise_next_distance(phi, x, xs, lo, hi, u0, u_tol, settings.max_iter,
-                                     confirm=settings.confirm, hint=r0)
+            u0 = _clip(u_c, lo, hi, m)
+        res = _search(phi, x, xs, lo, hi, u0, u_tol, settings, r0)
         conv &= res["converged"]
-        # the same search restricted to the inputs whose x+ stays in X (the MPC's state bounds)
-        adm = admissible_inputs(process, x, tau, lo, hi, x_box)
-        if adm is not None:
-            cols["admissible"][i] = float(adm[0] <= adm[1])
-            if adm[0] > adm[1]:
-                cols["d_next_min_in_X"][i] = np.inf
-            elif adm[0] <= res["u"] <= adm[1]:
-                cols["d_next_min_in_X"][i] = res["distance"]
-            else:
-                res_x = minimise_next_distance(phi, x, xs, adm[0], adm[1],
-                                               float(np.clip(res["u"], *adm)), u_tol,
-                                               settings.max_iter, confirm=settings.confirm,
-                                               hint=r0)
-                cols["d_next_min_in_X"][i] = res_x["distance"]
+        n_not_kkt += not res.get("kkt", True)
+        cols["admissible"][i], cols["d_next_min_in_X"][i] = _search_in_X(
+            phi, x, xs, lo, hi, x_box, res, u_tol, settings, r0)
         if controller is not None:
-            E_c = res["cache"][u0][0] if u0 in res["cache"] else phi(x, u0, xs, fresh=True)[0]
+            key = u0 if m == 1 else tuple(float(v) for v in u0)
+            E_c = res["cache"][key][0] if key in res["cache"] else phi(x, u0, xs, fresh=True)[0]
             cols["d_next_ctrl"][i] = math.sqrt(max(E_c, 0.0))
-            if u_un == u0:
+            if np.array_equal(u_un, u0):
                 cols["d_next_unsat"][i] = cols["d_next_ctrl"][i]
             else:
-                xn_un = batch_dynamics(process, x[None], np.array([[u_un]]), tau)[0][0]
+                xn_un = batch_dynamics(process, x[None], np.reshape(u_un, (1, m)), tau)[0][0]
                 cols["d_next_unsat"][i] = phi.geo.follow(xn_un, xs).distance
         cols["d"][i] = d0
-        cols["u_min"][i] = res["u"]
+        _put(cols, "u_min", i, res["u"], m)
         cols["d_next_min"][i] = res["distance"]
         for j in range(n):
             cols[f"x_next{j + 1}"][i] = res["x_next"][j]
@@ -426,24 +514,27 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
             cols["unsat_feasible"] = (cols["d_next_unsat"] <= rate * d + tol).astype(float)
 
     # Brute-force cross-check of the u search on the worst and on random pairs: all u_grid
-    # inputs, by continuation in both directions (fresh at each sweep's start), the lower
-    # energy per u.
+    # inputs (m >= 2: a tensor grid of k^m >= u_grid inputs in snake order), by continuation in
+    # both directions (fresh at each sweep's start), the lower energy per u.
     cols["grid_checked"] = np.zeros(P)
     n_check = min(settings.check_pairs, P)
     worst_idx = list(np.argsort(cols["margin"])[:n_check])
     rest = np.setdiff1d(np.arange(P), worst_idx)
     rand_idx = list(rng.choice(rest, size=min(n_check, rest.size), replace=False))
-    u_all = np.linspace(lo, hi, settings.u_grid)
+    k_axis = grid_per_axis(settings.u_grid, m) if m > 1 else settings.u_grid
+    u_all = np.linspace(lo, hi, settings.u_grid) if m == 1 else tensor_grid(lo, hi, k_axis)
+    n_all = u_all.shape[0]
     improvements = []
     t1 = time.perf_counter()
     for i in worst_idx + rand_idx:
-        E = np.full(u_all.size, np.inf)
-        for sweep in (range(u_all.size), range(u_all.size - 1, -1, -1)):
+        E = np.full(n_all, np.inf)
+        for sweep in (range(n_all), range(n_all - 1, -1, -1)):
             for n_u, j in enumerate(sweep):
-                E[j] = min(E[j], phi(X[i], float(u_all[j]), Xs[i], fresh=n_u == 0)[0])
+                u_j = float(u_all[j]) if m == 1 else u_all[j]
+                E[j] = min(E[j], phi(X[i], u_j, Xs[i], fresh=n_u == 0)[0])
         j = int(np.argmin(E))
         cols["grid_checked"][i] = 1.0
-        cols["u_grid_best"][i] = u_all[j]
+        _put(cols, "u_grid_best", i, u_all[j], m)
         cols["d_next_grid"][i] = math.sqrt(max(E[j], 0.0))
         improvements.append(cols["d_next_min"][i] - cols["d_next_grid"][i])
     t_check = time.perf_counter() - t1
@@ -481,7 +572,35 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
             time_s=t_ctrl,
         )
     worst_keys = ([f"x{j + 1}" for j in range(n)] + [f"xs{j + 1}" for j in range(n)]
-                  + ["d", "u_min", "d_next_min", "ratio_min", "margin"])
+                  + ["d", *input_names("u_min", m), "d_next_min", "ratio_min", "margin"])
+    grid_check = {"n_pairs": len(improvements), "u_grid": settings.u_grid,
+                  "max_improvement": float(max(improvements)) if improvements else None,
+                  "time_s": t_check}
+    search = {"method": "safeguarded projected Newton on d(F(x,u),x*)^2 over U",
+              "u_tol": u_tol, "mean_solves_per_pair": float(np.mean(cols["n_solves"])),
+              "max_solves_per_pair": int(np.max(cols["n_solves"])),
+              "pairs_with_unconverged_geodesic": int(n_unconv),
+              "geodesic_degree": settings.geodesic_degree,
+              "geodesic_box": settings.geodesic_box, "time_s": t_search}
+    state_bounds = {
+        "computed": bool(not np.all(np.isnan(cols["admissible"]))),
+        "fraction_admissible": nanmean(cols["admissible"]),
+        "fraction_feasible_in_X": nanmean(cols["feasible_in_X"]),
+        "worst_margin_in_X_admissible": (
+            float(np.min(cols["margin_in_X"][cols["admissible"] == 1]))
+            if np.any(cols["admissible"] == 1) else None),
+        "note": "u restricted to {u in U : F(x, u) in X}; not admissible: x+ leaves X for "
+                "every u in U, so no input is feasible for the MPC whatever the metric",
+    }
+    if m > 1:
+        grid_check.update(u_grid_per_axis=k_axis, n_inputs=int(n_all),
+                          order="tensor grid over U, snake (boustrophedon) order, both ways")
+        search.update(method=("projected quasi-Newton (BFGS on the free inputs, Armijo along "
+                              "the projected path) on d(F(x,u),x*)^2 over the box U"),
+                      u_tol=u_tol.tolist(), pairs_not_at_kkt=int(n_not_kkt))
+        state_bounds["method"] = ("the polytope {u in U : f + B u in X}: non-empty by an LP "
+                                  "(Chebyshev centre); searched by projected quasi-Newton with "
+                                  "QP projections onto it")
     return FeasibilityResult(
         n_pairs=P,
         beta=beta,
@@ -494,20 +613,9 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
         worst_ratio=float(np.max(cols["ratio_min"])),
         median_ratio=float(np.median(cols["ratio_min"])),
         fraction_next_in_bounds=float(np.mean(cols["next_in_bounds"])),
-        state_bounds={
-            "computed": bool(not np.all(np.isnan(cols["admissible"]))),
-            "fraction_admissible": nanmean(cols["admissible"]),
-            "fraction_feasible_in_X": nanmean(cols["feasible_in_X"]),
-            "worst_margin_in_X_admissible": (
-                float(np.min(cols["margin_in_X"][cols["admissible"] == 1]))
-                if np.any(cols["admissible"] == 1) else None),
-            "note": "u restricted to {u in U : F(x, u) in X}; not admissible: x+ leaves X for "
-                    "every u in U, so no input is feasible for the MPC whatever the metric",
-        },
+        state_bounds=state_bounds,
         controller=ctrl,
-        grid_check={"n_pairs": len(improvements), "u_grid": settings.u_grid,
-                    "max_improvement": float(max(improvements)) if improvements else None,
-                    "time_s": t_check},
+        grid_check=grid_check,
         geodesic_check={"n_pairs": len(geo_idx), "degree": settings.check_degree,
                         "starts": (f"warm, line, {_count(n)} L-shaped paths"
                                    if box is not None else "warm, line"),
@@ -515,11 +623,6 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
                         "feasibility_flips": int(flips),
                         "max_relative_d_overestimate": float(max(d_drop)) if d_drop else None,
                         "time_s": t_geo},
-        search={"method": "safeguarded projected Newton on d(F(x,u),x*)^2 over U",
-                "u_tol": u_tol, "mean_solves_per_pair": float(np.mean(cols["n_solves"])),
-                "max_solves_per_pair": int(np.max(cols["n_solves"])),
-                "pairs_with_unconverged_geodesic": int(n_unconv),
-                "geodesic_degree": settings.geodesic_degree,
-                "geodesic_box": settings.geodesic_box, "time_s": t_search},
+        search=search,
         pairs=cols,
     )

@@ -61,6 +61,7 @@ try:
     metric = metric_io.load(metric_path)
     process = make_process(plant["model"], plant["params"], plant.get("discretisation", "euler"))
     verify.check_dimensions(metric, process)
+    verify.check_grid_size(settings.grid, process.n, settings.lmi_inputs, process.m)
 except ValueError as err:  # a malformed artifact or plant: one line naming the file / field
     fail(err)
 meta_metric = {"file": metric_path.name, "status": metric.status,
@@ -80,7 +81,7 @@ if not metric.certified:
     summary = {"status": "not_verified", "tau": tau, "beta": beta, "metric": meta_metric,
                "synthesis_status": metric.status, "reason": metric.reason,
                "config": config_used, "code": code, "time_s": time.perf_counter() - t_start}
-    write_pairs(pd.DataFrame(columns=verify.pair_columns(process.n)))
+    write_pairs(pd.DataFrame(columns=verify.pair_columns(process.n, process.m)))
     plots.save_figure(figure.not_verified_figure(tau, beta, metric.status, metric.reason,
                                                  process.time_unit), out_png, fig_meta)
     io.write_json_atomic(out_json, summary)
@@ -117,6 +118,6 @@ if "model_error" in metric.doc and samples > 0:  # the bound against fresh plant
              summary["model_error"]["worst_ratio"], summary["model_error"]["exceeded"])
 plots.save_figure(figure.verification_figure(lmi, feas, process, tau, beta), out_png, fig_meta)
 summary["time_s"]["script"] = time.perf_counter() - t_start
-write_pairs(verify.pairs_frame(feas, process.n))
+write_pairs(verify.pairs_frame(feas, process.n, process.m))
 io.write_json_atomic(out_json, summary)
 sys.exit(0)
