@@ -2,13 +2,14 @@
 (shrinking_Rdist) over the state space, and the best contraction ratio against the distance.
 
 Axis labels come from the process's state names and units
-(:attr:`ccmpc.processes.base.Process.states`).
-For ``n > 2`` states the map shows the first two, the LMI map minimised over the others.
+(:attr:`ccmpc.processes.base.Process.states`). For ``n > 2`` states each row shows a pair of
+states (:func:`state_pairs`): the LMI map minimised over the other states, the pairs projected.
 """
 
 from __future__ import annotations
 
 import re
+from typing import Any
 
 import numpy as np
 from matplotlib.colors import Normalize, TwoSlopeNorm
@@ -20,7 +21,7 @@ from ccmpc.verify.feasibility import FeasibilityResult
 from ccmpc.verify.lmi import LMIResult
 
 __all__ = [
-    "draw", "not_verified_figure", "state_label", "verification_figure",
+    "draw", "not_verified_figure", "state_label", "state_pairs", "verification_figure",
 ]
 
 
@@ -37,61 +38,116 @@ def state_label(var: Variable) -> str:
     return f"{sym} [{var.unit}]" if var.unit else sym
 
 
-def _map_2d(lmi: LMIResult) -> np.ndarray:
-    """``min_u min eig Omega`` over the first two states (minimised over the others)."""
+def state_pairs(n: int) -> list[tuple[int, int]]:
+    """The state pairs the figure projects onto: ``(x1, x2), (x3, x4), ...``, the last pair
+    ``(x_{n-1}, x_n)`` for odd ``n`` (every state on some axis)."""
+    pairs = [(i, i + 1) for i in range(0, n - 1, 2)]
+    if n % 2 and n > 2:
+        pairs.append((n - 2, n - 1))
+    return pairs
+
+
+def _map_2d(lmi: LMIResult, i: int = 0, j: int = 1) -> np.ndarray:
+    """``min_u min eig Omega`` over states ``i < j`` (minimised over the others), axis 0 state
+    ``i``."""
     Z = lmi.map_min_eig
-    return Z.min(axis=tuple(range(2, Z.ndim))) if Z.ndim > 2 else Z
+    others = tuple(k for k in range(Z.ndim) if k not in (i, j))
+    return Z.min(axis=others) if others else Z
 
 
-def draw(fig: Figure, lmi: LMIResult, feas: FeasibilityResult, process: Process, tau: float,
-         beta: float) -> None:
-    """Draw the three panels into ``fig`` (``n >= 2`` states)."""
-    if process.n < 2:
-        raise ValueError(f"the verification figure needs n >= 2 states, {process.name} has "
-                         f"{process.n}")
-    ax_l, ax_r, ax_d = fig.subplots(1, 3, width_ratios=[1.15, 1, 1])
-    ax1, ax2 = lmi.map_axes[0], lmi.map_axes[1]
-    Z = _map_2d(lmi).T  # rows: state 2, columns: state 1
+def _lmi_panel(fig: Figure, ax: Any, lmi: LMIResult, i: int, j: int, note: str) -> None:
+    """The LMI map over states ``i``, ``j`` with the worst point."""
+    ax1, ax2 = lmi.map_axes[i], lmi.map_axes[j]
+    Z = _map_2d(lmi, i, j).T  # rows: state j, columns: state i
     zmin, zmax = float(np.nanmin(Z)), float(np.nanmax(Z))
     if zmin < 0 < zmax:  # red where the LMI fails, blue where it holds
         norm, cmap = TwoSlopeNorm(vcenter=0.0, vmin=zmin, vmax=zmax), "RdBu"
     else:
         norm, cmap = Normalize(vmin=zmin, vmax=zmax), ("Blues" if zmin >= 0 else "Reds_r")
-    mesh = ax_l.pcolormesh(ax1, ax2, Z, shading="nearest", cmap=cmap, norm=norm,
-                           rasterized=True)
+    mesh = ax.pcolormesh(ax1, ax2, Z, shading="nearest", cmap=cmap, norm=norm,
+                         rasterized=True)
     if zmin < 0 < zmax:
-        ax_l.contour(ax1, ax2, Z, levels=[0.0], colors="black", linewidths=0.8)
+        ax.contour(ax1, ax2, Z, levels=[0.0], colors="black", linewidths=0.8)
     wx = lmi.worst["x"]
-    ax_l.plot(wx[0], wx[1], marker="x", color="black", ms=7, mew=1.5, ls="none", clip_on=False,
-              label=f"worst: {lmi.min_eig:.3g}")
-    fig.colorbar(mesh, ax=ax_l, location="bottom", shrink=0.9,
-                 label=r"$\min_u \lambda_{\min}\,\Omega(x, u)$")
-    ax_l.set_title(f"LMI (tractable_con), true model\n$\\Omega > 0$ at "
-                   f"{100 * lmi.fraction_pd:.2f}% of {lmi.n_points}")
-    ax_l.legend(loc="upper right", framealpha=0.8)
+    ax.plot(wx[i], wx[j], marker="x", color="black", ms=7, mew=1.5, ls="none", clip_on=False,
+            label=f"worst: {lmi.min_eig:.3g}")
+    fig.colorbar(mesh, ax=ax, location="bottom", shrink=0.9,
+                 label=r"$\min_u \lambda_{\min}\,\Omega(x, u)$" + note)
+    ax.legend(loc="upper right", framealpha=0.8)
 
+
+def _groups(feas: FeasibilityResult) -> list[tuple[np.ndarray, str, str, str]]:
+    """The pairs by outcome: ``(mask, colour, marker, label)``."""
     P = feas.pairs
     feas_ok = P["feasible"] == 1
     ctrl_ok = P["ctrl_feasible"] == 1 if feas.controller["available"] else feas_ok
-    groups = [(feas_ok & ctrl_ok, "#009E73", "o", "feasible, controller ok"),
-              (feas_ok & ~ctrl_ok, "#E69F00", "o", "feasible, controller fails"),
-              (~feas_ok, "#D55E00", "x", "infeasible for all u in U")]
-    for mask, color, marker, label in groups:
-        for ax, xs, ys in ((ax_r, P["x1"], P["x2"]), (ax_d, P["d"], P["ratio_min"])):
-            ax.scatter(xs[mask], ys[mask], s=4 if marker == "o" else 6, c=color, marker=marker,
-                       linewidths=0.5, label=f"{label} ({int(mask.sum())})", rasterized=True)
+    return [(feas_ok & ctrl_ok, "#009E73", "o", "feasible, controller ok"),
+            (feas_ok & ~ctrl_ok, "#E69F00", "o", "feasible, controller fails"),
+            (~feas_ok, "#D55E00", "x", "infeasible for all u in U")]
+
+
+def _pairs_panel(ax: Any, feas: FeasibilityResult, i: int, j: int, ratio_ax: Any = None) -> None:
+    """The pairs and targets projected onto states ``i``, ``j`` (and, into ``ratio_ax``, the
+    best ratio against the distance)."""
+    P = feas.pairs
+    xi, xj = P[f"x{i + 1}"], P[f"x{j + 1}"]
+    panels = [(ax, xi, xj)]
+    if ratio_ax is not None:
+        panels.append((ratio_ax, P["d"], P["ratio_min"]))
+    for mask, color, marker, label in _groups(feas):
+        for a, xs, ys in panels:
+            a.scatter(xs[mask], ys[mask], s=4 if marker == "o" else 6, c=color, marker=marker,
+                      linewidths=0.5, label=f"{label} ({int(mask.sum())})", rasterized=True)
     if feas.state_bounds["computed"]:
         out = P["admissible"] == 0
-        ax_r.scatter(P["x1"][out], P["x2"][out], s=14, facecolors="none", edgecolors="0.45",
-                     linewidths=0.5, label=f"x+ leaves X for every u in U ({int(out.sum())})",
-                     rasterized=True)
-    ax_r.scatter(P["xs1"], P["xs2"], s=3, c="black", marker="d", label="targets x*",
-                 rasterized=True)
-    ctrl_txt = (f"\ncontroller {100 * feas.controller['fraction_feasible']:.1f}% "
-                f"(saturated {100 * feas.controller['fraction_saturated']:.0f}%)"
-                if feas.controller["available"] else "")
-    ax_r.set_title(f"(shrinking_Rdist) feasible: {100 * feas.fraction_feasible:.1f}%"
-                   f"{ctrl_txt}")
+        ax.scatter(xi[out], xj[out], s=14, facecolors="none", edgecolors="0.45",
+                   linewidths=0.5, label=f"x+ leaves X for every u in U ({int(out.sum())})",
+                   rasterized=True)
+    ax.scatter(P[f"xs{i + 1}"], P[f"xs{j + 1}"], s=3, c="black", marker="d", label="targets x*",
+               rasterized=True)
+
+
+def _state_axes(ax: Any, process: Process, lmi: LMIResult, i: int, j: int) -> None:
+    s1, s2 = process.states[i], process.states[j]
+    ax.set_xlabel(state_label(s1))
+    ax.set_ylabel(state_label(s2))
+    if s1.unit == s2.unit:  # equal scales only when the axes share a unit
+        ax.set_aspect("equal")
+    ax.set_xlim(lmi.map_axes[i][0], lmi.map_axes[i][-1])
+    ax.set_ylim(lmi.map_axes[j][0], lmi.map_axes[j][-1])
+
+
+def draw(fig: Figure, lmi: LMIResult, feas: FeasibilityResult, process: Process, tau: float,
+         beta: float) -> None:
+    """Draw the panels into ``fig`` (``n >= 2`` states): one row per pair of
+    :func:`state_pairs`, the ratio panel in the first."""
+    if process.n < 2:
+        raise ValueError(f"the verification figure needs n >= 2 states, {process.name} has "
+                         f"{process.n}")
+    pairs = state_pairs(process.n)
+    axes = np.asarray(fig.subplots(len(pairs), 3, width_ratios=[1.15, 1, 1],
+                                   squeeze=False))
+    names = [s.name for s in process.states]
+    for row, (i, j) in enumerate(pairs):
+        ax_l, ax_r = axes[row, 0], axes[row, 1]
+        rest = [names[k] for k in range(process.n) if k not in (i, j)]
+        note = f" (min over {', '.join(rest)})" if rest else ""
+        _lmi_panel(fig, ax_l, lmi, i, j, note)
+        _pairs_panel(ax_r, feas, i, j, axes[0, 2] if row == 0 else None)
+        if row == 0:
+            ax_l.set_title(f"LMI (tractable_con), true model\n$\\Omega > 0$ at "
+                           f"{100 * lmi.fraction_pd:.2f}% of {lmi.n_points}")
+            ctrl_txt = (f"\ncontroller {100 * feas.controller['fraction_feasible']:.1f}% "
+                        f"(saturated {100 * feas.controller['fraction_saturated']:.0f}%)"
+                        if feas.controller["available"] else "")
+            ax_r.set_title(f"(shrinking_Rdist) feasible: {100 * feas.fraction_feasible:.1f}%"
+                           f"{ctrl_txt}")
+        else:
+            ax_r.set_title(f"the pairs projected onto ({names[i]}, {names[j]})")
+            axes[row, 2].axis("off")
+        for ax in (ax_l, ax_r):
+            _state_axes(ax, process, lmi, i, j)
+    ax_d = axes[0, 2]
     rate_line = ax_d.axhline(feas.rate, color="black", lw=0.9, ls="--",
                              label=f"$\\sqrt{{1-\\beta}}$ = {feas.rate:.3f}")
     ax_d.set_xlabel("$d(x, x^*)$")
@@ -99,18 +155,9 @@ def draw(fig: Figure, lmi: LMIResult, feas: FeasibilityResult, process: Process,
     ax_d.set_title(f"best ratio per pair ({feas.n_pairs})\n"
                    f"worst margin {feas.worst_margin:.3g}")
     ax_d.legend(handles=[rate_line], loc="best", framealpha=0.8)
-    handles, labels = ax_r.get_legend_handles_labels()
+    handles, labels = axes[0, 1].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncols=3, markerscale=2.5,
                fontsize=7)
-    s1, s2 = process.states[0], process.states[1]
-    same_unit = s1.unit == s2.unit
-    for ax in (ax_l, ax_r):
-        ax.set_xlabel(state_label(s1))
-        ax.set_ylabel(state_label(s2))
-        if same_unit:  # equal scales only when the axes share a unit
-            ax.set_aspect("equal")
-        ax.set_xlim(ax1[0], ax1[-1])
-        ax.set_ylim(ax2[0], ax2[-1])
     fig.suptitle(f"Verification of the metric for tau = {tau:g} {process.time_unit}, "
                  f"beta = {beta:g} ({process.discretisation} model)")
 
@@ -120,7 +167,7 @@ def verification_figure(lmi: LMIResult, feas: FeasibilityResult, process: Proces
     """The stage-2 figure (see the module docstring) as a new :class:`Figure`."""
     import matplotlib
 
-    fig = plots.new_figure(3.9)
+    fig = plots.new_figure(3.9 + 3.4 * (len(state_pairs(process.n)) - 1))
     with matplotlib.rc_context(plots.RC):
         draw(fig, lmi, feas, process, tau, beta)
     return fig
