@@ -14,6 +14,7 @@ The brute-force cross-check visits a tensor grid in snake order (:func:`snake_or
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -141,7 +142,11 @@ class InputPolytope:
 
     def centre(self) -> tuple[np.ndarray, float]:
         """The Chebyshev centre ``u_c`` and the radius ``t`` (scaled units; ``t < 0``: empty)
-        by a tiny LP, ``max t`` s.t. ``A s + t <= b`` (HiGHS)."""
+        by a tiny LP, ``max t`` s.t. ``A s + t <= b`` (HiGHS); solved once."""
+        return self._chebyshev
+
+    @functools.cached_property
+    def _chebyshev(self) -> tuple[np.ndarray, float]:
         from scipy.optimize import linprog
 
         m = self.lo.size
