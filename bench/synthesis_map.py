@@ -4,7 +4,8 @@ Run as ``python bench/synthesis_map.py CONFIG --tau 1 5 10 --beta 0.05 0.1 0.3``
 the study's own process, region, bounds and ``synthesis`` settings (one ``synthesise`` call, as
 stage 1 makes it, without the model-error bound) and a line with the status, ``cond W``
 (``m_hi / m_lo``), the wall time and the problem's size (scalar variables, Gram blocks). Any
-process: nothing here names one. ``--json FILE`` also writes the rows.
+process: nothing here names one. ``--set KEY=VALUE`` overrides a ``synthesis`` key (a JSON
+value, e.g. ``--set L_degree=4``); ``--json FILE`` also writes the rows.
 """
 
 from __future__ import annotations
@@ -45,9 +46,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("config", help="a study config, e.g. config/quadtank.yaml")
     ap.add_argument("--tau", type=float, nargs="+", required=True)
     ap.add_argument("--beta", type=float, nargs="+", required=True)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a synthesis key (JSON value)")
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args(argv)
     cfg = study_config.load(args.config)
+    for item in args.set:
+        key, _, value = item.partition("=")
+        cfg["synthesis"][key] = json.loads(value)
     rows = []
     print(f"{'tau':>7} {'beta':>6} {'status':<22} {'cond W':>9} {'wall s':>7} {'vars':>6}  grams")
     for tau in args.tau:
