@@ -20,7 +20,7 @@ mpc:
 synthesis: {W_degree: 0, L_degree: 2, objective: condition_number, margin: 1.0e-3,
             fallback_degrees: [], check_grid: 11, bounds_grid: 11}
 verification: {grid: 6, random: 200, pairs: 40, u_grid: 11}
-model_error: {cells: 4, recheck_samples: 40}
+model_error: {cells: 3, recheck_samples: 40}   # 3^4 cells: the tau = 20 bound in ~15 s
 # the exact plant with the model-error margin (mpc.margin)
 robustness:
   runs: [main]

@@ -60,6 +60,10 @@ from ccmpc.synthesis.model_error import ModelErrorBound
 
 __all__ = ["PLAN_TOL", "UNROLL", "ImplicitContractionMPC"]
 
+MARGIN_SMOOTHING = 1e-3
+"""The margin's ``|u - u*|`` is smoothed to ``sqrt(du^2 + eps^2)`` with
+``Gamma_u eps = MARGIN_SMOOTHING a``: sound (an upper bound), at most this fraction of the
+allowance ``a`` per input, and smooth on the allowance's own scale."""
 SQP_MAX_ITER = 20
 """Iterations of the SQP (``mpc.nlp_solver``) before IPOPT takes over."""
 
@@ -189,7 +193,7 @@ class ImplicitContractionMPC:
         cw = ca.SX.sym("stage_weights", self.N)  # (multi_cost)'s weights, last in p
         # the margin: a = (rate_c - Gamma_x) d_1(x_k), Gamma_u, u* (before the weights in p)
         m_a, m_gu, m_us = ca.SX.sym("margin_a"), ca.SX.sym("margin_gu", m), ca.SX.sym("u_star", m)
-        eps_u = 1e-6 * (self.u_bounds[:, 1] - self.u_bounds[:, 0])
+        eps_u = 1e-9 * (self.u_bounds[:, 1] - self.u_bounds[:, 0])
         # slot parameters: expansion point, value, gradient, Hessian of D
         slot_p, models = [], []
         for i in range(len(self.segments)):
@@ -237,8 +241,12 @@ class ImplicitContractionMPC:
                 J = J + cw[k] * cost(x, u, seg.tau)
                 D_next = model(i, k + 1, xn)
                 if i == 0 and j == 0 and self.margin:
-                    # sqrt(du^2 + eps^2) >= |du|: a smooth upper bound, so still sound
-                    du = ca.sqrt((u - m_us) ** 2 + ca.DM(eps_u) ** 2)
+                    # sqrt(du^2 + eps^2) >= |du|: a smooth upper bound, so still sound. eps
+                    # scales with the allowance a (near a target d and u - u* shrink together):
+                    # the bound exceeds Gamma_u |du| by at most MARGIN_SMOOTHING a per input,
+                    # and its curvature stays about 1 / (MARGIN_SMOOTHING a), not 1 / eps_u
+                    eps = ca.fmax(MARGIN_SMOOTHING * m_a / ca.fmax(m_gu, 1e-12), ca.DM(eps_u))
+                    du = ca.sqrt((u - m_us) ** 2 + eps ** 2)
                     # sqrt(D + 1e-14 E_ref) >= d: smooth at D = 0, and an upper bound
                     d_next = ca.sqrt(ca.fmax(D_next, 0.0) + 1e-14 * E_ref)
                     g.append((d_next + ca.dot(m_gu, du) - m_a) / ca.sqrt(E_ref))
