@@ -7,6 +7,7 @@ import casadi as ca
 import numpy as np
 import pytest
 from broken_metric import broken_metric
+from constant_metric import ConstantMetric
 
 from ccmpc import verify
 from ccmpc.processes import CSTR, CoupledTanks
@@ -24,43 +25,6 @@ U_BOUNDS = [[0.0, 10.0]]
 # metric with a known answer.
 W_CERT = [[6.09841965, -2.20209943], [-2.20209943, 1.95112898]]
 L_CERT = [[-56.17247307, 4.68773337]]
-
-
-class ConstantMetric:
-    """Duck-typed stand-in of ccmpc.metrics.Metric with constant W and L."""
-
-    n = 2
-
-    def __init__(self, W, L, tau=1.0, beta=0.3, margin=1e-3):
-        self.W0 = np.asarray(W, float)
-        self.L0 = np.asarray(L, float).reshape(1, -1)
-        self.M0 = np.linalg.inv(self.W0)
-        self.K0 = self.L0 @ self.M0
-        self.tau, self.beta, self.margin = tau, beta, margin
-        ev = np.linalg.eigvalsh(self.M0)
-        self.m_lo, self.m_hi = float(ev[0]), float(ev[-1])
-        self.status, self.certified = "optimal", True
-
-    def W(self, x):
-        return self.W0.copy()
-
-    def M(self, x):
-        return self.M0.copy()
-
-    def K(self, x):
-        return self.K0.copy()
-
-    def L(self, x):
-        return self.L0.copy()
-
-    def W_casadi(self, x):
-        return ca.DM(self.W0)
-
-    def M_casadi(self, x):
-        return ca.DM(self.M0)
-
-    def K_casadi(self, x):
-        return ca.DM(self.K0)
 
 
 class PolyMetric(ConstantMetric):

@@ -17,6 +17,7 @@ from typing import Any, ClassVar
 import casadi as ca
 import numpy as np
 import pytest
+from constant_metric import ConstantMetric
 
 from ccmpc import verify
 from ccmpc.processes import make_process
@@ -71,41 +72,6 @@ REGION = np.column_stack([_EQ.min(axis=0) - 1.0, _EQ.max(axis=0) + 1.0])
 X_TIGHT = np.column_stack([_EQ.min(axis=0) - 0.3, 0.7 * _EQ.max(axis=0)])
 
 
-class ConstMetric:
-    """A constant ``(W, L)`` for any ``n``, ``m`` (duck-typed :class:`ccmpc.metric.Metric`)."""
-
-    def __init__(self, W, L, tau, beta, margin=0.0):
-        self.W0, self.L0 = np.asarray(W, float), np.asarray(L, float)
-        self.M0 = np.linalg.inv(self.W0)
-        self.K0 = self.L0 @ self.M0
-        self.n, self.m = self.W0.shape[0], self.L0.shape[0]
-        self.tau, self.beta, self.margin = tau, beta, margin
-        ev = np.linalg.eigvalsh(self.M0)
-        self.m_lo, self.m_hi = float(ev[0]), float(ev[-1])
-        self.status, self.certified = "optimal", True
-
-    def W(self, x):
-        return self.W0.copy()
-
-    def M(self, x):
-        return self.M0.copy()
-
-    def K(self, x):
-        return self.K0.copy()
-
-    def L(self, x):
-        return self.L0.copy()
-
-    def W_casadi(self, x):
-        return ca.DM(self.W0)
-
-    def M_casadi(self, x):
-        return ca.DM(self.M0)
-
-    def K_casadi(self, x):
-        return ca.DM(self.K0)
-
-
 def qp_by_active_sets(Q, q, G, h):
     """``min 1/2 u^T Q u + q^T u`` s.t. ``G u <= h`` (``Q`` positive definite) by enumerating
     the active sets of at most ``m`` rows: the one whose equality-constrained optimum is
@@ -144,7 +110,7 @@ def closed_form(process, metric, x, xs, x_box=None):
 
 @pytest.fixture(scope="module")
 def linear():
-    return Linear3(), ConstMetric(W0, L0, TAU, 0.3)
+    return Linear3(), ConstantMetric(W0, L0, TAU, 0.3, margin=0.0)
 
 
 SETTINGS = verify.Settings(grid=5, random=50, pairs=30, u_grid=41, seed=2, check_pairs=2,
@@ -245,7 +211,7 @@ def test_box_search_matches_the_box_qp_with_an_input_at_a_bound(linear):
     assert (False, False) in pattern and (True, True) in pattern
 
 
-class StateMetric(ConstMetric):
+class StateMetric(ConstantMetric):
     """``W = W0 + 0.08 x1 I``: state dependent, curved geodesics (positive on the region)."""
 
     def W(self, x):
@@ -265,7 +231,7 @@ def test_gradient_and_search_with_a_state_dependent_metric(linear):
     """The envelope gradient (m-vector) against finite differences, and the quasi-Newton
     minimum against a fine grid, for a metric whose geodesics are not straight."""
     process, _ = linear
-    metric = StateMetric(W0, L0, TAU, 0.3)
+    metric = StateMetric(W0, L0, TAU, 0.3, margin=0.0)
     phi = NextDistance(metric, process, TAU, 8, REGION)
     xs = -np.linalg.solve(A_C, B_C @ np.array([0.3, 0.6]))
     x = xs + np.array([1.2, -0.8, 0.5])
