@@ -387,7 +387,23 @@ class _FileHandler(http.server.BaseHTTPRequestHandler):
         pass
 
 
-class ViewerServer:
+class _Started:
+    """A context manager that ``_start()``s on entry and ``close()``s on exit, and also when
+    starting fails part-way (so nothing it started is left behind)."""
+
+    def __enter__(self):
+        try:
+            self._start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class ViewerServer(_Started):
     """``rerun --serve-web`` (web viewer + an idle gRPC proxy) on free ports, with a temporary
     HOME; and the file server for the recordings. A context manager."""
 
@@ -399,13 +415,6 @@ class ViewerServer:
         self.url = ""
         self.log = home / "rerun-server.log"
 
-    def __enter__(self) -> ViewerServer:
-        try:
-            self._start()
-        except BaseException:
-            self.close()
-            raise
-        return self
 
     def _start(self) -> None:
         env = {k: v for k, v in os.environ.items() if not k.startswith(("RERUN", "XDG_"))}
@@ -456,9 +465,6 @@ class ViewerServer:
             self.proc.wait(timeout=30)
             self.proc = None
 
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
-
 
 # SwiftShader WebGL2 in headless Chromium; no network beyond this machine
 CHROMIUM_FLAGS = ["--headless=new", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
@@ -470,7 +476,7 @@ CHROMIUM_FLAGS = ["--headless=new", "--use-angle=swiftshader", "--enable-unsafe-
 WINDOW = (1600, 1000)
 
 
-class Chromium:
+class Chromium(_Started):
     """Headless Chromium driven by the DevTools protocol over ``--remote-debugging-pipe``.
 
     Started with :func:`os.posix_spawn` in a session of its own (so that its zygote, GPU and
@@ -487,13 +493,6 @@ class Chromium:
         self._targets: dict[str, str] = {}
         self.log = home / "chromium.log"
 
-    def __enter__(self) -> Chromium:
-        try:
-            self._start()
-        except BaseException:
-            self.close()
-            raise
-        return self
 
     def _start(self) -> None:
         def high(fd: int) -> int:  # out of the way of fds 0-4 in the child
@@ -595,9 +594,6 @@ class Chromium:
             os.waitpid(self.pid, 0)
             self.pid = None
 
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
-
 
 # ----------------------------------------------------------------------------- the check
 
@@ -696,7 +692,7 @@ def _enough(stats: dict, min_left: int, min_right: int) -> list[str]:
     return lacks
 
 
-class RecordingBrowser:
+class RecordingBrowser(_Started):
     """The web viewer server and one headless Chromium, to check several recordings
     (:meth:`check`); a context manager that removes everything it started.
     ``pytest.skip`` (:data:`SKIP_MESSAGE`) when Chromium is not installed."""
@@ -712,15 +708,10 @@ class RecordingBrowser:
         self.server: ViewerServer | None = None
         self.chromium: Chromium | None = None
 
-    def __enter__(self) -> RecordingBrowser:
+    def _start(self) -> None:
         self._tmp = home = Path(tempfile.mkdtemp(prefix="ccmpc-rerun-browser-"))
-        try:
-            self.server = ViewerServer(home).__enter__()
-            self.chromium = Chromium(self.exe, home).__enter__()
-        except BaseException:
-            self.close()
-            raise
-        return self
+        self.server = ViewerServer(home).__enter__()
+        self.chromium = Chromium(self.exe, home).__enter__()
 
     def close(self) -> None:
         try:
@@ -736,9 +727,6 @@ class RecordingBrowser:
                 if self._tmp is not None:
                     shutil.rmtree(self._tmp, ignore_errors=True)
                     self._tmp = None
-
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
 
     def check(self, rrd: str | os.PathLike, *, views: Iterable[str],
               colors: Iterable[Sequence[int]] = (), recording_id: str | None = None,
