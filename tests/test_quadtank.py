@@ -296,3 +296,19 @@ def test_too_large_check_grid_is_one_line_before_the_sos_solve():
                                          r"at most 2e6$"):
         dccm.synthesise(p, 10.0, 0.1, {"x": REGION.tolist()}, {**SYNTHESIS, "check_grid": 101})
     assert dccm.check_grid_size(101, 2) == 101**2 and dccm.check_grid_size(11, 4) == 11**4
+
+
+def test_batch_step_in_blocks_gives_the_same_numbers(monkeypatch):
+    """The exact step's blocks (BATCH_CHUNK rows) change nothing, bit for bit."""
+    from ccmpc.processes import base
+
+    p = QuadTank(discretisation="exact")
+    rng = np.random.default_rng(3)
+    X = rng.uniform([5, 5, 0.5, 0.5], [20, 20, 12, 12], size=(2500, 4))
+    U = rng.uniform(0.0, 10.0, size=(2500, 2))
+    monkeypatch.setattr(base, "BATCH_CHUNK", 10**9)
+    whole = p.batch_step(X, U, 20.0)
+    monkeypatch.setattr(base, "BATCH_CHUNK", 1000)  # blocks of 1000, 1000 and 500
+    blocks = p.batch_step(X, U, 20.0)
+    for a, b in zip(whole, blocks, strict=True):
+        assert a.shape == b.shape and np.array_equal(a, b)
