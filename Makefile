@@ -38,8 +38,11 @@ studies: study study-cstr study-quadtank
 report: $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report $(REPORT)
 
+# two pytest-xdist workers, one test file each at a time, the slowest files first
+# (tests/conftest.py); PYTEST_WORKERS=0 runs the suite in one process
+PYTEST_WORKERS ?= 2
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -q --durations=12
+	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=12
 
 # The report's browser test needs Debian's chromium: installed with apt when missing and apt is
 # usable (as root, e.g. in CI); otherwise that one test is skipped with a message saying how.

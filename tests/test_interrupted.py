@@ -123,7 +123,7 @@ def _simulations_pending(log_text: str) -> bool:
     return planned is None or done < int(planned.group(1))
 
 
-def test_killed_twice_and_resumed_equals_an_uninterrupted_run(quick_study, tmp_path):
+def test_killed_twice_and_resumed_equals_an_uninterrupted_run(request, tmp_path):
     work = copy_workflow(tmp_path / "study")
 
     first = _start(work, tmp_path / "run1.log")
@@ -148,6 +148,7 @@ def test_killed_twice_and_resumed_equals_an_uninterrupted_run(quick_study, tmp_p
     # the three runs together ran each job of the study once to its end: what finished before
     # a kill was not redone (the reference's own log: its first, the quick run)
     finished = len(re.findall(r"^Finished jobid: ", resumed.stdout + resumed.stderr, re.M))
+    quick_study = request.getfixturevalue("quick_study")  # last: another worker may run it
     reference_log = sorted((quick_study / ".snakemake/log").glob("*.snakemake.log"))[0]
     reference_jobs = len(re.findall(r"^Finished jobid: ", reference_log.read_text(), re.M))
     assert done1 + done2 < reference_jobs and done1 + done2 + finished == reference_jobs

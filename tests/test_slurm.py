@@ -42,7 +42,7 @@ def cluster(tmp_path_factory):
         pytest.skip(str(err))
 
 
-def test_quick_study_on_slurm(cluster, quick_study, tmp_path):
+def test_quick_study_on_slurm(cluster, request, tmp_path):
     work = copy_workflow(tmp_path / "study")
     env = {**cluster.env, "PATH": f"{Path(sys.executable).parent}{os.pathsep}"
                                   f"{cluster.env.get('PATH', '')}"}
@@ -68,5 +68,6 @@ def test_quick_study_on_slurm(cluster, quick_study, tmp_path):
     finished = {int(j) for j in re.findall(r"^Finished jobid: (\d+)", log, re.M)}
     assert finished == set(jobs)
 
-    assert_same_tables(work, quick_study)
+    # the reference last: another worker may be running it meanwhile
+    assert_same_tables(work, request.getfixturevalue("quick_study"))
     print(f"{len(submitted)} SLURM jobs, {len(local)} local jobs")
