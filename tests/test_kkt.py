@@ -57,6 +57,25 @@ def test_active_set_update_adds_a_violated_constraint_and_frees_a_bound():
     np.testing.assert_allclose(res.f, float(sol["f"]), atol=1e-8)
 
 
+@pytest.mark.parametrize("a, w, lam", [(3.0, [2.0, 0.0], 2.0), (0.5, [0.5, 1.0], 0.0)])
+def test_a_row_named_active_starts_active_and_is_dropped_when_it_is_not(a, w, lam):
+    """``active=[0]`` starts ``x + y <= 2`` active from a point whose multiplier says it is
+    not (an MPC step after a relaxed one). Closed forms of ``min (x - a)^2 + (y - 1)^2``: for
+    ``a = 3`` the row is active, ``(2, 0)`` with multiplier 2, found without an active-set
+    update; for ``a = 0.5`` it is not, ``(0.5, 1)``: its multiplier on the row, -0.5, has the
+    wrong sign and the update drops it."""
+    nlp, lbw, ubw, lbg, ubg = _box_problem()
+    newton = ActiveSetNewton(nlp, lbw, ubw, lbg, ubg)
+    res = newton.solve([1.0, 0.5], [0.0, 0.0], [0.0], [a], active=[0])
+    assert res.success, res.reason
+    np.testing.assert_allclose(res.w, w, atol=1e-9)
+    np.testing.assert_allclose(res.lam_g, [lam], atol=1e-8)
+    if lam > 0:  # one Newton step on a quadratic with the right active set
+        assert res.iterations == 1
+        plain = newton.solve([1.0, 0.5], [0.0, 0.0], [0.0], [a])
+        assert plain.success and plain.iterations == 2  # one more after the update
+
+
 @pytest.mark.parametrize("a", [3.0, -3.0])
 def test_a_variable_held_by_equal_bounds_takes_a_multiplier_of_either_sign(a):
     """``x`` held at 1 by ``lbw = ubw = 1`` (an input fixed, as on a relaxed MPC step): the

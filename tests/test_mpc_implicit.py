@@ -162,3 +162,35 @@ def test_near_the_target_the_warm_steps_are_newton_steps(implicit):
         newton.append(res.newton)
         x = np.asarray(plant.step(x, res.u, 1.0), float)
     assert all(newton[1:]), newton
+
+
+def test_after_a_relaxed_step_one_newton_solve_from_the_last_plan(implicit):
+    """After a 2.5 cm rise the first steps are relaxed (no u in U contracts). From a relaxed
+    solution phase 1 comes first, its fixed input's multiplier is dropped and the first
+    constraint starts active: each following step is one verified Newton solve from the last
+    plan. (Before, the Newton step ran from the relaxed solution's active set, failed twice
+    with more active constraints than free variables, and the step took 3-5 times longer.)"""
+    plant, mpc, _, _ = implicit
+    x, x_star = np.array([2.5, 2.5]), np.array([5.0, 5.0])
+    mpc.reset()
+    calls = []
+    solve = mpc._newton.solve
+
+    def counted(*a, **k):
+        calls[-1] += 1
+        return solve(*a, **k)
+
+    mpc._newton.solve = counted
+    try:
+        steps = []
+        for _ in range(8):
+            calls.append(0)
+            res = mpc.solve(x, x_star)
+            assert res.success, res.status
+            steps.append((res.relaxed, res.newton, calls[-1]))
+            x = np.asarray(plant.step(x, res.u, 1.0), float)
+    finally:
+        mpc._newton.solve = solve
+    after = [s for prev, s in zip(steps[:-1], steps[1:], strict=True) if prev[0]]
+    assert steps[0][0] and after, steps  # relaxed steps, and steps after them
+    assert all(newton and n == 1 for _, newton, n in after), steps

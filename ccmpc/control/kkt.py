@@ -156,10 +156,12 @@ class ActiveSetNewton:
     def _sub(self, M, rows, cols):
         return M.take(rows, 0).take(cols, 1) if self.dense else M[rows][:, cols]
 
-    def solve(self, w0, lam_x0, lam_g0, p) -> NewtonResult:
+    def solve(self, w0, lam_x0, lam_g0, p, active=None) -> NewtonResult:
         """Newton's method from the primal-dual point ``(w0, lam_x0, lam_g0)`` for parameters
         ``p``; the active set is read from that point by complementarity (a constraint is active
-        when its multiplier exceeds its distance to the bound)."""
+        when its multiplier exceeds its distance to the bound). ``active``: indices of
+        inequality rows also taken as active at their upper bound (their multipliers start at
+        0; a wrongly signed one is dropped by the active-set update as any other)."""
         w = np.array(w0, float).ravel()  # a copy
         lam_x0 = np.asarray(lam_x0, float).ravel()
         lam_g0 = np.asarray(lam_g0, float).ravel()
@@ -180,6 +182,11 @@ class ActiveSetNewton:
         eq_w = lbw == ubw
         with np.errstate(invalid="ignore"):
             fixed = eq_w | (np.isfinite(w_bound) & (np.abs(lam_x0) > np.abs(w - w_bound)))
+        if active is not None:
+            rows = np.asarray(active, int)
+            rows = rows[np.isfinite(ubg[rows]) & ~self.eq[rows]]
+            act[rows] = True
+            b[rows] = ubg[rows]
         lam = np.where(act, lam_g0, 0.0)
         it = 0
         for rnd in range(self.max_rounds + 1):

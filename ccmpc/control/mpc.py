@@ -425,7 +425,8 @@ class ImplicitContractionMPC:
         self._problem = (x, x_star, u_star, p, E0, d0)
         if E0 <= self.energy_floor:
             return self._at_target(x, x_star, u_star, E0, d0, t0)
-        if not target_changed:
+        if not target_changed and not self._relaxed:
+            # (after a relaxed step phase 1 comes first: the next is most often relaxed too)
             res = self._newton_from_warm(x, x_star, E0, d0, p, t0, False, E1_rhs)
             if res is not None:
                 return res
@@ -437,12 +438,25 @@ class ImplicitContractionMPC:
         if self._warm is None or self._newton is None:
             return None
         lam_x, lam_g = self._warm["lam_x"], self._warm["lam_g"]
+        active = None
+        if relaxed:
+            # the first input is fixed and its constraint lifted: not active any more (kept,
+            # its row and the fixed input's bound leave more active rows than free variables)
+            lam_g = lam_g.copy()
+            lam_g[self._con_rows[0]] = 0.0
+        elif self._relaxed:
+            # from a relaxed solution: its first input was held (a multiplier of either sign,
+            # no bound) and its constraint lifted; now the input is free and the constraint,
+            # just met again, most likely active
+            lam_x = lam_x.copy()
+            lam_x[self._idx["u"][0]] = 0.0
+            active = [self._con_rows[0]]
         nr = None
         w_h = self._homothetic_start(x_star, d0)
         if w_h is not None:
-            nr = self._newton.solve(w_h, lam_x, lam_g, p)
+            nr = self._newton.solve(w_h, lam_x, lam_g, p, active=active)
         if nr is None or not (nr.success and self._dist_ok):
-            nr = self._newton.solve(self._warm["x"], lam_x, lam_g, p)
+            nr = self._newton.solve(self._warm["x"], lam_x, lam_g, p, active=active)
         if not (nr.success and self._dist_ok):
             return None
         sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
@@ -567,9 +581,9 @@ class ImplicitContractionMPC:
                 if self._newton is not None:
                     self._newton.lbw[sl] = u_fix
                     self._newton.ubw[sl] = u_fix
-            if (u_fix is not None or keep_paths) and not target_changed:
-                # a relaxed step (the input fixed) or a re-solve with new paths: Newton from
-                # the last solution first
+            if (u_fix is not None or keep_paths or self._relaxed) and not target_changed:
+                # a relaxed step (the input fixed), the step after one or a re-solve with new
+                # paths: Newton from the last solution first
                 res = self._newton_from_warm(x, x_star, E0, d0, p, t0, u_fix is not None,
                                              E1_rhs)
                 if res is not None:
