@@ -452,7 +452,8 @@ class ImplicitContractionMPC:
             lam_x[self._idx["u"][0]] = 0.0
             active = [self._con_rows[0]]
         nr = None
-        w_h = self._homothetic_start(x_star, d0)
+        # (from a relaxed plan, which did not contract as demanded, the plain one)
+        w_h = None if active is not None else self._homothetic_start(x_star, d0)
         if w_h is not None:
             nr = self._newton.solve(w_h, lam_x, lam_g, p, active=active)
         if nr is None or not (nr.success and self._dist_ok):
@@ -645,6 +646,9 @@ class ImplicitContractionMPC:
                    "lam_g": np.array(out["lam_g"]).ravel()}
             args = {"lam_x0": sol["lam_x"], "lam_g0": sol["lam_g"]}
             if self._newton is not None:  # finish on the true problem
+                # the paths at the NLP's solution: the least of the continued ones, the line
+                # and the L-paths (the solver moved the states far from where they started)
+                self._fresh = True
                 nr = self._newton.solve(w_new, sol["lam_x"], sol["lam_g"], p)
                 iterations += nr.iterations
                 if nr.success and self._dist_ok:
