@@ -466,29 +466,6 @@ def test_squared_distance_in_a_box_against_projected_newton_and_differences() ->
                                        atol=1e-4)
 
 
-def test_fast_calls_fix_the_nodes_that_reach_the_box(monkeypatch) -> None:
-    """Warm-started from the free geodesics, which leave the box, the fast compiled Newton
-    calls fix each node at the bound it crosses (and free a fixed node pulled back inside)
-    between calls: every path settles there, none goes to the careful method, and the
-    distances equal the independent projected-Newton multi-start."""
-    from ccmpc.geodesic import MultiStartDistance, SquaredDistance
-
-    box = np.array([[-3.5, 3.5], [-0.06, 0.35]])
-    X = np.array([[-3.0, 0.0], [-2.5, 0.3], [-1.0, 0.0], [0.5, 0.2]])
-    y = np.array([3.0, 0.0])
-    free = SquaredDistance(metric_shear, 2, 6, None).solve(X, y, starts=3)
-    assert (free.paths[:, 1:-1, 1] < box[1, 0]).any()  # the free paths leave the box
-    sd = SquaredDistance(metric_shear, 2, 6, box, unroll=8)
-    sd.check_starts = False
-    careful = []
-    monkeypatch.setattr(sd, "_projected", lambda *a: careful.append(a) or None)
-    r = sd.solve(X, y, warm=free.paths, warm_fixed=np.zeros((len(X), sd.N)))
-    assert not careful and r.converged.all() and (r.fixed > 0).any()
-    ref = MultiStartDistance(SimpleNamespace(M_casadi=metric_shear), 2, 6, box)
-    for b in range(len(X)):
-        assert r.value[b] == pytest.approx(ref.fresh(X[b], y).energy, rel=1e-9, abs=1e-12)
-
-
 def test_squared_distance_compiled_equals_virtual_machine() -> None:
     from ccmpc.geodesic import SquaredDistance
 

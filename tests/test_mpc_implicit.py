@@ -194,3 +194,26 @@ def test_after_a_relaxed_step_one_newton_solve_from_the_last_plan(implicit):
     after = [s for prev, s in zip(steps[:-1], steps[1:], strict=True) if prev[0]]
     assert steps[0][0] and after, steps  # relaxed steps, and steps after them
     assert all(newton and n == 1 for _, newton, n in after), steps
+
+
+def test_a_cold_step_finishes_from_multistart_paths(paper_config, paper_metrics):
+    """The main run to just after its second target change (t = 80 s, a cold step: phase 1,
+    the SQP, the Newton finish). The finish starts every slot's path from a multi-start at the
+    SQP's solution, so the plan's distances are minimal without a re-solve (before, the
+    continued paths were longer local geodesics there and the closed loop re-solved the step:
+    23-25 ms, the run's slowest)."""
+    import copy
+
+    from ccmpc.simulation.case import run_case
+    from ccmpc.simulation.columns import PLAN_EXCESS_TOL
+    from ccmpc.study import runs as cr
+
+    cfg = copy.deepcopy(paper_config)
+    cfg["scenario"]["t_end"] = 83.0
+    spec = cr.run_spec(cfg, "main").as_dict()
+    metrics = [paper_metrics[(s["tau"], s["beta"])] for s in spec["segments"]]
+    result, _ = run_case(spec, cr.case_config(cfg, "main"), metrics)
+    row = result.trajectory.set_index("t").loc[80.0]
+    assert row["status"] in ("solved", "relaxed"), row
+    assert not row["resolved"], row
+    assert row["plan_excess"] <= PLAN_EXCESS_TOL, row

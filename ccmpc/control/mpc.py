@@ -531,6 +531,18 @@ class ImplicitContractionMPC:
         return self._cold(x, x_star, u_star, p, E0, d0, E1_rhs, t0, False, keep_paths=True,
                           relaxed=self._relaxed)
 
+    def _multistart_paths(self, w: np.ndarray) -> None:
+        """Every slot's path at the states of ``w`` by a multi-start of the MPC's distance
+        (Newton from the current paths, the line and the L-paths, batched; the least converged
+        energy kept): the next evaluations continue these."""
+        for i, sd in enumerate(self._sd):
+            X = w[self._slot_w[i]]
+            r = sd.solve(X, self._x_star, warm=self._paths[i], warm_fixed=self._fixed[i],
+                         starts=self.n + 2)
+            self._paths[i], self._fixed[i] = r.paths, r.fixed
+        self._memo = [None] * len(self.segments)
+        self._fresh = False
+
     def _cold(self, x, x_star, u_star, p, E0, d0, E1_rhs, t0, target_changed, *,
               keep_paths: bool = False, relaxed: bool | None = None) -> MPCResult:
         """Phase 1, then the general NLP solver (``mpc.nlp_solver``: the SQP, IPOPT where it
@@ -646,9 +658,10 @@ class ImplicitContractionMPC:
                    "lam_g": np.array(out["lam_g"]).ravel()}
             args = {"lam_x0": sol["lam_x"], "lam_g0": sol["lam_g"]}
             if self._newton is not None:  # finish on the true problem
-                # the paths at the NLP's solution: the least of the continued ones, the line
-                # and the L-paths (the solver moved the states far from where they started)
-                self._fresh = True
+                # the paths at the NLP's solution: a multi-start (Newton from the continued
+                # paths, the line and the L-paths; the least energy kept), as the solver
+                # moved the states far from where the paths were continued
+                self._multistart_paths(w_new)
                 nr = self._newton.solve(w_new, sol["lam_x"], sol["lam_g"], p)
                 iterations += nr.iterations
                 if nr.success and self._dist_ok:

@@ -314,44 +314,20 @@ class SquaredDistance:
         C[:, 1:-1] = zk.reshape(B, D - 1, n)
         value, grad, hess = np.maximum(E, 0.0), gx.copy(), hx.copy()
         ok = good > 0.5
-        fixed = np.array(fixed, float)  # a copy: the active-set updates below change it
         calls = 1
-        while not ok.all() and calls < self.unroll:
-            # members not settled but on their way (no negative pivot, finite): one more
-            # Newton step each, after a primal-dual update of their fixed nodes (a node
-            # stepped out of the box is fixed at the bound it crossed, a fixed node whose
-            # gradient points into the box is freed); the settled members keep their result
-            todo = ~ok & (piv > 0) & np.isfinite(E)
-            if not todo.any():
-                break
-            every = bool(todo.all())
-            if self.box is not None and (fixed.any() or (zk < self._blo).any()
-                                         or (zk > self._bhi).any()):
-                blo, bhi = self.bounds(X, y)
-                out = (zk < blo) | (zk > bhi)
-                inward = (fixed > 0.5) & (((zk <= blo) & (g < 0)) | ((zk >= bhi) & (g > 0)))
-                upd = (out | inward) & todo[:, None]
-                fixed[upd] = (out & ~inward)[upd].astype(float)
-            zprev = None if every else zk.copy()
+        while not ok.all() and calls < self.unroll and (piv > 0).all() and np.isfinite(E).all():
+            # not settled but on its way (no negative pivot): one more Newton step
             args[1][...] = zk
-            args[3][...] = fixed
             args[4][...] = X
             args[5][...] = y
             ev()
             calls += 1
             zk, E, g, piv, rise, gx, hx, good = res
-            if every:
-                C[:, 1:-1] = zk.reshape(B, D - 1, n)
-                value, grad, hess = np.maximum(E, 0.0), gx.copy(), hx.copy()
-                ok = good > 0.5
-            else:
-                zk = np.where(todo[:, None], zk, zprev)
-                C[todo, 1:-1] = zk[todo].reshape(-1, D - 1, n)
-                value[todo] = np.maximum(E[todo], 0.0)
-                grad[todo], hess[todo] = gx[todo], hx[todo]
-                ok = ok | (todo & (good > 0.5))
+            C[:, 1:-1] = zk.reshape(B, D - 1, n)
+            value, grad, hess = np.maximum(E, 0.0), gx.copy(), hx.copy()
+            ok = good > 0.5
         if ok.all():
-            return DistanceBatch(value, grad, hess, C, ok, calls, fixed)
+            return DistanceBatch(value, grad, hess, C, ok, calls, fixed.copy())
         if lo is None:
             lo, hi = self.bounds(X, y)
             z = self.shifted(np.concatenate([X[:, None], z.reshape(B, D - 1, n), y[None].repeat(
