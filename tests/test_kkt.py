@@ -57,19 +57,6 @@ def test_active_set_update_adds_a_violated_constraint_and_frees_a_bound():
     np.testing.assert_allclose(res.f, float(sol["f"]), atol=1e-8)
 
 
-def test_the_iteration_budget_is_per_active_set():
-    """``max_iter`` counts the Newton iterations of each active set: with ``max_iter = 1`` the
-    box problem (a quadratic: one iteration per active set) still reaches its closed form
-    after one active-set update. (A budget for all rounds together cut off the MPC's cold
-    finishes, converging quadratically, after their second active-set update.)"""
-    nlp, lbw, ubw, lbg, ubg = _box_problem()
-    newton = ActiveSetNewton(nlp, lbw, ubw, lbg, ubg, max_iter=1)
-    res = newton.solve([1.0, 0.5], [0.0, 0.0], [0.0], [3.0])
-    assert res.success, res.reason
-    assert res.iterations == 2
-    np.testing.assert_allclose(res.w, [2.0, 0.0], atol=1e-9)
-
-
 @pytest.mark.parametrize("a, w, lam", [(3.0, [2.0, 0.0], 2.0), (0.5, [0.5, 1.0], 0.0)])
 def test_a_row_named_active_starts_active_and_is_dropped_when_it_is_not(a, w, lam):
     """``active=[0]`` starts ``x + y <= 2`` active from a point whose multiplier says it is

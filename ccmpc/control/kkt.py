@@ -81,7 +81,7 @@ class ActiveSetNewton:
     feas_tol : float
         Tolerance of the final feasibility check of all constraints and bounds.
     max_iter : int
-        Newton iterations per active set (each round) before giving up.
+        Newton iterations in all before giving up.
     max_rounds : int
         Active-set updates allowed after a converged Newton solve whose active set proved
         wrong (violated constraints are added, wrong-signed multipliers dropped: a
@@ -253,7 +253,7 @@ class ActiveSetNewton:
             if dual <= self.tol * scale and primal <= self.primal_tol:
                 self._JA = JA
                 return w, lam, it, ""
-            if it - start >= self.max_iter or (it - start >= 3 and err > prev_err):
+            if it >= self.max_iter or (it - start >= 3 and err > prev_err):
                 return w, lam, it, f"KKT residual {err:.1e} after {it} iterations"
             prev_err = err
             rhs[:nf] = -self._gf[fi]

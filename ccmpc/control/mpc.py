@@ -58,7 +58,7 @@ from ccmpc.geodesic import MultiStartDistance, SquaredDistance, cgl_nodes, inter
 from ccmpc.processes.base import Process
 from ccmpc.synthesis.model_error import ModelErrorBound
 
-__all__ = ["PLAN_TOL", "UNROLL", "ImplicitContractionMPC"]
+__all__ = ["NEWTON_MAX_ITER", "PLAN_TOL", "UNROLL", "ImplicitContractionMPC"]
 
 MARGIN_SMOOTHING = 1e-3
 """The margin's ``|u - u*|`` is smoothed to ``sqrt(du^2 + eps^2)`` with
@@ -73,6 +73,11 @@ constraints (MPC(1,10) of the tanks: 27; MPC(1) with N = 31: 278, where IPOPT is
 
 PLAN_TOL = 1e-10
 """Tolerance of the planned (later) relative contraction constraints, in units of ``E_ref``."""
+
+NEWTON_MAX_ITER = 20
+"""Newton iterations (all active-set rounds together) of the verified KKT step. Cold finishes
+of long horizons converge quadratically over two or three active sets and took 11-13 (with 10,
+MPC(1) at k_hat = 31: mean 19.2 ms; with 20, 15-16 ms)."""
 
 UNROLL = 5
 """Newton steps (compiled calls) of a fast geodesic solve before the careful method
@@ -301,7 +306,8 @@ class ImplicitContractionMPC:
         x_start = np.array([sl.start for sl in self._idx["x"]])
         self._slot_w = [x_start[ks - 1][:, None] + np.arange(n) for ks in self._slots]
         self._newton = (ActiveSetNewton(nlp, self._lbw, self._ubw, self._lbg, self._ubg,
-                                        compile=compile, refresh=self._refresh)
+                                        max_iter=NEWTON_MAX_ITER, compile=compile,
+                                        refresh=self._refresh)
                         if self.use_newton else None)
 
     # ----------------------------------------------------------------------------------------
@@ -660,8 +666,13 @@ class ImplicitContractionMPC:
             if self._newton is not None:  # finish on the true problem
                 # the paths at the NLP's solution: a multi-start (Newton from the continued
                 # paths, the line and the L-paths; the least energy kept), as the solver
-                # moved the states far from where the paths were continued
-                self._multistart_paths(w_new)
+                # moved the states far from where the paths were continued. Small NLPs only:
+                # with many slots (k_hat = 101: 404 paths) it cost more than the closed
+                # loop's re-solve of the few steps that need one (mean 160 -> 224 ms)
+                if self.nw + self.ng <= SQP_MAX_SIZE:
+                    self._multistart_paths(w_new)
+                else:
+                    self._fresh = True
                 nr = self._newton.solve(w_new, sol["lam_x"], sol["lam_g"], p)
                 iterations += nr.iterations
                 if nr.success and self._dist_ok:
