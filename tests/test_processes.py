@@ -106,3 +106,35 @@ def test_params_schema_and_registry():
                                            sigma2=0.178, kp=13.2, g=980.0))
     assert isinstance(t, CoupledTanks) and t.u_free_states == (1,)
     np.testing.assert_array_equal(t.complete_target([None, 4.0]), [4.0, 4.0])
+
+
+@pytest.mark.parametrize("study, tau", [("config.yaml", 10.0), ("cstr.yaml", 0.25),
+                                        ("quadtank.yaml", 20.0)])
+@pytest.mark.parametrize("disc", ["euler", "exact"])
+def test_mapped_jacobians_equal_the_vectorised_closed_form(study, tau, disc):
+    """``Process.mapped_jacobians`` (the CasADi step's symbolic Jacobians, mapped; what the
+    model-error bound's path form evaluates) against ``batch_step`` (RK4 with its variational
+    equations in NumPy, a second method) at random points of each study's region and inputs
+    in its ``U``, twice with the same number of points (the second from the cached map)."""
+    from pathlib import Path
+
+    from ccmpc.processes import make_process
+    from ccmpc.study import config as cc
+
+    cfg = cc.load(Path(__file__).resolve().parent.parent / "config" / study)
+    p = make_process(cfg["plant"]["model"], cfg["plant"]["params"], disc)
+    region, ub = np.asarray(cfg["region"]["x"], float), np.asarray(cfg["bounds"]["u"], float)
+    rng = np.random.default_rng(5)
+    for _ in range(2):
+        X = rng.uniform(region[:, 0], region[:, 1], size=(37, p.n))
+        U = rng.uniform(ub[:, 0], ub[:, 1], size=(37, p.m))
+        got, want = p.mapped_jacobians(X, U, tau), p.batch_step(X, U, tau)
+        for g, w in zip(got, want, strict=True):
+            # normwise per point; the exact step's derivative at a stiff point (the CSTR's
+            # runaway corner: entries to 2.5e6 after 100 RK4 substeps) differs by up to 2e-7
+            # between the two orders of evaluation, elsewhere by 1e-12 or less
+            assert g.shape == w.shape
+            scale = np.maximum(np.abs(w).reshape(len(w), -1).max(axis=1), 1.0)
+            err = np.abs(g - w).reshape(len(w), -1).max(axis=1) / scale
+            assert np.all(err <= (1e-11 if disc == "euler" else 1e-6)), err.max()
+            assert np.median(err) <= 1e-13

@@ -274,6 +274,24 @@ class Process:
             Psi = Psi + (h / 6) * (k[0][2] + 2 * k[1][2] + 2 * k[2][2] + k[3][2])
         return x, Phi, Psi
 
+    def mapped_jacobians(self, X: Any, U: Any,
+                         tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`batch_step`'s ``(x+ (N, n), A (N, n, n), B (N, n, m))`` from the CasADi
+        step's Jacobians (:meth:`casadi_jacobians`: the same discrete map, differentiated
+        symbolically) mapped over the rows. For the tens to hundreds of points of one path
+        with the ``exact`` discretisation, whose NumPy RK4 stages (hundreds of substeps) cost
+        more in call overhead than in arithmetic (64 points, tau = 10 s of the tanks: 7 ms
+        against 26 ms); equal to :meth:`batch_step` to rounding."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        N, n, m = X.shape[0], self.n, self.m
+        U = np.asarray(U, dtype=float).reshape(N, m)
+        key = ("jac_map", float(tau), N)
+        if key not in self._fn_cache:
+            self._fn_cache[key] = self.casadi_jacobians(tau).map(N)
+        xn, A, B = self._fn_cache[key](X.T, U.T)
+        return (np.array(xn).T, np.array(A).reshape(n, N, n).transpose(1, 0, 2),
+                np.array(B).reshape(n, N, m).transpose(1, 0, 2))
+
     def casadi_step(self, tau: float) -> ca.Function:
         """A cached CasADi Function ``(x, u) -> x+`` built from :meth:`step` on SX symbols."""
         key = ("step", float(tau))

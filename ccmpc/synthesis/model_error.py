@@ -48,6 +48,12 @@ DEFAULT_CELLS = 24
 """Cells per state of the grid of the region."""
 
 
+def _jacobians(process: Process) -> Any:
+    """``(X, U, tau) -> (x+, A, B)`` at a path's points: :meth:`Process.batch_step` for the
+    affine (Euler) models, the mapped CasADi Jacobians for the others."""
+    return process.batch_step if process.control_affine else process.mapped_jacobians
+
+
 def _sqrtm(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``M^1/2`` and ``M^-1/2`` of a batch of SPD matrices ``(..., n, n)``."""
     lam, V = np.linalg.eigh(M)
@@ -501,8 +507,10 @@ class ModelErrorBound:
         S = len(path)
         U = np.tile(u_star, (S, 1))
         with np.errstate(all="ignore"):
-            _, Ap, _ = self.plant.batch_step(path, U, self.tau)
-            _, Am, _ = self.model.batch_step(path, U, self.tau)
+            # the exact plant's RK4 (hundreds of substeps) on a path's few points: the mapped
+            # CasADi Jacobians, several times faster than batch_step's NumPy stages there
+            _, Ap, _ = _jacobians(self.plant)(path, U, self.tau)
+            _, Am, _ = _jacobians(self.model)(path, U, self.tau)
             half, inv = _sqrtm(np.asarray(M(path), float))
             G = half @ (Ap - Am) @ inv
             t = np.einsum("sij,sj->si", half, np.gradient(path, axis=0))

@@ -60,11 +60,8 @@ def batch_dynamics(process: Process, X: Any, U: Any, tau: float,
     """
     if method not in JACOBIAN_METHODS:
         raise ValueError(f"method must be one of {JACOBIAN_METHODS}, got {method!r}")
-    X = np.atleast_2d(np.asarray(X, dtype=float))
-    N, n, m = X.shape[0], process.n, process.m
-    U = np.asarray(U, dtype=float).reshape(N, m)
     if method in ("auto", "closed_form"):
-        return process.batch_step(X, U, float(tau))
-    xn, A, B = process.casadi_jacobians(float(tau)).map(N)(X.T, U.T)
-    return (np.array(xn).T, np.array(A).reshape(n, N, n).transpose(1, 0, 2),
-            np.array(B).reshape(n, N, m).transpose(1, 0, 2))
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        return process.batch_step(X, np.asarray(U, dtype=float).reshape(X.shape[0], process.m),
+                                  float(tau))
+    return process.mapped_jacobians(X, U, float(tau))
