@@ -414,8 +414,9 @@ class BoxGeodesicSolver(GeodesicSolver):
                  max_iter: int = 60) -> None:
         super().__init__(M, n, degree=degree, tol=tol, max_iter=max_iter)
         self.box = check_box(box, self.n)
-        self.lo = np.tile(self.box[:, 0], self.degree - 1)
-        self.hi = np.tile(self.box[:, 1], self.degree - 1)
+        self._rep = np.tile(np.arange(self.n), self.degree - 1)  # a state per interior entry
+        self.lo = self.box[self._rep, 0]
+        self.hi = self.box[self._rep, 1]
 
     def corner_start(self, x: np.ndarray, y: np.ndarray, axis: int) -> np.ndarray:
         """Interior nodes of the L-shaped path ``x -> corner -> y`` moving ``axis`` first."""
@@ -426,10 +427,9 @@ class BoxGeodesicSolver(GeodesicSolver):
 
     def _set_box(self, x: np.ndarray, y: np.ndarray) -> None:
         # the region, widened to the endpoints if they lie outside it
-        D = self.degree
         self._C[0], self._C[-1] = x, y
-        self.lo = np.tile(np.minimum(self.box[:, 0], np.minimum(x, y)), D - 1)
-        self.hi = np.tile(np.maximum(self.box[:, 1], np.maximum(x, y)), D - 1)
+        self.lo = np.minimum(self.box[:, 0], np.minimum(x, y))[self._rep]
+        self.hi = np.maximum(self.box[:, 1], np.maximum(x, y))[self._rep]
 
     def initial_energy(self, x: np.ndarray, y: np.ndarray, init: np.ndarray) -> float:
         """Energy of the starting path ``init`` (interior nodes), projected onto the box."""
