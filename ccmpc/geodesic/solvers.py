@@ -455,12 +455,10 @@ class BoxGeodesicSolver(GeodesicSolver):
         lo, hi = self.lo, self.hi
         mini, maxi = np.minimum, np.maximum
         z = mini(maxi(line, lo), hi)
-        E = self._energy(z)
-        if warm_start and self._prev is not None:
+        if warm_start and self._prev is not None:  # (the loop evaluates the start itself)
             zw = mini(maxi(self.warm_interior(x, y).ravel(), lo), hi)
-            Ew = self._energy(zw)
-            if Ew < E:
-                z, E = zw, Ew
+            if self._energy(zw) < self._energy(z):
+                z = zw
         converged, it, pgn = False, 0, np.inf
         eps = 1e-12 * (hi - lo)
         lo_e, hi_e = lo + eps, hi - eps
