@@ -143,15 +143,21 @@ def test_killed_twice_and_resumed_equals_an_uninterrupted_run(request, tmp_path)
     assert refused.returncode != 0 and "--unlock" in refused.stdout + refused.stderr
     unlock = run_snakemake(work, "--unlock", *QUICK, timeout=300)
     assert unlock.returncode == 0, unlock.stderr[-2000:]
+    plan = run_snakemake(work, "-n", "--cores", "2", *QUICK, timeout=300)
+    planned = re.search(r"^total\s+(\d+)\s*$", plan.stdout + plan.stderr, re.M)
+    assert plan.returncode == 0 and planned, (plan.stdout + plan.stderr)[-3000:]
     resumed = run_snakemake(work, "--cores", "2", *QUICK)
     assert resumed.returncode == 0, resumed.stderr[-4000:]
-    # the three runs together ran each job of the study once to its end: what finished before
-    # a kill was not redone (the reference's own log: its first, the quick run)
+    # the resumed run ran what was left and nothing that had finished before a kill: a job
+    # logged as finished in either run is not run again (one whose end the kill cut from the
+    # log, its outputs complete, is neither: a loaded machine makes that race likelier)
     finished = len(re.findall(r"^Finished jobid: ", resumed.stdout + resumed.stderr, re.M))
     quick_study = request.getfixturevalue("quick_study")  # last: another worker may run it
     reference_log = sorted((quick_study / ".snakemake/log").glob("*.snakemake.log"))[0]
     reference_jobs = len(re.findall(r"^Finished jobid: ", reference_log.read_text(), re.M))
-    assert done1 + done2 < reference_jobs and done1 + done2 + finished == reference_jobs
+    assert finished == int(planned.group(1)) >= 1
+    assert done1 + done2 < reference_jobs and done1 + done2 + finished <= reference_jobs
+    assert done1 + done2 + finished >= reference_jobs - 2  # at most the two kills' races
 
     # no partial artifact survived: no temporary file of the atomic writers, the same files
     # as the uninterrupted run, every one readable, and the same tables
