@@ -1,5 +1,5 @@
 """The quick study on a real one-node SLURM cluster (tests/slurm_cluster.py) through
-snakemake-executor-plugin-slurm and profiles/slurm, unchanged: every job of a non-local rule is
+snakemake-executor-plugin-slurm and profiles/slurm, unchanged but for a 1 s polling interval: every job of a non-local rule is
 a SLURM job (its id in Snakemake's log, and ``squeue -t all`` lists it as COMPLETED), the local
 rules ran in Snakemake's own process, and the tables equal the local run's (tests/conftest.py's
 ``quick_study``), timing columns excepted.
@@ -46,7 +46,12 @@ def test_quick_study_on_slurm(cluster, request, tmp_path):
     work = copy_workflow(tmp_path / "study")
     env = {**cluster.env, "PATH": f"{Path(sys.executable).parent}{os.pathsep}"
                                   f"{cluster.env.get('PATH', '')}"}
+    # the profile unchanged; only its polling interval shortened on the command line (5 s
+    # between squeue calls is for a real cluster; on this one-node cluster, whose jobs take
+    # seconds, the waits were a third of the test's time)
     proc = run_snakemake(work, "--executor", "slurm", "--profile", "profiles/slurm", *QUICK,
+                         "--seconds-between-status-checks", "1",
+                         "--slurm-init-seconds-before-status-checks", "1",
                          env=env, timeout=1200)
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, f"{log[-4000:]}\n{cluster.log_tail()}"
