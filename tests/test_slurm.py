@@ -1,8 +1,8 @@
 """The quick study on a real one-node SLURM cluster (tests/slurm_cluster.py) through
-snakemake-executor-plugin-slurm and profiles/slurm, unchanged but for a 1 s polling interval: every job of a non-local rule is
-a SLURM job (its id in Snakemake's log, and ``squeue -t all`` lists it as COMPLETED), the local
-rules ran in Snakemake's own process, and the tables equal the local run's (tests/conftest.py's
-``quick_study``), timing columns excepted.
+snakemake-executor-plugin-slurm and profiles/slurm, unchanged but for a 1 s polling interval:
+every job of a non-local rule is a SLURM job (its id in Snakemake's log, and ``squeue -t all``
+lists it as COMPLETED), the local rules ran in Snakemake's own process, and the tables equal the
+local run's (tests/conftest.py's ``quick_study``), timing columns excepted.
 
 Needs root and apt-get (the packages are installed when missing); otherwise skipped.
 """
