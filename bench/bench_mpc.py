@@ -33,7 +33,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def load_or_synthesise(cfg: dict, tau: float, beta: float):
-    path = ROOT / cr.metric_file(tau, beta)
+    # the study's own stage-1 artifact (under its workdir: the tanks', CSTR's and quadruple
+    # tank's metrics share file names)
+    path = ROOT / cfg.get("workdir", ".") / cr.metric_file(tau, beta)
     if path.exists():
         return cm.load(path)
     process = processes.process_from(cfg, "mpc")
