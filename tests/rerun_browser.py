@@ -272,6 +272,12 @@ def _str(value: bytes) -> str:
     return value.decode("utf-8", errors="replace")
 
 
+def _strings(message: bytes, names: tuple[str, ...]) -> dict[str, str]:
+    """The string fields 1, 2, ... of ``message`` under ``names`` ("" when absent)."""
+    fields = dict(_fields(message))
+    return {name: _str(fields.get(i + 1, b"")) for i, name in enumerate(names)}
+
+
 def decode_viewer_state(buf: bytes) -> dict[str, Any]:
     """A ``GetViewerStateResponse`` (rerun/v1alpha1/viewer_control.proto, rerun 0.41): ``url``
     (1), ``active_store_id`` (2), ``recordings`` (3: store id 1, timelines 2 with their name in
@@ -305,16 +311,12 @@ def decode_viewer_state(buf: bytes) -> dict[str, Any]:
                 elif n == 5:
                     view["visible"] = bool(v)
                 elif n == 6:
-                    rep = dict(_fields(v))
-                    view["reports"].append({"severity": _str(rep.get(1, b"")),
-                                            "summary": _str(rep.get(2, b""))})
+                    view["reports"].append(_strings(v, ("severity", "summary")))
             state["views"].append(view)
         elif number == 6:
             state["viewer_version"] = _str(value)
         elif number == 7:
-            src = dict(_fields(value))
-            state["loading"].append({"name": _str(src.get(1, b"")),
-                                     "status": _str(src.get(2, b""))})
+            state["loading"].append(_strings(value, ("name", "status")))
     return state
 
 

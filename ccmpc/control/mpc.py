@@ -41,7 +41,6 @@ independent plan check of :mod:`ccmpc.simulation` measures what remains (``plan_
 
 from __future__ import annotations
 
-import functools
 import math
 import time
 from types import SimpleNamespace
@@ -55,7 +54,12 @@ from ccmpc.control.kkt import ActiveSetNewton
 from ccmpc.control.result import MPCResult, Segment
 from ccmpc.control.settings import MPCSettings, cold_options, ipopt_options, sqp_options
 from ccmpc.control.status import SUCCESS, Status, from_ipopt
-from ccmpc.geodesic import MultiStartDistance, SquaredDistance, cgl_nodes, interpolation_matrix
+from ccmpc.geodesic import (
+    MultiStartDistance,
+    SquaredDistance,
+    regrid_matrix,
+    uniform_matrix,
+)
 from ccmpc.processes.base import Process
 from ccmpc.synthesis.model_error import ModelErrorBound
 
@@ -83,23 +87,6 @@ MPC(1) at k_hat = 31: mean 19.2 ms; with 20, 15-16 ms)."""
 UNROLL = 5
 """Newton steps (compiled calls) of a fast geodesic solve before the careful method
 (:class:`ccmpc.geodesic.SquaredDistance`)."""
-
-
-@functools.lru_cache(maxsize=64)
-def _regrid(degree: int, to_degree: int) -> np.ndarray:
-    """The interpolation from a path's ``degree + 1`` CGL nodes to those of ``to_degree``."""
-    P = interpolation_matrix(degree, cgl_nodes(to_degree))
-    P.setflags(write=False)
-    return P
-
-
-@functools.lru_cache(maxsize=16)
-def _uniform(degree: int) -> np.ndarray:
-    """The interpolation from a path's ``degree + 1`` CGL nodes to ``8 (degree + 1)`` points
-    uniform in ``s`` (the margin's path samples)."""
-    P = interpolation_matrix(degree, np.linspace(0.0, 1.0, 8 * (degree + 1)))
-    P.setflags(write=False)
-    return P
 
 
 class ImplicitContractionMPC:
@@ -766,7 +753,7 @@ class ImplicitContractionMPC:
         ``u*`` when the plant's flow is attached, else its cells), the metric compared with the
         box of the next states for every ``u`` in ``U``."""
         path = np.asarray(self._path0, float)[0]
-        S = _uniform(path.shape[0] - 1)
+        S = uniform_matrix(path.shape[0] - 1, 8 * path.shape[0])
         w_box = self.model_error.next_box(x, self.process, self.segments[0].tau, self.u_bounds)
         gx, gu = self.model_error.gammas(S @ path, self.segments[0].metric.M, w_box,
                                          u_star=u_star, length=d0)
@@ -937,7 +924,7 @@ class ImplicitContractionMPC:
             if (i, k) not in hints:
                 return d.distance(xs[k], x_star, k=starts)
             path = np.asarray(hints[(i, k)], float)
-            P = _regrid(path.shape[0] - 1, d.degree)
+            P = regrid_matrix(path.shape[0] - 1, d.degree)
             hint = SimpleNamespace(converged=True, path=P @ path)
             return d.fresh(xs[k], x_star, hint=hint, k=starts).distance
 

@@ -21,6 +21,8 @@ from ccmpc.geodesic.discretisation import (
     energy,
     interpolation_matrix,
     quadrature_rule,
+    regrid_matrix,
+    uniform_matrix,
 )
 from ccmpc.geodesic.implicit import DistanceBatch, SquaredDistance
 from ccmpc.geodesic.solvers import (
@@ -37,5 +39,6 @@ __all__ = [
     "GeodesicSolver", "MetricFn", "MultiStartDistance", "SquaredDistance", "assemble_path",
     "cgl_nodes", "clenshaw_curtis_weights", "default_quadrature_degree", "differentiation_matrix",
     "energy", "interpolation_matrix", "make_geodesic_solver", "multistart_solve",
+    "regrid_matrix", "uniform_matrix",
     "quadrature_rule",
 ]

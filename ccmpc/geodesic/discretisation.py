@@ -8,6 +8,7 @@ Chebyshev-Gauss-Lobatto nodes; its energy ``E(c) = int_0^1 c'^T M(c) c' ds`` of 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -17,7 +18,7 @@ import numpy as np
 __all__ = [
     "DEFAULT_DEGREE", "DEFAULT_TOL", "MetricFn", "assemble_path", "cgl_nodes", "check_degree",
     "clenshaw_curtis_weights", "default_quadrature_degree", "differentiation_matrix", "energy",
-    "interpolation_matrix", "quadrature_rule",
+    "interpolation_matrix", "quadrature_rule", "regrid_matrix", "uniform_matrix",
 ]
 
 
@@ -161,6 +162,24 @@ def interpolation_matrix(D: int, t: Any) -> np.ndarray:
         else:
             q = bw / d
             P[i] = q / q.sum()
+    return P
+
+
+@functools.lru_cache(maxsize=64)
+def regrid_matrix(D: int, to_degree: int) -> np.ndarray:
+    """:func:`interpolation_matrix` from degree ``D`` to the ``to_degree + 1`` CGL nodes (a
+    path re-interpolated to another degree); cached, read-only."""
+    P = interpolation_matrix(D, cgl_nodes(to_degree))
+    P.setflags(write=False)
+    return P
+
+
+@functools.lru_cache(maxsize=64)
+def uniform_matrix(D: int, points: int) -> np.ndarray:
+    """:func:`interpolation_matrix` from degree ``D`` to ``points`` points uniform in ``[0, 1]``
+    (a path sampled for a bound along it); cached, read-only."""
+    P = interpolation_matrix(D, np.linspace(0.0, 1.0, points))
+    P.setflags(write=False)
     return P
 
 

@@ -61,7 +61,5 @@ def batch_dynamics(process: Process, X: Any, U: Any, tau: float,
     if method not in JACOBIAN_METHODS:
         raise ValueError(f"method must be one of {JACOBIAN_METHODS}, got {method!r}")
     if method in ("auto", "closed_form"):
-        X = np.atleast_2d(np.asarray(X, dtype=float))
-        return process.batch_step(X, np.asarray(U, dtype=float).reshape(X.shape[0], process.m),
-                                  float(tau))
+        return process.batch_step(X, U, float(tau))
     return process.mapped_jacobians(X, U, float(tau))

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from ccmpc.geodesic import interpolation_matrix
+from ccmpc.geodesic import uniform_matrix
 from ccmpc.processes.base import Process
 from ccmpc.synthesis.model_error import ModelErrorBound
 
@@ -42,7 +42,7 @@ def recheck(bound: ModelErrorBound, metric: Any, model: Process, plant: Process,
     for i in np.flatnonzero(inside):
         us = model.equilibrium_input(XS[i])
         geo = distance.fresh(XS[i], X[i])
-        E = interpolation_matrix(len(geo.path) - 1, np.linspace(0.0, 1.0, path_points))
+        E = uniform_matrix(len(geo.path) - 1, path_points)
         w_box = bound.next_box(X[i], model, tau, U)
         obs = distance.fresh(xm[i], xp[i]).distance
         bc = bound.bound(E @ geo.path, geo.distance, Us[i] - us, metric.M, w_box)
