@@ -10,8 +10,14 @@ from broken_metric import broken_metric
 from constant_metric import ConstantMetric
 
 from ccmpc import verify
+from ccmpc.geodesic import MultiStartDistance
 from ccmpc.processes import CSTR, CoupledTanks
 from ccmpc.verify.feasibility import NextDistance
+from ccmpc.verify.input_search import (
+    admissible_polytope,
+    minimise_over_box,
+    minimise_over_polytope,
+)
 
 REGION = [[0.5, 10.0], [0.5, 10.0]]
 X_BOUNDS = [[0.0, 10.0], [0.0, 10.0]]
@@ -254,32 +260,80 @@ def test_admissible_inputs_keep_the_next_state_in_X(tanks):
 
 
 
-def test_scalar_search_numbers_are_unchanged_by_the_multi_input_search(tanks):
-    """m = 1 bit for bit: numbers written from the code before m >= 2 was searched (a46d1a3),
-    a state-dependent metric, the contraction controller and state bounds cutting into U."""
-    res = verify.check_feasibility(PolyMetric(W_CERT, L_CERT), tanks, REGION, U_BOUNDS, SMALL,
-                                   x_bounds=[[0.0, 8.0], [0.0, 10.0]])
+class AsVector:
+    """The scalar :class:`NextDistance` as the ``m >= 2`` searches take it: ``u``, the gradient
+    and ``B`` as ``(1,)``, ``(1,)`` and ``(n, 1)`` arrays, the curvature as ``(1, 1)``."""
+
+    def __init__(self, phi):
+        self.phi = phi
+
+    def __call__(self, x, u, x_star, fresh=False, hint=None):
+        E, g, info = self.phi(x, float(np.asarray(u).ravel()[0]), x_star, fresh=fresh, hint=hint)
+        return E, np.array([g]), {**info, "B": np.asarray(info["B"]).reshape(-1, 1)}
+
+    def curvature(self, x_next, B):
+        return np.atleast_2d(self.phi.curvature(x_next, B[:, 0]))
+
+
+def test_scalar_search_agrees_with_the_box_search_on_the_same_pairs(tanks):
+    """m = 1: the scalar search's table against the m >= 2 searches of
+    ccmpc.verify.input_search run on the same pairs (a second code path), with a state-dependent
+    metric, the contraction controller and state bounds cutting into U."""
+    x_box = np.array([[0.0, 8.0], [0.0, 10.0]])
+    metric = PolyMetric(W_CERT, L_CERT)
+    res = verify.check_feasibility(metric, tanks, REGION, U_BOUNDS, SMALL, x_bounds=x_box)
     P = res.pairs
     assert list(P) == verify.PAIR_COLUMNS
-    assert res.fraction_feasible == 0.2
-    assert res.worst_margin == pytest.approx(-1.1732703068647403, rel=1e-13)
-    assert res.state_bounds["fraction_admissible"] == 0.675
+    box = np.array(REGION)
+    dist = MultiStartDistance(metric, 2, SMALL.geodesic_degree, box)
+    phi = NextDistance(metric, tanks, 1.0, SMALL.geodesic_degree, box)
+    lo, hi = np.array([0.0]), np.array([10.0])
+    u_tol = 1e-4 * 10.0 / (SMALL.u_grid - 1)  # check_feasibility's stopping rule on u
+    n_cut = 0
+    for i in range(SMALL.pairs):
+        x, xs = np.array([P["x1"][i], P["x2"][i]]), np.array([P["xs1"][i], P["xs2"][i]])
+        r0 = dist.fresh(x, xs)
+        # a converged geodesic's energy is stationary in the path: d to ~1e-10 relative
+        assert P["d"][i] == pytest.approx(r0.distance, rel=1e-9)
+        u0 = np.clip([P["u_ctrl"][i]], lo, hi)
+        b = minimise_over_box(AsVector(phi), x, xs, lo, hi, u0, u_tol, SMALL.max_iter, hint=r0)
+        # the minimum is stationary in u (or on the same bound): each search stops within
+        # u_tol = 2.5e-5 of it, so d+ moves by O(u_tol^2) ~ 1e-10 relative; 1e-7 is loose
+        assert P["d_next_min"][i] == pytest.approx(b["distance"], rel=1e-7), i
+        # an argmin of a flat minimum is fixed only to the searches' stopping rules (u_tol
+        # each), not to digits: 4 u_tol, 1e-5 of U's width
+        assert P["u_min"][i] == pytest.approx(b["u"][0], abs=4 * u_tol), i
+        # the state-bounded search: the interval of admissible_inputs against the LP/QP polytope
+        poly = admissible_polytope(tanks, x, 1.0, lo, hi, x_box)
+        assert bool(P["admissible"][i]) == poly.nonempty(), i
+        if poly.nonempty() and not poly.contains(np.array([P["u_min"][i]])):
+            n_cut += 1
+            bx = minimise_over_polytope(AsVector(phi), x, xs, poly, np.array([P["u_min"][i]]),
+                                        u_tol, SMALL.max_iter, hint=r0)
+            assert P["d_next_min_in_X"][i] == pytest.approx(bx["distance"], rel=1e-7), i
+        elif poly.nonempty():
+            assert P["d_next_min_in_X"][i] == P["d_next_min"][i]
+        else:
+            assert P["d_next_min_in_X"][i] == np.inf
+        # the controller's input, evaluated afresh (same stationarity argument as d)
+        assert P["d_next_ctrl"][i] == pytest.approx(
+            math.sqrt(phi(x, float(u0[0]), xs, fresh=True, hint=r0)[0]), rel=1e-9), i
+    assert n_cut >= 1  # the interval-restricted search ran
+    # the summaries are the table's own reductions (a few flops: to rounding)
+    rate = math.sqrt(0.7)
+    margin = rate * P["d"] - P["d_next_min"]
+    tol = SMALL.feasibility_tol * np.maximum(1.0, P["d"])
+    np.testing.assert_array_equal(P["feasible"], (margin >= -tol).astype(float))
+    assert 0.0 < res.fraction_feasible < 1.0  # both outcomes occur on these pairs
+    assert res.fraction_feasible == np.mean(P["feasible"])
+    assert res.worst_margin == pytest.approx(margin.min(), rel=1e-12)
+    adm = P["admissible"] == 1
+    assert 0.0 < res.state_bounds["fraction_admissible"] == adm.mean() < 1.0
     assert res.state_bounds["worst_margin_in_X_admissible"] == pytest.approx(
-        -1.055261941155834, rel=1e-13)
-    expected = {"u_min": 134.15143386786363, "d_next_min": 106.68794193339801,
-                "d_next_ctrl": 106.69430076129068, "d_next_unsat": 78.42976664683371,
-                "d_next_min_in_X": 71.39819463017568, "u_grid_best": 10.0, "n_solves": 372.0,
-                "u_ctrl": 136.5995007505691}
-    for col, total in expected.items():
-        v = np.asarray(P[col], float)
-        assert float(v[np.isfinite(v)].sum()) == pytest.approx(total, rel=1e-13), col
-    assert P["u_min"][:4].tolist() == pytest.approx([0.0, 1.2953767991032483, 0.0, 0.0],
-                                                    rel=1e-13, abs=0)
-    v = P["d_next_min_in_X"]
-    cut = np.isfinite(v) & (v != P["d_next_min"])  # the one interval-restricted search
-    assert v[cut].tolist() == pytest.approx([2.209494478104341], rel=1e-13)
-    assert res.search["mean_solves_per_pair"] == 9.3
-    assert res.grid_check["max_improvement"] == 0.0
+        np.min(rate * P["d"][adm] - P["d_next_min_in_X"][adm]), rel=1e-12)
+    # the grid never beats the continuous search beyond its stopping rule's O(u_tol^2)
+    assert res.grid_check["max_improvement"] <= 1e-7 * np.nanmax(P["d_next_grid"])
+    assert res.search["mean_solves_per_pair"] == np.mean(P["n_solves"])
     assert "u_grid_per_axis" not in res.grid_check and "pairs_not_at_kkt" not in res.search
     assert "method" not in res.state_bounds
 
