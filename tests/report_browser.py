@@ -410,9 +410,9 @@ def _trajectory(cfg: dict, gain: float, u_scale: float, solve_s: float, seed: in
 def _summary(run_id: str, spec: dict, case: dict, traj: pd.DataFrame) -> dict:
     applied = traj.iloc[:-1]
     st = applied["solve_time_s"].to_numpy()
-    err = np.abs(traj[["x1", "x2"]].to_numpy() - traj[["ref_x1", "ref_x2"]].to_numpy())
+    err = np.abs(applied[["x1", "x2"]].to_numpy() - applied[["ref_x1", "ref_x2"]].to_numpy())
     dt = float(case["plant"]["dt"])
-    no_nlp = spec["controller"] == "contraction_controller"  # like ccmpc.simulate.summarise
+    no_nlp = spec["controller"] == "contraction_controller"  # like ccmpc.simulation.summarise
     return {"run_id": run_id, "controller": spec["controller"], "status": "completed",
             "config": case, "steps": len(applied),
             "solve_time_s": {"mean": float(st.mean()), "median": float(np.median(st)),

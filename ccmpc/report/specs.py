@@ -278,7 +278,8 @@ DESCRIPTIONS = {
                     "the fallback (the contraction controller; the unconstrained MPC holds its "
                     "last input)",
     "all_targets_within_1pct": "every state within 1 % of every target at the end of its "
-                               "interval",
+                               "interval: |x_i - x_i*| <= 0.01 |x_i*|, or 0.01 times the "
+                               "region's width in state i for a zero target component",
     "iae_vs_main": "iae divided by the main MPC's iae",
     "control_energy_vs_main": "control_energy divided by the main MPC's",
     "median_s_vs_main": "median_s divided by the main MPC's",
@@ -398,7 +399,9 @@ def column_descriptions(ctx: Mapping) -> dict[str, str]:
         out["control_energy"] = f"sum {what} tau_Delta over the scenario (dimensionless)"
     out["economic_cost"] = economic_cost_text(ctx, proc)
     out["all_targets_within_1pct"] = ("every state within 1 % of every target at the end of "
-                                      "its interval")
+                                      "its interval: |x_i - x_i*| <= 0.01 |x_i*|, or 0.01 "
+                                      "times the region's width in state i for a zero target "
+                                      "component")
     return out
 
 

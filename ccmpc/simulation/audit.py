@@ -19,7 +19,7 @@ from ccmpc.simulation.columns import (
 )
 
 __all__ = [
-    "audit", "summarise",
+    "ZERO_TARGET", "audit", "summarise", "target_scale",
 ]
 
 
@@ -117,49 +117,81 @@ def audit(
     }
 
 
-def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None,
-              price: Any = None) -> dict:
-    """Statistics of a run: solve times, solved fraction, IAE per target interval, energy.
+ZERO_TARGET = 1e-9
+"""A target component counts as zero when ``|x*_i| <= ZERO_TARGET`` times the region's width in
+state ``i``; its within-1 % test is then measured against that width (:func:`target_scale`)."""
 
-    ``iae`` is ``sum_i int |x_i - x_i*| dt`` over the states (and ``iae_per_state`` each term);
-    ``control_energy`` is ``sum |u|^2 dt``; ``economic_cost`` is ``sum l(x, u, dt) dt`` with
-    ``cost`` the MPC's economic cost (equal to ``control_energy`` for the paper's ``||u||^2``).
-    With a ``price`` (:class:`ccmpc.economics.PriceProfile`) each step's term is weighted by its
-    mean price ``pbar_k`` over ``[t_k, t_k + dt]``: ``energy_cost = sum pbar_k |u_k|^2 dt``
-    (without a price ``energy_cost = control_energy``).
+
+def target_scale(targets: np.ndarray, region: Any = None) -> np.ndarray:
+    """The scale of the within-1 % test, per row and state: ``|x*_i|``, or, for a zero
+    component (:data:`ZERO_TARGET`), the region's width ``hi_i - lo_i`` in that state.
+
+    ``targets`` is ``(rows, n)``; ``region`` the ``n`` intervals ``[lo, hi]`` (None: every
+    component must be nonzero). Never zero: a zero target without a region is a ``ValueError``.
     """
-    applied = trajectory.iloc[:-1]
+    size = np.abs(np.asarray(targets, float))
+    if region is None:
+        zero = size == 0.0
+        if np.any(zero):
+            i = int(np.argwhere(zero)[0][1])
+            raise ValueError(f"summarise: target component x{i + 1} is 0; the within-1 % test "
+                             "needs the region's width as its scale (region=)")
+        return size
+    width = np.diff(np.asarray(region, float), axis=1).ravel()
+    return np.where(size <= ZERO_TARGET * width, width, size)
+
+
+def _intervals(trajectory: pd.DataFrame, err: np.ndarray, scale: np.ndarray,
+               dt: float) -> list[dict]:
+    """Per target interval: its IAE over its applied steps (left Riemann sum), the final
+    error relative to :func:`target_scale`, whether it ends within 1 % and when it settles."""
     names = state_names(trajectory)
-    refs = [f"ref_{c}" for c in names]
-    unames = input_names(trajectory)
-    st = applied["solve_time_s"].to_numpy(float)
-    solved = applied["status"].isin(SUCCESS).to_numpy()
-    err = trajectory[names].to_numpy() - trajectory[refs].to_numpy()
-    intervals = []
+    last = len(trajectory) - 1  # the final row: a state, no input applied
+    out = []
     for j, grp in trajectory.groupby("target_index"):
-        e = err[grp.index.to_numpy()]
-        rel = np.abs(e) / np.abs(grp[refs].to_numpy())
+        rows = grp.index.to_numpy()
+        rel = np.abs(err[rows]) / scale[rows]
         inside = np.all(rel <= 0.01, axis=1)
-        # first time after which the states stay within 1% until the interval ends
+        # first time after which the states stay within 1 % until the interval ends
         settle = None
         if inside[-1]:
             last_out = np.where(~inside)[0]
             first_in = 0 if last_out.size == 0 else int(last_out[-1]) + 1
             settle = float(grp["t"].iloc[first_in] - grp["t"].iloc[0])
-        intervals.append(
-            {
-                "target_index": int(j),
-                "t_start": float(grp["t"].iloc[0]),
-                "target": grp[refs].iloc[0].tolist(),
-                "iae": float(np.abs(e).sum() * dt),
-                "final_rel_error": float(rel[-1].max()),
-                "within_1pct_at_end": bool(inside[-1]),
-                "settling_time_s": settle,
-            }
-        )
-    U = applied[unames].to_numpy(float)
+        out.append({
+            "target_index": int(j),
+            "t_start": float(grp["t"].iloc[0]),
+            "target": grp[[f"ref_{c}" for c in names]].iloc[0].tolist(),
+            "iae": float(np.abs(err[rows[rows < last]]).sum() * dt),
+            "final_rel_error": float(rel[-1].max()),
+            "within_1pct_at_end": bool(inside[-1]),
+            "settling_time_s": settle,
+        })
+    return out
+
+
+def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None,
+              price: Any = None, region: Any = None) -> dict:
+    """Statistics of a run: solve times, solved fraction, IAE per target interval, energy.
+
+    ``iae`` is ``sum_i int |x_i - x_i*| dt`` over the states (and ``iae_per_state`` each term),
+    the left Riemann sum over the ``T`` applied steps (the final row, where no input is
+    applied, is not counted); ``control_energy`` is ``sum |u|^2 dt``; ``economic_cost`` is
+    ``sum l(x, u, dt) dt`` with ``cost`` the MPC's economic cost (equal to ``control_energy``
+    for the paper's ``||u||^2``). With a ``price`` (:class:`ccmpc.economics.PriceProfile`) each
+    step's term is weighted by its mean price ``pbar_k`` over ``[t_k, t_k + dt]``:
+    ``energy_cost = sum pbar_k |u_k|^2 dt`` (without a price ``energy_cost = control_energy``).
+    "Within 1 %" is ``|x_i - x_i*| <= 0.01 s_i`` with the scale ``s`` of :func:`target_scale`
+    (``region``: the contraction region's intervals, the scale of a zero target component).
+    """
+    applied = trajectory.iloc[:-1]
+    names = state_names(trajectory)
+    refs = trajectory[[f"ref_{c}" for c in names]].to_numpy(float)
+    err = trajectory[names].to_numpy(float) - refs
+    intervals = _intervals(trajectory, err, target_scale(refs, region), dt)
+    st = applied["solve_time_s"].to_numpy(float)
+    U = applied[input_names(trajectory)].to_numpy(float)
     X = applied[names].to_numpy(float)
-    energy = float((U**2).sum() * dt)
     tk = applied["t"].to_numpy(float)
     pbar = (np.ones(len(tk)) if price is None
             else np.array([price.mean(a, a + dt) for a in tk]))
@@ -168,13 +200,9 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None,
         sum(w * float(cost(x, u, dt)) for w, x, u in zip(pbar, X, U, strict=True)) * dt)
     return {
         "steps": int(len(applied)),
-        "solve_time_s": {
-            "mean": float(np.mean(st)),
-            "median": float(np.median(st)),
-            "p95": float(np.percentile(st, 95)),
-            "max": float(np.max(st)),
-        },
-        "solved_fraction": float(solved.mean()),
+        "solve_time_s": {"mean": float(np.mean(st)), "median": float(np.median(st)),
+                         "p95": float(np.percentile(st, 95)), "max": float(np.max(st))},
+        "solved_fraction": float(applied["status"].isin(SUCCESS).mean()),
         "fallback_steps": int(applied["fallback"].sum()),
         "relaxed_steps": int(applied["relaxed"].astype(bool).sum()),
         "plan_relaxed_steps": int((applied["plan_slack"].fillna(0) > NO_SLACK).sum()),
@@ -187,9 +215,9 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None,
         "status_counts": {str(k): int(v) for k, v in applied["status"].value_counts().items()},
         **_failure_counts(applied),
         "iae": float(sum(i["iae"] for i in intervals)),
-        "iae_per_state": [float(np.abs(err[:, i]).sum() * dt) for i in range(len(names))],
+        "iae_per_state": [float(v) for v in np.abs(err[:-1]).sum(axis=0) * dt],
         "iae_per_target": intervals,
-        "control_energy": energy,
+        "control_energy": float((U**2).sum() * dt),
         "energy_cost": energy_cost,
         "economic_cost": economic,
         "all_targets_within_1pct": bool(all(i["within_1pct_at_end"] for i in intervals)),

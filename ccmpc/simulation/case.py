@@ -139,7 +139,7 @@ def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict
     disturbance, noise = perturbations_from(cfg)
     result = simulate(plant, policy, scenario, dt, cfg["bounds"]["u"], distance=dist, beta=beta,
                       disturbance=disturbance, noise=noise)
-    summary = summarise(result.trajectory, dt, cost_from(cfg), price_from(cfg))
+    summary = summarise(result.trajectory, dt, cost_from(cfg), price_from(cfg), region=region)
     ub = np.asarray(cfg["bounds"]["u"], float)
     U = result.trajectory.iloc[:-1][input_names(result.trajectory)].to_numpy(float)
     summary["inputs_in_U"] = bool(np.all(np.isfinite(U)) and np.all(U >= ub[:, 0])
