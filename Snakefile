@@ -8,7 +8,9 @@
 # it), in order, mappings merged key by key and other values (lists too) replaced; `--config
 # key=value` goes on top. `snakemake --configfile my.yaml` with `my.yaml` holding `mpc: {beta: 0.4}`
 # runs the tank study with that change (and reruns only the jobs it changes). Each study writes
-# under its own `workdir`.
+# under its own `workdir`, relative to this checkout and inside it (allow_external_workdir: true
+# for one elsewhere). A relative `plant.module` (the user's process) is read from the directory
+# of the config file that names it; the jobs see its absolute path.
 import os
 import sys
 
@@ -23,15 +25,15 @@ DEFAULT_CONFIG = os.path.join(workflow.basedir, "config", "config.yaml")  # abso
 configfile: DEFAULT_CONFIG
 
 
-try:
-    if workflow.overwrite_configfiles:
-        composed, used = ccmpc_overlay.compose(
-            DEFAULT_CONFIG, workflow.overwrite_configfiles, workflow.config_settings.config,
-            replace=workflow.config_settings.replace_workflow_config)
-        config.clear()
-        config.update(composed)
-        workflow.configfiles[:] = used  # the report lists the files the study is made of
+try:  # composed here even without --configfile: every file's relative paths from its directory
+    composed, used = ccmpc_overlay.compose(
+        DEFAULT_CONFIG, workflow.overwrite_configfiles or [], workflow.config_settings.config,
+        replace=workflow.config_settings.replace_workflow_config)
+    config.clear()
+    config.update(composed)
+    workflow.configfiles[:] = used  # the report lists the files the study is made of
     config = ccmpc_config.validate(config)
+    WORKDIR = ccmpc_config.workdir_path(config, workflow.basedir)
 except ccmpc_config.ConfigError as err:
     sys.stderr.write(f"{err}\n")
     sys.exit(1)
@@ -41,7 +43,7 @@ except ccmpc_config.ConfigError as err:
 # above has already given any error its one-line form.
 validate(config, str(ccmpc_config.SCHEMA_PATH))
 
-workdir: config["workdir"]
+workdir: WORKDIR
 
 
 # `--report reports/report.html` is relative to the workdir too: each study has its own reports/

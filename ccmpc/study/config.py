@@ -3,31 +3,40 @@
 The JSON schema (``config.schema.yaml``, package data beside this module; the workflow's
 ``workflow/schemas/config.schema.yaml`` links to it) checks types, enums, signs and unknown
 keys; :func:`validate` then checks what a schema cannot express (interval order, region inside
-bounds, targets that are equilibria reachable with ``u`` in ``U``, ...). Every failure raises
-:class:`ConfigError` whose message is one line naming the offending field. The runs a valid
-config describes, and their paths, are :mod:`ccmpc.study.runs`.
+bounds, targets that are equilibria reachable with ``u`` in ``U``, a ``workdir`` inside the
+checkout, the process of ``plant.model`` importable from ``plant.module``, ...). Every failure
+raises :class:`ConfigError` whose message is one line naming the offending field. The runs a
+valid config describes, and their paths, are :mod:`ccmpc.study.runs`.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+import os
+import re
 from collections.abc import Mapping
 from importlib import resources
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import jsonschema
 import numpy as np
 import yaml
 
-from ccmpc.processes import MODELS, make_process, params_with_defaults
+from ccmpc.processes import (
+    is_module_file,
+    make_process,
+    module_location,
+    params_with_defaults,
+    process_class,
+)
 from ccmpc.processes.base import Process
 from ccmpc.study.errors import ConfigError
 from ccmpc.study.runs import base_run_ids, fmt, is_close, predicted_steps
 
-__all__ = ["SCHEMA_PATH", "ConfigError", "copy_tree", "load", "load_schema", "validate",
-           "validate_schema"]
+__all__ = ["SCHEMA_PATH", "ConfigError", "anchor_paths", "copy_tree", "load", "load_schema",
+           "validate", "validate_schema", "workdir_path"]
 
 SCHEMA_PATH = resources.files("ccmpc.study") / "config.schema.yaml"  # package data
 
@@ -47,8 +56,19 @@ def load_schema(path: str | Path | None = None) -> dict:
     return yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
 
 
+def anchor_paths(doc: Any, directory: str | Path) -> Any:
+    """A config file's relative paths made absolute from the file's own ``directory``, in
+    place: ``plant.module`` when it names a ``.py`` file (a module name is left alone)."""
+    plant = doc.get("plant") if isinstance(doc, dict) else None
+    module = plant.get("module") if isinstance(plant, dict) else None
+    if isinstance(module, str) and is_module_file(module):
+        plant["module"] = os.path.normpath(Path(directory).absolute() / Path(module).expanduser())
+    return doc
+
+
 def load(path: str | Path) -> dict:
-    """Read a YAML config file and :func:`validate` it."""
+    """Read a YAML config file (its relative paths from its directory, :func:`anchor_paths`)
+    and :func:`validate` it."""
     path = Path(path)
     try:
         raw = yaml.safe_load(path.read_text())
@@ -56,7 +76,7 @@ def load(path: str | Path) -> dict:
         raise ConfigError(str(path), "file not found") from None
     except yaml.YAMLError as exc:
         raise ConfigError(str(path), f"not valid YAML ({str(exc).splitlines()[0]})") from None
-    return validate(raw)
+    return validate(anchor_paths(raw, path.parent))
 
 
 def _field(path) -> str:
@@ -95,12 +115,23 @@ def _fill_defaults(instance: Any, schema: dict, root: dict) -> None:
             _fill_defaults(item, schema["items"], root)
 
 
+def _full_pattern(validator, pattern: str, instance: Any, schema: dict):
+    """The schema's ``pattern`` matched against the whole string (``re.fullmatch``): an id
+    pattern's ``$`` alone would let a trailing newline through (``re.search``)."""
+    if validator.is_type(instance, "string") and not re.fullmatch(pattern, instance):
+        yield jsonschema.ValidationError(f"{instance!r} does not match {pattern!r}")
+
+
+_Validator = jsonschema.validators.extend(jsonschema.Draft202012Validator,
+                                          {"pattern": _full_pattern})
+
+
 def validate_schema(cfg: Any, schema: dict | None = None) -> dict:
     """Check ``cfg`` against the JSON schema and fill defaults; raise :class:`ConfigError`."""
     schema = load_schema() if schema is None else schema
     if not isinstance(cfg, dict):
         raise ConfigError("<root>", "the config must be a mapping")
-    validator = jsonschema.Draft202012Validator(schema)
+    validator = _Validator(schema)
     errors = list(validator.iter_errors(cfg))
     if errors:
         err = min(errors, key=lambda e: (len(e.absolute_path), str(e.absolute_path)))
@@ -174,10 +205,14 @@ def validate(cfg: Any) -> dict:
     equilibria.
     """
     cfg = validate_schema(cfg)
+    _check_workdir(cfg)
     plant = cfg["plant"]
-    if plant["model"] not in MODELS:
-        raise ConfigError("plant.model", f"unknown model {plant['model']!r}; known: "
-                                         f"{sorted(MODELS)}")
+    try:  # plant.module imported (its processes registered) before the model is looked up
+        if plant.get("module") is not None:
+            plant["module"] = module_location(plant["module"])
+        process_class(plant["model"], plant.get("module"))
+    except ValueError as exc:
+        raise _one_line_error(exc, "plant.model") from None
     try:
         plant["params"] = params_with_defaults(plant["model"], plant["params"])
         process = make_process(plant["model"], plant["params"], plant["discretisation"])
@@ -232,6 +267,37 @@ def validate(cfg: Any) -> dict:
         raise ConfigError("sweep", "sweeping N2/tau2 needs at least two mpc.segments")
     _validate_scaling(cfg)
     return cfg
+
+
+_ESCAPE = "set allow_external_workdir: true for a directory elsewhere"
+
+
+def _check_workdir(cfg: dict) -> None:
+    """``workdir`` relative and inside the checkout (no ``..``), unless
+    ``allow_external_workdir``."""
+    if cfg["allow_external_workdir"]:
+        return
+    workdir = cfg["workdir"]
+    posix = PurePosixPath(workdir.replace("\\", "/"))
+    if os.path.isabs(workdir) or posix.is_absolute():
+        raise ConfigError("workdir", f"{workdir!r} is absolute; a study's workdir is relative "
+                                     f"to the checkout ({_ESCAPE})")
+    if ".." in posix.parts:
+        raise ConfigError("workdir", f"{workdir!r} leads out of the checkout ('..'; {_ESCAPE})")
+
+
+def workdir_path(cfg: Mapping, checkout: str | Path) -> str:
+    """The study's ``workdir`` as an absolute path from the ``checkout`` (the Snakefile's
+    directory); a relative one that resolves outside it (a symlink) is a :class:`ConfigError`
+    unless ``allow_external_workdir``."""
+    root = Path(checkout).resolve()
+    path = root / cfg["workdir"]
+    if not cfg.get("allow_external_workdir"):
+        real = path.resolve()
+        if real != root and root not in real.parents:
+            raise ConfigError("workdir", f"{cfg['workdir']!r} resolves to {real}, outside the "
+                                         f"checkout {root} ({_ESCAPE})")
+    return str(path)
 
 
 def _validate_scenario(field: str, scen: dict, process: Process, model: str, xbox: np.ndarray,

@@ -146,13 +146,35 @@ properties:
     default: "."
     description: >
       the study's own directory (Snakemake workdir): results/, logs/, benchmarks/ and .snakemake/
-      live under it, so studies of different processes share a checkout without overwriting
+      live under it, so studies of different processes share a checkout without overwriting. A
+      path relative to the checkout (the Snakefile's directory) and inside it: neither absolute
+      nor with '..', nor a symlink leading out (unless allow_external_workdir)
+  allow_external_workdir:
+    type: boolean
+    default: false
+    description: >
+      allow a workdir outside the checkout (absolute, with '..' or through a symlink); make clean
+      does not clean it
   plant:
     type: object
     additionalProperties: false
     required: [model]
     properties:
-      model: {type: string, description: "process module (ccmpc.processes.MODELS): coupled_tanks | cstr"}
+      model:
+        type: string
+        description: >
+          the process's name (Process.name): a shipped one (coupled_tanks, cstr, quadtank), one
+          that plant.module defines, or one an installed package provides (entry point group
+          ccmpc.processes)
+      module:
+        type: string
+        minLength: 1
+        description: >
+          the user's process module, imported by every job before plant.model is looked up: a
+          .py file (absolute, or relative to the directory of the config file that names it;
+          the jobs see it resolved) or an importable module name (pkg.processes). Its source file
+          is part of the code hash of the jobs that build the process (synthesis, verification,
+          simulation): any change of it reruns them
       params: {type: object, default: {},
                description: "process parameters, validated by the process's own PARAMS_SCHEMA"}
       discretisation: {type: string, enum: [euler, exact], default: euler}

@@ -5,7 +5,9 @@ The one rule: a config file that says which process it studies (``plant: {model:
 an *overlay*, laid over ``config/config.yaml`` (or over the whole study given before it). Overlays
 apply in the order given and merge as Snakemake merges config files: mappings key by key, every
 other value (lists included) replaced. ``--config key=value`` goes on top of all of them. A study
-of one process is therefore never mixed with another process's parameters.
+of one process is therefore never mixed with another process's parameters. A relative path in a
+file (``plant.module``) is read from that file's directory before any merge
+(:func:`ccmpc.study.config.anchor_paths`), so it means the same in a study and in an overlay.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from typing import Any
 
 import yaml
 
-from ccmpc.study.config import ConfigError, copy_tree
+from ccmpc.study.config import ConfigError, anchor_paths, copy_tree
 
 __all__ = ["compose", "is_study", "layer", "merge", "read"]
 
@@ -87,7 +89,8 @@ def layer(default: Mapping, files: Sequence[tuple[str, Mapping]],
 
 
 def read(path: str | Path) -> dict:
-    """One config file as a tree (an empty file is an empty overlay)."""
+    """One config file as a tree (an empty file is an empty overlay), its relative paths
+    made absolute from its directory."""
     path = Path(path)
     try:
         doc = yaml.safe_load(path.read_text(encoding="utf-8"))
@@ -100,7 +103,7 @@ def read(path: str | Path) -> dict:
     if not isinstance(doc, Mapping):
         raise ConfigError(str(path), f"a config file is a mapping of sections, not a "
                                      f"{type(doc).__name__}")
-    return copy_tree(doc)
+    return anchor_paths(copy_tree(doc), path.parent)
 
 
 def compose(default: str | Path, paths: Sequence[str | Path],

@@ -5,16 +5,26 @@
 each package's ``__init__`` included); :func:`code_hash` hashes those files' bytes. The workflow
 passes the hash to each rule as ``params.code``, so Snakemake's params rerun trigger reruns exactly
 the jobs whose code changed, and each script writes it into its artifacts' metadata.
+
+A study's own process lives outside ``ccmpc`` (``plant.module``, an installed package's entry
+point): :func:`process_sources` names its source files and :func:`with_sources` adds their bytes
+to the hash of the stages that build the process, so any edit of them reruns exactly those jobs.
+Only the files that define the module and the process class are hashed, not what they import.
 """
 
 from __future__ import annotations
 
 import ast
 import hashlib
-from collections.abc import Iterable
+import inspect
+import sys
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
-__all__ = ["PACKAGE", "code_hash", "module_file", "modules_of", "script_hash"]
+from ccmpc.processes import load_module, process_class
+
+__all__ = ["PACKAGE", "code_hash", "module_file", "modules_of", "process_sources", "script_hash",
+           "with_sources"]
 
 PACKAGE = "ccmpc"
 _ROOT = Path(__file__).resolve().parents[1]  # the ccmpc package directory in use
@@ -115,3 +125,32 @@ def code_hash(modules: Iterable[str], root: Path = _ROOT) -> str:
 def script_hash(script_path: str | Path, root: Path = _ROOT) -> str:
     """:func:`code_hash` of :func:`modules_of` a script: the code version of its artifacts."""
     return code_hash(modules_of(script_path, root), root)
+
+
+def process_sources(cfg: Mapping, root: Path = _ROOT) -> list[Path]:
+    """The source files of a validated study's process outside the ``ccmpc`` package ``root``:
+    the ``plant.module`` file (or the imported module's file) and the file defining the process
+    class; ``[]`` for a shipped process (its modules are in every stage's closure)."""
+    plant = cfg["plant"]
+    files: set[Path] = set()
+    if plant.get("module") is not None:
+        files.add(Path(load_module(plant["module"]).__file__ or ""))
+    cls = process_class(plant["model"], plant.get("module"))
+    module = sys.modules.get(cls.__module__)
+    if module is not None and getattr(module, "__file__", None):
+        files.add(Path(inspect.getsourcefile(module) or module.__file__))
+    root = Path(root).resolve()
+    out = [p.resolve() for p in files if p.name and p.is_file()]
+    return sorted(p for p in out if root not in p.parents)
+
+
+def with_sources(code: str, files: Iterable[str | Path]) -> str:
+    """``code`` (a :func:`code_hash`) extended by the files' bytes in sorted order; unchanged
+    for no files (a shipped process's jobs keep their hash)."""
+    files = sorted(Path(p) for p in files)
+    if not files:
+        return code
+    digest = hashlib.sha256(code.encode() + b"\0")
+    for path in files:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()

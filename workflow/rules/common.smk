@@ -14,9 +14,16 @@ from ccmpc.study import runs as ccmpc_runs
 # imports (transitively). Each rule passes its script's hash as `params.code`, so a change in a
 # module reruns exactly the jobs whose scripts use it (Snakemake's params rerun trigger), and each
 # script records the hash in its artifacts' metadata.
+# The stages that build the process from its code (PROCESS_STAGES) also hash the source files of
+# a process outside ccmpc (plant.module, an entry point's package): editing the user's module
+# reruns its synthesis, verification and simulation jobs; stage 4 follows from their outputs.
 SCRIPTS_DIR = os.path.join(workflow.basedir, "workflow", "scripts")
 CODE = {name[:-3]: ccmpc_provenance.script_hash(os.path.join(SCRIPTS_DIR, name))
         for name in sorted(os.listdir(SCRIPTS_DIR)) if name.endswith(".py")}
+PROCESS_STAGES = ("synthesise_metric", "verify_metric", "simulate_closed_loop")
+PROCESS_SOURCES = ccmpc_provenance.process_sources(config)
+CODE.update({name: ccmpc_provenance.with_sources(CODE[name], PROCESS_SOURCES)
+             for name in PROCESS_STAGES})
 
 RUNS = {spec.id: spec for spec in ccmpc_runs.runs(config)}
 RUN_IDS = list(RUNS)
