@@ -10,6 +10,7 @@ factor, powers, substitution by :meth:`Poly.compose`), :class:`PolyMat`, :func:`
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -149,6 +150,10 @@ class Poly:
         return self.exps[live]
 
     # --- arithmetic ------------------------------------------------------------------------
+    # With a real number on either side (``2.0 * p``, ``p - 1``, ``np.float64(3) * p``) and
+    # with another Poly; anything else is NotImplemented, so NumPy object arrays of Polys
+    # broadcast element by element and a non-polynomial operation (``np.sqrt(p)``, ``p / q``,
+    # ``p ** 0.5``, ``p > 0``) raises ``TypeError``: how a drift is recognised as polynomial.
     def _coerce(self, other: Any) -> Poly:
         if isinstance(other, Poly):
             if other.nvars != self.nvars:
@@ -157,6 +162,8 @@ class Poly:
         return Poly.constant(self.nvars, float(other))
 
     def __add__(self, other: Any) -> Poly:
+        if not isinstance(other, (Poly, numbers.Real)):
+            return NotImplemented
         other = self._coerce(other)
         width = max(self.nparams, other.nparams)
         return Poly(
@@ -170,14 +177,23 @@ class Poly:
     def __neg__(self) -> Poly:
         return Poly(self.exps, -self.C, -self.c0)
 
+    def __pos__(self) -> Poly:
+        return self
+
     def __sub__(self, other: Any) -> Poly:
+        if not isinstance(other, (Poly, numbers.Real)):
+            return NotImplemented
         return self + (-self._coerce(other))
 
     def __rsub__(self, other: Any) -> Poly:
+        if not isinstance(other, numbers.Real):
+            return NotImplemented
         return self._coerce(other) - self
 
     def __mul__(self, other: Any) -> Poly:
         if not isinstance(other, Poly):
+            if not isinstance(other, numbers.Real):
+                return NotImplemented
             return Poly(self.exps, self.C * float(other), self.c0 * float(other))
         other = self._coerce(other)
         if self.is_parametric and other.is_parametric:
@@ -191,13 +207,54 @@ class Poly:
 
     __rmul__ = __mul__
 
-    def __pow__(self, k: int) -> Poly:
+    def __truediv__(self, other: Any) -> Poly:
+        """Division by a non-zero real number only (``p / q`` is not a polynomial)."""
+        if isinstance(other, Poly) or not isinstance(other, numbers.Real):
+            raise TypeError("Poly: division by a polynomial is not a polynomial")
+        if other == 0:
+            raise ZeroDivisionError("Poly: division by zero")
+        return self * (1.0 / float(other))
+
+    def __pow__(self, k: Any) -> Poly:
+        """``p ** k`` for a non-negative integer ``k`` (an integral float too); else TypeError."""
+        if not isinstance(k, numbers.Real) or k < 0 or k != int(k):
+            raise TypeError(f"Poly: the power {k!r} is not a non-negative integer")
         if self.is_parametric and k > 1:
             raise ValueError("Poly: a power of a parametric polynomial is not affine")
         out = Poly.constant(self.nvars, 1.0)
         for _ in range(int(k)):
             out = out * self
         return out
+
+    def diff(self, i: int) -> Poly:
+        """The exact partial derivative ``dp/dx_i`` (parametric coefficients too)."""
+        if not 0 <= i < self.nvars:
+            raise ValueError(f"Poly.diff: variable {i} of {self.nvars}")
+        e = self.exps[:, i]
+        keep = np.flatnonzero(e > 0)
+        if keep.size == 0:
+            return Poly(np.zeros((1, self.nvars), np.int64),
+                        sp.csr_matrix((1, self.nparams)), [0.0])
+        exps = self.exps[keep].copy()
+        exps[:, i] -= 1
+        f = e[keep].astype(float)
+        return Poly(exps, sp.diags(f) @ self.C[keep], f * self.c0[keep])
+
+    def gradient(self) -> list[Poly]:
+        """``[dp/dx_0, ..., dp/dx_{n-1}]``."""
+        return [self.diff(i) for i in range(self.nvars)]
+
+    def format(self, names: Sequence[str], digits: int = 12) -> str:
+        """The constant polynomial as text, e.g. ``-1 x1 + 0.5 x2^2`` (for artifacts)."""
+        terms = []
+        for e, c in sorted(zip(self.exps.tolist(), self.coefficients(), strict=True),
+                           key=lambda t: (sum(t[0]), [-v for v in t[0]])):
+            if c == 0:
+                continue
+            mono = " ".join(n if k == 1 else f"{n}^{k}" for n, k in zip(names, e, strict=True)
+                            if k)
+            terms.append(f"{c:.{digits}g}" + (f" {mono}" if mono else ""))
+        return " + ".join(terms).replace("+ -", "- ") if terms else "0"
 
     def compose(self, subs: Sequence[Poly], nvars: int | None = None) -> Poly:
         """Substitute the constant polynomial ``subs[i]`` for variable ``x_i``.

@@ -1,7 +1,7 @@
 """The library's layers point down only, with no import circle and no private import across modules.
 
 Layers, top to bottom (``ccmpc/<package>``): report > study > simulation > verify > control >
-geodesic > synthesis > processes > the utilities ``io``, ``codegen`` and ``polynomial``.
+geodesic > synthesis > processes > the utilities ``io``, ``codegen``, ``polynomial`` and ``interval``.
 ``verify`` sits above ``control``: it checks the contraction controller's law (ctl int taus)
 on sampled pairs.
 Checked statically (``ast``), lazy imports inside functions included.
@@ -16,7 +16,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "ccmpc"
-UTILITIES = ("io", "codegen", "polynomial")
+UTILITIES = ("io", "codegen", "polynomial", "interval")
 LAYERS = [*UTILITIES, "processes", "synthesis", "geodesic", "control", "verify", "simulation",
           "study", "report"]
 RANK = {name: (0 if name in UTILITIES else LAYERS.index(name)) for name in LAYERS}

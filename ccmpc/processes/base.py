@@ -10,15 +10,26 @@ What a process module provides
 * ``name``, ``n``, ``m``, :attr:`Process.states` and :attr:`Process.inputs` (names, labels,
   units), :attr:`Process.time_unit`; ``PARAMS_SCHEMA``, the JSON schema of its ``plant.params``
   (validated, defaults filled, by :func:`ccmpc.processes.make_process`).
-* :meth:`Process.rhs_drift` (NumPy or CasADi) and :attr:`Process.B_c`; the Euler and exact
-  (RK4) discretisations, CasADi Jacobians and equilibrium inputs follow from these generically.
-* :meth:`Process.rhs_batch`: ``f_c`` and ``df_c/dx`` at many points in closed form (NumPy); the
-  batched discrete Jacobians (:meth:`Process.batch_step`, Euler or RK4 with its variational
+* :meth:`Process.rhs_drift` (one function, written with :func:`vec`, for NumPy, CasADi and the
+  polynomials of :mod:`ccmpc.polynomial`) and :attr:`Process.B_c`; the Euler and exact (RK4)
+  discretisations, CasADi Jacobians and equilibrium inputs follow from these generically.
+
+That is enough when the drift is polynomial: the rest has defaults derived from it. A process
+overrides them where it has something better or where the drift is not polynomial:
+
+* :meth:`Process.rhs_batch`: ``f_c`` and ``df_c/dx`` at many points (default: the CasADi
+  Jacobian of ``rhs_drift``; a closed form is faster, and an independent check); the batched
+  discrete Jacobians (:meth:`Process.batch_step`, Euler or RK4 with its variational
   equations) are built on it.
-* :meth:`Process.complete_target` and :meth:`Process.sample_equilibria`: the equilibria.
+* :meth:`Process.complete_target` and :meth:`Process.sample_equilibria`: the equilibria
+  (default: solved from the polynomial drift, :class:`ccmpc.processes.equilibria.Equilibria`).
 * :meth:`Process.sos_route`: the process's polynomial model of (tractable_con) for the SOS
-  programme (:class:`SOSRoute`): an exact substitution (the tanks' ``z = sqrt(x)``) or a
-  polynomial approximation with its stated error (the CSTR's Arrhenius fit).
+  programme (:class:`ccmpc.processes.route.SOSRoute`); default: the Euler model itself, derived
+  by polynomial algebra (:func:`ccmpc.processes.derive.derived_route`). A non-polynomial drift
+  needs a hand-written route: an exact substitution (the tanks' ``z = sqrt(x)``) or a
+  polynomial approximation with its stated error (the CSTR's Arrhenius fit). Synthesis checks
+  every route against the process's own Euler step and Jacobian
+  (:func:`ccmpc.synthesis.route_check.check_route`).
 
 Two discretisations of the continuous-time process:
 
@@ -31,13 +42,18 @@ Two discretisations of the continuous-time process:
 
 from __future__ import annotations
 
+import inspect
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import casadi as ca
 import numpy as np
+
+from ccmpc.polynomial import Poly
+from ccmpc.processes.derive import NotPolynomialError, derived_route, drift_polys
+from ccmpc.processes.equilibria import Equilibria
+from ccmpc.processes.route import RoutePolys, SOSRoute
 
 __all__ = [
     "BATCH_CHUNK", "DISCRETISATIONS", "Process", "RoutePolys", "SOSRoute", "SQRT_FLOOR",
@@ -48,8 +64,8 @@ __all__ = [
 DISCRETISATIONS = ("euler", "exact")
 SQRT_FLOOR = 1e-10
 BATCH_CHUNK = 8192
-"""Rows per block of :meth:`Process.batch_step`'s RK4 with its variational equations: blocks
-that stay in cache (about 4 times faster than one pass over 1e5 points of a 4-state process)."""
+"""Rows per block of :meth:`Process.batch_step`'s RK4 with its variational equations (blocks
+that stay in cache)."""
 
 
 def is_casadi(*xs: Any) -> bool:
@@ -57,10 +73,28 @@ def is_casadi(*xs: Any) -> bool:
     return any(isinstance(x, (ca.SX, ca.MX, ca.DM)) for x in xs)
 
 
+def _polys_in(x: Any) -> Poly | None:
+    """The first :class:`Poly` in ``x`` (a Poly, or a sequence / object array holding one)."""
+    if isinstance(x, Poly):
+        return x
+    if isinstance(x, (list, tuple)) or (isinstance(x, np.ndarray) and x.dtype == object):
+        return next((v for v in np.ravel(np.asarray(x, dtype=object)) if isinstance(v, Poly)),
+                    None)
+    return None
+
+
 def vec(parts: list, like: Any) -> Any:
-    """A column of ``parts``: CasADi if any part (or ``like``) is symbolic, else NumPy ``(n,)``."""
+    """A column of ``parts``: CasADi if any part (or ``like``) is symbolic; a NumPy object array
+    of :class:`Poly` (numbers made constant polynomials) if any part (or ``like``) is a
+    polynomial; else NumPy ``(n,)``."""
     if is_casadi(like, *parts):
         return ca.vertcat(*parts)
+    poly = next((p for p in (_polys_in(v) for v in (*parts, like)) if p is not None), None)
+    if poly is not None:
+        out = np.empty(len(parts), dtype=object)
+        out[:] = [v if isinstance(v, Poly) else Poly.constant(poly.nvars, float(v))
+                  for v in parts]
+        return out
     return np.array(parts, dtype=float).reshape(-1)
 
 
@@ -74,62 +108,14 @@ class Variable:
 
 
 @dataclass
-class SOSRoute:
-    """A process's polynomial model of (tractable_con) at one ``tau`` (Euler), for SOS.
-
-    The SOS variables ``z`` range over the box ``[z_lo, z_hi]`` (the image of the contraction
-    region); each is a map of one state, ``z_i = (g_i(x_{state_i}) - center_i) / scale_i`` with
-    ``g_i`` one of :data:`ccmpc.metric.COORDINATE_MAPS` (``coordinates``, one dict per ``z_i``).
-    ``W`` is a polynomial of the states ``w_states``, which ``u`` does not move in one step, so
-    that ``W(x+)`` is free of ``u``; ``w_next_range`` bounds those states at ``x+`` over the region.
-    ``build(z)``, given ``z`` as :class:`ccmpc.sos.Poly` (in the programme's scaled variables),
-    returns a :class:`RoutePolys`. The congruence ``T = diag(a I, b I)`` makes
-    ``T (Omega - r I) T`` polynomial; ``congruence_min_sq`` is a lower bound of ``min(a, b)^2`` on
-    the box (an SOS residual ``e`` in ``T Omega T`` is at most ``e / congruence_min_sq`` in
-    ``Omega``). ``model`` and ``approximation`` describe the polynomial model for the artifact
-    (``approximation`` is None when the model is exact, else it states the maximum error).
-    ``state_scale`` (optional, ``(n,)``): typical magnitudes ``S`` of the states; the programme
-    then searches ``W = S Wt S`` with ``Wt`` normalised (``w_lo I <= Wt <= w_hi I``), so that the
-    metric weighs states of different units alike (``None``: ``W`` itself is normalised).
-    """
-
-    z_lo: np.ndarray
-    z_hi: np.ndarray
-    coordinates: list[dict]
-    w_states: tuple[int, ...]
-    w_next_range: np.ndarray
-    build: Callable[[list], RoutePolys]
-    congruence_min_sq: float
-    model: dict
-    approximation: dict | None = None
-    state_scale: np.ndarray | None = None
-
-
-@dataclass
-class RoutePolys:
-    """The polynomial pieces of (tractable_con) from :meth:`SOSRoute.build`.
-
-    ``w_now``, ``w_next``: the ``w_states`` at ``x`` and at ``x+`` (polynomials in ``z``);
-    ``a``, ``b``: the congruence factors (positive on the box); ``abA``: ``a b A(z)``, ``n x n``
-    polynomial; ``B``: ``B(tau)``, a constant ``(n, m)`` array.
-    """
-
-    w_now: list
-    w_next: list
-    a: Any
-    b: Any
-    abA: Any
-    B: np.ndarray
-
-
-@dataclass
 class Process:
     """A continuous-time process ``x' = f_c(x) + B_c u`` with a chosen discretisation.
 
     Subclasses set ``name``, ``n``, ``m``, ``states``, ``inputs``, ``time_unit``,
     ``PARAMS_SCHEMA`` and (for the report) ``title`` and ``summary``, and define
-    :meth:`rhs_drift`, :attr:`B_c`, :meth:`rhs_batch`, :meth:`sample_equilibria` and
-    :meth:`sos_route` (see the module docstring).
+    :meth:`rhs_drift` and :attr:`B_c`; :meth:`rhs_batch`, :meth:`complete_target`,
+    :meth:`sample_equilibria` and :meth:`sos_route` have defaults, derived for a polynomial
+    drift (see the module docstring).
     """
 
     discretisation: str = "euler"
@@ -343,27 +329,80 @@ class Process:
         x_star = np.asarray(x_star, float)
         return float(np.linalg.norm(self.rhs(x_star, self.equilibrium_input(x_star))))
 
-    def complete_target(self, x: list) -> np.ndarray:
+    def drift_polynomials(self) -> list[Poly]:
+        """``f_c`` as ``n`` exact polynomials in the states (:func:`ccmpc.processes.derive.
+        drift_polys`, cached); ``ValueError`` (one line) if the drift is not polynomial."""
+        key = ("drift_polys",)
+        if key not in self._fn_cache:
+            try:
+                self._fn_cache[key] = drift_polys(self)
+            except NotPolynomialError as exc:
+                self._fn_cache[key] = str(exc)
+        got = self._fn_cache[key]
+        if isinstance(got, str):
+            raise NotPolynomialError(got)
+        return got
+
+    def _equilibria(self) -> Equilibria:
+        key = ("equilibria",)
+        if key not in self._fn_cache:
+            self._fn_cache[key] = Equilibria(self.drift_polynomials(), self.B_c, self.name)
+        return self._fn_cache[key]
+
+    def complete_target(self, x: list, region: Any = None) -> np.ndarray:
         """The equilibrium ``x*`` from a partial target (``None`` where the process fills in).
 
-        The default accepts only complete targets; a process whose equilibria are a curve
-        (one state determines the rest) overrides it, so that a user can give, say, the
-        concentration and let the process compute the matching temperature.
+        A complete target is returned as given (the config checks it is an equilibrium). The
+        default solves ``f_c(x) + B_c u = 0`` for the null components and ``u`` when the drift
+        is polynomial (:meth:`ccmpc.processes.equilibria.Equilibria.complete`: in ``region``
+        if given, ``(n, 2)``; one ``ValueError`` line when there is none or it is not unique);
+        a process with another drift overrides it or takes only complete targets.
         """
-        if any(v is None for v in x):
-            raise ValueError(f"{self.name} needs every component of a target (no nulls)")
-        return np.asarray(x, float)
+        if not any(v is None for v in x):
+            return np.asarray(x, float)
+        try:
+            eq = self._equilibria()
+        except NotPolynomialError as exc:
+            raise ValueError(f"{self.name} needs every component of a target (no nulls): "
+                             f"{str(exc).partition(': ')[2]}") from None
+        return eq.complete(list(x), region)
+
+    def target_equilibrium(self, x: list, region: Any) -> np.ndarray:
+        """:meth:`complete_target` in ``region`` when the process's ``complete_target`` takes
+        one (the default does), else without it."""
+        if "region" in inspect.signature(self.complete_target).parameters:
+            return self.complete_target(x, region=region)
+        return self.complete_target(x)
 
     def sample_equilibria(self, region: np.ndarray, n: int,
-                          rng: np.random.Generator) -> np.ndarray:  # pragma: no cover
-        """``n`` equilibria ``x*`` in the box ``region`` (uniform along the equilibrium set)."""
-        raise NotImplementedError
+                          rng: np.random.Generator) -> np.ndarray:
+        """``n`` equilibria ``x*`` in the box ``region`` (uniform-ish along the equilibrium set).
+
+        The default, for a polynomial drift: :meth:`ccmpc.processes.equilibria.Equilibria.
+        sample`; a process with another drift must override it.
+        """
+        try:
+            eq = self._equilibria()
+        except NotPolynomialError as exc:
+            raise ValueError(f"{exc}; a process with a non-polynomial drift defines its own "
+                             f"sample_equilibria") from None
+        return eq.sample(region, n, rng)
 
     # --- polynomial route for the SOS programme ---------------------------------------------
-    def sos_route(self, tau: float, region: np.ndarray) -> SOSRoute:  # pragma: no cover
+    def sos_route(self, tau: float, region: np.ndarray) -> SOSRoute:
         """The polynomial model of (tractable_con) at ``tau`` on ``region`` (Euler); see
-        :class:`SOSRoute`."""
-        raise NotImplementedError
+        :class:`ccmpc.processes.route.SOSRoute`.
+
+        The default, for a polynomial drift, is the Euler model itself
+        (:func:`ccmpc.processes.derive.derived_route`); otherwise one ``ValueError`` line
+        naming ``plant.model``: a process with a non-polynomial drift writes its own route.
+        """
+        try:
+            f = self.drift_polynomials()
+        except NotPolynomialError as exc:
+            raise ValueError(f"plant.model: {exc}; a process with a non-polynomial drift "
+                             f"defines its own sos_route") from None
+        return derived_route(self, f, tau, region)
 
     def describe(self) -> dict:
         """Names, labels and units for tables, plots and recordings."""
