@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ccmpc import codegen
 from ccmpc.geodesic import DEFAULT_DEGREE, BoxGeodesicSolver, MultiStartDistance
 from ccmpc.simulation.audit import audit, summarise
 from ccmpc.simulation.columns import input_names, trajectory_columns
@@ -22,10 +23,9 @@ from ccmpc.simulation.loop import (
 )
 
 __all__ = [
-    "build_policy", "cost_from", "empty_trajectory", "margin_summary", "perturbations_from",
-    "price_from", "run_case",
+    "build_policy", "compile_summary", "cost_from", "empty_trajectory", "margin_summary",
+    "perturbations_from", "price_from", "run_case",
 ]
-
 
 
 def cost_from(cfg: dict) -> Any:
@@ -125,7 +125,35 @@ def _path_box(metrics: list[Any]) -> np.ndarray | None:
 
 
 def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict]:
-    """Build, simulate, summarise and audit one run; returns the result and its summary."""
+    """Build, simulate, summarise and audit one run; returns the result and its summary.
+
+    The summary's ``compiled`` and ``compiled_reason`` (:func:`compile_summary`) say whether the
+    run's CasADi functions ran compiled to C, and why not: its solve times depend on it.
+    """
+    with codegen.recording() as record:
+        result, summary, policy = _run_and_summarise(spec, cfg, metrics)
+    summary.update(compile_summary(record, policy))
+    return result, summary
+
+
+def compile_summary(record: list[dict], policy: Policy) -> dict:
+    """``compiled`` and ``compiled_reason`` of a run from its :func:`ccmpc.codegen.recording`:
+    false with the fallbacks, with the policy's ``settings.compile`` off (``mpc.compile``), or
+    when nothing was compiled (a controller without compiled functions)."""
+    out = codegen.record_summary(record)
+    if not record:
+        out["compiled_reason"] = [{"function": "-", "reason": "this controller compiles no "
+                                                              "CasADi function"}]
+    settings = getattr(getattr(policy, "mpc", None), "settings", None)
+    if getattr(settings, "compile", True) is False:
+        out = {"compiled": False, "compiled_reason": [
+            *out["compiled_reason"],
+            {"function": "the MPC's functions", "reason": "not compiled: mpc.compile is false"}]}
+    return out
+
+
+def _run_and_summarise(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict,
+                                                                            Policy]:
     from ccmpc.control.settings import MPCSettings
     from ccmpc.processes import process_from
 
@@ -154,7 +182,7 @@ def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict
     summary["audit"] = aud
     summary["margin"] = margin
     summary["audit_fraction"] = aud["audit_fraction"]
-    return result, summary
+    return result, summary, policy
 
 
 def margin_summary(policy: Policy, cfg: dict, metric: Any, beta: float) -> dict:
