@@ -44,16 +44,18 @@ PYTEST_WORKERS ?= 2
 test: $(STAMP) browser
 	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=12
 
-# The report's browser test needs Debian's chromium: installed with apt when missing and apt is
-# usable (as root, e.g. in CI); otherwise that one test is skipped with a message saying how.
+# The browser tests need Debian's chromium: installed with apt when missing and apt is usable
+# (as root, e.g. in CI); otherwise one line says how to get them, and they are skipped (with
+# CI=true every skip is a failure: tests/prerequisites.py).
 browser:
 	@command -v chromium >/dev/null 2>&1 || { \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
-	    echo "installing chromium (apt-get) for the report's browser test"; \
+	    echo "installing chromium (apt-get) for the browser tests"; \
 	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
 	      apt-get install -y -qq chromium >/dev/null) \
-	      || echo "chromium could not be installed: the browser test will be skipped"; \
-	  else echo "chromium not found (apt-get install -y chromium): the browser test will be skipped"; fi; }
+	      || echo "chromium could not be installed: the browser tests will be skipped"; \
+	  else echo "chromium not found: the browser tests will be skipped; get them with" \
+	    "\`sudo make browser\` (or \`sudo apt-get install -y chromium\`)"; fi; }
 
 bench: $(STAMP)
 	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

@@ -1,7 +1,12 @@
 """Shared fixtures: the paper's config and its stage-1 metrics, synthesised once per session;
 the quick study run once per test run (the reference of the end-to-end tests), shared by the
 pytest-xdist workers (``make test`` runs two); the slowest test files first, so the two
-workers finish together."""
+workers finish together.
+
+Also: the suite's own compiled-code cache (``CCMPC_CACHE_DIR``, unless set, is
+``.cache/test-codegen`` under the repository, mode 0700, shared by the workers and the Snakemake
+runs they start), and with ``CI=true`` every skip is a failure (tests/prerequisites.py).
+"""
 
 import fcntl
 import os
@@ -9,14 +14,44 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from prerequisites import in_ci
 from study_copy import QUICK, copy_workflow, run_snakemake
 
-from ccmpc import processes
-from ccmpc.study import config as cc
-from ccmpc.study import runs as cr
-from ccmpc.synthesis import dccm as cm
-
 ROOT = Path(__file__).resolve().parent.parent
+
+
+def _private_dir(path: Path) -> Path:
+    """``path`` and each missing parent under the repository created with mode 0700, and
+    ``path`` itself made 0700 if it existed (ccmpc.codegen refuses a group-writable cache)."""
+    missing = [p for p in (path, *path.parents) if not p.exists() and ROOT in p.parents]
+    for p in reversed(missing):
+        p.mkdir(mode=0o700, exist_ok=True)
+    path.chmod(0o700)  # whatever the umask
+    for p in missing:
+        p.chmod(0o700)
+    return path
+
+
+# before anything imports ccmpc.codegen; the workers and the Snakemake runs inherit it
+if not os.environ.get("CCMPC_CACHE_DIR"):
+    os.environ["CCMPC_CACHE_DIR"] = str(_private_dir(ROOT / ".cache" / "test-codegen"))
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    """With ``CI=true`` a skipped test is a failed one: CI provides every prerequisite (Chromium
+    and SLURM as root with apt, a C compiler, the test dependencies)."""
+    report = yield
+    if report.skipped and in_ci() and not hasattr(report, "wasxfail"):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else report.longrepr
+        reason = str(reason).removeprefix("Skipped: ")
+        report.outcome = "failed"
+        report.longrepr = f"CI=true: skipped, which CI counts as a failure: {reason}"
+    return report
+
+
+QUICK_REPORT = "reports/report.html"
+"""The quick study's report, relative to its directory (built by :func:`quick_study`)."""
 
 SLOWEST_FIRST = ("test_slurm.py", "test_e2e.py", "test_interrupted.py", "test_config_fuzz.py",
                  "test_provenance.py", "test_overlay.py", "test_recording_browser.py",
@@ -51,12 +86,18 @@ def shared_dir(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def paper_config() -> dict:
+    from ccmpc.study import config as cc
+
     return cc.load(ROOT / "config" / "config.yaml")
 
 
 @pytest.fixture(scope="session")
 def paper_metrics(paper_config, tmp_path_factory) -> dict:
     """Certified metrics ``{(tau, beta): Metric}`` for the main MPC's segments (SOS, Clarabel)."""
+    from ccmpc import processes
+    from ccmpc.study import runs as cr
+    from ccmpc.synthesis import dccm as cm
+
     out = tmp_path_factory.mktemp("metrics")
     process = processes.process_from(paper_config, "mpc")
     metrics = {}
@@ -74,10 +115,11 @@ def paper_metrics(paper_config, tmp_path_factory) -> dict:
 @pytest.fixture(scope="session")
 def quick_study(tmp_path_factory) -> Path:
     """config/quick.yaml run once, uninterrupted, with `snakemake --cores 2` in a scratch copy
-    of the workflow: the artifacts test_e2e.py checks and the tables the cluster run
-    (test_slurm.py) and the interrupted runs (test_interrupted.py) must reproduce. The first
-    worker to ask runs it; the others wait for it and use the same directory (a failed run is
-    reported to each of them, not run again)."""
+    of the workflow, and its report (``reports/report.html``): the artifacts test_e2e.py checks,
+    the report test_report_browser.py opens, and the tables the cluster run (test_slurm.py) and
+    the interrupted runs (test_interrupted.py) must reproduce. The first worker to ask runs it;
+    the others wait for it and use the same directory (a failed run is reported to each of
+    them, not run again)."""
     root = shared_dir(tmp_path_factory)
     work, done, failed = (root / "quick_study", root / "quick_study.done",
                          root / "quick_study.failed")
@@ -87,6 +129,9 @@ def quick_study(tmp_path_factory) -> Path:
         if not done.exists():
             copy_workflow(work)
             proc = run_snakemake(work, "--cores", "2", *QUICK)
+            if proc.returncode == 0:
+                proc = run_snakemake(work, "--cores", "2", *QUICK, "--report",
+                                     str(work / QUICK_REPORT))
             if proc.returncode != 0:
                 failed.write_text(proc.stderr[-4000:])
                 pytest.fail(f"the quick study failed:\n{proc.stderr[-4000:]}")

@@ -49,7 +49,6 @@ CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu",
                   "--disable-background-networking", "--disable-dev-shm-usage",
                   "--no-first-run", "--no-default-browser-check", "--hide-scrollbars",
                   "--mute-audio"]
-SKIP_MESSAGE = "chromium not found: install it with `apt-get install -y chromium`"
 
 # What the quick config's report must show (file names of results flagged for the report).
 EXPECTED_TABLES = ("computation_time.csv", "sweep.csv", "baselines.csv",
@@ -73,11 +72,11 @@ def find_chromium() -> str | None:
 
 
 def _chromium_or_skip() -> str:
-    exe = find_chromium()
-    if exe is None:
-        import pytest
+    """Chromium's path; skips the calling test without it (fails in CI: tests/prerequisites.py)."""
+    from prerequisites import BROWSER_HINT, require
 
-        pytest.skip(SKIP_MESSAGE)
+    exe = find_chromium()
+    require(exe, "chromium", BROWSER_HINT)
     return exe
 
 
@@ -247,7 +246,7 @@ def check_report_in_browser(report_html: Path, *, tables: Sequence[str] = EXPECT
                             patterns: Sequence[str] = EXPECTED_PATTERNS,
                             headline: str = "MPC(", timeout: float = 120.0) -> None:
     """Open ``report_html`` in headless Chromium and assert that it renders the tables and
-    figures (see the module docstring); ``pytest.skip`` when Chromium is not installed."""
+    figures (see the module docstring); skipped without Chromium (:func:`_chromium_or_skip`)."""
     report_html = Path(report_html).resolve()
     if not report_html.is_file():
         raise AssertionError(f"{report_html}: no such report")

@@ -72,7 +72,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from report_browser import SKIP_MESSAGE, find_chromium  # noqa: F401 - re-exported
+from report_browser import find_chromium
 
 # ----------------------------------------------------------------------------- synthetic run
 
@@ -697,14 +697,14 @@ def _enough(stats: dict, min_left: int, min_right: int) -> list[str]:
 class RecordingBrowser(_Started):
     """The web viewer server and one headless Chromium, to check several recordings
     (:meth:`check`); a context manager that removes everything it started.
-    ``pytest.skip`` (:data:`SKIP_MESSAGE`) when Chromium is not installed."""
+    Skips the calling test when Chromium is not installed (fails in CI:
+    tests/prerequisites.py)."""
 
     def __init__(self) -> None:
-        exe = find_chromium()
-        if exe is None:
-            import pytest
+        from prerequisites import BROWSER_HINT, require
 
-            pytest.skip(SKIP_MESSAGE)
+        exe = find_chromium()
+        require(exe, "chromium", BROWSER_HINT)
         self.exe = exe
         self._tmp: Path | None = None
         self.server: ViewerServer | None = None

@@ -1,11 +1,10 @@
 """End to end: the whole pipeline on config/quick.yaml in a scratch copy of the workflow.
 
-Checks every stage's artifacts, that a second run has nothing to do (caching), the HTML report,
-and (when Chromium is there) that the report renders in a real headless browser.
+Checks every stage's artifacts, that a second run has nothing to do (caching) and the HTML
+report (its rendering in a browser: tests/test_report_browser.py).
 """
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -161,19 +160,12 @@ def test_second_run_does_nothing(study):
     assert "Nothing to be done" in proc.stdout + proc.stderr
 
 
-def test_report_renders(study):
+def test_report_is_built(study):
+    """``snakemake --report`` ran after the study (tests/conftest.py's ``quick_study``); its
+    rendering in a browser is tests/test_report_browser.py's ``test_report_from_env``."""
     report = study / "reports/report.html"
-    proc = subprocess.run([SNAKEMAKE, "--cores", "2", "--configfile", "config/quick.yaml",
-                           "--report", str(report)], cwd=study, capture_output=True, text=True,
-                          timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
     assert report.stat().st_size > 100_000
-    from report_browser import SKIP_MESSAGE, check_report_in_browser, find_chromium
-
-    if find_chromium() is None:
-        pytest.skip(SKIP_MESSAGE)
-    os.environ.setdefault("CCMPC_REPORT", str(report))
-    check_report_in_browser(report)
+    assert b"<script id=\"results\">" in report.read_bytes()
 
 
 def test_malformed_artifact_fails_with_one_line_naming_the_file(tmp_path):

@@ -3,7 +3,7 @@ with rerun-sdk, in headless Chromium (SwiftShader WebGL2); see ``tests/rerun_bro
 how the check works. The recordings are written here, from synthetic data, by
 :func:`ccmpc.report.recording.write_recording`; no study needs to have run.
 
-Skips when Chromium is missing (``apt-get install -y chromium``).
+Skips when Chromium is missing (`sudo make browser` gets it); with ``CI=true`` that is a failure.
 """
 
 import os

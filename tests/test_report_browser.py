@@ -1,14 +1,15 @@
 """The HTML report in a real headless browser (Chromium).
 
-* ``test_report_from_env``: when ``CCMPC_REPORT`` names a report (the lead's end-to-end test
-  sets it after ``snakemake --configfile config/quick.yaml --report ...``), check it renders the
-  quick config's tables and figures, the verification maps included.
 * ``test_stage4_report_renders``: builds a report itself: the stage-4 rules
   (workflow/rules/figures.smk, the real scripts and captions) on synthetic stage 1-3 artifacts
   in a temporary directory, then ``--report``; checks it in the browser, and checks that the
   check fails on a broken report.
+* ``test_report_from_env`` (last: it may wait for the quick study another worker runs): the
+  report of ``CCMPC_REPORT``, else the quick study's (tests/conftest.py's ``quick_study``),
+  renders the quick config's tables and figures, the verification maps included.
 
-Both skip when Chromium is missing (``apt-get install -y chromium``).
+Without Chromium they skip with a line saying how to get it (``sudo make browser``); with
+``CI=true`` that is a failure (tests/prerequisites.py).
 """
 
 import json
@@ -21,9 +22,9 @@ from pathlib import Path
 
 import pytest
 import yaml
+from prerequisites import BROWSER_HINT, require
 from report_browser import (
     ROOT,
-    SKIP_MESSAGE,
     SYNTHETIC_INFEASIBLE,
     check_report_in_browser,
     find_chromium,
@@ -53,13 +54,6 @@ rule all:
 """
 
 
-def test_report_from_env():
-    path = os.environ.get("CCMPC_REPORT")
-    if not path:
-        pytest.skip("set CCMPC_REPORT to a report built from config/quick.yaml")
-    check_report_in_browser(Path(path))
-
-
 def _snakemake(repo: Path, *args: str) -> None:
     cmd = [sys.executable, "-m", "snakemake", "--cores", "2", "--quiet", "all", *args]
     res = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=600,
@@ -70,8 +64,7 @@ def _snakemake(repo: Path, *args: str) -> None:
 
 @pytest.fixture(scope="module")
 def stage4_report(tmp_path_factory):
-    if find_chromium() is None:
-        pytest.skip(SKIP_MESSAGE)
+    require(find_chromium(), "chromium", BROWSER_HINT)
     repo = tmp_path_factory.mktemp("repo")
     for rel in ("workflow/rules/common.smk", "workflow/rules/figures.smk",
                 "workflow/scripts/tabulate.py",
@@ -145,3 +138,13 @@ def test_check_fails_when_a_result_list_does_not_render(stage4_report, tmp_path)
     broken = _broken(report, tmp_path, empty_lists)
     with pytest.raises(AssertionError, match="does not list"):
         check_report_in_browser(broken, patterns=())
+
+
+@pytest.mark.e2e
+def test_report_from_env(request):
+    """The quick study's report (``CCMPC_REPORT`` if set, else the one tests/conftest.py's
+    ``quick_study`` built) renders its tables and figures, the verification maps included."""
+    require(find_chromium(), "chromium", BROWSER_HINT)
+    path = os.environ.get("CCMPC_REPORT")
+    report = Path(path) if path else request.getfixturevalue("quick_study") / "reports/report.html"
+    check_report_in_browser(report)

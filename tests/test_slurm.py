@@ -4,7 +4,8 @@ every job of a non-local rule is a SLURM job (its id in Snakemake's log, and ``s
 lists it as COMPLETED), the local rules ran in Snakemake's own process, and the tables equal the
 local run's (tests/conftest.py's ``quick_study``), timing columns excepted.
 
-Needs root and apt-get (the packages are installed when missing); otherwise skipped.
+Needs root and apt-get (the packages are installed when missing); otherwise skipped, and with
+``CI=true`` failed (tests/prerequisites.py).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from prerequisites import require
 from study_copy import QUICK, assert_same_tables, copy_workflow, run_snakemake
 
 pytestmark = [pytest.mark.slurm, pytest.mark.e2e]
@@ -30,16 +32,19 @@ CLUSTER_RULES = {"synthesise_metric", "verify_metric", "simulate_closed_loop", "
 def cluster(tmp_path_factory):
     import slurm_cluster
 
-    if os.geteuid() != 0 or (shutil.which("apt-get") is None
-                             and not all(shutil.which(p) for p in slurm_cluster.PROGRAMS)):
-        pytest.skip("the SLURM test starts a one-node cluster as root, installing Debian's "
-                    f"{' '.join(slurm_cluster.PACKAGES)} with apt-get when missing: run as root "
-                    "on a Debian machine")
+    require(os.geteuid() == 0 and (shutil.which("apt-get") is not None
+                                   or all(shutil.which(p) for p in slurm_cluster.PROGRAMS)),
+            "root with apt-get", "the SLURM test starts a one-node cluster as root, installing "
+            f"Debian's {' '.join(slurm_cluster.PACKAGES)} with apt-get when missing")
     try:
-        with slurm_cluster.one_node_cluster(tmp_path_factory.mktemp("slurm")) as c:
-            yield c
+        started = slurm_cluster.one_node_cluster(tmp_path_factory.mktemp("slurm"))
+        cluster = started.__enter__()
     except slurm_cluster.ClusterUnavailable as err:
-        pytest.skip(str(err))
+        require(False, "a one-node SLURM cluster", str(err))
+    try:
+        yield cluster
+    finally:
+        started.__exit__(None, None, None)
 
 
 def test_quick_study_on_slurm(cluster, request, tmp_path):
