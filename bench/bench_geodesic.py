@@ -179,8 +179,8 @@ def main(count: int = 50, repeats: int = 5) -> None:
 def stage1_metrics(repeats: int = 5) -> None:
     """Per-distance time at the default degree for the stage-1 metrics (tau 1 and 10, beta 0.3):
     from ``results/metrics/`` when the pipeline has run, else synthesised here (about 2 s)."""
+    import os
     import tempfile
-    from pathlib import Path
 
     from ccmpc.geodesic import DEFAULT_DEGREE
     from ccmpc.study import config as cc
@@ -198,9 +198,17 @@ def stage1_metrics(repeats: int = 5) -> None:
         if not path.exists():
             doc = cm.synthesise(processes.process_from(cfg, "mpc"), tau, 0.3, cfg["region"],
                                 cfg["synthesis"], bounds=cfg["bounds"], plant=cfg["plant"])
-            path = Path(tempfile.gettempdir()) / f"ccmpc_bench_geo_tau{cr.fmt(tau)}.json"
-            cm.write(path, doc)
-        metric = cm.load(path)
+            # a private file (mkstemp: 0600, a fresh name nobody can plant or race), removed
+            fd, tmp = tempfile.mkstemp(prefix=f"ccmpc_bench_geo_tau{cr.fmt(tau)}_",
+                                       suffix=".json")
+            os.close(fd)
+            try:
+                cm.write(tmp, doc)
+                metric = cm.load(tmp)
+            finally:
+                Path(tmp).unlink(missing_ok=True)
+        else:
+            metric = cm.load(path)
         med, p95 = bench_metric(metric.M_casadi, 2, pairs, DEFAULT_DEGREE, repeats=repeats)
         print(f"tau = {tau:>4g} s, beta = 0.3: median {med * 1e6:.0f} us, p95 {p95 * 1e6:.0f} us "
               f"per distance (target: 1000 us)")

@@ -41,9 +41,16 @@ def load_or_synthesise(cfg: dict, tau: float, beta: float):
     process = processes.process_from(cfg, "mpc")
     doc = cm.synthesise(process, tau, beta, cfg["region"], cfg["synthesis"],
                         bounds=cfg["bounds"], plant=cfg["plant"])
-    out = Path(tempfile.gettempdir()) / f"ccmpc_bench_tau{cr.fmt(tau)}_beta{cr.fmt(beta)}.json"
-    cm.write(out, doc)
-    return cm.load(out)
+    # through the artifact and its checked loader, in a private file (mkstemp: 0600, a fresh
+    # name nobody can plant or race), removed after
+    fd, out = tempfile.mkstemp(prefix=f"ccmpc_bench_tau{cr.fmt(tau)}_beta{cr.fmt(beta)}_",
+                               suffix=".json")
+    os.close(fd)
+    try:
+        cm.write(out, doc)
+        return cm.load(out)
+    finally:
+        Path(out).unlink(missing_ok=True)
 
 
 def main() -> None:

@@ -19,6 +19,7 @@ from pathlib import Path
 if __package__ in (None, ""):  # run as a script from anywhere: make ``ccmpc`` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from ccmpc import io  # noqa: E402
 from ccmpc.processes import make_process  # noqa: E402
 from ccmpc.study import config as study_config  # noqa: E402
 from ccmpc.synthesis import dccm  # noqa: E402
@@ -64,7 +65,7 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{tau:7g} {beta:6g} {r['status']:<22} {cond:>9} {r['wall_s']:7.2f} "
                   f"{r['n_variables'] or '-':>6}  {r['gram_sizes'].get('lmi', '')}", flush=True)
     if args.json:
-        Path(args.json).write_text(json.dumps({"config": args.config, "rows": rows}, indent=1))
+        io.write_json_atomic(args.json, {"config": args.config, "rows": rows})  # durable
 
 
 if __name__ == "__main__":
