@@ -234,3 +234,76 @@ def test_the_margin_makes_the_exact_plant_contract(form):
     assert len(ratios[True]) >= 5
     assert ratios[True].max() <= rate * (1 + 1e-6)
     assert ratios[False].max() > rate  # the paper's formulation: the model contracts, not the plant
+
+
+# ---- the stored bound's loader: one line naming the file and the field -----------------------
+@pytest.fixture(scope="module")
+def linear_bound_doc() -> dict:
+    """A real stored bound (the linear process, constant metric, 2 x 2 cells)."""
+    met = ConstantMetric(np.array([[2.0, 0.3], [0.3, 1.0]]), 1.0, 0.2)
+    return model_error_bound(met, Linear(discretisation="euler"),
+                             Linear(discretisation="exact"), REGION, U_BOX, cells=2)
+
+
+def _cells(value, k=0):
+    """Set cell ``k`` of a per-cell list to ``value``."""
+    def edit(doc, key):
+        doc[key][k] = value(doc[key][k]) if callable(value) else value
+    return edit
+
+
+BAD_BOUNDS = [  # (key, edit(doc, key), field named in the message)
+    ("gamma_x", _cells(math.nan), "gamma_x: NaN"),
+    ("gamma_x", _cells(-0.1), "gamma_x: negative"),
+    ("gamma_u", lambda d, k: d.__setitem__(k, [None] * len(d[k])), "gamma_u: null in every"),
+    ("gamma_u", _cells(lambda r: [-1.0] * len(r)), "gamma_u: negative"),
+    ("gamma_u", _cells(lambda r: [math.nan] * len(r)), "gamma_u: NaN"),
+    ("h_x", _cells(-1.0), "h_x: negative"),
+    ("kappa", lambda d, k: d.__setitem__(k, [[math.nan]]), "kappa: NaN"),
+    ("G_hi", lambda d, k: d.__setitem__(k, [[v - 10.0 for v in r] for r in d["G_lo"]]),
+     "G_lo/G_hi: hi below lo"),
+    ("tau", lambda d, k: d.__setitem__(k, 0.0), "tau: must be a positive"),
+    ("tau", lambda d, k: d.__setitem__(k, "one"), "model_error.tau: could not convert"),
+    ("region", lambda d, k: d.__setitem__(k, [[1.0, -1.0], [0.0, 1.0]]), "region: must be"),
+    ("cells", lambda d, k: d.__setitem__(k, [0, 2]), "model_error.gamma_x: cannot reshape"),
+    ("disturbance_gain", lambda d, k: d.__setitem__(k, math.inf), "disturbance_gain"),
+    ("disturbance_scale", lambda d, k: d.__setitem__(k, [1.0, 0.0]), "disturbance_scale"),
+    ("w_states", lambda d, k: d.__setitem__(k, [5]), "w_states: must be distinct"),
+    ("h_u", lambda d, k: d.pop(k), "model_error.h_u: missing"),
+    ("gamma_x", lambda d, k: d.__setitem__(k, 3), "model_error.gamma_x: "),
+    ("G_u_hi", lambda d, k: d.__setitem__(k, d[k][:1]), "model_error.G_u_hi: cannot reshape"),
+]
+
+
+@pytest.mark.parametrize(("key", "edit", "what"), BAD_BOUNDS,
+                         ids=[f"{k}-{i}" for i, (k, _, _) in enumerate(BAD_BOUNDS)])
+def test_a_bad_stored_bound_is_one_line_naming_the_file_and_field(linear_bound_doc, key, edit,
+                                                                   what):
+    import copy
+
+    doc = copy.deepcopy(linear_bound_doc)
+    ModelErrorBound(doc, "m.json")  # the real bound loads
+    edit(doc, key)
+    with pytest.raises(ValueError) as err:
+        ModelErrorBound(doc, "m.json")
+    text = str(err.value)
+    assert text.startswith("m.json: model_error") and what in text and "\n" not in text, text
+
+
+def test_bound_of_checks_the_bound_against_its_metric(linear_bound_doc):
+    from types import SimpleNamespace
+
+    from ccmpc.synthesis.model_error import bound_of
+
+    def metric(n=2, m=1, tau=1.0, doc=linear_bound_doc):
+        return SimpleNamespace(n=n, m=m, tau=tau, source="t.json",
+                               doc={} if doc is None else {"model_error": doc})
+
+    assert bound_of(metric(doc=None)) is None
+    assert bound_of(metric()).gamma_u.shape == (2, 2, 1)
+    for kwargs, what in (({"n": 3}, "model_error.cells: a bound of 2 states"),
+                         ({"m": 2}, "model_error.gamma_u: a bound of 1 inputs"),
+                         ({"tau": 0.5}, "model_error.tau: 1, the metric's tau is 0.5"),
+                         ({"doc": [1, 2]}, "model_error: must be an object")):
+        with pytest.raises(ValueError, match=f"^t.json: {what}"):
+            bound_of(metric(**kwargs))

@@ -42,7 +42,7 @@ import numpy as np
 
 from ccmpc.processes.base import Process
 
-__all__ = ["DEFAULT_CELLS", "ModelErrorBound", "model_error_bound"]
+__all__ = ["DEFAULT_CELLS", "ModelErrorBound", "bound_of", "model_error_bound"]
 
 DEFAULT_CELLS = 24
 """Cells per state of the grid of the region."""
@@ -312,50 +312,115 @@ class ModelErrorBound:
     def __init__(self, doc: Mapping, source: str = "<model_error>", *,
                  model: Process | None = None, plant: Process | None = None) -> None:
         self.model, self.plant = model, plant
+        if not isinstance(doc, Mapping):
+            raise ValueError(f"{source}: model_error: must be an object, got "
+                             f"{type(doc).__name__}")
+        at = ["tau"]  # the field being read, for the error message
+
+        def get(key: str) -> Any:
+            at[0] = key
+            return doc[key]
+
         try:
-            self.tau = float(doc["tau"])
-            self.lipschitz_factor = float(doc["lipschitz_factor"])
-            self.region = np.asarray(doc["region"], float)
-            self.cells = np.asarray(doc["cells"], int)
+            self.tau = float(get("tau"))
+            self.lipschitz_factor = float(get("lipschitz_factor"))
+            self.region = np.asarray(get("region"), float)
+            self.cells = np.asarray(get("cells"), int)
             self.n = len(self.cells)
-            gx = [math.inf if v is None else float(v) for v in doc["gamma_x"]]
+            gx = [math.inf if v is None else float(v) for v in get("gamma_x")]
             self.gamma_x = np.asarray(gx, float).reshape(tuple(self.cells))
-            m = len(next(r for r in doc["gamma_u"] if r is not None))
-            gu = [[math.inf] * m if r is None else r for r in doc["gamma_u"]]
+            m = next((len(r) for r in get("gamma_u") if r is not None), None)
+            if m is None:
+                raise ValueError("null in every cell (no finite bound anywhere)")
+            gu = [[math.inf] * m if r is None else r for r in get("gamma_u")]
             self.m = m
             self.gamma_u = np.asarray(gu, float).reshape(*self.cells, self.m)
-            self.disturbance_gain = float(doc["disturbance_gain"])
-            self.disturbance_scale = np.asarray(doc["disturbance_scale"], float)
+            self.disturbance_gain = float(get("disturbance_gain"))
+            self.disturbance_scale = np.asarray(get("disturbance_scale"), float)
             shape = tuple(self.cells)
-            self.h_x = np.asarray([math.inf if v is None else float(v) for v in doc["h_x"]],
+            self.h_x = np.asarray([math.inf if v is None else float(v) for v in get("h_x")],
                                   float).reshape(shape)
-            self.h_u = np.asarray([[math.inf] * m if r is None else r for r in doc["h_u"]],
+            self.h_u = np.asarray([[math.inf] * m if r is None else r for r in get("h_u")],
                                   float).reshape(*shape, m)
             self.error_abs = np.asarray(
-                [[math.inf] * self.n if r is None else r for r in doc["error_abs"]],
+                [[math.inf] * self.n if r is None else r for r in get("error_abs")],
                 float).reshape(*shape, self.n)
-            self.kappa = np.asarray(doc["kappa"], float)
+            self.kappa = np.asarray(get("kappa"), float)
             nn = self.n * self.n
-            lo = [[-math.inf] * nn if r is None else r for r in doc["G_lo"]]
-            hi = [[math.inf] * nn if r is None else r for r in doc["G_hi"]]
+            lo = [[-math.inf] * nn if r is None else r for r in get("G_lo")]
+            hi = [[math.inf] * nn if r is None else r for r in get("G_hi")]
             lo = np.asarray(lo, float).reshape(*shape, self.n, self.n)
             hi = np.asarray(hi, float).reshape(*shape, self.n, self.n)
             self.G_mid, self.G_rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
-            self.w_states = [int(j) for j in doc["w_states"]]
+            self.w_states = [int(j) for j in get("w_states")]
             self.Gu_mid = self.Gu_rad = None  # absent in an artifact made before the path form
             if doc.get("G_u_lo") is not None:
                 bad = [[-math.inf] * nn] * m
-                lo = np.asarray([bad if r is None else r for r in doc["G_u_lo"]], float)
+                lo = np.asarray([bad if r is None else r for r in get("G_u_lo")], float)
                 hi = np.asarray([[[math.inf] * nn] * m if r is None else r
-                                 for r in doc["G_u_hi"]], float)
+                                 for r in get("G_u_hi")], float)
                 lo = lo.reshape(*shape, m, self.n, self.n)
                 hi = hi.reshape(*shape, m, self.n, self.n)
                 self.Gu_mid, self.Gu_rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"{source}: model_error: {exc}") from None
-        if self.region.shape != (self.n, 2) or np.any(np.isnan(self.gamma_x)):
-            raise ValueError(f"{source}: model_error: region or gamma_x malformed")
+        except KeyError:
+            raise ValueError(f"{source}: model_error.{at[0]}: missing") from None
+        except (TypeError, ValueError) as exc:
+            text = " ".join(str(exc).split())
+            raise ValueError(f"{source}: model_error.{at[0]}: {text}") from None
+        self._check(str(source))
         self.width = (self.region[:, 1] - self.region[:, 0]) / self.cells
+
+    def _check(self, source: str) -> None:
+        """One-line ``ValueError`` (``<source>: model_error.<field>: <what>``) unless the grid
+        is a box of positive cells and every bound is a number ``>= 0`` (``inf``: a null cell);
+        NaN or a negative value is never a bound."""
+        def fail(field: str, what: str) -> ValueError:
+            return ValueError(f"{source}: model_error.{field}: {what}")
+
+        if np.any(self.cells < 1):
+            raise fail("cells", f"must be positive integers, got {self.cells.tolist()}")
+        if self.region.shape != (self.n, 2) or not np.all(self.region[:, 0] < self.region[:, 1]):
+            raise fail("region", f"must be {self.n} intervals [lo, hi] (one per cells entry)")
+        if not (math.isfinite(self.tau) and self.tau > 0):
+            raise fail("tau", f"must be a positive number, got {self.tau}")
+        fields = {"gamma_x": "gamma_x", "gamma_u": "gamma_u", "h_x": "h_x", "h_u": "h_u",
+                  "error_abs": "error_abs", "kappa": "kappa", "G_rad": "G_lo/G_hi",
+                  "Gu_rad": "G_u_lo/G_u_hi", "disturbance_gain": "disturbance_gain",
+                  "lipschitz_factor": "lipschitz_factor"}
+        for name, field in fields.items():
+            value = getattr(self, name)
+            if value is None:
+                continue
+            value = np.asarray(value, float)
+            if np.any(np.isnan(value)):
+                raise fail(field, "NaN (not a bound)")
+            if np.any(value < 0):
+                what = "hi below lo" if name.endswith("_rad") else "negative"
+                raise fail(field, f"{what} ({float(value.min()):.3g})")
+        if not np.isfinite(self.disturbance_gain):
+            raise fail("disturbance_gain", "must be finite")
+        scale = self.disturbance_scale
+        if scale.shape != (self.n,) or not np.all(np.isfinite(scale) & (scale > 0)):
+            raise fail("disturbance_scale", f"must be {self.n} positive numbers")
+        if not all(0 <= j < self.n for j in self.w_states) or (
+                len(set(self.w_states)) != len(self.w_states)):
+            raise fail("w_states", f"must be distinct state indices in [0, {self.n}), got "
+                       f"{self.w_states}")
+
+    def check_matches(self, source: str, n: int | None = None, m: int | None = None,
+                      tau: float | None = None) -> None:
+        """One-line ``ValueError`` unless the bound is of an ``n``-state, ``m``-input process
+        and the step ``tau`` (each checked when given): a bound of another metric's artifact
+        is not this one's."""
+        for field, have, want in (("cells", self.n, n), ("gamma_u", self.m, m)):
+            if want is not None and have != want:
+                what = "states" if field == "cells" else "inputs"
+                raise ValueError(f"{source}: model_error.{field}: a bound of {have} {what}, "
+                                 f"the metric has {want}")
+        # both taus are the same JSON number written by one synthesis job
+        if tau is not None and not math.isclose(self.tau, tau, rel_tol=1e-12):
+            raise ValueError(f"{source}: model_error.tau: {self.tau:g}, the metric's tau is "
+                             f"{tau:g}")
 
     def _index(self, x: np.ndarray) -> np.ndarray:
         k = np.floor((x - self.region[:, 0]) / self.width).astype(int)
@@ -531,3 +596,17 @@ class ModelErrorBound:
         if not np.isfinite(gx):
             return math.inf
         return gx * float(length) + float(gu @ np.abs(np.asarray(du, float).reshape(-1)))
+
+
+def bound_of(metric: Any, **processes: Process | None) -> ModelErrorBound | None:
+    """The model-error bound stored in a loaded metric artifact (its ``model_error``), checked
+    (:class:`ModelErrorBound`, :meth:`ModelErrorBound.check_matches` against the metric's
+    ``n``, ``m`` and ``tau``); ``None`` when it has none. ``processes``: ``model``, ``plant``
+    for the path form. A malformed bound raises a one-line ``ValueError`` naming the file."""
+    doc = getattr(metric, "doc", {}).get("model_error")
+    if doc is None:
+        return None
+    source = str(getattr(metric, "source", "<metric>"))
+    bound = ModelErrorBound(doc, source, **processes)
+    bound.check_matches(source, n=metric.n, m=metric.m, tau=metric.tau)
+    return bound
