@@ -253,6 +253,12 @@ class CSTR(Process):
         cA_next = cA + tau * (dil * (cAf - cA) - pk * cA)
         lo, hi = float(cA_next.min()), float(cA_next.max())
         pad = 0.01 * (hi - lo)
+        # the model's declared error against the true Euler model, from that of p and p': the
+        # grid's maxima widened by 1 % for the error between its nodes (a smooth error of about
+        # degree-many extremes exceeds its maximum on a 4001-point grid by ~1e-5 relative)
+        e, e_d = 1.01 * info["max_abs_error"], 1.01 * info["max_abs_error_dk_dT"]
+        cA_max = float(np.max(np.abs(region[0])))
+        A_error = tau * np.array([[e, e_d * cA_max], [heat * e, heat * e_d * cA_max]])
         return SOSRoute(
             z_lo=-np.ones(2),
             z_hi=np.ones(2),
@@ -276,4 +282,6 @@ class CSTR(Process):
             },
             approximation=info,
             state_scale=half,
+            w_next_error=np.array([tau * e * cA_max]),
+            A_error=A_error,
         )

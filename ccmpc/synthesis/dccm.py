@@ -21,12 +21,17 @@ that :mod:`ccmpc.synthesis.metric` loads. The programme:
   w_hi / w_lo``); ``L_norm`` minimises ``t`` with ``K W K^T <= t``. The optimum is followed by a
   feasibility solve with the objective relaxed (``polish``) for an interior point;
   ``fallback_degrees`` retries larger degrees when no certificate is found.
+* Before the programme, the route is checked against the process's own Euler step and
+  Jacobian at sampled points (:func:`ccmpc.synthesis.route_check.check_route`): a route that
+  disagrees beyond its declared error stops synthesis (``ValueError``), and the check's worst
+  deviations are in the artifact (``route_check``).
 * The certificate's numerical error (:meth:`ccmpc.synthesis.sos.SOSProgram.solve`, ``slack``) is
   subtracted: ``margin.certified = r - slack / min(a, b)^2`` must stay positive. A route that
   approximates the model certifies the polynomial model; its error is in the artifact.
 
 A failure (infeasible, inaccurate, solver exception) is a status in the artifact, never an
-exception; only invalid inputs (config, a non-Euler model) raise ``ValueError``.
+exception; only invalid inputs (config, a non-Euler model, a route that disagrees with its
+process) raise ``ValueError``.
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ from ccmpc import __version__
 from ccmpc.polynomial import BoxScaling, Poly, PolyMat, monomials
 from ccmpc.processes.base import SOSRoute
 from ccmpc.synthesis.metric import SCHEMA_VERSION, Metric, load, write
+from ccmpc.synthesis.route_check import check_route
 from ccmpc.synthesis.sos import SOSProgram, SOSResult
 
 __all__ = ["MAX_CHECK_POINTS", "SCHEMA_VERSION", "Metric", "SynthesisSettings",
@@ -460,8 +466,8 @@ def synthesise(
 
     Parameters
     ----------
-    process : a :class:`ccmpc.models.Process` with ``discretisation="euler"`` (else
-        ``ValueError``); its :meth:`~ccmpc.models.Process.sos_route` gives the polynomial model.
+    process : a :class:`ccmpc.processes.base.Process` with ``discretisation="euler"`` (else
+        ``ValueError``); its :meth:`~ccmpc.processes.base.Process.sos_route` gives the polynomial model.
     tau, beta : the time interval and contraction rate.
     region : ``{"x": [[lo1, hi1], ...]}`` (or the box itself).
     synthesis : the ``synthesis`` config slice (see :class:`SynthesisSettings`).
@@ -482,6 +488,7 @@ def synthesise(
     tau, beta = float(tau), float(beta)
     lo, hi = box[:, 0], box[:, 1]
     route = process.sos_route(tau, box)
+    route_check = check_route(process, route, tau, box)  # one ValueError line if it disagrees
     n, m = int(process.n), int(process.m)
     ws = list(route.w_states)
     t0 = time.perf_counter()
@@ -536,6 +543,7 @@ def synthesise(
         "dimensions": {"n": n, "m": m},
         "model": route.model,
         "approximation": route.approximation,
+        "route_check": route_check,
         "region": {"x": box.tolist()},
         "coordinates": {
             "W": f"W(x) = sum_k C_k prod_j w_j^k_j, w = ({w_names}) in plant coordinates",
@@ -620,7 +628,7 @@ def synthesise(
             "synthesis": dict(synthesis or {}),
             "synthesis_effective": asdict(s),
         },
-        "created_by": f"ccmpc.metrics.synthesise (ccmpc {__version__})",
+        "created_by": f"ccmpc.synthesis.dccm.synthesise (ccmpc {__version__})",
     }
     if final.theta is not None:
         metric = Metric.from_dict({**doc, "m_lo": 1.0, "m_hi": 1.0})  # evaluator for checks
