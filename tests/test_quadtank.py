@@ -312,3 +312,57 @@ def test_batch_step_in_blocks_gives_the_same_numbers(monkeypatch):
     blocks = p.batch_step(X, U, 20.0)
     for a, b in zip(whole, blocks, strict=True):
         assert a.shape == b.shape and np.array_equal(a, b)
+
+
+def _ode_step(p, x: np.ndarray, u: np.ndarray, tau: float) -> np.ndarray:
+    """The plant's step by scipy's DOP853 (independent of the process's own RK4)."""
+    sol = solve_ivp(lambda t, h: np.asarray(p.rhs(h, u), float).ravel(), (0.0, tau), x,
+                    method="DOP853", rtol=1e-11, atol=1e-11)
+    return sol.y[:, -1]
+
+
+def test_model_error_bound_holds_on_fresh_plant_samples(constant_w_metric):
+    """The certified one-step model-error bound of the constant-W metric (tau = 10 s) against
+    fresh samples ``(x, x*, u)`` of the ODE's flow by an independent integrator: with constant
+    ``M`` the region-bounded distance of the two next states is ``|e|_M`` and the geodesic from
+    ``x*`` to ``x`` the segment, both closed forms, so no geodesic solver is involved. Both the
+    path form (what the MPC uses) and the stored cells bound every sample, not vacuously."""
+    from ccmpc.synthesis.model_error import ModelErrorBound, model_error_bound
+
+    _, met = constant_w_metric
+    tau = 10.0
+    model, plant = make_process("quadtank", {}, "euler"), make_process("quadtank", {}, "exact")
+    doc = model_error_bound(met, model, plant, REGION, U_BOX, cells=3)
+    assert doc["unbounded_cells"] == 0 and 0.0 < doc["gamma_x_max"] < math.inf
+    cells = ModelErrorBound(doc)
+    on_path = cells.attached(model, plant)
+    assert on_path.path_form
+    M = met.M(REGION.mean(axis=1))  # constant W: one M everywhere
+    rng = np.random.default_rng(2027)
+    X = _points(rng, 300)
+    XS = model.sample_equilibria(REGION, 300, rng)
+    Us = rng.uniform(U_BOX[:, 0], U_BOX[:, 1], size=(300, 2))
+    s = np.linspace(0.0, 1.0, 64)[:, None]
+    ratios, cell_ratios = [], []
+    for x, xs, u in zip(X, XS, Us, strict=True):
+        us = model.equilibrium_input(xs)
+        assert np.abs(model.rhs(xs, us)).max() <= 1e-9  # x* is an equilibrium
+        xp, xm = _ode_step(plant, x, u, tau), np.asarray(model.step(x, u, tau), float).ravel()
+        if not (np.all((xp >= REGION[:, 0]) & (xp <= REGION[:, 1]))
+                and np.all((xm >= REGION[:, 0]) & (xm <= REGION[:, 1]))):
+            continue  # outside the bound's scope (next states in the region)
+        e = xp - xm
+        observed = math.sqrt(e @ M @ e)
+        path, length = xs + s * (x - xs), math.sqrt((x - xs) @ M @ (x - xs))
+        w_box = cells.next_box(x, model, tau, U_BOX)
+        b_path = on_path.bound(path, length, u - us, met.M, w_box, u_star=us)
+        b_cells = cells.bound(path, length, u - us, met.M, w_box)
+        # DOP853 at rtol = atol = 1e-11 on levels up to 30 cm: |e| known to ~1e-9
+        slack = 1e-8 * math.sqrt(np.linalg.eigvalsh(M)[-1])
+        assert observed <= b_path + slack and observed <= b_cells + slack, (x, xs, u)
+        ratios.append(observed / b_path)
+        cell_ratios.append(observed / b_cells)
+    # measured: 212 of 300 in scope, path-form ratios median 0.084, largest 0.51
+    assert len(ratios) >= 150, len(ratios)  # enough samples stay in the region
+    assert np.median(ratios) > 0.02 and max(ratios) > 0.2  # the bound is not vacuous
+    assert np.median(cell_ratios) <= np.median(ratios)  # the path form is the tighter one
