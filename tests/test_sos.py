@@ -1,4 +1,5 @@
-"""The SOS layer (ccmpc.sos) against known mathematics; each test can fail."""
+"""The SOS layer (ccmpc.synthesis.sos) and its polynomial algebra (ccmpc.polynomial) against known
+mathematics; each test can fail."""
 
 from __future__ import annotations
 
@@ -151,3 +152,68 @@ def test_no_variables_constant_polynomials_and_an_lmi():
     res = prog.solve()
     assert res.certified and res.size["gram_sizes"]["lower"] == {"sigma0": 2}
     np.testing.assert_allclose(W.value(res.theta)(np.zeros(0)), A, atol=1e-6)
+
+
+# ---- exact differentiation (Poly.diff) and what is not a polynomial --------------------------
+def test_diff_matches_closed_forms():
+    x, y = Poly.variable(2, 0), Poly.variable(2, 1)
+    p = x**3 * y**2 * 2.0 - x * y * 5.0 + y * 7.0 - 4.0
+    X = np.random.default_rng(0).uniform(-2, 2, (50, 2))
+    xs, ys = X[:, 0], X[:, 1]
+    # d/dx = 6 x^2 y^2 - 5 y, d/dy = 4 x^3 y - 5 x + 7, d2/dxdy = 12 x^2 y - 5: one
+    # evaluation of each side in double precision, so 1e-12 relative
+    np.testing.assert_allclose(p.diff(0)(X), 6 * xs**2 * ys**2 - 5 * ys, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(p.diff(1)(X), 4 * xs**3 * ys - 5 * xs + 7, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(p.diff(0).diff(1)(X), p.diff(1).diff(0)(X), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(p.diff(0).diff(1)(X), 12 * xs**2 * ys - 5, rtol=1e-12, atol=1e-12)
+    assert np.all(Poly.constant(2, 3.0).diff(0)(X) == 0.0)
+    assert [g(X[:3]).tolist() for g in p.gradient()] == [p.diff(0)(X[:3]).tolist(),
+                                                          p.diff(1)(X[:3]).tolist()]
+    with pytest.raises(ValueError, match="variable 2 of 2"):
+        p.diff(2)
+
+
+def test_diff_matches_central_differences_of_random_polynomials():
+    rng = np.random.default_rng(1)
+    xs = [Poly.variable(3, i) for i in range(3)]
+    p = Poly.constant(3, 0.5)
+    for _ in range(12):
+        e = rng.integers(0, 4, 3)
+        term = Poly.constant(3, float(rng.normal()))
+        for i, k in enumerate(e):
+            term = term * xs[i] ** int(k)
+        p = p + term
+    X, h = rng.uniform(-1, 1, (20, 3)), 1e-5
+    for i in range(3):
+        step = np.zeros(3)
+        step[i] = h
+        fd = (p(X + step) - p(X - step)) / (2 * h)
+        # central differences: truncation h^2 |p'''| / 6 ~ 1e-9, rounding eps |p| / h ~ 1e-10
+        np.testing.assert_allclose(p.diff(i)(X), fd, rtol=1e-6, atol=1e-6)
+
+
+def test_diff_of_a_parametric_polynomial():
+    prog = SOSProgram()
+    a = prog.new_poly(monomials(1, 2))  # a0 + a1 t + a2 t^2
+    theta = np.array([3.0, 5.0, -2.0])
+    ts = np.linspace(-1, 1, 7)[:, None]
+    assert a.diff(0)(ts, theta) == pytest.approx(5.0 - 4.0 * ts[:, 0])
+
+
+def test_non_polynomial_operations_raise_type_errors():
+    x = Poly.variable(1, 0)
+    for bad in (lambda: x / x, lambda: x**0.5, lambda: x**-1, lambda: np.sqrt(x),
+                lambda: np.exp(x), lambda: x > 0, lambda: 1.0 / x):
+        with pytest.raises(TypeError):
+            bad()
+    assert (x / 2.0)(np.array([[3.0]])) == pytest.approx([1.5])
+    assert (x**2.0)(np.array([[3.0]])) == pytest.approx([9.0])  # an integral float power
+    assert (np.float64(2.0) * x - 1)(np.array([[3.0]])) == pytest.approx([5.0])
+    with pytest.raises(ZeroDivisionError):
+        _ = x / 0.0
+
+
+def test_format_writes_the_polynomial():
+    x, y = Poly.variable(2, 0), Poly.variable(2, 1)
+    assert (x * -1.0 + y**2 * 0.5 + 3.0).format(["x1", "x2"]) == "3 - 1 x1 + 0.5 x2^2"
+    assert Poly.constant(2, 0.0).format(["x1", "x2"]) == "0"
