@@ -89,8 +89,11 @@ _recorders: list[list[dict]] = []  # the open :func:`recording` blocks
 _versions: dict[tuple[str, ...], str] = {}  # compiler command -> its --version line
 
 
-class CodegenError(RuntimeError):
-    """A function not compiled under ``CCMPC_CODEGEN=strict`` (one line: function, reason)."""
+class CodegenError(RuntimeError, ValueError):
+    """A function not compiled under ``CCMPC_CODEGEN=strict`` (one line: function, reason).
+
+    A ``ValueError`` too: the environment asks for what it cannot have, so a stage script stops
+    with this line and no traceback (:func:`ccmpc.io.one_line_errors`)."""
 
 
 class _Refused(Exception):

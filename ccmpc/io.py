@@ -296,11 +296,13 @@ def read_parquet(path: str | os.PathLike, columns: Iterable[str] = ()) -> Any:
 
 
 def read_csv(path: str | os.PathLike, columns: Iterable[str] = (),
-             meta_path: str | os.PathLike | None = None, **options: Any) -> tuple[Any, dict]:
+             meta_path: str | os.PathLike | None = None, not_columns: Iterable[str] = (),
+             **options: Any) -> tuple[Any, dict]:
     """Read a CSV artifact and its sidecar (default ``<name>.meta.json``): ``(frame, meta)``.
 
-    The sidecar's ``rows`` must equal the CSV's row count and its ``columns`` the CSV's header
-    (a truncated or edited file is an error); the file must end with its last line's newline;
+    The sidecar's ``rows`` must equal the CSV's row count and its ``columns`` (less the
+    entries ``not_columns``, which describe something else) the CSV's header, in order (a
+    truncated or edited file is an error); the file must end with its last line's newline;
     ``columns`` must be present. ``options`` go to :func:`pandas.read_csv`.
     """
     import pandas as pd
@@ -318,8 +320,9 @@ def read_csv(path: str | os.PathLike, columns: Iterable[str] = (),
             ValueError) as exc:
         raise ArtifactError(path, "", f"not a readable CSV file ({_first_line(exc)})") from None
     header = [str(c) for c in df.columns]
-    if header != list(meta["columns"]):
-        listed = list(meta["columns"])
+    skip = set(not_columns)
+    listed = [c for c in meta["columns"] if c not in skip]
+    if header != listed:
         lost = [c for c in listed if c not in header]
         extra = [c for c in header if c not in listed]
         moved = [h for h, c in zip(header, listed, strict=False) if h != c]

@@ -383,20 +383,30 @@ def test_ctrl_c_during_a_compile_leaves_no_part_file(tmp_path):
 
 def test_the_run_summary_says_compiled_false_with_the_reason(paper_config, paper_metrics,
                                                               monkeypatch):
-    """A three-step closed loop of the MPC with compilation disabled (2-3 s)."""
+    """A three-step closed loop of the MPC with no C compiler (CC=/nonexistent, 2-3 s); under
+    CCMPC_CODEGEN=strict the same run stops, and a stage script says so in one line."""
+    from ccmpc import io
     from ccmpc.simulation.case import run_case
 
-    monkeypatch.setenv("CCMPC_CODEGEN", "0")
+    monkeypatch.setenv("CC", "/nonexistent")
     _fresh_process(monkeypatch)
     cfg = {**paper_config, "scenario": {"x0": [1.0, 1.0], "t_end": 3.0,
                                         "targets": [{"t": 0.0, "x": [2.5, 2.5]}]}}
     spec = {"id": "main", "controller": "main", "segments": [{"tau": 1.0, "N": 3, "beta": 0.3}]}
-    _, summary = run_case(spec, cfg, [paper_metrics[(1.0, 0.3)]])
+    with pytest.warns(RuntimeWarning, match="not compiled: compiling .* failed"):
+        _, summary = run_case(spec, cfg, [paper_metrics[(1.0, 0.3)]])
     assert summary["compiled"] is False and summary["steps"] == 3
     reasons = summary["compiled_reason"]
-    assert {r["reason"] for r in reasons} == {"compilation disabled (CCMPC_CODEGEN=0)"}
+    assert all("/nonexistent" in r["reason"] for r in reasons), reasons
     assert {"ccmpc_kkt", "ccmpc_geodesic_run"} <= {r["function"] for r in reasons}
     json.dumps(summary["compiled_reason"])  # JSON as it is
+    monkeypatch.setenv("CCMPC_CODEGEN", "strict")
+    _fresh_process(monkeypatch)
+    with pytest.raises(SystemExit) as stop, io.one_line_errors("simulate_closed_loop"):
+        run_case(spec, cfg, [paper_metrics[(1.0, 0.3)]])
+    line = str(stop.value.code)
+    assert line.startswith("simulate_closed_loop: ccmpc.codegen: ") and "\n" not in line
+    assert "not compiled: compiling" in line and "(CCMPC_CODEGEN=strict)" in line
 
 
 def test_the_summary_knows_mpc_compile_false_and_a_controller_without_compiled_code():

@@ -448,3 +448,124 @@ def test_process_html_introduces_any_process():
     bare = dict(units.generic_process(3, 1), title="the demo process", summary="", time_unit="h")
     page = html.process_html({"process": bare})
     assert "the demo process" in page and "1 input:" in page and "equilibrium targets" in page
+
+
+# ----------------------------------------------------------------------------- checked loaders
+def _copy_run(study, tmp_path, rid="main", to=None):
+    """The run's summary and trajectory copied under ``tmp_path/results/sims/<to>/``."""
+    import shutil
+
+    src = study["root"] / cr.sim_file(rid, "summary")
+    dst = tmp_path / cr.sim_file(to or rid, "summary")
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy(src, dst)
+    traj = dst.with_name("trajectory.parquet")
+    shutil.copy(src.with_name("trajectory.parquet"), traj)
+    return dst, traj
+
+
+def test_summaries_are_keyed_by_their_paths_run_id(study, tmp_path):
+    paths = study["paths"]["summaries"]
+    loaded = rsum.load_summaries(paths)
+    assert list(loaded) == [rsum.run_id_of(p) for p in paths]
+    assert all(loaded[rid]["run_id"] == rid for rid in loaded)
+    moved, _ = _copy_run(study, tmp_path, "main", to="baseline-unconstrained")
+    # a misplaced summary never overrides another run's: its content names another run
+    with pytest.raises(io.ArtifactError, match=r"baseline-unconstrained/summary\.json: run_id: "
+                                               r"'main' in the file, its path is run"):
+        rsum.load_summaries([*paths, moved])
+    doc = io.read_json(moved)
+    doc["run_id"] = "baseline-unconstrained"  # the config's run id still says main
+    io.write_json_atomic(moved, doc)
+    with pytest.raises(io.ArtifactError, match=r"summary\.json: config\.run\.id: 'main'"):
+        rsum.load_summary(moved)
+    stray = tmp_path / "summary.json"
+    stray.write_bytes(moved.read_bytes())
+    with pytest.raises(io.ArtifactError, match="not a run's file"):
+        rsum.load_summary(stray)
+
+
+@pytest.mark.parametrize(("edit", "what"), [
+    (lambda d: d.pop("status"), "status: missing"),
+    (lambda d: d.update(steps="many"), "steps: must be an integer"),
+    (lambda d: d.update(steps=-1), "steps: must be >= 0"),
+    (lambda d: d["solve_time_s"].pop("p95"), r"solve_time_s\.p95: missing"),
+    (lambda d: d.update(iae="low"), "iae: must be a finite number or null"),
+    (lambda d: d.update(config=[]), "config: must be an object"),
+])
+def test_a_bad_summary_field_is_one_line(study, tmp_path, edit, what):
+    path, _ = _copy_run(study, tmp_path)
+    doc = io.read_json(path)
+    edit(doc)
+    io.write_json_atomic(path, doc)
+    with pytest.raises(io.ArtifactError, match=f"^{path}: {what}"):
+        rsum.load_summary(path)
+
+
+def test_a_trajectory_is_checked_against_its_summary(study, tmp_path):
+    path, traj_path = _copy_run(study, tmp_path)
+    summ = rsum.load_summary(path)
+    traj = rsum.load_trajectory(traj_path, summ, 2, 1)
+    assert len(traj) == summ["steps"] + 1
+    for edit, what in ((lambda df: df.iloc[:-3], "rows: "),
+                       (lambda df: df.drop(columns=["ref_x2"]), "column ref_x2: missing"),
+                       (lambda df: df.assign(x1=df["x1"].where(df.index != 4)),
+                        "column x1: not finite in row 4"),
+                       (lambda df: df.assign(t=df["t"][::-1].to_numpy()),
+                        "column t: must be finite and increasing")):
+        edit(traj).to_parquet(traj_path, index=False)
+        with pytest.raises(io.ArtifactError, match=f"^{traj_path}: {what}"):
+            rsum.load_trajectory(traj_path, summ, 2, 1)
+    bad = traj.copy()
+    bad.attrs["ccmpc_config"] = json.dumps({"run": {"id": "sweep/p1"}})
+    bad.to_parquet(traj_path, index=False)
+    with pytest.raises(io.ArtifactError, match=r"ccmpc_config\.run\.id: 'sweep/p1'"):
+        rsum.load_trajectory(traj_path, summ, 2, 1)
+    traj_path.write_bytes(b"PAR1 garbage")
+    with pytest.raises(io.ArtifactError, match=f"^{traj_path}: not a readable Parquet"):
+        rsum.load_trajectory(traj_path, summ, 2, 1)
+
+
+def test_metrics_and_verifications_hold_the_tau_beta_of_their_names(study, tmp_path):
+    mpath = study["paths"]["metrics"][0]
+    vpath = study["paths"]["verifications"][0]
+    assert rsum.load_metrics([mpath])[mpath]["tau"] == io.read_json(mpath)["tau"]
+    rsum.load_verifications([vpath])
+    for src, loader, edit, what in (
+            (mpath, rsum.load_metrics, {"tau": 123.0}, "tau, beta: 123, "),
+            (mpath, rsum.load_metrics, {"status": None}, "status: must be a string"),
+            (vpath, rsum.load_verifications, {"beta": 0.99}, "tau, beta: "),
+            (vpath, rsum.load_verifications, {"feasibility": {"fraction_feasible": 1.5}},
+             r"feasibility\.fraction_feasible: must be in \[0, 1\], got 1.5")):
+        doc = {**io.read_json(src), **edit}
+        dst = tmp_path / src.rsplit("/", 1)[1]
+        io.write_json_atomic(dst, doc)
+        with pytest.raises(io.ArtifactError, match=f"^{dst}: {what}"):
+            loader([dst])
+
+
+def test_a_table_is_checked_against_its_sidecar(study, tmp_path):
+    import shutil
+
+    csv = tmp_path / "sweep.csv"
+    tables.write_table(study["built"]["sweep"], csv, name="sweep", context=study["ctx"])
+    good = csv.read_bytes()
+    assert len(tables.read_table(csv, "sweep")) == len(study["built"]["sweep"])
+    with pytest.raises(io.ArtifactError, match=r"sweep\.meta\.json: table: 'sweep', not 'x'"):
+        tables.read_table(csv, "x")
+    no_status = pd.read_csv(csv).astype({"status": object})
+    no_status.loc[1, "status"] = None
+    lines = good.splitlines(keepends=True)
+    for write, what in ((lambda: csv.write_bytes(b"".join(lines[:-1])), "rows: "),  # a line lost
+                        (lambda: csv.write_bytes(good[:-7]), "truncated"),
+                        (lambda: no_status.to_csv(csv, index=False), "column status: empty in "
+                                                                     "row 2"),
+                        (lambda: csv.write_bytes(b"\x00\xff" * 40 + b"\n"), "")):
+        write()
+        with pytest.raises(io.ArtifactError, match=f"^{csv}: {what}"):
+            tables.read_table(csv, "sweep")
+    csv.write_bytes(good)
+    shutil.copy(csv, tmp_path / "other.csv")
+    shutil.copy(csv.with_suffix(".meta.json"), tmp_path / "other.meta.json")
+    with pytest.raises(io.ArtifactError, match=r"other\.meta\.json: csv: 'sweep\.csv', not"):
+        tables.read_table(tmp_path / "other.csv")

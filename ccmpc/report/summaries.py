@@ -1,26 +1,37 @@
-"""Accessors of the stage 1-3 artifacts the tables read: a run's ``summary.json`` (solve times,
-solved and failed steps, status), the stage-1 metric status and the stage-2 verified fraction.
+"""Checked loaders and accessors of the stage 1-3 artifacts the tables and figures read: a run's
+``summary.json`` (solve times, solved and failed steps, status) and ``trajectory.parquet``, the
+stage-1 metric status and the stage-2 verified fraction.
 
-A run that did not happen (``status = "not_run"``) gives NaN numbers, its status and reason.
+Every loader raises a one-line :class:`ccmpc.io.ArtifactError` naming the file and the field: a
+summary is keyed by the run id of its path, which must be its content's; a metric or
+verification must hold the ``tau``, ``beta`` of its file name. A run that did not happen
+(``status = "not_run"``) gives NaN numbers, its status and reason.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ccmpc import io
 from ccmpc.control.status import NO_NLP, SUCCESS
 from ccmpc.report.units import iae_state_columns
+from ccmpc.simulation.columns import input_columns, state_columns
 from ccmpc.study import runs as cr
 
 __all__ = [
-    "CERTIFIED", "NAN", "VERIFICATION_FRACTION_KEYS", "VERIFICATION_FRACTION_PATH", "as_number",
-    "failed_steps", "iae_per_state", "key_by_tau_beta", "load_json_files", "newton_fraction",
-    "priced_cost", "run_segments", "run_status", "safe_ratio", "solve_times", "solved_fraction",
-    "summaries_by_run", "synthesis_status", "verification_fraction",
+    "CERTIFIED", "COMPLETED_FIELDS", "METRIC_FIELDS", "NAN", "SUMMARY_FIELDS",
+    "VERIFICATION_FIELDS", "VERIFICATION_FRACTION_KEYS", "VERIFICATION_FRACTION_PATH",
+    "as_number", "drawn_columns", "failed_steps", "iae_per_state", "key_by_tau_beta",
+    "load_json_files", "load_metrics", "load_summaries", "load_summary", "load_trajectory",
+    "load_verifications",
+    "newton_fraction", "priced_cost", "run_id_of", "run_segments", "run_status", "safe_ratio",
+    "solve_times", "solved_fraction", "synthesis_status", "verification_fraction",
 ]
 
 
@@ -157,9 +168,127 @@ def load_json_files(paths: Iterable[str | Path]) -> dict[str, Any]:
     return {str(p): io.read_json(p) for p in paths}
 
 
-def summaries_by_run(summaries: Iterable[Mapping]) -> dict[str, Mapping]:
-    """Summaries keyed by their ``run_id``."""
-    return {str(s["run_id"]): s for s in summaries}
+_NUMBER = (float, None)  # a number, or null (the writers' non-finite value)
+
+SUMMARY_FIELDS = {"run_id": str, "status": str, "controller": str, "config": dict}
+"""What every run summary holds (stage 3, ``workflow/scripts/simulate_closed_loop.py``)."""
+
+COMPLETED_FIELDS = {"steps": int, "solved_fraction": _NUMBER, "iae": _NUMBER,
+                    "solve_time_s": {k: _NUMBER for k in ("mean", "median", "p95", "max")}}
+"""What the summary of a completed run holds besides :data:`SUMMARY_FIELDS`."""
+
+METRIC_FIELDS = {"status": str, "tau": float, "beta": float}
+"""What the tables read of a stage-1 metric artifact."""
+
+VERIFICATION_FIELDS = {"status": str, "tau": float, "beta": float}
+"""What every stage-2 verification holds; a completed one also ``feasibility`` (a fraction)."""
+
+
+def run_id_of(path: str | Path) -> str:
+    """The run id a summary's or trajectory's path names:
+    ``.../results/sims/<run_id>/<file>`` (:func:`ccmpc.study.runs.sim_file`)."""
+    text = Path(path).as_posix()
+    head = cr.sim_file("\0").split("\0")[0]  # results/sims/
+    at = text.rfind(head)
+    start = at + len(head)
+    rid = text[start:text.rfind("/")] if at >= 0 and (at == 0 or text[at - 1] == "/") else ""
+    if not rid:
+        raise io.ArtifactError(path, "", f"not a run's file ({head}<run_id>/<file>)")
+    return rid
+
+
+def _same_run(doc: Any, path: str | Path, rid: str, field: str) -> None:
+    if doc != rid:
+        raise io.ArtifactError(path, field, f"{doc!r} in the file, its path is run {rid!r}")
+
+
+def load_summary(path: str | Path) -> dict[str, Any]:
+    """A run's ``summary.json``: :data:`SUMMARY_FIELDS` (and :data:`COMPLETED_FIELDS` when
+    completed), its ``run_id`` (and its config's ``run.id``) the run id of its path."""
+    doc = io.read_json(path, SUMMARY_FIELDS)
+    rid = run_id_of(path)
+    _same_run(doc["run_id"], path, rid, "run_id")
+    run = doc["config"].get("run")
+    if isinstance(run, Mapping) and "id" in run:
+        _same_run(run["id"], path, rid, "config.run.id")
+    if doc["status"] == "completed":
+        io.check_fields(doc, path, COMPLETED_FIELDS)
+        if not doc["steps"] >= 0:
+            raise io.ArtifactError(path, "steps", f"must be >= 0, got {doc['steps']}")
+    return doc
+
+
+def load_summaries(paths: Iterable[str | Path]) -> dict[str, dict[str, Any]]:
+    """``{run_id: summary}`` keyed by each path's run id (:func:`load_summary`)."""
+    return {run_id_of(p): load_summary(p) for p in paths}
+
+
+def drawn_columns(n: int, m: int) -> list[str]:
+    """The trajectory columns the stage-4 figures draw (:mod:`ccmpc.report.figures`) of an
+    ``n``-state, ``m``-input process: time, states, targets, inputs, distance, envelope."""
+    xs = state_columns(n)
+    return ["t", *xs, *[f"ref_{c}" for c in xs], *input_columns(m), "distance", "envelope"]
+
+
+def load_trajectory(path: str | Path, summary: Mapping, n: int, m: int) -> Any:
+    """A completed run's ``trajectory.parquet``: the columns the figures draw
+    (:func:`drawn_columns`), ``steps + 1`` rows (its summary's), finite increasing times,
+    finite states and targets, and the run id of its path in its config metadata (when it has
+    one)."""
+    df = io.read_parquet(path, drawn_columns(n, m))
+    rid = run_id_of(path)
+    if "ccmpc_config" in df.attrs:
+        try:
+            run = json.loads(df.attrs["ccmpc_config"])["run"]["id"]
+        except (ValueError, TypeError, KeyError) as exc:
+            raise io.ArtifactError(path, "metadata ccmpc_config", f"not a run's config ({exc})"
+                                   ) from None
+        _same_run(run, path, rid, "metadata ccmpc_config.run.id")
+    if len(df) != summary["steps"] + 1:
+        raise io.ArtifactError(path, "rows", f"{len(df)}, its summary has {summary['steps']} "
+                               "steps (steps + 1 rows)")
+    t = df["t"].to_numpy(float)
+    if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
+        raise io.ArtifactError(path, "column t", "must be finite and increasing")
+    xs = state_columns(n)
+    for col in [*xs, *[f"ref_{c}" for c in xs]]:
+        bad = ~np.isfinite(df[col].to_numpy(float))
+        if bad.any():
+            raise io.ArtifactError(path, f"column {col}", f"not finite in row {int(bad.argmax())}")
+    return df
+
+
+def _check_tau_beta(doc: Mapping, path: str | Path) -> None:
+    key = cr.metric_key(path)
+    if key is not None and (cr.fmt(doc["tau"]), cr.fmt(doc["beta"])) != key:
+        raise io.ArtifactError(path, "tau, beta", f"{cr.fmt(doc['tau'])}, {cr.fmt(doc['beta'])} "
+                               f"in the file, its name says {key[0]}, {key[1]}")
+
+
+def load_metrics(paths: Iterable[str | Path]) -> dict[str, dict[str, Any]]:
+    """``{path: metric artifact}`` with :data:`METRIC_FIELDS`, each the ``tau``, ``beta`` of
+    its file name."""
+    out = {}
+    for p in paths:
+        out[str(p)] = doc = io.read_json(p, METRIC_FIELDS)
+        _check_tau_beta(doc, p)
+    return out
+
+
+def load_verifications(paths: Iterable[str | Path]) -> dict[str, dict[str, Any]]:
+    """``{path: verification}`` with :data:`VERIFICATION_FIELDS`, each the ``tau``, ``beta`` of
+    its file name; a completed one with ``feasibility.fraction_feasible`` in ``[0, 1]``."""
+    out = {}
+    for p in paths:
+        out[str(p)] = doc = io.read_json(p, VERIFICATION_FIELDS)
+        _check_tau_beta(doc, p)
+        if doc["status"] == "completed":
+            io.check_fields(doc, p, {"feasibility": {"fraction_feasible": _NUMBER}})
+            frac = doc["feasibility"]["fraction_feasible"]
+            if frac is not None and not 0.0 <= frac <= 1.0:
+                raise io.ArtifactError(p, "feasibility.fraction_feasible",
+                                       f"must be in [0, 1], got {frac}")
+    return out
 
 
 def iae_per_state(summary: Mapping, proc: Mapping) -> dict[str, float]:

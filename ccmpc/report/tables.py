@@ -43,7 +43,9 @@ from ccmpc.report.summaries import (
     failed_steps,
     iae_per_state,
     key_by_tau_beta,
-    load_json_files,
+    load_metrics,
+    load_summaries,
+    load_verifications,
     newton_fraction,
     priced_cost,
     run_segments,
@@ -51,7 +53,6 @@ from ccmpc.report.summaries import (
     safe_ratio,
     solve_times,
     solved_fraction,
-    summaries_by_run,
     synthesis_status,
     verification_fraction,
 )
@@ -65,7 +66,8 @@ from ccmpc.simulation import disturbance_text
 from ccmpc.study import runs as cr
 
 __all__ = [
-    "FIT_VARIABLE", "SCALING_FITS", "baselines_table", "build_all", "computation_time_table",
+    "COMPILED_COLUMNS", "COMPILED_DESCRIPTIONS", "FIT_VARIABLE", "SCALING_FITS",
+    "baselines_table", "build_all", "compiled_columns", "compiled_html", "computation_time_table",
     "equal_effort_table", "fit_label", "growth_html", "growth_sentences", "json_dumps",
     "power_law_fit", "read_meta", "read_table", "robustness_table", "scaling_growth",
     "scaling_table", "scenario_sweep_table", "scenarios_table", "sweep_table", "write_table",
@@ -114,6 +116,7 @@ def computation_time_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd
                 "solved_fraction": solved_fraction(summ or {}),
                 "newton_fraction": newton_fraction(summ or {}),
                 "status": status,
+                **compiled_columns(summ or {}),
             }
         )
     if len({r["predicted_steps"] for r in rows}) > 1:
@@ -124,7 +127,57 @@ def computation_time_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd
     ref = rows[0]["mean_s"]
     for r in rows:
         r["mean_ratio"] = safe_ratio(r["mean_s"], ref)
-    return pd.DataFrame(rows, columns=COMPUTATION_TIME_COLUMNS)
+    return pd.DataFrame(rows, columns=[*COMPUTATION_TIME_COLUMNS, *COMPILED_COLUMNS])
+
+
+COMPILED_COLUMNS = ["compiled", "compiled_reason"]
+"""Table I's record of :mod:`ccmpc.codegen` (after the columns of
+:data:`ccmpc.report.specs.COMPUTATION_TIME_COLUMNS`): solve times depend on it."""
+
+
+COMPILED_DESCRIPTIONS = {
+    "compiled": "True when every CasADi function of the run ran compiled to C (ccmpc.codegen); "
+                "False when one ran on CasADi's SX virtual machine (slower: its solve times "
+                "are not comparable); empty when the run did not happen or its summary has "
+                "no record",
+    "compiled_reason": "why not compiled: 'functions: reason', the reasons separated by '; ' "
+                       "(empty when compiled)",
+}
+
+
+def compiled_columns(summary: Mapping) -> dict[str, Any]:
+    """``compiled`` (bool, ``None`` without a record) and ``compiled_reason`` of a run's
+    summary (``ccmpc.simulation.case.compile_summary``)."""
+    flag = summary.get("compiled")
+    if not isinstance(flag, bool):
+        return {"compiled": None, "compiled_reason": ""}
+    by_reason: dict[str, list[str]] = {}  # the functions of each reason, in order
+    for r in summary.get("compiled_reason") or []:
+        fn, why = ((str(r.get("function")), str(r.get("reason"))) if isinstance(r, Mapping)
+                   else ("-", str(r)))
+        by_reason.setdefault(why, []).append(fn)
+    text = "; ".join(f"{', '.join(fns)}: {why}" for why, fns in by_reason.items())
+    return {"compiled": flag, "compiled_reason": text}
+
+
+def compiled_html(df: pd.DataFrame) -> str:
+    """The note above Table I's HTML: which rows did not run compiled, and why ("" when no
+    row has a record)."""
+    if "compiled" not in df.columns:
+        return ""
+    flags = [f if isinstance(f, (bool, np.bool_)) else None for f in df["compiled"]]
+    if all(f is None for f in flags):
+        return ""
+    off = [(m, r) for m, f, r in zip(df["method"], flags, df["compiled_reason"], strict=True)
+           if f is not None and not f]
+    style = '<div class="ccmpc-compiled" style="font-family:sans-serif;font-size:0.9em">'
+    if not off:
+        return (f"{style}Every run's CasADi functions ran compiled to C "
+                "(<code>ccmpc.codegen</code>).</div>\n")
+    items = "".join(f"<li>{html.escape(str(m))}: {html.escape(str(r))}</li>" for m, r in off)
+    return (f"{style}<b>Not compiled to C</b> (these rows' solve times are CasADi's SX "
+            f"virtual machine's, slower; CCMPC_CODEGEN=strict makes this an error):"
+            f"<ul>{items}</ul></div>\n")
 
 
 def sweep_table(
@@ -676,7 +729,7 @@ def write_table(
     its HTML table and, beside the HTML, in ``solve_time_scaling_growth.html``
     (:func:`growth_file`, embedded in the figure's report caption)."""
     csv_path = Path(csv_path)
-    descriptions = column_descriptions(context)
+    descriptions = {**column_descriptions(context), **COMPILED_DESCRIPTIONS}
     io.write_atomic(csv_path, lambda tmp: df.to_csv(tmp, index=False))
     meta = {
         "table": name,
@@ -699,28 +752,48 @@ def write_table(
             "the decisions N = sum_i N_i (N) or the number of timescales (p); prefactor_s in "
             "s, r2 of the log-log fit")
         note = growth_html(df, growth)
+    columns = None
+    if name == "computation_time":  # whether each row ran compiled, and why not
+        note = compiled_html(df)
+        columns = [*TABLES[name].html_columns, "compiled"]
     meta_path = meta_path or csv_path.with_suffix(".meta.json")
     io.write_json_atomic(meta_path, meta)
     if html_path is not None:
-        text = to_html(name, df, context=context, note=note)
+        text = to_html(name, df, columns, context=context, note=note)
         io.write_atomic(html_path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
-        if note:
+        if note and name == "solve_time_scaling":  # the growth alone, for the figure's caption
             page = '<meta charset="utf-8">\n' + note
             io.write_atomic(Path(html_path).with_name(f"{name}_growth.html"),
                             lambda tmp: Path(tmp).write_text(page, encoding="utf-8"))
 
 
-def read_table(csv_path: str | Path) -> pd.DataFrame:
-    """Read a table written by :func:`write_table` (``reason`` empty strings stay strings)."""
-    df = pd.read_csv(csv_path, keep_default_na=True)
+def read_table(csv_path: str | Path, name: str | None = None) -> pd.DataFrame:
+    """Read a table written by :func:`write_table` (``reason`` empty strings stay strings).
+
+    Checked (:func:`ccmpc.io.read_csv`): the CSV parses, its header and row count are its
+    sidecar's, the sidecar names this CSV (and the table ``name`` when given), and no
+    ``status`` or ``run_id`` cell is empty; otherwise a one-line ``ValueError`` naming the file.
+    """
+    csv_path = Path(csv_path)
+    # the scaling table's sidecar also describes its measured growth (write_table), not a column
+    df, meta = io.read_csv(csv_path, not_columns=("growth",), keep_default_na=True)
+    meta_path = csv_path.with_suffix(".meta.json")
+    if meta.get("csv") != csv_path.name:
+        raise io.ArtifactError(meta_path, "csv", f"{meta.get('csv')!r}, not {csv_path.name!r}")
+    if name is not None and meta.get("table") != name:
+        raise io.ArtifactError(meta_path, "table", f"{meta.get('table')!r}, not {name!r}")
+    for col in ("status", "run_id"):
+        if col in df.columns and df[col].isna().any():
+            row = int(df[col].isna().to_numpy().argmax())
+            raise io.ArtifactError(csv_path, f"column {col}", f"empty in row {row + 1}")
     if "reason" in df.columns:
         df["reason"] = df["reason"].fillna("").astype(str)
     return df
 
 
 def read_meta(csv_path: str | Path) -> dict:
-    """The sidecar of a table."""
-    return io.read_json(Path(csv_path).with_suffix(".meta.json"))
+    """The sidecar of a table (a JSON object with its ``rows`` and ``columns``)."""
+    return io.read_json(Path(csv_path).with_suffix(".meta.json"), {"rows": int, "columns": dict})
 
 
 def build_all(
@@ -729,10 +802,11 @@ def build_all(
     metric_files: Iterable[str],
     verification_files: Iterable[str],
 ) -> dict[str, pd.DataFrame]:
-    """All stage-4 tables from the artifact files of stages 1-3."""
-    summaries = summaries_by_run(load_json_files(summary_files).values())
-    metrics = load_json_files(metric_files)
-    verifications = load_json_files(verification_files)
+    """All stage-4 tables from the artifact files of stages 1-3, each checked on load
+    (:func:`ccmpc.report.summaries.load_summaries`: runs keyed by their paths' run ids)."""
+    summaries = load_summaries(summary_files)
+    metrics = load_metrics(metric_files)
+    verifications = load_verifications(verification_files)
     return {
         "computation_time": computation_time_table(ctx, summaries),
         "sweep": sweep_table(ctx, summaries, metrics, verifications),

@@ -324,15 +324,27 @@ class Metric:
         )
 
 
-def load(path: str | Path) -> Metric:
+def load(path: str | Path, *, n: int | None = None, m: int | None = None,
+         tau: float | None = None, beta: float | None = None) -> Metric:
     """Load and validate a ``results/metrics/tau{tau}_beta{beta}.json`` artifact.
 
     A missing, non-JSON or malformed file raises a one-line ``ValueError`` naming the file and
-    the field.
+    the field; so does one whose dimensions are not the process's (``n``, ``m``) or whose
+    ``tau``, ``beta`` are not the ones the job asked for (each checked when given).
     """
     from ccmpc import io
 
-    return Metric(io.read_json(path), source=str(path))
+    metric = Metric(io.read_json(path), source=str(path))
+    for key, want in (("n", n), ("m", m)):
+        if want is not None and getattr(metric, key) != want:
+            raise _fail(str(path), f"dimensions.{key}", f"the metric has {key} = "
+                        f"{getattr(metric, key)}, the process has {key} = {want}")
+    for key, want in (("tau", tau), ("beta", beta)):
+        # the job's numbers come from file names and config (cr.fmt: 10 significant digits)
+        if want is not None and not math.isclose(getattr(metric, key), want, rel_tol=1e-9):
+            raise _fail(str(path), key, f"the metric has {key} = {getattr(metric, key):g}, "
+                        f"the job asked for {key} = {float(want):g}")
+    return metric
 
 
 def write(path: str | Path, doc: Mapping) -> None:

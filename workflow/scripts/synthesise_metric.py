@@ -31,7 +31,8 @@ tau, beta = float(smk.wildcards.tau), float(smk.wildcards.beta)
 plant, region, bounds = smk.params.plant, smk.params.region, smk.params.bounds
 synthesis = dict(smk.params.synthesis)
 try:
-    process = make_process(plant["model"], plant["params"], plant.get("discretisation", "euler"))
+    process = make_process(plant["model"], plant["params"], plant.get("discretisation", "euler"),
+                           module=plant.get("module"))  # the user's process module, if any
     doc = metrics.synthesise(
         process, tau, beta, region, synthesis, bounds=bounds, plant=plant, threads=int(smk.threads)
     )
@@ -42,8 +43,8 @@ except ValueError as err:  # invalid config (e.g. a non-Euler model): one line, 
 me = dict(smk.params.model_error)
 me.pop("recheck_samples", None)  # verification's
 if doc["status"] == "optimal":
-    model = make_process(plant["model"], plant["params"], "euler")
-    exact = make_process(plant["model"], plant["params"], "exact")
+    model = make_process(plant["model"], plant["params"], "euler", plant.get("module"))
+    exact = make_process(plant["model"], plant["params"], "exact", plant.get("module"))
     doc["model_error"] = model_error_bound(metric_io.Metric(doc, smk.output[0]), model, exact,
                                            region["x"], bounds["u"], **me)
     log.info("model error: Gamma_x max %.4g, Gamma_u max %s, disturbance gain %.4g (%.2fs)",

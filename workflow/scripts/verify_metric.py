@@ -1,10 +1,11 @@
 """Stage 2: verify one metric on the true model -> verification JSON, map PNG, per-pair CSV.
 
-Thin: loads the stage-1 artifact (:func:`ccmpc.metric.load`), builds the process from
-``plant``, calls :func:`ccmpc.verify.verify` and writes the outputs atomically. An uncertified
-metric (synthesis status infeasible / solver_failed) is not verified: the JSON says
-``not_verified`` with the synthesis status, the CSV has only its header, the PNG says so in
-text; the job still succeeds. A malformed artifact or config fails with one line naming it.
+Thin: loads the stage-1 artifact (:func:`ccmpc.synthesis.metric.load`: its dimensions the
+process's, its tau and beta the job's), builds the process from ``plant``, calls
+:func:`ccmpc.verify.verify` and writes the outputs atomically. An uncertified metric (synthesis
+status infeasible / solver_failed) is not verified: the JSON says ``not_verified`` with the
+synthesis status, the CSV has only its header, the PNG says so in text; the job still succeeds.
+A malformed artifact or config fails with one line naming it (:func:`ccmpc.io.one_line_errors`).
 """
 
 import os
@@ -15,7 +16,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import logging  # noqa: E402
-import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -33,7 +33,7 @@ from ccmpc.processes import make_process  # noqa: E402
 from ccmpc.report import canvas as plots  # noqa: E402
 from ccmpc.report import verification_figure as figure  # noqa: E402
 from ccmpc.synthesis import metric as metric_io  # noqa: E402
-from ccmpc.synthesis.model_error import ModelErrorBound  # noqa: E402
+from ccmpc.synthesis.model_error import bound_of  # noqa: E402
 from ccmpc.verify.model_error import recheck  # noqa: E402
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
@@ -44,39 +44,31 @@ t_start = time.perf_counter()
 
 metric_path = Path(smk.input[0])
 plant, region, bounds = smk.params.plant, smk.params.region, smk.params.bounds
-settings = verify.Settings.from_config(smk.params.verification)
 tau, beta = float(smk.wildcards.tau), float(smk.wildcards.beta)
-config_used = {"plant": plant, "region": region, "bounds": bounds,
-               "verification": smk.params.verification, "settings": vars(settings)}
 out_json, out_png, out_csv = smk.output.summary, smk.output.figure, smk.output.pairs
-
-
-def fail(err: Exception) -> None:
-    """One line naming the file (or the config field), no traceback."""
-    log.error("%s", err)
-    sys.exit(f"verify_metric: {err}")
-
-
-try:
-    metric = metric_io.load(metric_path)
-    process = make_process(plant["model"], plant["params"], plant.get("discretisation", "euler"))
-    verify.check_dimensions(metric, process)
-    verify.check_grid_size(settings.grid, process.n, settings.lmi_inputs, process.m)
-except ValueError as err:  # a malformed artifact or plant: one line naming the file / field
-    fail(err)
-meta_metric = {"file": metric_path.name, "status": metric.status,
-               "certified": bool(metric.certified), "margin": metric.margin,
-               "m_lo": metric.m_lo, "m_hi": metric.m_hi, "region": metric.region}
 code = smk.params.code  # the ccmpc modules that made the outputs (ccmpc.study.provenance)
-fig_meta = plots.figure_metadata(f"verification tau={tau:g} beta={beta:g}",
-                                 {**config_used, "code": code}, [str(metric_path)])
+
+
+def load():
+    """The settings, the process and the metric (checked against them), or one line."""
+    settings = verify.Settings.from_config(smk.params.verification)
+    process = make_process(plant["model"], plant["params"], plant.get("discretisation", "euler"),
+                           plant.get("module"))  # the user's process module, if any
+    metric = metric_io.load(metric_path, n=process.n, m=process.m, tau=tau, beta=beta)
+    verify.check_grid_size(settings.grid, process.n, settings.lmi_inputs, process.m)
+    bound = bound_of(metric)  # its stored model-error bound, checked against it (or None)
+    samples = int(smk.params.model_error.get("recheck_samples", 0))
+    if not (metric.certified and samples > 0):
+        bound = None
+    return settings, process, metric, bound, samples
 
 
 def write_pairs(df: pd.DataFrame) -> None:
     io.write_atomic(out_csv, lambda tmp: df.to_csv(tmp, index=False))
 
 
-if not metric.certified:
+def not_verified(process, metric, meta_metric, config_used, fig_meta) -> None:
+    """The outputs of an uncertified metric: the JSON, an empty pair table, a text figure."""
     log.info("not verified: synthesis status %s (%s)", metric.status, metric.reason)
     summary = {"status": "not_verified", "tau": tau, "beta": beta, "metric": meta_metric,
                "synthesis_status": metric.status, "reason": metric.reason,
@@ -85,39 +77,55 @@ if not metric.certified:
     plots.save_figure(figure.not_verified_figure(tau, beta, metric.status, metric.reason,
                                                  process.time_unit), out_png, fig_meta)
     io.write_json_atomic(out_json, summary)
-    sys.exit(0)
 
-if not (math.isclose(metric.tau, tau) and math.isclose(metric.beta, beta)):
-    fail(ValueError(f"{metric_path}: metric has tau={metric.tau}, beta={metric.beta}, the file "
-                    f"name says tau={tau}, beta={beta}"))
-result = verify.verify(metric, process, region["x"], bounds["x"], bounds["u"], settings)
-lmi, feas = result["lmi"], result["feasibility"]
-summary = {"status": "completed", "tau": tau, "beta": beta, "metric": meta_metric,
-           "discretisation": process.discretisation, "verdict": result["verdict"],
-           "findings": result["findings"], "lmi": lmi.summary(),
-           "feasibility": feas.summary(), "time_s": result["time_s"], "config": config_used,
-           "code": code}
-log.info("tau=%g beta=%g: LMI min eig %.3g (fraction > 0: %.4f), feasible %.4f, worst margin "
-         "%.3g, controller feasible %s, %.1f s", tau, beta, lmi.min_eig, lmi.fraction_pd,
-         feas.fraction_feasible, feas.worst_margin, feas.controller.get("fraction_feasible"),
-         result["time_s"]["total"])
 
-samples = int(smk.params.model_error.get("recheck_samples", 0))
-if "model_error" in metric.doc and samples > 0:  # the bound against fresh plant samples
+def model_error_recheck(bound, metric, settings, process, samples) -> dict:
+    """The bound against fresh plant samples (:func:`ccmpc.verify.model_error.recheck`)."""
     t_me = time.perf_counter()
-    model = make_process(plant["model"], plant["params"], "euler")
-    exact = make_process(plant["model"], plant["params"], "exact")
-    bound = ModelErrorBound(metric.doc["model_error"], str(metric_path))
-    summary["model_error"] = recheck(
+    model = make_process(plant["model"], plant["params"], "euler", plant.get("module"))
+    exact = make_process(plant["model"], plant["params"], "exact", plant.get("module"))
+    out = recheck(
         bound, metric, model, exact, region["x"], bounds["u"], samples,
         np.random.default_rng(settings.seed + 1),
         MultiStartDistance(metric, process.n, DEFAULT_DEGREE, np.asarray(region["x"], float)))
-    summary["model_error"]["time_s"] = time.perf_counter() - t_me
+    out["time_s"] = time.perf_counter() - t_me
     log.info("model-error bound on %d fresh plant samples: worst observed/bound %.4f, "
-             "exceeded %d", summary["model_error"]["checked"],
-             summary["model_error"]["worst_ratio"], summary["model_error"]["exceeded"])
-plots.save_figure(figure.verification_figure(lmi, feas, process, tau, beta), out_png, fig_meta)
-summary["time_s"]["script"] = time.perf_counter() - t_start
-write_pairs(verify.pairs_frame(feas, process.n, process.m))
-io.write_json_atomic(out_json, summary)
+             "exceeded %d", out["checked"], out["worst_ratio"], out["exceeded"])
+    return out
+
+
+def main() -> None:
+    settings, process, metric, bound, samples = load()
+    config_used = {"plant": plant, "region": region, "bounds": bounds,
+                   "verification": smk.params.verification, "settings": vars(settings)}
+    meta_metric = {"file": metric_path.name, "status": metric.status,
+                   "certified": bool(metric.certified), "margin": metric.margin,
+                   "m_lo": metric.m_lo, "m_hi": metric.m_hi, "region": metric.region}
+    fig_meta = plots.figure_metadata(f"verification tau={tau:g} beta={beta:g}",
+                                     {**config_used, "code": code}, [str(metric_path)])
+    if not metric.certified:
+        not_verified(process, metric, meta_metric, config_used, fig_meta)
+        return
+    result = verify.verify(metric, process, region["x"], bounds["x"], bounds["u"], settings)
+    lmi, feas = result["lmi"], result["feasibility"]
+    summary = {"status": "completed", "tau": tau, "beta": beta, "metric": meta_metric,
+               "discretisation": process.discretisation, "verdict": result["verdict"],
+               "findings": result["findings"], "lmi": lmi.summary(),
+               "feasibility": feas.summary(), "time_s": result["time_s"], "config": config_used,
+               "code": code}
+    log.info("tau=%g beta=%g: LMI min eig %.3g (fraction > 0: %.4f), feasible %.4f, worst "
+             "margin %.3g, controller feasible %s, %.1f s", tau, beta, lmi.min_eig,
+             lmi.fraction_pd, feas.fraction_feasible, feas.worst_margin,
+             feas.controller.get("fraction_feasible"), result["time_s"]["total"])
+    if bound is not None:
+        summary["model_error"] = model_error_recheck(bound, metric, settings, process, samples)
+    plots.save_figure(figure.verification_figure(lmi, feas, process, tau, beta), out_png,
+                      fig_meta)
+    summary["time_s"]["script"] = time.perf_counter() - t_start
+    write_pairs(verify.pairs_frame(feas, process.n, process.m))
+    io.write_json_atomic(out_json, summary)
+
+
+with io.one_line_errors("verify_metric", log):
+    main()
 sys.exit(0)
