@@ -353,3 +353,84 @@ def test_scenario_sweep_relative_columns():
         np.testing.assert_allclose(grp["energy_cost_vs_best"], grp["energy_cost"] / best - 1)
         assert math.isclose(grp["iae_vs_best"].min(), 0.0)
     assert copy.deepcopy(ctx) == ctx
+
+
+# ---- the CSTR's scaled economic cost (mpc.u_ref, mpc.u_scale) --------------------------------
+def _cstr_config() -> dict:
+    return cc.load(Path(__file__).resolve().parent.parent / "config" / "cstr.yaml")
+
+
+def test_the_cstrs_scaled_cost_is_the_hand_formula():
+    """config/cstr.yaml's ``l = ((T_c - 300 K) / 10 K)^2`` by :func:`cost_from`, on numbers and
+    on CasADi symbols, and ``make_cost`` per component for two inputs, against the formula."""
+    import casadi as ca
+
+    from ccmpc.control.economics import make_cost
+    from ccmpc.simulation.case import cost_from
+
+    cfg = _cstr_config()
+    assert cfg["mpc"]["u_ref"] == [300.0] and cfg["mpc"]["u_scale"] == [10.0]
+    cost = cost_from(cfg)
+    x = np.array([0.5, 350.0])
+    u = ca.SX.sym("u")
+    grad = ca.Function("g", [u], [ca.gradient(cost(x, u, 0.025), u)])
+    # u - 300 an integer, / 10 and its square representable: every operation exact in IEEE
+    for T_c, hand in ((300.0, 0.0), (310.0, 1.0), (285.0, 2.25), (320.0, 4.0), (280.0, 4.0)):
+        assert float(cost(x, np.array([T_c]), 0.025)) == hand
+        assert float(grad(T_c)) == pytest.approx(2 * (T_c - 300.0) / 100.0, rel=1e-15, abs=0)
+    two = make_cost("input_energy", [1.0, -2.0], [2.0, 0.5])
+    assert float(two(None, np.array([3.0, -1.5]), 1.0)) == 2.0  # (2 / 2)^2 + (0.5 / 0.5)^2
+    assert float(make_cost("input_energy", None, [4.0])(None, np.array([2.0]), 1.0)) == 0.25
+    assert float(make_cost("input_energy", [1.0])(None, np.array([3.0]), 1.0)) == 4.0
+    with pytest.raises(ValueError, match="mpc.cost: unknown cost 'heat'"):
+        make_cost("heat", [300.0], [10.0])
+
+
+def test_summary_economic_cost_is_the_scaled_cost_of_the_applied_inputs():
+    """``summarise``'s ``economic_cost`` with the CSTR's cost is ``sum l(u_k) dt`` (the final
+    row, where no input is applied, not counted), ``control_energy`` stays ``sum u^2 dt``;
+    with a price each term is weighted by its step's mean price."""
+    from ccmpc.simulation.case import cost_from
+
+    cost, dt = cost_from(_cstr_config()), 0.5
+    u = [300.0, 310.0, 285.0, 320.0, np.nan]
+    traj = pd.DataFrame({"t": dt * np.arange(5), "x1": 0.5, "x2": 350.0, "ref_x1": 0.5,
+                         "ref_x2": 350.0, "u": u, "status": "solved", "solve_time_s": 1e-3,
+                         "fallback": False, "relaxed": False, "plan_slack": 0.0,
+                         "plan_excess": 0.0, "newton": False, "target_index": 0})
+    s = summarise(traj, dt, cost=cost)
+    # four exact terms (see above) times dt = 0.5: exact
+    assert s["economic_cost"] == (0.0 + 1.0 + 2.25 + 4.0) * dt
+    assert s["control_energy"] == pytest.approx((300**2 + 310**2 + 285**2 + 320**2) * dt,
+                                                rel=1e-15)
+    price = PriceProfile((0.0, 1.0), (1.0, 3.0))  # steps at t = 1, 1.5 pay 3
+    priced = summarise(traj, dt, cost=cost, price=price)
+    assert priced["economic_cost"] == (0.0 + 1.0 + 3 * 2.25 + 3 * 4.0) * dt
+
+
+def test_the_economic_mpc_minimises_the_scaled_cost_of_its_plan():
+    """The CSTR's economic MPC (no contraction constraint) with ``l = ((T_c - 300) / 10)^2``:
+    at the steady state with ``U = [280, 320]`` its plan holds ``T_c = u_ref`` (cost 0; the
+    unscaled ``T_c^2`` would sit at 280 K), and with ``U = [305, 320]`` the plan sits on the
+    bound 305 K, four steps of cost 0.25 each: the objective is the hand formula's."""
+    from ccmpc.control.economic import EconomicMPC
+    from ccmpc.simulation.case import cost_from
+
+    cfg = cc.load(Path(__file__).resolve().parent.parent / "config" / "cstr_quick.yaml")
+    model = processes.process_from(cfg, "mpc")
+    segs = [Segment(s["tau"], s["N"], s["beta"], None) for s in cfg["mpc"]["segments"]]
+    x_star = model.complete_target([0.5, None])
+    x_b = np.asarray(cfg["bounds"]["x"], float)
+    for U, u_opt in (([[280.0, 320.0]], 300.0), ([[305.0, 320.0]], 305.0)):
+        mpc = EconomicMPC(model, segs, x_b, np.asarray(U, float), cost=cost_from(cfg))
+        res = mpc.solve(x_star, x_star)
+        assert res.success
+        # IPOPT's tolerance (1e-8) on a cost with curvature 2 / u_scale^2 = 0.02 per K^2,
+        # and its bound relaxation (1e-8 of the bound): the inputs to 1e-5 K
+        np.testing.assert_allclose(res.plan_u, u_opt, atol=1e-5)
+        hand = float(np.sum(((res.plan_u - 300.0) / 10.0) ** 2))
+        assert res.cost == pytest.approx(hand, rel=1e-9, abs=1e-12)  # the same plan's value
+        # the inputs' 1e-5 K through the cost's slope 2 |u - 300| / 100 per K and step
+        slope = len(res.plan_u) * 2 * abs(u_opt - 300.0) / 100.0
+        assert hand == pytest.approx(len(res.plan_u) * ((u_opt - 300.0) / 10.0) ** 2,
+                                     abs=slope * 1e-5 + 1e-9)
