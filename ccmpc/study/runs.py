@@ -40,7 +40,7 @@ NAME_PATTERN = r"[a-z][a-z0-9_]*"
 """A scenario or robustness case id (the schema's ``propertyNames``; the ``scenario``
 wildcard)."""
 _BASELINE = r"[a-z_]+"
-_POINT = r"[A-Za-z0-9_.\-]+"
+_POINT = r"[A-Za-z0-9_\-][A-Za-z0-9_.\-]*"  # no leading dot: never `.` or `..`
 _BASE = rf"main|baseline-{_BASELINE}"
 RUN_ID_PATTERN = (rf"{_BASE}|(sweep|scaling)/{_POINT}"
                   rf"|scenario-{NAME_PATTERN}/({_BASE}|sweep/{_POINT})"
