@@ -4,6 +4,7 @@
 Axis labels come from the process's state names and units
 (:attr:`ccmpc.processes.base.Process.states`). For ``n > 2`` states each row shows a pair of
 states (:func:`state_pairs`): the LMI map minimised over the other states, the pairs projected.
+For one state the map is a curve over the state and each pair the point ``(x, x*)``.
 """
 
 from __future__ import annotations
@@ -25,22 +26,23 @@ __all__ = [
 ]
 
 
-
-def state_label(var: Variable) -> str:
-    """``$x_{1}$ [cm]`` for a state ``x1`` in cm; names become mathtext (``c_A`` -> ``$c_A$``)."""
+def state_label(var: Variable, target: bool = False) -> str:
+    """``$x_{1}$ [cm]`` for a state ``x1`` in cm (``$x_{1}^*$ [cm]`` for its target);
+    names become mathtext (``c_A`` -> ``$c_A$``)."""
+    star = "^*" if target else ""
     m = re.fullmatch(r"([A-Za-z]+)(\d+)", var.name)
     if m:
-        sym = f"${m.group(1)}_{{{m.group(2)}}}$"
+        sym = f"${m.group(1)}_{{{m.group(2)}}}{star}$"
     elif re.fullmatch(r"[A-Za-z]+(_[A-Za-z0-9]+)?", var.name):
-        sym = f"${var.name}$"
+        sym = f"${var.name}{star}$"
     else:
-        sym = var.name
+        sym = var.name + ("*" if target else "")
     return f"{sym} [{var.unit}]" if var.unit else sym
 
 
 def state_pairs(n: int) -> list[tuple[int, int]]:
     """The state pairs the figure projects onto: ``(x1, x2), (x3, x4), ...``, the last pair
-    ``(x_{n-1}, x_n)`` for odd ``n`` (every state on some axis)."""
+    ``(x_{n-1}, x_n)`` for odd ``n`` (every state on some axis); none for ``n = 1``."""
     pairs = [(i, i + 1) for i in range(0, n - 1, 2)]
     if n % 2 and n > 2:
         pairs.append((n - 2, n - 1))
@@ -117,36 +119,91 @@ def _state_axes(ax: Any, process: Process, lmi: LMIResult, i: int, j: int) -> No
     ax.set_ylim(lmi.map_axes[j][0], lmi.map_axes[j][-1])
 
 
-def draw(fig: Figure, lmi: LMIResult, feas: FeasibilityResult, process: Process, tau: float,
-         beta: float) -> None:
-    """Draw the panels into ``fig`` (``n >= 2`` states): one row per pair of
-    :func:`state_pairs`, the ratio panel in the first."""
-    if process.n < 2:
-        raise ValueError(f"the verification figure needs n >= 2 states, {process.name} has "
-                         f"{process.n}")
-    pairs = state_pairs(process.n)
-    axes = np.asarray(fig.subplots(len(pairs), 3, width_ratios=[1.15, 1, 1],
-                                   squeeze=False))
+def _lmi_line_panel(ax: Any, lmi: LMIResult, process: Process) -> None:
+    """One state: ``min_u min eig Omega`` against the state (the 1-D map), zero and the
+    imposed margin marked, the worst point crossed, where the LMI fails shaded red."""
+    x, z = np.asarray(lmi.map_axes[0], float), np.asarray(lmi.map_min_eig, float)
+    ax.plot(x, z, color="#0072B2", lw=1.3, label=r"$\min_u \lambda_{\min}\,\Omega$ on the grid")
+    ax.axhline(0.0, color="black", lw=0.8)
+    ax.axhline(lmi.margin, color="0.4", lw=0.8, ls=":",
+               label=f"imposed margin r = {lmi.margin:.3g}")
+    if np.any(z < 0):
+        ax.fill_between(x, z, 0.0, where=z < 0, color="#D55E00", alpha=0.35, lw=0,
+                        label="LMI fails")
+    ax.plot(lmi.worst["x"][0], lmi.min_eig, marker="x", color="black", ms=7, mew=1.5,
+            ls="none", clip_on=False, label=f"worst: {lmi.min_eig:.3g}")
+    ax.set_xlabel(state_label(process.states[0]))
+    ax.set_ylabel(r"$\min_u \lambda_{\min}\,\Omega(x, u)$")
+    ax.set_xlim(x[0], x[-1])
+    ax.legend(loc="best", framealpha=0.8)
+
+
+def _one_state_pairs_panel(ax: Any, feas: FeasibilityResult, lmi: LMIResult,
+                           process: Process, ratio_ax: Any) -> None:
+    """One state: each pair as the point ``(x, x*)`` (the diagonal is ``x = x*``) and, into
+    ``ratio_ax``, the best ratio against the distance."""
+    P = feas.pairs
+    for mask, color, marker, label in _groups(feas):
+        for a, xs, ys in ((ax, P["x1"], P["xs1"]), (ratio_ax, P["d"], P["ratio_min"])):
+            a.scatter(xs[mask], ys[mask], s=4 if marker == "o" else 6, c=color, marker=marker,
+                      linewidths=0.5, label=f"{label} ({int(mask.sum())})", rasterized=True)
+    if feas.state_bounds["computed"]:
+        out = P["admissible"] == 0
+        ax.scatter(P["x1"][out], P["xs1"][out], s=14, facecolors="none", edgecolors="0.45",
+                   linewidths=0.5, label=f"x+ leaves X for every u in U ({int(out.sum())})",
+                   rasterized=True)
+    lo, hi = lmi.map_axes[0][0], lmi.map_axes[0][-1]
+    ax.plot([lo, hi], [lo, hi], color="0.6", lw=0.7, zorder=0, label="_nolegend_")
+    var = process.states[0]
+    ax.set_xlabel(f"state {state_label(var)}")
+    ax.set_ylabel(f"target {state_label(var, target=True)}")
+    ax.set_aspect("equal")
+    ax.set_xlim(lo, hi)
+    ax.set_ylim(lo, hi)
+
+
+def _first_row_titles(ax_l: Any, ax_r: Any, lmi: LMIResult, feas: FeasibilityResult) -> None:
+    ax_l.set_title(f"LMI (tractable_con), true model\n$\\Omega > 0$ at "
+                   f"{100 * lmi.fraction_pd:.2f}% of {lmi.n_points}")
+    ctrl_txt = (f"\ncontroller {100 * feas.controller['fraction_feasible']:.1f}% "
+                f"(saturated {100 * feas.controller['fraction_saturated']:.0f}%)"
+                if feas.controller["available"] else "")
+    ax_r.set_title(f"(shrinking_Rdist) feasible: {100 * feas.fraction_feasible:.1f}%"
+                   f"{ctrl_txt}")
+
+
+def _pair_rows(fig: Figure, axes: np.ndarray, lmi: LMIResult, feas: FeasibilityResult,
+               process: Process) -> None:
+    """``n >= 2``: one row per pair of :func:`state_pairs`, the LMI map and the pairs."""
     names = [s.name for s in process.states]
-    for row, (i, j) in enumerate(pairs):
+    for row, (i, j) in enumerate(state_pairs(process.n)):
         ax_l, ax_r = axes[row, 0], axes[row, 1]
         rest = [names[k] for k in range(process.n) if k not in (i, j)]
         note = f" (min over {', '.join(rest)})" if rest else ""
         _lmi_panel(fig, ax_l, lmi, i, j, note)
         _pairs_panel(ax_r, feas, i, j, axes[0, 2] if row == 0 else None)
         if row == 0:
-            ax_l.set_title(f"LMI (tractable_con), true model\n$\\Omega > 0$ at "
-                           f"{100 * lmi.fraction_pd:.2f}% of {lmi.n_points}")
-            ctrl_txt = (f"\ncontroller {100 * feas.controller['fraction_feasible']:.1f}% "
-                        f"(saturated {100 * feas.controller['fraction_saturated']:.0f}%)"
-                        if feas.controller["available"] else "")
-            ax_r.set_title(f"(shrinking_Rdist) feasible: {100 * feas.fraction_feasible:.1f}%"
-                           f"{ctrl_txt}")
+            _first_row_titles(ax_l, ax_r, lmi, feas)
         else:
             ax_r.set_title(f"the pairs projected onto ({names[i]}, {names[j]})")
             axes[row, 2].axis("off")
         for ax in (ax_l, ax_r):
             _state_axes(ax, process, lmi, i, j)
+
+
+def draw(fig: Figure, lmi: LMIResult, feas: FeasibilityResult, process: Process, tau: float,
+         beta: float) -> None:
+    """Draw the panels into ``fig``: for ``n >= 2`` one row per pair of :func:`state_pairs`;
+    for one state one row, the LMI against the state and the pairs as points ``(x, x*)``; the
+    ratio panel in the first row."""
+    rows = max(len(state_pairs(process.n)), 1)
+    axes = np.asarray(fig.subplots(rows, 3, width_ratios=[1.15, 1, 1], squeeze=False))
+    if process.n == 1:
+        _lmi_line_panel(axes[0, 0], lmi, process)
+        _one_state_pairs_panel(axes[0, 1], feas, lmi, process, axes[0, 2])
+        _first_row_titles(axes[0, 0], axes[0, 1], lmi, feas)
+    else:
+        _pair_rows(fig, axes, lmi, feas, process)
     ax_d = axes[0, 2]
     rate_line = ax_d.axhline(feas.rate, color="black", lw=0.9, ls="--",
                              label=f"$\\sqrt{{1-\\beta}}$ = {feas.rate:.3f}")
@@ -167,7 +224,7 @@ def verification_figure(lmi: LMIResult, feas: FeasibilityResult, process: Proces
     """The stage-2 figure (see the module docstring) as a new :class:`Figure`."""
     import matplotlib
 
-    fig = plots.new_figure(3.9 + 3.4 * (len(state_pairs(process.n)) - 1))
+    fig = plots.new_figure(3.9 + 3.4 * (max(len(state_pairs(process.n)), 1) - 1))
     with matplotlib.rc_context(plots.RC):
         draw(fig, lmi, feas, process, tau, beta)
     return fig

@@ -143,6 +143,10 @@ def verdict(lmi: LMIResult, feas: FeasibilityResult) -> dict:
     return out
 
 
+def _with_unit(value: float, unit: str) -> str:
+    return f"{value:.3g} {unit}" if unit else f"{value:.3g}"
+
+
 def _nearest_text(feas: FeasibilityResult, process: Process) -> str:
     """How close to its target the nearest infeasible pair is, in the states' units."""
     near = feas.infeasible_nearest
@@ -151,10 +155,10 @@ def _nearest_text(feas: FeasibilityResult, process: Process) -> str:
     units = [s.unit for s in process.states]
     text = f"; the nearest infeasible pair is at d = {near['min_d']:.3g} "
     if len(set(units)) == 1:
-        return text + f"(|x - x*| = {near['min_euclidean']:.3g} {units[0]})"
+        return text + f"(|x - x*| = {_with_unit(near['min_euclidean'], units[0])})"
     P = feas.pairs
     bad = P["feasible"] == 0
-    parts = [f"{np.abs(P[f'x{i + 1}'] - P[f'xs{i + 1}'])[bad].min():.3g} {unit}"
+    parts = [_with_unit(np.abs(P[f"x{i + 1}"] - P[f"xs{i + 1}"])[bad].min(), unit)
              for i, unit in enumerate(units)]
     return text + f"(least |x_i - x*_i|: {', '.join(parts)})"
 
