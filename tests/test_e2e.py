@@ -269,10 +269,12 @@ def test_quadtank_study_end_to_end(quadtank_study):
         ver = _json(res / f"verification/{name}.json")
         assert ver["status"] == "completed" and ver["verdict"]["lmi_holds"]
         feas = ver["feasibility"]
-        assert feas["n_pairs"] == 40 and 0.0 <= feas["fraction_feasible"] <= 1.0
         assert feas["grid_check"]["max_improvement"] <= 1e-3 * max(1.0, feas["worst_margin"])
         pairs = pd.read_csv(res / f"verification/{name}_pairs.csv")
         assert {"u_min1", "u_min2", "x4", "xs4", "x_next4"} <= set(pairs.columns)
+        # the JSON's fraction against the pairs CSV's own 0/1 column: a count ratio, exact
+        assert feas["n_pairs"] == len(pairs) == 40 and set(pairs["feasible"]) <= {0, 1}
+        assert feas["fraction_feasible"] == int(pairs["feasible"].sum()) / len(pairs)
     main = _json(res / "sims/main/summary.json")
     assert main["solved_fraction"] >= 0.99 and main["audit_fraction"] == 1.0
     assert main["inputs_in_U"]  # (150 s per target is too short for 1 %: the full study has 600 s)
