@@ -24,7 +24,8 @@ from ccmpc.study import config as cc
 
 ROOT = Path(__file__).resolve().parent.parent
 RAW = {"tanks": yaml.safe_load((ROOT / "config" / "config.yaml").read_text()),
-       "cstr": yaml.safe_load((ROOT / "config" / "cstr.yaml").read_text())}
+       "cstr": yaml.safe_load((ROOT / "config" / "cstr.yaml").read_text()),
+       "quadtank": yaml.safe_load((ROOT / "config" / "quadtank.yaml").read_text())}
 PROCESSES = tuple(RAW)
 _DELETE = object()
 
@@ -32,7 +33,7 @@ _DELETE = object()
 @dataclass
 class Mutation:
     kind: str
-    process: str  # tanks | cstr
+    process: str  # tanks | cstr | quadtank
     config: dict
     field: str | None  # the field the rejection names; None for a valid config
     what: str  # the change, for messages
@@ -313,6 +314,13 @@ def x0_outside_bounds(draw) -> Mutation:
                     f"{field_of(path)} = {value!r}")
 
 
+def _completed(x: list) -> set[int]:
+    """The components of a target the process completes: its ``null`` ones, or (a target
+    given in full) the last."""
+    free = {i for i, v in enumerate(x) if v is None}
+    return free or {len(x) - 1}
+
+
 def _complete(proc: str, x: list) -> list[float]:
     return [float(v) for v in PROCESS[proc].complete_target(list(x))]
 
@@ -344,9 +352,14 @@ def target_not_equilibrium(draw) -> Mutation:
     j = draw(st.integers(0, len(targets) - 1))
     region = cfg["region"]["x"]
     x = [draw(st.floats(lo, hi)) for lo, hi in region]
-    eq = PROCESS[proc].complete_target([x[0], None])
-    # far from the equilibrium with that first component (a relative 1e-3 of the region)
-    assume(abs(x[1] - eq[1]) > 1e-3 * (region[1][1] - region[1][0]))
+    free = _completed(targets[j]["x"])
+    try:
+        eq = PROCESS[proc].complete_target([None if i in free else v for i, v in enumerate(x)])
+    except ValueError:  # no equilibrium with these given components: x is none either
+        eq = None
+    # far from the equilibrium with the given components (a relative 1e-3 of the region)
+    assume(eq is None or any(abs(x[i] - eq[i]) > 1e-3 * (region[i][1] - region[i][0])
+                             for i in free))
     path = (*scen, "targets", j, "x")
     return Mutation("target_not_equilibrium", proc, put(cfg, path, x), field_of(path),
                     f"{field_of(path)} = {x}")
@@ -494,10 +507,13 @@ def valid_target(draw) -> Mutation:
     targets = get(cfg, scen)["targets"]
     j = draw(st.integers(0, len(targets) - 1))
     region = cfg["region"]["x"]
-    i = draw(st.integers(0, len(region) - 1))
-    v = round(draw(st.floats(*region[i])), 4)
+    free = _completed(targets[j]["x"])
+    given = [i for i in range(len(region)) if i not in free]
+    if len(given) == 1:  # one component given: any one of them
+        given = [draw(st.integers(0, len(region) - 1))]
     partial = [None] * len(region)
-    partial[i] = v
+    for i in given:
+        partial[i] = round(draw(st.floats(*region[i])), 4)
     try:
         x = PROCESS[proc].complete_target(partial)
     except ValueError:

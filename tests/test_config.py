@@ -144,7 +144,12 @@ SCENARIO_BAD_CASES = [
 ]
 
 
-@pytest.mark.parametrize("name", ["config.yaml", "quick.yaml", "cstr.yaml", "cstr_quick.yaml"])
+SHIPPED = ["config.yaml", "quick.yaml", "cstr.yaml", "cstr_quick.yaml", "quadtank.yaml",
+           "quadtank_nmp.yaml", "quadtank_quick.yaml"]
+"""Every whole-study config shipped in config/."""
+
+
+@pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_configs_are_valid(name):
     cfg = cc.load(ROOT / "config" / name)
     assert cfg["mpc"]["penalty"] > 0 and cfg["synthesis"]["margin"] > 0
@@ -409,3 +414,57 @@ def test_snakemake_dry_run_rejects_a_bad_overlay_in_one_line(tmp_path):
     path = tmp_path / "my.yaml"
     path.write_text("mpc: {beta: 1.5}\n")  # laid over config/config.yaml, then validated
     assert _dry_run_errors(path) == ["config error: mpc.beta: 1.5 is greater than the maximum of 1"]
+
+
+# ---- ids and paths that cannot escape (re.fullmatch; workdir inside the checkout) ----------
+def _first_case(cfg):
+    return next(iter(cfg["robustness"]["cases"].values()))
+
+
+@pytest.mark.parametrize(("mutate", "field", "words"), [
+    (lambda c: c["scenarios"].__setitem__("abc\n", c["scenarios"]["falling"]), "scenarios",
+     "does not match"),  # `$` would match before the newline; the schema's ids match whole
+    (lambda c: c["scenarios"].__setitem__(".hidden", c["scenarios"]["falling"]), "scenarios",
+     "does not match"),
+    (lambda c: c["robustness"]["cases"].__setitem__("abc\n", _first_case(c)), "robustness.cases",
+     "does not match"),
+    (lambda c: c["scenarios"]["falling"].__setitem__("runs", ["sweep/.."]),
+     "scenarios.falling.runs[0]", "does not match"),
+    (lambda c: c.__setitem__("workdir", "/tmp/study"), "workdir", "is absolute"),
+    (lambda c: c.__setitem__("workdir", "../study"), "workdir", "leads out of the checkout"),
+    (lambda c: c.__setitem__("workdir", "studies/../../study"), "workdir",
+     "leads out of the checkout"),
+])
+def test_ids_and_workdirs_that_could_escape_are_one_line_errors(mutate, field, words):
+    cfg = copy.deepcopy(BASE)
+    mutate(cfg)
+    with pytest.raises(cc.ConfigError) as info:
+        cc.validate(cfg)
+    assert info.value.field == field and words in str(info.value), str(info.value)
+    assert "\n" not in str(info.value).replace("\\n", "")  # the repr of 'abc\n' is one line
+
+
+def test_an_external_workdir_needs_the_flag_and_a_symlink_out_is_caught(tmp_path):
+    cfg = copy.deepcopy(BASE)
+    cfg["workdir"], cfg["allow_external_workdir"] = str(tmp_path / "elsewhere"), True
+    assert cc.validate(cfg)["workdir"] == str(tmp_path / "elsewhere")
+    checkout = tmp_path / "checkout"
+    (checkout / "studies").mkdir(parents=True)
+    (checkout / "studies" / "out").symlink_to(tmp_path, target_is_directory=True)
+    inside = cc.validate({**copy.deepcopy(BASE), "workdir": "studies/x"})
+    assert cc.workdir_path(inside, checkout) == str(checkout / "studies/x")
+    out = cc.validate({**copy.deepcopy(BASE), "workdir": "studies/out/x"})
+    with pytest.raises(cc.ConfigError, match=r"workdir: 'studies/out/x' resolves to .*, "
+                                             "outside the checkout"):
+        cc.workdir_path(out, checkout)
+    assert cc.workdir_path({**out, "allow_external_workdir": True}, checkout)
+
+
+def test_snakemake_dry_run_rejects_an_escaping_workdir_in_one_line(tmp_path):
+    bad = copy.deepcopy(BASE)
+    bad["workdir"] = "../elsewhere"
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(bad))
+    assert _dry_run_errors(path) == [
+        "config error: workdir: '../elsewhere' leads out of the checkout ('..'; set "
+        "allow_external_workdir: true for a directory elsewhere)"]

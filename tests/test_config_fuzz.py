@@ -1,5 +1,6 @@
-"""Bad input, generated: hypothesis mutates the two shipped study configs (the coupled tanks,
-``config/config.yaml``, and the CSTR, ``config/cstr.yaml``) and every mutated config goes
+"""Bad input, generated: hypothesis mutates three shipped study configs (the coupled tanks,
+``config/config.yaml``, the CSTR, ``config/cstr.yaml``, and the quadruple tank,
+``config/quadtank.yaml``) and every mutated config goes
 through a real ``snakemake -n``.
 
 Each invalid config (wrong types, missing and unknown keys, out-of-range values, reversed
@@ -144,7 +145,7 @@ def test_generated_valid_configs_are_accepted_by_snakemake(dry_runs):
     assert len(valid) >= VALID_EXAMPLES // 2  # all accepted in-process (see _draw)
 
 
-def test_generated_configs_cover_every_kind_for_both_processes(dry_runs):
+def test_generated_configs_cover_every_kind_for_every_process(dry_runs):
     muts, results, valid = dry_runs
     invalid = [m for m in muts if m.field is not None]
     kinds = collections.Counter((m.kind, m.process) for m in invalid)

@@ -57,7 +57,8 @@ def test_overlays_apply_in_order_and_the_command_line_last(tmp_path):
     assert merged["workdir"] == "studies/mine"
 
 
-@pytest.mark.parametrize("name", ["cstr.yaml", "quick.yaml", "cstr_quick.yaml"])
+@pytest.mark.parametrize("name", ["cstr.yaml", "quick.yaml", "cstr_quick.yaml", "quadtank.yaml",
+                                  "quadtank_nmp.yaml", "quadtank_quick.yaml"])
 def test_a_whole_study_stands_alone(name):
     study = ROOT / "config" / name
     merged, used = overlay.compose(DEFAULT, [study])
