@@ -26,7 +26,7 @@ from scipy.optimize import linprog
 from ccmpc.polynomial import Poly, PolyMat, encode, monomials, widen
 
 __all__ = [
-    "CERTIFIED_STATUS", "SOSProgram", "SOSResult",
+    "CERTIFIED_STATUS", "GramBlock", "SOSCertificate", "SOSProgram", "SOSResult",
 ]
 
 
@@ -80,6 +80,33 @@ class _SOSConstraint:
     c0: np.ndarray
     row_pair: np.ndarray  # pair index (i <= j) of each equality row
     pairs: list[tuple[int, int]]
+    P: PolyMat  # the certified matrix, as given to add_sos
+    bases: list[tuple[Poly | None, np.ndarray, np.ndarray]]  # (g_k, block, exps) per Gram
+
+
+@dataclass(frozen=True)
+class GramBlock:
+    """One term ``g(x) (Phi y)^T Q (Phi y)`` of a certificate: ``multiplier`` is ``g``
+    (``None`` for ``sigma_0``, ``g = 1``), entry ``a`` of ``Phi y`` is
+    ``y[block[a]] * x**exps[a]``, ``Q`` the solver's Gram matrix (``len(block)`` square)."""
+
+    label: str
+    multiplier: Poly | None
+    block: np.ndarray
+    exps: np.ndarray
+    Q: np.ndarray
+
+
+@dataclass(frozen=True)
+class SOSCertificate:
+    """What a solved SOS constraint claims, for an independent re-check:
+    ``y^T P(x; theta) y = sum_k g_k(x) (Phi_k y)^T Q_k (Phi_k y)`` coefficient-wise with every
+    ``Q_k`` positive semidefinite (:meth:`SOSProgram.certificate`)."""
+
+    name: str
+    P: PolyMat
+    theta: np.ndarray
+    grams: list[GramBlock]
 
 
 @dataclass
@@ -89,7 +116,8 @@ class SOSResult:
     ``status`` is the cvxpy status (``optimal`` is the only certified one; ``solver_failed``
     when the solver raised), ``raw_status`` Clarabel's own, ``theta`` the parameter values
     (``None`` without a solution). ``slack[name]`` bounds the numerical error of constraint
-    ``name``'s certificate (see :meth:`SOSProgram.solve`).
+    ``name``'s certificate (see :meth:`SOSProgram.solve`); ``grams[name]`` its Gram matrices'
+    values (read them with :meth:`SOSProgram.certificate`).
     """
 
     status: str
@@ -106,6 +134,7 @@ class SOSResult:
     gram_min_eig: dict[str, float] = field(default_factory=dict)
     equality_residual: float | None = None
     slack: dict[str, float] = field(default_factory=dict)
+    grams: dict[str, list[np.ndarray]] = field(default_factory=dict, repr=False)
 
     @property
     def certified(self) -> bool:
@@ -314,10 +343,28 @@ class SOSProgram:
                 c0=c0[keep],
                 row_pair=keep // nmon,
                 pairs=list(pair_index),
+                P=P,
+                bases=[(g, blk, exps) for _, g, blk, exps in grams],
             )
         )
 
     # --- size and solution -----------------------------------------------------------------
+    def certificate(self, name: str, result: SOSResult) -> SOSCertificate:
+        """The certificate of SOS constraint ``name`` in ``result`` (a solve of this programme):
+        its ``P``, ``theta`` and each Gram matrix with its basis and multiplier, read-only, so
+        that ``P - sum_k g_k z_k^T Q_k z_k`` can be re-checked without the solver. A
+        ``ValueError`` for an unknown name or a result without a solution."""
+        cons = {c.name: c for c in self._sos}
+        if name not in cons:
+            raise ValueError(f"certificate: no SOS constraint {name!r} (have {sorted(cons)})")
+        if result.theta is None or name not in result.grams:
+            raise ValueError(f"certificate {name}: the result has no solution ({result.status})")
+        c = cons[name]
+        blocks = [GramBlock(lab, g, blk.copy(), exps.copy(), Q.copy())
+                  for (lab, *_), (g, blk, exps), Q in zip(c.grams, c.bases, result.grams[name],
+                                                           strict=True)]
+        return SOSCertificate(name, c.P, result.theta.copy(), blocks)
+
     def size(self) -> dict:
         """Problem size: Gram matrix sizes per constraint, scalar variables, equalities."""
         grams = {c.name: {g[0]: g[1] for g in c.grams} for c in self._sos}
@@ -398,12 +445,14 @@ class SOSProgram:
         th = np.asarray(theta.value, float)[: self.nparams] if has_sol else None
         mineig: dict[str, float] = {}
         slack: dict[str, float] = {}
+        values: dict[str, list[np.ndarray]] = {}
         resid = None
         if has_sol:
             resid = 0.0
             for c, Qs in zip(self._sos, grams, strict=True):
                 eps = 0.0
                 lhs = np.zeros(c.C.shape[0])
+                values[c.name] = [np.array(Q.value, float) for Q in Qs]
                 for (lab, _, nblk, gb), Q in zip(c.grams, Qs, strict=True):
                     Qv = np.asarray(Q.value, float)
                     lam = float(np.linalg.eigvalsh(0.5 * (Qv + Qv.T))[0])
@@ -432,4 +481,5 @@ class SOSProgram:
             gram_min_eig=mineig,
             equality_residual=resid,
             slack=slack,
+            grams=values,
         )
