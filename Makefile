@@ -9,7 +9,7 @@ CONFIG ?= config/config.yaml
 # a study's report, relative to its workdir: reports/report.html (tanks), studies/cstr/reports/...
 REPORT ?= reports/report.html
 
-.PHONY: setup study study-cstr study-quadtank studies report test browser bench lint clean
+.PHONY: setup study study-cstr study-quadtank study-oscillator study-heated-body studies report test browser bench lint clean
 
 setup: $(STAMP)
 
@@ -33,7 +33,16 @@ study-quadtank:
 	$(MAKE) study CONFIG=config/quadtank.yaml
 	$(MAKE) study CONFIG=config/quadtank_nmp.yaml
 
-studies: study study-cstr study-quadtank
+# two processes from their equations, each a module of its own (config/processes/): a lightly
+# damped oscillator (studies/oscillator/) and a heated body of one state (studies/heated_body/);
+# docs/own_process.md
+study-oscillator:
+	$(MAKE) study CONFIG=config/oscillator.yaml
+
+study-heated-body:
+	$(MAKE) study CONFIG=config/heated_body.yaml
+
+studies: study study-cstr study-quadtank study-oscillator study-heated-body
 
 report: $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report $(REPORT)

@@ -144,9 +144,14 @@ SCENARIO_BAD_CASES = [
 ]
 
 
-SHIPPED = ["config.yaml", "quick.yaml", "cstr.yaml", "cstr_quick.yaml", "quadtank.yaml",
-           "quadtank_nmp.yaml", "quadtank_quick.yaml"]
-"""Every whole-study config shipped in config/."""
+SHIPPED = sorted(p.name for p in (ROOT / "config").glob("*.yaml"))
+"""Every whole-study config shipped in config/ (the user modules' processes among them)."""
+
+
+def test_every_process_has_its_configs():
+    """Each shipped process has a whole study and a quick variant in config/."""
+    for study in ("cstr", "quadtank", "oscillator", "heated_body"):
+        assert {f"{study}.yaml", f"{study}_quick.yaml"} <= set(SHIPPED), study
 
 
 @pytest.mark.parametrize("name", SHIPPED)

@@ -1,7 +1,9 @@
-"""The library's layers point down only, with no import circle and no private import across modules.
+"""The library's layers point down only, with no import circle and no private import across
+modules.
 
 Layers, top to bottom (``ccmpc/<package>``): report > study > simulation > verify > control >
-geodesic > synthesis > processes > the utilities ``io``, ``codegen``, ``polynomial`` and ``interval``.
+geodesic > synthesis > processes > the utilities ``io``, ``codegen``, ``polynomial`` and
+``interval``.
 ``verify`` sits above ``control``: it checks the contraction controller's law (ctl int taus)
 on sampled pairs.
 Checked statically (``ast``), lazy imports inside functions included.

@@ -57,12 +57,16 @@ def test_overlays_apply_in_order_and_the_command_line_last(tmp_path):
     assert merged["workdir"] == "studies/mine"
 
 
-@pytest.mark.parametrize("name", ["cstr.yaml", "quick.yaml", "cstr_quick.yaml", "quadtank.yaml",
-                                  "quadtank_nmp.yaml", "quadtank_quick.yaml"])
+@pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "config").glob("*.yaml")
+                                         if p.name != "config.yaml"))
 def test_a_whole_study_stands_alone(name):
     study = ROOT / "config" / name
     merged, used = overlay.compose(DEFAULT, [study])
-    assert merged == yaml.safe_load(study.read_text()) and used == [study]
+    # the file as written, a relative plant.module anchored at the file's directory
+    expected = yaml.safe_load(study.read_text())
+    if "module" in expected["plant"]:
+        expected["plant"]["module"] = str(study.parent / expected["plant"]["module"])
+    assert merged == expected and used == [study]
 
 
 def test_a_cstr_study_is_never_mixed_with_tank_parameters(tmp_path):

@@ -1,4 +1,5 @@
-"""Every SOS route checked against its own process (ccmpc.synthesis.route_check); each test can fail.
+"""Every SOS route checked against its own process (ccmpc.synthesis.route_check); each test can
+fail.
 
 The shipped routes (the tanks' exact ``z = sqrt(h)``, the CSTR's Arrhenius fit with its declared
 error, the quadruple tank's ``z = sqrt(h)``) pass at their configs' regions; a route with a planted
@@ -106,7 +107,8 @@ def test_a_planted_wrong_jacobian_stops_synthesis_before_the_programme(monkeypat
         raise AssertionError("the programme was built for a wrong route")
 
     monkeypatch.setattr(dccm, "_attempt", no_programme)
-    with pytest.raises(ValueError, match=r"disagrees with the process's own Euler model.*A\[1, 0\]"):
+    with pytest.raises(ValueError,
+                       match=r"disagrees with the process's own Euler model.*A\[1, 0\]"):
         dccm.synthesise(Wrong(), 0.1, 0.3, {"x": OSC_REGION.tolist()}, SYNTH)
 
 

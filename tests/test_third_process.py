@@ -12,10 +12,12 @@ factors ``a = b = 1``; the equilibria are the curve ``x1 = c x2^2 / a`` (``u* = 
 one component completes (the branch ``x2 >= 0``).
 
 The process is registered in :data:`ccmpc.processes.MODELS` for this module only (fixture
-``registered``), and then taken through the synthesis driver (:func:`ccmpc.metrics.synthesise`),
-the artifact loader (:func:`ccmpc.metric.load`), the sampling verification
-(:func:`ccmpc.verify.verify`) and the closed loop (:func:`ccmpc.simulate.run_case`), with
-nothing process-specific in ``ccmpc``.
+``registered``), and then taken through the synthesis driver
+(:func:`ccmpc.synthesis.dccm.synthesise`), the artifact loader
+(:func:`ccmpc.synthesis.metric.load`), the sampling verification (:func:`ccmpc.verify.verify`)
+and the closed loop (:func:`ccmpc.simulation.case.run_case`) in this one pytest process, with
+nothing process-specific in ``ccmpc``. Through Snakemake, a process module named by
+``plant.module``: tests/test_own_process.py and tests/test_tutorial.py.
 """
 
 from __future__ import annotations

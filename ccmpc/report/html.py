@@ -153,7 +153,7 @@ def to_html(name: str, df: pd.DataFrame, columns: Sequence[str] | None = None,
     label = TABLES[name].title if name in TABLES else name
     title = title or f"{label} ({cr.table_file(name)})"
     return ('<meta charset="utf-8">\n'
-            f"<!-- ccmpc.tables {__version__}: {html.escape(name)}, rounded; data in "
+            f"<!-- ccmpc.report.tables {__version__}: {html.escape(name)}, rounded; data in "
             f"{html.escape(cr.table_file(name))}, config in {html.escape(name)}.meta.json -->\n"
             f'<div class="ccmpc-table" data-table="{html.escape(name)}" '
             'style="overflow-x:auto;max-width:100%;margin:0.5em 0;font-family:sans-serif">\n'
@@ -190,6 +190,7 @@ def process_html(context: Mapping) -> str:
     return ('<meta charset="utf-8">\n<div class="ccmpc-process">\n'
             f"<p><b>{html.escape(proc['title'])}</b> (<code>plant.model: "
             f"{html.escape(proc['model'])}</code>). {html.escape(summary)}</p>\n"
-            f"<p>{proc['n']} states: {html.escape(names(proc['states']))}; {proc['m']} "
+            f"<p>{proc['n']} state{'s' if proc['n'] != 1 else ''}: "
+            f"{html.escape(names(proc['states']))}; {proc['m']} "
             f"input{'s' if proc['m'] != 1 else ''}: {html.escape(names(proc['inputs']))}; "
             f"time in {html.escape(proc['time_unit'])}.</p>\n</div>\n")

@@ -19,11 +19,12 @@ input ``u`` (``u1..um``). Entity paths use the trajectory's generic column names
                                         the predicted horizon at each step against time ahead
     config                              the run's config as YAML (Markdown)
 
-Views: one time-series view per state with its target, or one for both states of a two-state
-process whose states share a unit (:func:`_state_groups`); one per input with its bounds; the
-distance and the solver (tabs); one plan view (value against time ahead) per state group and per
-input; the solver log, status lane and config (tabs). More than two state views are laid out in a
-two-column grid, in the time-series column and in the plan column alike. There is no
+Views: one time-series view per state with its target (titled by its label and name), or one
+for both states of a two-state process whose states share a unit (:func:`_state_groups`); one
+per input with its bounds; the distance and the solver (tabs); one plan view (value against
+time ahead) per state group and per input; the solver log, status lane and config (tabs). More
+than two state views are laid out in a two-column grid, in the time-series column and in the
+plan column alike. There is no
 phase-plane (``x1`` against ``x2``) view: the only 2-D views are the plan views, so nothing
 assumes two states or one input.
 """
@@ -284,14 +285,15 @@ def _title(var: Mapping[str, Any]) -> str:
 
 def _state_groups(proc: Mapping[str, Any], x_bounds: np.ndarray) -> list[dict[str, Any]]:
     """States drawn together: both states of a two-state process when they share a unit, else
-    one group per state (different units, or more than :data:`SHARED_VIEW_MAX_STATES` states,
-    whose lines and targets in one view could not be told apart).
+    one group per state (one state, different units, or more than
+    :data:`SHARED_VIEW_MAX_STATES` states, whose lines and targets in one view could not be told
+    apart); a single state's view is titled by its label and name (``Body temperature T``).
 
     Each group: ``cols`` (trajectory columns), ``idx``, ``unit``, ``range`` (bounds), ``title``
     and ``guides`` (entity of its plan-view axes)."""
     cols = units.state_columns(proc["n"])
     states = proc["states"]
-    if len(states) <= SHARED_VIEW_MAX_STATES and units.common_unit(states) is not None:
+    if 1 < len(states) <= SHARED_VIEW_MAX_STATES and units.common_unit(states) is not None:
         idx = list(range(len(cols)))
         names = ", ".join(s["name"] for s in states)
         return [{"cols": cols, "idx": idx, "unit": states[0]["unit"],

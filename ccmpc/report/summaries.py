@@ -177,11 +177,17 @@ COMPLETED_FIELDS = {"steps": int, "solved_fraction": _NUMBER, "iae": _NUMBER,
                     "solve_time_s": {k: _NUMBER for k in ("mean", "median", "p95", "max")}}
 """What the summary of a completed run holds besides :data:`SUMMARY_FIELDS`."""
 
+RUN_STATUSES = ("completed", "not_run")
+"""A run summary's ``status``: simulated, or not run (its ``reason`` says why)."""
+
 METRIC_FIELDS = {"status": str, "tau": float, "beta": float}
 """What the tables read of a stage-1 metric artifact."""
 
 VERIFICATION_FIELDS = {"status": str, "tau": float, "beta": float}
 """What every stage-2 verification holds; a completed one also ``feasibility`` (a fraction)."""
+
+VERIFICATION_STATUSES = ("completed", "not_verified")
+"""A verification's ``status``: checked by sampling, or not (its metric was not certified)."""
 
 
 def run_id_of(path: str | Path) -> str:
@@ -211,10 +217,16 @@ def load_summary(path: str | Path) -> dict[str, Any]:
     run = doc["config"].get("run")
     if isinstance(run, Mapping) and "id" in run:
         _same_run(run["id"], path, rid, "config.run.id")
+    if doc["status"] not in RUN_STATUSES:
+        raise io.ArtifactError(path, "status", f"must be one of {', '.join(RUN_STATUSES)}, got "
+                               f"{doc['status']!r}")
     if doc["status"] == "completed":
         io.check_fields(doc, path, COMPLETED_FIELDS)
         if not doc["steps"] >= 0:
             raise io.ArtifactError(path, "steps", f"must be >= 0, got {doc['steps']}")
+        if not 0.0 <= doc["solved_fraction"] <= 1.0:
+            raise io.ArtifactError(path, "solved_fraction",
+                                   f"must be in [0, 1], got {doc['solved_fraction']}")
     return doc
 
 
@@ -247,12 +259,18 @@ def load_trajectory(path: str | Path, summary: Mapping, n: int, m: int) -> Any:
     if len(df) != summary["steps"] + 1:
         raise io.ArtifactError(path, "rows", f"{len(df)}, its summary has {summary['steps']} "
                                "steps (steps + 1 rows)")
-    t = df["t"].to_numpy(float)
+    values = {}
+    for col in drawn_columns(n, m):  # numbers (NaN allowed where nothing applies)
+        try:
+            values[col] = df[col].to_numpy(float)
+        except (TypeError, ValueError):
+            raise io.ArtifactError(path, f"column {col}", "not numbers") from None
+    t = values["t"]
     if not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
         raise io.ArtifactError(path, "column t", "must be finite and increasing")
     xs = state_columns(n)
     for col in [*xs, *[f"ref_{c}" for c in xs]]:
-        bad = ~np.isfinite(df[col].to_numpy(float))
+        bad = ~np.isfinite(values[col])
         if bad.any():
             raise io.ArtifactError(path, f"column {col}", f"not finite in row {int(bad.argmax())}")
     return df
@@ -282,6 +300,9 @@ def load_verifications(paths: Iterable[str | Path]) -> dict[str, dict[str, Any]]
     for p in paths:
         out[str(p)] = doc = io.read_json(p, VERIFICATION_FIELDS)
         _check_tau_beta(doc, p)
+        if doc["status"] not in VERIFICATION_STATUSES:
+            raise io.ArtifactError(p, "status", f"must be one of "
+                                   f"{', '.join(VERIFICATION_STATUSES)}, got {doc['status']!r}")
         if doc["status"] == "completed":
             io.check_fields(doc, p, {"feasibility": {"fraction_feasible": _NUMBER}})
             frac = doc["feasibility"]["fraction_feasible"]

@@ -711,6 +711,34 @@ def growth_html(df: pd.DataFrame, growth: Sequence[Mapping] | None = None) -> st
             f"per series; data in solve_time_scaling.csv):<ul>{items}</ul></div>\n")
 
 
+def _kind(col: pd.Series) -> str:
+    """A column's kind in a table's sidecar: ``number`` (numeric, empty cells allowed),
+    ``boolean`` or ``text``."""
+    if pd.api.types.is_bool_dtype(col):
+        return "boolean"
+    if pd.api.types.is_numeric_dtype(col):
+        return "number"
+    return "text"
+
+
+def _check_kinds(df: pd.DataFrame, meta: Mapping, csv_path: Path) -> None:
+    """Every ``number`` column of the sidecar's ``kinds`` parses as numbers (empty cells
+    allowed): a one-line error naming the column and the first bad cell."""
+    kinds = meta.get("kinds")
+    if not isinstance(kinds, Mapping):
+        return
+    for col, kind in kinds.items():
+        if kind != "number" or col not in df.columns or pd.api.types.is_numeric_dtype(df[col]):
+            continue
+        parsed = pd.to_numeric(df[col], errors="coerce")
+        bad = parsed.isna() & df[col].notna()
+        if bad.any():
+            row = int(bad.to_numpy().argmax())
+            raise io.ArtifactError(csv_path, f"column {col}",
+                                   f"not a number in row {row + 1} ({df[col].iloc[row]!r})")
+        df[col] = parsed
+
+
 def write_table(
     df: pd.DataFrame,
     csv_path: str | Path,
@@ -736,8 +764,9 @@ def write_table(
         "title": TABLES[name].title if name in TABLES else name,
         "csv": csv_path.name,
         "columns": {c: descriptions.get(c, "") for c in df.columns},
+        "kinds": {c: _kind(df[c]) for c in df.columns},
         "rows": int(len(df)),
-        "generated_by": f"ccmpc.tables {__version__}",
+        "generated_by": f"ccmpc.report.tables {__version__}",
         "config": context,
         "sources": sorted(str(s) for s in sources),
     }
@@ -771,8 +800,9 @@ def read_table(csv_path: str | Path, name: str | None = None) -> pd.DataFrame:
     """Read a table written by :func:`write_table` (``reason`` empty strings stay strings).
 
     Checked (:func:`ccmpc.io.read_csv`): the CSV parses, its header and row count are its
-    sidecar's, the sidecar names this CSV (and the table ``name`` when given), and no
-    ``status`` or ``run_id`` cell is empty; otherwise a one-line ``ValueError`` naming the file.
+    sidecar's, the sidecar names this CSV (and the table ``name`` when given), its ``number``
+    columns (sidecar ``kinds``) hold numbers, and no ``status`` or ``run_id`` cell is empty;
+    otherwise a one-line ``ValueError`` naming the file.
     """
     csv_path = Path(csv_path)
     # the scaling table's sidecar also describes its measured growth (write_table), not a column
@@ -782,6 +812,7 @@ def read_table(csv_path: str | Path, name: str | None = None) -> pd.DataFrame:
         raise io.ArtifactError(meta_path, "csv", f"{meta.get('csv')!r}, not {csv_path.name!r}")
     if name is not None and meta.get("table") != name:
         raise io.ArtifactError(meta_path, "table", f"{meta.get('table')!r}, not {name!r}")
+    _check_kinds(df, meta, csv_path)
     for col in ("status", "run_id"):
         if col in df.columns and df[col].isna().any():
             row = int(df[col].isna().to_numpy().argmax())

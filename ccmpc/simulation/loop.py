@@ -218,7 +218,7 @@ class Disturbance:
         return self.plant.step(x, u, dt, w=self.rate)
 
     def describe(self) -> str:
-        """As the robustness table writes it (:func:`ccmpc.tables.disturbance_text`)."""
+        """As the robustness table writes it (:func:`disturbance_text`)."""
         return disturbance_text({"t": self.t, "params": self.params, "rate": self.rate})
 
 

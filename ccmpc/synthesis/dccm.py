@@ -467,7 +467,8 @@ def synthesise(
     Parameters
     ----------
     process : a :class:`ccmpc.processes.base.Process` with ``discretisation="euler"`` (else
-        ``ValueError``); its :meth:`~ccmpc.processes.base.Process.sos_route` gives the polynomial model.
+        ``ValueError``); its :meth:`~ccmpc.processes.base.Process.sos_route` gives the
+        polynomial model.
     tau, beta : the time interval and contraction rate.
     region : ``{"x": [[lo1, hi1], ...]}`` (or the box itself).
     synthesis : the ``synthesis`` config slice (see :class:`SynthesisSettings`).
