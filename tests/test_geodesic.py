@@ -121,7 +121,10 @@ def test_differentiation_matrix_exact_for_degree_D(D: int) -> None:
             rtol=1e-10,
             atol=1e-10 * D**2,
         )
-    np.testing.assert_allclose(Dm @ np.ones(D + 1), 0.0, atol=1e-12)
+    # rows of |Dm| sum to 2 D^2 (512 at D = 16) and cancel to 0 (the negative-sum diagonal):
+    # a dot product's rounding bound (D + 1) eps 2 D^2, whatever BLAS's summation order
+    bound = (D + 1) * np.finfo(float).eps * 2 * D**2
+    np.testing.assert_allclose(Dm @ np.ones(D + 1), 0.0, atol=bound)
 
 
 @pytest.mark.parametrize("D", [2, 5, 8])
@@ -163,7 +166,9 @@ def test_energy_helper_on_sx_mx_and_numbers() -> None:
     x, y = np.array([1.0, 2.0]), np.array([4.0, -1.0])
     line = (1 - s) * x + s * y
     for K in (D, 2 * D):
-        assert energy(metric_const, line, K) == pytest.approx((x - y) @ P @ (x - y), rel=1e-13)
+        # gamma' = Dm @ line cancels rows of |Dm| summing to 2 D^2 = 50 against |x| <= 4 to
+        # |y - x| = 4.2: condition ~ 50, so 1e-12 (~ 100 cond eps), not a BLAS's last bits
+        assert energy(metric_const, line, K) == pytest.approx((x - y) @ P @ (x - y), rel=1e-12)
     assemble = assemble_path(ca.SX.sym("x", 2), ca.SX.sym("Z", D - 1, 2), ca.SX.sym("y", 2))
     assert assemble.shape == (D + 1, 2)
 
@@ -369,6 +374,7 @@ def test_warm_start_api_shifts_the_last_path() -> None:
     solver = GeodesicSolver(metric_rational, 2, degree=6)
     x, y = np.array([1.0, 2.0]), np.array([8.0, 7.0])
     assert solver.warm_interior(x, y) is None
+    # (1 - s) x + s y against x + s (y - x): elementwise, each within 2 ulps of the line
     np.testing.assert_allclose(solver.line_interior(x, y)[0],
                                x + solver.interior_s[0, 0] * (y - x), rtol=1e-15)
     r = solver.solve(x, y)
