@@ -54,7 +54,9 @@ def test_constant_metric_constant_gain_closed_form() -> None:
         res = ctrl.control(x, x_star)
         assert isinstance(res, ControlResult)
         expected = u_star_tank(x_star) + K_CONST @ (x - x_star)  # sign: K (x - x*)
-        np.testing.assert_allclose(res.u_unsat, expected, rtol=1e-13, atol=1e-13)
+        # gamma' = PD @ (path - x*): 9-term dot products, rows of |PD| summing to 2 D^2 = 128,
+        # |x - x*| <= 9.5: rounding bound |K| 9 eps/2 128 |x - x*| ~ 1.3e-12 (was 1e-13)
+        np.testing.assert_allclose(res.u_unsat, expected, rtol=1e-12, atol=2e-12)
         np.testing.assert_array_equal(res.u, res.u_unsat)
         assert not res.saturated
         assert res.distance == pytest.approx(np.sqrt((x - x_star) @ P @ (x - x_star)), rel=1e-12)
