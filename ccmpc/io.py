@@ -30,6 +30,7 @@ import numpy as np
 
 __all__ = [
     "ArtifactError", "STALE_AGE_S", "UMASK", "atomic_path", "check_fields", "one_line_errors",
+    "remove_parts",
     "read_csv", "read_json", "read_npz", "read_parquet", "to_jsonable", "write_atomic",
     "write_json_atomic", "write_npz_atomic",
 ]
@@ -109,6 +110,16 @@ def _remove_stale_parts(path: Path, suffix: str) -> None:
             pass
 
 
+def remove_parts(paths: Iterable[str | os.PathLike]) -> None:
+    """Remove every temporary file a killed writer left beside each of ``paths``, whatever its
+    age: for a Snakemake job's own outputs, which the workflow's lock gives to that job alone
+    (no live writer can own them). Called first by every stage script."""
+    for path in paths:
+        path = Path(path)
+        for part in _stale_parts(path, ""):  # any suffix a writer gave its temporary file
+            part.unlink(missing_ok=True)
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
     """Yield a temporary path beside ``path``; if the block succeeds, fsync it, rename it onto
@@ -116,7 +127,7 @@ def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
 
     The file is created with the mode ``0o666 & ~UMASK``. A writer killed before its rename
     leaves its temporary file behind; a later writer of the same ``path`` removes it once it is
-    older than :data:`STALE_AGE_S`.
+    older than :data:`STALE_AGE_S`, and a Snakemake job at once (:func:`remove_parts`).
     """
     path = Path(path)
     suffix = suffix or path.suffix

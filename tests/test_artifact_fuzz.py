@@ -1,5 +1,5 @@
 """Every bad input file of stages 2-4 stops the job that reads it with one line naming the file
-(and the field), no traceback, and nothing under ``results/`` changes (issue 27, point 4).
+(and the field), no traceback, and nothing under ``results/`` changes.
 
 A scratch copy of the session's quick study (tests/conftest.py ``quick_study``) is corrupted one
 file at a time: metric JSONs (their ``model_error`` block too) read by ``verify_metric`` and

@@ -95,6 +95,18 @@ def test_a_stale_part_is_removed_by_age_only(tmp_path):
     assert _hidden(tmp_path) == [young.name]
 
 
+def test_a_jobs_own_outputs_lose_every_part_at_its_start(tmp_path):
+    """``remove_parts`` (each stage script's first call, under Snakemake's lock) removes the
+    parts of the given outputs whatever their age and suffix; another file's part stays."""
+    fresh = tmp_path / ".trajectory.rrd.part-pjlk53uo.rrd"
+    other_suffix = tmp_path / ".summary.json.part-ab12cd34.tmp"
+    neighbour = tmp_path / ".plan.npz.part-ef56gh78.npz"
+    for part in (fresh, other_suffix, neighbour):
+        part.write_bytes(b"half")
+    (tmp_path / "summary.json").write_text("{}")
+    io.remove_parts([tmp_path / "trajectory.rrd", str(tmp_path / "summary.json")])
+    assert _hidden(tmp_path) == [neighbour.name]
+    assert (tmp_path / "summary.json").read_text() == "{}"  # the artifact itself is left
 
 
 # ---- mode, durability ------------------------------------------------------------------------

@@ -1,5 +1,5 @@
 """Edge paths of the model-error margin of the MPC's first constraint and the Newton budget of
-the verified KKT step (issue 27, point 6), each against a value computed here independently.
+the verified KKT step, each against a value computed here independently.
 
 The margin cases use the linear process of ``tests/test_model_error.py`` (Euler model
 ``x+ = x + tau (A x + B u)``, target ``x* = 0`` with ``u* = 0``) and a constant metric ``P``, so
@@ -247,16 +247,6 @@ def test_null_cells_elsewhere_leave_the_margin_alone():
     assert res.u[0] == pytest.approx(ref.u[0], abs=1e-12)
 
 
-NULL_BUG = ("library: in a null cell G_lo/G_hi (G_u_lo/G_u_hi) are -inf/inf, so ModelErrorBound's "
-            "G_mid (Gu_mid) = 0.5 (lo + hi) is NaN. Cells form: gammas() with the MPC's w_box "
-            "takes np.minimum(inf, NaN) = NaN for Gamma_x, _set_margin's max(0.0, NaN) makes "
-            "a = 0 and Gamma_u is inf, so phase 1's value at u* is 0 * inf = NaN; path form: "
-            "Gamma_u is NaN. 'NaN > a' is False: the step is not relaxed and the NLP gets "
-            "inf/NaN parameters, solver_failed instead of docs/model_error.md's 'a path "
-            "through it gets no margin (the step is relaxed)'")
-
-
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=NULL_BUG)
 def test_the_mpcs_lookup_through_a_null_cell_is_no_finite_bound():
     """The lookup the MPC makes (:meth:`ModelErrorBound.gammas` with the metric and the box of
     next states, as in ``_set_margin``) along a path through a null cell: no finite bound,
@@ -270,7 +260,6 @@ def test_the_mpcs_lookup_through_a_null_cell_is_no_finite_bound():
     assert gx == math.inf and gu[0] == math.inf
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=NULL_BUG)
 @pytest.mark.parametrize("form", ["cells", "path"])
 def test_a_step_whose_path_crosses_a_null_cell_is_relaxed(form):
     """``NULL_X`` lies in a null cell: no margin can be certified, so by docs/model_error.md

@@ -1,4 +1,4 @@
-"""A user's process from its equations, through real Snakemake (issue 28, points 1 and 4).
+"""A user's process from its equations, through real Snakemake.
 
 config/processes/oscillator.py (rhs_drift and B_c only) named by ``plant.module`` in
 config/oscillator_quick.yaml, in a scratch copy of the workflow: stages 1-3 and the tables run

@@ -55,7 +55,7 @@ rule all:
 
 
 def _snakemake(repo: Path, *args: str) -> None:
-    cmd = [sys.executable, "-m", "snakemake", "--cores", "2", "--quiet", "all", *args]
+    cmd = [sys.executable, "-m", "snakemake", "--cores", "2", "all", *args]
     res = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=600,
                          check=False)
     assert res.returncode == 0, f"{' '.join(cmd)} failed:\n{res.stdout[-3000:]}\n" \

@@ -1,4 +1,4 @@
-"""docs/own_process.md runs as written (issue 28, points 4 and 6).
+"""docs/own_process.md runs as written.
 
 Its ``<!-- file: ... -->`` code blocks are the shipped module and config, byte for byte; in a
 scratch copy of the workflow without those two files, the blocks are written out and the

@@ -562,9 +562,13 @@ class ImplicitContractionMPC:
         u_fix = None
         if relaxed is not None:  # a re-solve: phase 1 is done
             u_fix = self._u_fix if relaxed else None
-        elif self.margin and not self._hard_feasible(x, x_star, u_star, E1_rhs):
-            v_min, u_p1 = self._least_first_margin(x, x_star, u_star)
-            relaxed = v_min * (1.0 + self.phase1_tol) > self._margin_a
+        elif self.margin and (not self._margin_bounded()
+                              or not self._hard_feasible(x, x_star, u_star, E1_rhs)):
+            if self._margin_bounded():
+                v_min, u_p1 = self._least_first_margin(x, x_star, u_star)
+                relaxed = v_min * (1.0 + self.phase1_tol) > self._margin_a
+            else:  # the path crosses a cell with no finite bound: no margin to tighten by
+                relaxed = True
             if relaxed:
                 # no u in U meets the tightened constraint: the step keeps the model's own
                 # (the paper's, d_1(x_1) <= sqrt(1 - beta_c) d_1(x_k)) and is counted relaxed;
@@ -761,8 +765,16 @@ class ImplicitContractionMPC:
         self._margin_us = np.asarray(u_star, float).copy()
         self._margin_a = max(0.0, (self.rate_c - gx) * d0)
         p[self._p_margin] = self._margin_a
-        p[self._p_margin + 1:self._p_margin + 1 + self.m] = self._margin_gu
+        # the NLP never sees an infinite Gamma_u (an unbounded step is relaxed: _cold)
+        p[self._p_margin + 1:self._p_margin + 1 + self.m] = np.where(
+            np.isfinite(self._margin_gu), self._margin_gu, 0.0)
         p[self._p_margin + 1 + self.m:self._p_margin + 1 + 2 * self.m] = self._margin_us
+
+    def _margin_bounded(self) -> bool:
+        """The model-error bound is finite along the step's path (``Gamma_x``, ``Gamma_u``); a
+        path through a null cell has none, and its step keeps the model's own constraint
+        (relaxed)."""
+        return math.isfinite(self._margin_gx) and bool(np.all(np.isfinite(self._margin_gu)))
 
     def _margin_value(self, r: Any, u: np.ndarray, u_star: np.ndarray) -> float:
         """``d_1(F(x_k, u)) + Gamma_u |u - u*|``: what the tightened constraint bounds."""

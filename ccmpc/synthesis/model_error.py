@@ -83,6 +83,21 @@ def _covering(values: np.ndarray, spacing: list[float], factor: float) -> np.nda
     return flat.max(axis=1) + factor * corr
 
 
+def _mid_rad(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoint and radius of the intervals ``[lo, hi]``; an unbounded one (a null cell:
+    ``-inf``, ``inf``) has midpoint 0 and radius ``inf`` (never ``NaN``)."""
+    bounded = np.isfinite(lo) & np.isfinite(hi)
+    with np.errstate(invalid="ignore"):  # -inf + inf where unbounded, replaced
+        return np.where(bounded, 0.5 * (lo + hi), 0.0), np.where(bounded, 0.5 * (hi - lo), math.inf)
+
+
+def _no_nan(gx: float, gu: np.ndarray) -> tuple[float, np.ndarray]:
+    """``Gamma_x``, ``Gamma_u`` with every ``NaN`` made ``inf``: a ``NaN`` only comes from the
+    infinite bounds of a null cell (or a plant step that overflowed), where no bound holds."""
+    return (math.inf if math.isnan(gx) else float(gx),
+            np.where(np.isnan(gu), math.inf, np.asarray(gu, float)))
+
+
 def _axis(lo: float, hi: float, q: int) -> np.ndarray:
     return np.linspace(lo, hi, q) if q > 1 else np.array([0.5 * (lo + hi)])
 
@@ -351,7 +366,7 @@ class ModelErrorBound:
             hi = [[math.inf] * nn if r is None else r for r in get("G_hi")]
             lo = np.asarray(lo, float).reshape(*shape, self.n, self.n)
             hi = np.asarray(hi, float).reshape(*shape, self.n, self.n)
-            self.G_mid, self.G_rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
+            self.G_mid, self.G_rad = _mid_rad(lo, hi)
             self.w_states = [int(j) for j in get("w_states")]
             self.Gu_mid = self.Gu_rad = None  # absent in an artifact made before the path form
             if doc.get("G_u_lo") is not None:
@@ -361,7 +376,7 @@ class ModelErrorBound:
                                  for r in get("G_u_hi")], float)
                 lo = lo.reshape(*shape, m, self.n, self.n)
                 hi = hi.reshape(*shape, m, self.n, self.n)
-                self.Gu_mid, self.Gu_rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
+                self.Gu_mid, self.Gu_rad = _mid_rad(lo, hi)
         except KeyError:
             raise ValueError(f"{source}: model_error.{at[0]}: missing") from None
         except (TypeError, ValueError) as exc:
@@ -528,7 +543,13 @@ class ModelErrorBound:
         derivatives at ``u*``) with the covering correction along ``s``, and the move of ``G``
         from ``u*`` to ``u`` by the cells' enclosure of ``dG/du`` along ``v``: that term, times
         the path's length (``length``, default the sampled path's), is added to ``Gamma_u``.
+
+        A path through a null cell (no finite bound) has ``Gamma_x`` or ``Gamma_u`` ``inf``.
         """
+        return _no_nan(*self._gammas(path, M, w_box, u_star, length))
+
+    def _gammas(self, path: np.ndarray, M: Any, w_box: Any, u_star: Any,
+                length: float | None) -> tuple[float, np.ndarray]:
         path = np.atleast_2d(np.asarray(path, float))
         idx = self._padded_cells(path)                                   # (S - 1, K, n)
         at = tuple(idx[..., a] for a in range(self.n))

@@ -23,7 +23,7 @@ CODE = {name[:-3]: ccmpc_provenance.script_hash(os.path.join(SCRIPTS_DIR, name))
 PROCESS_STAGES = ("synthesise_metric", "verify_metric", "simulate_closed_loop")
 PROCESS_SOURCES = ccmpc_provenance.process_sources(config)
 CODE.update({name: ccmpc_provenance.with_sources(CODE[name], PROCESS_SOURCES)
-             for name in PROCESS_STAGES})
+             for name in PROCESS_STAGES if name in CODE})  # a workflow of stage 4 alone too
 
 RUNS = {spec.id: spec for spec in ccmpc_runs.runs(config)}
 RUN_IDS = list(RUNS)

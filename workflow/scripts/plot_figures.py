@@ -17,6 +17,7 @@ from ccmpc.report import canvas, specs, summaries, tables, units
 from ccmpc.report import figures as plots
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
+io.remove_parts(smk.output)  # a killed run's temporary files of these outputs
 logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
                     format="%(asctime)s %(levelname)s %(message)s")
 log = logging.getLogger("plot_figures")

@@ -21,6 +21,7 @@ from ccmpc.synthesis import metric
 from ccmpc.synthesis.model_error import bound_of
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
+io.remove_parts(smk.output)  # a killed run's temporary files of these outputs
 logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
                     format="%(asctime)s %(levelname)s %(message)s")
 log = logging.getLogger("simulate_closed_loop")

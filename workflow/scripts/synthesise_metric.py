@@ -12,12 +12,14 @@ import logging
 import sys
 import time
 
+from ccmpc import io
 from ccmpc.processes import make_process
 from ccmpc.synthesis import dccm as metrics
 from ccmpc.synthesis import metric as metric_io
 from ccmpc.synthesis.model_error import model_error_bound
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
+io.remove_parts(smk.output)  # a killed run's temporary files of these outputs
 logging.basicConfig(
     filename=smk.log[0],
     level=logging.INFO,

@@ -13,6 +13,7 @@ from ccmpc import io
 from ccmpc.report import html, tables
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
+io.remove_parts(smk.output)  # a killed run's temporary files of these outputs
 logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
                     format="%(asctime)s %(levelname)s %(message)s")
 log = logging.getLogger("tabulate")

@@ -37,6 +37,7 @@ from ccmpc.synthesis.model_error import bound_of  # noqa: E402
 from ccmpc.verify.model_error import recheck  # noqa: E402
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
+io.remove_parts(smk.output)  # a killed run's temporary files of these outputs
 logging.basicConfig(filename=smk.log[0], level=logging.INFO, filemode="w",
                     format="%(asctime)s %(levelname)s %(message)s")
 log = logging.getLogger("verify_metric")
