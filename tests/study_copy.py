@@ -31,6 +31,29 @@ def copy_workflow(work: Path) -> Path:
     return work
 
 
+REDONE_METRIC = "tau20_beta0.3"
+"""The quick study's metric a :func:`seeded_copy` synthesises and verifies again."""
+
+
+def seeded_copy(study: Path, work: Path, redo: str = REDONE_METRIC) -> Path:
+    """A copy of a finished study (``quick_study``) that keeps its stage-1 and stage-2
+    artifacts with Snakemake's records of them, less the metric ``redo`` and its verification;
+    every closed loop, table, figure and the report removed. Snakemake run in the copy
+    synthesises and verifies ``redo`` and runs stages 3 and 4 again: the cluster and the
+    interrupted runs repeat each kind of job without repeating the whole study's SOS and
+    sampling work (about a third of its time)."""
+    shutil.copytree(study, work, symlinks=True)
+    for folder in ("results/sims", "results/tables", "results/figures", "reports"):
+        shutil.rmtree(work / folder, ignore_errors=True)
+    (work / "reports").mkdir()
+    removed = [work / f"results/metrics/{redo}.json",
+               *sorted((work / "results/verification").glob(f"{redo}[._]*"))]
+    assert len(removed) == 4 and all(p.is_file() for p in removed), removed
+    for path in removed:
+        path.unlink()
+    return work
+
+
 def run_snakemake(work: Path, *args: str, timeout: float = 1500,
                   env: dict | None = None) -> subprocess.CompletedProcess:
     return subprocess.run([SNAKEMAKE, *args], cwd=work, capture_output=True, text=True,

@@ -1,5 +1,8 @@
 """Interrupted runs: config/quick.yaml killed part-way twice and resumed with the README's
 commands ends with the tables of an uninterrupted run (tests/conftest.py's ``quick_study``).
+The run starts from that study's stage-1 and stage-2 artifacts less one metric and its
+verification (tests/study_copy.py ``seeded_copy``): it synthesises and verifies that one and
+runs every closed loop, table and figure.
 
 1. Ctrl-C: SIGINT to the whole process group (what a terminal sends), part-way. Snakemake
    stops its jobs and releases its lock.
@@ -29,7 +32,7 @@ from pathlib import Path
 import pandas as pd
 import psutil
 import pytest
-from study_copy import QUICK, SNAKEMAKE, assert_same_tables, copy_workflow, run_snakemake
+from study_copy import QUICK, SNAKEMAKE, assert_same_tables, run_snakemake, seeded_copy
 
 pytestmark = pytest.mark.e2e
 
@@ -123,8 +126,10 @@ def _simulations_pending(log_text: str) -> bool:
     return planned is None or done < int(planned.group(1))
 
 
-def test_killed_twice_and_resumed_equals_an_uninterrupted_run(request, tmp_path):
-    work = copy_workflow(tmp_path / "study")
+def test_killed_twice_and_resumed_equals_an_uninterrupted_run(quick_study, tmp_path):
+    work = seeded_copy(quick_study, tmp_path / "study")
+    kept = sum(1 for p in (work / "results/metrics").glob("*.json")) + sum(
+        1 for p in (work / "results/verification").glob("*.json"))  # jobs not to run again
 
     first = _start(work, tmp_path / "run1.log")
     done1, _ = _kill_part_way(first, work, tmp_path / "run1.log", signal.SIGINT)
@@ -152,9 +157,9 @@ def test_killed_twice_and_resumed_equals_an_uninterrupted_run(request, tmp_path)
     # logged as finished in either run is not run again (one whose end the kill cut from the
     # log, its outputs complete, is neither: a loaded machine makes that race likelier)
     finished = len(re.findall(r"^Finished jobid: ", resumed.stdout + resumed.stderr, re.M))
-    quick_study = request.getfixturevalue("quick_study")  # last: another worker may run it
     reference_log = sorted((quick_study / ".snakemake/log").glob("*.snakemake.log"))[0]
-    reference_jobs = len(re.findall(r"^Finished jobid: ", reference_log.read_text(), re.M))
+    reference_jobs = len(re.findall(r"^Finished jobid: ", reference_log.read_text(),
+                                    re.M)) - kept
     assert finished == int(planned.group(1)) >= 1
     assert done1 + done2 < reference_jobs and done1 + done2 + finished <= reference_jobs
     assert done1 + done2 + finished >= reference_jobs - 2  # at most the two kills' races

@@ -2,7 +2,10 @@
 snakemake-executor-plugin-slurm and profiles/slurm, unchanged but for a 1 s polling interval:
 every job of a non-local rule is a SLURM job (its id in Snakemake's log, and ``squeue -t all``
 lists it as COMPLETED), the local rules ran in Snakemake's own process, and the tables equal the
-local run's (tests/conftest.py's ``quick_study``), timing columns excepted.
+local run's (tests/conftest.py's ``quick_study``), timing columns excepted. The run starts from
+that study's stage-1 and stage-2 artifacts less one metric and its verification
+(tests/study_copy.py ``seeded_copy``): one job of each rule's kind, every closed loop, table and
+figure run on the cluster.
 
 Needs root and apt-get (the packages are installed when missing); otherwise skipped, and with
 ``CI=true`` failed (tests/prerequisites.py).
@@ -18,7 +21,7 @@ from pathlib import Path
 
 import pytest
 from prerequisites import require
-from study_copy import QUICK, assert_same_tables, copy_workflow, run_snakemake
+from study_copy import QUICK, assert_same_tables, run_snakemake, seeded_copy
 
 pytestmark = [pytest.mark.slurm, pytest.mark.e2e]
 
@@ -47,8 +50,8 @@ def cluster(tmp_path_factory):
         started.__exit__(None, None, None)
 
 
-def test_quick_study_on_slurm(cluster, request, tmp_path):
-    work = copy_workflow(tmp_path / "study")
+def test_quick_study_on_slurm(cluster, quick_study, tmp_path):
+    work = seeded_copy(quick_study, tmp_path / "study")
     env = {**cluster.env, "PATH": f"{Path(sys.executable).parent}{os.pathsep}"
                                   f"{cluster.env.get('PATH', '')}"}
     # the profile unchanged; only its polling interval shortened on the command line (5 s
@@ -78,6 +81,5 @@ def test_quick_study_on_slurm(cluster, request, tmp_path):
     finished = {int(j) for j in re.findall(r"^Finished jobid: (\d+)", log, re.M)}
     assert finished == set(jobs)
 
-    # the reference last: another worker may be running it meanwhile
-    assert_same_tables(work, request.getfixturevalue("quick_study"))
+    assert_same_tables(work, quick_study)
     print(f"{len(submitted)} SLURM jobs, {len(local)} local jobs")
