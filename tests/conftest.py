@@ -54,8 +54,9 @@ QUICK_REPORT = "reports/report.html"
 """The quick study's report, relative to its directory (built by :func:`quick_study`)."""
 
 SLOWEST_FIRST = ("test_slurm.py", "test_e2e.py", "test_interrupted.py", "test_config_fuzz.py",
-                 "test_provenance.py", "test_overlay.py", "test_recording_browser.py",
-                 "test_report_browser.py", "test_package.py", "test_model_error.py")
+                 "test_own_process.py", "test_tutorial.py", "test_artifact_fuzz.py",
+                 "test_provenance.py", "test_report_browser.py", "test_overlay.py",
+                 "test_recording_browser.py", "test_package.py", "test_model_error.py")
 """Test files in the order of their run time (docs/testing.md), slowest first: with
 ``--dist loadfile`` each worker takes the next file when it is done, so the long ones start at
 once and the short ones fill the gaps."""

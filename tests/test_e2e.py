@@ -290,7 +290,10 @@ def test_quadtank_study_end_to_end(quadtank_study):
         s = _json(res / f"sims/{run}/summary.json")
         assert s["status"] == "completed" and s["inputs_in_U"], run
     on = _json(res / "sims/robust-exact_margin/main/summary.json")
-    assert on["margin"]["enabled"] and on["audit"]["held_steps"] == on["audit"]["eligible_steps"]
+    a = on["audit"]  # every eligible step contracts on the plant, and most steps are eligible
+    # (58 of 59 moving steps when this was written): a bound that cannot hold vacuously
+    assert on["margin"]["enabled"] and a["held_steps"] == a["eligible_steps"] >= 40
+    assert a["eligible_fraction"] >= 0.8
     table = pd.read_csv(res / "tables/computation_time.csv")
     assert len(table) == 2 and set(table["predicted_steps"]) == {9}
     for name in ("simulation", "distance", "sweep_heatmaps", "solve_time_scaling"):
