@@ -74,6 +74,7 @@ def test_summary_against_hand_computation():
     assert st["max"] == 1.0
     assert s["steps"] == 6 and s["solved_fraction"] == pytest.approx(5 / 6)
     assert (s["fallback_steps"], s["failed_steps"], s["failures"]) == (1, 1, {"max_iter": 1})
+    assert s["failed_at"] == [[3 * DT, "max_iter"]]  # row 3, when and how
     assert s["relaxed_steps"] == 1
     assert s["control_energy"] == pytest.approx((1 + 4 + 0 + 9 + 1 + 4) * DT, rel=1e-12)
     assert s["energy_cost"] == s["economic_cost"] == s["control_energy"]

@@ -569,3 +569,21 @@ def test_a_table_is_checked_against_its_sidecar(study, tmp_path):
     shutil.copy(csv.with_suffix(".meta.json"), tmp_path / "other.meta.json")
     with pytest.raises(io.ArtifactError, match=r"other\.meta\.json: csv: 'sweep\.csv', not"):
         tables.read_table(tmp_path / "other.csv")
+
+
+def test_the_baselines_note_says_which_steps_failed_from_the_summaries():
+    """The note above the baselines table is computed from the runs' own summaries: each run
+    with failed steps, its count of its steps, their times and statuses; nothing else."""
+    df = pd.DataFrame({"method": ["MPC(1,10)", "unconstrained MPC(1,10)"],
+                       "run_id": ["main", "baseline-unconstrained"]})
+    summaries = {
+        "main": {"status": "completed", "steps": 120, "failed_steps": 0, "failed_at": []},
+        "baseline-unconstrained": {"status": "completed", "steps": 120, "failed_steps": 3,
+                                   "failed_at": [[80.0, "max_iter"], [81.0, "max_iter"],
+                                                 [82.0, "infeasible"]]}}
+    note = tables.failures_html(df, summaries, {"process": {"time_unit": "s"}})
+    assert ("unconstrained MPC(1,10): 3 of 120 steps, at t = 80, 81 and 82 s (max_iter, "
+            "max_iter, infeasible)") in note
+    assert "MPC(1,10): 0" not in note and note.count("<li>") == 1
+    summaries["baseline-unconstrained"].update(failed_steps=0, failed_at=[])
+    assert "No step of these runs failed" in tables.failures_html(df, summaries, {})

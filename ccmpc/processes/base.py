@@ -131,6 +131,10 @@ class Process:
     """The process in a few words for the report's title, e.g. ``"an exothermic CSTR"``."""
     summary: ClassVar[str] = ""
     """One paragraph of plain text for the report: the process, its states, inputs and units."""
+    notes: ClassVar[dict] = {}
+    """Commentary on this process for the report's captions, by topic, in plain text with no
+    number of any run (captions compute those from the run's data): ``falling_target``, what a
+    target below the current state asks of the process (the scenario captions)."""
     _fn_cache: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -415,6 +419,7 @@ class Process:
             "time_unit": self.time_unit,
             "title": self.title or f"the {self.name} process",
             "summary": self.summary,
+            "notes": dict(self.notes),
         }
 
     def _require_affine(self) -> None:

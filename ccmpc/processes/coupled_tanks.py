@@ -92,6 +92,19 @@ class CoupledTanks(Process):
         "when they take effect, while the economic cost ||u||^2 (pump energy, u the pump voltage "
         "in V) is minimised. Time in s."
     )
+    notes: ClassVar[dict] = {
+        "falling_target": (
+            "A falling target (a level below the current one) tests the contraction constraint "
+            "differently from the paper's rising ones: the pump can drive the levels up with "
+            "several times the equilibrium input (u up to the upper bound of U), but the tanks "
+            "empty only by gravity, so the fastest descent has the pump off (u at the lower "
+            "bound of U) and every contraction constraint must then be met by the uncontrolled "
+            "drainage alone, or be relaxed."),
+        "falling_target_figure": (
+            "When a target lies below the levels, the pump voltage should drop to (or near) its "
+            "lower bound: the tanks drain by gravity alone, so the descent, and with it every "
+            "contraction constraint, is limited by the drainage rate rather than the pump."),
+    }
     PARAMS_SCHEMA: ClassVar[dict] = PARAMS_SCHEMA
 
     def __post_init__(self) -> None:

@@ -160,6 +160,33 @@ def compiled_columns(summary: Mapping) -> dict[str, Any]:
     return {"compiled": flag, "compiled_reason": text}
 
 
+def _times(values: Sequence[float]) -> str:
+    text = [cr.fmt(v) for v in values]
+    return text[0] if len(text) == 1 else f"{', '.join(text[:-1])} and {text[-1]}"
+
+
+def failures_html(df: pd.DataFrame, summaries: Mapping[str, Mapping], ctx: Mapping) -> str:
+    """The note above the baselines table, from the runs' own summaries: which runs had failed
+    steps (an NLP that did not solve, answered by the fallback), how many of their steps, at
+    which times and with which statuses; or that none failed."""
+    unit = (ctx.get("process") or {}).get("time_unit", "")
+    style = '<div class="ccmpc-failures" style="font-family:sans-serif;font-size:0.9em">'
+    items = []
+    for method, rid in zip(df["method"], df["run_id"], strict=True):
+        s = summaries.get(rid) or {}
+        at = s.get("failed_at") or []
+        if s.get("status") != "completed" or not s.get("failed_steps"):
+            continue
+        when = (f", at t = {_times([t for t, _ in at])} {unit} "
+                f"({', '.join(st for _, st in at)})" if at else "")
+        items.append(f"<li>{html.escape(str(method))}: {int(s['failed_steps'])} of "
+                     f"{int(s['steps'])} steps{html.escape(when)}</li>")
+    if not items:
+        return f"{style}No step of these runs failed: every NLP solved.</div>\n"
+    return (f"{style}<b>Failed steps</b> (from each run's <code>summary.json</code>, "
+            f"<code>failed_at</code>):<ul>{''.join(items)}</ul></div>\n")
+
+
 def compiled_html(df: pd.DataFrame) -> str:
     """The note above Table I's HTML: which rows did not run compiled, and why ("" when no
     row has a record)."""
@@ -782,6 +809,7 @@ def write_table(
             "s, r2 of the log-log fit")
         note = growth_html(df, growth)
     columns = None
+    note = df.attrs.get("note", "") + note  # a note build_all computed from the runs' data
     if name == "computation_time":  # whether each row ran compiled, and why not
         note = compiled_html(df)
         columns = [*TABLES[name].html_columns, "compiled"]
@@ -838,10 +866,12 @@ def build_all(
     summaries = load_summaries(summary_files)
     metrics = load_metrics(metric_files)
     verifications = load_verifications(verification_files)
+    baselines = baselines_table(ctx, summaries)
+    baselines.attrs["note"] = failures_html(baselines, summaries, ctx)  # above its HTML
     return {
         "computation_time": computation_time_table(ctx, summaries),
         "sweep": sweep_table(ctx, summaries, metrics, verifications),
-        "baselines": baselines_table(ctx, summaries),
+        "baselines": baselines,
         "solve_time_scaling": scaling_table(ctx, summaries),
         "scenarios": scenarios_table(ctx, summaries),
         "equal_effort": equal_effort_table(ctx, summaries),

@@ -277,4 +277,5 @@ def wording(proc: Mapping, ctx: Mapping) -> dict[str, Any]:
         "heat_panels": heat_text,
         "control_period": period,
         "real_time_line": per is not None,
+        "notes": dict(proc.get("notes") or {}),  # the process module's own commentary
     }

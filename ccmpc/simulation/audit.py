@@ -226,11 +226,15 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None,
 
 def _failure_counts(applied: pd.DataFrame) -> dict:
     """``failed_steps``: steps whose NLP failed (any status but ``solved``, ``acceptable`` and
-    ``n/a``), answered by the fallback; ``failures``: those steps by status."""
+    ``n/a``), answered by the fallback; ``failures``: those steps by status;
+    ``failed_at``: each of them as ``[t, status]``, in time order."""
     failed = ~applied["status"].isin((*SUCCESS, NO_NLP))
     counts = applied.loc[failed, "status"].value_counts()
+    rows = applied.loc[failed, ["t", "status"]]
     return {"failed_steps": int(failed.sum()),
-            "failures": {str(k): int(counts[k]) for k in sorted(counts.index)}}
+            "failures": {str(k): int(counts[k]) for k in sorted(counts.index)},
+            "failed_at": [[float(t), str(s)] for t, s in zip(rows["t"], rows["status"],
+                                                             strict=True)]}
 
 
 def _plan_check_summary(applied: pd.DataFrame) -> dict:
