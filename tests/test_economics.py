@@ -248,7 +248,7 @@ def _cfg():
     (["robustness", "cases", "noise", "wind"], 1, "robustness.cases.noise"),
     (["baselines"], ["short_horizon", "short_horizon"], "baselines"),
 ])
-def test_bad_issue12_config_names_its_field(path, value, field):
+def test_bad_scenario_or_robustness_config_names_its_field(path, value, field):
     cfg = _cfg()
     node = cfg
     for key in path[:-1]:
@@ -260,7 +260,7 @@ def test_bad_issue12_config_names_its_field(path, value, field):
     assert "\n" not in str(info.value)
 
 
-def test_issue12_runs_and_their_case_slices():
+def test_scenario_and_robustness_runs_and_their_case_slices():
     cfg = cc.validate(_cfg())
     ids = [r.id for r in cr.runs(cfg)]
     assert len(ids) == len(set(ids))

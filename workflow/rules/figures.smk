@@ -11,12 +11,10 @@
 # column descriptions with units, the source files); every PNG/SVG carries the same config
 # slice as JSON in its metadata ("Description": PNG tEXt chunk, SVG <dc:description>).
 #
-# Resources (benchmarks/<rule>/*.tsv, max_rss and s; full tank and CSTR studies and
-# config/quick.yaml, two jobs at once on 2 cores): tabulate 1.5-2.0 s, 131-157 MB; each plot
-# 3-15 s, 171-207 MB: seconds of aggregation, so they are local rules (on a cluster they run
-# in the main Snakemake process's host, no queueing); mem_mb 500, runtime 10 min. plot_sweep_runs
-# grows with the sweep (22.7 s, 225 MB for 36 runs: 0.6 s per figure), so it is a cluster job:
-# mem_mb 500, runtime 15 min (about 1400 figures at that rate).
+# Resources: tabulate and the plots are seconds of aggregation, so they are local rules (on a
+# cluster they run in the main Snakemake process's host, no queueing), mem_mb 500, runtime
+# 10 min; plot_sweep_runs grows with the sweep, so it is a cluster job, mem_mb 500, runtime
+# 15 min (the measurements behind these: docs/cluster.md).
 
 rule tabulate:
     input:

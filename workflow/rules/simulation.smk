@@ -5,15 +5,9 @@
 # included. Run ids, paths and the input functions: common.smk.
 
 
-# Resources, from benchmarks/simulate_closed_loop/**/*.tsv (max_rss, s) of the full tank and
-# CSTR studies, two jobs at once on 2 cores, by the run's predicted decisions (the sum of its
-# segments' N): up to 32 decisions 3.5-106 s (tanks: main 11.5 s, MPC(1) at k_hat = 31 51 s;
-# CSTR: multi-k42 106 s, single-k32 92 s), 42-101 decisions 125-165 s (tanks single-k51 125 s,
-# single-k101 165 s, about 5 min with earlier code; CSTR single-k42 162 s); max_rss 189-376 MB
-# (the largest a CSTR sweep cell). One core each, mem_mb 1000, runtime 15 min up to 32
-# decisions and 60 min above (at least 8 times the slowest measured run of each class). The
-# priced and robustness runs, measured with four jobs' load on the 2 cores: up to
-# 298 s (CSTR scenario-priced/baseline-single_timescale, 22 decisions), max_rss 227 MB.
+# Resources by the run's predicted decisions (the sum of its segments' N): one core, mem_mb
+# 1000, runtime 15 min up to SIMULATION_LONG_DECISIONS decisions and 60 min above, at least 8
+# times the slowest run of each class in benchmarks/ (the measurements: docs/cluster.md).
 SIMULATION_LONG_DECISIONS = 32
 
 

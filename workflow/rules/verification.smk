@@ -1,9 +1,8 @@
 # Stage 2: sampling-based verification of each stage-1 metric on the true model
 # (LMI (tractable_con), metric bounds, feasibility of (shrinking_Rdist) with u in U).
 #
-# Resources (benchmarks/verify_metric/*.tsv, max_rss and s, two jobs at once on 2 cores):
-# 3.6-59.8 s and 177-217 MB per metric over the tank, CSTR and quick studies: one core
-# (the script pins BLAS to one thread), mem_mb 500, runtime 10 min.
+# Resources: one core (the script pins BLAS to one thread), mem_mb 500, runtime 10 min, from
+# benchmarks/verify_metric/ (the measurements: docs/cluster.md).
 
 
 rule verify_metric:
