@@ -81,8 +81,8 @@ PLAN_TOL = 1e-10
 
 NEWTON_MAX_ITER = 20
 """Newton iterations (all active-set rounds together) of the verified KKT step. Cold finishes
-of long horizons converge quadratically over two or three active sets and took 11-13 (with 10,
-MPC(1) at k_hat = 31: mean 19.2 ms; with 20, 15-16 ms)."""
+of long horizons converge quadratically over two or three active sets in 11-13 iterations; a
+budget of 10 cut them off and handed them to IPOPT (slower: docs/performance.md)."""
 
 UNROLL = 5
 """Newton steps (compiled calls) of a fast geodesic solve before the careful method
@@ -676,8 +676,8 @@ class ImplicitContractionMPC:
                 # the paths at the NLP's solution: a multi-start (Newton from the continued
                 # paths, the line and the L-paths; the least energy kept), as the solver
                 # moved the states far from where the paths were continued. Small NLPs only:
-                # with many slots (k_hat = 101: 404 paths) it cost more than the closed
-                # loop's re-solve of the few steps that need one (mean 160 -> 224 ms)
+                # with many slots (k_hat = 101: 404 paths) it costs more than the closed
+                # loop's re-solve of the few steps that need one (docs/performance.md)
                 if self.nw + self.ng <= SQP_MAX_SIZE:
                     self._multistart_paths(w_new)
                 else:

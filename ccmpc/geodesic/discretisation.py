@@ -27,8 +27,8 @@ MetricFn = Callable[[Any], Any]
 
 DEFAULT_DEGREE = 8
 """Default path degree ``D`` (``D + 1`` nodes, ``K = 14``): relative distance error <= 1e-8 on the
-closed-form test metrics over the tank box (``D = 6`` reaches 1e-6 with no margin), about 0.3 ms
-per warm-started call for ``n = 2``; see ``bench/bench_geodesic.py``."""
+closed-form test metrics over the tank box (``D = 6`` reaches 1e-6 with no margin); its cost
+per call: ``bench/bench_geodesic.py``."""
 
 DEFAULT_TOL = 1e-10
 """Default gradient tolerance, ``|grad E|_inf <= tol * max(1, sqrt(E))``."""

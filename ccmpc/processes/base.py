@@ -270,8 +270,7 @@ class Process:
         step's Jacobians (:meth:`casadi_jacobians`: the same discrete map, differentiated
         symbolically) mapped over the rows. For the tens to hundreds of points of one path
         with the ``exact`` discretisation, whose NumPy RK4 stages (hundreds of substeps) cost
-        more in call overhead than in arithmetic (64 points, tau = 10 s of the tanks: 7 ms
-        against 26 ms); equal to :meth:`batch_step` to rounding."""
+        more in call overhead than in arithmetic; equal to :meth:`batch_step` to rounding."""
         X = np.atleast_2d(np.asarray(X, dtype=float))
         N, n, m = X.shape[0], self.n, self.m
         U = np.asarray(U, dtype=float).reshape(N, m)
