@@ -1,7 +1,7 @@
 """Helpers for the recording tests (importable: ``from rerun_browser import ...``).
 
 * :func:`quadtank_run`: a made-up closed-loop run of the quadtank's shape (4 levels, 2 pumps),
-  with plans, laid out like ``ccmpc.simulate``'s output, for
+  with plans, laid out like the closed loop's output (:mod:`ccmpc.simulation`), for
   :func:`ccmpc.report.recording.write_recording`;
 * :func:`blueprint_layout` / :func:`outline`: the blueprint stored in an ``.rrd``, read back with
   ``rerun.chunk.RrdReader`` (rerun-sdk 0.41), as views and containers;

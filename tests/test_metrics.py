@@ -1,4 +1,4 @@
-"""Stage-1 metric synthesis (ccmpc.metrics) and its artifact loader; each test can fail."""
+"""Stage-1 metric synthesis (ccmpc.synthesis.dccm) and its artifact loader; each test can fail."""
 
 from __future__ import annotations
 

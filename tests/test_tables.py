@@ -360,7 +360,7 @@ def cstr_config(cfg: dict) -> dict:
 
 
 def with_state_iae(summaries: dict) -> dict:
-    """Summaries as ccmpc.simulate writes them now: ``iae_per_state`` and ``economic_cost``."""
+    """Summaries as ccmpc.simulation writes them now: ``iae_per_state`` and ``economic_cost``."""
     out = {}
     for rid, s in summaries.items():
         s = dict(s)

@@ -46,7 +46,7 @@ def price_from(cfg: dict) -> Any:
 
 def perturbations_from(cfg: dict) -> tuple[Disturbance | None, MeasurementNoise | None]:
     """The unmeasured disturbance and the measurement noise of a robustness run (the case
-    slice's ``perturbation``, :func:`ccmpc.config.case_config`), each ``None`` if absent."""
+    slice's ``perturbation``, :func:`ccmpc.study.runs.case_config`), each ``None`` if absent."""
     from ccmpc.processes import make_process, params_with_defaults
 
     pert = cfg.get("perturbation") or {}
@@ -69,7 +69,7 @@ def perturbations_from(cfg: dict) -> tuple[Disturbance | None, MeasurementNoise 
 
 
 def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
-    """The policy of a run (``ccmpc.config.runs``) from its certified metrics, in segment order.
+    """The policy of a run (:mod:`ccmpc.study.runs`) from its certified metrics, in segment order.
 
     ``metrics[i]`` is the metric of ``spec['segments'][i]`` (a list with one metric per segment;
     the same object may repeat).

@@ -48,11 +48,11 @@ def batch_dynamics(process: Process, X: Any, U: Any, tau: float,
     X, U : arrays ``(N, n)``, ``(N, m)``
     tau : float
     method : ``"auto"`` | ``"closed_form"`` | ``"casadi"``
-        ``closed_form`` (and ``auto``): :meth:`~ccmpc.models.Process.batch_step`, the
+        ``closed_form`` (and ``auto``): :meth:`~ccmpc.processes.base.Process.batch_step`, the
         process's vectorised closed form (RK4 with its variational equations for the ``exact``
         discretisation); ``casadi``: the process's CasADi Jacobians
-        (:meth:`~ccmpc.models.Process.casadi_jacobians`) mapped over the points, an independent
-        check (slow for ``exact`` with many substeps).
+        (:meth:`~ccmpc.processes.base.Process.casadi_jacobians`) mapped over the points, an
+        independent check (slow for ``exact`` with many substeps).
 
     Returns
     -------

@@ -117,8 +117,8 @@ def sample_pairs(process: Process, region: Any, u_bounds: Any, n_pairs: int,
     """Pairs ``(x, x*)``: ``x`` uniform in the region, ``x*`` an equilibrium in it with ``u*`` in U.
 
     ``X`` is drawn first; then batches of ``n_pairs`` equilibria
-    (:meth:`~ccmpc.models.Process.sample_equilibria`) until ``n_pairs`` of them have their
-    input ``u*`` (:meth:`~ccmpc.models.Process.equilibrium_input`) in ``U``.
+    (:meth:`~ccmpc.processes.base.Process.sample_equilibria`) until ``n_pairs`` of them have their
+    input ``u*`` (:meth:`~ccmpc.processes.base.Process.equilibrium_input`) in ``U``.
 
     Returns ``(X (P, n), X_star (P, n), U_star (P, m))``.
     """
@@ -335,8 +335,9 @@ def _nearest_infeasible(cols: dict, n: int) -> dict:
 
 def default_controller(metric: Any, process: Process, u_bounds: Any,
                        degree: int | None = None, box: Any = None) -> Any | None:
-    """The contraction controller (ctl int taus) of ``ccmpc.controllers`` (its geodesic boxed
-    to ``box``, the region, as in the closed loop; free if None), or None if absent."""
+    """The contraction controller (ctl int taus) of :mod:`ccmpc.control.contraction` (its
+    geodesic boxed to ``box``, the region, as in the closed loop; free if None), or None if
+    absent."""
     try:
         from ccmpc.control.contraction import ContractionController
     except ImportError:
@@ -417,7 +418,7 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
     with ``x+`` kept in ``X``; the controller's saturated ``u`` and unsaturated ``u`` and the
     distances they reach. ``margin = sqrt(1 - beta) d - min_u d+`` (negative: infeasible).
     ``controller`` is an object with ``.control(x, x_star)`` returning ``.u, .u_unsat,
-    .saturated``; ``"auto"`` builds the contraction controller if ``ccmpc.controllers`` exists;
+    .saturated``; ``"auto"`` builds the contraction controller (:mod:`ccmpc.control.contraction`);
     ``None`` skips it.
     """
     tau = float(metric.tau if tau is None else tau)
