@@ -26,8 +26,8 @@ CONFIG = {"mpc": {"beta": 0.3, "segments": [{"tau": 1.0, "N": 1}, {"tau": 10.0, 
 
 def _run(n: int = 20, seed: int = 0) -> tuple[pd.DataFrame, dict, dict]:
     """A coupled-tank run laid out like the closed loop's (:mod:`ccmpc.simulation`): n steps
-    with an input and a plan (levels approach 2.5 then 5 cm), then the final state (no input, no plan). Step 3 is an
-    infeasible solve handled by the fallback, so its plan is NaN."""
+    with an input and a plan (levels approach 2.5 then 5 cm), then the final state (no input,
+    no plan). Step 3 is an infeasible solve handled by the fallback, so its plan is NaN."""
     rng = np.random.default_rng(seed)
     t = np.arange(n + 1, dtype=float)
     ref = np.where(t < n / 2, 2.5, 5.0)
