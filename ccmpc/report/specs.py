@@ -446,25 +446,6 @@ def study_context(cfg: Mapping) -> dict:
     return ctx
 
 
-# Names of the stage-4 artifacts (the workflow's rules and the report use these).
-TABLES = {"computation_time": "Table I: computation time",
-          "baselines": "main MPC against the baselines",
-          "sweep": "parameter sweep",
-          "solve_time_scaling": "solve time against k_hat and p",
-          "scenarios": "named scenarios (main and baselines)",
-          "equal_effort": "equal effort and equal lookahead",
-          "robustness": "model mismatch, disturbance and noise",
-          "scenario_sweep": "the sweep on each scenario"}
-
-
-FIGURES = {"simulation": "simulation (the paper's figure)",
-           "distance": "distance against the envelope",
-           "sweep_heatmaps": "sweep heat maps",
-           "solve_time_scaling": "solve time against k_hat and p",
-           "equal_effort": "equal effort and equal lookahead",
-           "scenario_sweep": "the sweep's energy cost on each scenario"}
-
-
 SWEPT_PARAMETERS = ("beta", "N1", "tau1", "N2", "tau2")
 
 
