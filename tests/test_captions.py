@@ -4,17 +4,25 @@ the commentary on a process from its module (``Process.notes``), never from the 
 
 Checked on the caption sources: every number written outside a Jinja expression is one of the
 paper's reported values or a constant of a formula or an address (:data:`ALLOWED`), and no
-caption branches on which process it describes.
+caption branches on which process it describes. Checked on the rendered report of the session's
+quick study (tests/conftest.py ``quick_study``): every number of every caption's prose (the
+embedded tables and the notes computed from the data left out) is a value of that study's
+config, tables or run summaries.
 """
 
 from __future__ import annotations
 
+import csv
+import html
+import json
 import re
 from pathlib import Path
 
 import pytest
+import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
+QUICK_REPORT = "reports/report.html"  # the quick study's report (tests/conftest.py)
 CAPTIONS = sorted((ROOT / "workflow/report").glob("*.rst"))
 
 ALLOWED = {
@@ -85,3 +93,57 @@ def test_the_check_catches_the_numbers_it_is_for():
            "at t = 40, 41, 80 and 103 s) ... it needs 213 iterations ... the IAE is 1183.67 cm s")
     assert _numbers(old) - ALLOWED == {"40", "41", "80", "103", "213", "1183.67"}
     assert _numbers("{{ lab['iae_unit'] }} over {{ 1183.67 }} and u^2 of x1 in 1 %") == set()
+
+
+def _leaves(obj, out: set[float]) -> set[float]:
+    if isinstance(obj, dict):
+        for v in obj.values():
+            _leaves(v, out)
+    elif isinstance(obj, list):
+        for v in obj:
+            _leaves(v, out)
+    elif isinstance(obj, (int, float)) and not isinstance(obj, bool):
+        out.add(float(obj))
+    return out
+
+
+def _rendered_captions(report: Path) -> dict[str, str]:
+    """``{caption prose: first file it describes}`` from a Snakemake report's ``results``."""
+    text = report.read_text(encoding="utf-8")
+    start = text.index("var results = {") + len("var results = ")
+    results, _ = json.JSONDecoder().raw_decode(text[start:])
+    out: dict[str, str] = {}
+    for path, rec in sorted(results.items()):
+        cap = rec.get("caption") or ""
+        cap = re.sub(r"<table.*?</table>", " ", cap, flags=re.S)  # the tables: data
+        cap = re.sub(r'<div class="ccmpc-[^"]*".*?</div>', " ", cap, flags=re.S)  # data notes
+        out.setdefault(html.unescape(re.sub(r"<[^>]+>", " ", cap)), path)
+    return out
+
+
+@pytest.mark.e2e
+def test_every_number_of_the_rendered_captions_is_the_studys(quick_study):
+    """The quick study's report: each number in a caption's prose is in its config, tables or
+    summaries (or :data:`ALLOWED`; integers up to 20 are counts of the formulas)."""
+    values = _leaves(yaml.safe_load((quick_study / "config/quick.yaml").read_text()), set())
+    for path in (quick_study / "results/tables").glob("*.csv"):
+        with path.open(newline="") as handle:
+            for row in csv.reader(handle):
+                for cell in row:
+                    try:
+                        values.add(float(cell))
+                    except ValueError:
+                        pass
+    for path in (quick_study / "results/sims").rglob("summary.json"):
+        _leaves(json.loads(path.read_text()), values)
+    captions = _rendered_captions(quick_study / QUICK_REPORT)
+    assert len(captions) >= 15
+    unexplained = {}
+    for prose, where in captions.items():
+        for m in _NUMBER.finditer(prose):
+            tok = m.group(0)
+            if tok in ALLOWED or float(tok) in values or (
+                    float(tok) == int(float(tok)) and abs(float(tok)) <= 20):
+                continue
+            unexplained.setdefault(tok, where)
+    assert not unexplained, unexplained
