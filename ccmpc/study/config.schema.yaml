@@ -225,7 +225,7 @@ properties:
       plan_constraints: {type: string, enum: [absolute, relative], default: relative,
                          description: "later contraction constraints relative to d_1(x_k, x*)^2 (the solver's tolerance is relative: sound near the target), or in energy units"}
       nlp_solver: {type: string, enum: [auto, ipopt, sqpmethod], default: auto,
-                   description: "the general NLP solver of cold steps (first step, a new target, relaxed or failed steps) and of warm steps that the Newton step does not verify: sqpmethod (CasADi's exact-Hessian SQP with its qrqp QP solver, a few ms on these small NLPs), with IPOPT where it fails; ipopt alone; or auto, the SQP for NLPs of at most 100 variables plus constraints (the multi-timescale MPCs), IPOPT above (a long single-timescale horizon)"}
+                   description: "the general NLP solver of cold steps (first step, a new target, relaxed or failed steps) and of warm steps that the Newton step does not verify: sqpmethod (CasADi's exact-Hessian SQP with its qrqp QP solver), with IPOPT where it fails; ipopt alone; or auto, the SQP for NLPs of at most 100 variables plus constraints (the multi-timescale MPCs), IPOPT above (a long single-timescale horizon)"}
       newton: {type: boolean, default: true,
                description: "warm steps: Newton on the KKT system with the previous active set, verified, else IPOPT (ccmpc.control.kkt)"}
       formulation:
