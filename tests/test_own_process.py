@@ -1,10 +1,11 @@
 """A user's process from its equations, through real Snakemake.
 
 config/processes/oscillator.py (rhs_drift and B_c only) named by ``plant.module`` in
-config/oscillator_quick.yaml, in a scratch copy of the workflow: stages 1-3 and the tables run
-once; the rest are dry runs over that study: edits of the module rerun exactly the jobs that build
-the process (and what follows), bad ``plant.module`` values stop with one config-error line, and a
-process offered by an installed distribution's entry point (group ``ccmpc.processes``) is found.
+config/oscillator_quick.yaml, in a scratch copy of the workflow: the whole pipeline and its
+report run once; the rest are dry runs over that study (of the tables' target): edits of the
+module rerun exactly the jobs that build the process (and what follows), bad ``plant.module``
+values stop with one config-error line, and a process offered by an installed distribution's
+entry point (group ``ccmpc.processes``) is found.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ CONFIG = "config/oscillator_quick.yaml"
 MODULE = "config/processes/oscillator.py"
 STUDY = "studies/oscillator_quick"
 TARGET = "results/tables/process.html"
-"""tabulate's output: stages 1-3 and the tables, not the figures (kept out for time)."""
+"""tabulate's output, the dry runs' target: stages 1-3 and the tables."""
 
 PROCESS_JOBS = {"synthesise_metric": 2, "verify_metric": 2, "simulate_closed_loop": 2}
 """The jobs that build the process for TARGET: two metrics (tau 0.05, 0.25), main and the sweep
@@ -73,10 +74,11 @@ def _counts(jobs) -> dict[str, int]:
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory) -> Path:
-    """The scratch checkout after ``snakemake --cores 2 TARGET --configfile CONFIG``."""
+    """The scratch checkout after ``snakemake --cores 2 --configfile CONFIG`` and its report."""
     work = copy_workflow(tmp_path_factory.mktemp("own") / "work")
-    proc = run_snakemake(work, "--cores", "2", TARGET, "--configfile", CONFIG, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-4000:]
+    for extra in ((), ("--report", "reports/report.html")):
+        proc = run_snakemake(work, "--cores", "2", "--configfile", CONFIG, *extra, timeout=900)
+        assert proc.returncode == 0, proc.stderr[-4000:]
     return work
 
 
@@ -120,6 +122,12 @@ def test_the_oscillator_runs_from_its_equations(study):
     by_hand = bool(np.all(np.abs(x - ref) <= 0.01 * scale))
     assert by_hand and summary["all_targets_within_1pct"] is True
     assert [i["within_1pct_at_end"] for i in summary["iae_per_target"]] == [True, True]
+    # and the rest of the pipeline: the figures, the recording, the report
+    for fig in ("simulation", "distance", "sweep_heatmaps"):
+        assert (res / f"figures/{fig}.png").read_bytes()[:4] == b"\x89PNG", fig
+    assert (res / "sims/main/trajectory.rrd").stat().st_size > 0
+    report = (study / STUDY / "reports/report.html").read_text(errors="replace")
+    assert "a lightly damped oscillator with a hardening spring" in report
 
 
 def _edited(path: Path, old: str, new: str) -> str:
