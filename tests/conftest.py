@@ -32,6 +32,12 @@ def _private_dir(path: Path) -> Path:
     return path
 
 
+# One BLAS thread per process, before NumPy is imported (the workers and the Snakemake runs
+# inherit it): two workers, each starting Snakemake jobs two at a time on two cores, would
+# otherwise each spawn a BLAS thread per core and contend for the same cores.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 # before anything imports ccmpc.codegen; the workers and the Snakemake runs inherit it
 if not os.environ.get("CCMPC_CACHE_DIR"):
     os.environ["CCMPC_CACHE_DIR"] = str(_private_dir(ROOT / ".cache" / "test-codegen"))
