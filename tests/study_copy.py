@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
@@ -52,6 +53,17 @@ def seeded_copy(study: Path, work: Path, redo: str = REDONE_METRIC) -> Path:
     for path in removed:
         path.unlink()
     return work
+
+
+def dry_run_jobs(stdout: str) -> list[tuple[str, str, str]]:
+    """``(rule, first output, reason)`` of each job a ``snakemake -n`` printed, in its order."""
+    jobs = []
+    for block in re.split(r"^(?:local)?rule ", stdout, flags=re.M)[1:]:
+        rule = block.split(":", 1)[0]
+        output = re.search(r"^    output: ([^,\n]+)", block, flags=re.M)
+        reason = re.search(r"^    reason: (.*)$", block, flags=re.M)
+        jobs.append((rule, output[1] if output else "", reason[1] if reason else ""))
+    return jobs
 
 
 def run_snakemake(work: Path, *args: str, timeout: float = 1500,

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from study_copy import copy_workflow, run_snakemake
+from study_copy import copy_workflow, dry_run_jobs, run_snakemake
 
 from ccmpc.study import provenance
 
@@ -43,13 +43,7 @@ def _dry_run(work: Path, *args: str, env: dict | None = None) -> list[tuple[str,
     proc = run_snakemake(work, "-n", "--cores", "1", TARGET, "--configfile", CONFIG, *args,
                          env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    jobs = []
-    for block in re.split(r"^(?:local)?rule ", proc.stdout, flags=re.M)[1:]:
-        rule = block.split(":", 1)[0]
-        output = re.search(r"^    output: ([^,\n]+)", block, flags=re.M)
-        reason = re.search(r"^    reason: (.*)$", block, flags=re.M)
-        jobs.append((rule, output[1] if output else "", reason[1] if reason else ""))
-    return jobs
+    return dry_run_jobs(proc.stdout)
 
 
 PROCESS_OUTPUTS = ("results/metrics/", "results/verification/", "results/sims/")

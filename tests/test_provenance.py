@@ -8,7 +8,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from study_copy import QUICK, copy_workflow, run_snakemake
+from study_copy import QUICK, copy_workflow, dry_run_jobs, run_snakemake
 
 from ccmpc.study import provenance
 
@@ -113,13 +113,7 @@ def _dry_run(work: Path, env: dict, *args: str) -> list[tuple[str, str, str]]:
     """``(rule, first output, reason)`` of each job a `snakemake -n` lists."""
     proc = run_snakemake(work, "-n", "--cores", "1", *args, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    jobs = []
-    for block in re.split(r"^(?:local)?rule ", proc.stdout, flags=re.M)[1:]:
-        rule = block.split(":", 1)[0]
-        output = re.search(r"^    output: ([^,\n]+)", block, flags=re.M)
-        reason = re.search(r"^    reason: (.*)$", block, flags=re.M)
-        jobs.append((rule, output[1] if output else "", reason[1] if reason else ""))
-    return jobs
+    return dry_run_jobs(proc.stdout)
 
 
 def _code_changed(jobs) -> dict[str, int]:
