@@ -32,20 +32,25 @@ def copy_workflow(work: Path) -> Path:
     return work
 
 
-REDONE_METRIC = "tau20_beta0.3"
-"""The quick study's metric a :func:`seeded_copy` synthesises and verifies again."""
+REDONE_METRIC = "tau1_beta0.35"
+"""The quick study's metric a :func:`seeded_copy` synthesises and verifies again: the margin
+metric of ``robust-exact_margin``, the one closed loop that uses it (a certified metric, a
+closed loop with the model-error margin)."""
 
 
-def seeded_copy(study: Path, work: Path, redo: str = REDONE_METRIC) -> Path:
-    """A copy of a finished study (``quick_study``) that keeps its stage-1 and stage-2
-    artifacts with Snakemake's records of them, less the metric ``redo`` and its verification;
-    every closed loop, table, figure and the report removed. Snakemake run in the copy
-    synthesises and verifies ``redo`` and runs stages 3 and 4 again: the cluster and the
-    interrupted runs repeat each kind of job without repeating the whole study's SOS and
-    sampling work (about a third of its time)."""
+def seeded_copy(study: Path, work: Path, redo: str = REDONE_METRIC,
+                drop: tuple[str, ...] = ()) -> Path:
+    """A copy of a finished study (``quick_study``) with Snakemake's records of it, less the
+    metric ``redo`` and its verification, the closed-loop runs ``drop`` (their
+    ``results/sims/`` folders), every table, figure and the report. Snakemake run in the copy
+    synthesises and verifies ``redo``, runs the closed loops that use it (their input is new)
+    and those dropped, and every table and figure: one job of each rule's kind, without
+    repeating the whole study's SOS, sampling and closed-loop work."""
     shutil.copytree(study, work, symlinks=True)
-    for folder in ("results/sims", "results/tables", "results/figures", "reports"):
-        shutil.rmtree(work / folder, ignore_errors=True)
+    runs = [work / "results/sims" / run for run in drop]
+    assert all((run / "summary.json").is_file() for run in runs), drop
+    for folder in (work / "results/tables", work / "results/figures", work / "reports", *runs):
+        shutil.rmtree(folder, ignore_errors=True)
     (work / "reports").mkdir()
     removed = [work / f"results/metrics/{redo}.json",
                *sorted((work / "results/verification").glob(f"{redo}[._]*"))]
@@ -53,6 +58,16 @@ def seeded_copy(study: Path, work: Path, redo: str = REDONE_METRIC) -> Path:
     for path in removed:
         path.unlink()
     return work
+
+
+def planned_jobs(work: Path, *args: str) -> dict[str, int]:
+    """``{rule: jobs}`` that ``snakemake -n`` plans in ``work`` (the ``all`` job included)."""
+    proc = run_snakemake(work, "-n", "--cores", "2", *args, timeout=300)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    counts: dict[str, int] = {}
+    for rule, _, _ in dry_run_jobs(proc.stdout):
+        counts[rule] = counts.get(rule, 0) + 1
+    return counts
 
 
 def dry_run_jobs(stdout: str) -> list[tuple[str, str, str]]:

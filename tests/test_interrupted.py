@@ -1,8 +1,9 @@
 """Interrupted runs: config/quick.yaml killed part-way twice and resumed with the README's
 commands ends with the tables of an uninterrupted run (tests/conftest.py's ``quick_study``).
-The run starts from that study's stage-1 and stage-2 artifacts less one metric and its
-verification (tests/study_copy.py ``seeded_copy``): it synthesises and verifies that one and
-runs every closed loop, table and figure.
+The run starts from a copy of that study less one metric and its verification, three closed
+loops, the tables and figures (tests/study_copy.py ``seeded_copy``): it synthesises and verifies
+that metric, runs four closed loops (three dropped, one using the new metric) and every table
+and figure, so that each kill can land in every stage.
 
 1. Ctrl-C: SIGINT to the whole process group (what a terminal sends), part-way. Snakemake
    stops its jobs and releases its lock.
@@ -32,11 +33,14 @@ from pathlib import Path
 import pandas as pd
 import psutil
 import pytest
-from study_copy import QUICK, SNAKEMAKE, assert_same_tables, run_snakemake, seeded_copy
+from study_copy import (QUICK, SNAKEMAKE, assert_same_tables, planned_jobs, run_snakemake,
+                        seeded_copy)
 
 pytestmark = pytest.mark.e2e
 
 COMMAND = [SNAKEMAKE, "--cores", "2", *QUICK]  # the README's run and resume command
+# closed loops run again besides the one of the redone metric: jobs to interrupt in stage 3
+DROPPED = ("main", "baseline-single_timescale", "baseline-short_horizon")
 
 
 def _default_sigint() -> None:
@@ -127,9 +131,8 @@ def _simulations_pending(log_text: str) -> bool:
 
 
 def test_killed_twice_and_resumed_equals_an_uninterrupted_run(quick_study, tmp_path):
-    work = seeded_copy(quick_study, tmp_path / "study")
-    kept = sum(1 for p in (work / "results/metrics").glob("*.json")) + sum(
-        1 for p in (work / "results/verification").glob("*.json"))  # jobs not to run again
+    work = seeded_copy(quick_study, tmp_path / "study", drop=DROPPED)
+    total = sum(planned_jobs(work, *QUICK).values())  # what an uninterrupted run would run
 
     first = _start(work, tmp_path / "run1.log")
     done1, _ = _kill_part_way(first, work, tmp_path / "run1.log", signal.SIGINT)
@@ -157,12 +160,9 @@ def test_killed_twice_and_resumed_equals_an_uninterrupted_run(quick_study, tmp_p
     # logged as finished in either run is not run again (one whose end the kill cut from the
     # log, its outputs complete, is neither: a loaded machine makes that race likelier)
     finished = len(re.findall(r"^Finished jobid: ", resumed.stdout + resumed.stderr, re.M))
-    reference_log = sorted((quick_study / ".snakemake/log").glob("*.snakemake.log"))[0]
-    reference_jobs = len(re.findall(r"^Finished jobid: ", reference_log.read_text(),
-                                    re.M)) - kept
     assert finished == int(planned.group(1)) >= 1
-    assert done1 + done2 < reference_jobs and done1 + done2 + finished <= reference_jobs
-    assert done1 + done2 + finished >= reference_jobs - 2  # at most the two kills' races
+    assert done1 + done2 < total and done1 + done2 + finished <= total
+    assert done1 + done2 + finished >= total - 2  # at most the two kills' races
 
     # no partial artifact survived: no temporary file of the atomic writers, the same files
     # as the uninterrupted run, every one readable, and the same tables

@@ -3,9 +3,11 @@ snakemake-executor-plugin-slurm and profiles/slurm, unchanged but for a 1 s poll
 every job of a non-local rule is a SLURM job (its id in Snakemake's log, and ``squeue -t all``
 lists it as COMPLETED), the local rules ran in Snakemake's own process, and the tables equal the
 local run's (tests/conftest.py's ``quick_study``), timing columns excepted. The run starts from
-that study's stage-1 and stage-2 artifacts less one metric and its verification
-(tests/study_copy.py ``seeded_copy``): one job of each rule's kind, every closed loop, table and
-figure run on the cluster.
+a copy of that study less one metric and its verification, its tables and figures
+(tests/study_copy.py ``seeded_copy``): one job of each non-local rule's kind (the synthesis and
+verification of that metric, the closed loop that uses it with the model-error margin, the
+sweep-runs figure) runs on the cluster, every local rule's in Snakemake's process. Every
+closed loop of the study through SLURM would repeat the same submission path many times over.
 
 Needs root and apt-get (the packages are installed when missing); otherwise skipped, and with
 ``CI=true`` failed (tests/prerequisites.py).
@@ -73,7 +75,7 @@ def test_quick_study_on_slurm(cluster, quick_study, tmp_path):
                  re.findall(r"^Job (\d+) has been submitted with SLURM jobid (\d+)", log, re.M)}
     assert jobs and {jobs[j] for j in local} == LOCAL_RULES
     assert set(submitted) == set(jobs) - local  # every other job went through sbatch
-    assert {jobs[j] for j in submitted} == CLUSTER_RULES
+    assert sorted(jobs[j] for j in submitted) == sorted(CLUSTER_RULES)  # one of each
     assert len(set(submitted.values())) == len(submitted)
     # slurmctld knows each of them as finished (squeue: no accounting database needed)
     states = dict(line.split("|")[::2] for line in cluster.squeue_all().splitlines())

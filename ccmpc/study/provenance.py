@@ -42,11 +42,25 @@ def module_file(module: str, root: Path = _ROOT) -> Path | None:
     return None
 
 
+_BLOCKS = ("body", "orelse", "finalbody", "handlers", "cases")
+
+
+def _statements(tree: ast.AST):
+    """Every statement of a parsed file, nested ones (in functions, classes, branches, ``try``,
+    ``with``, ``match``) included: imports are statements, so expressions need no visit."""
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        yield node
+        for field in _BLOCKS:
+            todo.extend(getattr(node, field, ()))
+
+
 def _imported(tree: ast.AST, module: str, is_package: bool) -> set[str]:
     """The module names one parsed file imports (candidates; not all of them exist)."""
     package = module if is_package else module.rpartition(".")[0]
     out: set[str] = set()
-    for node in ast.walk(tree):
+    for node in _statements(tree):
         if isinstance(node, ast.Import):
             out.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -58,6 +72,22 @@ def _imported(tree: ast.AST, module: str, is_package: bool) -> set[str]:
             out.add(base)
             out.update(f"{base}.{alias.name}" for alias in node.names)  # submodules imported
     return out
+
+
+_PARSED: dict[tuple[str, bool, bytes], frozenset[str]] = {}
+"""The ``ccmpc`` imports of each file's content, parsed once per process (a Snakefile hashes
+several scripts that share most of their modules)."""
+
+
+def _imports_of(path: Path, module: str) -> frozenset[str]:
+    is_package = path.name == "__init__.py"
+    source = path.read_bytes()
+    key = (module, is_package, source)
+    if key not in _PARSED:
+        tree = ast.parse(source, filename=str(path))
+        _PARSED[key] = frozenset(m for m in _imported(tree, module, is_package)
+                                 if m.split(".")[0] == PACKAGE)
+    return _PARSED[key]
 
 
 def _parents(module: str) -> list[str]:
@@ -75,10 +105,8 @@ def _closure(start: tuple[str, ...], root: Path) -> tuple[str, ...]:
         if name in seen or path is None:
             continue
         seen.add(name)
-        tree = ast.parse(path.read_bytes(), filename=str(path))
-        for imported in _imported(tree, name, path.name == "__init__.py"):
-            if imported.split(".")[0] == PACKAGE:
-                todo.extend(_parents(imported))
+        for imported in _imports_of(path, name):
+            todo.extend(_parents(imported))
     return tuple(sorted(seen))
 
 
