@@ -150,29 +150,36 @@ def _script_of(rule: str) -> str:
 
 
 @pytest.mark.e2e
-@pytest.mark.parametrize("module", ["ccmpc.control.mpc", "ccmpc.report.tables",
-                                    "ccmpc.synthesis.dccm"])
-def test_editing_a_module_reruns_the_jobs_whose_code_uses_it(quick_study, tmp_path, module):
-    """Over the finished quick study: a module edited, every job whose script imports it reruns,
-    and only such jobs for changed params; the MPC reruns every simulation, not one synthesis."""
+def test_editing_a_module_reruns_the_jobs_whose_code_uses_it(quick_study, tmp_path):
+    """Over the finished quick study, one module edited at a time (and restored): every job
+    whose script imports it reruns, and only such jobs for changed params; the MPC reruns
+    every simulation, not one synthesis; the SOS program's assembly every synthesis."""
     work = tmp_path / "work"
     pkg, env = _scratch(work, tmp_path, quick_study)
     assert _dry_run(work, env, *QUICK) == []
     summary = json.loads((work / "results/sims/main/summary.json").read_text())
     assert summary["code"] == provenance.script_hash(SCRIPTS / "simulate_closed_loop.py",
                                                      root=pkg)
-    _edit(pkg, module)
-    jobs = _dry_run(work, env, *QUICK)
-    listed = {rule for rule, _, _ in jobs} - {"all"}
-    changed = _code_changed(jobs)  # the others rerun after their inputs (not asked for params)
     rules = {rule for rule, _, _ in _dry_run(work, env, "--forceall", *QUICK)} - {"all"}
-    using = {rule for rule in rules
-             if module in provenance.modules_of(SCRIPTS / f"{_script_of(rule)}.py", root=pkg)}
-    assert using <= listed and set(changed) <= using and changed
-    if module == "ccmpc.control.mpc":
-        runs = len(list((work / "results/sims").glob("**/summary.json")))
-        assert changed["simulate_closed_loop"] == runs
-        assert "synthesise_metric" not in listed
-    if module == "ccmpc.synthesis.dccm":
-        metrics = len(list((work / "results/metrics").glob("*.json")))
-        assert changed == {"synthesise_metric": metrics}
+    for module in ("ccmpc.control.mpc", "ccmpc.report.tables", "ccmpc.synthesis.dccm"):
+        path = pkg.joinpath(*module.split(".")[1:]).with_suffix(".py")
+        original = path.read_text()
+        _edit(pkg, module)
+        try:
+            jobs = _dry_run(work, env, *QUICK)
+        finally:
+            path.write_text(original)  # the recorded code again: nothing to do after it
+        listed = {rule for rule, _, _ in jobs} - {"all"}
+        changed = _code_changed(jobs)  # the others rerun after their inputs (not for params)
+        using = {rule for rule in rules
+                 if module in provenance.modules_of(SCRIPTS / f"{_script_of(rule)}.py",
+                                                    root=pkg)}
+        assert using <= listed and set(changed) <= using and changed, module
+        if module == "ccmpc.control.mpc":
+            runs = len(list((work / "results/sims").glob("**/summary.json")))
+            assert changed["simulate_closed_loop"] == runs
+            assert "synthesise_metric" not in listed
+        if module == "ccmpc.synthesis.dccm":
+            metrics = len(list((work / "results/metrics").glob("*.json")))
+            assert changed == {"synthesise_metric": metrics}
+    assert _dry_run(work, env, *QUICK) == []
