@@ -56,6 +56,31 @@ def pytest_runtest_makereport(item, call):
     return report
 
 
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """With ``CCMPC_TEST_CPU=<file>``, one JSON line per test: its wall time and the CPU time of
+    this process and its waited-for children (Snakemake runs, their jobs; SLURM jobs run under
+    slurmd and are not counted), set-up and tear-down included: what the suite spends where."""
+    log = os.environ.get("CCMPC_TEST_CPU")
+    if not log:
+        return (yield)
+    import json
+    import resource
+    import time
+
+    def cpu() -> float:
+        return sum(r.ru_utime + r.ru_stime for r in (
+            resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)))
+
+    t0, c0 = time.monotonic(), cpu()
+    try:
+        return (yield)
+    finally:
+        with open(log, "a") as out:
+            out.write(json.dumps({"test": item.nodeid, "wall": time.monotonic() - t0,
+                                  "cpu": cpu() - c0}) + "\n")
+
+
 QUICK_REPORT = "reports/report.html"
 """The quick study's report, relative to its directory (built by :func:`quick_study`)."""
 
