@@ -19,9 +19,11 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	@touch $(STAMP)
 
+# after the report, a check that every number of its captions is the study's (its config,
+# tables or run summaries): ccmpc/report/captions.py
 study: $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG)
-	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report $(REPORT)
+	$(MAKE) report
 
 # the second process, the exothermic CSTR (writes everything under studies/cstr/)
 study-cstr:
@@ -46,6 +48,7 @@ studies: study study-cstr study-quadtank study-oscillator study-heated-body
 
 report: $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG) --report $(REPORT)
+	$(BIN)/python -m ccmpc.report.captions --configfile $(CONFIG) --report $(REPORT)
 
 # two pytest-xdist workers, one test file each at a time, the slowest files first
 # (tests/conftest.py); PYTEST_WORKERS=0 runs the suite in one process

@@ -12,46 +12,21 @@ config, tables or run summaries.
 
 from __future__ import annotations
 
-import csv
-import html
-import json
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
-import yaml
+
+from ccmpc.report import captions
+from ccmpc.report.captions import ALLOWED
+from ccmpc.study import config as cc
 
 ROOT = Path(__file__).resolve().parent.parent
 QUICK_REPORT = "reports/report.html"  # the quick study's report (tests/conftest.py)
 CAPTIONS = sorted((ROOT / "workflow/report").glob("*.rst"))
-
-ALLOWED = {
-    # the paper's Table I (McCloy, Wei & Bao), quoted as the paper's
-    "0.425", "3.106", "7.3", "31",
-    # constants of formulas and definitions: the 95th percentile, "0.01 is 1 % more", 1e-3 ...
-    "95", "0.01",
-    # an address in a command line
-    "127.0.0.1",
-    # the code's own constants, checked against it below: the pinned viewer, the plan check's
-    # re-solve threshold
-    "0.41.0", "1e-4",
-}
-"""Numbers a caption may write itself: none of them is a measurement of a run."""
-
-_JINJA = re.compile(r"\{\{.*?\}\}|\{%.*?%\}|\{#.*?#\}", re.S)
-_NUMBER = re.compile(r"(?<![\w.^])(?:\d+\.\d+(?:\.\d+)*|\d+(?:e-?\d+)?)(?![\w.])")
-
-
-def _numbers(text: str) -> set[str]:
-    """Decimals, and integers above 20, written in the caption's own text (Jinja removed;
-    small integers are counts and exponents of formulas: ``|u|^2``, ``x1``, "1 %")."""
-    prose = _JINJA.sub(" ", text)
-    found = set()
-    for m in _NUMBER.finditer(prose):
-        tok = m.group(0)
-        if "." in tok or "e" in tok or int(tok) > 20:
-            found.add(tok)
-    return found
+_numbers = captions.caption_numbers
 
 
 def test_the_captions_are_found():
@@ -70,7 +45,7 @@ def test_a_caption_does_not_branch_on_the_process(caption):
     """No ``lab["model"] == ...`` and no process's registered name in a Jinja expression."""
     text = caption.read_text(encoding="utf-8")
     assert not re.search(r"""\[["']model["']\]\s*(==|!=|in\b)""", text), caption.name
-    jinja = " ".join(_JINJA.findall(text))
+    jinja = " ".join(captions.JINJA.findall(text))
     for name in ("coupled_tanks", "cstr", "quadtank", "oscillator", "heated_body"):
         assert f'"{name}"' not in jinja and f"'{name}'" not in jinja, (caption.name, name)
 
@@ -95,55 +70,26 @@ def test_the_check_catches_the_numbers_it_is_for():
     assert _numbers("{{ lab['iae_unit'] }} over {{ 1183.67 }} and u^2 of x1 in 1 %") == set()
 
 
-def _leaves(obj, out: set[float]) -> set[float]:
-    if isinstance(obj, dict):
-        for v in obj.values():
-            _leaves(v, out)
-    elif isinstance(obj, list):
-        for v in obj:
-            _leaves(v, out)
-    elif isinstance(obj, (int, float)) and not isinstance(obj, bool):
-        out.add(float(obj))
-    return out
-
-
-def _rendered_captions(report: Path) -> dict[str, str]:
-    """``{caption prose: first file it describes}`` from a Snakemake report's ``results``."""
-    text = report.read_text(encoding="utf-8")
-    start = text.index("var results = {") + len("var results = ")
-    results, _ = json.JSONDecoder().raw_decode(text[start:])
-    out: dict[str, str] = {}
-    for path, rec in sorted(results.items()):
-        cap = rec.get("caption") or ""
-        cap = re.sub(r"<table.*?</table>", " ", cap, flags=re.S)  # the tables: data
-        cap = re.sub(r'<div class="ccmpc-[^"]*".*?</div>', " ", cap, flags=re.S)  # data notes
-        out.setdefault(html.unescape(re.sub(r"<[^>]+>", " ", cap)), path)
-    return out
-
-
 @pytest.mark.e2e
 def test_every_number_of_the_rendered_captions_is_the_studys(quick_study):
-    """The quick study's report: each number in a caption's prose is in its config, tables or
-    summaries (or :data:`ALLOWED`; integers up to 20 are counts of the formulas)."""
-    values = _leaves(yaml.safe_load((quick_study / "config/quick.yaml").read_text()), set())
-    for path in (quick_study / "results/tables").glob("*.csv"):
-        with path.open(newline="") as handle:
-            for row in csv.reader(handle):
-                for cell in row:
-                    try:
-                        values.add(float(cell))
-                    except ValueError:
-                        pass
-    for path in (quick_study / "results/sims").rglob("summary.json"):
-        _leaves(json.loads(path.read_text()), values)
-    captions = _rendered_captions(quick_study / QUICK_REPORT)
-    assert len(captions) >= 15
-    unexplained = {}
-    for prose, where in captions.items():
-        for m in _NUMBER.finditer(prose):
-            tok = m.group(0)
-            if tok in ALLOWED or float(tok) in values or (
-                    float(tok) == int(float(tok)) and abs(float(tok)) <= 20):
-                continue
-            unexplained.setdefault(tok, where)
-    assert not unexplained, unexplained
+    """The quick study's report: each number in a caption's prose is in its validated config,
+    tables or summaries (or :data:`ALLOWED`; integers up to 20 are counts of the formulas), by
+    the check ``make study`` runs (``python -m ccmpc.report.captions``)."""
+    found = captions.rendered_captions(quick_study / QUICK_REPORT)
+    assert len(found) >= 15
+    cfg = cc.load(quick_study / "config/quick.yaml")
+    assert captions.unexplained_numbers(found, captions.study_values(cfg, quick_study)) == {}
+    proc = subprocess.run([sys.executable, "-m", "ccmpc.report.captions", "--configfile",
+                           "config/quick.yaml"], cwd=quick_study, capture_output=True, text=True)
+    assert proc.returncode == 0 and "is the study's" in proc.stdout, proc.stderr
+
+
+def test_the_rendered_check_names_a_number_of_no_run(tmp_path):
+    """A caption writing a number that is no value of the study is named, with its result; the
+    same number in a table is accepted, as are the allowed constants and small counts."""
+    prose = {"failed 3 steps, at t = 80 and 81 s, IAE 1183.56 cm s (0.425 s in the paper)":
+             "results/tables/baselines.csv"}
+    assert captions.unexplained_numbers(prose, {80.0}) == {
+        "81": "results/tables/baselines.csv", "1183.56": "results/tables/baselines.csv"}
+    assert captions.unexplained_numbers(prose, {80.0, 81.0, 1183.56}) == {}
+    assert captions.unexplained_numbers({"viewer 0.41.0, 1.2.3": "x"}, set()) == {"1.2.3": "x"}

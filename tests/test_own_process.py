@@ -22,6 +22,8 @@ import pytest
 import yaml
 from study_copy import copy_workflow, dry_run_jobs, run_snakemake
 
+from ccmpc.report import captions
+from ccmpc.study import config as cc
 from ccmpc.study import provenance
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -122,6 +124,10 @@ def test_the_oscillator_runs_from_its_equations(study):
     assert (res / "sims/main/trajectory.rrd").stat().st_size > 0
     report = (study / STUDY / "reports/report.html").read_text(errors="replace")
     assert "a lightly damped oscillator with a hardening spring" in report
+    # every number of its captions is the study's (the check `make study` runs)
+    found = captions.rendered_captions(study / STUDY / "reports/report.html")
+    assert found and captions.unexplained_numbers(
+        found, captions.study_values(cc.load(study / CONFIG), study / STUDY)) == {}
 
 
 def _edited(path: Path, old: str, new: str) -> str:

@@ -19,6 +19,9 @@ import pytest
 import yaml
 from study_copy import SNAKEMAKE, copy_workflow, run_snakemake
 
+from ccmpc.report import captions
+from ccmpc.study import config as cc
+
 ROOT = Path(__file__).resolve().parent.parent
 PAGE = ROOT / "docs/own_process.md"
 
@@ -96,3 +99,7 @@ def test_one_state_through_every_stage(tutorial):
         assert (res / f"figures/{fig}.png").stat().st_size > 0, fig
     report = (study / "reports/report.html").read_text(errors="replace")
     assert "a radiatively cooled heated body" in report
+    found = captions.rendered_captions(study / "reports/report.html")  # as `make study` checks
+    assert found and captions.unexplained_numbers(
+        found, captions.study_values(cc.load(study.parent.parent / "config/heated_body_quick.yaml"),
+                                     study)) == {}
