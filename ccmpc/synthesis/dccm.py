@@ -487,72 +487,69 @@ def synthesise(
     box = _check_inputs(process, tau, beta, region)
     check_grid_size(s.check_grid, int(process.n))
     tau, beta = float(tau), float(beta)
-    lo, hi = box[:, 0], box[:, 1]
     route = process.sos_route(tau, box)
     route_check = check_route(process, route, tau, box)  # one ValueError line if it disagrees
-    n, m = int(process.n), int(process.m)
-    ws = list(route.w_states)
     t0 = time.perf_counter()
+    attempts = _degree_attempts(route, int(process.n), int(process.m), beta, box, s)
+    wall = time.perf_counter() - t0
+    config = {
+        "plant": dict(plant) if plant is not None else None,
+        "region": {"x": box.tolist()},
+        "bounds": dict(bounds) if bounds is not None else None,
+        "synthesis": dict(synthesis or {}),
+        "synthesis_effective": asdict(s),
+    }
+    doc = _artifact(process, route, route_check, (tau, beta), box, s, attempts, wall, config)
+    if attempts[-1].final.theta is not None:
+        _add_bounds_and_samples(doc, process, route, attempts[-1], box, s, bounds)
+    return doc
+
+
+def _degree_attempts(route: SOSRoute, n: int, m: int, beta: float, box: np.ndarray,
+                     s: SynthesisSettings) -> list[_Attempt]:
+    """One :func:`_attempt` per ``(W_degree, L_degree)``, the configured ones first, then
+    ``fallback_degrees`` in order, until one certifies; every attempt made."""
     attempts = []
     for wd, ld in [(s.W_degree, s.L_degree), *map(tuple, s.fallback_degrees)]:
         sk = replace(s, W_degree=int(wd), L_degree=int(ld))
-        att = _attempt(route, n, m, beta, lo, hi, sk)
+        att = _attempt(route, n, m, beta, box[:, 0], box[:, 1], sk)
         attempts.append(att)
         if att.final.certified:
             break
-    att = attempts[-1]
-    s_used = att.settings
-    final, pg, optimised, phases = att.final, att.pg, att.optimised, att.phases
-    build_time = att.build_time
-    wall = time.perf_counter() - t0
-    status, reason = att.status, att.reason
-    if len(attempts) > 1:
-        tried = "; ".join(
-            f"W_degree {a.settings.W_degree}, L_degree {a.settings.L_degree}: {a.status}"
-            for a in attempts
-        )
-        reason = f"{reason} [degrees tried: {tried}]"
+    return attempts
 
-    W_terms = L_terms = None
-    margin = {
-        "imposed": s.margin,
-        "certified": None,
-        "sampled_min_eig_Omega": None,
-        "sampled_argmin_x": None,
-        "sampled_on": f"{s.check_grid}^{n} grid of the region (Euler model)",
-        "note": "Omega >= r I imposed exactly on the region through T (Omega - r I) T; "
-        "certified = r - slack(lmi) / min(a, b)^2 from the certificate's numerical error",
-    }
-    m_info: dict[str, Any] = {}
-    objective = {"name": s.objective, "value": None, "optimised": optimised}
-    if final.theta is not None:
-        th = final.theta
-        W_terms, L_terms = _extract(pg, th, s_used)
-        margin["certified"] = (s.margin - final.slack.get("lmi", math.inf)
-                               / float(route.congruence_min_sq))
-    names = [v.name for v in getattr(process, "states", ())] or [f"x{i + 1}" for i in range(n)]
+
+def _state_names(process: Any, n: int) -> list[str]:
+    return [v.name for v in getattr(process, "states", ())] or [f"x{i + 1}" for i in range(n)]
+
+
+def _artifact(process: Any, route: SOSRoute, route_check: dict, rate: tuple[float, float],
+              box: np.ndarray, s: SynthesisSettings, attempts: list[_Attempt], wall: float,
+              config: dict) -> dict:
+    """The metric artifact of the last attempt, before its bounds of ``M`` and its sampled
+    checks (:func:`_add_bounds_and_samples`)."""
+    att = attempts[-1]
+    s_used, final, pg = att.settings, att.final, att.pg
+    n, m = int(process.n), int(process.m)
+    tau, beta = rate
+    names = _state_names(process, n)
+    ws = list(route.w_states)
     w_names = ", ".join(names[i] for i in ws)
-    wnr = np.asarray(route.w_next_range, float).reshape(len(ws), 2)
-    doc = {
+    W_terms, L_terms = (None, None) if final.theta is None else _extract(pg, final.theta, s_used)
+    return {
         "schema_version": SCHEMA_VERSION,
         "kind": "ccmpc.metric",
         "tau": tau,
         "beta": beta,
-        "status": status,
-        "certified": status == "optimal",
-        "reason": reason,
+        "status": att.status,
+        "certified": att.status == "optimal",
+        "reason": _reason(attempts),
         "dimensions": {"n": n, "m": m},
         "model": route.model,
         "approximation": route.approximation,
         "route_check": route_check,
         "region": {"x": box.tolist()},
-        "coordinates": {
-            "W": f"W(x) = sum_k C_k prod_j w_j^k_j, w = ({w_names}) in plant coordinates",
-            "L": "z_i = (g_i(x_state) - center_i) / scale_i (L.coordinates): "
-            "L(x) = sum_a C_a z^a / den(z), den = L.denominator (1 if null)",
-            "M": "M(x) = W(x)^-1",
-            "K": "K(x) = L(x) W(x)^-1",
-        },
+        "coordinates": _coordinates(w_names),
         "degrees": {
             "W": s_used.W_degree,
             "L": s_used.L_degree,
@@ -568,135 +565,215 @@ def synthesise(
             "denominator": _denominator(pg, s),
             "terms": L_terms,
         },
-        "formulation": {
-            "lmi": "(tractable_con) with T = diag(a I, b I): T (Omega - r I) T SOS on the box "
-            "(Putinar, g_i = (z_i - lo_i)(hi_i - z_i)), matrix SOS via y^T P(z) y",
-            "W_bounds": f"W - w_lo I and w_hi I - W SOS on the region's box of ({w_names})",
-            "scaling": {
-                "z": {"center": pg.zscale.center.tolist(), "half_width": pg.zscale.half.tolist()},
-                "w_for_W": {
-                    "center": pg.xscale.center.tolist(),
-                    "half_width": pg.xscale.half.tolist(),
-                },
-            },
-            "w_next_range_over_region": wnr.tolist(),
-            "congruence_min_sq": float(route.congruence_min_sq),
-            "state_scale": (None if route.state_scale is None
-                            else [float(v) for v in route.state_scale]),
-            "w_lo": s.w_lo,
-            "basis": s.basis,
-            "u_free": f"W = W({w_names}) and these do not depend on u at x+, so (tractable_con) "
-            "is u-free",
-        },
-        "objective": objective,
-        "margin": margin,
+        "formulation": _formulation(pg, route, s, w_names),
+        "objective": {"name": s.objective, "value": None, "optimised": att.optimised},
+        "margin": _margin_record(s, n, final, route),
         "m_lo": None,
         "m_hi": None,
-        "m_bounds": m_info,
-        "solver": {
-            "name": final.solver,
-            "status": final.status,
-            "raw_status": final.raw_status,
-            "message": final.message,
-            "solve_time_s": float(sum(p["solve_time_s"] for p in phases)),
-            "solve_time_all_attempts_s": float(
-                sum(p["solve_time_s"] for a in attempts for p in a.phases)
-            ),
-            "build_time_s": build_time,
-            "wall_time_s": wall,
-            "iterations": int(sum(p["iterations"] or 0 for p in phases)),
-            "phases": phases,
-            "attempts": [
-                {
-                    "W_degree": a.settings.W_degree,
-                    "L_degree": a.settings.L_degree,
-                    "status": a.status,
-                    "wall_time_s": a.wall_time,
-                }
-                for a in attempts
-            ],
-        },
+        "m_bounds": {},
+        "solver": _solver_record(attempts, wall),
         "certificate": {
             "gram_min_eig": final.gram_min_eig,
             "equality_residual": final.equality_residual,
             "slack": final.slack,
         },
         "problem_size": final.size,
-        "config": {
-            "plant": dict(plant) if plant is not None else None,
-            "region": {"x": box.tolist()},
-            "bounds": dict(bounds) if bounds is not None else None,
-            "synthesis": dict(synthesis or {}),
-            "synthesis_effective": asdict(s),
-        },
+        "config": config,
         "created_by": f"ccmpc.synthesis.dccm.synthesise (ccmpc {__version__})",
     }
-    if final.theta is not None:
-        metric = Metric.from_dict({**doc, "m_lo": 1.0, "m_hi": 1.0})  # evaluator for checks
-        th = final.theta
-        w_hi = float(pg.w_hi.coefficients(th)[0])
-        lam_lo, lam_hi = _lambda_extremes(metric, box[ws], s.bounds_grid)
-        slack_lo, slack_hi = final.slack.get("W_lower"), final.slack.get("W_upper")
-        if lam_lo > 0:
-            doc["m_lo"], doc["m_hi"] = 1.0 / lam_hi, 1.0 / lam_lo
-        cert_lo = s.w_lo - slack_lo if slack_lo is not None else None
-        if route.state_scale is not None and cert_lo is not None:  # W = S Wt S
-            sc = np.asarray(route.state_scale, float) ** 2
-            cert_lo = cert_lo * float(sc.min())
-            w_hi = w_hi * float(sc.max())
-            slack_hi = None if slack_hi is None else slack_hi * float(sc.max())
-        m_info.update(
-            {
-                "method": f"extreme eigenvalues of W on the region's box of ({w_names}): grid of "
-                f"{s.bounds_grid} points (refined by bounded 1-D search for one variable); "
-                f"m_lo = 1 / max eig W, m_hi = 1 / min eig W",
-                "min_eig_W": lam_lo,
-                "max_eig_W": lam_hi,
-                "cond_W": lam_hi / lam_lo if lam_lo > 0 else None,
-                "certified_m_hi": 1.0 / cert_lo if cert_lo is not None and cert_lo > 0 else None,
-                "certified_m_lo": 1.0 / (w_hi + slack_hi) if slack_hi is not None else None,
-                "certified_cond_W": (w_hi + slack_hi) / cert_lo
-                if slack_hi is not None and cert_lo is not None and cert_lo > 0
-                else None,
-            }
+
+
+def _reason(attempts: list[_Attempt]) -> str:
+    """The last attempt's reason; after a degree retry, every attempt's degrees and status."""
+    reason = attempts[-1].reason
+    if len(attempts) > 1:
+        tried = "; ".join(
+            f"W_degree {a.settings.W_degree}, L_degree {a.settings.L_degree}: {a.status}"
+            for a in attempts
         )
-        spans = {"w_next_range_and_region": np.column_stack(
-            [np.minimum(lo[ws], wnr[:, 0]), np.maximum(hi[ws], wnr[:, 1])])}
-        if isinstance(bounds, Mapping) and "x" in bounds:
-            spans["bounds"] = np.asarray(bounds["x"], float)[ws]
-        for key, span in spans.items():
-            e_lo, e_hi = _lambda_extremes(metric, span, s.bounds_grid)
-            m_info[f"W_eig_on_{key}"] = {"interval": span.tolist(), "min": e_lo, "max": e_hi}
-        objective["value"] = float((pg.w_hi if pg.t is None else pg.t).coefficients(th)[0])
-        if s.objective == "condition_number":
-            objective["meaning"] = (
-                "w_hi: w_lo I <= W <= w_hi I on the region, cond W <= w_hi/w_lo"
-                if route.state_scale is None else
-                "w_hi: w_lo I <= S^-1 W S^-1 <= w_hi I on the region (S = state_scale)"
-            )
-        else:
-            objective["meaning"] = (
-                "t: L W^-1 L^T <= t on the region, i.e. |K dx|^2 <= t dx^T M dx "
-                "and |K| <= sqrt(t / w_lo)"
-            )
-            objective["gain_bound_K"] = math.sqrt(max(objective["value"], 0.0) / s.w_lo)
-        if lam_lo <= 0:  # an inaccurate W that is singular on the region: no diagnostics
-            return doc
-        g = np.linspace(0.0, 1.0, s.check_grid)
-        axes = [a + g * (b - a) for a, b in box]
-        X = np.stack([v.ravel() for v in np.meshgrid(*axes, indexing="ij")], axis=1)
-        eig = omega_min_eig(metric, process, X, tau, beta)
-        k = int(np.argmin(eig))
-        margin["sampled_min_eig_Omega"] = float(eig[k])
-        margin["sampled_argmin_x"] = X[k].tolist()
-        K = metric.K(X)
-        KWK = np.linalg.eigvalsh(K @ metric.W(X) @ np.swapaxes(K, 1, 2))[:, -1]
-        objective["sampled"] = {
-            "on": margin["sampled_on"],
-            "max_norm_K": float(np.linalg.norm(K, axis=(1, 2)).max()),
-            "max_K_W_Kt": float(KWK.max()),
-            "cond_W": m_info["cond_W"],
-        }
-    return doc
+        reason = f"{reason} [degrees tried: {tried}]"
+    return reason
 
 
+def _margin_record(s: SynthesisSettings, n: int, final: SOSResult, route: SOSRoute) -> dict:
+    """The artifact's ``margin``: ``r`` imposed, certified (the certificate's slack
+    subtracted); the sampled ``min eig Omega`` is filled in by :func:`_sampled_checks`."""
+    margin = {
+        "imposed": s.margin,
+        "certified": None,
+        "sampled_min_eig_Omega": None,
+        "sampled_argmin_x": None,
+        "sampled_on": f"{s.check_grid}^{n} grid of the region (Euler model)",
+        "note": "Omega >= r I imposed exactly on the region through T (Omega - r I) T; "
+        "certified = r - slack(lmi) / min(a, b)^2 from the certificate's numerical error",
+    }
+    if final.theta is not None:
+        margin["certified"] = (s.margin - final.slack.get("lmi", math.inf)
+                               / float(route.congruence_min_sq))
+    return margin
+
+
+def _coordinates(w_names: str) -> dict:
+    """The artifact's ``coordinates``: how ``W``, ``L``, ``M`` and ``K`` are evaluated."""
+    return {
+        "W": f"W(x) = sum_k C_k prod_j w_j^k_j, w = ({w_names}) in plant coordinates",
+        "L": "z_i = (g_i(x_state) - center_i) / scale_i (L.coordinates): "
+        "L(x) = sum_a C_a z^a / den(z), den = L.denominator (1 if null)",
+        "M": "M(x) = W(x)^-1",
+        "K": "K(x) = L(x) W(x)^-1",
+    }
+
+
+def _formulation(pg: _Programme, route: SOSRoute, s: SynthesisSettings, w_names: str) -> dict:
+    """The artifact's ``formulation``: the programme's LMI, bounds and scalings (min:sos)."""
+    wnr = np.asarray(route.w_next_range, float).reshape(len(route.w_states), 2)
+    return {
+        "lmi": "(tractable_con) with T = diag(a I, b I): T (Omega - r I) T SOS on the box "
+        "(Putinar, g_i = (z_i - lo_i)(hi_i - z_i)), matrix SOS via y^T P(z) y",
+        "W_bounds": f"W - w_lo I and w_hi I - W SOS on the region's box of ({w_names})",
+        "scaling": {
+            "z": {"center": pg.zscale.center.tolist(), "half_width": pg.zscale.half.tolist()},
+            "w_for_W": {
+                "center": pg.xscale.center.tolist(),
+                "half_width": pg.xscale.half.tolist(),
+            },
+        },
+        "w_next_range_over_region": wnr.tolist(),
+        "congruence_min_sq": float(route.congruence_min_sq),
+        "state_scale": (None if route.state_scale is None
+                        else [float(v) for v in route.state_scale]),
+        "w_lo": s.w_lo,
+        "basis": s.basis,
+        "u_free": f"W = W({w_names}) and these do not depend on u at x+, so (tractable_con) "
+        "is u-free",
+    }
+
+
+def _solver_record(attempts: list[_Attempt], wall: float) -> dict:
+    """The artifact's ``solver``: the last attempt's solver outcome, its phases, every
+    attempt's degrees and status."""
+    att = attempts[-1]
+    final, phases = att.final, att.phases
+    return {
+        "name": final.solver,
+        "status": final.status,
+        "raw_status": final.raw_status,
+        "message": final.message,
+        "solve_time_s": float(sum(p["solve_time_s"] for p in phases)),
+        "solve_time_all_attempts_s": float(
+            sum(p["solve_time_s"] for a in attempts for p in a.phases)
+        ),
+        "build_time_s": att.build_time,
+        "wall_time_s": wall,
+        "iterations": int(sum(p["iterations"] or 0 for p in phases)),
+        "phases": phases,
+        "attempts": [
+            {
+                "W_degree": a.settings.W_degree,
+                "L_degree": a.settings.L_degree,
+                "status": a.status,
+                "wall_time_s": a.wall_time,
+            }
+            for a in attempts
+        ],
+    }
+
+
+def _add_bounds_and_samples(doc: dict, process: Any, route: SOSRoute, att: _Attempt,
+                            box: np.ndarray, s: SynthesisSettings,
+                            bounds: Mapping | None) -> None:
+    """Complete the artifact of a certificate: the bounds ``m_lo``, ``m_hi`` of ``M`` and
+    their certified counterparts, the objective's value and meaning, and (``W`` regular on
+    the region) the sampled ``min eig Omega`` and gain of ``K``."""
+    pg, th = att.pg, att.final.theta
+    metric = Metric.from_dict({**doc, "m_lo": 1.0, "m_hi": 1.0})  # evaluator for checks
+    ws = list(route.w_states)
+    lam_lo, lam_hi = _lambda_extremes(metric, box[ws], s.bounds_grid)
+    if lam_lo > 0:
+        doc["m_lo"], doc["m_hi"] = 1.0 / lam_hi, 1.0 / lam_lo
+    m_info = doc["m_bounds"]
+    names = _state_names(process, int(process.n))
+    m_info.update(_certified_bounds(att, route, s, (lam_lo, lam_hi),
+                                    ", ".join(names[i] for i in ws)))
+    wnr = np.asarray(route.w_next_range, float).reshape(len(ws), 2)
+    lo, hi = box[:, 0], box[:, 1]
+    spans = {"w_next_range_and_region": np.column_stack(
+        [np.minimum(lo[ws], wnr[:, 0]), np.maximum(hi[ws], wnr[:, 1])])}
+    if isinstance(bounds, Mapping) and "x" in bounds:
+        spans["bounds"] = np.asarray(bounds["x"], float)[ws]
+    for key, span in spans.items():
+        e_lo, e_hi = _lambda_extremes(metric, span, s.bounds_grid)
+        m_info[f"W_eig_on_{key}"] = {"interval": span.tolist(), "min": e_lo, "max": e_hi}
+    objective = doc["objective"]
+    objective["value"] = float((pg.w_hi if pg.t is None else pg.t).coefficients(th)[0])
+    _objective_meaning(objective, route, s)
+    if lam_lo <= 0:  # an inaccurate W that is singular on the region: no diagnostics
+        return
+    _sampled_checks(doc, metric, process, box, s.check_grid)
+
+
+def _certified_bounds(att: _Attempt, route: SOSRoute, s: SynthesisSettings,
+                      lam: tuple[float, float], w_names: str) -> dict:
+    """``m_bounds``: the sampled extreme eigenvalues of ``W`` and the bounds of ``M`` that the
+    certificate's ``w_lo I <= W <= w_hi I`` proves (its slacks subtracted)."""
+    pg, final = att.pg, att.final
+    lam_lo, lam_hi = lam
+    w_hi = float(pg.w_hi.coefficients(final.theta)[0])
+    slack_lo, slack_hi = final.slack.get("W_lower"), final.slack.get("W_upper")
+    cert_lo = s.w_lo - slack_lo if slack_lo is not None else None
+    if route.state_scale is not None and cert_lo is not None:  # W = S Wt S
+        sc = np.asarray(route.state_scale, float) ** 2
+        cert_lo = cert_lo * float(sc.min())
+        w_hi = w_hi * float(sc.max())
+        slack_hi = None if slack_hi is None else slack_hi * float(sc.max())
+    return {
+        "method": f"extreme eigenvalues of W on the region's box of ({w_names}): grid of "
+        f"{s.bounds_grid} points (refined by bounded 1-D search for one variable); "
+        f"m_lo = 1 / max eig W, m_hi = 1 / min eig W",
+        "min_eig_W": lam_lo,
+        "max_eig_W": lam_hi,
+        "cond_W": lam_hi / lam_lo if lam_lo > 0 else None,
+        "certified_m_hi": 1.0 / cert_lo if cert_lo is not None and cert_lo > 0 else None,
+        "certified_m_lo": 1.0 / (w_hi + slack_hi) if slack_hi is not None else None,
+        "certified_cond_W": (w_hi + slack_hi) / cert_lo
+        if slack_hi is not None and cert_lo is not None and cert_lo > 0
+        else None,
+    }
+
+
+def _objective_meaning(objective: dict, route: SOSRoute, s: SynthesisSettings) -> None:
+    """What the objective's value bounds (and, for ``L_norm``, the gain bound of ``K``)."""
+    if s.objective == "condition_number":
+        objective["meaning"] = (
+            "w_hi: w_lo I <= W <= w_hi I on the region, cond W <= w_hi/w_lo"
+            if route.state_scale is None else
+            "w_hi: w_lo I <= S^-1 W S^-1 <= w_hi I on the region (S = state_scale)"
+        )
+    else:
+        objective["meaning"] = (
+            "t: L W^-1 L^T <= t on the region, i.e. |K dx|^2 <= t dx^T M dx "
+            "and |K| <= sqrt(t / w_lo)"
+        )
+        objective["gain_bound_K"] = math.sqrt(max(objective["value"], 0.0) / s.w_lo)
+
+
+def _sampled_checks(doc: dict, metric: Metric, process: Any, box: np.ndarray,
+                    check_grid: int) -> None:
+    """The sampled ``min eig Omega`` of (tractable_con) on the region's grid (``margin``) and
+    the gain of ``K`` there (``objective.sampled``)."""
+    g = np.linspace(0.0, 1.0, check_grid)
+    axes = [a + g * (b - a) for a, b in box]
+    X = np.stack([v.ravel() for v in np.meshgrid(*axes, indexing="ij")], axis=1)
+    eig = omega_min_eig(metric, process, X, doc["tau"], doc["beta"])
+    k = int(np.argmin(eig))
+    margin = doc["margin"]
+    margin["sampled_min_eig_Omega"] = float(eig[k])
+    margin["sampled_argmin_x"] = X[k].tolist()
+    K = metric.K(X)
+    KWK = np.linalg.eigvalsh(K @ metric.W(X) @ np.swapaxes(K, 1, 2))[:, -1]
+    doc["objective"]["sampled"] = {
+        "on": margin["sampled_on"],
+        "max_norm_K": float(np.linalg.norm(K, axis=(1, 2)).max()),
+        "max_K_W_Kt": float(KWK.max()),
+        "cond_W": doc["m_bounds"]["cond_W"],
+    }
