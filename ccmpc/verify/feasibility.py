@@ -408,6 +408,48 @@ def _search_in_X(phi: NextDistance, x: np.ndarray, xs: np.ndarray, lo: Any, hi: 
     return 1.0, res_x["distance"]
 
 
+@dataclass
+class _Check:
+    """One feasibility check's problem: the sets, the rate, the search's input tolerance."""
+
+    process: Process
+    settings: Settings
+    tau: float
+    rate: float
+    region: np.ndarray
+    x_box: np.ndarray
+    u_box: np.ndarray
+    box: np.ndarray | None  # the geodesics' box (settings.geodesic_box)
+    lo: Any
+    hi: Any
+    u_tol: Any
+
+    @property
+    def n(self) -> int:
+        return self.process.n
+
+    @property
+    def m(self) -> int:
+        return self.process.m
+
+
+def _check_of(process: Process, region: Any, u_bounds: Any, settings: Settings,
+              x_bounds: Any, tau: float, beta: float) -> _Check:
+    """The sets as boxes, ``U``'s bounds as the searches take them, ``sqrt(1 - beta)``."""
+    if settings.geodesic_box not in ("region", "none"):
+        raise ValueError(f"geodesic_box must be 'region' or 'none', got {settings.geodesic_box!r}")
+    region_a, u_box = as_box(region, "region"), as_box(u_bounds, "u_bounds")
+    x_box = as_box(x_bounds, "x_bounds") if x_bounds is not None else region_a
+    if process.m == 1:
+        lo, hi = float(u_box[0, 0]), float(u_box[0, 1])
+    else:
+        lo, hi = u_box[:, 0].copy(), u_box[:, 1].copy()
+    u_tol = 1e-4 * (hi - lo) / (settings.u_grid - 1)  # per input for m >= 2
+    box = region_a if settings.geodesic_box == "region" else None
+    return _Check(process, settings, tau, math.sqrt(1.0 - beta), region_a, x_box, u_box, box,
+                  lo, hi, u_tol)
+
+
 def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
                       settings: Settings, x_bounds: Any | None = None, controller: Any = "auto",
                       tau: float | None = None, beta: float | None = None) -> FeasibilityResult:
@@ -423,85 +465,153 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
     """
     tau = float(metric.tau if tau is None else tau)
     beta = float(metric.beta if beta is None else beta)
-    if settings.geodesic_box not in ("region", "none"):
-        raise ValueError(f"geodesic_box must be 'region' or 'none', got {settings.geodesic_box!r}")
-    n, m = process.n, process.m
-    region_a, u_box = as_box(region, "region"), as_box(u_bounds, "u_bounds")
-    x_box = as_box(x_bounds, "x_bounds") if x_bounds is not None else region_a
-    if m == 1:
-        lo, hi = float(u_box[0, 0]), float(u_box[0, 1])
-    else:
-        lo, hi = u_box[:, 0].copy(), u_box[:, 1].copy()
-    rate = math.sqrt(1.0 - beta)
-    u_tol = 1e-4 * (hi - lo) / (settings.u_grid - 1)  # per input for m >= 2
+    ck = _check_of(process, region, u_bounds, settings, x_bounds, tau, beta)
     if isinstance(controller, str) and controller == "auto":
-        controller = default_controller(metric, process, u_box, settings.geodesic_degree,
-                                        region_a if settings.geodesic_box == "region" else None)
+        controller = default_controller(metric, process, ck.u_box, settings.geodesic_degree,
+                                        ck.box)
     rng = np.random.default_rng(settings.seed + 1)
-    X, Xs, Us = sample_pairs(process, region_a, u_box, settings.pairs, rng)
-    P = X.shape[0]
-    cols: dict[str, np.ndarray] = {c: np.full(P, np.nan) for c in pair_columns(n, m)}
+    X, Xs, Us = sample_pairs(process, ck.region, ck.u_box, settings.pairs, rng)
+    cols = _sampled_columns(X, Xs, Us, ck.m)
+    dist = MultiStartDistance(metric, ck.n, settings.geodesic_degree, ck.box)
+    phi = NextDistance(metric, process, tau, settings.geodesic_degree, ck.box)
+    search, t_ctrl = _search_pairs(ck, controller, phi, dist, (X, Xs, Us), cols)
+    tol = _judge(cols, ck, controller is not None)
+    worst_idx, grid_check = _grid_check(ck, phi, X, Xs, cols, rng)
+    geodesic_check = _geodesic_check(ck, metric, X, Xs, cols, rng, worst_idx, tol)
+    k = int(np.argmin(cols["margin"]))
+    n, m = ck.n, ck.m
+    worst_keys = ([f"x{j + 1}" for j in range(n)] + [f"xs{j + 1}" for j in range(n)]
+                  + ["d", *input_names("u_min", m), "d_next_min", "ratio_min", "margin"])
+    return FeasibilityResult(
+        n_pairs=X.shape[0],
+        beta=beta,
+        rate=ck.rate,
+        fraction_feasible=float(np.mean(cols["feasible"])),
+        worst_margin=float(cols["margin"][k]),
+        worst_pair={c: cols[c][k] for c in worst_keys},
+        infeasible_nearest=_nearest_infeasible(cols, n),
+        best_ratio=float(np.min(cols["ratio_min"])),
+        worst_ratio=float(np.max(cols["ratio_min"])),
+        median_ratio=float(np.median(cols["ratio_min"])),
+        fraction_next_in_bounds=float(np.mean(cols["next_in_bounds"])),
+        state_bounds=_state_bounds_summary(cols, m),
+        controller=_controller_summary(cols, controller is not None, t_ctrl),
+        grid_check=grid_check,
+        geodesic_check=geodesic_check,
+        search=search,
+        pairs=cols,
+    )
+
+
+def _sampled_columns(X: np.ndarray, Xs: np.ndarray, Us: np.ndarray, m: int) -> dict:
+    """The per-pair columns (:func:`pair_columns`), NaN but for the sampled ``x``, ``x*``,
+    ``u*``."""
+    n = X.shape[1]
+    cols: dict[str, np.ndarray] = {c: np.full(X.shape[0], np.nan) for c in pair_columns(n, m)}
     for j in range(n):
         cols[f"x{j + 1}"], cols[f"xs{j + 1}"] = X[:, j], Xs[:, j]
     for j, name in enumerate(input_names("u_star", m)):
         cols[name] = Us[:, j]
+    return cols
 
-    box = region_a if settings.geodesic_box == "region" else None
-    dist = MultiStartDistance(metric, n, settings.geodesic_degree, box)
-    phi = NextDistance(metric, process, tau, settings.geodesic_degree, box)
+
+def _search_pairs(ck: _Check, controller: Any, phi: NextDistance, dist: MultiStartDistance,
+                  sample: tuple, cols: dict) -> tuple[dict, float]:
+    """Every pair's ``d``, ``min_u d+`` (in ``U``, and with ``x+`` in ``X``) and the
+    controller's inputs and distances, in :func:`visiting_order`. Returns the ``search``
+    summary and the controller's time."""
+    X, Xs, Us = sample
+    n, m, s = ck.n, ck.m, ck.settings
     t0 = time.perf_counter()
     t_ctrl = 0.0
     n_unconv = n_not_kkt = 0
-    for i in visiting_order(X, Xs, region_a):
+    for i in visiting_order(X, Xs, ck.region):
         x, xs = X[i], Xs[i]
         n0 = phi.n_solves + dist.n_solves
         r0 = dist.fresh(x, xs)
         d0, conv = r0.distance, bool(r0.converged)
-        u0 = _clip(Us[i, 0] if m == 1 else Us[i], lo, hi, m)
+        u0 = _clip(Us[i, 0] if m == 1 else Us[i], ck.lo, ck.hi, m)
         if controller is not None:
             tc = time.perf_counter()
             c = controller.control(x, xs)
             t_ctrl += time.perf_counter() - tc
-            d_c = getattr(c, "distance", None)
-            if d_c is not None:  # the controller's own geodesic x* -> x
-                cols["d_controller"][i] = float(d_c)
-            geo = getattr(c, "geodesic", None)
-            if geo is not None:
-                cols["ctrl_geodesic_leaves_region"][i] = float(
-                    not np.all(inside(np.asarray(geo.path), region_a, tol=1e-9)))
-            u_c, u_un = _input(c.u, m), _input(c.u_unsat, m)
-            _put(cols, "u_ctrl", i, u_c, m)
-            _put(cols, "u_ctrl_unsat", i, u_un, m)
-            cols["saturated"][i] = float(bool(c.saturated))
-            u0 = _clip(u_c, lo, hi, m)
-        res = _search(phi, x, xs, lo, hi, u0, u_tol, settings, r0)
+            u0, u_un = _controller_columns(ck, c, cols, i)
+        res = _search(phi, x, xs, ck.lo, ck.hi, u0, ck.u_tol, s, r0)
         conv &= res["converged"]
         n_not_kkt += not res.get("kkt", True)
         cols["admissible"][i], cols["d_next_min_in_X"][i] = _search_in_X(
-            phi, x, xs, lo, hi, x_box, res, u_tol, settings, r0)
+            phi, x, xs, ck.lo, ck.hi, ck.x_box, res, ck.u_tol, s, r0)
         if controller is not None:
-            key = u0 if m == 1 else tuple(float(v) for v in u0)
-            E_c = res["cache"][key][0] if key in res["cache"] else phi(x, u0, xs, fresh=True)[0]
-            cols["d_next_ctrl"][i] = math.sqrt(max(E_c, 0.0))
-            if np.array_equal(u_un, u0):
-                cols["d_next_unsat"][i] = cols["d_next_ctrl"][i]
-            else:
-                xn_un = batch_dynamics(process, x[None], np.reshape(u_un, (1, m)), tau)[0][0]
-                cols["d_next_unsat"][i] = phi.geo.follow(xn_un, xs).distance
+            _controller_next(ck, phi, x, xs, (u0, u_un), res, cols, i)
         cols["d"][i] = d0
         _put(cols, "u_min", i, res["u"], m)
         cols["d_next_min"][i] = res["distance"]
         for j in range(n):
             cols[f"x_next{j + 1}"][i] = res["x_next"][j]
-        cols["next_in_bounds"][i] = float(inside(res["x_next"][None], x_box)[0])
-        cols["next_in_region"][i] = float(inside(res["x_next"][None], region_a)[0])
+        cols["next_in_bounds"][i] = float(inside(res["x_next"][None], ck.x_box)[0])
+        cols["next_in_region"][i] = float(inside(res["x_next"][None], ck.region)[0])
         cols["n_solves"][i] = phi.n_solves + dist.n_solves - n0
         cols["converged"][i] = float(conv)
         n_unconv += not conv
-    t_search = time.perf_counter() - t0
+    return _search_summary(ck, cols, n_unconv, n_not_kkt, time.perf_counter() - t0), t_ctrl
 
-    d = cols["d"]
-    tol = settings.feasibility_tol * np.maximum(1.0, d)
+
+def _controller_columns(ck: _Check, c: Any, cols: dict, i: int) -> tuple[Any, Any]:
+    """Row ``i``'s controller columns from its output ``c`` (its distance, whether its
+    geodesic leaves the region, its inputs); returns its input in ``U`` and unsaturated."""
+    m = ck.m
+    d_c = getattr(c, "distance", None)
+    if d_c is not None:  # the controller's own geodesic x* -> x
+        cols["d_controller"][i] = float(d_c)
+    geo = getattr(c, "geodesic", None)
+    if geo is not None:
+        cols["ctrl_geodesic_leaves_region"][i] = float(
+            not np.all(inside(np.asarray(geo.path), ck.region, tol=1e-9)))
+    u_c, u_un = _input(c.u, m), _input(c.u_unsat, m)
+    _put(cols, "u_ctrl", i, u_c, m)
+    _put(cols, "u_ctrl_unsat", i, u_un, m)
+    cols["saturated"][i] = float(bool(c.saturated))
+    return _clip(u_c, ck.lo, ck.hi, m), u_un
+
+
+def _controller_next(ck: _Check, phi: NextDistance, x: np.ndarray, xs: np.ndarray,
+                     inputs: tuple, res: dict, cols: dict, i: int) -> None:
+    """Row ``i``'s ``d+`` under the controller's input in ``U`` and unsaturated (from the
+    search's cache where it evaluated that input)."""
+    u0, u_un = inputs
+    m = ck.m
+    key = u0 if m == 1 else tuple(float(v) for v in u0)
+    E_c = res["cache"][key][0] if key in res["cache"] else phi(x, u0, xs, fresh=True)[0]
+    cols["d_next_ctrl"][i] = math.sqrt(max(E_c, 0.0))
+    if np.array_equal(u_un, u0):
+        cols["d_next_unsat"][i] = cols["d_next_ctrl"][i]
+    else:
+        xn_un = batch_dynamics(ck.process, x[None], np.reshape(u_un, (1, m)), ck.tau)[0][0]
+        cols["d_next_unsat"][i] = phi.geo.follow(xn_un, xs).distance
+
+
+def _search_summary(ck: _Check, cols: dict, n_unconv: int, n_not_kkt: int,
+                    t_search: float) -> dict:
+    """The result's ``search``: the method, its tolerance and solves per pair."""
+    s = ck.settings
+    search = {"method": "safeguarded projected Newton on d(F(x,u),x*)^2 over U",
+              "u_tol": ck.u_tol, "mean_solves_per_pair": float(np.mean(cols["n_solves"])),
+              "max_solves_per_pair": int(np.max(cols["n_solves"])),
+              "pairs_with_unconverged_geodesic": int(n_unconv),
+              "geodesic_degree": s.geodesic_degree,
+              "geodesic_box": s.geodesic_box, "time_s": t_search}
+    if ck.m > 1:
+        search.update(method=("projected quasi-Newton (BFGS on the free inputs, Armijo along "
+                              "the projected path) on d(F(x,u),x*)^2 over the box U"),
+                      u_tol=ck.u_tol.tolist(), pairs_not_at_kkt=int(n_not_kkt))
+    return search
+
+
+def _judge(cols: dict, ck: _Check, with_controller: bool) -> np.ndarray:
+    """The margins ``sqrt(1 - beta) d - d+`` and verdicts of every pair (in ``U``, in ``X``,
+    the controller's); returns the feasibility tolerance per pair."""
+    d, rate = cols["d"], ck.rate
+    tol = ck.settings.feasibility_tol * np.maximum(1.0, d)
     with np.errstate(divide="ignore", invalid="ignore"):
         cols["ratio_min"] = np.where(d > 0, cols["d_next_min"] / d, 0.0)
         cols["margin"] = rate * d - cols["d_next_min"]
@@ -509,21 +619,27 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
         cols["margin_in_X"] = rate * d - cols["d_next_min_in_X"]
         cols["feasible_in_X"] = np.where(np.isnan(cols["admissible"]), np.nan,
                                          (cols["margin_in_X"] >= -tol).astype(float))
-        if controller is not None:
+        if with_controller:
             cols["ratio_ctrl"] = np.where(d > 0, cols["d_next_ctrl"] / d, 0.0)
             cols["ctrl_feasible"] = (cols["d_next_ctrl"] <= rate * d + tol).astype(float)
             cols["unsat_feasible"] = (cols["d_next_unsat"] <= rate * d + tol).astype(float)
+    return tol
 
-    # Brute-force cross-check of the u search on the worst and on random pairs: all u_grid
-    # inputs (m >= 2: a tensor grid of k^m >= u_grid inputs in snake order), by continuation in
-    # both directions (fresh at each sweep's start), the lower energy per u.
+
+def _grid_check(ck: _Check, phi: NextDistance, X: np.ndarray, Xs: np.ndarray, cols: dict,
+                rng: np.random.Generator) -> tuple[list, dict]:
+    """Brute-force cross-check of the ``u`` search on the worst and on random pairs: all
+    ``u_grid`` inputs (``m >= 2``: a tensor grid of ``k^m >= u_grid`` inputs in snake order),
+    by continuation in both directions (fresh at each sweep's start), the lower energy per
+    ``u``. Returns the worst pairs' indices and the ``grid_check`` summary."""
+    s, m, P = ck.settings, ck.m, X.shape[0]
     cols["grid_checked"] = np.zeros(P)
-    n_check = min(settings.check_pairs, P)
+    n_check = min(s.check_pairs, P)
     worst_idx = list(np.argsort(cols["margin"])[:n_check])
     rest = np.setdiff1d(np.arange(P), worst_idx)
     rand_idx = list(rng.choice(rest, size=min(n_check, rest.size), replace=False))
-    k_axis = grid_per_axis(settings.u_grid, m) if m > 1 else settings.u_grid
-    u_all = np.linspace(lo, hi, settings.u_grid) if m == 1 else tensor_grid(lo, hi, k_axis)
+    k_axis = grid_per_axis(s.u_grid, m) if m > 1 else s.u_grid
+    u_all = np.linspace(ck.lo, ck.hi, s.u_grid) if m == 1 else tensor_grid(ck.lo, ck.hi, k_axis)
     n_all = u_all.shape[0]
     improvements = []
     t1 = time.perf_counter()
@@ -538,27 +654,46 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
         _put(cols, "u_grid_best", i, u_all[j], m)
         cols["d_next_grid"][i] = math.sqrt(max(E[j], 0.0))
         improvements.append(cols["d_next_min"][i] - cols["d_next_grid"][i])
-    t_check = time.perf_counter() - t1
+    grid_check = {"n_pairs": len(improvements), "u_grid": s.u_grid,
+                  "max_improvement": float(max(improvements)) if improvements else None,
+                  "time_s": time.perf_counter() - t1}
+    if m > 1:
+        grid_check.update(u_grid_per_axis=k_axis, n_inputs=int(n_all),
+                          order="tensor grid over U, snake (boustrophedon) order, both ways")
+    return worst_idx, grid_check
 
-    # Geodesic check: d and d+ (at u_min) again at a higher degree, from the multi-start
-    # starting paths, on the worst pairs and random ones.
+
+def _geodesic_check(ck: _Check, metric: Any, X: np.ndarray, Xs: np.ndarray, cols: dict,
+                    rng: np.random.Generator, worst_idx: list, tol: np.ndarray) -> dict:
+    """``d`` and ``d+`` (at ``u_min``) again at a higher degree, from the multi-start starting
+    paths, on the worst pairs and random ones: the ``geodesic_check`` summary."""
+    s, n, P = ck.settings, ck.n, X.shape[0]
     t2 = time.perf_counter()
-    n_geo = min(settings.check_geodesic_pairs, P)
+    n_geo = min(s.check_geodesic_pairs, P)
     geo_idx = list(dict.fromkeys(worst_idx + list(rng.choice(P, size=n_geo, replace=False))))
-    fine = MultiStartDistance(metric, n, settings.check_degree, box)
+    fine = MultiStartDistance(metric, n, s.check_degree, ck.box)
     X_next = _stack(cols, "x_next", n)
     margin_diff, flips, d_drop = [], 0, []
     for i in geo_idx:
         d_f = fine.fresh(X[i], Xs[i]).distance
-        m_f = rate * d_f - fine.fresh(X_next[i], Xs[i]).distance
+        m_f = ck.rate * d_f - fine.fresh(X_next[i], Xs[i]).distance
         margin_diff.append(abs(m_f - cols["margin"][i]))
         flips += (m_f >= -tol[i]) != bool(cols["feasible"][i])
         d_drop.append((cols["d"][i] - d_f) / max(cols["d"][i], 1e-300))
-    t_geo = time.perf_counter() - t2
+    return {"n_pairs": len(geo_idx), "degree": s.check_degree,
+            "starts": (f"warm, line, {_count(n)} L-shaped paths"
+                       if ck.box is not None else "warm, line"),
+            "max_margin_change": float(max(margin_diff)) if margin_diff else None,
+            "feasibility_flips": int(flips),
+            "max_relative_d_overestimate": float(max(d_drop)) if d_drop else None,
+            "time_s": time.perf_counter() - t2}
 
-    k = int(np.argmin(cols["margin"]))
-    ctrl: dict[str, Any] = {"available": controller is not None}
-    if controller is not None:
+
+def _controller_summary(cols: dict, available: bool, t_ctrl: float) -> dict:
+    """The result's ``controller``: how often the contraction controller's input is feasible,
+    saturated or not."""
+    ctrl: dict[str, Any] = {"available": available}
+    if available:
         sat = cols["saturated"] == 1
         ctrl.update(
             fraction_feasible=float(np.mean(cols["ctrl_feasible"])),
@@ -572,17 +707,11 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
             fraction_geodesic_leaves_region=nanmean(cols["ctrl_geodesic_leaves_region"]),
             time_s=t_ctrl,
         )
-    worst_keys = ([f"x{j + 1}" for j in range(n)] + [f"xs{j + 1}" for j in range(n)]
-                  + ["d", *input_names("u_min", m), "d_next_min", "ratio_min", "margin"])
-    grid_check = {"n_pairs": len(improvements), "u_grid": settings.u_grid,
-                  "max_improvement": float(max(improvements)) if improvements else None,
-                  "time_s": t_check}
-    search = {"method": "safeguarded projected Newton on d(F(x,u),x*)^2 over U",
-              "u_tol": u_tol, "mean_solves_per_pair": float(np.mean(cols["n_solves"])),
-              "max_solves_per_pair": int(np.max(cols["n_solves"])),
-              "pairs_with_unconverged_geodesic": int(n_unconv),
-              "geodesic_degree": settings.geodesic_degree,
-              "geodesic_box": settings.geodesic_box, "time_s": t_search}
+    return ctrl
+
+
+def _state_bounds_summary(cols: dict, m: int) -> dict:
+    """The result's ``state_bounds``: the search with ``x+`` kept in ``X``."""
     state_bounds = {
         "computed": bool(not np.all(np.isnan(cols["admissible"]))),
         "fraction_admissible": nanmean(cols["admissible"]),
@@ -594,36 +723,7 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
                 "every u in U, so no input is feasible for the MPC whatever the metric",
     }
     if m > 1:
-        grid_check.update(u_grid_per_axis=k_axis, n_inputs=int(n_all),
-                          order="tensor grid over U, snake (boustrophedon) order, both ways")
-        search.update(method=("projected quasi-Newton (BFGS on the free inputs, Armijo along "
-                              "the projected path) on d(F(x,u),x*)^2 over the box U"),
-                      u_tol=u_tol.tolist(), pairs_not_at_kkt=int(n_not_kkt))
         state_bounds["method"] = ("the polytope {u in U : f + B u in X}: non-empty by an LP "
                                   "(Chebyshev centre); searched by projected quasi-Newton with "
                                   "QP projections onto it")
-    return FeasibilityResult(
-        n_pairs=P,
-        beta=beta,
-        rate=rate,
-        fraction_feasible=float(np.mean(cols["feasible"])),
-        worst_margin=float(cols["margin"][k]),
-        worst_pair={c: cols[c][k] for c in worst_keys},
-        infeasible_nearest=_nearest_infeasible(cols, n),
-        best_ratio=float(np.min(cols["ratio_min"])),
-        worst_ratio=float(np.max(cols["ratio_min"])),
-        median_ratio=float(np.median(cols["ratio_min"])),
-        fraction_next_in_bounds=float(np.mean(cols["next_in_bounds"])),
-        state_bounds=state_bounds,
-        controller=ctrl,
-        grid_check=grid_check,
-        geodesic_check={"n_pairs": len(geo_idx), "degree": settings.check_degree,
-                        "starts": (f"warm, line, {_count(n)} L-shaped paths"
-                                   if box is not None else "warm, line"),
-                        "max_margin_change": float(max(margin_diff)) if margin_diff else None,
-                        "feasibility_flips": int(flips),
-                        "max_relative_d_overestimate": float(max(d_drop)) if d_drop else None,
-                        "time_s": t_geo},
-        search=search,
-        pairs=cols,
-    )
+    return state_bounds
