@@ -65,9 +65,7 @@ Newton and IPOPT slower (median 119 / 103 ms against 65 / 96 ms unshifted, one r
 
 from __future__ import annotations
 
-import math
 import time
-from types import SimpleNamespace
 from typing import Any
 
 import casadi as ca
@@ -75,6 +73,7 @@ import numpy as np
 
 from ccmpc.control.economics import CostFn, PriceProfile, input_energy, stage_weights
 from ccmpc.control.kkt import ActiveSetNewton
+from ccmpc.control.plan_check import check_plan
 from ccmpc.control.result import MPCResult, Segment
 from ccmpc.control.settings import PLAN_CONSTRAINTS, cold_options, ipopt_options
 from ccmpc.control.status import SUCCESS, from_ipopt
@@ -83,9 +82,7 @@ from ccmpc.geodesic import (
     BoxGeodesicSolver,
     MultiStartDistance,
     assemble_path,
-    cgl_nodes,
     energy,
-    interpolation_matrix,
 )
 from ccmpc.processes.base import Process
 
@@ -564,50 +561,14 @@ class ContractionMPC:
     def plan_check(self, res: MPCResult, x_star: np.ndarray, rtol: float = 1e-3,
                    atol_rel: float = 1e-4, starts: int | None = None,
                    hints: dict | None = None) -> tuple[int, int, float]:
-        """Independent check of every planned contraction constraint (shrinking_Rdist).
-
-        For each planned pair ``(x_j, x_{j+1})`` of segment ``i`` (its first state included),
-        with the region-boxed distance ``d_i`` from a fresh multi-start solve (Newton from
-        every starting path: the line, the L-shaped paths and the last path; ``starts`` limits
-        it to those of least initial energy, which can miss the minimal path along the region's
-        boundary and report a false violation), tests
-        ``d_i(x_{j+1}) <= sqrt(1 - beta_i) d_i(x_j) (1 + rtol) + atol_rel d_0``. Returns
-        ``(pairs checked, pairs violated, worst d_i(x_{j+1}) / (sqrt(1 - beta_i) d_i(x_j)))``.
-        ``hints``: ``{(i, k): path}``, paths (any degree) from ``plan_x[k]`` to ``x*`` that are
-        added, re-interpolated, to the starts of segment ``i``'s solve at ``plan_x[k]``: the
-        check's own Newton from one more start (a shorter path, if there is one, is found;
-        none can make a distance smaller than the minimum over paths).
-        """
-        if not self.constrained or not res.distance0 > math.sqrt(self.energy_floor):
-            return 0, 0, float("nan")  # no plan to check (or at the target: it stays there)
-        d0 = res.distance0
-        xs = res.plan_x
-        checked = violated = 0
-        worst = 0.0
-        k = 0
-        hints = hints or {}
-
-        def dist_at(i: int, k: int) -> float:
-            d = self._accurate[i]
-            if (i, k) not in hints:
-                return d.distance(xs[k], x_star, k=starts)
-            path = np.asarray(hints[(i, k)], float)
-            P = interpolation_matrix(path.shape[0] - 1, cgl_nodes(d.degree))
-            hint = SimpleNamespace(converged=True, path=P @ path)
-            return d.fresh(xs[k], x_star, hint=hint, k=starts).distance
-
-        for i, seg in enumerate(self.segments):
-            rate = float(np.sqrt(1.0 - seg.beta))
-            d_prev = dist_at(i, k)
-            for _ in range(seg.N):
-                d_next = dist_at(i, k + 1)
-                checked += 1
-                violated += int(d_next > rate * d_prev * (1 + rtol) + atol_rel * d0)
-                if d_prev > 0:
-                    worst = max(worst, d_next / (rate * d_prev))
-                d_prev = d_next
-                k += 1
-        return checked, violated, worst
+        """The library's independent check of the plan ``res`` (shrinking_Rdist,
+        :func:`ccmpc.control.plan_check.check_plan`) with this MPC's accurate distances;
+        nothing to check without contraction constraints."""
+        if not self.constrained:
+            return 0, 0, float("nan")
+        return check_plan(self.segments, self._accurate, res, x_star,
+                          energy_floor=self.energy_floor, rtol=rtol, atol_rel=atol_rel,
+                          starts=starts, hints=hints)
 
     def _run(self, w0: np.ndarray, p: np.ndarray, args: dict) -> tuple[Any, dict, str]:
         solver = self.solver if args else self.solver_cold

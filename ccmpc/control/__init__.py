@@ -5,6 +5,7 @@ MPC, the contraction controller (ctl int taus), and what they share.
 (the step statuses), :mod:`~ccmpc.control.result` (segments and solve results),
 :mod:`~ccmpc.control.economics` (the cost and the price), :mod:`~ccmpc.control.mpc` (the
 implicit MPC), :mod:`~ccmpc.control.economic` (the economic MPC),
-:mod:`~ccmpc.control.contraction` (the contraction controller) and :mod:`~ccmpc.control.kkt`
-(the verified active-set Newton step).
+:mod:`~ccmpc.control.contraction` (the contraction controller), :mod:`~ccmpc.control.kkt`
+(the verified active-set Newton step) and :mod:`~ccmpc.control.plan_check` (the independent
+check of a plan's contraction constraints).
 """

@@ -36,14 +36,14 @@ re-expand it at that solution, and finish with the Newton iteration on the true 
 Minimality: at the first evaluation of each step every slot's path starts from the least energy
 among its last path shifted to the new endpoints, the straight line and the L-shaped paths
 (``SquaredDistance.check_starts``); within a step the paths are continued (warm starts). The
-independent plan check of :mod:`ccmpc.simulation` measures what remains (``plan_excess``).
+closed loop (:mod:`ccmpc.simulation`) measures what remains (``plan_excess``) and checks every
+plan with distances of its own (:mod:`ccmpc.control.plan_check`).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from types import SimpleNamespace
 from typing import Any
 
 import casadi as ca
@@ -51,13 +51,13 @@ import numpy as np
 
 from ccmpc.control.economics import CostFn, PriceProfile, input_energy, stage_weights
 from ccmpc.control.kkt import ActiveSetNewton
+from ccmpc.control.plan_check import check_plan
 from ccmpc.control.result import MPCResult, Segment
 from ccmpc.control.settings import MPCSettings, cold_options, ipopt_options, sqp_options
 from ccmpc.control.status import SUCCESS, Status, from_ipopt
 from ccmpc.geodesic import (
     MultiStartDistance,
     SquaredDistance,
-    regrid_matrix,
     uniform_matrix,
 )
 from ccmpc.processes.base import Process
@@ -901,57 +901,16 @@ class ImplicitContractionMPC:
     def plan_check(self, res: MPCResult, x_star: np.ndarray, rtol: float = 1e-3,
                    atol_rel: float = 1e-4, starts: int | None = None,
                    hints: dict | None = None) -> tuple[int, int, float]:
-        """Independent check of every planned contraction constraint (shrinking_Rdist).
-
-        For each planned pair ``(x_j, x_{j+1})`` of segment ``i`` (its first state included),
-        with the region-boxed distance ``d_i`` from a fresh multi-start solve at the accurate
-        degree (``starts`` limits it to the starts of least initial energy), tests
-        ``d_i(x_{j+1}) <= sqrt(1 - beta_i) d_i(x_j) (1 + rtol) + atol_rel d_0``.
-
-        ``hints``: ``{(i, k): path}``, paths (any degree) from ``plan_x[k]`` to ``x*`` added,
-        re-interpolated, to the starts of segment ``i``'s solve at ``plan_x[k]``; by default
-        the MPC's own geodesics (the multi-start alone can miss a minimal path that runs along
-        the region's boundary, and then report a violation that is not there). No added start
-        can make a distance smaller than the minimum over paths.
-
-        Returns
-        -------
-        tuple
-            ``(pairs checked, pairs violated, worst d_i(x_{j+1}) / (sqrt(1 - beta_i) d_i(x_j)))``.
-        """
+        """The independent check of the plan ``res`` (shrinking_Rdist) at the accurate degree
+        (:func:`ccmpc.control.plan_check.check_plan`); ``hints`` default to the MPC's own
+        geodesics (the multi-start alone can miss a minimal path that runs along the region's
+        boundary). Returns ``(pairs checked, pairs violated, worst ratio)``."""
         if hints is None and self._last_sol is not None:
             hints = {(i, int(k)): self._paths[i][j] for i, ks in enumerate(self._slots)
                      if self._paths[i] is not None for j, k in enumerate(ks)}
-        if not res.distance0 > math.sqrt(self.energy_floor):
-            return 0, 0, float("nan")  # no plan to check (or at the target: it stays there)
-        d0 = res.distance0
-        xs = res.plan_x
-        checked = violated = 0
-        worst = 0.0
-        k = 0
-        hints = hints or {}
-
-        def dist_at(i: int, k: int) -> float:
-            d = self._accurate[i]
-            if (i, k) not in hints:
-                return d.distance(xs[k], x_star, k=starts)
-            path = np.asarray(hints[(i, k)], float)
-            P = regrid_matrix(path.shape[0] - 1, d.degree)
-            hint = SimpleNamespace(converged=True, path=P @ path)
-            return d.fresh(xs[k], x_star, hint=hint, k=starts).distance
-
-        for i, seg in enumerate(self.segments):
-            rate = float(np.sqrt(1.0 - seg.beta))
-            d_prev = dist_at(i, k)
-            for _ in range(seg.N):
-                d_next = dist_at(i, k + 1)
-                checked += 1
-                violated += int(d_next > rate * d_prev * (1 + rtol) + atol_rel * d0)
-                if d_prev > 0:
-                    worst = max(worst, d_next / (rate * d_prev))
-                d_prev = d_next
-                k += 1
-        return checked, violated, worst
+        return check_plan(self.segments, self._accurate, res, x_star,
+                          energy_floor=self.energy_floor, rtol=rtol, atol_rel=atol_rel,
+                          starts=starts, hints=hints)
 
     def plan_excess(self, res: MPCResult, x_star: np.ndarray) -> float:
         """Largest ``D_i(x)/d_i(x)^2 - 1`` over the plan's right-hand-side states, with ``d_i``
