@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import math
 import time
+from types import SimpleNamespace
 from typing import Any
 
 import casadi as ca
@@ -87,6 +88,29 @@ budget of 10 cut them off and handed them to IPOPT (slower: docs/performance.md)
 UNROLL = 5
 """Newton steps (compiled calls) of a fast geodesic solve before the careful method
 (:class:`ccmpc.geodesic.SquaredDistance`)."""
+
+
+class _Rows:
+    """The NLP's variables ``w`` with their bounds and index blocks (``u``, ``x``, ``slack``)
+    and its constraints ``g`` with theirs, in the order they are added."""
+
+    def __init__(self) -> None:
+        self.w: list = []
+        self.lbw: list[float] = []
+        self.ubw: list[float] = []
+        self.g: list = []
+        self.lbg: list[float] = []
+        self.ubg: list[float] = []
+        self.idx: dict[str, list] = {"u": [], "x": [], "slack": []}
+        self.nw = 0
+
+    def add(self, var: Any, lb: Any, ub: Any, kind: str) -> None:
+        """Append the variable ``var`` with its bounds to the block ``kind``."""
+        self.w.append(var)
+        self.lbw.extend(np.broadcast_to(lb, var.numel()).tolist())
+        self.ubw.extend(np.broadcast_to(ub, var.numel()).tolist())
+        self.idx[kind].append(slice(self.nw, self.nw + var.numel()))
+        self.nw += var.numel()
 
 
 class ImplicitContractionMPC:
@@ -197,14 +221,43 @@ class ImplicitContractionMPC:
         return out
 
     def _build(self, cost: CostFn, compile: bool) -> None:
+        """Assemble the NLP of (EMPC) over the horizon (:meth:`_horizon`), its solvers, and the
+        maps from its variables to the plan and to the slots' states."""
         n, m = self.n, self.m
-        xk, xs = ca.SX.sym("x_k", n), ca.SX.sym("x_star", n)
-        E0, E_ref, E1_rhs = ca.SX.sym("E0"), ca.SX.sym("E_ref"), ca.SX.sym("E1_rhs")
-        cw = ca.SX.sym("stage_weights", self.N)  # (multi_cost)'s weights, last in p
+        sy = SimpleNamespace(xk=ca.SX.sym("x_k", n), xs=ca.SX.sym("x_star", n))
+        sy.E0, sy.E_ref, sy.E1_rhs = ca.SX.sym("E0"), ca.SX.sym("E_ref"), ca.SX.sym("E1_rhs")
+        sy.cw = ca.SX.sym("stage_weights", self.N)  # (multi_cost)'s weights, last in p
         # the margin: a = (rate_c - Gamma_x) d_1(x_k), Gamma_u, u* (before the weights in p)
-        m_a, m_gu, m_us = ca.SX.sym("margin_a"), ca.SX.sym("margin_gu", m), ca.SX.sym("u_star", m)
-        eps_u = 1e-9 * (self.u_bounds[:, 1] - self.u_bounds[:, 0])
-        # slot parameters: expansion point, value, gradient, Hessian of D
+        sy.m_a, sy.m_gu = ca.SX.sym("margin_a"), ca.SX.sym("margin_gu", m)
+        sy.m_us = ca.SX.sym("u_star", m)
+        slot_p, model = self._slot_models()
+        rows = _Rows()
+        self._idx = rows.idx
+        J = self._horizon(cost, sy, model, rows)
+        wv = ca.vertcat(*[ca.vec(v) for v in rows.w])
+        margin_p = [sy.m_a, sy.m_gu, sy.m_us] if self.margin else []
+        p = ca.vertcat(sy.xk, sy.xs, sy.E0, sy.E_ref, sy.E1_rhs, *slot_p, *margin_p, sy.cw)
+        self._np = p.numel()
+        self._p_margin = self._np - self.N - (1 + 2 * m) if self.margin else None
+        nlp = {"x": wv, "f": J, "g": ca.vertcat(*rows.g), "p": p}
+        self._make_solvers(nlp, rows.nw + len(rows.lbg))
+        self._lbw, self._ubw = np.array(rows.lbw), np.array(rows.ubw)
+        self._lbg, self._ubg = np.array(rows.lbg), np.array(rows.ubg)
+        self.nw, self.ng = rows.nw, len(rows.lbg)
+        self._gfun = ca.Function("ccmpc_implicit_g", [wv, p], [nlp["g"]])
+        self._plan_t = np.array(self._plan_t)
+        # index of each slot's state in w (k >= 1: the x block of step k - 1)
+        x_start = np.array([sl.start for sl in self._idx["x"]])
+        self._slot_w = [x_start[ks - 1][:, None] + np.arange(n) for ks in self._slots]
+        self._newton = (ActiveSetNewton(nlp, self._lbw, self._ubw, self._lbg, self._ubg,
+                                        max_iter=NEWTON_MAX_ITER, compile=compile,
+                                        refresh=self._refresh)
+                        if self.use_newton else None)
+
+    def _slot_models(self) -> tuple[list, Any]:
+        """Every slot's parameters (expansion point, value, gradient, Hessian of ``D``) and
+        ``model(i, k, x)``: segment ``i``'s second-order model of ``D`` at plan index ``k``."""
+        n = self.n
         slot_p, models = [], []
         for i in range(len(self.segments)):
             per = []
@@ -222,19 +275,14 @@ class ImplicitContractionMPC:
             dx = x - xb
             return Dv + ca.dot(gv, dx) + 0.5 * ca.bilin(Hv, dx, dx)
 
-        w, lbw, ubw, g, lbg, ubg = [], [], [], [], [], []
-        self._idx: dict[str, list] = {"u": [], "x": [], "slack": []}
-        nw = 0
+        return slot_p, model
 
-        def add(var, lb, ub, kind):
-            nonlocal nw
-            w.append(var)
-            lbw.extend(np.broadcast_to(lb, var.numel()).tolist())
-            ubw.extend(np.broadcast_to(ub, var.numel()).tolist())
-            self._idx[kind].append(slice(nw, nw + var.numel()))
-            nw += var.numel()
-
-        J, x, t, k = 0, xk, 0.0, 0
+    def _horizon(self, cost: CostFn, sy: SimpleNamespace, model: Any, rows: _Rows) -> Any:
+        """The horizon's variables and rows, step by step (multi_stage_state): the input, the
+        next state, the dynamics and the contraction row (:meth:`_contraction_row`); returns
+        the cost (multi_cost) with the slacks' penalty."""
+        n, m = self.n, self.m
+        J, x, t, k = 0, sy.xk, 0.0, 0
         self._plan_t = [0.0]
         slacks = []
         self._con_rows = []
@@ -242,78 +290,78 @@ class ImplicitContractionMPC:
             step = self.process.casadi_step(seg.tau)
             for j in range(seg.N):
                 u = ca.SX.sym(f"u_{i}_{j}", m)
-                add(u, self.u_bounds[:, 0], self.u_bounds[:, 1], "u")
+                rows.add(u, self.u_bounds[:, 0], self.u_bounds[:, 1], "u")
                 xn = ca.SX.sym(f"x_{i}_{j + 1}", n)
-                add(xn, self.x_bounds[:, 0], self.x_bounds[:, 1], "x")
-                g.append(step(x, u) - xn)
-                lbg.extend([0.0] * n)
-                ubg.extend([0.0] * n)
-                J = J + cw[k] * cost(x, u, seg.tau)
-                D_next = model(i, k + 1, xn)
-                if i == 0 and j == 0 and self.margin:
-                    # sqrt(du^2 + eps^2) >= |du|: a smooth upper bound, so still sound. eps
-                    # scales with the allowance a (near a target d and u - u* shrink together):
-                    # the bound exceeds Gamma_u |du| by at most MARGIN_SMOOTHING a per input,
-                    # and its curvature stays about 1 / (MARGIN_SMOOTHING a), not 1 / eps_u
-                    eps = ca.fmax(MARGIN_SMOOTHING * m_a / ca.fmax(m_gu, 1e-12), ca.DM(eps_u))
-                    du = ca.sqrt((u - m_us) ** 2 + eps ** 2)
-                    # sqrt(D + 1e-14 E_ref) >= d: smooth at D = 0, and an upper bound
-                    d_next = ca.sqrt(ca.fmax(D_next, 0.0) + 1e-14 * E_ref)
-                    g.append((d_next + ca.dot(m_gu, du) - m_a) / ca.sqrt(E_ref))
-                elif i == 0 and j == 0:
-                    g.append((D_next - E1_rhs) / E_ref)
-                else:
-                    s = ca.SX.sym(f"s_{i}_{j}")
-                    add(s, 0.0, np.inf, "slack")
+                rows.add(xn, self.x_bounds[:, 0], self.x_bounds[:, 1], "x")
+                rows.g.append(step(x, u) - xn)
+                rows.lbg.extend([0.0] * n)
+                rows.ubg.extend([0.0] * n)
+                J = J + sy.cw[k] * cost(x, u, seg.tau)
+                s = self._contraction_row((i, j, k), seg, (x, u, xn), sy, model, rows)
+                if s is not None:
                     slacks.append(s)
-                    D_prev = E0 if k == 0 else model(i, k, x)
-                    if self.plan_constraints == "relative":
-                        g.append((D_next - (1.0 - seg.beta) * D_prev) / E_ref - s)
-                    else:
-                        g.append(D_next - (1.0 - seg.beta) * D_prev - s * E_ref)
-                self._con_rows.append(len(lbg))
-                lbg.append(-np.inf)
-                # the plan's rows to PLAN_TOL of E_ref (the independent plan check allows
-                # 1e-4 d_0 in distance, ~1e-8 E_ref): far down a long horizon the planned
-                # energies fall below what any solver resolves (k_hat = 101: 1e-16 E_ref)
-                ubg.append(PLAN_TOL if (i, j) != (0, 0) and self.plan_constraints == "relative"
-                           else 0.0)
                 x = xn
                 k += 1
                 t += seg.tau
                 self._plan_t.append(t)
         if slacks:
             J = J + self.penalty * ca.sum1(ca.vertcat(*slacks))
-        wv = ca.vertcat(*[ca.vec(v) for v in w])
-        margin_p = [m_a, m_gu, m_us] if self.margin else []
-        p = ca.vertcat(xk, xs, E0, E_ref, E1_rhs, *slot_p, *margin_p, cw)
-        self._np = p.numel()
-        self._p_margin = self._np - self.N - (1 + 2 * m) if self.margin else None
-        nlp = {"x": wv, "f": J, "g": ca.vertcat(*g), "p": p}
-        opts = ipopt_options(self.settings.max_iter, self.settings.tol, self.settings.ipopt)
+        return J
+
+    def _contraction_row(self, at: tuple[int, int, int], seg: Segment, xux: tuple,
+                         sy: SimpleNamespace, model: Any, rows: _Rows) -> Any:
+        """The contraction row (shrinking_Rdist) of step ``j`` of segment ``i`` (plan index
+        ``k``): the applied step's hard row (with the margin, if on), else the plan's relative
+        row with its slack (returned; None for the applied step)."""
+        i, j, k = at
+        x, u, xn = xux
+        s = None
+        D_next = model(i, k + 1, xn)
+        if i == 0 and j == 0 and self.margin:
+            # sqrt(du^2 + eps^2) >= |du|: a smooth upper bound, so still sound. eps
+            # scales with the allowance a (near a target d and u - u* shrink together):
+            # the bound exceeds Gamma_u |du| by at most MARGIN_SMOOTHING a per input,
+            # and its curvature stays about 1 / (MARGIN_SMOOTHING a), not 1 / eps_u
+            eps_u = 1e-9 * (self.u_bounds[:, 1] - self.u_bounds[:, 0])
+            eps = ca.fmax(MARGIN_SMOOTHING * sy.m_a / ca.fmax(sy.m_gu, 1e-12), ca.DM(eps_u))
+            du = ca.sqrt((u - sy.m_us) ** 2 + eps ** 2)
+            # sqrt(D + 1e-14 E_ref) >= d: smooth at D = 0, and an upper bound
+            d_next = ca.sqrt(ca.fmax(D_next, 0.0) + 1e-14 * sy.E_ref)
+            rows.g.append((d_next + ca.dot(sy.m_gu, du) - sy.m_a) / ca.sqrt(sy.E_ref))
+        elif i == 0 and j == 0:
+            rows.g.append((D_next - sy.E1_rhs) / sy.E_ref)
+        else:
+            s = ca.SX.sym(f"s_{i}_{j}")
+            rows.add(s, 0.0, np.inf, "slack")
+            D_prev = sy.E0 if k == 0 else model(i, k, x)
+            if self.plan_constraints == "relative":
+                rows.g.append((D_next - (1.0 - seg.beta) * D_prev) / sy.E_ref - s)
+            else:
+                rows.g.append(D_next - (1.0 - seg.beta) * D_prev - s * sy.E_ref)
+        self._con_rows.append(len(rows.lbg))
+        rows.lbg.append(-np.inf)
+        # the plan's rows to PLAN_TOL of E_ref (the independent plan check allows
+        # 1e-4 d_0 in distance, ~1e-8 E_ref): far down a long horizon the planned
+        # energies fall below what any solver resolves (k_hat = 101: 1e-16 E_ref)
+        rows.ubg.append(PLAN_TOL if (i, j) != (0, 0) and self.plan_constraints == "relative"
+                        else 0.0)
+        return s
+
+    def _make_solvers(self, nlp: dict, size: int) -> None:
+        """IPOPT (warm and cold options) and, for ``mpc.nlp_solver`` (``auto``: NLPs of at
+        most :data:`SQP_MAX_SIZE` variables plus constraints), the SQP."""
+        s = self.settings
+        opts = ipopt_options(s.max_iter, s.tol, s.ipopt)
         self.solver = ca.nlpsol("ccmpc_implicit", "ipopt", nlp, opts)
         self.solver_cold = ca.nlpsol("ccmpc_implicit_cold", "ipopt", nlp, cold_options(opts))
         # the SQP (mpc.nlp_solver): tried first on the convex model; IPOPT where it fails
         # (at most SQP_MAX_ITER iterations: where it converges it needs a handful). auto: the
         # SQP for small NLPs only, where its dense QPs beat IPOPT's overhead
-        use_sqp = (self.settings.nlp_solver == "sqpmethod"
-                   or (self.settings.nlp_solver == "auto" and nw + len(lbg) <= SQP_MAX_SIZE))
+        use_sqp = (s.nlp_solver == "sqpmethod"
+                   or (s.nlp_solver == "auto" and size <= SQP_MAX_SIZE))
         self.solver_sqp = (ca.nlpsol("ccmpc_implicit_sqp", "sqpmethod", nlp,
-                                     sqp_options(min(self.settings.max_iter, SQP_MAX_ITER),
-                                                 self.settings.tol))
+                                     sqp_options(min(s.max_iter, SQP_MAX_ITER), s.tol))
                            if use_sqp else None)
-        self._lbw, self._ubw = np.array(lbw), np.array(ubw)
-        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
-        self.nw, self.ng = nw, len(lbg)
-        self._gfun = ca.Function("ccmpc_implicit_g", [wv, p], [nlp["g"]])
-        self._plan_t = np.array(self._plan_t)
-        # index of each slot's state in w (k >= 1: the x block of step k - 1)
-        x_start = np.array([sl.start for sl in self._idx["x"]])
-        self._slot_w = [x_start[ks - 1][:, None] + np.arange(n) for ks in self._slots]
-        self._newton = (ActiveSetNewton(nlp, self._lbw, self._ubw, self._lbg, self._ubg,
-                                        max_iter=NEWTON_MAX_ITER, compile=compile,
-                                        refresh=self._refresh)
-                        if self.use_newton else None)
 
     # ----------------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -556,49 +604,13 @@ class ImplicitContractionMPC:
 
     def _cold(self, x, x_star, u_star, p, E0, d0, E1_rhs, t0, target_changed, *,
               keep_paths: bool = False, relaxed: bool | None = None) -> MPCResult:
-        """Phase 1, then the general NLP solver (``mpc.nlp_solver``: the SQP, IPOPT where it
-        fails) on the (convex) model re-expanded at its solutions, each finished by the Newton
-        iteration on the true problem (:meth:`_ipopt_rounds`)."""
-        u_fix = None
+        """Phase 1 (:meth:`_phase1`), then the general NLP solver (``mpc.nlp_solver``: the SQP,
+        IPOPT where it fails) on the (convex) model re-expanded at its solutions, each finished
+        by the Newton iteration on the true problem (:meth:`_ipopt_rounds`)."""
         if relaxed is not None:  # a re-solve: phase 1 is done
             u_fix = self._u_fix if relaxed else None
-        elif self.margin and (not self._margin_bounded()
-                              or not self._hard_feasible(x, x_star, u_star, E1_rhs)):
-            if self._margin_bounded():
-                v_min, u_p1 = self._least_first_margin(x, x_star, u_star)
-                relaxed = v_min * (1.0 + self.phase1_tol) > self._margin_a
-            else:  # the path crosses a cell with no finite bound: no margin to tighten by
-                relaxed = True
-            if relaxed:
-                # no u in U meets the tightened constraint: the step keeps the model's own
-                # (the paper's, d_1(x_1) <= sqrt(1 - beta_c) d_1(x_k)) and is counted relaxed;
-                # the greedy least violation of the tightened one would be applied step after
-                # step, however the plan behind it fares (on the CSTR it heats into a runaway)
-                self._margin_a = self.rate_c * d0
-                self._margin_gu = np.zeros(self.m)
-                p[self._p_margin] = self._margin_a
-                p[self._p_margin + 1:self._p_margin + 1 + self.m] = 0.0
-                E1_rhs = self._margin_a ** 2
-                if not self._hard_feasible(x, x_star, u_star, E1_rhs):
-                    E1_min, u_p1 = self._least_first_energy(x, x_star, u_star)
-                    if E1_min * (1.0 + self.phase1_tol) > E1_rhs:  # as below, without margin
-                        self._margin_a = math.sqrt(E1_min * (1.0 + self.phase1_tol))
-                        E1_rhs = self._margin_a ** 2
-                        p[self._p_margin] = self._margin_a + 1e3 * math.sqrt(p[self._p_base - 2])
-                        u_fix = u_p1
-        elif not self.margin and not self._hard_feasible(x, x_star, u_star, E1_rhs):
-            E1_min, u_p1 = self._least_first_energy(x, x_star, u_star)
-            relaxed = E1_min * (1.0 + self.phase1_tol) > E1_rhs
-            if relaxed:
-                # no u in U meets the hard constraint: the applied input is the least violation
-                # (phase 1's minimiser), fixed; the rest of the plan is optimised behind it.
-                # The first-step constraint then holds by construction (D(x_1) = E1_min) and is
-                # lifted in the NLP, whose models of D are only exact at their expansion point.
-                E1_rhs = E1_min * (1.0 + self.phase1_tol)
-                p[self._p_base - 1] = E1_rhs + 1e6 * p[self._p_base - 2]
-                u_fix = u_p1
         else:
-            relaxed = False
+            relaxed, E1_rhs, u_fix = self._phase1(x, x_star, u_star, p, d0, E1_rhs)
         self._u_fix = u_fix
         sl = self._idx["u"][0]
         saved = self._lbw[sl].copy(), self._ubw[sl].copy()
@@ -623,38 +635,72 @@ class ImplicitContractionMPC:
             if self._newton is not None:
                 self._newton.lbw[sl], self._newton.ubw[sl] = saved
 
+    def _phase1(self, x, x_star, u_star, p, d0, E1_rhs) -> tuple[Any, float, Any]:
+        """Phase 1 of a cold step: does some ``u`` in ``U`` meet the applied step's constraint
+        (with the margin: :meth:`_phase1_margin`)? Returns ``(relaxed, E1_rhs, u_fix)``; a
+        relaxed step's right-hand side is raised to the least violation, its input ``u_fix``
+        fixed, and ``p`` changed to match."""
+        if self.margin and (not self._margin_bounded()
+                            or not self._hard_feasible(x, x_star, u_star, E1_rhs)):
+            return self._phase1_margin(x, x_star, u_star, p, d0, E1_rhs)
+        if self.margin or self._hard_feasible(x, x_star, u_star, E1_rhs):
+            return False, E1_rhs, None
+        E1_min, u_p1 = self._least_first_energy(x, x_star, u_star)
+        relaxed = E1_min * (1.0 + self.phase1_tol) > E1_rhs
+        if not relaxed:
+            return relaxed, E1_rhs, None
+        # no u in U meets the hard constraint: the applied input is the least violation
+        # (phase 1's minimiser), fixed; the rest of the plan is optimised behind it.
+        # The first-step constraint then holds by construction (D(x_1) = E1_min) and is
+        # lifted in the NLP, whose models of D are only exact at their expansion point.
+        E1_rhs = E1_min * (1.0 + self.phase1_tol)
+        p[self._p_base - 1] = E1_rhs + 1e6 * p[self._p_base - 2]
+        return relaxed, E1_rhs, u_p1
+
+    def _phase1_margin(self, x, x_star, u_star, p, d0, E1_rhs) -> tuple[Any, float, Any]:
+        """Phase 1 with the margin, where no candidate meets the tightened constraint: the
+        least ``d_1(F(x_k, u)) + Gamma_u |u - u*|`` over ``U``; where it exceeds the allowance
+        (or no bound is finite along the path) the step is relaxed to the model's own
+        constraint, and to its least violation where ``U`` cannot meet that either."""
+        if self._margin_bounded():
+            v_min, u_p1 = self._least_first_margin(x, x_star, u_star)
+            relaxed = v_min * (1.0 + self.phase1_tol) > self._margin_a
+        else:  # the path crosses a cell with no finite bound: no margin to tighten by
+            relaxed = True
+        if not relaxed:
+            return relaxed, E1_rhs, None
+        # no u in U meets the tightened constraint: the step keeps the model's own
+        # (the paper's, d_1(x_1) <= sqrt(1 - beta_c) d_1(x_k)) and is counted relaxed;
+        # the greedy least violation of the tightened one would be applied step after
+        # step, however the plan behind it fares (on the CSTR it heats into a runaway)
+        self._margin_a = self.rate_c * d0
+        self._margin_gu = np.zeros(self.m)
+        p[self._p_margin] = self._margin_a
+        p[self._p_margin + 1:self._p_margin + 1 + self.m] = 0.0
+        E1_rhs = self._margin_a ** 2
+        u_fix = None
+        if not self._hard_feasible(x, x_star, u_star, E1_rhs):
+            E1_min, u_p1 = self._least_first_energy(x, x_star, u_star)
+            if E1_min * (1.0 + self.phase1_tol) > E1_rhs:  # as below, without margin
+                self._margin_a = math.sqrt(E1_min * (1.0 + self.phase1_tol))
+                E1_rhs = self._margin_a ** 2
+                p[self._p_margin] = self._margin_a + 1e3 * math.sqrt(p[self._p_base - 2])
+                u_fix = u_p1
+        return relaxed, E1_rhs, u_fix
+
     def _ipopt_rounds(self, x, x_star, u_star, p, E0, d0, E1_rhs, t0, target_changed,
                       keep_paths, relaxed) -> MPCResult:
-        if self._warm is not None and not target_changed:
-            w, args = self._warm["x"], {"lam_x0": self._warm["lam_x"],
-                                        "lam_g0": self._warm["lam_g"]}
-        else:
-            w, args = self._guess(x, np.clip(u_star, self.u_bounds[:, 0],
-                                             self.u_bounds[:, 1])), {}
-            if not keep_paths:
-                self._paths = [None] * len(self.segments)
-                self._fixed = [None] * len(self.segments)
-                self._fresh = True
+        """Up to ``rounds + 1`` solves of the model (:meth:`_solve_model`), each re-expanded
+        at the last solution and finished by the Newton iteration on the true problem; a
+        failed warm start is retried once from the input that meets the first step. Without a
+        verified finish, the last solution judged on the true problem."""
+        w, args = self._round_start(x, u_star, target_changed, keep_paths)
         iterations, status, sol = 0, Status.SOLVER_FAILED, None
-        out = None
         retried = False
         for _ in range(self.rounds + 1):
             self._refresh(w, p, psd=True)
-            solvers = [self.solver if args else self.solver_cold]
-            if self.solver_sqp is not None:
-                solvers.insert(0, self.solver_sqp)
-            for solver in solvers:  # the SQP, and IPOPT where it fails
-                try:
-                    out = solver(x0=w, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
-                                 ubg=self._ubg, p=p, **args)
-                except RuntimeError:  # pragma: no cover - NaN in an evaluation
-                    out, status = None, Status.SOLVER_FAILED
-                    continue
-                stats = solver.stats()
-                iterations += int(stats.get("iter_count", 0))
-                status = from_ipopt(stats)
-                if status in SUCCESS:
-                    break
+            out, status, its = self._solve_model(w, p, args)
+            iterations += its
             if out is None:
                 break
             if status not in SUCCESS:
@@ -673,16 +719,7 @@ class ImplicitContractionMPC:
                    "lam_g": np.array(out["lam_g"]).ravel()}
             args = {"lam_x0": sol["lam_x"], "lam_g0": sol["lam_g"]}
             if self._newton is not None:  # finish on the true problem
-                # the paths at the NLP's solution: a multi-start (Newton from the continued
-                # paths, the line and the L-paths; the least energy kept), as the solver
-                # moved the states far from where the paths were continued. Small NLPs only:
-                # with many slots (k_hat = 101: 404 paths) it costs more than the closed
-                # loop's re-solve of the few steps that need one (docs/performance.md)
-                if self.nw + self.ng <= SQP_MAX_SIZE:
-                    self._multistart_paths(w_new)
-                else:
-                    self._fresh = True
-                nr = self._newton.solve(w_new, sol["lam_x"], sol["lam_g"], p)
+                nr = self._newton_finish(w_new, sol, p)
                 iterations += nr.iterations
                 if nr.success and self._dist_ok:
                     sol = {"x": nr.w, "f": nr.f, "lam_x": nr.lam_x, "lam_g": nr.lam_g}
@@ -694,16 +731,69 @@ class ImplicitContractionMPC:
             if moved <= 1e-9 * max(1.0, np.abs(w).max()):
                 break
         if sol is not None:
-            # IPOPT's last point, judged on the true problem: feasible within tolerance?
-            self._refresh(sol["x"], p)
-            g = self._constraints(sol["x"], p)
-            ok = self._dist_ok and np.all(g <= self._ubg + 1e-6) and np.all(g >= self._lbg - 1e-6)
-            if not ok:
-                status = Status.SOLVER_FAILED if self._dist_ok else Status.GEODESIC_FAILED
-            elif self._newton is not None:  # feasible, but not verified by the Newton check
-                status = Status.ACCEPTABLE
+            status = self._judge_model_solution(sol, p, status)
         return self._finish_implicit(x, x_star, E0, d0, sol, status, iterations, t0,
                                      relaxed=relaxed, newton=False, E1_rhs=E1_rhs)
+
+    def _round_start(self, x, u_star, target_changed, keep_paths) -> tuple[np.ndarray, dict]:
+        """The first round's start: the last solution and its multipliers (same target), else
+        the plan of ``u*`` held (and, unless kept, fresh paths)."""
+        if self._warm is not None and not target_changed:
+            return self._warm["x"], {"lam_x0": self._warm["lam_x"],
+                                     "lam_g0": self._warm["lam_g"]}
+        w = self._guess(x, np.clip(u_star, self.u_bounds[:, 0], self.u_bounds[:, 1]))
+        if not keep_paths:
+            self._paths = [None] * len(self.segments)
+            self._fixed = [None] * len(self.segments)
+            self._fresh = True
+        return w, {}
+
+    def _solve_model(self, w: np.ndarray, p: np.ndarray, args: dict) -> tuple[Any, Status, int]:
+        """One solve of the model from ``w``: the SQP (if built), then IPOPT where it fails.
+        Returns the last solver's output (None if it raised), its status and the
+        iterations."""
+        solvers = [self.solver if args else self.solver_cold]
+        if self.solver_sqp is not None:
+            solvers.insert(0, self.solver_sqp)
+        out, status, iterations = None, Status.SOLVER_FAILED, 0
+        for solver in solvers:  # the SQP, and IPOPT where it fails
+            try:
+                out = solver(x0=w, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
+                             ubg=self._ubg, p=p, **args)
+            except RuntimeError:  # pragma: no cover - NaN in an evaluation
+                out, status = None, Status.SOLVER_FAILED
+                continue
+            stats = solver.stats()
+            iterations += int(stats.get("iter_count", 0))
+            status = from_ipopt(stats)
+            if status in SUCCESS:
+                break
+        return out, status, iterations
+
+    def _newton_finish(self, w_new: np.ndarray, sol: dict, p: np.ndarray) -> Any:
+        """The Newton iteration on the true problem from the model's solution ``sol``."""
+        # the paths at the NLP's solution: a multi-start (Newton from the continued
+        # paths, the line and the L-paths; the least energy kept), as the solver
+        # moved the states far from where the paths were continued. Small NLPs only:
+        # with many slots (k_hat = 101: 404 paths) it costs more than the closed
+        # loop's re-solve of the few steps that need one (docs/performance.md)
+        if self.nw + self.ng <= SQP_MAX_SIZE:
+            self._multistart_paths(w_new)
+        else:
+            self._fresh = True
+        return self._newton.solve(w_new, sol["lam_x"], sol["lam_g"], p)
+
+    def _judge_model_solution(self, sol: dict, p: np.ndarray, status: Status) -> Status:
+        """The model's last solution judged on the true problem: feasible within tolerance
+        (``acceptable`` with a Newton check that did not verify it), else a failure."""
+        self._refresh(sol["x"], p)
+        g = self._constraints(sol["x"], p)
+        ok = self._dist_ok and np.all(g <= self._ubg + 1e-6) and np.all(g >= self._lbg - 1e-6)
+        if not ok:
+            return Status.SOLVER_FAILED if self._dist_ok else Status.GEODESIC_FAILED
+        if self._newton is not None:  # feasible, but not verified by the Newton check
+            return Status.ACCEPTABLE
+        return status
 
     def _constraints(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:
         return np.array(self._gfun(w, p)).ravel()
