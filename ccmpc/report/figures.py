@@ -556,8 +556,6 @@ def scaling_figure(df: pd.DataFrame, context: Mapping) -> Figure:
     ``timescales`` series): the solve time against the number of timescales ``p`` at the fixed
     ``k_hat``, median with a bar to the 95th percentile, each point labelled with its horizon.
     """
-    proc = units.process_of(context)
-    tu = units.time_unit(proc)
     growth = {(g["series"], g["against"]): g for g in tables.scaling_growth(df)}
     has_p = bool((df["series"] == "timescales").any())
     fig = new_figure(4.1)
@@ -568,34 +566,7 @@ def scaling_figure(df: pd.DataFrame, context: Mapping) -> Figure:
             ax, axp = fig.subplots(), None
         ks: set[int] = set()
         for series in ("single-timescale", "multi-timescale"):
-            st = SERIES_STYLE[series]
-            sub = df[df["series"] == series]
-            if sub.empty:
-                continue
-            name = f"{series} {_series_method(df, series)}"
-            done = _completed_rows(df, series).sort_values("predicted_steps")
-            for _, r in sub[sub["status"] != "completed"].iterrows():
-                ax.axvline(float(r["predicted_steps"]), color=st["color"], lw=0.6, ls=":")
-            if done.empty:
-                ax.plot([], [], ls="none", label=f"{name}: no completed runs", **st)
-                continue
-            x = done["predicted_steps"].to_numpy(float)
-            med = done["median_s"].to_numpy(float)
-            p95 = np.maximum(done["p95_s"].to_numpy(float), med)
-            ks.update(int(v) for v in x)
-            ax.plot(x, med, ls="-", lw=0.8, ms=4.5, label=f"{name}: median", **st)
-            ax.fill_between(x, med, p95, color=st["color"], alpha=0.15, lw=0,
-                            label="  band: median to 95th percentile")
-            fit = growth.get((series, "k_hat"))
-            if fit and math.isfinite(fit["exponent"]):
-                xx = np.geomspace(x.min(), x.max(), 50)
-                ax.plot(xx, fit["prefactor_s"] * xx ** fit["exponent"], color=st["color"],
-                        lw=1.0, ls=(0, (5, 3)), alpha=0.8,
-                        label=f"  fit t ≈ {tables.fit_label(fit, 'k̂')} (R² {fit['r2']:.2f})")
-            if series == "multi-timescale":
-                for xv, mv, n in zip(x, med, done["decisions"], strict=True):
-                    ax.annotate(f"N={int(n)}", (xv, mv), xytext=(2, -10),
-                                textcoords="offset points", fontsize=6, color="0.3")
+            ks.update(_scaling_series(ax, df, series, growth.get((series, "k_hat"))))
         _real_time_line(ax, context)
         ax.set_xscale("log")
         ax.margins(x=0.08)
@@ -612,33 +583,7 @@ def scaling_figure(df: pd.DataFrame, context: Mapping) -> Figure:
         ax.set_title("against the horizon k̂ (N = Σᵢ Nᵢ decisions labelled)")
         handles, labels = ax.get_legend_handles_labels()
         if axp is not None:
-            st = SERIES_STYLE["timescales"]
-            sub = df[df["series"] == "timescales"]
-            done = _completed_rows(df, "timescales").sort_values(["p", "predicted_steps"])
-            k_fixed = ", ".join(str(int(k)) for k in sorted(set(sub["predicted_steps"])))
-            for _, r in sub[sub["status"] != "completed"].iterrows():
-                axp.axvline(float(r["p"]), color=st["color"], lw=0.6, ls=":")
-            if not done.empty:
-                x = done["p"].to_numpy(float)
-                med = done["median_s"].to_numpy(float)
-                p95 = np.maximum(done["p95_s"].to_numpy(float), med)
-                axp.errorbar(x, med, yerr=[np.zeros_like(med), p95 - med], ls="-", lw=0.8,
-                             capsize=2.5, ms=5, label=f"p timescales at k̂ = {k_fixed}: "
-                             "median,\n  bar to 95th percentile", **st)
-                for _, r in done.iterrows():
-                    horizon = _strip_unit(str(r["segments"]), tu).replace(" + ", "+")
-                    axp.annotate(f"{r['method']}\n{horizon}\nN={int(r['decisions'])}",
-                                 (float(r["p"]), float(r["median_s"])), xytext=(5, 4),
-                                 textcoords="offset points", fontsize=6, color="0.25")
-            else:
-                axp.plot([], [], ls="none", label="timescales: no completed runs", **st)
-            _real_time_line(axp, context)
-            ps = sorted({int(v) for v in sub["p"]})
-            axp.set_xticks(ps, [str(v) for v in ps])
-            axp.set_xlim(min(ps) - 0.4, max(ps) + 1.1)
-            axp.set_xlabel("number of timescales p (segments)")
-            axp.set_title(f"against p at fixed k̂ = {k_fixed}")
-            axp.tick_params(labelleft=True)
+            _timescales_panel(axp, df, context)
             for h, lab in zip(*axp.get_legend_handles_labels(), strict=True):
                 if not lab.startswith("control period"):  # already in the left panel's
                     handles.append(h)
@@ -646,6 +591,73 @@ def scaling_figure(df: pd.DataFrame, context: Mapping) -> Figure:
         fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize=6.5,
                    frameon=False)
     return fig
+
+
+def _scaling_series(ax: Any, df: pd.DataFrame, series: str, fit: Mapping | None) -> set[int]:
+    """One series of :func:`scaling_figure`'s left panel: its median and band against
+    ``k_hat``, its fitted power law, its runs that did not complete (dotted); returns the
+    ``k_hat`` of its completed runs."""
+    st = SERIES_STYLE[series]
+    sub = df[df["series"] == series]
+    if sub.empty:
+        return set()
+    name = f"{series} {_series_method(df, series)}"
+    done = _completed_rows(df, series).sort_values("predicted_steps")
+    for _, r in sub[sub["status"] != "completed"].iterrows():
+        ax.axvline(float(r["predicted_steps"]), color=st["color"], lw=0.6, ls=":")
+    if done.empty:
+        ax.plot([], [], ls="none", label=f"{name}: no completed runs", **st)
+        return set()
+    x = done["predicted_steps"].to_numpy(float)
+    med = done["median_s"].to_numpy(float)
+    p95 = np.maximum(done["p95_s"].to_numpy(float), med)
+    ax.plot(x, med, ls="-", lw=0.8, ms=4.5, label=f"{name}: median", **st)
+    ax.fill_between(x, med, p95, color=st["color"], alpha=0.15, lw=0,
+                    label="  band: median to 95th percentile")
+    if fit and math.isfinite(fit["exponent"]):
+        xx = np.geomspace(x.min(), x.max(), 50)
+        ax.plot(xx, fit["prefactor_s"] * xx ** fit["exponent"], color=st["color"],
+                lw=1.0, ls=(0, (5, 3)), alpha=0.8,
+                label=f"  fit t ≈ {tables.fit_label(fit, 'k̂')} (R² {fit['r2']:.2f})")
+    if series == "multi-timescale":
+        for xv, mv, n in zip(x, med, done["decisions"], strict=True):
+            ax.annotate(f"N={int(n)}", (xv, mv), xytext=(2, -10),
+                        textcoords="offset points", fontsize=6, color="0.3")
+    return {int(v) for v in x}
+
+
+def _timescales_panel(axp: Any, df: pd.DataFrame, context: Mapping) -> None:
+    """:func:`scaling_figure`'s right panel: the solve time against the number of timescales
+    ``p`` at the fixed ``k_hat``, median with a bar to the 95th percentile, each point
+    labelled with its horizon."""
+    tu = units.time_unit(units.process_of(context))
+    st = SERIES_STYLE["timescales"]
+    sub = df[df["series"] == "timescales"]
+    done = _completed_rows(df, "timescales").sort_values(["p", "predicted_steps"])
+    k_fixed = ", ".join(str(int(k)) for k in sorted(set(sub["predicted_steps"])))
+    for _, r in sub[sub["status"] != "completed"].iterrows():
+        axp.axvline(float(r["p"]), color=st["color"], lw=0.6, ls=":")
+    if not done.empty:
+        x = done["p"].to_numpy(float)
+        med = done["median_s"].to_numpy(float)
+        p95 = np.maximum(done["p95_s"].to_numpy(float), med)
+        axp.errorbar(x, med, yerr=[np.zeros_like(med), p95 - med], ls="-", lw=0.8,
+                     capsize=2.5, ms=5, label=f"p timescales at k̂ = {k_fixed}: "
+                     "median,\n  bar to 95th percentile", **st)
+        for _, r in done.iterrows():
+            horizon = _strip_unit(str(r["segments"]), tu).replace(" + ", "+")
+            axp.annotate(f"{r['method']}\n{horizon}\nN={int(r['decisions'])}",
+                         (float(r["p"]), float(r["median_s"])), xytext=(5, 4),
+                         textcoords="offset points", fontsize=6, color="0.25")
+    else:
+        axp.plot([], [], ls="none", label="timescales: no completed runs", **st)
+    _real_time_line(axp, context)
+    ps = sorted({int(v) for v in sub["p"]})
+    axp.set_xticks(ps, [str(v) for v in ps])
+    axp.set_xlim(min(ps) - 0.4, max(ps) + 1.1)
+    axp.set_xlabel("number of timescales p (segments)")
+    axp.set_title(f"against p at fixed k̂ = {k_fixed}")
+    axp.tick_params(labelleft=True)
 
 
 SHARED_PANEL_MAX_STATES = 2
