@@ -57,64 +57,80 @@ def audit(
     refs = trajectory[[f"ref_{c}" for c in names]].to_numpy()
     d = np.array([solver.distance(a, b) for a, b in zip(xs, refs, strict=True)])
     rate = math.sqrt(1.0 - beta)
-    if u_bounds is not None:
-        ub = np.asarray(u_bounds, float)
-        margin = 1e-9 * (ub[:, 1] - ub[:, 0])
-        U = trajectory[input_names(trajectory)].to_numpy(float)
-        interior = np.all((U > ub[:, 0] + margin) & (U < ub[:, 1] - margin), axis=1)
-    else:
-        interior = np.zeros(len(trajectory), bool)
-    eligible = held = relaxed = saturated = unconstrained = ball = ball_held = 0
     r = float(ball_radius)
-    # once inside the ball the distance stays inside, whatever the step's status
-    exits = sum(1 for k in range(len(trajectory) - 1)
-                if r > 0 and d[k] < r and d[k + 1] > r * (1 + rtol)
-                and trajectory.iloc[k]["target_index"] == trajectory.iloc[k + 1]["target_index"])
-    worst = -np.inf
-    moving = 0
-    for k in range(len(trajectory) - 1):
-        row = trajectory.iloc[k]
-        if row["target_index"] != trajectory.iloc[k + 1]["target_index"]:
-            continue
-        moving += int(d[k] > at_target)
-        if row["status"] == NO_NLP:  # the contraction controller alone: no hard constraint
-            unconstrained += 1
-            if not interior[k]:
-                saturated += 1
-                continue
-        elif row["status"] not in SUCCESS or bool(row["fallback"]):
-            continue
-        elif bool(row["relaxed"]) or not row["slack"] == 0.0:
-            relaxed += 1
-            continue
-        if r > 0 and d[k] < r:  # inside the invariant ball: it must stay inside
-            ball += 1
-            ball_held += int(d[k + 1] <= r * (1 + rtol))
-            continue
-        eligible += 1
-        ok = d[k + 1] <= rate * d[k] * (1 + rtol) + 1e-12
-        held += int(ok)
-        if d[k] > 0:
-            worst = max(worst, d[k + 1] / d[k])
+    c = _audit_steps(trajectory, d, _interior(trajectory, u_bounds), rate, r, rtol, at_target)
+    eligible, moving = c["eligible"], c["moving"]
     return {
         "audit_distance": d.tolist(),
         "eligible_steps": eligible,
-        "held_steps": held,
-        "audit_fraction": held / eligible if eligible else float("nan"),
-        "relaxed_steps": relaxed,
-        "saturated_steps": saturated,
-        "basis": "unsaturated steps" if unconstrained else "hard constraint",
-        "worst_ratio": float(worst) if eligible else float("nan"),
+        "held_steps": c["held"],
+        "audit_fraction": c["held"] / eligible if eligible else float("nan"),
+        "relaxed_steps": c["relaxed"],
+        "saturated_steps": c["saturated"],
+        "basis": "unsaturated steps" if c["unconstrained"] else "hard constraint",
+        "worst_ratio": float(c["worst"]) if eligible else float("nan"),
         "required_ratio": rate,
         "ball_radius": r,
-        "ball_steps": ball,
-        "ball_held_steps": ball_held,
-        "ball_exits": exits,
+        "ball_steps": c["ball"],
+        "ball_held_steps": c["ball_held"],
+        "ball_exits": _ball_exits(trajectory, d, r, rtol),
         "moving_steps": moving,
         "eligible_fraction": eligible / moving if moving else float("nan"),
         "audit_degree": solver.degree,
         "rtol": rtol,
     }
+
+
+def _interior(trajectory: pd.DataFrame, u_bounds: Any) -> np.ndarray:
+    """Per row, whether its input lies strictly inside ``U`` (all False without bounds)."""
+    if u_bounds is None:
+        return np.zeros(len(trajectory), bool)
+    ub = np.asarray(u_bounds, float)
+    margin = 1e-9 * (ub[:, 1] - ub[:, 0])
+    U = trajectory[input_names(trajectory)].to_numpy(float)
+    return np.all((U > ub[:, 0] + margin) & (U < ub[:, 1] - margin), axis=1)
+
+
+def _ball_exits(trajectory: pd.DataFrame, d: np.ndarray, r: float, rtol: float) -> int:
+    """Steps of any status, the target unchanged, that left the invariant ball of radius
+    ``r`` (once inside, the distance stays inside whatever the step's status)."""
+    return sum(1 for k in range(len(trajectory) - 1)
+               if r > 0 and d[k] < r and d[k + 1] > r * (1 + rtol)
+               and trajectory.iloc[k]["target_index"] == trajectory.iloc[k + 1]["target_index"])
+
+
+def _audit_steps(trajectory: pd.DataFrame, d: np.ndarray, interior: np.ndarray, rate: float,
+                 r: float, rtol: float, at_target: float) -> dict:
+    """:func:`audit`'s counts over the steps with the target unchanged: moving, eligible and
+    held (``d_{k+1} <= sqrt(1 - beta) d_k (1 + rtol)``), relaxed, saturated, in the ball, and
+    the worst ratio ``d_{k+1} / d_k``."""
+    c = dict.fromkeys(("eligible", "held", "relaxed", "saturated", "unconstrained", "ball",
+                       "ball_held", "moving"), 0)
+    c["worst"] = -np.inf
+    for k in range(len(trajectory) - 1):
+        row = trajectory.iloc[k]
+        if row["target_index"] != trajectory.iloc[k + 1]["target_index"]:
+            continue
+        c["moving"] += int(d[k] > at_target)
+        if row["status"] == NO_NLP:  # the contraction controller alone: no hard constraint
+            c["unconstrained"] += 1
+            if not interior[k]:
+                c["saturated"] += 1
+                continue
+        elif row["status"] not in SUCCESS or bool(row["fallback"]):
+            continue
+        elif bool(row["relaxed"]) or not row["slack"] == 0.0:
+            c["relaxed"] += 1
+            continue
+        if r > 0 and d[k] < r:  # inside the invariant ball: it must stay inside
+            c["ball"] += 1
+            c["ball_held"] += int(d[k + 1] <= r * (1 + rtol))
+            continue
+        c["eligible"] += 1
+        c["held"] += int(d[k + 1] <= rate * d[k] * (1 + rtol) + 1e-12)
+        if d[k] > 0:
+            c["worst"] = max(c["worst"], d[k + 1] / d[k])
+    return c
 
 
 ZERO_TARGET = 1e-9

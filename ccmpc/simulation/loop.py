@@ -301,19 +301,34 @@ def simulate(
         if act.plan_x is not None:
             plan_x.append(act.plan_x)
             plan_u.append(act.plan_u)
-        if disturbance is None or t + 1e-9 < disturbance.t:
-            x = np.asarray(plant.step(x, u, dt), float).reshape(plant.n)
-        else:
-            x = np.asarray(disturbance.step(x, u, dt), float).reshape(plant.n)
-        if not np.all(np.isfinite(x)):  # nothing left to measure: stop here, in one line
-            raise RuntimeError(f"plant: non-finite state {x.tolist()} at t = {t + dt:g} "
-                               f"(after u = {u.tolist()} at t = {t:g})")
+        x = _next_state(plant, disturbance, x, u, t, dt)
+    return _result(plant, policy, noise, rows, measured, (plan_x, plan_u))
+
+
+def _next_state(plant: Process, disturbance: Disturbance | None, x: np.ndarray, u: np.ndarray,
+                t: float, dt: float) -> np.ndarray:
+    """The plant's state after applying ``u`` at ``t`` (the disturbed plant from its time);
+    a non-finite state ends the run (``RuntimeError``, in one line)."""
+    if disturbance is None or t + 1e-9 < disturbance.t:
+        x = np.asarray(plant.step(x, u, dt), float).reshape(plant.n)
+    else:
+        x = np.asarray(disturbance.step(x, u, dt), float).reshape(plant.n)
+    if not np.all(np.isfinite(x)):  # nothing left to measure: stop here, in one line
+        raise RuntimeError(f"plant: non-finite state {x.tolist()} at t = {t + dt:g} "
+                           f"(after u = {u.tolist()} at t = {t:g})")
+    return x
+
+
+def _result(plant: Process, policy: Policy, noise: MeasurementNoise | None, rows: list,
+            measured: list, plans_xu: tuple[list, list]) -> SimResult:
+    """The trajectory (with what the controller measured, under noise) and the plans."""
     traj = pd.DataFrame(rows, columns=trajectory_columns(plant.n, plant.m))
     if noise is not None:  # what the controller saw (the final state is not measured)
         meas = np.vstack([np.asarray(measured, float).reshape(-1, plant.n),
                           np.full((1, plant.n), np.nan)])
         for i, c in enumerate(state_columns(plant.n)):
             traj[f"meas_{c}"] = meas[:, i]
+    plan_x, plan_u = plans_xu
     plans: dict[str, np.ndarray] = {}
     if plan_x and policy.plan_t is not None:
         plans = {
