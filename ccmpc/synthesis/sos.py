@@ -17,6 +17,7 @@ import time
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
@@ -152,6 +153,111 @@ _MESSAGES = {
 }
 
 
+def _gram_bases(P: PolyMat, domain: Sequence[Poly], label: str,
+                multiplier_degree: int | None, basis: str) -> list[tuple]:
+    """The Gram blocks of :meth:`SOSProgram.add_sos`: ``(label, g, block, exponents)`` for
+    ``sigma_0`` (``g`` None) and each domain polynomial ``g_k`` with a non-empty basis."""
+    k, nv = P.shape[0], P.nvars
+    deg = max(max(e.degree for row in P.entries for e in row), 0)
+    half = math.ceil(deg / 2)
+    hulls = [_NewtonPolytope(P.entries[i][i].live_exps()) for i in range(k)]
+
+    def gram_basis(g: Poly | None, hk: int) -> tuple[np.ndarray, np.ndarray]:
+        cand = monomials(nv, hk)
+        shifts = np.zeros((1, nv), np.int64) if g is None else g.exps
+        blk, exps = [], []
+        for i in range(k):
+            for b in cand:
+                if basis == "full" or all(hulls[i].contains(2 * b + e) for e in shifts):
+                    blk.append(i)
+                    exps.append(b)
+        return np.array(blk, np.int64), np.array(exps, np.int64).reshape(len(exps), nv)
+
+    grams: list[tuple[str, Poly | None, np.ndarray, np.ndarray]] = []
+    blk0, exps0 = gram_basis(None, half)
+    grams.append(("sigma0", None, blk0, exps0))
+    for idx, g in enumerate(domain):
+        if g.is_parametric or g.nvars != nv:
+            raise ValueError(
+                f"add_sos {label}: domain polynomials must be constant, in {nv} variables"
+            )
+        dg = math.ceil(max(g.degree, 0) / 2)
+        hk = (half - dg) if multiplier_degree is None else multiplier_degree // 2
+        if hk >= 0:
+            blk, exps = gram_basis(g, hk)
+            if blk.size:
+                grams.append((f"sigma{idx + 1}", g, blk, exps))
+    return grams
+
+
+def _gram_entries(g: Poly | None, blk: np.ndarray, exps: np.ndarray, pair_index: dict,
+                  nv: int) -> tuple:
+    """The terms of one Gram matrix: entry ``(a, b)`` to pair ``(blk[a], blk[b])`` (upper
+    block triangle), monomial and coefficient, times the multiplier ``g``'s terms."""
+    nb = blk.size
+    a, b = np.meshgrid(np.arange(nb), np.arange(nb), indexing="ij")
+    a, b = a.ravel(), b.ravel()
+    upper = blk[a] <= blk[b]  # P_ij for i <= j collects entries of block row i, col j
+    a, b = a[upper], b[upper]
+    prod = exps[a] + exps[b]
+    if g is None:
+        e_all, c_all, src = prod, np.ones(a.size), np.arange(a.size)
+    else:
+        ng = g.exps.shape[0]
+        e_all = (prod[:, None, :] + g.exps[None, :, :]).reshape(-1, nv)
+        c_all = np.tile(g.c0, a.size)
+        src = np.repeat(np.arange(a.size), ng)
+    pid = np.array(
+        [pair_index[(int(i), int(j))] for i, j in zip(blk[a], blk[b], strict=True)],
+        np.int64,
+    ).reshape(-1)
+    return nb, a[src], b[src], pid[src], e_all, c_all
+
+
+def _coefficient_rows(P: PolyMat, grams: list[tuple], pair_index: dict,
+                      width: int) -> tuple[list, sp.csr_matrix, np.ndarray, int]:
+    """The coefficient-matching equalities of :meth:`SOSProgram.add_sos`, one row per entry
+    pair and monomial: each Gram matrix's map ``A vec(Q)``, the map ``C theta + c0`` of ``P``,
+    and the number of monomials."""
+    nv = P.nvars
+    # terms of each Gram matrix: entry (a, b) -> pair (blk[a], blk[b]), monomial, value
+    terms_e: list[np.ndarray] = [e.exps for row in P.entries for e in row]
+    gram_terms = []
+    for _, g, blk, exps in grams:
+        gram_terms.append(_gram_entries(g, blk, exps, pair_index, nv))
+        terms_e.append(gram_terms[-1][4])
+    all_e = np.vstack(terms_e)
+    radix = int(all_e.max(initial=0)) + 1
+    codes = np.unique(encode(all_e, radix))
+    nmon = codes.size
+
+    def mon_id(e: np.ndarray) -> np.ndarray:
+        return np.searchsorted(codes, encode(e, radix))
+
+    nrows = len(pair_index) * nmon
+    Avecs = [
+        sp.csr_matrix(
+            (c_all, (pid * nmon + mon_id(e_all), a + b * nb)),  # vec(Q), col-major
+            shape=(nrows, nb * nb),
+        )
+        for nb, a, b, pid, e_all, c_all in gram_terms
+    ]
+    rows_i, rows_j, rows_v, c0 = [], [], [], np.zeros(nrows)
+    for (i, j), p in pair_index.items():
+        e = P.entries[i][j]
+        r = p * nmon + mon_id(e.exps)
+        blk_c = widen(e.C, width).tocoo()
+        rows_i.append(r[blk_c.row])
+        rows_j.append(blk_c.col)
+        rows_v.append(blk_c.data)
+        np.add.at(c0, r, e.c0)
+    C = sp.csr_matrix(
+        (np.concatenate(rows_v), (np.concatenate(rows_i), np.concatenate(rows_j))),
+        shape=(nrows, width),
+    )
+    return Avecs, C, c0, nmon
+
+
 class SOSProgram:
     """An SOS programme: parameters ``theta``, SOS constraints, a linear objective.
 
@@ -239,92 +345,12 @@ class SOSProgram:
             raise ValueError(f"add_sos {label}: P must be square, got {P.shape}")
         if basis not in ("newton", "full"):
             raise ValueError(f"add_sos {label}: basis must be 'newton' or 'full', not {basis!r}")
-        nv = P.nvars
-        deg = max(max(e.degree for row in P.entries for e in row), 0)
-        half = math.ceil(deg / 2)
-        hulls = [_NewtonPolytope(P.entries[i][i].live_exps()) for i in range(k)]
-
-        def gram_basis(g: Poly | None, hk: int) -> tuple[np.ndarray, np.ndarray]:
-            cand = monomials(nv, hk)
-            shifts = np.zeros((1, nv), np.int64) if g is None else g.exps
-            blk, exps = [], []
-            for i in range(k):
-                for b in cand:
-                    if basis == "full" or all(hulls[i].contains(2 * b + e) for e in shifts):
-                        blk.append(i)
-                        exps.append(b)
-            return np.array(blk, np.int64), np.array(exps, np.int64).reshape(len(exps), nv)
-
-        grams: list[tuple[str, Poly | None, np.ndarray, np.ndarray]] = []
-        blk0, exps0 = gram_basis(None, half)
-        grams.append(("sigma0", None, blk0, exps0))
-        for idx, g in enumerate(domain):
-            if g.is_parametric or g.nvars != nv:
-                raise ValueError(
-                    f"add_sos {label}: domain polynomials must be constant, in {nv} variables"
-                )
-            dg = math.ceil(max(g.degree, 0) / 2)
-            hk = (half - dg) if multiplier_degree is None else multiplier_degree // 2
-            if hk >= 0:
-                blk, exps = gram_basis(g, hk)
-                if blk.size:
-                    grams.append((f"sigma{idx + 1}", g, blk, exps))
+        grams = _gram_bases(P, domain, label, multiplier_degree, basis)
         pair_index = {
             (i, j): p for p, (i, j) in enumerate((i, j) for i in range(k) for j in range(i, k))
         }
         width = max(self.nparams, max(e.nparams for row in P.entries for e in row))
-        # terms of each Gram matrix: entry (a, b) -> pair (blk[a], blk[b]), monomial, value
-        terms_e: list[np.ndarray] = [e.exps for row in P.entries for e in row]
-        gram_terms = []
-        for _, g, blk, exps in grams:
-            nb = blk.size
-            a, b = np.meshgrid(np.arange(nb), np.arange(nb), indexing="ij")
-            a, b = a.ravel(), b.ravel()
-            upper = blk[a] <= blk[b]  # P_ij for i <= j collects entries of block row i, col j
-            a, b = a[upper], b[upper]
-            prod = exps[a] + exps[b]
-            if g is None:
-                e_all, c_all, src = prod, np.ones(a.size), np.arange(a.size)
-            else:
-                ng = g.exps.shape[0]
-                e_all = (prod[:, None, :] + g.exps[None, :, :]).reshape(-1, nv)
-                c_all = np.tile(g.c0, a.size)
-                src = np.repeat(np.arange(a.size), ng)
-            pid = np.array(
-                [pair_index[(int(i), int(j))] for i, j in zip(blk[a], blk[b], strict=True)],
-                np.int64,
-            ).reshape(-1)
-            gram_terms.append((nb, a[src], b[src], pid[src], e_all, c_all))
-            terms_e.append(e_all)
-        all_e = np.vstack(terms_e)
-        radix = int(all_e.max(initial=0)) + 1
-        codes = np.unique(encode(all_e, radix))
-        nmon = codes.size
-
-        def mon_id(e: np.ndarray) -> np.ndarray:
-            return np.searchsorted(codes, encode(e, radix))
-
-        nrows = len(pair_index) * nmon
-        Avecs = [
-            sp.csr_matrix(
-                (c_all, (pid * nmon + mon_id(e_all), a + b * nb)),  # vec(Q), col-major
-                shape=(nrows, nb * nb),
-            )
-            for nb, a, b, pid, e_all, c_all in gram_terms
-        ]
-        rows_i, rows_j, rows_v, c0 = [], [], [], np.zeros(nrows)
-        for (i, j), p in pair_index.items():
-            e = P.entries[i][j]
-            r = p * nmon + mon_id(e.exps)
-            blk_c = widen(e.C, width).tocoo()
-            rows_i.append(r[blk_c.row])
-            rows_j.append(blk_c.col)
-            rows_v.append(blk_c.data)
-            np.add.at(c0, r, e.c0)
-        C = sp.csr_matrix(
-            (np.concatenate(rows_v), (np.concatenate(rows_i), np.concatenate(rows_j))),
-            shape=(nrows, width),
-        )
+        Avecs, C, c0, nmon = _coefficient_rows(P, grams, pair_index, width)
         used = (np.diff(C.indptr) > 0) | (c0 != 0)
         for A in Avecs:
             used |= np.diff(A.indptr) > 0
@@ -420,52 +446,12 @@ class SOSProgram:
                 warnings.simplefilter("ignore")  # the status says it
                 prob.unpack_results(raw, chain, inverse)
         except Exception as exc:  # noqa: BLE001 - a solver failure is a value
-            wall = time.perf_counter() - t0
-            text = str(exc).strip().splitlines()
-            msg = f"{type(exc).__name__}: {text[0] if text else ''}"
-            raw_status = "exception" if raw is None else str(raw.status)
-            if raw is not None:
-                msg = f"Clarabel {raw_status} after {raw.iterations} iterations ({msg})"
-            return SOSResult(
-                status="solver_failed",
-                raw_status=raw_status,
-                message=msg,
-                theta=None,
-                objective=None,
-                solver="CLARABEL",
-                solve_time=0.0 if raw is None else float(raw.solve_time),
-                setup_time=t1 - t0,
-                wall_time=wall,
-                iterations=None if raw is None else int(raw.iterations),
-                size=size,
-            )
+            return _failed(exc, raw, size, t1 - t0, time.perf_counter() - t0)
         status = str(prob.status)
         raw_status = str(raw.status)
         has_sol = status in ("optimal", "optimal_inaccurate") and theta.value is not None
         th = np.asarray(theta.value, float)[: self.nparams] if has_sol else None
-        mineig: dict[str, float] = {}
-        slack: dict[str, float] = {}
-        values: dict[str, list[np.ndarray]] = {}
-        resid = None
-        if has_sol:
-            resid = 0.0
-            for c, Qs in zip(self._sos, grams, strict=True):
-                eps = 0.0
-                lhs = np.zeros(c.C.shape[0])
-                values[c.name] = [np.array(Q.value, float) for Q in Qs]
-                for (lab, _, nblk, gb), Q in zip(c.grams, Qs, strict=True):
-                    Qv = np.asarray(Q.value, float)
-                    lam = float(np.linalg.eigvalsh(0.5 * (Qv + Qv.T))[0])
-                    mineig[f"{c.name}.{lab}"] = lam
-                    eps += max(0.0, -lam) * nblk * gb
-                for A, Q in zip(c.Avecs, Qs, strict=True):
-                    lhs += A @ np.asarray(Q.value, float).ravel(order="F")
-                res = lhs - (widen(c.C, self.nparams) @ th + c.c0)
-                resid = max(resid, float(np.max(np.abs(res), initial=0.0)))
-                rho = np.zeros((c.shape, c.shape))
-                for p, (i, j) in enumerate(c.pairs):
-                    rho[i, j] = rho[j, i] = np.abs(res[c.row_pair == p]).sum()
-                slack[c.name] = eps + float(np.linalg.norm(rho, 2))
+        check = self._check_certificates(grams, th) if has_sol else {}
         return SOSResult(
             status=status,
             raw_status=raw_status,
@@ -478,8 +464,59 @@ class SOSProgram:
             wall_time=time.perf_counter() - t0,
             iterations=int(raw.iterations),
             size=size,
-            gram_min_eig=mineig,
-            equality_residual=resid,
-            slack=slack,
-            grams=values,
+            gram_min_eig=check.get("gram_min_eig", {}),
+            equality_residual=check.get("equality_residual"),
+            slack=check.get("slack", {}),
+            grams=check.get("grams", {}),
         )
+
+    def _check_certificates(self, grams: list[list[Any]], th: np.ndarray) -> dict:
+        """Every SOS constraint's solution checked: each Gram matrix's least eigenvalue, the
+        largest coefficient residual, and the bound ``slack`` of :meth:`solve`."""
+        mineig: dict[str, float] = {}
+        slack: dict[str, float] = {}
+        values: dict[str, list[np.ndarray]] = {}
+        resid = 0.0
+        for c, Qs in zip(self._sos, grams, strict=True):
+            eps = 0.0
+            lhs = np.zeros(c.C.shape[0])
+            values[c.name] = [np.array(Q.value, float) for Q in Qs]
+            for (lab, _, nblk, gb), Q in zip(c.grams, Qs, strict=True):
+                Qv = np.asarray(Q.value, float)
+                lam = float(np.linalg.eigvalsh(0.5 * (Qv + Qv.T))[0])
+                mineig[f"{c.name}.{lab}"] = lam
+                eps += max(0.0, -lam) * nblk * gb
+            for A, Q in zip(c.Avecs, Qs, strict=True):
+                lhs += A @ np.asarray(Q.value, float).ravel(order="F")
+            res = lhs - (widen(c.C, self.nparams) @ th + c.c0)
+            resid = max(resid, float(np.max(np.abs(res), initial=0.0)))
+            rho = np.zeros((c.shape, c.shape))
+            for p, (i, j) in enumerate(c.pairs):
+                rho[i, j] = rho[j, i] = np.abs(res[c.row_pair == p]).sum()
+            slack[c.name] = eps + float(np.linalg.norm(rho, 2))
+        return {"gram_min_eig": mineig, "equality_residual": resid, "slack": slack,
+                "grams": values}
+
+
+def _failed(exc: Exception, raw: Any, size: dict, setup_time: float,
+            wall: float) -> SOSResult:
+    """The :class:`SOSResult` of a solve that raised (``solver_failed``, the exception's first
+    line and, if Clarabel returned, its status and iterations)."""
+    text = str(exc).strip().splitlines()
+    msg = f"{type(exc).__name__}: {text[0] if text else ''}"
+    raw_status = "exception" if raw is None else str(raw.status)
+    if raw is not None:
+        msg = f"Clarabel {raw_status} after {raw.iterations} iterations ({msg})"
+    return SOSResult(
+        status="solver_failed",
+        raw_status=raw_status,
+        message=msg,
+        theta=None,
+        objective=None,
+        solver="CLARABEL",
+        solve_time=0.0 if raw is None else float(raw.solve_time),
+        setup_time=setup_time,
+        wall_time=wall,
+        iterations=None if raw is None else int(raw.iterations),
+        size=size,
+    )
