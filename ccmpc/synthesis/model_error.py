@@ -36,6 +36,7 @@ import itertools
 import math
 import time
 from collections.abc import Mapping
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -102,6 +103,17 @@ def _axis(lo: float, hi: float, q: int) -> np.ndarray:
     return np.linspace(lo, hi, q) if q > 1 else np.array([0.5 * (lo + hi)])
 
 
+METHOD = ("cellwise supremum of ||M(w)^1/2 (dphi_plant - dphi_model) M(z)^-1/2|| on a "
+          "tensor sample grid plus a Lipschitz covering correction")
+"""The bound's ``method`` as the artifact states it."""
+
+PATH_FORM = ("what the MPC evaluates: |G(c(s), u*) v(s)| on its geodesic c from x* to x "
+             "(the plant's and the model's exact derivatives at u*, covered along s) "
+             "plus the move of G with u from the cells' enclosure G_u_lo/G_u_hi of "
+             "dG/du, times kappa (ccmpc.synthesis.model_error.ModelErrorBound.gammas)")
+"""The bound's ``path_form``: what the MPC evaluates of it."""
+
+
 def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, u_bounds: Any,
                       *, cells: int = DEFAULT_CELLS, z_samples: int = 3, u_samples: int = 5,
                       w_samples: int = 9, lipschitz_factor: float = 2.0) -> dict:
@@ -131,14 +143,100 @@ def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, 
     t0 = time.perf_counter()
     tau = float(metric.tau)
     region = np.asarray(region, float)
-    U = np.asarray(u_bounds, float)
+    n, m = model.n, model.m
+    s = _local_terms(metric, model, plant, region, np.asarray(u_bounds, float), tau,
+                     (cells, z_samples, u_samples))
+    cov = _covered_terms(s, n, m, z_samples, lipschitz_factor)
+    gx, gu, kappa = _over_w(metric, region, cov, (cells, w_samples), lipschitz_factor)
+    gain, scale, mu = _disturbance_gain(metric, model, region, (cells, w_samples),
+                                        lipschitz_factor)
+    finite = _finite_cells(gx, gu, cov)
+    return {
+        "method": METHOD,
+        "path_form": PATH_FORM,
+        "model": model.discretisation,
+        "plant": {"discretisation": plant.discretisation,
+                  "substeps": int(plant.substeps(tau))},
+        "tau": tau, "beta": float(metric.beta),
+        "region": region.tolist(),
+        "cells": [int(cells)] * n,
+        "samples": {"z": int(z_samples), "u": int(u_samples), "w": int(w_samples)},
+        "lipschitz_factor": float(lipschitz_factor),
+        **_cell_bounds(gx, gu, cov, finite),
+        "kappa": kappa.tolist(),
+        "w_states": [int(j) for j in metric.w_states],
+        "gamma_x_max": float(gx[finite].max()) if finite.any() else None,
+        "gamma_u_max": gu[finite].max(axis=0).tolist() if finite.any() else None,
+        "disturbance_gain": gain,
+        "disturbance_scale": scale.tolist(),
+        "log_norm": mu,
+        "time_s": time.perf_counter() - t0,
+    }
+
+
+def _over_w(metric: Any, region: np.ndarray, cov: dict, sampling: tuple[int, int],
+            lipschitz_factor: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``Gamma_x``, ``Gamma_u`` per cell: ``h_x``, ``h_u`` times the metric's worst distortion
+    ``kappa = ||M(w)^1/2 M(z)^-1/2||_2`` over every ``w`` in the region; and ``kappa``."""
+    cells, w_samples = sampling
+    wst = list(metric.w_states)
+    kappa, wcell = _distortion(metric, region, cells, wst, w_samples, lipschitz_factor)
+    worst = kappa.max(axis=0)[wcell]                  # over every w in the region
+    return cov["h_x"] * worst, cov["h_u"] * worst[:, None], kappa
+
+
+def _finite_cells(gx: np.ndarray, gu: np.ndarray, cov: dict) -> np.ndarray:
+    """Per cell, whether every bound and enclosure is finite."""
+    return (np.isfinite(gx) & np.all(np.isfinite(gu), axis=-1)
+            & np.all(np.isfinite(cov["G_lo"]), axis=-1)
+            & np.all(np.isfinite(cov["G_hi"]), axis=-1)
+            & np.all(np.isfinite(cov["G_u_lo"]), axis=(-2, -1))
+            & np.all(np.isfinite(cov["G_u_hi"]), axis=(-2, -1)))
+
+
+def _cell_bounds(gx: np.ndarray, gu: np.ndarray, cov: dict, finite: np.ndarray) -> dict:
+    """The bound's per-cell entries, null where a cell has no finite bound (e.g. a thermal
+    runaway within the step)."""
+    return {
+        "gamma_x": _cell_values(gx, finite),
+        "gamma_u": _cell_rows(gu, finite),
+        "unbounded_cells": int((~finite).sum()),
+        "h_x": _cell_values(cov["h_x"], finite),
+        "G_lo": _cell_rows(cov["G_lo"], finite),
+        "G_hi": _cell_rows(cov["G_hi"], finite),
+        "h_u": _cell_rows(cov["h_u"], finite),
+        # an interval enclosure of dG/du_j over the cell and U (m x n^2 per cell): how far
+        # G(z, u) can move from G(z, u*) (the path form of ModelErrorBound.gammas)
+        "G_u_lo": [r.tolist() if ok else None for r, ok in zip(cov["G_u_lo"], finite,
+                                                               strict=True)],
+        "G_u_hi": [r.tolist() if ok else None for r, ok in zip(cov["G_u_hi"], finite,
+                                                               strict=True)],
+        "error_abs": _cell_rows(cov["error_abs"], finite),
+    }
+
+
+def _cell_values(a: np.ndarray, finite: np.ndarray) -> list:
+    """One value per cell, null where the cell has no finite bound."""
+    return [float(v) if ok else None for v, ok in zip(a, finite, strict=True)]
+
+
+def _cell_rows(a: np.ndarray, finite: np.ndarray) -> list:
+    """One row of values per cell, null where the cell has no finite bound."""
+    return [[float(v) for v in row] if ok else None for row, ok in zip(a, finite, strict=True)]
+
+
+def _local_terms(metric: Any, model: Process, plant: Process, region: np.ndarray,
+                 U: np.ndarray, tau: float, sampling: tuple[int, int, int]) -> SimpleNamespace:
+    """The local terms (``w = z``) at every cell's samples ``z`` and every sampled ``u``:
+    ``G = M(z)^1/2 J_x M(z)^-1/2`` and its norm, ``|M(z)^1/2 J_u e_j|`` and the one-step
+    error ``|x+_plant - x+_model|``, with ``J`` the plant's minus the model's Jacobians."""
+    cells, z_samples, u_samples = sampling
     n, m = model.n, model.m
     edges = [np.linspace(lo, hi, cells + 1) for lo, hi in region]
     # sample offsets inside a cell (corners included) and the grids of U and W's states
     cell_w = (region[:, 1] - region[:, 0]) / cells
     offs = [_axis(0.0, float(cw), z_samples) for cw in cell_w]
     ugrid = [_axis(lo, hi, u_samples) for lo, hi in U]
-    wst = list(metric.w_states)
     Uall = np.array(list(itertools.product(*ugrid)), float).reshape(-1, m)
     corners = np.array(list(itertools.product(*[e[:-1] for e in edges])), float)  # (C, n)
     off = np.array(list(itertools.product(*offs)), float)    # (Q_z, n)
@@ -159,30 +257,48 @@ def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, 
         vx = _spectral_norm(Gx)                                  # (C, Qz, Qu)
         vu = np.linalg.norm(Mz_half @ Ju, axis=-2)               # (C, Qz, Qu, m)
         ve = np.abs(xp - xm).reshape(C, Qz, Qu, n)
-    shape = [z_samples] * n + [len(g) for g in ugrid]
-    spacing = ([float(cw) / (z_samples - 1) for cw in cell_w]
-               + [float(g[1] - g[0]) if len(g) > 1 else 0.0 for g in ugrid])
+    return SimpleNamespace(C=C, Qz=Qz, Qu=Qu, cell_w=cell_w, ugrid=ugrid, Gx=Gx, vx=vx, vu=vu,
+                           ve=ve)
+
+
+def _covered_terms(s: SimpleNamespace, n: int, m: int, z_samples: int,
+                   lipschitz_factor: float) -> dict:
+    """The local terms' suprema over each cell (and ``U``) by the Lipschitz covering of the
+    samples: ``h_x``, ``h_u``, the enclosure ``G_lo``/``G_hi`` of ``G``, ``error_abs``, and
+    the enclosure ``G_u_lo``/``G_u_hi`` of ``dG/du``."""
     if z_samples < 2:
         raise ValueError("z_samples must be at least 2 (the covering needs slopes)")
+    C, Qz, Qu, ugrid = s.C, s.Qz, s.Qu, s.ugrid
+    shape = [z_samples] * n + [len(g) for g in ugrid]
+    spacing = ([float(cw) / (z_samples - 1) for cw in s.cell_w]
+               + [float(g[1] - g[0]) if len(g) > 1 else 0.0 for g in ugrid])
+
+    def cover(v: np.ndarray) -> np.ndarray:
+        return _covering(v.reshape(C, *shape), spacing, lipschitz_factor)
+
     with np.errstate(all="ignore"):
-        hx = _covering(vx.reshape(C, *shape), spacing, lipschitz_factor)
+        hx = cover(s.vx)
         # an interval enclosure of G = M^1/2 J_x M^-1/2, entry by entry (for a path's direction)
-        Gf = Gx.reshape(C, Qz * Qu, n * n)
-        g_hi = np.stack([_covering(Gf[..., k].reshape(C, *shape), spacing, lipschitz_factor)
-                         for k in range(n * n)], axis=-1)
-        g_lo = -np.stack([_covering(-Gf[..., k].reshape(C, *shape), spacing, lipschitz_factor)
-                          for k in range(n * n)], axis=-1)
-        hu = np.stack([_covering(vu[..., j].reshape(C, *shape), spacing, lipschitz_factor)
-                       for j in range(m)], axis=-1)
-        he = np.stack([_covering(ve[..., i].reshape(C, *shape), spacing, lipschitz_factor)
-                       for i in range(n)], axis=-1)
-        gu_lo, gu_hi = _input_slopes(Gx.reshape(C, Qz, *[len(g) for g in ugrid], n, n),
+        Gf = s.Gx.reshape(C, Qz * Qu, n * n)
+        g_hi = np.stack([cover(Gf[..., k]) for k in range(n * n)], axis=-1)
+        g_lo = -np.stack([cover(-Gf[..., k]) for k in range(n * n)], axis=-1)
+        hu = np.stack([cover(s.vu[..., j]) for j in range(m)], axis=-1)
+        he = np.stack([cover(s.ve[..., i]) for i in range(n)], axis=-1)
+        gu_lo, gu_hi = _input_slopes(s.Gx.reshape(C, Qz, *[len(g) for g in ugrid], n, n),
                                      [z_samples] * n, spacing[:n], ugrid, lipschitz_factor)
-    # the metric's distortion between cells of W's states: ||M(w)^1/2 M(z)^-1/2||_2
-    kappa, wcell = _distortion(metric, region, cells, wst, w_samples, lipschitz_factor)
-    worst = kappa.max(axis=0)[wcell]                  # over every w in the region
-    gx, gu = hx * worst, hu * worst[:, None]
-    # disturbance: tau exp(tau mu) sqrt(lambda_max M), mu the largest log-norm of df_c/dx
+    return {"h_x": hx, "G_lo": g_lo, "G_hi": g_hi, "h_u": hu, "error_abs": he,
+            "G_u_lo": gu_lo, "G_u_hi": gu_hi}
+
+
+def _disturbance_gain(metric: Any, model: Process, region: np.ndarray,
+                      sampling: tuple[int, int], lipschitz_factor: float
+                      ) -> tuple[float, np.ndarray, float]:
+    """``tau exp(tau mu) sqrt(lambda_max M)`` (``d``-units per unit ``|w_d|_2``), ``mu`` the
+    largest log-norm of ``df_c/dx`` on the region, in the scaled norm ``S = diag(h)``;
+    returns the gain, the scale and ``mu``."""
+    cells, w_samples = sampling
+    tau = float(metric.tau)
+    wst = list(metric.w_states)
     scale = 0.5 * (region[:, 1] - region[:, 0])  # S = diag(h): a norm of comparable units
     mu = _log_norm_bound(model, region, 4 * cells + 1, lipschitz_factor, scale)
     wx = np.tile(region.mean(axis=1), (w_samples ** len(wst), 1))
@@ -192,52 +308,7 @@ def model_error_bound(metric: Any, model: Process, plant: Process, region: Any, 
     Ms = scale[None, :, None] * metric.M(wx) * scale[None, None, :]
     lam_s = float(np.linalg.eigvalsh(Ms).max())
     gain = tau * math.exp(max(tau * mu, 0.0)) * math.sqrt(lam_s)
-    finite = (np.isfinite(gx) & np.all(np.isfinite(gu), axis=-1)
-              & np.all(np.isfinite(g_lo), axis=-1) & np.all(np.isfinite(g_hi), axis=-1)
-              & np.all(np.isfinite(gu_lo), axis=(-2, -1))
-              & np.all(np.isfinite(gu_hi), axis=(-2, -1)))
-    return {
-        "method": "cellwise supremum of ||M(w)^1/2 (dphi_plant - dphi_model) M(z)^-1/2|| on a "
-                  "tensor sample grid plus a Lipschitz covering correction",
-        "path_form": "what the MPC evaluates: |G(c(s), u*) v(s)| on its geodesic c from x* to x "
-                     "(the plant's and the model's exact derivatives at u*, covered along s) "
-                     "plus the move of G with u from the cells' enclosure G_u_lo/G_u_hi of "
-                     "dG/du, times kappa (ccmpc.synthesis.model_error.ModelErrorBound.gammas)",
-        "model": model.discretisation,
-        "plant": {"discretisation": plant.discretisation,
-                  "substeps": int(plant.substeps(tau))},
-        "tau": tau, "beta": float(metric.beta),
-        "region": region.tolist(),
-        "cells": [int(cells)] * n,
-        "samples": {"z": int(z_samples), "u": int(u_samples), "w": int(w_samples)},
-        "lipschitz_factor": float(lipschitz_factor),
-        # null: no finite bound in that cell (e.g. a thermal runaway within the step)
-        "gamma_x": [float(v) if ok else None for v, ok in zip(gx, finite, strict=True)],
-        "gamma_u": [[float(v) for v in row] if ok else None
-                    for row, ok in zip(gu, finite, strict=True)],
-        "unbounded_cells": int((~finite).sum()),
-        "h_x": [float(v) if ok else None for v, ok in zip(hx, finite, strict=True)],
-        "G_lo": [[float(v) for v in row] if ok else None for row, ok in zip(g_lo, finite,
-                                                                            strict=True)],
-        "G_hi": [[float(v) for v in row] if ok else None for row, ok in zip(g_hi, finite,
-                                                                            strict=True)],
-        "h_u": [[float(v) for v in row] if ok else None for row, ok in zip(hu, finite,
-                                                                           strict=True)],
-        # an interval enclosure of dG/du_j over the cell and U (m x n^2 per cell): how far
-        # G(z, u) can move from G(z, u*) (the path form of ModelErrorBound.gammas)
-        "G_u_lo": [r.tolist() if ok else None for r, ok in zip(gu_lo, finite, strict=True)],
-        "G_u_hi": [r.tolist() if ok else None for r, ok in zip(gu_hi, finite, strict=True)],
-        "error_abs": [[float(v) for v in row] if ok else None for row, ok in zip(he, finite,
-                                                                                strict=True)],
-        "kappa": kappa.tolist(),
-        "w_states": [int(j) for j in wst],
-        "gamma_x_max": float(gx[finite].max()) if finite.any() else None,
-        "gamma_u_max": gu[finite].max(axis=0).tolist() if finite.any() else None,
-        "disturbance_gain": gain,
-        "disturbance_scale": scale.tolist(),
-        "log_norm": mu,
-        "time_s": time.perf_counter() - t0,
-    }
+    return gain, scale, mu
 
 
 def _input_slopes(G: np.ndarray, zshape: list[int], zspacing: list[float],
