@@ -217,18 +217,7 @@ def _build(route: SOSRoute, n: int, m: int, beta: float, lo: np.ndarray, hi: np.
     lmi_degree = max(e.degree for row in lmi.entries for e in row)
     prog.add_sos(lmi, zscale.scaled_box(), name="lmi", basis=s.basis)
 
-    # W bounds on the region's box of the W-states, in q: g_j(q) = (q_j - ql_j)(qh_j - q_j) >= 0
-    k = len(ws)
-    gq = []
-    for j, i in enumerate(ws):
-        qv = Poly.variable(k, j)
-        ql, qh = (lo[i] - cx[j]) / hx[j], (hi[i] - cx[j]) / hx[j]
-        gq.append((qv - float(ql)) * (float(qh) - qv))
-    prog.add_sos(Wq - PolyMat.constant(k, s.w_lo * np.eye(n)), gq, name="W_lower")
-    w_hi = prog.new_scalar(k)
-    zq = Poly.constant(k, 0.0)
-    prog.add_sos(PolyMat([[w_hi if a == b else zq for b in range(n)] for a in range(n)]) - Wq,
-                 gq, name="W_upper")
+    w_hi = _add_W_bounds(prog, Wq, ws, xscale, (lo, hi), s)
     t = None
     if s.objective == "condition_number":
         prog.minimize(w_hi)
@@ -245,6 +234,26 @@ def _build(route: SOSRoute, n: int, m: int, beta: float, lo: np.ndarray, hi: np.
         )
         prog.minimize(t)
     return _Programme(prog, Wq, L, xscale, zscale, w_hi, t, lmi_degree, route, ab)
+
+
+def _add_W_bounds(prog: SOSProgram, Wq: PolyMat, ws: list[int], xscale: BoxScaling,
+                  box: tuple[np.ndarray, np.ndarray], s: SynthesisSettings) -> Poly:
+    """``w_lo I <= W <= w_hi I`` on the region's box of the W-states, in ``q``, with
+    ``g_j(q) = (q_j - ql_j)(qh_j - q_j) >= 0``; returns ``w_hi``."""
+    lo, hi = box
+    cx, hx = xscale.center, xscale.half
+    n, k = Wq.shape[0], len(ws)
+    gq = []
+    for j, i in enumerate(ws):
+        qv = Poly.variable(k, j)
+        ql, qh = (lo[i] - cx[j]) / hx[j], (hi[i] - cx[j]) / hx[j]
+        gq.append((qv - float(ql)) * (float(qh) - qv))
+    prog.add_sos(Wq - PolyMat.constant(k, s.w_lo * np.eye(n)), gq, name="W_lower")
+    w_hi = prog.new_scalar(k)
+    zq = Poly.constant(k, 0.0)
+    prog.add_sos(PolyMat([[w_hi if a == b else zq for b in range(n)] for a in range(n)]) - Wq,
+                 gq, name="W_upper")
+    return w_hi
 
 
 def _terms(p: Poly, exps: np.ndarray) -> np.ndarray:

@@ -137,6 +137,24 @@ class Metric:
                         f"must be {SCHEMA_VERSION}, got {doc.get('schema_version')!r}")
         self.doc = dict(doc)
         self.source = src
+        self._read_header(doc, src)
+        self._read_region(doc, src)
+        W, L = doc.get("W"), doc.get("L")
+        self._W = self._L = None
+        self.w_states: tuple[int, ...] = ()
+        if (W is None) != (L is None):
+            raise _fail(src, "W" if W is None else "L", "W and L must both be present or null")
+        if W is not None:
+            self._read_terms(W, L, src)
+        elif self.certified:
+            raise _fail(src, "W", f"status {self.status!r} needs W and L")
+        if self.certified and (self.m_lo is None or self.m_hi is None):
+            raise _fail(src, "m_lo" if self.m_lo is None else "m_hi", "needed when certified")
+        if self.m_lo is not None and self.m_hi is not None and not 0 < self.m_lo <= self.m_hi:
+            raise _fail(src, "m_lo", f"need 0 < m_lo <= m_hi, got {self.m_lo}, {self.m_hi}")
+
+    def _read_header(self, doc: Mapping, src: str) -> None:
+        """``tau``, ``beta``, the status and its reason, the dimensions, validated."""
         self.tau = _number(doc, "tau", src)
         if not self.tau > 0:
             raise _fail(src, "tau", "must be positive")
@@ -157,6 +175,9 @@ class Metric:
             raise _fail(src, "dimensions", "must be a mapping {n, m}")
         self.n = _posint(dims, "n", f"{src}: dimensions")
         self.m = _posint(dims, "m", f"{src}: dimensions")
+
+    def _read_region(self, doc: Mapping, src: str) -> None:
+        """The certified region, the margin and the bounds ``m_lo``, ``m_hi``, validated."""
         reg = doc.get("region")
         box = reg.get("x") if isinstance(reg, Mapping) else None
         try:
@@ -172,37 +193,29 @@ class Metric:
         self.margin = _number(mg, "imposed", src)
         self.m_lo = _number(doc, "m_lo", src, allow_none=True)
         self.m_hi = _number(doc, "m_hi", src, allow_none=True)
-        W, L = doc.get("W"), doc.get("L")
-        self._W = self._L = None
-        self.w_states: tuple[int, ...] = ()
-        if (W is None) != (L is None):
-            raise _fail(src, "W" if W is None else "L", "W and L must both be present or null")
+
+    def _read_terms(self, W: Any, L: Any, src: str) -> None:
+        """The terms of ``W`` (symmetric, in the states ``w_states``) and of ``L`` (with its
+        coordinates and denominator), validated."""
         n, m = self.n, self.m
-        if W is not None:
-            if not isinstance(W, Mapping):
-                raise _fail(src, "W", "must be a mapping {variables, terms}")
-            var = W.get("variables")
-            if (not isinstance(var, list) or not all(
-                    isinstance(v, int) and not isinstance(v, bool) and 0 <= v < n for v in var)):
-                raise _fail(src, "W.variables", f"must be state indices in [0, {n}), got {var!r}")
-            self.w_states = tuple(var)
-            self._W = _terms_array(W, src, "W", len(var), (n, n))
-            if not np.allclose(self._W[1], np.swapaxes(self._W[1], 1, 2), rtol=0, atol=0):
-                raise _fail(src, "W.terms", "coefficient matrices must be symmetric")
-            if not isinstance(L, Mapping):
-                raise _fail(src, "L", "must be a mapping {coordinates, terms}")
-            self._coords = _coordinates(L, src, n)
-            nz = len(self._coords)
-            self._L = _terms_array(L, src, "L", nz, (m, n))
-            den = L.get("denominator")
-            self._den = (None if den is None else
-                         _terms_array({"terms": den}, src, "L.denominator", nz, (1, 1)))
-        elif self.certified:
-            raise _fail(src, "W", f"status {status!r} needs W and L")
-        if self.certified and (self.m_lo is None or self.m_hi is None):
-            raise _fail(src, "m_lo" if self.m_lo is None else "m_hi", "needed when certified")
-        if self.m_lo is not None and self.m_hi is not None and not 0 < self.m_lo <= self.m_hi:
-            raise _fail(src, "m_lo", f"need 0 < m_lo <= m_hi, got {self.m_lo}, {self.m_hi}")
+        if not isinstance(W, Mapping):
+            raise _fail(src, "W", "must be a mapping {variables, terms}")
+        var = W.get("variables")
+        if (not isinstance(var, list) or not all(
+                isinstance(v, int) and not isinstance(v, bool) and 0 <= v < n for v in var)):
+            raise _fail(src, "W.variables", f"must be state indices in [0, {n}), got {var!r}")
+        self.w_states = tuple(var)
+        self._W = _terms_array(W, src, "W", len(var), (n, n))
+        if not np.allclose(self._W[1], np.swapaxes(self._W[1], 1, 2), rtol=0, atol=0):
+            raise _fail(src, "W.terms", "coefficient matrices must be symmetric")
+        if not isinstance(L, Mapping):
+            raise _fail(src, "L", "must be a mapping {coordinates, terms}")
+        self._coords = _coordinates(L, src, n)
+        nz = len(self._coords)
+        self._L = _terms_array(L, src, "L", nz, (m, n))
+        den = L.get("denominator")
+        self._den = (None if den is None else
+                     _terms_array({"terms": den}, src, "L.denominator", nz, (1, 1)))
 
     @classmethod
     def from_dict(cls, doc: Mapping, source: str = "<metric>") -> Metric:
