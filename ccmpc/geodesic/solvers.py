@@ -129,9 +129,24 @@ class GeodesicSolver:
         self.quad_s, self.quad_weights, self.quad_interp, self.quad_diff = quadrature_rule(
             D, quadrature_degree
         )
-        self.quadrature_degree = K = self.quad_s.size - 1
+        self.quadrature_degree = self.quad_s.size - 1
+        self._point_evaluators(M)
+        self._chain_rule()
+        z = ca.SX.sym("z", (D - 1) * n)
+        x = ca.SX.sym("x", n)
+        y = ca.SX.sym("y", n)
+        # Column j of reshape(z, n, D - 1) is interior node j + 1; rows of C are nodes.
+        E = energy(M, assemble_path(x, ca.reshape(z, n, D - 1).T, y), self.quadrature_degree)
+        self.energy_function = ca.Function(
+            "geodesic_energy", [z, x, y], [E], ["z", "x", "y"], ["E"]
+        )
+        self._s_int = self.s[1:-1, None]
+        self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
-        # Pointwise integrand f(c, v) = v^T M(c) v with gradient and Hessian in w = (v, c).
+    def _point_evaluators(self, M: MetricFn) -> None:
+        """The pointwise integrand ``f(c, v) = v^T M(c) v`` with its gradient and Hessian in
+        ``w = (v, c)``, mapped over the quadrature nodes (compiled evaluators)."""
+        n, K = self.n, self.quadrature_degree
         c = ca.SX.sym("c", n)
         v = ca.SX.sym("v", n)
         try:
@@ -153,9 +168,11 @@ class GeodesicSolver:
         self._eval_full = Evaluator(point.map(K + 1), args, res)
         self._eval_e = Evaluator(point_e.map(K + 1), args, [np.zeros(K + 1)])
 
-        # Chain rule: (v_j, c_j) = L_j z + (endpoint terms), affine in z (rows a of L_j: v,
-        # rows n + a: c), so E = sum_j w_j f_j, grad E = sum_j w_j L_j^T grad f_j and
-        # hess E = sum_j w_j L_j^T hess f_j L_j.
+    def _chain_rule(self) -> None:
+        """``(v_j, c_j) = L_j z + (endpoint terms)``, affine in ``z`` (rows ``a`` of ``L_j``:
+        ``v``, rows ``n + a``: ``c``), so ``E = sum_j w_j f_j``, ``grad E = sum_j w_j L_j^T
+        grad f_j`` and ``hess E = sum_j w_j L_j^T hess f_j L_j``."""
+        n, D, K = self.n, self.degree, self.quadrature_degree
         N = (D - 1) * n
         eye = np.eye(n)
         L = np.stack(
@@ -171,17 +188,6 @@ class GeodesicSolver:
         self._WLt = wL.reshape(-1, N).T.copy()
         self._nz = N
         self._C = np.zeros((D + 1, n))
-
-        z = ca.SX.sym("z", (D - 1) * n)
-        x = ca.SX.sym("x", n)
-        y = ca.SX.sym("y", n)
-        # Column j of reshape(z, n, D - 1) is interior node j + 1; rows of C are nodes.
-        E = energy(M, assemble_path(x, ca.reshape(z, n, D - 1).T, y), K)
-        self.energy_function = ca.Function(
-            "geodesic_energy", [z, x, y], [E], ["z", "x", "y"], ["E"]
-        )
-        self._s_int = self.s[1:-1, None]
-        self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     # ----------------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -302,6 +308,19 @@ class GeodesicSolver:
             zw = self.warm_interior(x, y).ravel()
             if self._energy(zw) < self._energy(z):
                 z = zw
+        z, E, it, converged, gnorm = self._newton(z)
+        path = np.empty((D + 1, n))
+        path[0] = x
+        path[-1] = y
+        path[1:-1] = z.reshape(D - 1, n)
+        self._prev = (x, y, path[1:-1].copy()) if converged else None
+        dist = math.sqrt(E) if E > 0 else 0.0
+        return GeodesicResult(dist, float(E), self.s.copy(), path, it, converged, gnorm)
+
+    def _newton(self, z: np.ndarray) -> tuple[np.ndarray, float, int, bool, float]:
+        """Newton's method with Armijo backtracking on the energy from the interior nodes
+        ``z``, until ``|g|_inf <= tol max(1, sqrt(E))``. Returns ``(z, E, iterations,
+        converged, |g|_inf)``."""
         E, g, H = self._evaluate(z)
         gnorm = float(np.abs(g).max())
         converged = False
@@ -329,14 +348,7 @@ class GeodesicSolver:
                 break
             z, E, g, H = z_t, E_t, g_t, H_t
             gnorm = float(np.abs(g).max())
-
-        path = np.empty((D + 1, n))
-        path[0] = x
-        path[-1] = y
-        path[1:-1] = z.reshape(D - 1, n)
-        self._prev = (x, y, path[1:-1].copy()) if converged else None
-        dist = math.sqrt(E) if E > 0 else 0.0
-        return GeodesicResult(dist, float(E), self.s.copy(), path, it, converged, gnorm)
+        return z, E, it, converged, gnorm
 
     def distance(self, x: Any, y: Any, warm_start: bool = True) -> float:
         """Riemannian distance ``d(x, y)``, equation (Riemannian distance and energy).
@@ -447,6 +459,19 @@ class BoxGeodesicSolver(GeodesicSolver):
         y = np.asarray(y, dtype=float).reshape(self.n)
         D, n = self.degree, self.n
         self._set_box(x, y)
+        z = self._box_start(x, y, warm_start, init)
+        z, E, it, converged, pgn = self._projected_newton(z)
+        path = np.empty((D + 1, n))
+        path[0], path[-1] = x, y
+        path[1:-1] = z.reshape(D - 1, n)
+        self._prev = (x.copy(), y.copy(), path[1:-1].copy()) if converged else None
+        return GeodesicResult(math.sqrt(max(E, 0.0)), E, self.s.copy(), path, it, converged,
+                              pgn)
+
+    def _box_start(self, x: np.ndarray, y: np.ndarray, warm_start: bool,
+                   init: np.ndarray | None) -> np.ndarray:
+        """The starting interior nodes, projected onto the box: ``init``, else the straight
+        line or (``warm_start``) the last converged path shifted, whichever has less energy."""
         if init is not None:
             warm_start = False
             line = np.asarray(init, dtype=float).ravel()
@@ -459,6 +484,13 @@ class BoxGeodesicSolver(GeodesicSolver):
             zw = mini(maxi(self.warm_interior(x, y).ravel(), lo), hi)
             if self._energy(zw) < self._energy(z):
                 z = zw
+        return z
+
+    def _projected_newton(self, z: np.ndarray) -> tuple[np.ndarray, float, int, bool, float]:
+        """The projected Newton method from ``z``: variables at a bound with the gradient
+        pushing outwards fixed, a Newton step on the others, a projected Armijo search
+        (:meth:`_projected_search`). Returns ``(z, E, iterations, converged, |g_free|_inf)``."""
+        lo, hi = self.lo, self.hi
         converged, it, pgn = False, 0, np.inf
         eps = 1e-12 * (hi - lo)
         lo_e, hi_e = lo + eps, hi - eps
@@ -491,23 +523,26 @@ class BoxGeodesicSolver(GeodesicSolver):
             else:
                 step = np.zeros_like(z)
                 step[free] = step_f
-            t = 1.0
-            for _ in range(40):
-                z_t = mini(maxi(z + t * step, lo), hi)
-                E_t = self._energy(z_t)
-                if math.isfinite(E_t) and E_t <= E + 1e-4 * float(g @ (z_t - z)) + 1e-14 * abs(E):
-                    break
-                t *= 0.5
-            else:
+            z_t = self._projected_search(z, step, E, g)
+            if z_t is None:
                 converged = pgn <= 1e-6 * max(1.0, math.sqrt(max(E, 0.0)))
                 break
             z = z_t
-        path = np.empty((D + 1, n))
-        path[0], path[-1] = x, y
-        path[1:-1] = z.reshape(D - 1, n)
-        self._prev = (x.copy(), y.copy(), path[1:-1].copy()) if converged else None
-        return GeodesicResult(math.sqrt(max(E, 0.0)), E, self.s.copy(), path, it, converged,
-                              pgn)
+        return z, E, it, converged, pgn
+
+    def _projected_search(self, z: np.ndarray, step: np.ndarray, E: float,
+                          g: np.ndarray) -> np.ndarray | None:
+        """Projected Armijo backtracking along ``step`` from ``z`` (at most 40 halvings): the
+        accepted point, or None."""
+        lo, hi = self.lo, self.hi
+        t = 1.0
+        for _ in range(40):
+            z_t = np.minimum(np.maximum(z + t * step, lo), hi)
+            E_t = self._energy(z_t)
+            if math.isfinite(E_t) and E_t <= E + 1e-4 * float(g @ (z_t - z)) + 1e-14 * abs(E):
+                return z_t
+            t *= 0.5
+        return None
 
 
 def make_geodesic_solver(metric: Any, n: int, degree: int, box: Any | None) -> GeodesicSolver:
