@@ -233,29 +233,7 @@ class SquaredDistance:
         y = np.asarray(y, float).reshape(self.n)
         B, N = X.shape[0], self.N
         if warm is not None and starts == 1 and self.box is not None:
-            # continuation: shift and bounds in the compiled call
-            fixed0 = self._zeros(B) if warm_fixed is None else warm_fixed
-            r = self._newton(X, y, warm[:, 1:-1].reshape(B, N), None, None, fixed0,
-                             shift_from=(warm[:, 0], warm[:, -1]))
-            if not self.check_starts:
-                return r
-            # a line or L-shaped path whose *initial* energy is already below the continued
-            # path's converged one descends to a shorter path: solve from it there
-            lo, hi = self.bounds(X, y)
-            cands = np.minimum(np.maximum(self.starts(X, y), lo[:, None]), hi[:, None])
-            S = cands.shape[1]
-            E0 = self.path_energies(np.repeat(X, S, axis=0), cands.reshape(B * S, N),
-                                    y).reshape(B, S)
-            better = (E0.min(axis=1) < r.value * (1 - 1e-9)) | ~r.converged
-            if not better.any():
-                return r
-            idx = np.flatnonzero(better)
-            Z = cands[idx, np.argmin(E0[idx], axis=1)]
-            alt = self._newton(X[idx], y, Z, lo[idx], hi[idx], self._zeros(idx.size))
-            take = alt.converged & ((alt.value < r.value[idx]) | ~r.converged[idx])
-            for field in ("value", "grad", "hess", "paths", "converged", "fixed"):
-                getattr(r, field)[idx[take]] = getattr(alt, field)[take]
-            return r
+            return self._continued(X, y, warm, warm_fixed)
         lo, hi = self.bounds(X, y)
         if warm is not None:
             zw = self.shifted(np.asarray(warm, float), X, y)
@@ -269,6 +247,46 @@ class SquaredDistance:
             cands = np.concatenate([zw[:, None], self.starts(X, y)], axis=1)
         else:
             cands = self.starts(X, y)
+        return self._least_of_starts(X, y, cands, (lo, hi), starts,
+                                     warm_fixed if warm is not None else None)
+
+    def _continued(self, X: np.ndarray, y: np.ndarray, warm: np.ndarray,
+                   warm_fixed: np.ndarray | None) -> DistanceBatch:
+        """Continuation from the warm paths (shift and bounds in the compiled call); with
+        ``check_starts``, a line or L-shaped path whose initial energy is already below the
+        continued path's converged one is solved from too, and the shorter kept."""
+        B, N = X.shape[0], self.N
+        fixed0 = self._zeros(B) if warm_fixed is None else warm_fixed
+        r = self._newton(X, y, warm[:, 1:-1].reshape(B, N), None, None, fixed0,
+                         shift_from=(warm[:, 0], warm[:, -1]))
+        if not self.check_starts:
+            return r
+        # a line or L-shaped path whose *initial* energy is already below the continued
+        # path's converged one descends to a shorter path: solve from it there
+        lo, hi = self.bounds(X, y)
+        cands = np.minimum(np.maximum(self.starts(X, y), lo[:, None]), hi[:, None])
+        S = cands.shape[1]
+        E0 = self.path_energies(np.repeat(X, S, axis=0), cands.reshape(B * S, N),
+                                y).reshape(B, S)
+        better = (E0.min(axis=1) < r.value * (1 - 1e-9)) | ~r.converged
+        if not better.any():
+            return r
+        idx = np.flatnonzero(better)
+        Z = cands[idx, np.argmin(E0[idx], axis=1)]
+        alt = self._newton(X[idx], y, Z, lo[idx], hi[idx], self._zeros(idx.size))
+        take = alt.converged & ((alt.value < r.value[idx]) | ~r.converged[idx])
+        for field in ("value", "grad", "hess", "paths", "converged", "fixed"):
+            getattr(r, field)[idx[take]] = getattr(alt, field)[take]
+        return r
+
+    def _least_of_starts(self, X: np.ndarray, y: np.ndarray, cands: np.ndarray,
+                         bounds: tuple[np.ndarray, np.ndarray], starts: int,
+                         warm_fixed: np.ndarray | None) -> DistanceBatch:
+        """Newton from the ``starts`` starting paths ``cands`` ``(B, S, N)`` of least initial
+        energy (the warm one first in ``cands``, with its fixed nodes ``warm_fixed``), the
+        least converged energy kept per point."""
+        lo, hi = bounds
+        B, N = X.shape[0], self.N
         S = cands.shape[1]
         cands = np.minimum(np.maximum(cands, lo[:, None]), hi[:, None])
         k = max(1, min(int(starts), S))
@@ -276,7 +294,7 @@ class SquaredDistance:
                                 y).reshape(B, S)
         order = np.argsort(E0, axis=1)[:, :k]  # (B, k)
         Z = np.take_along_axis(cands, order[:, :, None], axis=1).reshape(B * k, N)
-        if warm is not None and warm_fixed is not None:
+        if warm_fixed is not None:
             from_warm = (order == 0).reshape(B * k)
             fixed0 = np.where(from_warm[:, None], np.repeat(warm_fixed, k, axis=0), 0.0)
         else:
@@ -399,23 +417,39 @@ class SquaredDistance:
             Hz[:, np.arange(N), np.arange(N)] += fb
             step = _batched_newton_step(Hz, gfree)
             step[~active] = 0.0
-            t = np.ones(B)
-            pending = active.copy()
-            z_new = z.copy()
-            for _ in range(40):
-                zt = np.minimum(np.maximum(z + t[:, None] * step, lo), hi)
-                C[:, 1:-1] = zt.reshape(B, D - 1, n)
-                Et = self.energies(C)
-                ok = pending & np.isfinite(Et) & (
-                    Et <= E + 1e-4 * np.einsum("bi,bi->b", g, zt - z) + 1e-14 * np.abs(E))
-                z_new[ok] = zt[ok]
-                pending &= ~ok
-                if not pending.any():
-                    break
-                t = np.where(pending, 0.5 * t, t)
-            stuck |= pending
-            C[:, 1:-1] = z_new.reshape(B, D - 1, n)
-        # implicit function: grad D = E_x, hess D = E_xx - E_xF E_FF^{-1} E_Fx
+            stuck |= self._batched_search(C, (z, step), (E, g), (lo, hi), active)
+        return self._implicit(E, G, H, C, bound, done, it)
+
+    def _batched_search(self, C: np.ndarray, z_step: tuple, E_g: tuple, bounds: tuple,
+                        active: np.ndarray) -> np.ndarray:
+        """Projected Armijo backtracking of every active member along its step (at most 40
+        halvings); writes the accepted nodes into ``C`` and returns the members that found no
+        decrease."""
+        (z, step), (E, g), (lo, hi) = z_step, E_g, bounds
+        B, n, D = C.shape[0], self.n, self.degree
+        t = np.ones(B)
+        pending = active.copy()
+        z_new = z.copy()
+        for _ in range(40):
+            zt = np.minimum(np.maximum(z + t[:, None] * step, lo), hi)
+            C[:, 1:-1] = zt.reshape(B, D - 1, n)
+            Et = self.energies(C)
+            ok = pending & np.isfinite(Et) & (
+                Et <= E + 1e-4 * np.einsum("bi,bi->b", g, zt - z) + 1e-14 * np.abs(E))
+            z_new[ok] = zt[ok]
+            pending &= ~ok
+            if not pending.any():
+                break
+            t = np.where(pending, 0.5 * t, t)
+        C[:, 1:-1] = z_new.reshape(B, D - 1, n)
+        return pending
+
+    def _implicit(self, E: np.ndarray, G: np.ndarray, H: np.ndarray, C: np.ndarray,
+                  bound: np.ndarray, done: np.ndarray, it: int) -> DistanceBatch:
+        """The implicit function at the solved paths: ``grad D = E_x``,
+        ``hess D = E_xx - E_xF E_FF^{-1} E_Fx`` over the free nodes ``F`` (converged only where
+        ``E_FF`` is positive definite)."""
+        n, N = self.n, self.N
         fb = bound.astype(float)
         keep = 1.0 - fb
         Hzz = H[:, n:, n:] * keep[:, :, None] * keep[:, None, :]
@@ -510,6 +544,16 @@ def _newton_functions(M: MetricFn, n: int, D: int, compile_fn: Any,
     ``value``: ``(x, z, y) -> E``. One SX expression each (the step inlined), compiled by
     ``compile_fn`` if given.
     """
+    it, fe = _newton_iteration(M, n, D)
+    run = _newton_run(it, n, D, box, tol)
+    if compile_fn is not None:
+        run, fe = compile_fn(run), compile_fn(fe)
+    return run, fe
+
+
+def _newton_iteration(M: MetricFn, n: int, D: int) -> tuple:
+    """``it``: ``(x, z, y, fixed) -> (E, grad_z E, Newton step on the free nodes, least LDL
+    pivot of E_FF, E_x, E_xx - E_xF E_FF^{-1} E_Fx)``, and ``(x, z, y) -> E``."""
     N = (D - 1) * n
     x, z, y = ca.SX.sym("x", n), ca.SX.sym("z", N), ca.SX.sym("y", n)
     fixed = ca.SX.sym("fixed", N)
@@ -528,6 +572,13 @@ def _newton_functions(M: MetricFn, n: int, D: int, compile_fn: Any,
         piv = ca.fmin(piv, d[k])
     it = ca.Function("it", [x, z, y, fixed], [E, g[n:], step, piv, g[:n], 0.5 * (hD + hD.T)])
     fe = ca.Function("ccmpc_geodesic_energy", [x, z, y], [E])
+    return it, fe
+
+
+def _newton_run(it: Any, n: int, D: int, box: np.ndarray | None, tol: float) -> Any:
+    """``run`` of :func:`_newton_functions`: the warm path shifted, snapped and clipped, one
+    Newton step of ``it``, and the acceptance test at the new path."""
+    N = (D - 1) * n
     xm, zm, ym, fm = ca.SX.sym("x", n), ca.SX.sym("z", N), ca.SX.sym("y", n), ca.SX.sym("f", N)
     xp, yp = ca.SX.sym("x_prev", n), ca.SX.sym("y_prev", n)
     s_int = np.repeat(cgl_nodes(D)[1:-1], n)
@@ -559,6 +610,4 @@ def _newton_functions(M: MetricFn, n: int, D: int, compile_fn: Any,
         good = good * inside * out_ok * free_ok
     run = ca.Function("ccmpc_geodesic_run", [xm, zm, ym, fm, xp, yp],
                       [zi, Ek, gk, least, rise, out[4], out[5], good])
-    if compile_fn is not None:
-        run, fe = compile_fn(run), compile_fn(fe)
-    return run, fe
+    return run
