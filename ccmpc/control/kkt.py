@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -167,7 +168,40 @@ class ActiveSetNewton:
         lam_g0 = np.asarray(lam_g0, float).ravel()
         self._p[:] = np.asarray(p, float).ravel()
         lbg, ubg, lbw, ubw = self.lbg, self.ubg, self.lbw, self.ubw
+        act, b, fixed, w_bound = self._active_set(w, lam_x0, lam_g0, active)
+        lam = np.where(act, lam_g0, 0.0)
+        it = 0
+        for rnd in range(self.max_rounds + 1):
+            w[fixed] = w_bound[fixed]
+            w, lam, it, reason = self._newton(w, lam, act, fixed, b, it)
+            if reason:
+                return self._fail(w, lam, it, reason)
+            v = self._violations(w, lam, act, fixed, b, w_bound)
+            if not (v.above.any() or v.below.any() or v.out_up.any() or v.out_lo.any()
+                    or v.wrong.any() or v.wrong_x.any()):
+                reason = self._second_order()
+                if reason:
+                    return self._fail(w, lam, it, reason)
+                return NewtonResult(True, w, v.lam_x, lam, float(self._f[0]), it, "converged")
+            if rnd == self.max_rounds:
+                why = ("an inactive constraint is violated" if (v.above | v.below).any() else
+                       "a bound is violated" if (v.out_up | v.out_lo).any() else
+                       "an active constraint's multiplier has the wrong sign")
+                return self._fail(w, lam, it, f"{why} after {rnd} active-set updates")
+            # primal-dual active-set update: add violated constraints and bounds, drop those
+            # whose multiplier points the wrong way
+            act = (act & ~v.wrong) | v.above | v.below
+            b = np.where(v.above, ubg, np.where(v.below, lbg, b))
+            lam = np.where(act, lam, 0.0)
+            fixed = (fixed & ~v.wrong_x) | v.out_up | v.out_lo
+            w_bound = np.where(v.out_up, ubw, np.where(v.out_lo, lbw, w_bound))
+        raise AssertionError("unreachable")  # pragma: no cover
 
+    def _active_set(self, w, lam_x0, lam_g0, active) -> tuple:
+        """The active set at ``(w, lam_x0, lam_g0)`` by complementarity (the constraints are
+        evaluated at ``w``, the parameters refreshed first): ``(active rows, their bounds,
+        fixed variables, their bounds)``, the rows ``active`` added at their upper bounds."""
+        lbg, ubg, lbw, ubw = self.lbg, self.ubg, self.lbw, self.ubw
         self._w[:] = w
         if self.refresh is not None:
             self.refresh(self._w, self._p)
@@ -187,43 +221,28 @@ class ActiveSetNewton:
             rows = rows[np.isfinite(ubg[rows]) & ~self.eq[rows]]
             act[rows] = True
             b[rows] = ubg[rows]
-        lam = np.where(act, lam_g0, 0.0)
-        it = 0
-        for rnd in range(self.max_rounds + 1):
-            w[fixed] = w_bound[fixed]
-            w, lam, it, reason = self._newton(w, lam, act, fixed, b, it)
-            if reason:
-                return self._fail(w, lam, it, reason)
-            lam_x = np.zeros(self.nw)
-            lam_x[fixed] = -(self._gf + self.J.T @ lam)[fixed]
-            g, ft = self._g, self.feas_tol
-            scale_g = np.maximum(1.0, np.abs(np.where(np.isfinite(b), b, 0.0)))
-            above, below = g > ubg + ft * scale_g, g < lbg - ft * scale_g
-            out_up, out_lo = w > ubw + ft, w < lbw - ft
-            ineq = act & ~self.eq
-            upper = b == ubg
-            wrong = ineq & ((upper & (lam < 0)) | (~upper & (lam > 0)))
-            at_upper = w_bound == ubw
-            wrong_x = fixed & ~eq_w & ((at_upper & (lam_x < 0)) | (~at_upper & (lam_x > 0)))
-            if not (above.any() or below.any() or out_up.any() or out_lo.any() or wrong.any()
-                    or wrong_x.any()):
-                reason = self._second_order()
-                if reason:
-                    return self._fail(w, lam, it, reason)
-                return NewtonResult(True, w, lam_x, lam, float(self._f[0]), it, "converged")
-            if rnd == self.max_rounds:
-                why = ("an inactive constraint is violated" if (above | below).any() else
-                       "a bound is violated" if (out_up | out_lo).any() else
-                       "an active constraint's multiplier has the wrong sign")
-                return self._fail(w, lam, it, f"{why} after {rnd} active-set updates")
-            # primal-dual active-set update: add violated constraints and bounds, drop those
-            # whose multiplier points the wrong way
-            act = (act & ~wrong) | above | below
-            b = np.where(above, ubg, np.where(below, lbg, b))
-            lam = np.where(act, lam, 0.0)
-            fixed = (fixed & ~wrong_x) | out_up | out_lo
-            w_bound = np.where(out_up, ubw, np.where(out_lo, lbw, w_bound))
-        raise AssertionError("unreachable")  # pragma: no cover
+        return act, b, fixed, w_bound
+
+    def _violations(self, w, lam, act, fixed, b, w_bound) -> SimpleNamespace:
+        """At Newton's solution for an active set: the bounds' multipliers ``lam_x``, the
+        inactive rows violated ``above``/``below``, the free variables ``out_up``/``out_lo`` of
+        their bounds, and the active rows and fixed variables whose multipliers have the wrong
+        sign (``wrong``, ``wrong_x``)."""
+        lbg, ubg, lbw, ubw = self.lbg, self.ubg, self.lbw, self.ubw
+        eq_w = lbw == ubw
+        lam_x = np.zeros(self.nw)
+        lam_x[fixed] = -(self._gf + self.J.T @ lam)[fixed]
+        g, ft = self._g, self.feas_tol
+        scale_g = np.maximum(1.0, np.abs(np.where(np.isfinite(b), b, 0.0)))
+        above, below = g > ubg + ft * scale_g, g < lbg - ft * scale_g
+        out_up, out_lo = w > ubw + ft, w < lbw - ft
+        ineq = act & ~self.eq
+        upper = b == ubg
+        wrong = ineq & ((upper & (lam < 0)) | (~upper & (lam > 0)))
+        at_upper = w_bound == ubw
+        wrong_x = fixed & ~eq_w & ((at_upper & (lam_x < 0)) | (~at_upper & (lam_x > 0)))
+        return SimpleNamespace(lam_x=lam_x, above=above, below=below, out_up=out_up,
+                               out_lo=out_lo, wrong=wrong, wrong_x=wrong_x)
 
     def _newton(self, w, lam, act, fixed, b, it):
         """Newton iterations on the KKT equations of the equality-constrained problem with the
