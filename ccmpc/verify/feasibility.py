@@ -229,20 +229,7 @@ def minimise_next_distance(phi: NextDistance, x: np.ndarray, x_star: np.ndarray,
             a = max(a, u)
         if b - a <= u_tol:
             break
-        h = None
-        if prev is not None and prev[0] != u:
-            s = (g - prev[1]) / (u - prev[0])
-            if s > 0:
-                h = s
-        if h is None:
-            h = phi.curvature(info_of[u]["x_next"], info_of[u]["B"])
-        u_new = u - g / h if h > 0 else (b if g < 0 else a)
-        if not a < u_new < b:
-            edge = b if g < 0 else a
-            if edge in (lo, hi) and edge not in cache:
-                u_new = edge  # an unvisited bound of U: the minimiser may sit on it
-            else:
-                u_new = 0.5 * (u + edge)
+        u_new = _safeguarded_step(phi, info_of[u], (u, g), prev, (a, b), (lo, hi), cache)
         if abs(u_new - u) <= u_tol:
             ev(u_new)  # converged: one last evaluation at the Newton point
             break
@@ -257,6 +244,31 @@ def minimise_next_distance(phi: NextDistance, x: np.ndarray, x_star: np.ndarray,
     return {"u": u_best, "energy": E_best, "distance": math.sqrt(max(E_best, 0.0)),
             "x_next": info_of[u_best]["x_next"], "n_evaluations": len(cache), "cache": cache,
             "converged": all(info_of[k]["converged"] for k in cache)}
+
+
+def _safeguarded_step(phi: NextDistance, info: dict, ug: tuple[float, float],
+                      prev: tuple[float, float] | None, bracket: tuple[float, float],
+                      box: tuple[float, float], cache: dict) -> float:
+    """The next ``u`` of :func:`minimise_next_distance`: a Newton step with the secant
+    curvature (the Gauss-Newton one of ``phi`` where the secant is not positive), bisected
+    towards the bracket's edge when it leaves the bracket, or an unvisited bound of ``U``."""
+    u, g = ug
+    a, b = bracket
+    h = None
+    if prev is not None and prev[0] != u:
+        s = (g - prev[1]) / (u - prev[0])
+        if s > 0:
+            h = s
+    if h is None:
+        h = phi.curvature(info["x_next"], info["B"])
+    u_new = u - g / h if h > 0 else (b if g < 0 else a)
+    if not a < u_new < b:
+        edge = b if g < 0 else a
+        if edge in box and edge not in cache:
+            u_new = edge  # an unvisited bound of U: the minimiser may sit on it
+        else:
+            u_new = 0.5 * (u + edge)
+    return u_new
 
 
 def admissible_inputs(process: Process, x: np.ndarray, tau: float, lo: float, hi: float,

@@ -203,27 +203,7 @@ def check_lmi(metric: Any, process: Process, region: Any, u_bounds: Any, setting
     map_min = eig[:n_grid].reshape(*grid_shape, per_state).min(axis=-1)
 
     # Metric bounds at the distinct states (the grid states, the random states).
-    idx = np.r_[0:n_grid:per_state, n_grid:X.shape[0]]
-    states = np.vstack([X[:n_grid:per_state], X[n_grid:]])
-    Ms = M[idx]
-    mev = np.linalg.eigvalsh(0.5 * (Ms + np.swapaxes(Ms, 1, 2)))
-    m_lo = getattr(metric, "m_lo", None)
-    m_hi = getattr(metric, "m_hi", None)
-    rtol = 1e-9
-    lo_ok = mev[:, 0] >= (m_lo * (1 - rtol) if m_lo is not None else -np.inf)
-    hi_ok = mev[:, -1] <= (m_hi * (1 + rtol) if m_hi is not None else np.inf)
-    inv_err = float(np.max(np.abs(Ms @ W[idx] - np.eye(process.n))))
-    kb = int(np.argmin(mev[:, 0]))
-    kt = int(np.argmax(mev[:, -1]))
-    bounds = {
-        "n_states": int(states.shape[0]),
-        "m_lo_claimed": m_lo, "m_hi_claimed": m_hi,
-        "min_eig_M": float(mev[:, 0].min()), "max_eig_M": float(mev[:, -1].max()),
-        "argmin_eig_M": states[kb], "argmax_eig_M": states[kt],
-        "fraction_lower_ok": float(lo_ok.mean()), "fraction_upper_ok": float(hi_ok.mean()),
-        "fraction_ok": float((lo_ok & hi_ok).mean()),
-        "max_abs_MW_minus_I": inv_err,
-    }
+    states, bounds = _metric_bounds(metric, X, M, W, n_grid, per_state)
     pick = rng.choice(states.shape[0], size=min(20, states.shape[0]), replace=False)
     return LMIResult(
         n_points=int(X.shape[0]),
@@ -243,3 +223,32 @@ def check_lmi(metric: Any, process: Process, region: Any, u_bounds: Any, setting
         map_min_eig=map_min,
         eig=eig,
     )
+
+
+def _metric_bounds(metric: Any, X: np.ndarray, M: np.ndarray, W: np.ndarray, n_grid: int,
+                   per_state: int) -> tuple[np.ndarray, dict]:
+    """``m_lo I <= M <= m_hi I`` and ``M W = I`` at the distinct sampled states (the grid
+    states, the random states): the states and the result's ``bounds``."""
+    n = X.shape[1]
+    idx = np.r_[0:n_grid:per_state, n_grid:X.shape[0]]
+    states = np.vstack([X[:n_grid:per_state], X[n_grid:]])
+    Ms = M[idx]
+    mev = np.linalg.eigvalsh(0.5 * (Ms + np.swapaxes(Ms, 1, 2)))
+    m_lo = getattr(metric, "m_lo", None)
+    m_hi = getattr(metric, "m_hi", None)
+    rtol = 1e-9
+    lo_ok = mev[:, 0] >= (m_lo * (1 - rtol) if m_lo is not None else -np.inf)
+    hi_ok = mev[:, -1] <= (m_hi * (1 + rtol) if m_hi is not None else np.inf)
+    inv_err = float(np.max(np.abs(Ms @ W[idx] - np.eye(n))))
+    kb = int(np.argmin(mev[:, 0]))
+    kt = int(np.argmax(mev[:, -1]))
+    bounds = {
+        "n_states": int(states.shape[0]),
+        "m_lo_claimed": m_lo, "m_hi_claimed": m_hi,
+        "min_eig_M": float(mev[:, 0].min()), "max_eig_M": float(mev[:, -1].max()),
+        "argmin_eig_M": states[kb], "argmax_eig_M": states[kt],
+        "fraction_lower_ok": float(lo_ok.mean()), "fraction_upper_ok": float(hi_ok.mean()),
+        "fraction_ok": float((lo_ok & hi_ok).mean()),
+        "max_abs_MW_minus_I": inv_err,
+    }
+    return states, bounds
