@@ -206,7 +206,25 @@ def validate(cfg: Any) -> dict:
     """
     cfg = validate_schema(cfg)
     _check_workdir(cfg)
-    plant = cfg["plant"]
+    process = _plant_process(cfg["plant"])
+    n, m = process.n, process.m
+    boxes = _check_sets(cfg, process)
+    base_ids = _validate_scenarios(cfg, process, boxes)
+    _validate_robustness(cfg, base_ids, n)
+    _validate_margin(cfg, "mpc.margin", cfg["mpc"].get("margin", {}), n)
+    for key in ("u_ref", "u_scale"):
+        vals = cfg["mpc"].get(key)
+        if vals is not None and len(vals) != m:
+            raise ConfigError(f"mpc.{key}", f"needs {m} components (one per input), "
+                                            f"got {len(vals)}")
+    _validate_intervals(cfg)
+    _validate_scaling(cfg)
+    return cfg
+
+
+def _plant_process(plant: dict) -> Any:
+    """The process of ``plant`` (its module imported first, its params validated and filled
+    in ``plant``)."""
     try:  # plant.module imported (its processes registered) before the model is looked up
         if plant.get("module") is not None:
             plant["module"] = module_location(plant["module"])
@@ -215,9 +233,14 @@ def validate(cfg: Any) -> dict:
         raise _one_line_error(exc, "plant.model") from None
     try:
         plant["params"] = params_with_defaults(plant["model"], plant["params"])
-        process = make_process(plant["model"], plant["params"], plant["discretisation"])
+        return make_process(plant["model"], plant["params"], plant["discretisation"])
     except (TypeError, ValueError) as exc:
         raise _one_line_error(exc, "plant.params") from None
+
+
+def _check_sets(cfg: dict, process: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``bounds.x``, ``bounds.u`` and ``region.x`` as boxes, the region inside ``X`` and
+    what the process's SOS route needs of it."""
     n, m = process.n, process.m
     xbox = _check_box("bounds.x", cfg["bounds"]["x"], n)
     ubox = _check_box("bounds.u", cfg["bounds"]["u"], m)
@@ -226,11 +249,19 @@ def validate(cfg: Any) -> dict:
         if rbox[i, 0] < xbox[i, 0] or rbox[i, 1] > xbox[i, 1]:
             raise ConfigError(f"region.x[{i}]", "the contraction region must lie inside bounds.x")
     try:  # what the process's SOS route needs of the region (tanks: no empty tank in it)
-        process.sos_route(float(plant["dt"]), rbox)
+        process.sos_route(float(cfg["plant"]["dt"]), rbox)
     except ValueError as exc:
         raise _one_line_error(exc, "region.x") from None
     except NotImplementedError:  # a process without an SOS route: nothing to check here
         pass
+    return xbox, ubox, rbox
+
+
+def _validate_scenarios(cfg: dict, process: Any, boxes: tuple) -> list[str]:
+    """The main scenario and every named one (their runs among the config's); returns the
+    base run ids."""
+    plant = cfg["plant"]
+    xbox, ubox, rbox = boxes
     _validate_scenario("scenario", cfg["scenario"], process, plant["model"], xbox, ubox, rbox,
                        plant["dt"])
     base_ids = base_run_ids(cfg)
@@ -242,14 +273,13 @@ def validate(cfg: Any) -> dict:
                 raise ConfigError(f"{field}.runs[{j}]", f"{rid!r} is not a run of this config "
                                                         f"(main, a configured baseline or "
                                                         f"sweep: {', '.join(base_ids)}, sweep)")
-    _validate_robustness(cfg, base_ids, n)
-    _validate_margin(cfg, "mpc.margin", cfg["mpc"].get("margin", {}), n)
-    for key in ("u_ref", "u_scale"):
-        vals = cfg["mpc"].get(key)
-        if vals is not None and len(vals) != m:
-            raise ConfigError(f"mpc.{key}", f"needs {m} components (one per input), "
-                                            f"got {len(vals)}")
-    dt = plant["dt"]
+    return base_ids
+
+
+def _validate_intervals(cfg: dict) -> None:
+    """Every segment's and swept interval a multiple of ``plant.dt``, the first one equal to
+    it (the paper's ``tau_1 = tau_Delta``)."""
+    dt = cfg["plant"]["dt"]
     for j, seg in enumerate(cfg["mpc"]["segments"]):
         _check_tau(f"mpc.segments[{j}].tau", seg["tau"], dt)
     # The first segment's interval is the sampling period (the paper's tau_1 = tau_Delta): the
@@ -265,8 +295,6 @@ def validate(cfg: Any) -> dict:
             _check_tau(f"sweep.{key}[{j}]", tau, dt)
     if len(cfg["mpc"]["segments"]) < 2 and ("N2" in cfg["sweep"] or "tau2" in cfg["sweep"]):
         raise ConfigError("sweep", "sweeping N2/tau2 needs at least two mpc.segments")
-    _validate_scaling(cfg)
-    return cfg
 
 
 _ESCAPE = "set allow_external_workdir: true for a directory elsewhere"
