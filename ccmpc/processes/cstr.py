@@ -224,6 +224,46 @@ class CSTR(Process):
         center = region.mean(axis=1)
         half = 0.5 * (region[:, 1] - region[:, 0])
         poly_k, info = self.arrhenius_fit(float(region[1, 0]), float(region[1, 1]))
+        heat = self.heat
+        lo, hi = self._next_cA_range(tau, center, half, poly_k)
+        pad = 0.01 * (hi - lo)
+        # the model's declared error against the true Euler model, from that of p and p': the
+        # grid's maxima widened by 1 % for the error between its nodes (a smooth error of about
+        # degree-many extremes exceeds its maximum on a 4001-point grid by ~1e-5 relative)
+        e, e_d = 1.01 * info["max_abs_error"], 1.01 * info["max_abs_error_dk_dT"]
+        cA_max = float(np.max(np.abs(region[0])))
+        A_error = tau * np.array([[e, e_d * cA_max], [heat * e, heat * e_d * cA_max]])
+        return SOSRoute(
+            z_lo=-np.ones(2),
+            z_hi=np.ones(2),
+            coordinates=[{"state": i, "map": "identity", "center": float(center[i]),
+                          "scale": float(half[i])} for i in range(2)],
+            w_states=(0,),
+            w_next_range=np.array([[lo - pad, hi + pad]]),
+            build=self._route_build(tau, center, half, poly_k),
+            congruence_min_sq=1.0,
+            model={
+                "name": self.name,
+                "discretisation": "euler",
+                "params": {k: getattr(self, k) for k in (
+                    "q", "V", "c_Af", "T_f", "rho", "C_p", "dH", "E_over_R", "k0", "UA",
+                    "arrhenius_degree")},
+                "equations": "c_A+ = c_A + tau (q/V (c_Af - c_A) - p(T) c_A); "
+                "T+ = T + tau (q/V (T_f - T) + (-dH)/(rho C_p) p(T) c_A + UA/(V rho C_p) "
+                "(T_c - T)), p the Chebyshev model of k",
+                "arrhenius_power_series_in_s": [float(v) for v in poly_k],
+                "s": f"(T - {center[1]:g}) / {half[1]:g}",
+            },
+            approximation=info,
+            state_scale=half,
+            w_next_error=np.array([tau * e * cA_max]),
+            A_error=A_error,
+        )
+
+    def _route_build(self, tau: float, center: np.ndarray, half: np.ndarray,
+                     poly_k: np.ndarray) -> Any:
+        """The route's ``build``: in the scaled ``z``, ``c_A``, its Euler step and the
+        Jacobian with the Arrhenius term ``p(T)`` (power series ``poly_k`` in ``z_2``)."""
         dil, heat, cool, cAf = self.dilution, self.heat, self.cooling, self.c_Af
 
         def build(z: list) -> RoutePolys:
@@ -246,42 +286,14 @@ class CSTR(Process):
             return RoutePolys(w_now=[cA], w_next=[cA_next], a=one, b=one, abA=A,
                               B=tau * self.B_c)
 
-        # range of c_A+ over the region (polynomial model), on a fine grid, widened by 1 %
+        return build
+
+    def _next_cA_range(self, tau: float, center: np.ndarray, half: np.ndarray,
+                       poly_k: np.ndarray) -> tuple[float, float]:
+        """The range of ``c_A+`` over the region (polynomial model), on a fine grid."""
+        dil, cAf = self.dilution, self.c_Af
         g1, g2 = np.meshgrid(np.linspace(-1, 1, 401), np.linspace(-1, 1, 401), indexing="ij")
         cA = center[0] + half[0] * g1
         pk = np.polynomial.polynomial.polyval(g2, poly_k)
         cA_next = cA + tau * (dil * (cAf - cA) - pk * cA)
-        lo, hi = float(cA_next.min()), float(cA_next.max())
-        pad = 0.01 * (hi - lo)
-        # the model's declared error against the true Euler model, from that of p and p': the
-        # grid's maxima widened by 1 % for the error between its nodes (a smooth error of about
-        # degree-many extremes exceeds its maximum on a 4001-point grid by ~1e-5 relative)
-        e, e_d = 1.01 * info["max_abs_error"], 1.01 * info["max_abs_error_dk_dT"]
-        cA_max = float(np.max(np.abs(region[0])))
-        A_error = tau * np.array([[e, e_d * cA_max], [heat * e, heat * e_d * cA_max]])
-        return SOSRoute(
-            z_lo=-np.ones(2),
-            z_hi=np.ones(2),
-            coordinates=[{"state": i, "map": "identity", "center": float(center[i]),
-                          "scale": float(half[i])} for i in range(2)],
-            w_states=(0,),
-            w_next_range=np.array([[lo - pad, hi + pad]]),
-            build=build,
-            congruence_min_sq=1.0,
-            model={
-                "name": self.name,
-                "discretisation": "euler",
-                "params": {k: getattr(self, k) for k in (
-                    "q", "V", "c_Af", "T_f", "rho", "C_p", "dH", "E_over_R", "k0", "UA",
-                    "arrhenius_degree")},
-                "equations": "c_A+ = c_A + tau (q/V (c_Af - c_A) - p(T) c_A); "
-                "T+ = T + tau (q/V (T_f - T) + (-dH)/(rho C_p) p(T) c_A + UA/(V rho C_p) "
-                "(T_c - T)), p the Chebyshev model of k",
-                "arrhenius_power_series_in_s": [float(v) for v in poly_k],
-                "s": f"(T - {center[1]:g}) / {half[1]:g}",
-            },
-            approximation=info,
-            state_scale=half,
-            w_next_error=np.array([tau * e * cA_max]),
-            A_error=A_error,
-        )
+        return float(cA_next.min()), float(cA_next.max())
