@@ -32,6 +32,7 @@ problem; they keep their warm-start values.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import SimpleNamespace
@@ -92,12 +93,15 @@ class ActiveSetNewton:
     refresh : callable, optional
         ``refresh(w, p)``, called before every evaluation at ``w``; may rewrite the parameters
         ``p`` in place (the implicit MPC re-expands its distance models at ``w`` there).
+    clock : ccmpc.control.clock.StepClock, optional
+        Counts the KKT solves and the second-order check as linear algebra.
     """
 
     def __init__(self, nlp: dict, lbw, ubw, lbg, ubg, *, tol: float = 1e-6,
                  primal_tol: float = 1e-9, feas_tol: float = 1e-8, max_iter: int = 10,
                  max_rounds: int = 2, compile: bool = False,
-                 refresh: Callable[[np.ndarray, np.ndarray], None] | None = None) -> None:
+                 refresh: Callable[[np.ndarray, np.ndarray], None] | None = None,
+                 clock=None) -> None:
         w, p, f, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
         self.nw, self.ng, self.np = w.numel(), g.numel(), p.numel()
         self.lbw, self.ubw = np.asarray(lbw, float).ravel(), np.asarray(ubw, float).ravel()
@@ -116,6 +120,7 @@ class ActiveSetNewton:
 
             fun, fun_g = compiled(fun), compiled(fun_g)
         self.refresh = refresh
+        self.clock = clock
         self._w, self._p, self._lam = np.zeros(self.nw), np.zeros(self.np), np.zeros(self.ng)
         self._Hdata, self._Jdata = np.zeros(H.nnz()), np.zeros(Jg.nnz())
         self._g, self._gf, self._f = np.zeros(self.ng), np.zeros(self.nw), np.zeros(1)
@@ -179,7 +184,9 @@ class ActiveSetNewton:
             v = self._violations(w, lam, act, fixed, b, w_bound)
             if not (v.above.any() or v.below.any() or v.out_up.any() or v.out_lo.any()
                     or v.wrong.any() or v.wrong_x.any()):
+                t0 = time.perf_counter()
                 reason = self._second_order()
+                self._linalg_since(t0)
                 if reason:
                     return self._fail(w, lam, it, reason)
                 return NewtonResult(True, w, v.lam_x, lam, float(self._f[0]), it, "converged")
@@ -278,6 +285,7 @@ class ActiveSetNewton:
             rhs[:nf] = -self._gf[fi]
             rhs[nf:] = -r_c
             Hff = self._sub(self.H, fi, fi)
+            t0 = time.perf_counter()
             try:
                 if self.dense:
                     K = np.zeros((nf + na, nf + na))
@@ -292,6 +300,8 @@ class ActiveSetNewton:
                     step = spla.splu(K).solve(rhs)
             except (np.linalg.LinAlgError, RuntimeError):
                 return w, lam, it, "singular KKT matrix"
+            finally:
+                self._linalg_since(t0)
             if not np.all(np.isfinite(step)):
                 return w, lam, it, "singular KKT matrix"
             w[fi] += step[:nf]
@@ -299,6 +309,10 @@ class ActiveSetNewton:
             lam[ai] = step[nf:]
             it += 1
             self._evaluate(w, lam)
+
+    def _linalg_since(self, t0: float) -> None:
+        if self.clock is not None:
+            self.clock.linalg += time.perf_counter() - t0
 
     def _second_order(self) -> str:
         """Second-order sufficiency: the Hessian of the Lagrangian is positive definite on the

@@ -50,10 +50,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ccmpc.control.clock import StepClock
 from ccmpc.control.economics import CostFn, PriceProfile, input_energy, stage_weights
 from ccmpc.control.kkt import ActiveSetNewton
 from ccmpc.control.plan_check import check_plan
-from ccmpc.control.result import MPCResult, Segment
+from ccmpc.control.result import ColdReason, MPCResult, Segment
 from ccmpc.control.settings import MPCSettings, cold_options, ipopt_options, sqp_options
 from ccmpc.control.status import SUCCESS, Status, from_ipopt
 from ccmpc.geodesic import (
@@ -189,6 +190,9 @@ class ImplicitContractionMPC:
         # one distance per segment metric: region-boxed, degree D, compiled
         self._sd = [SquaredDistance(sg.metric.M_casadi, self.n, self.D, self.path_bounds,
                                     compile=s.compile, unroll=UNROLL) for sg in self.segments]
+        self.clock = StepClock()  # each solve's time by part (MPCResult.time_parts)
+        for sd in self._sd:
+            sd.solve = self.clock.timed("distance", sd.solve)
         self._slots = self._make_slots()
         self._build(cost, s.compile)
         self._accurate = [MultiStartDistance(sg.metric, self.n, s.distance, self.path_bounds)
@@ -251,7 +255,7 @@ class ImplicitContractionMPC:
         self._slot_w = [x_start[ks - 1][:, None] + np.arange(n) for ks in self._slots]
         self._newton = (ActiveSetNewton(nlp, self._lbw, self._ubw, self._lbg, self._ubg,
                                         max_iter=NEWTON_MAX_ITER, compile=compile,
-                                        refresh=self._refresh)
+                                        refresh=self._refresh, clock=self.clock)
                         if self.use_newton else None)
 
     def _slot_models(self) -> tuple[list, Any]:
@@ -385,6 +389,7 @@ class ImplicitContractionMPC:
         self._last_lam = None
         self._relaxed = False
         self._d_prev: float | None = None
+        self._cold_reason = ""
         self.margin_log: list[dict] = []  # each solved step's margin (MPCResult.margin)
         for a in self._accurate + self._minimal:
             a.reset()
@@ -415,7 +420,7 @@ class ImplicitContractionMPC:
             ok &= bool(r.converged.all())
             H = r.hess
             if psd:  # convex model for IPOPT: eigenvalues clipped at 0
-                lam, V = np.linalg.eigh(H)
+                lam, V = self._eigh(H)
                 H = np.einsum("bij,bj,bkj->bik", V, np.maximum(lam, 0.0), V)
             blk = np.concatenate([X, r.value[:, None], r.grad, H.reshape(B, n * n)],
                                  axis=1).ravel()
@@ -464,6 +469,8 @@ class ImplicitContractionMPC:
         u_star = (np.asarray(u_star, float).reshape(self.m) if u_star is not None
                   else self.process.equilibrium_input(x_star))
         t0 = time.perf_counter()
+        self.clock.reset()
+        self._cold_reason = ""
         d0 = self.distance(x, x_star)
         if not np.isfinite(d0):  # no distance at the measured state: no constraint to impose
             self._x_star = x_star
@@ -489,7 +496,21 @@ class ImplicitContractionMPC:
             res = self._newton_from_warm(x, x_star, E0, d0, p, t0, False, E1_rhs)
             if res is not None:
                 return res
+        self._cold_reason = self._why_cold(target_changed)
         return self._cold(x, x_star, u_star, p, E0, d0, E1_rhs, t0, target_changed)
+
+    def _why_cold(self, target_changed: bool) -> str:
+        """Why a step is not the verified Newton step from the last solution (its
+        ``MPCResult.cold``)."""
+        if self._last_target is None:
+            return ColdReason.NO_SOLUTION  # the first step, or after one without a clean one
+        if target_changed:
+            return ColdReason.NEW_TARGET
+        if self._relaxed:
+            return ColdReason.AFTER_RELAXED
+        if self._warm is None:
+            return ColdReason.NO_SOLUTION
+        return ColdReason.NOT_VERIFIED
 
     def _newton_from_warm(self, x, x_star, E0, d0, p, t0, relaxed, E1_rhs) -> MPCResult | None:
         """The verified Newton step from the last solution (its active set) for the problem
@@ -557,7 +578,7 @@ class ImplicitContractionMPC:
                         iterations=0, cost=float("nan"),
                         slack=np.zeros(len(self._idx["slack"])), distance0=d0, distance1=d0,
                         plan_t=self._plan_t.copy(), plan_x=np.vstack([x] + [x_star] * self.N),
-                        plan_u=np.tile(u, (self.N, 1)))
+                        plan_u=np.tile(u, (self.N, 1)), time_parts=self.clock.parts())
         res._rhs0 = (1.0 - self.segments[0].beta) * E0
         return res
 
@@ -569,6 +590,8 @@ class ImplicitContractionMPC:
         if self._last_sol is None or self._problem is None:
             return None
         t0 = time.perf_counter()
+        self.clock.reset()
+        self._cold_reason = ColdReason.RESOLVE
         x, x_star, u_star, p, E0, d0 = self._problem
         w = self._last_sol[0]
         lam = self._last_lam
@@ -578,7 +601,7 @@ class ImplicitContractionMPC:
             fixed = np.array(self._fixed[i], float)
             # the independent check's paths where they are shorter (same discretisation)
             for b, xb in enumerate(X):
-                alt = self._minimal[i].fresh(xb, x_star)
+                alt = self.clock.timed("distance", self._minimal[i].fresh)(xb, x_star)
                 if alt.converged and alt.energy < self._values[i][b] * (1 - 1e-12):
                     paths[b], fixed[b] = alt.path, 0.0
             r = sd.solve(X, x_star, warm=paths, warm_fixed=fixed, starts=self.n + 2)
@@ -757,12 +780,15 @@ class ImplicitContractionMPC:
             solvers.insert(0, self.solver_sqp)
         out, status, iterations = None, Status.SOLVER_FAILED, 0
         for solver in solvers:  # the SQP, and IPOPT where it fails
+            t0 = time.perf_counter()
             try:
                 out = solver(x0=w, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
                              ubg=self._ubg, p=p, **args)
             except RuntimeError:  # pragma: no cover - NaN in an evaluation
                 out, status = None, Status.SOLVER_FAILED
                 continue
+            finally:
+                self.clock.nlp += time.perf_counter() - t0
             stats = solver.stats()
             iterations += int(stats.get("iter_count", 0))
             status = from_ipopt(stats)
@@ -795,6 +821,14 @@ class ImplicitContractionMPC:
             return Status.ACCEPTABLE
         return status
 
+    def _eigh(self, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``numpy.linalg.eigh``, its time counted as linear algebra."""
+        t0 = time.perf_counter()
+        try:
+            return np.linalg.eigh(H)
+        finally:
+            self.clock.linalg += time.perf_counter() - t0
+
     def _constraints(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:
         return np.array(self._gfun(w, p)).ravel()
 
@@ -826,7 +860,8 @@ class ImplicitContractionMPC:
         res = MPCResult(u=u0, status=status, solve_time_s=elapsed, iterations=iterations,
                         cost=float(sol["f"]) if sol is not None else float("nan"),
                         slack=slack, distance0=d0, distance1=d1, plan_t=self._plan_t.copy(),
-                        plan_x=x_plan, plan_u=u_plan)
+                        plan_x=x_plan, plan_u=u_plan, time_parts=self.clock.parts(),
+                        cold=str(self._cold_reason))
         if self.margin:  # the first slack: d_1(x_1) + Gamma_u |u - u*| - a
             du = float(self._margin_gu @ np.abs(u0 - self._margin_us))
             res._rhs0 = max(0.0, self._margin_a - du) ** 2
@@ -968,7 +1003,7 @@ class ImplicitContractionMPC:
             if not free.any() or np.abs(g[free]).max() <= 1e-12 * max(1.0, E):
                 break
             Hf = H[np.ix_(free, free)]
-            lam, V = np.linalg.eigh(Hf)
+            lam, V = self._eigh(Hf)
             lam = np.maximum(np.abs(lam), 1e-12 * max(float(np.abs(lam).max()), 1e-300))
             step = np.zeros_like(u)
             step[free] = -V @ ((V.T @ g[free]) / lam)

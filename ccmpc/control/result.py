@@ -3,13 +3,25 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
 
 from ccmpc.control.status import SUCCESS, Status
 
-__all__ = ["MPCResult", "Segment"]
+__all__ = ["ColdReason", "MPCResult", "Segment"]
+
+
+class ColdReason(StrEnum):
+    """Why a step of the implicit MPC is cold: not the verified Newton step from the last
+    solution but phase 1 and the NLP solver (``MPCResult.cold``; a warm step has ``""``)."""
+
+    NO_SOLUTION = "no last solution"  # the first step, or after one without a clean solution
+    NEW_TARGET = "new target"
+    AFTER_RELAXED = "after a relaxed step"  # phase 1 first: the next is most often relaxed too
+    NOT_VERIFIED = "warm Newton step not verified"
+    RESOLVE = "solved again: a longer geodesic in the plan"  # the closed loop's re-solve
 
 
 @dataclass(frozen=True)
@@ -67,6 +79,11 @@ class MPCResult:
     margin : dict or None
         With the model-error margin: ``gamma_x``, ``gamma_u`` of the step, the bound ``a`` of
         the tightened constraint and the input's term ``Gamma_u |u - u*|``.
+    time_parts : dict or None
+        Seconds of the solve by part (:data:`ccmpc.control.clock.PARTS`: distance
+        evaluations, linear algebra, the NLP solver); None where the controller counts none.
+    cold : str
+        A :class:`ColdReason` value for a cold step, ``""`` for a warm one.
     """
 
     u: np.ndarray
@@ -83,6 +100,8 @@ class MPCResult:
     relaxed: bool = False
     newton: bool = False
     margin: dict | None = None
+    time_parts: dict | None = None
+    cold: str = ""
     _rhs0: float = field(default=0.0, repr=False)
 
     def __post_init__(self) -> None:

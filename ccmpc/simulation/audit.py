@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ccmpc.control.clock import PARTS
 from ccmpc.simulation.columns import (
     NO_NLP,
     NO_SLACK,
@@ -230,6 +231,7 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None,
         "plan_excess_steps": int((applied["plan_excess"].fillna(0) > PLAN_EXCESS_TOL).sum()),
         "status_counts": {str(k): int(v) for k, v in applied["status"].value_counts().items()},
         **_failure_counts(applied),
+        **_time_parts(applied),
         "iae": float(sum(i["iae"] for i in intervals)),
         "iae_per_state": [float(v) for v in np.abs(err[:-1]).sum(axis=0) * dt],
         "iae_per_target": intervals,
@@ -251,6 +253,33 @@ def _failure_counts(applied: pd.DataFrame) -> dict:
             "failures": {str(k): int(counts[k]) for k in sorted(counts.index)},
             "failed_at": [[float(t), str(s)] for t, s in zip(rows["t"], rows["status"],
                                                              strict=True)]}
+
+
+def _time_parts(applied: pd.DataFrame) -> dict:
+    """``time_parts_s``: the mean seconds per step of the solve time and of each of its parts
+    (:data:`ccmpc.control.clock.PARTS`, and ``rest``, the time less them) over all steps, the
+    warm and the cold ones (with ``steps`` of each); None for a controller that counts none.
+    ``cold_steps``: each cold step as ``[t, reason]`` (:class:`ccmpc.control.result.ColdReason`),
+    in time order."""
+    cols = [f"time_{part}_s" for part in PARTS]
+    cold = (applied["cold"].fillna("").astype(str) != "" if "cold" in applied
+            else pd.Series(False, index=applied.index))
+    parts = None
+    if set(cols) <= set(applied) and np.isfinite(applied[cols].to_numpy(float)).all():
+        def means(rows: pd.DataFrame) -> dict:
+            out = {"steps": int(len(rows)), "total": float(rows["solve_time_s"].mean())
+                   if len(rows) else 0.0}
+            for part, col in zip(PARTS, cols, strict=True):
+                out[part] = float(rows[col].mean()) if len(rows) else 0.0
+            out["rest"] = out["total"] - sum(out[part] for part in PARTS)
+            return out
+
+        parts = {"all": means(applied), "warm": means(applied[~cold]),
+                 "cold": means(applied[cold])}
+    rows = applied.loc[cold]
+    return {"time_parts_s": parts,
+            "cold_steps": [[float(t), str(r)] for t, r in zip(rows["t"], rows["cold"],
+                                                              strict=True)]}
 
 
 def _plan_check_summary(applied: pd.DataFrame) -> dict:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pandas as pd
 
+from ccmpc.control.clock import PARTS
 from ccmpc.control.status import FAILED_STATUSES, NO_NLP, SUCCESS
 
 __all__ = [  # the step statuses are ccmpc.control.status's, named here for the loop and audit
@@ -37,7 +38,12 @@ SOLVER_COLUMNS = [
     "resolved",
     "fallback",
     "target_index",
+    "cold",
+    *[f"time_{part}_s" for part in PARTS],
 ]
+"""Each step's solver fields; ``cold`` is why a step was cold (``""`` when warm) and
+``time_<part>_s`` its solve time's parts (:data:`ccmpc.control.clock.PARTS`; NaN where the
+controller counts none), the rest of ``solve_time_s`` being model evaluations and Python."""
 
 
 def state_columns(n: int) -> list[str]:

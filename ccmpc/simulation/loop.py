@@ -21,6 +21,7 @@ from typing import Any, Protocol
 import numpy as np
 import pandas as pd
 
+from ccmpc.control.clock import PARTS
 from ccmpc.geodesic import GeodesicSolver
 from ccmpc.processes.base import Process
 from ccmpc.simulation.columns import (
@@ -55,6 +56,8 @@ class Action:
     newton: bool = False  # solved by the verified Newton step (ccmpc.kkt) rather than IPOPT
     resolved: bool = False  # solved again after the plan check found a longer local geodesic
     fallback: bool = False
+    cold: str = ""  # why the step was cold (ccmpc.control.result.ColdReason), "" if warm
+    time_parts: dict | None = None  # seconds by part (ccmpc.control.clock.PARTS)
     plan_x: np.ndarray | None = None
     plan_u: np.ndarray | None = None
 
@@ -98,6 +101,7 @@ class MPCPolicy:
             if again is not None and again.success:
                 again.solve_time_s += res.solve_time_s
                 again.iterations += res.iterations
+                again.time_parts = _sum_parts(res.time_parts, again.time_parts)
                 res, resolved = again, True
                 excess = self.mpc.plan_excess(res, x_star)
         viol = ratio = float("nan")
@@ -120,6 +124,8 @@ class MPCPolicy:
                 plan_ratio=ratio,
                 newton=res.newton,
                 resolved=resolved,
+                cold=res.cold,
+                time_parts=res.time_parts,
                 plan_x=res.plan_x,
                 plan_u=res.plan_u,
             )
@@ -135,6 +141,8 @@ class MPCPolicy:
             slack=float("nan"),
             relaxed=res.relaxed,
             fallback=True,
+            cold=res.cold,
+            time_parts=res.time_parts,
             plan_x=np.full_like(res.plan_x, np.nan),
             plan_u=np.full_like(res.plan_u, np.nan),
         )
@@ -339,7 +347,15 @@ def _result(plant: Process, policy: Policy, noise: MeasurementNoise | None, rows
     return SimResult(trajectory=traj, plans=plans)
 
 
+def _sum_parts(a: dict | None, b: dict | None) -> dict | None:
+    """Two solves' seconds by part, added (None where either counted none)."""
+    if a is None or b is None:
+        return None
+    return {part: a[part] + b[part] for part in PARTS}
+
+
 def _row(t, x, x_star, u, act: Action, d, env, j) -> list:
+    parts = act.time_parts or {}
     return [
         t,
         *[float(v) for v in x],
@@ -360,6 +376,8 @@ def _row(t, x, x_star, u, act: Action, d, env, j) -> list:
         act.resolved,
         act.fallback,
         j,
+        act.cold,
+        *[float(parts.get(part, float("nan"))) for part in PARTS],
     ]
 
 
