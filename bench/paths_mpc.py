@@ -76,7 +76,7 @@ from ccmpc.control.kkt import ActiveSetNewton
 from ccmpc.control.plan_check import check_plan
 from ccmpc.control.result import MPCResult, Segment
 from ccmpc.control.settings import PLAN_CONSTRAINTS, cold_options, ipopt_options
-from ccmpc.control.status import SUCCESS, from_ipopt
+from ccmpc.control.status import from_ipopt
 from ccmpc.geodesic import (
     DEFAULT_DEGREE,
     BoxGeodesicSolver,
@@ -85,6 +85,7 @@ from ccmpc.geodesic import (
     energy,
 )
 from ccmpc.processes.base import Process
+from ccmpc.status import SUCCESS
 
 __all__ = ["ContractionMPC"]
 

@@ -137,7 +137,7 @@ def test_the_implicit_mpc_needs_a_metric_per_segment(paper_config, paper_metrics
 def test_statuses_are_plain_strings(implicit):
     """A result's status is a :class:`Status` value stored as its plain string (the
     trajectory's status column holds strings)."""
-    from ccmpc.control.status import Status
+    from ccmpc.status import Status
 
     _, mpc, _, _ = implicit
     x_star = np.array([5.0, 5.0])

@@ -33,10 +33,10 @@ import numpy as np
 import pytest
 
 from ccmpc import verify as cv
-from ccmpc.control.status import SUCCESS
 from ccmpc.processes import MODELS, make_process, params_with_defaults, register
 from ccmpc.processes.base import Process, RoutePolys, SOSRoute, Variable, vec
 from ccmpc.simulation.case import run_case
+from ccmpc.status import SUCCESS
 from ccmpc.study import config as cc
 from ccmpc.study import runs as cr
 from ccmpc.synthesis import dccm as cm

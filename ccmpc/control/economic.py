@@ -19,8 +19,9 @@ from ccmpc.control.economics import CostFn, PriceProfile, input_energy, stage_we
 from ccmpc.control.kkt import ActiveSetNewton
 from ccmpc.control.result import MPCResult, Segment
 from ccmpc.control.settings import EconomicMPCSettings, cold_options, ipopt_options
-from ccmpc.control.status import Status, from_ipopt
+from ccmpc.control.status import from_ipopt
 from ccmpc.processes.base import Process
+from ccmpc.status import Status
 
 __all__ = ["EconomicMPC"]
 

@@ -55,13 +55,14 @@ from ccmpc.control.kkt import ActiveSetNewton
 from ccmpc.control.plan_check import check_plan
 from ccmpc.control.result import MPCResult, Segment
 from ccmpc.control.settings import MPCSettings, cold_options, ipopt_options, sqp_options
-from ccmpc.control.status import SUCCESS, Status, from_ipopt
+from ccmpc.control.status import from_ipopt
 from ccmpc.geodesic import (
     MultiStartDistance,
     SquaredDistance,
     uniform_matrix,
 )
 from ccmpc.processes.base import Process
+from ccmpc.status import SUCCESS, Status
 from ccmpc.synthesis.model_error import ModelErrorBound
 
 __all__ = ["NEWTON_MAX_ITER", "PLAN_TOL", "UNROLL", "ImplicitContractionMPC"]

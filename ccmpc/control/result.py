@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ccmpc.control.status import SUCCESS, Status
+from ccmpc.status import SUCCESS, Status
 
 __all__ = ["MPCResult", "Segment"]
 
@@ -43,7 +43,7 @@ class MPCResult:
     u : numpy.ndarray
         ``(m,)`` first input, clipped to ``U``; NaN-free only when :attr:`success`.
     status : str
-        A :class:`~ccmpc.control.status.Status` value (stored as its plain string).
+        A :class:`~ccmpc.status.Status` value (stored as its plain string).
     solve_time_s : float
         Wall time of the solve.
     iterations : int

@@ -43,9 +43,9 @@ import rerun.blueprint as rrb
 import yaml
 from rerun.error_utils import catch_and_log_exceptions
 
-from ccmpc.control.status import Status
 from ccmpc.io import atomic_path, to_jsonable
 from ccmpc.report import units
+from ccmpc.status import Status
 
 __all__ = ["APPLICATION_ID", "REQUIRED_COLUMNS", "TIMELINE", "required_columns",
            "write_recording"]

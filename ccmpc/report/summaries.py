@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 
 from ccmpc import io
-from ccmpc.control.status import NO_NLP, SUCCESS
 from ccmpc.report.units import iae_state_columns
 from ccmpc.simulation.columns import input_columns, state_columns
+from ccmpc.status import NO_NLP, SUCCESS
 from ccmpc.study import runs as cr
 
 __all__ = [

@@ -1,13 +1,13 @@
 """The trajectory table of a closed loop: its columns (the step statuses it records are
-:mod:`ccmpc.control.status`'s)."""
+:mod:`ccmpc.status`'s)."""
 
 from __future__ import annotations
 
 import pandas as pd
 
-from ccmpc.control.status import FAILED_STATUSES, NO_NLP, SUCCESS
+from ccmpc.status import FAILED_STATUSES, NO_NLP, SUCCESS
 
-__all__ = [  # the step statuses are ccmpc.control.status's, named here for the loop and audit
+__all__ = [  # the step statuses are ccmpc.status's, named here for the loop and audit
     "COLUMNS", "FAILED_STATUSES", "NO_NLP", "NO_SLACK", "PLAN_EXCESS_TOL", "SOLVER_COLUMNS",
     "SUCCESS", "input_columns", "input_names", "state_columns", "state_names",
     "trajectory_columns",
