@@ -22,6 +22,7 @@ if __package__ in (None, ""):  # run as a script from anywhere: make ``ccmpc`` i
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ccmpc.processes import CoupledTanks, make_process  # noqa: E402
+from ccmpc.status import ArtifactStatus  # noqa: E402
 from ccmpc.synthesis import dccm as metrics  # noqa: E402
 
 REGION = {"x": [[0.5, 10.0], [0.5, 10.0]]}
@@ -128,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     for tau, beta, obj, proc in cases:
         row = run(tau, beta, {**base, "objective": obj}, proc)
         print("\t".join(fmt(row[c]) for c in cols), flush=True)
-        if row["status"] == "optimal" and row["wall_s"] > TARGET_S:
+        if row["status"] == ArtifactStatus.OPTIMAL and row["wall_s"] > TARGET_S:
             slow.append(f"{proc} tau={tau:g} beta={beta:g} {obj}: {row['wall_s']:.1f} s")
     print(
         f"target <= {TARGET_S:g} s per certificate: "

@@ -21,6 +21,7 @@ if __package__ in (None, ""):  # run as a script from anywhere: make ``ccmpc`` i
 
 from ccmpc import io  # noqa: E402
 from ccmpc.processes import make_process  # noqa: E402
+from ccmpc.status import ArtifactStatus  # noqa: E402
 from ccmpc.study import config as study_config  # noqa: E402
 from ccmpc.synthesis import dccm  # noqa: E402
 
@@ -33,7 +34,7 @@ def row(cfg: dict, tau: float, beta: float) -> dict:
     doc = dccm.synthesise(process, tau, beta, cfg["region"], cfg["synthesis"],
                           bounds=cfg["bounds"], plant=plant, threads=1)
     wall = time.perf_counter() - t0
-    ok = doc["status"] == "optimal"
+    ok = doc["status"] == ArtifactStatus.OPTIMAL
     size = doc.get("problem_size") or {}
     return {"tau": tau, "beta": beta, "status": doc["status"], "wall_s": round(wall, 2),
             "cond_W": round(doc["m_hi"] / doc["m_lo"], 3) if ok and doc.get("m_lo") else None,

@@ -48,6 +48,7 @@ from scipy.optimize import minimize_scalar
 from ccmpc import __version__
 from ccmpc.polynomial import BoxScaling, Poly, PolyMat, monomials
 from ccmpc.processes.base import SOSRoute
+from ccmpc.status import ArtifactStatus
 from ccmpc.synthesis.metric import SCHEMA_VERSION, Metric, load, write
 from ccmpc.synthesis.route_check import check_route
 from ccmpc.synthesis.sos import SOSProgram, SOSResult
@@ -443,13 +444,13 @@ def _attempt(route: SOSRoute, n: int, m: int, beta: float, lo: np.ndarray, hi: n
         if res3.certified:
             final, final_pg, optimised = res3, pg_f, False
     status, reason = final.status, final.message
-    if status == "optimal" and res.status != "optimal":
+    if status == ArtifactStatus.OPTIMAL and res.status != ArtifactStatus.OPTIMAL:
         how = "polished" if optimised else "objective NOT optimised, feasibility fallback"
         reason = f"optimise: {res.message}; {how}: {final.message}"
     if final.theta is not None:
         certified_margin = (s.margin - final.slack.get("lmi", math.inf)
                             / float(route.congruence_min_sq))
-        if status == "optimal" and not certified_margin > 0:
+        if status == ArtifactStatus.OPTIMAL and not certified_margin > 0:
             status = "optimal_inaccurate"
             reason = (
                 f"{final.message}, but the certificate's numerical slack "
@@ -551,7 +552,7 @@ def _artifact(process: Any, route: SOSRoute, route_check: dict, rate: tuple[floa
         "tau": tau,
         "beta": beta,
         "status": att.status,
-        "certified": att.status == "optimal",
+        "certified": att.status == ArtifactStatus.OPTIMAL,
         "reason": _reason(attempts),
         "dimensions": {"n": n, "m": m},
         "model": route.model,

@@ -26,6 +26,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ccmpc.status import ArtifactStatus
+
 __all__ = [
     "COORDINATE_MAPS", "Metric", "SCHEMA_VERSION", "SQRT_FLOOR", "load", "write",
 ]
@@ -165,9 +167,9 @@ class Metric:
         if not isinstance(status, str) or not status:
             raise _fail(src, "status", f"must be a non-empty string, got {status!r}")
         self.status = status
-        if "certified" in doc and doc["certified"] != (status == "optimal"):
+        if "certified" in doc and doc["certified"] != (status == ArtifactStatus.OPTIMAL):
             raise _fail(src, "certified", f"{doc['certified']!r} contradicts status {status!r}")
-        self.certified = status == "optimal"
+        self.certified = status == ArtifactStatus.OPTIMAL
         self.reason = doc.get("reason")
         self.message = self.reason
         dims = doc.get("dimensions")

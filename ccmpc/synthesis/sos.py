@@ -25,14 +25,9 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from ccmpc.polynomial import Poly, PolyMat, encode, monomials, widen
+from ccmpc.status import ArtifactStatus
 
-__all__ = [
-    "CERTIFIED_STATUS", "GramBlock", "SOSCertificate", "SOSProgram", "SOSResult",
-]
-
-
-CERTIFIED_STATUS = "optimal"
-"""The only cvxpy status accepted as a certificate (``optimal_inaccurate`` is not)."""
+__all__ = ["GramBlock", "SOSCertificate", "SOSProgram", "SOSResult"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -139,11 +134,11 @@ class SOSResult:
 
     @property
     def certified(self) -> bool:
-        return self.status == CERTIFIED_STATUS
+        return self.status == ArtifactStatus.OPTIMAL
 
 
 _MESSAGES = {
-    "optimal": "solved: SOS certificate found",
+    ArtifactStatus.OPTIMAL: "solved: SOS certificate found",
     "optimal_inaccurate": "solved to reduced accuracy: NOT a certificate",
     "infeasible": "primal infeasible: no SOS certificate with these degrees exists",
     "infeasible_inaccurate": "almost primal infeasible (reduced accuracy)",
@@ -449,7 +444,8 @@ class SOSProgram:
             return _failed(exc, raw, size, t1 - t0, time.perf_counter() - t0)
         status = str(prob.status)
         raw_status = str(raw.status)
-        has_sol = status in ("optimal", "optimal_inaccurate") and theta.value is not None
+        has_sol = (status in (ArtifactStatus.OPTIMAL, "optimal_inaccurate")
+                   and theta.value is not None)
         th = np.asarray(theta.value, float)[: self.nparams] if has_sol else None
         check = self._check_certificates(grams, th) if has_sol else {}
         return SOSResult(

@@ -14,6 +14,7 @@ import time
 
 from ccmpc import io
 from ccmpc.processes import make_process
+from ccmpc.status import ArtifactStatus
 from ccmpc.synthesis import dccm as metrics
 from ccmpc.synthesis import metric as metric_io
 from ccmpc.synthesis.model_error import model_error_bound
@@ -44,7 +45,7 @@ except ValueError as err:  # invalid config (e.g. a non-Euler model): one line, 
 
 me = dict(smk.params.model_error)
 me.pop("recheck_samples", None)  # verification's
-if doc["status"] == "optimal":
+if doc["status"] == ArtifactStatus.OPTIMAL:
     model = make_process(plant["model"], plant["params"], "euler", plant.get("module"))
     exact = make_process(plant["model"], plant["params"], "exact", plant.get("module"))
     doc["model_error"] = model_error_bound(metric_io.Metric(doc, smk.output[0]), model, exact,
