@@ -172,3 +172,42 @@ def test_scenario_and_case_ids_are_the_schemas():
     assert scenario_names == f"^{cr.NAME_PATTERN}$"
     text = (ROOT / "workflow/schemas/config.schema.yaml").read_text()
     assert text.count(f'propertyNames: {{pattern: "^{cr.NAME_PATTERN}$"}}') == 2  # and cases
+
+
+@pytest.mark.parametrize("rid, role", [
+    ("main", "main"),
+    ("baseline-single_timescale", "single_timescale"),
+    ("sweep/beta0.3_N1-1", "sweep"),
+    ("scaling/single-k11", "scaling"),
+    ("scenario-falling/baseline-short_horizon", "short_horizon"),
+    ("scenario-priced/sweep/beta0.3_N1-1", "sweep"),
+    ("robust-noise_seed2/main", "main"),
+])
+def test_run_roles(rid, role):
+    assert cr.run_role(rid) == role
+
+
+def test_roles_base_runs_and_scenario_runs_of_a_study(study):
+    cfg, runs = study
+    for spec in runs:
+        assert spec.role == cr.run_role(spec.id)
+        if spec.scenario is not None:
+            assert cr.scenario_run_id(spec.scenario, spec.base) == spec.id
+    assert cr.base_run_id("main") == "main"
+    for name in cfg["baselines"]:
+        assert cr.base_run_id(name) == f"baseline-{name}"
+        assert cr.run_role(cr.base_run_id(name)) == name
+    assert cr.scenario_run_id(cr.PAPER_SCENARIO, "baseline-unconstrained") == (
+        "baseline-unconstrained")
+    assert cr.PAPER_SCENARIO not in cfg.get("scenarios", {})
+
+
+def test_the_report_asks_the_registry_for_roles_run_ids_and_paths():
+    """The report neither parses run ids back into roles nor composes a baseline's, scenario's
+    or robustness run's id, nor names a result file by hand."""
+    for path in sorted((ROOT / "ccmpc/report").glob("*.py")):
+        text = path.read_text()
+        for pattern in (r"parse_run_id\(", r"compose_run_id\(\"(baseline|scenario|robust)",
+                        r"PAPER_SCENARIO =", r"_growth\.html\"", r"\}\.meta\.json",
+                        r"\"results/"):
+            assert not re.search(pattern, text), f"{path.name}: {pattern}"

@@ -107,12 +107,11 @@ def _time_label(proc: Mapping, note: str = "") -> str:
 
 
 def _role(run_id: str) -> str | None:
-    """``main`` or the baseline's name of a base run id; None for any other id or label."""
+    """A run's role (:func:`ccmpc.study.runs.run_role`); None for a label that is no run id."""
     try:
-        parts = cr.parse_run_id(run_id)
+        return cr.run_role(run_id)
     except ValueError:
         return None
-    return {"main": "main", "baseline": parts["name"]}.get(parts["kind"])
 
 
 def _style(run_id: str, index: int) -> dict:
@@ -732,14 +731,10 @@ def run_label(run_id: str, summary: Mapping | None) -> str:
     ``MPC(1) single-timescale``, ``unconstrained MPC(1,10)``, ``contraction controller``."""
     segs = run_segments(summary or {})
     controller = (summary or {}).get("controller", "mpc")
-    try:  # a scenario's or robustness case's run: the role of the run it repeats
-        base = _role(cr.parse_run_id(run_id)["base"] or run_id)
-    except ValueError:
-        base = None
-    if controller == "contraction_controller" or base == "contraction_controller":
+    role = _role(run_id)  # a scenario's or robustness case's run: the run it repeats
+    if controller == "contraction_controller" or role == "contraction_controller":
         return "contraction controller"
     method = units.method_label(segs, controller) if segs else run_id
-    role = _role(run_id)
     if role == "main":
         return f"{method} (main)"
     if role == "single_timescale":

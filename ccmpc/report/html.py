@@ -6,6 +6,7 @@ from __future__ import annotations
 import html
 import math
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import pandas as pd
@@ -154,7 +155,8 @@ def to_html(name: str, df: pd.DataFrame, columns: Sequence[str] | None = None,
     title = title or f"{label} ({cr.table_file(name)})"
     return ('<meta charset="utf-8">\n'
             f"<!-- ccmpc.report.tables {__version__}: {html.escape(name)}, rounded; data in "
-            f"{html.escape(cr.table_file(name))}, config in {html.escape(name)}.meta.json -->\n"
+            f"{html.escape(cr.table_file(name))}, config in "
+            f"{html.escape(Path(cr.table_file(name, 'meta.json')).name)} -->\n"
             f'<div class="ccmpc-table" data-table="{html.escape(name)}" '
             'style="overflow-x:auto;max-width:100%;margin:0.5em 0;font-family:sans-serif">\n'
             + note +

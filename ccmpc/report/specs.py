@@ -29,7 +29,7 @@ from ccmpc.study import runs as cr
 
 __all__ = [
     "BASELINES_COLUMNS", "COMPUTATION_TIME_COLUMNS", "DESCRIPTIONS", "EQUAL_EFFORT_COLUMNS",
-    "EQUAL_EFFORT_ROLES", "FIGURES", "OutputSpec", "PAPER_SCENARIO", "ROBUSTNESS_COLUMNS",
+    "EQUAL_EFFORT_ROLES", "FIGURES", "OutputSpec", "ROBUSTNESS_COLUMNS",
     "ROLE_DESCRIPTIONS", "SCALING_COLUMNS", "SCENARIOS_COLUMNS", "SCENARIO_FIGURE",
     "SCENARIO_SWEEP_COLUMNS", "SWEEP_COLUMNS", "SWEEP_RUN_FIGURE", "SWEPT_PARAMETERS", "TABLES",
     "column_descriptions", "scenario_runs_of", "stage4_outputs", "study_context",
@@ -212,9 +212,6 @@ SCENARIO_SWEEP_COLUMNS = [
 
 
 EQUAL_EFFORT_ROLES = ("main", "short_horizon", "single_timescale", "contraction_controller")
-
-
-PAPER_SCENARIO = "paper"
 
 
 SCALING_COLUMNS = [
@@ -453,7 +450,7 @@ def scenario_runs_of(ctx: Mapping, scenario_id: str, sweep: bool = False) -> lis
     """The runs of the named scenario ``scenario_id`` in the context, ``{run_id, scenario,
     base}`` in config order (the inputs of its figure); its sweep runs only with ``sweep``."""
     return [dict(r) for r in ctx.get("scenario_runs", []) if r["scenario"] == scenario_id
-            and (sweep or cr.parse_run_id(r["base"])["kind"] != "sweep")]
+            and (sweep or cr.run_role(r["base"]) != "sweep")]
 
 
 def sweep_point_labels(point: Mapping, sweep: Mapping) -> dict[str, str]:

@@ -26,7 +26,6 @@ from ccmpc.report.specs import (
     COMPUTATION_TIME_COLUMNS,
     EQUAL_EFFORT_COLUMNS,
     EQUAL_EFFORT_ROLES,
-    PAPER_SCENARIO,
     ROBUSTNESS_COLUMNS,
     SCALING_COLUMNS,
     SCENARIO_SWEEP_COLUMNS,
@@ -272,7 +271,7 @@ def baselines_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
     proc = process_of(ctx)
     rows = []
     for role in ["main"] + list(ctx["baselines"]):
-        rid = _base_id(role)
+        rid = cr.base_run_id(role)
         summ = summaries.get(rid)
         status, reason = run_status(summ)
         s = summ or {}
@@ -320,29 +319,6 @@ def _run_row(s: Mapping, role: str, dt: float, proc: Any) -> dict:
     }
 
 
-def _base_id(role: str) -> str:
-    """The base run of a controller role: ``main`` or the baseline of that name."""
-    return "main" if role == "main" else cr.compose_run_id("baseline", role)
-
-
-def _role(base_id: str) -> str:
-    """``main`` or the baseline's name of a base run id (``baseline-<name>``)."""
-    parts = cr.parse_run_id(base_id)
-    return parts["name"] if parts["kind"] == "baseline" else base_id
-
-
-def _is_sweep(base_id: str) -> bool:
-    """Whether a base run id is a sweep point's."""
-    return cr.parse_run_id(base_id)["kind"] == "sweep"
-
-
-def _scenario_run_id(scenario: str, base: str) -> str:
-    """The run of base run ``base`` on ``scenario`` (the paper's: the base run itself)."""
-    if scenario == PAPER_SCENARIO:
-        return base
-    return cr.compose_run_id("scenario", scenario=scenario, base=base)
-
-
 def scenarios_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
     """One row per run of a named scenario (``ctx["scenario_runs"]``, config order): tracking,
     cost, solver outcome, the independent audit (held fraction, worst ratio against
@@ -352,7 +328,7 @@ def scenarios_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
     proc = process_of(ctx)
     rows = []
     for entry in ctx.get("scenario_runs", []):
-        if _is_sweep(entry["base"]):  # in the scenario_sweep table
+        if cr.run_role(entry["base"]) == "sweep":  # in the scenario_sweep table
             continue
         rid = entry["run_id"]
         summ = summaries.get(rid)
@@ -364,7 +340,7 @@ def scenarios_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
             {
                 "run_id": rid,
                 "scenario": entry["scenario"],
-                **_run_row(s, _role(entry["base"]), dt, proc),
+                **_run_row(s, cr.run_role(entry["base"]), dt, proc),
                 "audit_worst_ratio": as_number(audit.get("worst_ratio")),
                 "audit_required_ratio": as_number(audit.get("required_ratio")),
                 "plan_violating_steps": plan.get("violating_steps"),
@@ -402,13 +378,13 @@ def equal_effort_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.Dat
     roles = [r for r in EQUAL_EFFORT_ROLES if r == "main" or r in ctx["baselines"]]
     scen_runs = {(r["scenario"], r["base"]) for r in ctx.get("scenario_runs", [])}
     rows = []
-    for scen in [PAPER_SCENARIO, *ctx.get("scenarios", {})]:
+    for scen in [cr.PAPER_SCENARIO, *ctx.get("scenarios", {})]:
         first = None
         for role in roles:
-            base = _base_id(role)
-            if scen != PAPER_SCENARIO and (scen, base) not in scen_runs:
+            base = cr.base_run_id(role)
+            if scen != cr.PAPER_SCENARIO and (scen, base) not in scen_runs:
                 continue
-            rid = _scenario_run_id(scen, base)
+            rid = cr.scenario_run_id(scen, base)
             summ = summaries.get(rid)
             status, reason = run_status(summ)
             s = summ or {}
@@ -476,7 +452,7 @@ def robustness_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataF
             "audit_fraction": as_number(s.get("audit_fraction")),
             "worst_ratio": as_number(audit.get("worst_ratio")),
             "inputs_in_U": s.get("inputs_in_U"),
-            "controller": _role(entry["base"]),
+            "controller": cr.run_role(entry["base"]),
             "case": entry["case"],
             "iae_vs_nominal": safe_ratio(as_number(s.get("iae")), as_number(nominal.get("iae"))),
             "audit_eligible_steps": audit.get("eligible_steps"),
@@ -552,12 +528,12 @@ def scenario_sweep_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.D
     scenario and ``beta``: how much the multi-timescale horizon (``N2``, ``tau2``) matters."""
     dt = float(ctx["dt"])
     swept = {r["scenario"] for r in ctx.get("scenario_runs", [])
-             if _is_sweep(r["base"])}
+             if cr.run_role(r["base"]) == "sweep"}
     rows = []
-    for scen in [PAPER_SCENARIO, *[sid for sid in ctx.get("scenarios", {}) if sid in swept]]:
+    for scen in [cr.PAPER_SCENARIO, *[sid for sid in ctx.get("scenarios", {}) if sid in swept]]:
         for point in ctx["sweep_points"]:
             segs = point["segments"]
-            rid = _scenario_run_id(scen, cr.compose_run_id("sweep", point["id"]))
+            rid = cr.scenario_run_id(scen, cr.compose_run_id("sweep", point["id"]))
             summ = summaries.get(rid)
             status, reason = run_status(summ)
             s = summ or {}
@@ -735,7 +711,8 @@ def growth_html(df: pd.DataFrame, growth: Sequence[Mapping] | None = None) -> st
     items = "".join(f"<li>{html.escape(t)}</li>" for t in growth_sentences(df, growth))
     return ('<div class="ccmpc-growth" style="font-family:sans-serif;font-size:0.9em">'
             "<b>Measured growth</b> (least squares of log median solve time on log k_hat, "
-            f"per series; data in solve_time_scaling.csv):<ul>{items}</ul></div>\n")
+            f"per series; data in {Path(cr.table_file('solve_time_scaling')).name}):"
+            f"<ul>{items}</ul></div>\n")
 
 
 def _kind(col: pd.Series) -> str:
@@ -820,7 +797,7 @@ def write_table(
         io.write_atomic(html_path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
         if note and name == "solve_time_scaling":  # the growth alone, for the figure's caption
             page = '<meta charset="utf-8">\n' + note
-            io.write_atomic(Path(html_path).with_name(f"{name}_growth.html"),
+            io.write_atomic(Path(html_path).with_name(Path(cr.growth_file()).name),
                             lambda tmp: Path(tmp).write_text(page, encoding="utf-8"))
 
 

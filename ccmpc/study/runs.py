@@ -2,7 +2,8 @@
 
 A run id is composed and parsed here only: ``main``, ``baseline-<name>``, ``sweep/<point>``,
 ``scaling/<point>``, ``scenario-<id>/<base>`` (``<base>`` is ``main``, ``baseline-<name>`` or
-``sweep/<point>``) and ``robust-<case>/<base>`` (``main`` or ``baseline-<name>``). The paths of
+``sweep/<point>``) and ``robust-<case>/<base>`` (``main`` or ``baseline-<name>``), and so is a
+run's role (:func:`run_role`: ``main``, a baseline's name, ``sweep``, ``scaling``). The paths of
 the stage artifacts (metrics, verification, simulations, tables, figures) are built here too,
 and :data:`RUN_ID_PATTERN` / :data:`NUMBER_PATTERN` are the workflow's wildcard constraints.
 Numbers in ids and paths are written by :func:`fmt`; ``k_hat`` is (tausteps).
@@ -21,12 +22,14 @@ from typing import Any
 from ccmpc.study.errors import ConfigError
 
 __all__ = [
-    "HEADLINE_FILE", "KINDS", "METRIC_FILE", "NAME_PATTERN", "NUMBER_PATTERN", "PROCESS_FILE",
-    "RUN_ID_PATTERN",
-    "RunSpec", "SCALING_SERIES", "SIM_FILES", "VERIFICATION_FILES", "base_run_ids", "case_config",
+    "HEADLINE_FILE", "KINDS", "METRIC_FILE", "NAME_PATTERN", "NUMBER_PATTERN", "PAPER_SCENARIO",
+    "PROCESS_FILE", "RUN_ID_PATTERN",
+    "RunSpec", "SCALING_SERIES", "SIM_FILES", "VERIFICATION_FILES", "base_run_id", "base_run_ids",
+    "case_config",
     "compose_run_id", "figure_file", "fmt", "growth_file", "is_close", "metric_file", "metric_key",
     "metric_pairs", "named_scenario", "parse_run_id", "predicted_steps", "robustness_runs",
-    "run_key", "run_spec", "runs", "scaling_points", "scenario_figure_file", "scenario_runs",
+    "run_key", "run_role", "run_spec", "runs", "scaling_points", "scenario_figure_file",
+    "scenario_run_id", "scenario_runs",
     "segments", "sim_file", "single_timescale_run_id", "sweep_points", "sweep_run_figure",
     "table_file", "verification_file",
 ]
@@ -124,9 +127,35 @@ def parse_run_id(run_id: str) -> dict[str, str | None]:
     return out
 
 
+def run_role(run_id: str) -> str:
+    """A run's role in the study: ``main``, the baseline's name, ``sweep`` or ``scaling``; a
+    scenario's or robustness case's run has the role of the base run it repeats."""
+    parts = parse_run_id(run_id)
+    if parts["base"] is not None:
+        return run_role(parts["base"])
+    return {"main": "main", "baseline": parts["name"]}.get(parts["kind"], parts["kind"])
+
+
+def base_run_id(role: str) -> str:
+    """The base run of a controller's role: ``main``, or the baseline ``baseline-<role>``."""
+    return "main" if role == "main" else compose_run_id("baseline", role)
+
+
 def base_run_ids(cfg: Mapping) -> list[str]:
     """``main`` and ``baseline-<name>`` of every configured baseline, in config order."""
-    return ["main"] + [compose_run_id("baseline", name) for name in cfg["baselines"]]
+    return [base_run_id(role) for role in ["main", *cfg["baselines"]]]
+
+
+PAPER_SCENARIO = "paper"
+"""The tables' name of the paper's scenario (config ``scenario``), beside the named ones."""
+
+
+def scenario_run_id(scenario: str, base: str) -> str:
+    """The run of base run ``base`` on ``scenario``: on :data:`PAPER_SCENARIO` the base run
+    itself, on a named scenario ``scenario-<id>/<base>``."""
+    if scenario == PAPER_SCENARIO:
+        return base
+    return compose_run_id("scenario", scenario=scenario, base=base)
 
 
 # ----------------------------------------------------------------------------- paths
@@ -238,9 +267,7 @@ class RunSpec:
     def role(self) -> str:
         """``main``, the baseline's name, or the role of the base run a scenario / robustness
         run repeats (``sweep`` for a sweep point); ``sweep`` or ``scaling`` otherwise."""
-        if self.base is not None:
-            return RunSpec(self.base, self.controller, self.segments).role
-        return {"main": "main", "baseline": self.name}.get(self.kind, self.kind)
+        return run_role(self.id)
 
     @property
     def metric_files(self) -> list[str]:
