@@ -37,6 +37,7 @@ from matplotlib.figure import Figure
 from ccmpc.report import specs, tables, units
 from ccmpc.report.canvas import RC, WIDTH, new_figure
 from ccmpc.report.summaries import run_segments
+from ccmpc.status import ArtifactStatus
 from ccmpc.study import runs as cr
 
 __all__ = [
@@ -295,7 +296,7 @@ def equal_effort_figure(df: pd.DataFrame, context: Mapping) -> Figure:
                      f"{' ' + tu if tu else ''} ahead")
             ax.bar(np.arange(len(scens)) + (j - (len(roles) - 1) / 2) * width, vals, width,
                    color=EQUAL_EFFORT_STYLE.get(role, "0.5"), label=label)
-            ok = sub[(sub["status"] == "completed") & (sub["decisions"] > 0)]
+            ok = sub[(sub["status"] == ArtifactStatus.COMPLETED) & (sub["decisions"] > 0)]
             if len(ok):
                 bx.scatter(ok["decisions"].astype(float), ok["median_s"].astype(float) * 1e3,
                            color=EQUAL_EFFORT_STYLE.get(role, "0.5"), s=22, zorder=3)
@@ -333,7 +334,7 @@ def scenario_sweep_figure(df: pd.DataFrame, context: Mapping) -> Figure:
     with mpl.rc_context(RC):
         axes = np.atleast_1d(fig.subplots(1, len(scens), sharey=True))
         for ax, sc in zip(axes, scens, strict=True):
-            sub = df[(df["scenario"] == sc) & (df["status"] == "completed")]
+            sub = df[(df["scenario"] == sc) & (df["status"] == ArtifactStatus.COMPLETED)]
             for bi, b in enumerate(betas):
                 for ti, tau in enumerate(taus):
                     cell = sub[(sub["beta"] == b) & (sub["tau2"] == tau)].sort_values(
@@ -414,11 +415,11 @@ def _facet_keys(df: pd.DataFrame) -> list[str]:
 def cell_state(row: Mapping) -> str:
     """What a heat-map cell shows: ``value``, ``infeasible`` (synthesis not certified: the
     metric status, e.g. ``infeasible`` / ``solver_failed``), ``not run`` or ``n/a``."""
-    syn = str(row.get("synthesis_status", "optimal"))
-    status = str(row.get("status", "completed"))
-    if syn not in ("optimal", "nan", ""):
+    syn = str(row.get("synthesis_status", ArtifactStatus.OPTIMAL))
+    status = str(row.get("status", ArtifactStatus.COMPLETED))
+    if syn not in (ArtifactStatus.OPTIMAL, "nan", ""):
         return "infeasible" if syn == "infeasible" else f"not certified ({syn})"
-    if status != "completed":
+    if status != ArtifactStatus.COMPLETED:
         return "not run"
     return "value"
 
@@ -518,7 +519,7 @@ SERIES_STYLE = {
 def _completed_rows(df: pd.DataFrame, series: str) -> pd.DataFrame:
     sub = df[df["series"] == series]
     med = pd.to_numeric(sub["median_s"], errors="coerce")
-    return sub[(sub["status"] == "completed") & np.isfinite(med) & (med > 0)]
+    return sub[(sub["status"] == ArtifactStatus.COMPLETED) & np.isfinite(med) & (med > 0)]
 
 
 def _series_method(df: pd.DataFrame, series: str) -> str:
@@ -602,7 +603,7 @@ def _scaling_series(ax: Any, df: pd.DataFrame, series: str, fit: Mapping | None)
         return set()
     name = f"{series} {_series_method(df, series)}"
     done = _completed_rows(df, series).sort_values("predicted_steps")
-    for _, r in sub[sub["status"] != "completed"].iterrows():
+    for _, r in sub[sub["status"] != ArtifactStatus.COMPLETED].iterrows():
         ax.axvline(float(r["predicted_steps"]), color=st["color"], lw=0.6, ls=":")
     if done.empty:
         ax.plot([], [], ls="none", label=f"{name}: no completed runs", **st)
@@ -634,7 +635,7 @@ def _timescales_panel(axp: Any, df: pd.DataFrame, context: Mapping) -> None:
     sub = df[df["series"] == "timescales"]
     done = _completed_rows(df, "timescales").sort_values(["p", "predicted_steps"])
     k_fixed = ", ".join(str(int(k)) for k in sorted(set(sub["predicted_steps"])))
-    for _, r in sub[sub["status"] != "completed"].iterrows():
+    for _, r in sub[sub["status"] != ArtifactStatus.COMPLETED].iterrows():
         axp.axvline(float(r["p"]), color=st["color"], lw=0.6, ls=":")
     if not done.empty:
         x = done["p"].to_numpy(float)
@@ -686,7 +687,7 @@ def run_figure(traj: pd.DataFrame | None, summary: Mapping, context: Mapping) ->
         axes = np.atleast_1d(fig.subplots(nax, 1, sharex=True))
         fig.suptitle(title, fontsize=8)
         t_end = float(context["scenario"]["t_end"])
-        if not _completed(traj) or summary.get("status") != "completed":
+        if not _completed(traj) or summary.get("status") != ArtifactStatus.COMPLETED:
             for ax in axes:
                 ax.set_axis_off()
             reason = str(summary.get("reason", "no trajectory"))

@@ -24,6 +24,7 @@ from ccmpc.report.units import (
     time_unit,
     times_unit,
 )
+from ccmpc.status import ArtifactStatus
 from ccmpc.study import runs as cr
 
 __all__ = ["headline_html", "html_columns", "process_html", "short_headers", "to_html"]
@@ -148,7 +149,7 @@ def to_html(name: str, df: pd.DataFrame, columns: Sequence[str] | None = None,
     body = []
     for rec in df[cols].astype(object).to_dict("records"):
         cells = "".join(f'<td style="{_TD}">{html.escape(_cell(c, rec[c]))}</td>' for c in cols)
-        done = rec.get("status", "completed") in ("completed", None)
+        done = rec.get("status", ArtifactStatus.COMPLETED) in (ArtifactStatus.COMPLETED, None)
         attrs = "" if done else ' class="not-run" style="font-style:italic"'
         body.append(f"<tr{attrs}>{cells}</tr>")
     label = TABLES[name].title if name in TABLES else name

@@ -5,7 +5,8 @@ stage-1 metric status and the stage-2 verified fraction.
 Every loader raises a one-line :class:`ccmpc.io.ArtifactError` naming the file and the field: a
 summary is keyed by the run id of its path, which must be its content's; a metric or
 verification must hold the ``tau``, ``beta`` of its file name. A run that did not happen
-(``status = "not_run"``) gives NaN numbers, its status and reason.
+(status ``not_run``) gives NaN numbers, its status and reason; the statuses are
+:class:`ccmpc.status.ArtifactStatus`'s.
 """
 
 from __future__ import annotations
@@ -21,11 +22,11 @@ import numpy as np
 from ccmpc import io
 from ccmpc.report.units import iae_state_columns
 from ccmpc.simulation.columns import input_columns, state_columns
-from ccmpc.status import NO_NLP, SUCCESS
+from ccmpc.status import NO_NLP, SUCCESS, ArtifactStatus
 from ccmpc.study import runs as cr
 
 __all__ = [
-    "CERTIFIED", "COMPLETED_FIELDS", "METRIC_FIELDS", "NAN", "SUMMARY_FIELDS",
+    "COMPLETED_FIELDS", "METRIC_FIELDS", "NAN", "SUMMARY_FIELDS",
     "VERIFICATION_FIELDS", "VERIFICATION_FRACTION_KEYS", "VERIFICATION_FRACTION_PATH",
     "as_number", "drawn_columns", "failed_steps", "iae_per_state", "key_by_tau_beta",
     "load_json_files", "load_metrics", "load_summaries", "load_summary", "load_trajectory",
@@ -47,8 +48,6 @@ VERIFICATION_FRACTION_PATH = ("feasibility", "fraction_feasible")
 VERIFICATION_FRACTION_KEYS = ("constraint_feasible_fraction", "fraction_feasible",
                               "feasible_fraction")
 
-
-CERTIFIED = "optimal"
 
 
 def as_number(value: Any) -> float:
@@ -108,11 +107,11 @@ def failed_steps(summary: Mapping) -> int | None:
 
 
 def run_status(summary: Mapping | None) -> tuple[str, str]:
-    """``(status, reason)``; a missing summary is ``("missing", ...)``."""
+    """``(status, reason)``; a missing summary is ``(missing, ...)``."""
     if summary is None:
-        return "missing", "no summary.json for this run"
-    status = str(summary.get("status", "missing"))
-    reason = "" if status == "completed" else str(summary.get("reason", "") or "")
+        return ArtifactStatus.MISSING, "no summary.json for this run"
+    status = str(summary.get("status", ArtifactStatus.MISSING))
+    reason = "" if status == ArtifactStatus.COMPLETED else str(summary.get("reason", "") or "")
     return status, reason
 
 
@@ -130,7 +129,7 @@ def key_by_tau_beta(artifacts: Mapping[str, Mapping]) -> dict[tuple[str, str], M
 def verification_fraction(ver: Mapping | None) -> float:
     """Stage 2's fraction of sampled ``(x, x*)`` pairs where the contraction constraint is
     feasible (:data:`VERIFICATION_FRACTION_PATH`); NaN when not verified or absent."""
-    if not ver or ver.get("status") == "not_verified":
+    if not ver or ver.get("status") == ArtifactStatus.NOT_VERIFIED:
         return NAN
     section, key = VERIFICATION_FRACTION_PATH
     if isinstance(ver.get(section), Mapping) and key in ver[section]:
@@ -153,14 +152,15 @@ def synthesis_status(
             continue
         seen.append(key)
         m = metrics.get(key)
-        status = "missing" if m is None else str(m.get("status", "missing"))
-        if status != CERTIFIED:
+        status = (ArtifactStatus.MISSING if m is None
+                  else str(m.get("status", ArtifactStatus.MISSING)))
+        if status != ArtifactStatus.OPTIMAL:
             reason = f"metric tau={key[0]}, beta={key[1]}: {status}"
             detail = None if m is None else (m.get("reason") or m.get("message"))
             if detail:
                 reason += f" ({detail})"
             return status, reason
-    return CERTIFIED, ""
+    return ArtifactStatus.OPTIMAL, ""
 
 
 def load_json_files(paths: Iterable[str | Path]) -> dict[str, Any]:
@@ -177,7 +177,7 @@ COMPLETED_FIELDS = {"steps": int, "solved_fraction": _NUMBER, "iae": _NUMBER,
                     "solve_time_s": {k: _NUMBER for k in ("mean", "median", "p95", "max")}}
 """What the summary of a completed run holds besides :data:`SUMMARY_FIELDS`."""
 
-RUN_STATUSES = ("completed", "not_run")
+RUN_STATUSES = (ArtifactStatus.COMPLETED, ArtifactStatus.NOT_RUN)
 """A run summary's ``status``: simulated, or not run (its ``reason`` says why)."""
 
 METRIC_FIELDS = {"status": str, "tau": float, "beta": float}
@@ -186,7 +186,7 @@ METRIC_FIELDS = {"status": str, "tau": float, "beta": float}
 VERIFICATION_FIELDS = {"status": str, "tau": float, "beta": float}
 """What every stage-2 verification holds; a completed one also ``feasibility`` (a fraction)."""
 
-VERIFICATION_STATUSES = ("completed", "not_verified")
+VERIFICATION_STATUSES = (ArtifactStatus.COMPLETED, ArtifactStatus.NOT_VERIFIED)
 """A verification's ``status``: checked by sampling, or not (its metric was not certified)."""
 
 
@@ -220,7 +220,7 @@ def load_summary(path: str | Path) -> dict[str, Any]:
     if doc["status"] not in RUN_STATUSES:
         raise io.ArtifactError(path, "status", f"must be one of {', '.join(RUN_STATUSES)}, got "
                                f"{doc['status']!r}")
-    if doc["status"] == "completed":
+    if doc["status"] == ArtifactStatus.COMPLETED:
         io.check_fields(doc, path, COMPLETED_FIELDS)
         if not doc["steps"] >= 0:
             raise io.ArtifactError(path, "steps", f"must be >= 0, got {doc['steps']}")
@@ -303,7 +303,7 @@ def load_verifications(paths: Iterable[str | Path]) -> dict[str, dict[str, Any]]
         if doc["status"] not in VERIFICATION_STATUSES:
             raise io.ArtifactError(p, "status", f"must be one of "
                                    f"{', '.join(VERIFICATION_STATUSES)}, got {doc['status']!r}")
-        if doc["status"] == "completed":
+        if doc["status"] == ArtifactStatus.COMPLETED:
             io.check_fields(doc, p, {"feasibility": {"fraction_feasible": _NUMBER}})
             frac = doc["feasibility"]["fraction_feasible"]
             if frac is not None and not 0.0 <= frac <= 1.0:

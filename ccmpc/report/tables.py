@@ -36,7 +36,6 @@ from ccmpc.report.specs import (
     with_state_iae,
 )
 from ccmpc.report.summaries import (
-    CERTIFIED,
     NAN,
     as_number,
     failed_steps,
@@ -62,6 +61,7 @@ from ccmpc.report.units import (
     time_unit,
 )
 from ccmpc.simulation import disturbance_text
+from ccmpc.status import ArtifactStatus
 from ccmpc.study import runs as cr
 
 __all__ = [
@@ -174,7 +174,7 @@ def failures_html(df: pd.DataFrame, summaries: Mapping[str, Mapping], ctx: Mappi
     for method, rid in zip(df["method"], df["run_id"], strict=True):
         s = summaries.get(rid) or {}
         at = s.get("failed_at") or []
-        if s.get("status") != "completed" or not s.get("failed_steps"):
+        if s.get("status") != ArtifactStatus.COMPLETED or not s.get("failed_steps"):
             continue
         when = (f", at t = {_times([t for t, _ in at])} {unit} "
                 f"({', '.join(st for _, st in at)})" if at else "")
@@ -228,7 +228,7 @@ def sweep_table(
         summ = summaries.get(rid)
         status, reason = run_status(summ)
         syn, syn_reason = synthesis_status(segs, met)
-        if status != "completed" and syn != CERTIFIED:
+        if status != ArtifactStatus.COMPLETED and syn != ArtifactStatus.OPTIMAL:
             reason = syn_reason  # the stage-1 status and detail: more specific than stage 3's
         fracs = [
             verification_fraction(ver.get((cr.fmt(s["tau"]), cr.fmt(s["beta"])))) for s in segs
@@ -555,7 +555,7 @@ def scenario_sweep_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.D
                 "reason": reason,
             })
     df = pd.DataFrame(rows, columns=SCENARIO_SWEEP_COLUMNS)
-    done = df["status"] == "completed"
+    done = df["status"] == ArtifactStatus.COMPLETED
     for col in ("energy_cost", "iae"):
         best = df[done].groupby(["scenario", "beta"])[col].min()
         ref = [best.get((sc, b), NAN) for sc, b in zip(df["scenario"], df["beta"], strict=True)]
@@ -634,7 +634,7 @@ def scaling_growth(df: pd.DataFrame) -> list[dict[str, Any]]:
         sub = df[df["series"] == series]
         if sub.empty:
             continue
-        done = sub[(sub["status"] == "completed")]
+        done = sub[(sub["status"] == ArtifactStatus.COMPLETED)]
         methods = list(dict.fromkeys(sub["method"]))
         for col in columns:
             fit = power_law_fit(done[col].to_numpy(float), done["median_s"].to_numpy(float))
@@ -678,7 +678,7 @@ def growth_sentences(df: pd.DataFrame, growth: Sequence[Mapping] | None = None) 
             what += ", against its decisions N = Σ N_i"
         values = ""
         if series == "timescales":  # three points or so: the values say more than a fit
-            done = df[(df["series"] == series) & (df["status"] == "completed")]
+            done = df[(df["series"] == series) & (df["status"] == ArtifactStatus.COMPLETED)]
             values = ", ".join(f"{1e3 * float(r['median_s']):.3g} ms ({r['method']}, p = "
                                f"{int(r['p'])}, N = {int(r['decisions'])})"
                                for _, r in done.sort_values("p").iterrows()
@@ -692,7 +692,7 @@ def growth_sentences(df: pd.DataFrame, growth: Sequence[Mapping] | None = None) 
         out.append(f"{what}: {values}{fit_text} {fit_label(fit)} (R² = {r2:.3f}, "
                    f"{fit['points']} runs, {against} = "
                    f"{_fmt_range(fit['x_min'], fit['x_max'])}).")
-    done = df[(df["status"] == "completed") & df["median_s"].notna()]
+    done = df[(df["status"] == ArtifactStatus.COMPLETED) & df["median_s"].notna()]
     single = done[done["series"] == "single-timescale"].set_index("predicted_steps")["median_s"]
     multi = done[done["series"] == "multi-timescale"].set_index("predicted_steps")["median_s"]
     common = sorted(set(single.index) & set(multi.index))

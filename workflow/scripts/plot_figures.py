@@ -15,6 +15,7 @@ import sys
 from ccmpc import io
 from ccmpc.report import canvas, specs, summaries, tables, units
 from ccmpc.report import figures as plots
+from ccmpc.status import ArtifactStatus
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 io.remove_parts(smk.output)  # a killed run's temporary files of these outputs
@@ -48,8 +49,8 @@ def load_runs(summary_paths, trajectory_paths):
     out = []
     for sp, tp in zip(summary_paths, trajectory_paths, strict=True):
         summ = summaries.load_summary(sp)
-        traj = (summaries.load_trajectory(tp, summ, n, m) if summ["status"] == "completed"
-                else None)
+        traj = (summaries.load_trajectory(tp, summ, n, m)
+                if summ["status"] == ArtifactStatus.COMPLETED else None)
         out.append((summ, traj))
     return out
 

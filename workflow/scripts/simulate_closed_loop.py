@@ -17,6 +17,7 @@ import numpy as np
 from ccmpc import io, processes
 from ccmpc.report import recording as record
 from ccmpc.simulation import case as simulation
+from ccmpc.status import ArtifactStatus
 from ccmpc.synthesis import metric
 from ccmpc.synthesis.model_error import bound_of
 
@@ -52,14 +53,16 @@ def simulate(process, loaded: dict) -> tuple:
         reasons = "; ".join(f"{Path(p).name}: {m.status}" for p, m in loaded.items()
                             if not m.certified)
         log.info("not run: %s", reasons)
-        summary = {"run_id": spec["id"], "controller": spec["controller"], "status": "not_run",
+        summary = {"run_id": spec["id"], "controller": spec["controller"],
+                   "status": ArtifactStatus.NOT_RUN,
                    "reason": f"no certified metric ({reasons})", "config": case}
         return summary, simulation.empty_trajectory(process.n, process.m), {}
     by_segment = [loaded[path] for path in spec["metric_files"]]
     result, stats = simulation.run_case(spec, case, by_segment)
-    summary = {"run_id": spec["id"], "controller": spec["controller"], "status": "completed",
-               "config": case, "metrics": {p: {"status": m.status, "margin": m.margin}
-                                           for p, m in loaded.items()},
+    summary = {"run_id": spec["id"], "controller": spec["controller"],
+               "status": ArtifactStatus.COMPLETED, "config": case,
+               "metrics": {p: {"status": m.status, "margin": m.margin}
+                           for p, m in loaded.items()},
                **stats}
     log.info("%s: median solve %.2f ms, solved %.3f, IAE %.2f, audit %s",
              spec["id"], 1e3 * stats["solve_time_s"]["median"], stats["solved_fraction"],

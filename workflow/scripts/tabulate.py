@@ -11,6 +11,7 @@ import sys
 
 from ccmpc import io
 from ccmpc.report import html, tables
+from ccmpc.status import ArtifactStatus
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 io.remove_parts(smk.output)  # a killed run's temporary files of these outputs
@@ -33,7 +34,8 @@ def main() -> None:
         tables.write_table(df, smk.output[name], name=name, context=meta_ctx, sources=sources,
                            meta_path=smk.output[f"{name}_meta"],
                            html_path=smk.output[f"{name}_html"])
-        not_done = int((df["status"] != "completed").sum()) if "status" in df.columns else 0
+        not_done = (int((df["status"] != ArtifactStatus.COMPLETED).sum())
+                    if "status" in df.columns else 0)
         log.info("%s: %d rows (%d not completed) -> %s", name, len(df), not_done,
                  smk.output[name])
     for path, text in ((smk.output.headline, html.headline_html(built, ctx)),

@@ -32,6 +32,7 @@ from ccmpc.geodesic import DEFAULT_DEGREE, MultiStartDistance  # noqa: E402
 from ccmpc.processes import make_process  # noqa: E402
 from ccmpc.report import canvas as plots  # noqa: E402
 from ccmpc.report import verification_figure as figure  # noqa: E402
+from ccmpc.status import ArtifactStatus  # noqa: E402
 from ccmpc.synthesis import metric as metric_io  # noqa: E402
 from ccmpc.synthesis.model_error import bound_of  # noqa: E402
 from ccmpc.verify.model_error import recheck  # noqa: E402
@@ -71,8 +72,8 @@ def write_pairs(df: pd.DataFrame) -> None:
 def not_verified(process, metric, meta_metric, config_used, fig_meta) -> None:
     """The outputs of an uncertified metric: the JSON, an empty pair table, a text figure."""
     log.info("not verified: synthesis status %s (%s)", metric.status, metric.reason)
-    summary = {"status": "not_verified", "tau": tau, "beta": beta, "metric": meta_metric,
-               "synthesis_status": metric.status, "reason": metric.reason,
+    summary = {"status": ArtifactStatus.NOT_VERIFIED, "tau": tau, "beta": beta,
+               "metric": meta_metric, "synthesis_status": metric.status, "reason": metric.reason,
                "config": config_used, "code": code, "time_s": time.perf_counter() - t_start}
     write_pairs(pd.DataFrame(columns=verify.pair_columns(process.n, process.m)))
     plots.save_figure(figure.not_verified_figure(tau, beta, metric.status, metric.reason,
@@ -109,7 +110,7 @@ def main() -> None:
         return
     result = verify.verify(metric, process, region["x"], bounds["x"], bounds["u"], settings)
     lmi, feas = result["lmi"], result["feasibility"]
-    summary = {"status": "completed", "tau": tau, "beta": beta, "metric": meta_metric,
+    summary = {"status": ArtifactStatus.COMPLETED, "tau": tau, "beta": beta, "metric": meta_metric,
                "discretisation": process.discretisation, "verdict": result["verdict"],
                "findings": result["findings"], "lmi": lmi.summary(),
                "feasibility": feas.summary(), "time_s": result["time_s"], "config": config_used,
