@@ -20,6 +20,7 @@ import sys
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
+from ccmpc.study import runs as cr
 from ccmpc.study.config import ConfigError, validate, workdir_path
 from ccmpc.study.overlay import compose
 
@@ -71,7 +72,7 @@ def study_values(config: Mapping, study: str | Path) -> set[float]:
     ``results/tables/*.csv`` and its runs' ``summary.json``."""
     values = _leaves(dict(config), set())
     study = Path(study)
-    for path in sorted((study / "results/tables").glob("*.csv")):
+    for path in sorted(study.glob(cr.table_file("*"))):
         with path.open(newline="", encoding="utf-8") as handle:
             for row in csv.reader(handle):
                 for cell in row:
@@ -79,7 +80,7 @@ def study_values(config: Mapping, study: str | Path) -> set[float]:
                         values.add(float(cell))
                     except ValueError:
                         pass
-    for path in sorted((study / "results/sims").rglob("summary.json")):
+    for path in sorted(study.glob(cr.sim_file("**"))):  # every run, ids with slashes too
         _leaves(json.loads(path.read_text(encoding="utf-8")), values)
     return values
 
