@@ -33,8 +33,14 @@ from pathlib import Path
 import pandas as pd
 import psutil
 import pytest
-from study_copy import (QUICK, SNAKEMAKE, assert_same_tables, planned_jobs, run_snakemake,
-                        seeded_copy)
+from study_copy import (
+    QUICK,
+    SNAKEMAKE,
+    assert_same_tables,
+    planned_jobs,
+    run_snakemake,
+    seeded_copy,
+)
 
 pytestmark = pytest.mark.e2e
 

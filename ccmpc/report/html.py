@@ -6,6 +6,7 @@ from __future__ import annotations
 import html
 import math
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import pandas as pd
@@ -23,6 +24,7 @@ from ccmpc.report.units import (
     time_unit,
     times_unit,
 )
+from ccmpc.status import ArtifactStatus
 from ccmpc.study import runs as cr
 
 __all__ = ["headline_html", "html_columns", "process_html", "short_headers", "to_html"]
@@ -147,14 +149,15 @@ def to_html(name: str, df: pd.DataFrame, columns: Sequence[str] | None = None,
     body = []
     for rec in df[cols].astype(object).to_dict("records"):
         cells = "".join(f'<td style="{_TD}">{html.escape(_cell(c, rec[c]))}</td>' for c in cols)
-        done = rec.get("status", "completed") in ("completed", None)
+        done = rec.get("status", ArtifactStatus.COMPLETED) in (ArtifactStatus.COMPLETED, None)
         attrs = "" if done else ' class="not-run" style="font-style:italic"'
         body.append(f"<tr{attrs}>{cells}</tr>")
     label = TABLES[name].title if name in TABLES else name
     title = title or f"{label} ({cr.table_file(name)})"
     return ('<meta charset="utf-8">\n'
             f"<!-- ccmpc.report.tables {__version__}: {html.escape(name)}, rounded; data in "
-            f"{html.escape(cr.table_file(name))}, config in {html.escape(name)}.meta.json -->\n"
+            f"{html.escape(cr.table_file(name))}, config in "
+            f"{html.escape(Path(cr.table_file(name, 'meta.json')).name)} -->\n"
             f'<div class="ccmpc-table" data-table="{html.escape(name)}" '
             'style="overflow-x:auto;max-width:100%;margin:0.5em 0;font-family:sans-serif">\n'
             + note +

@@ -26,7 +26,6 @@ from ccmpc.report.specs import (
     COMPUTATION_TIME_COLUMNS,
     EQUAL_EFFORT_COLUMNS,
     EQUAL_EFFORT_ROLES,
-    PAPER_SCENARIO,
     ROBUSTNESS_COLUMNS,
     SCALING_COLUMNS,
     SCENARIO_SWEEP_COLUMNS,
@@ -37,7 +36,6 @@ from ccmpc.report.specs import (
     with_state_iae,
 )
 from ccmpc.report.summaries import (
-    CERTIFIED,
     NAN,
     as_number,
     failed_steps,
@@ -63,6 +61,7 @@ from ccmpc.report.units import (
     time_unit,
 )
 from ccmpc.simulation import disturbance_text
+from ccmpc.status import ArtifactStatus
 from ccmpc.study import runs as cr
 
 __all__ = [
@@ -175,7 +174,7 @@ def failures_html(df: pd.DataFrame, summaries: Mapping[str, Mapping], ctx: Mappi
     for method, rid in zip(df["method"], df["run_id"], strict=True):
         s = summaries.get(rid) or {}
         at = s.get("failed_at") or []
-        if s.get("status") != "completed" or not s.get("failed_steps"):
+        if s.get("status") != ArtifactStatus.COMPLETED or not s.get("failed_steps"):
             continue
         when = (f", at t = {_times([t for t, _ in at])} {unit} "
                 f"({', '.join(st for _, st in at)})" if at else "")
@@ -229,7 +228,7 @@ def sweep_table(
         summ = summaries.get(rid)
         status, reason = run_status(summ)
         syn, syn_reason = synthesis_status(segs, met)
-        if status != "completed" and syn != CERTIFIED:
+        if status != ArtifactStatus.COMPLETED and syn != ArtifactStatus.OPTIMAL:
             reason = syn_reason  # the stage-1 status and detail: more specific than stage 3's
         fracs = [
             verification_fraction(ver.get((cr.fmt(s["tau"]), cr.fmt(s["beta"])))) for s in segs
@@ -272,7 +271,7 @@ def baselines_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
     proc = process_of(ctx)
     rows = []
     for role in ["main"] + list(ctx["baselines"]):
-        rid = _base_id(role)
+        rid = cr.base_run_id(role)
         summ = summaries.get(rid)
         status, reason = run_status(summ)
         s = summ or {}
@@ -320,29 +319,6 @@ def _run_row(s: Mapping, role: str, dt: float, proc: Any) -> dict:
     }
 
 
-def _base_id(role: str) -> str:
-    """The base run of a controller role: ``main`` or the baseline of that name."""
-    return "main" if role == "main" else cr.compose_run_id("baseline", role)
-
-
-def _role(base_id: str) -> str:
-    """``main`` or the baseline's name of a base run id (``baseline-<name>``)."""
-    parts = cr.parse_run_id(base_id)
-    return parts["name"] if parts["kind"] == "baseline" else base_id
-
-
-def _is_sweep(base_id: str) -> bool:
-    """Whether a base run id is a sweep point's."""
-    return cr.parse_run_id(base_id)["kind"] == "sweep"
-
-
-def _scenario_run_id(scenario: str, base: str) -> str:
-    """The run of base run ``base`` on ``scenario`` (the paper's: the base run itself)."""
-    if scenario == PAPER_SCENARIO:
-        return base
-    return cr.compose_run_id("scenario", scenario=scenario, base=base)
-
-
 def scenarios_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFrame:
     """One row per run of a named scenario (``ctx["scenario_runs"]``, config order): tracking,
     cost, solver outcome, the independent audit (held fraction, worst ratio against
@@ -352,7 +328,7 @@ def scenarios_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
     proc = process_of(ctx)
     rows = []
     for entry in ctx.get("scenario_runs", []):
-        if _is_sweep(entry["base"]):  # in the scenario_sweep table
+        if cr.run_role(entry["base"]) == "sweep":  # in the scenario_sweep table
             continue
         rid = entry["run_id"]
         summ = summaries.get(rid)
@@ -364,7 +340,7 @@ def scenarios_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataFr
             {
                 "run_id": rid,
                 "scenario": entry["scenario"],
-                **_run_row(s, _role(entry["base"]), dt, proc),
+                **_run_row(s, cr.run_role(entry["base"]), dt, proc),
                 "audit_worst_ratio": as_number(audit.get("worst_ratio")),
                 "audit_required_ratio": as_number(audit.get("required_ratio")),
                 "plan_violating_steps": plan.get("violating_steps"),
@@ -402,13 +378,13 @@ def equal_effort_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.Dat
     roles = [r for r in EQUAL_EFFORT_ROLES if r == "main" or r in ctx["baselines"]]
     scen_runs = {(r["scenario"], r["base"]) for r in ctx.get("scenario_runs", [])}
     rows = []
-    for scen in [PAPER_SCENARIO, *ctx.get("scenarios", {})]:
+    for scen in [cr.PAPER_SCENARIO, *ctx.get("scenarios", {})]:
         first = None
         for role in roles:
-            base = _base_id(role)
-            if scen != PAPER_SCENARIO and (scen, base) not in scen_runs:
+            base = cr.base_run_id(role)
+            if scen != cr.PAPER_SCENARIO and (scen, base) not in scen_runs:
                 continue
-            rid = _scenario_run_id(scen, base)
+            rid = cr.scenario_run_id(scen, base)
             summ = summaries.get(rid)
             status, reason = run_status(summ)
             s = summ or {}
@@ -476,7 +452,7 @@ def robustness_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataF
             "audit_fraction": as_number(s.get("audit_fraction")),
             "worst_ratio": as_number(audit.get("worst_ratio")),
             "inputs_in_U": s.get("inputs_in_U"),
-            "controller": _role(entry["base"]),
+            "controller": cr.run_role(entry["base"]),
             "case": entry["case"],
             "iae_vs_nominal": safe_ratio(as_number(s.get("iae")), as_number(nominal.get("iae"))),
             "audit_eligible_steps": audit.get("eligible_steps"),
@@ -552,12 +528,12 @@ def scenario_sweep_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.D
     scenario and ``beta``: how much the multi-timescale horizon (``N2``, ``tau2``) matters."""
     dt = float(ctx["dt"])
     swept = {r["scenario"] for r in ctx.get("scenario_runs", [])
-             if _is_sweep(r["base"])}
+             if cr.run_role(r["base"]) == "sweep"}
     rows = []
-    for scen in [PAPER_SCENARIO, *[sid for sid in ctx.get("scenarios", {}) if sid in swept]]:
+    for scen in [cr.PAPER_SCENARIO, *[sid for sid in ctx.get("scenarios", {}) if sid in swept]]:
         for point in ctx["sweep_points"]:
             segs = point["segments"]
-            rid = _scenario_run_id(scen, cr.compose_run_id("sweep", point["id"]))
+            rid = cr.scenario_run_id(scen, cr.compose_run_id("sweep", point["id"]))
             summ = summaries.get(rid)
             status, reason = run_status(summ)
             s = summ or {}
@@ -579,7 +555,7 @@ def scenario_sweep_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.D
                 "reason": reason,
             })
     df = pd.DataFrame(rows, columns=SCENARIO_SWEEP_COLUMNS)
-    done = df["status"] == "completed"
+    done = df["status"] == ArtifactStatus.COMPLETED
     for col in ("energy_cost", "iae"):
         best = df[done].groupby(["scenario", "beta"])[col].min()
         ref = [best.get((sc, b), NAN) for sc, b in zip(df["scenario"], df["beta"], strict=True)]
@@ -658,7 +634,7 @@ def scaling_growth(df: pd.DataFrame) -> list[dict[str, Any]]:
         sub = df[df["series"] == series]
         if sub.empty:
             continue
-        done = sub[(sub["status"] == "completed")]
+        done = sub[(sub["status"] == ArtifactStatus.COMPLETED)]
         methods = list(dict.fromkeys(sub["method"]))
         for col in columns:
             fit = power_law_fit(done[col].to_numpy(float), done["median_s"].to_numpy(float))
@@ -702,7 +678,7 @@ def growth_sentences(df: pd.DataFrame, growth: Sequence[Mapping] | None = None) 
             what += ", against its decisions N = Σ N_i"
         values = ""
         if series == "timescales":  # three points or so: the values say more than a fit
-            done = df[(df["series"] == series) & (df["status"] == "completed")]
+            done = df[(df["series"] == series) & (df["status"] == ArtifactStatus.COMPLETED)]
             values = ", ".join(f"{1e3 * float(r['median_s']):.3g} ms ({r['method']}, p = "
                                f"{int(r['p'])}, N = {int(r['decisions'])})"
                                for _, r in done.sort_values("p").iterrows()
@@ -716,7 +692,7 @@ def growth_sentences(df: pd.DataFrame, growth: Sequence[Mapping] | None = None) 
         out.append(f"{what}: {values}{fit_text} {fit_label(fit)} (R² = {r2:.3f}, "
                    f"{fit['points']} runs, {against} = "
                    f"{_fmt_range(fit['x_min'], fit['x_max'])}).")
-    done = df[(df["status"] == "completed") & df["median_s"].notna()]
+    done = df[(df["status"] == ArtifactStatus.COMPLETED) & df["median_s"].notna()]
     single = done[done["series"] == "single-timescale"].set_index("predicted_steps")["median_s"]
     multi = done[done["series"] == "multi-timescale"].set_index("predicted_steps")["median_s"]
     common = sorted(set(single.index) & set(multi.index))
@@ -735,7 +711,8 @@ def growth_html(df: pd.DataFrame, growth: Sequence[Mapping] | None = None) -> st
     items = "".join(f"<li>{html.escape(t)}</li>" for t in growth_sentences(df, growth))
     return ('<div class="ccmpc-growth" style="font-family:sans-serif;font-size:0.9em">'
             "<b>Measured growth</b> (least squares of log median solve time on log k_hat, "
-            f"per series; data in solve_time_scaling.csv):<ul>{items}</ul></div>\n")
+            f"per series; data in {Path(cr.table_file('solve_time_scaling')).name}):"
+            f"<ul>{items}</ul></div>\n")
 
 
 def _kind(col: pd.Series) -> str:
@@ -820,7 +797,7 @@ def write_table(
         io.write_atomic(html_path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
         if note and name == "solve_time_scaling":  # the growth alone, for the figure's caption
             page = '<meta charset="utf-8">\n' + note
-            io.write_atomic(Path(html_path).with_name(f"{name}_growth.html"),
+            io.write_atomic(Path(html_path).with_name(Path(cr.growth_file()).name),
                             lambda tmp: Path(tmp).write_text(page, encoding="utf-8"))
 
 

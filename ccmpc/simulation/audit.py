@@ -278,7 +278,7 @@ def _time_parts(applied: pd.DataFrame) -> dict:
                  "cold": means(applied[cold])}
     rows = applied.loc[cold]
     return {"time_parts_s": parts,
-            "cold_steps": [[float(t), str(r)] for t, r in zip(rows["t"], rows["cold"],
+            "cold_steps": [[float(t), str(r)] for t, r in zip(rows["t"], rows.get("cold", ()),
                                                               strict=True)]}
 
 
