@@ -128,3 +128,25 @@ def test_each_cold_step_says_why(mpc):
         assert parts["all"][part] == pytest.approx(applied[f"time_{part}_s"].mean(), rel=1e-12)
     assert parts["all"]["rest"] == pytest.approx(
         parts["all"]["total"] - sum(parts["all"][p] for p in PARTS), rel=1e-9, abs=1e-15)
+
+
+def test_the_reports_note_is_the_runs_counters():
+    """Table I's note: each kind's mean per step and parts in ms with their shares, the cold
+    steps grouped by reason; nothing for a run without counters."""
+    from ccmpc.report.tables import time_parts_html
+
+    parts = {"all": {"steps": 4, "total": 0.004, "distance": 0.002, "linalg": 0.001,
+                     "nlp": 0.0005, "rest": 0.0005},
+             "warm": {"steps": 2, "total": 0.001, "distance": 0.0005, "linalg": 0.0005,
+                      "nlp": 0.0, "rest": 0.0},
+             "cold": {"steps": 0, "total": 0.0, "distance": 0.0, "linalg": 0.0, "nlp": 0.0,
+                      "rest": 0.0}}
+    note = time_parts_html({"time_parts_s": parts,
+                            "cold_steps": [[0.0, "no last solution"], [20.0, "new target"],
+                                           [30.0, "new target"]]},
+                           {"process": {"time_unit": "s"}})
+    assert "all: 4" in note and "4.000" in note and "2.000 (50 %)" in note
+    assert "0.500 (12 %)" in note and "warm: 2" in note and "cold: 0" not in note
+    assert "no last solution: t = 0 s; new target: t = 20 and 30 s." in note
+    assert time_parts_html({"time_parts_s": None}, {}) == ""
+    assert time_parts_html(None, {}) == ""

@@ -69,7 +69,8 @@ __all__ = [
     "baselines_table", "build_all", "compiled_columns", "compiled_html", "computation_time_table",
     "equal_effort_table", "fit_label", "growth_html", "growth_sentences", "json_dumps",
     "power_law_fit", "read_meta", "read_table", "robustness_table", "scaling_growth",
-    "scaling_table", "scenario_sweep_table", "scenarios_table", "sweep_table", "write_table",
+    "scaling_table", "scenario_sweep_table", "scenarios_table", "sweep_table", "time_parts_html",
+    "write_table",
 ]
 
 
@@ -184,6 +185,46 @@ def failures_html(df: pd.DataFrame, summaries: Mapping[str, Mapping], ctx: Mappi
         return f"{style}No step of these runs failed: every NLP solved.</div>\n"
     return (f"{style}<b>Failed steps</b> (from each run's <code>summary.json</code>, "
             f"<code>failed_at</code>):<ul>{''.join(items)}</ul></div>\n")
+
+
+_PART_LABELS = {"distance": "distance evaluations", "linalg": "linear algebra",
+                "nlp": "NLP solver", "rest": "the rest"}
+
+
+def time_parts_html(summary: Mapping | None, ctx: Mapping) -> str:
+    """The note above Table I, from the main run's own counters (its summary's
+    ``time_parts_s`` and ``cold_steps``): the mean time per step split into its parts
+    (:data:`ccmpc.control.clock.PARTS` and the rest), over all, warm and cold steps, and which
+    steps were cold and why ("" without counters)."""
+    parts = (summary or {}).get("time_parts_s")
+    if not parts:
+        return ""
+    style = '<div class="ccmpc-time-parts" style="font-family:sans-serif;font-size:0.9em">'
+    cols = ["total", *_PART_LABELS]
+    head = "".join(f'<th style="padding:2px 6px;text-align:left">{html.escape(h)}</th>'
+                   for h in ("steps", "mean per step [ms]", *_PART_LABELS.values()))
+    rows = []
+    for kind in ("all", "warm", "cold"):
+        p = parts[kind]
+        if not p["steps"]:
+            continue
+        share = [f"{1e3 * p[c]:.3f} ({100 * p[c] / p['total']:.0f} %)" if p["total"] > 0
+                 else f"{1e3 * p[c]:.3f}" for c in cols[1:]]
+        cells = [f"{kind}: {p['steps']}", f"{1e3 * p['total']:.3f}", *share]
+        rows.append("<tr>" + "".join(f'<td style="padding:2px 6px">{html.escape(c)}</td>'
+                                     for c in cells) + "</tr>")
+    unit = (ctx.get("process") or {}).get("time_unit", "")
+    by_reason: dict[str, list[float]] = {}
+    for t, reason in summary.get("cold_steps") or []:
+        by_reason.setdefault(reason, []).append(t)
+    cold = "; ".join(f"{html.escape(r)}: t = {_times(ts)} {html.escape(unit)}"
+                     for r, ts in by_reason.items()) or "none"
+    return (f"{style}<b>Where the main run's time per step goes</b> (from its "
+            f"<code>summary.json</code>, <code>time_parts_s</code>; warm steps are the verified "
+            f"Newton step from the last solution, cold ones phase 1 and the NLP solver):"
+            f'<table style="border-collapse:collapse;font-size:0.95em"><thead><tr>{head}</tr>'
+            f"</thead><tbody>{''.join(rows)}</tbody></table>"
+            f"<b>Cold steps</b>: {cold}.</div>\n")
 
 
 def compiled_html(df: pd.DataFrame) -> str:
@@ -788,7 +829,7 @@ def write_table(
     columns = None
     note = df.attrs.get("note", "") + note  # a note build_all computed from the runs' data
     if name == "computation_time":  # whether each row ran compiled, and why not
-        note = compiled_html(df)
+        note = note + compiled_html(df)
         columns = [*TABLES[name].html_columns, "compiled"]
     meta_path = meta_path or csv_path.with_suffix(".meta.json")
     io.write_json_atomic(meta_path, meta)
@@ -845,8 +886,10 @@ def build_all(
     verifications = load_verifications(verification_files)
     baselines = baselines_table(ctx, summaries)
     baselines.attrs["note"] = failures_html(baselines, summaries, ctx)  # above its HTML
+    computation = computation_time_table(ctx, summaries)
+    computation.attrs["note"] = time_parts_html(summaries.get("main"), ctx)
     return {
-        "computation_time": computation_time_table(ctx, summaries),
+        "computation_time": computation,
         "sweep": sweep_table(ctx, summaries, metrics, verifications),
         "baselines": baselines,
         "solve_time_scaling": scaling_table(ctx, summaries),
