@@ -84,13 +84,16 @@ def pytest_runtest_protocol(item, nextitem):
 QUICK_REPORT = "reports/report.html"
 """The quick study's report, relative to its directory (built by :func:`quick_study`)."""
 
-SLOWEST_FIRST = ("test_slurm.py", "test_e2e.py", "test_interrupted.py", "test_config_fuzz.py",
-                 "test_own_process.py", "test_tutorial.py", "test_artifact_fuzz.py",
-                 "test_provenance.py", "test_report_browser.py", "test_overlay.py",
-                 "test_recording_browser.py", "test_package.py", "test_model_error.py")
-"""Test files in the order of their run time (docs/testing.md), slowest first: with
-``--dist loadfile`` each worker takes the next file when it is done, so the long ones start at
-once and the short ones fill the gaps."""
+SLOWEST_FIRST = ("test_e2e.py", "test_e2e_cstr.py", "test_slurm.py", "test_config_fuzz.py",
+                 "test_interrupted.py", "test_own_process.py", "test_tutorial.py",
+                 "test_provenance.py", "test_report_browser.py", "test_artifact_fuzz.py",
+                 "test_recording_browser.py", "test_overlay.py", "test_package.py",
+                 "test_model_error.py")
+"""Test files in the order the two workers start them, the long ones first (docs/testing.md):
+with ``--dist loadfile`` the first worker takes the 1st and 3rd file, the second the 2nd and
+4th, then each the next when it is done. The first builds the quick tank study (``test_e2e``)
+while the second runs the CSTR's, which needs none; the SLURM, interrupted and provenance runs,
+which start from the tank study, come after it."""
 
 
 def pytest_collection_modifyitems(config, items):

@@ -196,55 +196,6 @@ def _digests(folder: Path) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def cstr_study(study) -> Path:
-    """config/cstr_quick.yaml run in the tank study's own checkout (after it): the CSTR study
-    writes under studies/cstr_quick/ and leaves the tank study's artifacts untouched."""
-    before = _digests(study / "results")
-    proc = subprocess.run([SNAKEMAKE, "--cores", "2", "--configfile", "config/cstr_quick.yaml"],
-                          cwd=study, capture_output=True, text=True, timeout=1500)
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    assert _digests(study / "results") == before
-    return study / "studies" / "cstr_quick"
-
-
-def test_cstr_study_end_to_end(cstr_study):
-    res = cstr_study / "results"
-    for name in ("tau0.025_beta0.05", "tau0.25_beta0.3"):
-        metric = _json(res / f"metrics/{name}.json")
-        assert metric["status"] == "optimal" and metric["model"]["name"] == "cstr"
-        assert metric["approximation"]["max_rel_error"] < 1e-3  # the Arrhenius model's error
-        ver = _json(res / f"verification/{name}.json")
-        assert ver["status"] == "completed" and ver["verdict"]["lmi_holds"]  # true model
-    main = _json(res / "sims/main/summary.json")
-    assert main["solved_fraction"] == 1.0 and main["audit_fraction"] == 1.0
-    assert main["config"]["plant"]["model"] == "cstr"
-    traj = pd.read_parquet(res / "sims/main/trajectory.parquet")
-    assert {"t", "x1", "x2", "ref_x1", "ref_x2", "u"} <= set(traj)
-    u = traj["u"].iloc[:-1].to_numpy()
-    assert np.all((u >= 280) & (u <= 320))
-    assert traj["ref_x2"].iloc[-1] == pytest.approx(350.0, abs=2e-3)  # T completed from c_A
-    table = pd.read_csv(res / "tables/computation_time.csv")
-    assert len(table) == 2 and set(table["predicted_steps"]) == {22}
-    assert len(pd.read_csv(res / "tables/sweep.csv")) == 1
-    for name in ("simulation", "distance", "sweep_heatmaps", "solve_time_scaling"):
-        assert (res / f"figures/{name}.png").read_bytes()[:4] == b"\x89PNG"
-    # the model-error margin on the exact plant: every eligible step contracts on the plant
-    # (the bound's path form); the quick scenario's one-minute windows are mostly the
-    # saturated approach after a target change, where steps are relaxed (the full study:
-    # 99 % of its moving steps eligible), so at least 80 % here
-    on = _json(res / "sims/robust-exact_margin/main/summary.json")
-    a = on["audit"]
-    assert on["margin"]["enabled"] and a["held_steps"] == a["eligible_steps"] >= 50
-    assert a["eligible_fraction"] >= 0.8
-    ver = _json(res / "verification/tau0.025_beta0.05.json")["model_error"]
-    assert ver["form"] == "path" and ver["exceeded"] == 0 and ver["cells_exceeded"] == 0
-    proc = subprocess.run([SNAKEMAKE, "-n", "--cores", "2", "--configfile",
-                           "config/cstr_quick.yaml"], cwd=cstr_study.parent.parent,
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0 and "Nothing to be done" in proc.stdout + proc.stderr
-
-
-@pytest.fixture(scope="module")
 def quadtank_study(study) -> Path:
     """config/quadtank_quick.yaml (4 states, 2 pumps) run in the tank study's own checkout: it
     writes under studies/quadtank_quick/ and leaves the tank study's artifacts untouched."""

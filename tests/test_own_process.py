@@ -14,6 +14,8 @@ import json
 import os
 import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +24,6 @@ import pytest
 import yaml
 from study_copy import copy_workflow, dry_run_jobs, run_snakemake
 
-from ccmpc.report import captions
-from ccmpc.study import config as cc
 from ccmpc.study import provenance
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -124,10 +124,11 @@ def test_the_oscillator_runs_from_its_equations(study):
     assert (res / "sims/main/trajectory.rrd").stat().st_size > 0
     report = (study / STUDY / "reports/report.html").read_text(errors="replace")
     assert "a lightly damped oscillator with a hardening spring" in report
-    # every number of its captions is the study's (the check `make study` runs)
-    found = captions.rendered_captions(study / STUDY / "reports/report.html")
-    assert found and captions.unexplained_numbers(
-        found, captions.study_values(cc.load(study / CONFIG), study / STUDY)) == {}
+    # every number of its captions is the study's: the check `make study` runs, in a process
+    # of its own (it imports the scratch copy's module, as the jobs do)
+    check = subprocess.run([sys.executable, "-m", "ccmpc.report.captions", "--configfile",
+                            CONFIG], cwd=study, capture_output=True, text=True, timeout=120)
+    assert check.returncode == 0 and "is the study's" in check.stdout, check.stderr
 
 
 def _edited(path: Path, old: str, new: str) -> str:

@@ -12,15 +12,14 @@ from __future__ import annotations
 import json
 import re
 import shlex
+import subprocess
+import sys
 from pathlib import Path
 
 import pandas as pd
 import pytest
 import yaml
 from study_copy import SNAKEMAKE, copy_workflow, run_snakemake
-
-from ccmpc.report import captions
-from ccmpc.study import config as cc
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGE = ROOT / "docs/own_process.md"
@@ -99,7 +98,9 @@ def test_one_state_through_every_stage(tutorial):
         assert (res / f"figures/{fig}.png").stat().st_size > 0, fig
     report = (study / "reports/report.html").read_text(errors="replace")
     assert "a radiatively cooled heated body" in report
-    found = captions.rendered_captions(study / "reports/report.html")  # as `make study` checks
-    assert found and captions.unexplained_numbers(
-        found, captions.study_values(cc.load(study.parent.parent / "config/heated_body_quick.yaml"),
-                                     study)) == {}
+    # every number of its captions is the study's: the check `make study` runs, in a process
+    # of its own (it imports the page's module, as the jobs do)
+    check = subprocess.run([sys.executable, "-m", "ccmpc.report.captions", "--configfile",
+                            "config/heated_body_quick.yaml"], cwd=study.parent.parent,
+                           capture_output=True, text=True, timeout=120)
+    assert check.returncode == 0 and "is the study's" in check.stdout, check.stderr
