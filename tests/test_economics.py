@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from ccmpc import processes
-from ccmpc.control.economics import PriceProfile, stage_weights
+from ccmpc.control.economics import CostSettings, PriceProfile, stage_weights
 from ccmpc.control.mpc import ImplicitContractionMPC
 from ccmpc.control.result import Segment
 from ccmpc.report import specs, tables
@@ -361,16 +361,18 @@ def _cstr_config() -> dict:
 
 
 def test_the_cstrs_scaled_cost_is_the_hand_formula():
-    """config/cstr.yaml's ``l = ((T_c - 300 K) / 10 K)^2`` by :func:`cost_from`, on numbers and
-    on CasADi symbols, and ``make_cost`` per component for two inputs, against the formula."""
+    """config/cstr.yaml's ``l = ((T_c - 300 K) / 10 K)^2`` by its :class:`CostSettings`, on
+    numbers and on CasADi symbols, and ``make_cost`` per component for two inputs, against the
+    formula."""
     import casadi as ca
 
     from ccmpc.control.economics import make_cost
-    from ccmpc.simulation.case import cost_from
 
     cfg = _cstr_config()
     assert cfg["mpc"]["u_ref"] == [300.0] and cfg["mpc"]["u_scale"] == [10.0]
-    cost = cost_from(cfg)
+    settings = CostSettings.from_config(cfg["mpc"])
+    assert settings == CostSettings("input_energy", (300.0,), (10.0,))
+    cost = settings.stage_cost()
     x = np.array([0.5, 350.0])
     u = ca.SX.sym("u")
     grad = ca.Function("g", [u], [ca.gradient(cost(x, u, 0.025), u)])
@@ -384,15 +386,15 @@ def test_the_cstrs_scaled_cost_is_the_hand_formula():
     assert float(make_cost("input_energy", [1.0])(None, np.array([3.0]), 1.0)) == 4.0
     with pytest.raises(ValueError, match="mpc.cost: unknown cost 'heat'"):
         make_cost("heat", [300.0], [10.0])
+    with pytest.raises(ValueError, match="mpc.cost: unknown cost 'heat'"):
+        CostSettings("heat")
 
 
 def test_summary_economic_cost_is_the_scaled_cost_of_the_applied_inputs():
     """``summarise``'s ``economic_cost`` with the CSTR's cost is ``sum l(u_k) dt`` (the final
     row, where no input is applied, not counted), ``control_energy`` stays ``sum u^2 dt``;
     with a price each term is weighted by its step's mean price."""
-    from ccmpc.simulation.case import cost_from
-
-    cost, dt = cost_from(_cstr_config()), 0.5
+    cost, dt = CostSettings.from_config(_cstr_config()["mpc"]).stage_cost(), 0.5
     u = [300.0, 310.0, 285.0, 320.0, np.nan]
     traj = pd.DataFrame({"t": dt * np.arange(5), "x1": 0.5, "x2": 350.0, "ref_x1": 0.5,
                          "ref_x2": 350.0, "u": u, "status": "solved", "solve_time_s": 1e-3,
@@ -414,15 +416,15 @@ def test_the_economic_mpc_minimises_the_scaled_cost_of_its_plan():
     unscaled ``T_c^2`` would sit at 280 K), and with ``U = [305, 320]`` the plan sits on the
     bound 305 K, four steps of cost 0.25 each: the objective is the hand formula's."""
     from ccmpc.control.economic import EconomicMPC
-    from ccmpc.simulation.case import cost_from
 
     cfg = cc.load(Path(__file__).resolve().parent.parent / "config" / "cstr_quick.yaml")
     model = processes.process_from(cfg, "mpc")
     segs = [Segment(s["tau"], s["N"], s["beta"], None) for s in cfg["mpc"]["segments"]]
     x_star = model.complete_target([0.5, None])
     x_b = np.asarray(cfg["bounds"]["x"], float)
+    cost = CostSettings.from_config(cfg["mpc"]).stage_cost()
     for U, u_opt in (([[280.0, 320.0]], 300.0), ([[305.0, 320.0]], 305.0)):
-        mpc = EconomicMPC(model, segs, x_b, np.asarray(U, float), cost=cost_from(cfg))
+        mpc = EconomicMPC(model, segs, x_b, np.asarray(U, float), cost=cost)
         res = mpc.solve(x_star, x_star)
         assert res.success
         # IPOPT's tolerance (1e-8) on a cost with curvature 2 / u_scale^2 = 0.02 per K^2,

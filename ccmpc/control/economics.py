@@ -18,14 +18,15 @@ charged the same, ``energy_cost = sum_k pbar_k ||u_k||^2 tau_Delta``
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["COSTS", "CostFn", "PriceProfile", "input_energy", "make_cost", "stage_weights"]
+__all__ = ["COSTS", "CostFn", "CostSettings", "PriceProfile", "input_energy", "make_cost",
+           "stage_weights"]
 
 CostFn = Callable[[Any, Any, float], Any]
 """A stage cost ``l(x, u, tau) -> CasADi scalar`` of (multi_cost)."""
@@ -57,6 +58,42 @@ def make_cost(name: str, u_ref: Any = None, u_scale: Any = None) -> CostFn:
         return COSTS[name](x, (u - ca.DM(ref)) / ca.DM(scale), tau)
 
     return cost
+
+
+@dataclass(frozen=True)
+class CostSettings:
+    """The economic cost of a config's ``mpc:`` section, ``l = |(u - u_ref) / u_scale|^2``.
+
+    Attributes
+    ----------
+    name : str
+        ``mpc.cost``, a stage cost of :data:`COSTS`.
+    u_ref : tuple of float or None
+        ``mpc.u_ref``, the reference input; None: 0.
+    u_scale : tuple of float or None
+        ``mpc.u_scale``, the input's scale; None: 1.
+    """
+
+    name: str = "input_energy"
+    u_ref: tuple[float, ...] | None = None
+    u_scale: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.name not in COSTS:
+            raise ValueError(f"mpc.cost: unknown cost {self.name!r}; known: {sorted(COSTS)}")
+
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any]) -> CostSettings:
+        """The cost of a config's ``mpc:`` section (``cost``, ``u_ref``, ``u_scale``)."""
+        def vector(key: str) -> tuple[float, ...] | None:
+            value = section.get(key)
+            return None if value is None else tuple(float(v) for v in np.ravel(value))
+
+        return cls(section["cost"], vector("u_ref"), vector("u_scale"))
+
+    def stage_cost(self) -> CostFn:
+        """``l(x, u, tau)`` of these settings (:func:`make_cost`)."""
+        return make_cost(self.name, self.u_ref, self.u_scale)
 
 
 @dataclass(frozen=True)
