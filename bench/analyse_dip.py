@@ -38,7 +38,7 @@ from ccmpc import processes
 from ccmpc.geodesic import MultiStartDistance, assemble_path, cgl_nodes, energy
 from ccmpc.processes import make_process
 from ccmpc.simulation import MPCPolicy, Scenario, simulate
-from ccmpc.simulation.case import cost_from
+from ccmpc.simulation.case import CaseSettings
 from ccmpc.study import config as cc
 from ccmpc.study import runs as cr
 from ccmpc.synthesis import metric as cm
@@ -129,7 +129,7 @@ def main() -> None:
     region = np.asarray(cfg["region"]["x"], float)
     rate = np.sqrt(1.0 - spec["segments"][0]["beta"])
     plant = processes.process_from(case, "plant")
-    policy = paths_policy(spec, case, metrics)
+    policy = paths_policy(spec, CaseSettings.from_config(case), metrics)
     mpc = policy.mpc
     traj, log = closed_loop(case, policy)
     x_star = traj.loc[92, ["ref_x1", "ref_x2"]].to_numpy(float)
@@ -207,12 +207,14 @@ def main() -> None:
             c["mpc"]["newton"] = newton
         if disc is not None:
             c["mpc"]["discretisation"] = disc
-        pol = paths_policy(spec, c, metrics)
+        settings = CaseSettings.from_config(c)
+        pol = paths_policy(spec, settings, metrics)
         if cost is None and cls is ContractionMPC and model is None:
             return c, pol
         m = pol.mpc
         new = cls(model or m.process, m.segments, m.x_bounds, m.u_bounds,
-                  path_bounds=m.path_bounds, cost=cost or cost_from(c), geodesic_degree=m.D,
+                  path_bounds=m.path_bounds, cost=cost or settings.cost.stage_cost(),
+                  geodesic_degree=m.D,
                   penalty=m.penalty, newton=m.use_newton)
         return c, MPCPolicy(new, fallback=pol.fallback, name="mpc")
 

@@ -23,7 +23,7 @@ import ccmpc.control.kkt as kkt
 import ccmpc.geodesic as geo
 from ccmpc import codegen, processes
 from ccmpc.simulation import Scenario
-from ccmpc.simulation.case import build_policy
+from ccmpc.simulation.case import CaseSettings, build_policy
 from ccmpc.study import config as cc
 from ccmpc.study import runs as cr
 from ccmpc.synthesis import dccm as cm
@@ -96,7 +96,7 @@ def main() -> None:
         if not path.exists():
             sys.exit(f"{path}: missing; run the pipeline first (make study)")
         metrics.append(cm.load(path))
-    mpc = build_policy(spec, case, metrics).mpc
+    mpc = build_policy(spec, CaseSettings.from_config(case), metrics).mpc
     plant = processes.process_from(case, "plant")
     scen = Scenario.from_config(case["scenario"])
     dt = float(case["plant"]["dt"])

@@ -22,10 +22,9 @@ import numpy as np
 
 from ccmpc.control.contraction import ContractionController
 from ccmpc.geodesic import DEFAULT_DEGREE, BoxGeodesicSolver
-from ccmpc.processes import process_from
-from ccmpc.simulation import Scenario, simulate
+from ccmpc.simulation import simulate
 from ccmpc.simulation.audit import summarise
-from ccmpc.simulation.case import cost_from, price_from
+from ccmpc.simulation.case import CaseSettings
 from ccmpc.simulation.loop import Action
 
 PIECES = 8
@@ -35,15 +34,16 @@ PIECES = 8
 class OptiMPC:
     """``MPC(tau_1, ..., tau_p)`` of a run spec as one CasADi ``Opti`` problem (see module)."""
 
-    def __init__(self, spec: dict, cfg: dict, metrics: list[Any], penalty: float = 1e4) -> None:
-        self.model = process_from(cfg, "mpc")
+    def __init__(self, spec: dict, case: CaseSettings, metrics: list[Any],
+                 penalty: float = 1e4) -> None:
+        self.model = case.model
         n, m = self.model.n, self.model.m
         self.n, self.m = n, m
-        self.u_bounds = np.asarray(cfg["bounds"]["u"], float)
-        region = np.asarray(cfg["region"]["x"], float)
-        x_bounds = np.asarray(cfg["bounds"]["x"], float)
-        cost = cost_from(cfg)
-        price = price_from(cfg)
+        self.u_bounds = case.u_bounds
+        region = case.region
+        x_bounds = case.x_bounds
+        cost = case.cost.stage_cost()
+        price = case.price
         self.price = price
         self.segs = spec["segments"]
         xs_sym = ca.SX.sym("x", n)
@@ -151,10 +151,8 @@ class OptiMPC:
 
 def run_opti_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[Any, dict]:
     """The closed loop of a run with :class:`OptiMPC` on the run's plant and scenario."""
-    plant = process_from(cfg, "plant")
-    policy = OptiMPC(spec, cfg, metrics)
-    dt = float(cfg["plant"]["dt"])
-    result = simulate(plant, policy, Scenario.from_config(cfg["scenario"]), dt,
-                      cfg["bounds"]["u"])
-    summary = summarise(result.trajectory, dt, cost_from(cfg), price_from(cfg))
+    case = CaseSettings.from_config(cfg)
+    policy = OptiMPC(spec, case, metrics)
+    result = simulate(case.plant, policy, case.scenario, case.dt, case.u_bounds)
+    summary = summarise(result.trajectory, case.dt, case.cost.stage_cost(), case.price)
     return result, summary

@@ -601,26 +601,22 @@ PATHS_CHANGE = {"plan_constraints": "absolute", "geodesic_degree": 4}
 """The former core's own ``mpc:`` options (absolute plan constraints, degree-4 paths)."""
 
 
-def paths_policy(spec: dict, cfg: dict, metrics: list[Any], cls: type = ContractionMPC) -> Any:
+def paths_policy(spec: dict, case: Any, metrics: list[Any], cls: type = ContractionMPC) -> Any:
     """The policy of a run as the library built it with ``mpc.formulation: paths``: the
-    former core ``cls`` under the config's ``mpc:`` options, the contraction fallback."""
+    former core ``cls`` under the case's ``mpc:`` options
+    (:class:`ccmpc.simulation.case.CaseSettings`), the contraction fallback."""
     from ccmpc.control.contraction import ContractionController
-    from ccmpc.processes import process_from
     from ccmpc.simulation import MPCPolicy
-    from ccmpc.simulation.case import cost_from, price_from
 
-    plant, model = process_from(cfg, "plant"), process_from(cfg, "mpc")
-    u_bounds = np.asarray(cfg["bounds"]["u"], float)
-    fallback = ContractionController(metrics[0], plant.equilibrium_input, u_bounds, n=plant.n,
-                                     box=np.asarray(cfg["region"]["x"], float))
+    fallback = ContractionController(metrics[0], case.plant.equilibrium_input, case.u_bounds,
+                                     n=case.plant.n, box=case.region)
     segs = [Segment(s["tau"], s["N"], s["beta"], m)
             for s, m in zip(spec["segments"], metrics, strict=True)]
-    m = cfg["mpc"]
-    mpc = cls(model, segs, cfg["bounds"]["x"], u_bounds, path_bounds=cfg["region"]["x"],
-              constrained=spec["controller"] == "mpc", cost=cost_from(cfg),
-              price=price_from(cfg), geodesic_degree=m["geodesic_degree"],
-              penalty=m["penalty"], max_iter=m["max_iter"], newton=m["newton"],
-              plan_constraints=m["plan_constraints"])
+    m = case.mpc
+    mpc = cls(case.model, segs, case.x_bounds, case.u_bounds, path_bounds=case.region,
+              constrained=spec["controller"] == "mpc", cost=case.cost.stage_cost(),
+              price=case.price, geodesic_degree=m.geodesic_degree, penalty=m.penalty,
+              max_iter=m.max_iter, newton=m.newton, plan_constraints=m.plan_constraints)
     return MPCPolicy(mpc, fallback=fallback, name=spec["controller"])
 
 

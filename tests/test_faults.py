@@ -11,6 +11,7 @@ contraction constraint that no ``u`` in ``U`` meets is not a failure: the MPC re
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass
 
 import casadi as ca
@@ -115,7 +116,8 @@ class _FailingSolver:
 def test_mpc_solver_failure_falls_back(paper_config, paper_metrics, how):
     cfg = paper_config
     spec = _spec(cfg)
-    policy = case.build_policy(spec, cfg, _metrics(paper_metrics, spec))
+    policy = case.build_policy(spec, case.CaseSettings.from_config(cfg),
+                               _metrics(paper_metrics, spec))
     counter = StepCounter(policy)
     mpc = policy.mpc
     mpc.solver = _FailingSolver(mpc.solver, counter, how)
@@ -143,7 +145,8 @@ def test_infeasible_nlp_falls_back(paper_config, paper_metrics):
     cfg = copy.deepcopy(paper_config)
     cfg["bounds"]["u"] = [[9.0, 10.0]]
     spec = _spec(cfg)
-    policy = case.build_policy(spec, cfg, _metrics(paper_metrics, spec))
+    policy = case.build_policy(spec, case.CaseSettings.from_config(cfg),
+                               _metrics(paper_metrics, spec))
     traj = _run(cfg, policy, t_end=3.0, x0=[9.9, 9.9])
     _check_failures(traj, cfg, (0, 1, 2), "infeasible")
 
@@ -154,7 +157,8 @@ def test_unmeetable_contraction_constraint_is_relaxed_not_failed(paper_config, p
     ``relaxed``, a success, no fallback): a legitimate outcome, not a failure."""
     cfg = paper_config
     spec = _spec(cfg, beta=0.99)
-    policy = case.build_policy(spec, cfg, _metrics(paper_metrics, spec))
+    policy = case.build_policy(spec, case.CaseSettings.from_config(cfg),
+                               _metrics(paper_metrics, spec))
     traj = _run(cfg, policy, t_end=4.0)
     applied = traj.iloc[:-1]
     assert applied["relaxed"].all() and applied["status"].isin(sim.SUCCESS).all()
@@ -172,7 +176,8 @@ def test_geodesic_failure_falls_back(paper_config, paper_metrics, how):
     distance."""
     cfg = paper_config
     spec = _spec(cfg)
-    policy = case.build_policy(spec, cfg, _metrics(paper_metrics, spec))
+    policy = case.build_policy(spec, case.CaseSettings.from_config(cfg),
+                               _metrics(paper_metrics, spec))
     counter = StepCounter(policy)
     for sd in policy.mpc._sd:
         real = sd.solve
@@ -205,20 +210,15 @@ class _NaNTanks(CoupledTanks):
         return np.where((x[1] > lo) & (x[1] < hi), np.nan, f)
 
 
-def test_nan_from_the_prediction_model_falls_back(paper_config, paper_metrics, monkeypatch):
+def test_nan_from_the_prediction_model_falls_back(paper_config, paper_metrics):
     """The MPC's prediction model returns NaN where 1.45 < x2 < 1.55 cm (the plant is the
     true model): a step measured there (its first predicted step is NaN) or whose plan must
     pass there fails, is recorded and falls back; the loop goes on past the band."""
     cfg = paper_config
     spec = _spec(cfg)
-    real = processes.process_from
-
-    def process_from(c, which="plant"):
-        return _NaNTanks(**c["plant"]["params"]) if which == "mpc" else real(c, which)
-
-    monkeypatch.setattr(processes, "process_from", process_from)
-    policy = case.build_policy(spec, cfg, _metrics(paper_metrics, spec))
-    monkeypatch.undo()
+    settings = dataclasses.replace(case.CaseSettings.from_config(cfg),
+                                   model=_NaNTanks(**cfg["plant"]["params"]))
+    policy = case.build_policy(spec, settings, _metrics(paper_metrics, spec))
     traj = _run(cfg, policy, t_end=9.0)
     applied = traj.iloc[:-1]
     failed = tuple(applied.index[~applied["status"].isin(sim.SUCCESS)])
@@ -233,7 +233,8 @@ def test_nan_from_the_plant_stops_with_one_clear_error(paper_config, paper_metri
     stops with one error naming the time, not deep inside a controller."""
     cfg = paper_config
     spec = _spec(cfg)
-    policy = case.build_policy(spec, cfg, _metrics(paper_metrics, spec))
+    policy = case.build_policy(spec, case.CaseSettings.from_config(cfg),
+                               _metrics(paper_metrics, spec))
     plant = _NaNTanks(**cfg["plant"]["params"])
     scen = sim.Scenario.from_config(dict(cfg["scenario"], t_end=9.0))
     with pytest.raises(RuntimeError, match=r"plant: non-finite state .* at t = \d"):

@@ -189,7 +189,7 @@ def test_a_study_run_with_a_margin_and_a_metric_without_model_error_names_the_fi
     """A run's policy (``ccmpc.simulation.case.build_policy``) from a metric whose artifact has
     no ``model_error``: the exact one-line error naming the metric's file; with the margin off
     the same metric builds the MPC."""
-    from ccmpc.simulation.case import build_policy
+    from ccmpc.simulation.case import CaseSettings, build_policy
 
     cfg = copy.deepcopy(paper_config)
     cfg["mpc"]["margin"] = {"enabled": True}
@@ -197,11 +197,11 @@ def test_a_study_run_with_a_margin_and_a_metric_without_model_error_names_the_fi
     metric.source, metric.doc = "metrics/m.json", {}
     spec = {"controller": "mpc", "segments": [{"tau": 1.0, "N": 1, "beta": 0.3}]}
     with pytest.raises(ValueError) as err:
-        build_policy(spec, cfg, [metric])
+        build_policy(spec, CaseSettings.from_config(cfg), [metric])
     assert str(err.value) == ("metrics/m.json: mpc.margin needs the metric's model_error bound "
                               "(synthesise the metric again)")
     cfg["mpc"]["margin"] = {"enabled": False}
-    assert build_policy(spec, cfg, [metric]).mpc.margin is False
+    assert build_policy(spec, CaseSettings.from_config(cfg), [metric]).mpc.margin is False
 
 
 # ---- 3. cells without a finite bound ---------------------------------------------------------

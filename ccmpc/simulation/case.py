@@ -1,14 +1,21 @@
-"""One closed-loop case from its config: the policy (MPC or baseline), plant, perturbations."""
+"""One closed-loop case from its config: the config parsed once into :class:`CaseSettings`, and
+from its typed pieces the policy (MPC or baseline), plant, perturbations, summary and audit."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from ccmpc import codegen
+from ccmpc.control.economics import CostSettings, PriceProfile
+from ccmpc.control.settings import EconomicMPCSettings, MarginSettings, MPCSettings
 from ccmpc.geodesic import DEFAULT_DEGREE, BoxGeodesicSolver, MultiStartDistance
+from ccmpc.processes import make_process, params_with_defaults, process_from
+from ccmpc.processes.base import Process
 from ccmpc.simulation.audit import audit, summarise
 from ccmpc.simulation.columns import input_names, trajectory_columns
 from ccmpc.simulation.loop import (
@@ -23,32 +30,102 @@ from ccmpc.simulation.loop import (
 )
 
 __all__ = [
-    "build_policy", "compile_summary", "cost_from", "empty_trajectory", "margin_summary",
-    "perturbations_from", "price_from", "run_case",
+    "CaseSettings", "build_policy", "compile_summary", "empty_trajectory", "margin_summary",
+    "perturbations_from", "run_case",
 ]
 
 
-def cost_from(cfg: dict) -> Any:
-    """The MPC's economic cost ``l(x, u, tau)`` of the config (``mpc.cost``, ``u_ref``,
-    ``u_scale``)."""
-    from ccmpc.control.economics import make_cost
+@dataclass(frozen=True)
+class CaseSettings:
+    """A closed-loop case's config parsed once (:meth:`from_config`): the typed pieces the
+    run's constructors take, so that none of them reads the config.
 
-    mpc_cfg = cfg["mpc"]
-    return make_cost(mpc_cfg["cost"], mpc_cfg.get("u_ref"), mpc_cfg.get("u_scale"))
+    Attributes
+    ----------
+    plant : Process
+        The plant (``plant``, with its own ``discretisation``).
+    model : Process
+        The MPC's prediction model (``mpc.discretisation``).
+    x_bounds, u_bounds : (n, 2), (m, 2) arrays
+        The sets ``X`` and ``U`` (``bounds``).
+    region : (n, 2) array
+        The certified region whose paths define every distance (``region.x``).
+    dt : float
+        The sampling period ``tau_Delta`` (``plant.dt``).
+    scenario : Scenario
+        Initial state, end time and targets (``scenario``).
+    cost : CostSettings
+        The economic cost ``l`` (``mpc.cost``, ``u_ref``, ``u_scale``).
+    price : PriceProfile or None
+        The scenario's known price (``scenario.price``).
+    mpc : MPCSettings
+        The MPC's options (``mpc:``), the margin's among them.
+    economic : EconomicMPCSettings
+        The options the unconstrained economic MPC shares (``mpc:``).
+    audit_degree : int
+        Degree of the audit's own distance (``audit.geodesic_degree``).
+    exact : Process or None
+        The nominal ODE's flow (the ``exact`` discretisation) on whose paths the model-error
+        bound is evaluated; None without the margin.
+    disturbance : Disturbance or None
+        A robustness case's unmeasured disturbance (``perturbation``).
+    noise : MeasurementNoise or None
+        A robustness case's measurement noise (``perturbation``).
+    """
+
+    plant: Process
+    model: Process
+    x_bounds: np.ndarray
+    u_bounds: np.ndarray
+    region: np.ndarray
+    dt: float
+    scenario: Scenario
+    cost: CostSettings
+    price: PriceProfile | None
+    mpc: MPCSettings
+    economic: EconomicMPCSettings
+    audit_degree: int
+    exact: Process | None = None
+    disturbance: Disturbance | None = None
+    noise: MeasurementNoise | None = None
+
+    @property
+    def margin(self) -> MarginSettings:
+        """The model-error margin (``mpc.margin``)."""
+        return self.mpc.margin
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any]) -> CaseSettings:
+        """The settings of a validated case config (:func:`ccmpc.study.runs.case_config`, or
+        a whole study config: the paper's scenario, no perturbation)."""
+        mpc = MPCSettings.from_config(cfg["mpc"])
+        plant = cfg["plant"]
+        exact = None
+        if mpc.margin.enabled:
+            exact = make_process(plant["model"], plant["params"], "exact", plant.get("module"))
+        disturbance, noise = perturbations_from(cfg)
+        return cls(plant=process_from(cfg, "plant"), model=process_from(cfg, "mpc"),
+                   x_bounds=_fixed(cfg["bounds"]["x"]), u_bounds=_fixed(cfg["bounds"]["u"]),
+                   region=_fixed(cfg["region"]["x"]), dt=float(plant["dt"]),
+                   scenario=Scenario.from_config(cfg["scenario"]),
+                   cost=CostSettings.from_config(cfg["mpc"]),
+                   price=PriceProfile.from_config(cfg["scenario"].get("price")), mpc=mpc,
+                   economic=EconomicMPCSettings.from_config(cfg["mpc"]),
+                   audit_degree=int(cfg["audit"]["geodesic_degree"]), exact=exact,
+                   disturbance=disturbance, noise=noise)
 
 
-def price_from(cfg: dict) -> Any:
-    """The price profile of the run's scenario (``scenario.price``), or ``None``."""
-    from ccmpc.control.economics import PriceProfile
+def _fixed(value: Any) -> np.ndarray:
+    """``value`` as a read-only float array (the record's sets are shared by its consumers)."""
+    out = np.array(value, float)
+    out.setflags(write=False)
+    return out
 
-    return PriceProfile.from_config(cfg["scenario"].get("price"))
 
-
-def perturbations_from(cfg: dict) -> tuple[Disturbance | None, MeasurementNoise | None]:
+def perturbations_from(cfg: Mapping[str, Any]) -> tuple[Disturbance | None,
+                                                        MeasurementNoise | None]:
     """The unmeasured disturbance and the measurement noise of a robustness run (the case
     slice's ``perturbation``, :func:`ccmpc.study.runs.case_config`), each ``None`` if absent."""
-    from ccmpc.processes import make_process, params_with_defaults
-
     pert = cfg.get("perturbation") or {}
     dist = noise = None
     if pert.get("disturbance"):
@@ -68,8 +145,9 @@ def perturbations_from(cfg: dict) -> tuple[Disturbance | None, MeasurementNoise 
     return dist, noise
 
 
-def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
-    """The policy of a run (:mod:`ccmpc.study.runs`) from its certified metrics, in segment order.
+def build_policy(spec: dict, case: CaseSettings, metrics: list[Any]) -> Policy:
+    """The policy of a run (:mod:`ccmpc.study.runs`) from its parsed settings and certified
+    metrics, in segment order.
 
     ``metrics[i]`` is the metric of ``spec['segments'][i]`` (a list with one metric per segment;
     the same object may repeat).
@@ -78,16 +156,12 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
     from ccmpc.control.economic import EconomicMPC
     from ccmpc.control.mpc import ImplicitContractionMPC
     from ccmpc.control.result import Segment
-    from ccmpc.control.settings import EconomicMPCSettings, MPCSettings
-    from ccmpc.processes import make_process, process_from
-    from ccmpc.synthesis.model_error import ModelErrorBound
 
-    plant = process_from(cfg, "plant")
-    model = process_from(cfg, "mpc")
-    u_bounds = np.asarray(cfg["bounds"]["u"], float)
-    region = np.asarray(cfg["region"]["x"], float)
-    fallback = ContractionController(metrics[0], plant.equilibrium_input, u_bounds, n=plant.n,
-                                     box=region)
+    if not isinstance(case, CaseSettings):
+        raise TypeError("build_policy: needs the case's CaseSettings (CaseSettings.from_config), "
+                        f"got {type(case).__name__}")
+    fallback = ContractionController(metrics[0], case.plant.equilibrium_input, case.u_bounds,
+                                     n=case.plant.n, box=case.region)
     if spec["controller"] == "contraction_controller":
         return ContractionPolicy(fallback)
     segs = [
@@ -95,24 +169,29 @@ def build_policy(spec: dict, cfg: dict, metrics: list[Any]) -> Policy:
         for s, m in zip(spec["segments"], metrics, strict=True)
     ]
     if spec["controller"] == "unconstrained":  # holds its last input when a solve fails
-        mpc = EconomicMPC(model, segs, cfg["bounds"]["x"], u_bounds, cost=cost_from(cfg),
-                          price=price_from(cfg),
-                          settings=EconomicMPCSettings.from_config(cfg["mpc"]))
+        mpc = EconomicMPC(case.model, segs, case.x_bounds, case.u_bounds,
+                          cost=case.cost.stage_cost(), price=case.price, settings=case.economic)
         return MPCPolicy(mpc, fallback=None, name=spec["controller"])
-    settings = MPCSettings.from_config(cfg["mpc"])
-    bound = None
-    if settings.margin.enabled:  # the first segment's certified model-error bound
-        doc = getattr(metrics[0], "doc", {}).get("model_error")
-        if doc is None:
-            raise ValueError(f"{metrics[0].source}: mpc.margin needs the metric's model_error "
-                             "bound (synthesise the metric again)")
-        # the nominal ODE's flow: the bound's path form evaluates its derivative on the path
-        exact = make_process(cfg["plant"]["model"], cfg["plant"]["params"], "exact")
-        bound = ModelErrorBound(doc, metrics[0].source, model=model, plant=exact)
-    mpc = ImplicitContractionMPC(model, segs, cfg["bounds"]["x"], u_bounds,
-                                 path_bounds=cfg["region"]["x"], cost=cost_from(cfg),
-                                 price=price_from(cfg), settings=settings, model_error=bound)
+    mpc = ImplicitContractionMPC(case.model, segs, case.x_bounds, case.u_bounds,
+                                 path_bounds=case.region, cost=case.cost.stage_cost(),
+                                 price=case.price, settings=case.mpc,
+                                 model_error=_model_error(case, metrics[0]))
     return MPCPolicy(mpc, fallback=fallback, name=spec["controller"])
+
+
+def _model_error(case: CaseSettings, metric: Any) -> Any:
+    """The first segment's certified model-error bound with the margin (``mpc.margin``), else
+    None."""
+    from ccmpc.synthesis.model_error import ModelErrorBound
+
+    if not case.margin.enabled:
+        return None
+    doc = getattr(metric, "doc", {}).get("model_error")
+    if doc is None:
+        raise ValueError(f"{metric.source}: mpc.margin needs the metric's model_error "
+                         "bound (synthesise the metric again)")
+    # the nominal ODE's flow: the bound's path form evaluates its derivative on the path
+    return ModelErrorBound(doc, metric.source, model=case.model, plant=case.exact)
 
 
 def _path_box(metrics: list[Any]) -> np.ndarray | None:
@@ -124,14 +203,16 @@ def _path_box(metrics: list[Any]) -> np.ndarray | None:
                             np.min([b[:, 1] for b in boxes], axis=0)])
 
 
-def run_case(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict]:
+def run_case(spec: dict, cfg: Mapping[str, Any], metrics: list[Any]) -> tuple[SimResult, dict]:
     """Build, simulate, summarise and audit one run; returns the result and its summary.
 
-    The summary's ``compiled`` and ``compiled_reason`` (:func:`compile_summary`) say whether the
-    run's CasADi functions ran compiled to C, and why not: its solve times depend on it.
+    The case config is parsed here, once (:meth:`CaseSettings.from_config`). The summary's
+    ``compiled`` and ``compiled_reason`` (:func:`compile_summary`) say whether the run's CasADi
+    functions ran compiled to C, and why not: its solve times depend on it.
     """
+    case = CaseSettings.from_config(cfg)
     with codegen.recording() as record:
-        result, summary, policy = _run_and_summarise(spec, cfg, metrics)
+        result, summary, policy = _run_and_summarise(spec, case, metrics)
     summary.update(compile_summary(record, policy))
     return result, summary
 
@@ -152,32 +233,24 @@ def compile_summary(record: list[dict], policy: Policy) -> dict:
     return out
 
 
-def _run_and_summarise(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimResult, dict,
-                                                                            Policy]:
-    from ccmpc.control.settings import MPCSettings
-    from ccmpc.processes import process_from
-
-    plant = process_from(cfg, "plant")
-    policy = build_policy(spec, cfg, metrics)
+def _run_and_summarise(spec: dict, case: CaseSettings, metrics: list[Any]) -> tuple[
+        SimResult, dict, Policy]:
+    policy = build_policy(spec, case, metrics)
     beta = spec["segments"][0]["beta"]
-    region = np.asarray(cfg["region"]["x"], float)
-    dist = BoxGeodesicSolver(metrics[0].M_casadi, plant.n, DEFAULT_DEGREE, region)
-    scenario = Scenario.from_config(cfg["scenario"])
-    dt = float(cfg["plant"]["dt"])
-    disturbance, noise = perturbations_from(cfg)
-    result = simulate(plant, policy, scenario, dt, cfg["bounds"]["u"], distance=dist, beta=beta,
-                      disturbance=disturbance, noise=noise)
-    summary = summarise(result.trajectory, dt, cost_from(cfg), price_from(cfg), region=region)
-    ub = np.asarray(cfg["bounds"]["u"], float)
+    dist = BoxGeodesicSolver(metrics[0].M_casadi, case.plant.n, DEFAULT_DEGREE, case.region)
+    result = simulate(case.plant, policy, case.scenario, case.dt, case.u_bounds, distance=dist,
+                      beta=beta, disturbance=case.disturbance, noise=case.noise)
+    summary = summarise(result.trajectory, case.dt, case.cost.stage_cost(), case.price,
+                        region=case.region)
+    ub = case.u_bounds
     U = result.trajectory.iloc[:-1][input_names(result.trajectory)].to_numpy(float)
     summary["inputs_in_U"] = bool(np.all(np.isfinite(U)) and np.all(U >= ub[:, 0])
                                   and np.all(U <= ub[:, 1]))
-    audit_solver = MultiStartDistance(metrics[0], plant.n, cfg["audit"]["geodesic_degree"],
-                                      region)
-    margin = margin_summary(policy, cfg, metrics[0], beta)
-    aud = audit(result.trajectory, audit_solver, beta, u_bounds=cfg["bounds"]["u"],
+    audit_solver = MultiStartDistance(metrics[0], case.plant.n, case.audit_degree, case.region)
+    margin = margin_summary(policy, case.margin, metrics[0], beta)
+    aud = audit(result.trajectory, audit_solver, beta, u_bounds=case.u_bounds,
                 ball_radius=margin["ball_radius"] if margin["enabled"] else 0.0,
-                at_target=float(np.sqrt(MPCSettings.from_config(cfg["mpc"]).energy_floor)))
+                at_target=float(np.sqrt(case.mpc.energy_floor)))
     result.trajectory["audit_distance"] = aud.pop("audit_distance")
     summary["audit"] = aud
     summary["margin"] = margin
@@ -185,23 +258,23 @@ def _run_and_summarise(spec: dict, cfg: dict, metrics: list[Any]) -> tuple[SimRe
     return result, summary, policy
 
 
-def margin_summary(policy: Policy, cfg: dict, metric: Any, beta: float) -> dict:
+def margin_summary(policy: Policy, margin: MarginSettings, metric: Any, beta: float) -> dict:
     """The model-error margin of a run (``mpc.margin``): its settings, the rates, the
     declared disturbance's effect ``dbar = gain |S^-1 wbar|_2`` on one step and the invariant ball's
     radius ``r = dbar / (sqrt(1 - beta) - sqrt(1 - beta_c))``, and the per-step ``Gamma_x``
     (median and largest over the solved steps)."""
-    mg = dict(cfg["mpc"].get("margin") or {})
-    out = {"enabled": bool(mg.get("enabled")) and isinstance(policy, MPCPolicy)
+    wbar = margin.disturbance_bound
+    out = {"enabled": margin.enabled and isinstance(policy, MPCPolicy)
            and hasattr(policy.mpc, "margin_log"),
-           "constraint_beta": mg.get("constraint_beta"), "metric_beta": mg.get("metric_beta"),
-           "disturbance_bound": mg.get("disturbance_bound"), "ball_radius": 0.0}
+           "constraint_beta": margin.constraint_beta, "metric_beta": margin.metric_beta,
+           "disturbance_bound": None if wbar is None else list(wbar), "ball_radius": 0.0}
     if not out["enabled"]:
         out["enabled"] = False
         return out
     bound = (metric.doc or {}).get("model_error", {})
     rate_d = float(np.sqrt(1.0 - beta))
     rate_c = float(policy.mpc.rate_c)
-    wbar = np.asarray(mg.get("disturbance_bound") or np.zeros(metric.n), float)
+    wbar = np.asarray(wbar or np.zeros(metric.n), float)
     scale = np.asarray(bound.get("disturbance_scale", np.ones(metric.n)), float)
     delta = float(bound.get("disturbance_gain", 0.0)) * float(np.linalg.norm(wbar / scale))
     radius = 0.0 if delta == 0 else (delta / (rate_d - rate_c) if rate_d > rate_c
