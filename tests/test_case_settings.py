@@ -135,8 +135,9 @@ def test_no_constructor_of_a_policy_is_handed_the_config(quick, monkeypatch, run
 
 
 def test_a_run_parses_its_config_once(paper_config, paper_metrics, monkeypatch):
-    """run_case parses each piece of the config once (the settings, cost, price, scenario and
-    both processes) and the closed loop, its summary and audit see no part of the config."""
+    """run_case parses each piece of the config once (the settings, cost, price, scenario, the
+    plant and the prediction model); the closed loop, its summary and audit see no part of
+    the config."""
     counts: dict[str, int] = {}
 
     def counted(owner, name, label):
@@ -153,7 +154,7 @@ def test_a_run_parses_its_config_once(paper_config, paper_metrics, monkeypatch):
                "PriceProfile": PriceProfile, "Scenario": Scenario}
     for label, owner in parsers.items():
         counted(owner, "from_config", label)
-    counted(sc, "process_from", "process_from")
+    counted(sc, "make_process", "make_process")
     cfg = copy.deepcopy(cr.case_config(paper_config, "main"))
     cfg["scenario"]["t_end"] = 2.0
     cfg["mpc"]["compile"] = False
@@ -169,7 +170,7 @@ def test_a_run_parses_its_config_once(paper_config, paper_metrics, monkeypatch):
     spec = cfg["run"]
     metrics = [paper_metrics[(s["tau"], 0.3)] for s in spec["segments"]]
     result, summary = sc.run_case(spec, cfg, metrics)
-    assert counts == {**dict.fromkeys(parsers, 1), "process_from": 2}  # plant and model
+    assert counts == {**dict.fromkeys(parsers, 1), "make_process": 2}  # plant and model
     assert summary["solved_fraction"] == 1.0
     assert len(result.trajectory) == 3
     assert {name for name, _ in seen} == {"simulate", "summarise", "audit", "margin_summary"}

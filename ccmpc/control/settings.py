@@ -130,7 +130,7 @@ class MPCSettings:
     ----------
     discretisation : str
         The prediction model's discretisation (``euler`` or ``exact``), chosen independently of
-        the plant's (read by :func:`ccmpc.processes.process_from`).
+        the plant's (the run's prediction model is built with it).
     geodesic_degree : int
         Degree ``D`` of the paths of the MPC's own (implicit) distance.
     penalty : float

@@ -14,7 +14,7 @@ from ccmpc import codegen
 from ccmpc.control.economics import CostSettings, PriceProfile
 from ccmpc.control.settings import EconomicMPCSettings, MarginSettings, MPCSettings
 from ccmpc.geodesic import DEFAULT_DEGREE, BoxGeodesicSolver, MultiStartDistance
-from ccmpc.processes import make_process, params_with_defaults, process_from
+from ccmpc.processes import make_process, params_with_defaults
 from ccmpc.processes.base import Process
 from ccmpc.simulation.audit import audit, summarise
 from ccmpc.simulation.columns import input_names, trajectory_columns
@@ -100,18 +100,21 @@ class CaseSettings:
         a whole study config: the paper's scenario, no perturbation)."""
         mpc = MPCSettings.from_config(cfg["mpc"])
         plant = cfg["plant"]
-        exact = None
-        if mpc.margin.enabled:
-            exact = make_process(plant["model"], plant["params"], "exact", plant.get("module"))
+
+        def process(discretisation: str) -> Process:
+            return make_process(plant["model"], plant["params"], discretisation,
+                                plant.get("module"))
+
         disturbance, noise = perturbations_from(cfg)
-        return cls(plant=process_from(cfg, "plant"), model=process_from(cfg, "mpc"),
+        return cls(plant=process(plant["discretisation"]), model=process(mpc.discretisation),
                    x_bounds=_fixed(cfg["bounds"]["x"]), u_bounds=_fixed(cfg["bounds"]["u"]),
                    region=_fixed(cfg["region"]["x"]), dt=float(plant["dt"]),
                    scenario=Scenario.from_config(cfg["scenario"]),
                    cost=CostSettings.from_config(cfg["mpc"]),
                    price=PriceProfile.from_config(cfg["scenario"].get("price")), mpc=mpc,
                    economic=EconomicMPCSettings.from_config(cfg["mpc"]),
-                   audit_degree=int(cfg["audit"]["geodesic_degree"]), exact=exact,
+                   audit_degree=int(cfg["audit"]["geodesic_degree"]),
+                   exact=process("exact") if mpc.margin.enabled else None,
                    disturbance=disturbance, noise=noise)
 
 
