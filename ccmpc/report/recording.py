@@ -34,6 +34,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Mapping, Sequence
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -140,17 +141,9 @@ def write_recording(
     RuntimeError
         If Rerun logging is disabled (``RERUN=off``), since no file would be produced.
     """
-    missing = [k for k in ("run_id", "x_bounds", "u_bounds") if k not in meta]
-    if missing:
-        raise ValueError(f"meta: missing key(s) {missing}")
-    x_bounds = _bounds(meta["x_bounds"], "x_bounds")
-    u_bounds = _bounds(meta["u_bounds"], "u_bounds")
-    proc = _process(meta.get("process"), len(x_bounds), len(u_bounds))
-    data = _columns(trajectory, proc)
-    plan = _plans(plans, len(data["t"]), proc)
+    run = _run(trajectory, plans, meta)
+    blueprint = _blueprint(run.data, run.plan, run.proc, run.x_bounds, run.u_bounds)
     run_id = str(meta["run_id"])
-    blueprint = _blueprint(data, plan, proc, x_bounds, u_bounds)
-
     rec = rr.RecordingStream(application_id=APPLICATION_ID, recording_id=run_id)
     if not rec.is_enabled():
         raise RuntimeError("Rerun logging is disabled (RERUN=off?): no recording written")
@@ -161,17 +154,37 @@ def write_recording(
                 rec.save(tmp)
                 rec.send_blueprint(blueprint, make_active=True, make_default=True)
                 rec.send_recording_name(f"{run_id} ({meta.get('controller', '?')})")
-                _log_config(rec, meta, proc)
-                _log_series(rec, data, proc, u_bounds)
-                _log_solver(rec, data, proc)
-                if plan:
-                    _log_plan(rec, data, plan, proc, x_bounds, u_bounds)
+                _log_run(rec, run, meta)
             rec.flush(timeout_sec=60.0)
         finally:
             rec.disconnect()  # closes the file sink (footer included) before the rename
 
 
+def _log_run(rec: rr.RecordingStream, run: SimpleNamespace, meta: Mapping[str, Any]) -> None:
+    """The run's config, time series, solver data and plans."""
+    _log_config(rec, meta, run.proc)
+    _log_series(rec, run.data, run.proc, run.u_bounds)
+    _log_solver(rec, run.data, run.proc)
+    if run.plan:
+        _log_plan(rec, run.data, run.plan, run.proc, run.x_bounds, run.u_bounds)
+
+
 # ----------------------------------------------------------------------------- inputs
+
+
+def _run(trajectory: pd.DataFrame, plans: Mapping[str, np.ndarray],
+         meta: Mapping[str, Any]) -> SimpleNamespace:
+    """The checked inputs of :func:`write_recording`: ``x_bounds``, ``u_bounds``, ``proc``,
+    ``data`` (:func:`_columns`) and ``plan`` (:func:`_plans`)."""
+    missing = [k for k in ("run_id", "x_bounds", "u_bounds") if k not in meta]
+    if missing:
+        raise ValueError(f"meta: missing key(s) {missing}")
+    x_bounds = _bounds(meta["x_bounds"], "x_bounds")
+    u_bounds = _bounds(meta["u_bounds"], "u_bounds")
+    proc = _process(meta.get("process"), len(x_bounds), len(u_bounds))
+    data = _columns(trajectory, proc)
+    return SimpleNamespace(x_bounds=x_bounds, u_bounds=u_bounds, proc=proc, data=data,
+                           plan=_plans(plans, len(data["t"]), proc))
 
 
 def _bounds(value: Any, key: str) -> np.ndarray:
@@ -501,91 +514,104 @@ def _log_plan(
     x_bounds: np.ndarray,
     u_bounds: np.ndarray,
 ) -> None:
-    t, clock, plan_t, plan_x = d["t"], d["clock"], plan["plan_t"], plan["plan_x"]
-    tu = proc.get("time_unit", "")
-    x_lo, x_hi = _plan_window(plan_t)
-    ok = np.all(np.isfinite(plan_x), axis=(1, 2))
-    rows = np.flatnonzero(ok)
-    n_nodes = plan_t.size
-    past_start = np.searchsorted(t, t + x_lo, side="left")
-
+    """The plan views' entities against time ahead: every state group's and every input's
+    plan per step, its past and (states) its target, and the views' guides."""
+    window = _plan_window(plan["plan_t"])
+    ahead = SimpleNamespace(window=window, time_unit=proc.get("time_unit", ""),
+                            past_start=np.searchsorted(d["t"], d["t"] + window[0], side="left"))
     for group in _state_groups(proc, x_bounds):
-        lo, hi = group["range"]
-        state_tf = _display(lo, hi, x_lo, x_hi)
-        for j, name in zip(group["idx"], group["cols"], strict=True):
-            color = _STATE_COLORS[j % len(_STATE_COLORS)]
-            entity = f"plan/{name}"
-            if rows.size:
-                strips = np.stack(
-                    [np.broadcast_to(plan_t, (rows.size, n_nodes)), plan_x[rows, :, j]], axis=-1
-                )
-                rec.send_columns(
-                    entity,
-                    indexes=[_times(clock[rows])],
-                    columns=rr.LineStrips2D.columns(strips=strips),
-                    strict=True,
-                )
-                rec.send_columns(
-                    entity,
-                    indexes=[_times(clock[rows])],
-                    columns=rr.Points2D.columns(positions=strips.reshape(-1, 2)).partition(
-                        [n_nodes] * rows.size
-                    ),
-                    strict=True,
-                )
-            rec.log(
-                entity,
-                state_tf,
-                rr.LineStrips2D.from_fields(colors=[color], radii=_LINE),
-                rr.Points2D.from_fields(colors=[color], radii=_NODE),
-                static=True,
-                strict=True,
-            )
-
-            values = d[name]
-            past = [
-                np.column_stack([t[s : k + 1] - t[k], values[s : k + 1]])
-                for k, s in enumerate(past_start)
-            ]
-            _strips(rec, f"plan/past/{name}", clock, past, color, _THIN, state_tf)
-            ref = d[f"ref_{name}"]
-            ref_strips = [np.array([[0.0, r], [x_hi, r]]) for r in ref]
-            _strips(rec, f"plan/ref/{name}", clock, ref_strips, color, _THIN, state_tf)
-        _guides(rec, group["guides"], plan_t, (x_lo, x_hi), (lo, hi), group["unit"], tu,
-                state_tf)
-
+        _log_state_plan(rec, d, plan, group, ahead)
     if "plan_u" not in plan:
         return
     for j, (col, var) in enumerate(zip(units.input_columns(proc["m"]), proc["inputs"],
                                        strict=True)):
-        color = _INPUT_COLORS[j % len(_INPUT_COLORS)]
-        u_lo, u_hi = float(u_bounds[j, 0]), float(u_bounds[j, 1])
-        input_tf = _display(u_lo, u_hi, x_lo, x_hi)
-        plan_u = plan["plan_u"][:, :, j]
-        urows = np.flatnonzero(np.all(np.isfinite(plan_u), axis=1))
-        stairs = [_staircase(plan_t, plan_u[k]) for k in urows]
-        _strips(rec, f"plan/{col}", clock[urows], stairs, color, _LINE, input_tf)
-        if urows.size:
-            nodes = np.stack(
-                [np.broadcast_to(plan_t[:-1], (urows.size, n_nodes - 1)), plan_u[urows]], axis=-1
+        _log_input_plan(rec, d, plan, (j, col, var), (float(u_bounds[j, 0]),
+                                                      float(u_bounds[j, 1])), ahead)
+
+
+def _log_state_plan(rec: rr.RecordingStream, d: dict[str, np.ndarray],
+                    plan: dict[str, np.ndarray], group: dict[str, Any],
+                    ahead: SimpleNamespace) -> None:
+    """One state group's plans (strips and nodes per step), past and targets, and guides."""
+    t, clock, plan_t, plan_x = d["t"], d["clock"], plan["plan_t"], plan["plan_x"]
+    x_lo, x_hi = ahead.window
+    rows = np.flatnonzero(np.all(np.isfinite(plan_x), axis=(1, 2)))
+    lo, hi = group["range"]
+    state_tf = _display(lo, hi, x_lo, x_hi)
+    for j, name in zip(group["idx"], group["cols"], strict=True):
+        color = _STATE_COLORS[j % len(_STATE_COLORS)]
+        entity = f"plan/{name}"
+        if rows.size:
+            strips = np.stack(
+                [np.broadcast_to(plan_t, (rows.size, plan_t.size)), plan_x[rows, :, j]], axis=-1
             )
             rec.send_columns(
-                f"plan/{col}",
-                indexes=[_times(clock[urows])],
-                columns=rr.Points2D.columns(positions=nodes.reshape(-1, 2)).partition(
-                    [n_nodes - 1] * urows.size
-                ),
+                entity,
+                indexes=[_times(clock[rows])],
+                columns=rr.LineStrips2D.columns(strips=strips),
                 strict=True,
             )
+            _send_nodes(rec, entity, clock[rows], strips)
         rec.log(
-            f"plan/{col}", rr.Points2D.from_fields(colors=[color], radii=_NODE), static=True,
+            entity,
+            state_tf,
+            rr.LineStrips2D.from_fields(colors=[color], radii=_LINE),
+            rr.Points2D.from_fields(colors=[color], radii=_NODE),
+            static=True,
             strict=True,
         )
-        u = d[col]
-        past_u = [_staircase(t[s : k + 1] - t[k], u[s:k]) for k, s in enumerate(past_start)]
-        _strips(rec, f"plan/past/{col}", clock, past_u, color, _THIN, input_tf)
-        _guides(rec, f"plan/{col}_guides", plan_t, (x_lo, x_hi), (u_lo, u_hi), var["unit"], tu,
-                input_tf)
+        values = d[name]
+        past = [
+            np.column_stack([t[s : k + 1] - t[k], values[s : k + 1]])
+            for k, s in enumerate(ahead.past_start)
+        ]
+        _strips(rec, f"plan/past/{name}", clock, past, color, _THIN, state_tf)
+        ref_strips = [np.array([[0.0, r], [x_hi, r]]) for r in d[f"ref_{name}"]]
+        _strips(rec, f"plan/ref/{name}", clock, ref_strips, color, _THIN, state_tf)
+    _guides(rec, group["guides"], plan_t, ahead.window, (lo, hi), group["unit"],
+            ahead.time_unit, state_tf)
+
+
+def _log_input_plan(rec: rr.RecordingStream, d: dict[str, np.ndarray],
+                    plan: dict[str, np.ndarray], which: tuple[int, str, Mapping[str, Any]],
+                    u_range: tuple[float, float], ahead: SimpleNamespace) -> None:
+    """Input ``j``'s (column ``col``, variable ``var``) planned staircase and nodes per step,
+    its past inputs, and its guides."""
+    j, col, var = which
+    t, clock, plan_t = d["t"], d["clock"], plan["plan_t"]
+    color = _INPUT_COLORS[j % len(_INPUT_COLORS)]
+    input_tf = _display(*u_range, *ahead.window)
+    plan_u = plan["plan_u"][:, :, j]
+    urows = np.flatnonzero(np.all(np.isfinite(plan_u), axis=1))
+    stairs = [_staircase(plan_t, plan_u[k]) for k in urows]
+    _strips(rec, f"plan/{col}", clock[urows], stairs, color, _LINE, input_tf)
+    if urows.size:
+        nodes = np.stack(
+            [np.broadcast_to(plan_t[:-1], (urows.size, plan_t.size - 1)), plan_u[urows]], axis=-1
+        )
+        _send_nodes(rec, f"plan/{col}", clock[urows], nodes)
+    rec.log(
+        f"plan/{col}", rr.Points2D.from_fields(colors=[color], radii=_NODE), static=True,
+        strict=True,
+    )
+    u = d[col]
+    past_u = [_staircase(t[s : k + 1] - t[k], u[s:k]) for k, s in enumerate(ahead.past_start)]
+    _strips(rec, f"plan/past/{col}", clock, past_u, color, _THIN, input_tf)
+    _guides(rec, f"plan/{col}_guides", plan_t, ahead.window, u_range, var["unit"],
+            ahead.time_unit, input_tf)
+
+
+def _send_nodes(rec: rr.RecordingStream, entity: str, clock: np.ndarray,
+                nodes: np.ndarray) -> None:
+    """The nodes ``(steps, k, 2)`` of one plan per step as points, ``k`` per step."""
+    rec.send_columns(
+        entity,
+        indexes=[_times(clock)],
+        columns=rr.Points2D.columns(positions=nodes.reshape(-1, 2)).partition(
+            [nodes.shape[1]] * nodes.shape[0]
+        ),
+        strict=True,
+    )
 
 
 def _strips(
@@ -662,74 +688,9 @@ def _blueprint(
 
     The state views (and the state plan views) come first in their column, in a grid of
     :data:`GRID_COLUMNS` columns when there are more than two of them (:func:`_stack`)."""
-    tu = proc.get("time_unit", "")
     groups = _state_groups(proc, x_bounds)
-    left: list[rrb.Container | rrb.View] = _stack([
-        rrb.TimeSeriesView(
-            origin="states",
-            name=_with_unit(f"{g['title']} vs targets", g["unit"]),
-            contents=[f"$origin/{c}" for c in g["cols"]]
-            + [f"$origin/ref_{c}" for c in g["cols"]],
-            axis_y=rrb.ScalarAxis(range=_padded(*g["range"])),
-        )
-        for g in groups
-    ], "States")
-    for j, (col, var) in enumerate(zip(units.input_columns(proc["m"]), proc["inputs"],
-                                       strict=True)):
-        label = _title(var)
-        left.append(rrb.TimeSeriesView(
-            origin="input",
-            name=_with_unit(label, var["unit"]),
-            contents=[f"$origin/{col}", f"$origin/{col}_min", f"$origin/{col}_max"],
-            axis_y=rrb.ScalarAxis(range=_padded(float(u_bounds[j, 0]), float(u_bounds[j, 1]))),
-        ))
-    if np.isfinite(d["distance"]).any() or np.isfinite(d["envelope"]).any():
-        left.append(
-            rrb.Tabs(
-                rrb.TimeSeriesView(
-                    origin="distance",
-                    name="log10 distance",
-                    contents=["$origin/log10_d", "$origin/log10_envelope"],
-                ),
-                rrb.TimeSeriesView(
-                    origin="distance",
-                    name="distance (linear)",
-                    contents=["$origin/d", "$origin/envelope"],
-                ),
-                name="Distance",
-            )
-        )
-    left.append(
-        rrb.Tabs(
-            rrb.TimeSeriesView(origin="solver/solve_time_ms", name="Solve time [ms]"),
-            rrb.TimeSeriesView(origin="solver/iterations", name="Iterations"),
-            rrb.TimeSeriesView(origin="solver/slack", name="Slack"),
-            rrb.TimeSeriesView(origin="solver/fallback", name="Fallback"),
-            name="Solver",
-        )
-    )
-
-    right: list[rrb.Container | rrb.View] = []
-    if plan:
-        window = _plan_window(plan["plan_t"])
-        ahead = f"time ahead{' [' + tu + ']' if tu else ''}"
-        plan_views = []
-        for g in groups:
-            unit = f", {g['unit']}" if g["unit"] else ""
-            names = ", ".join(proc["states"][i]["name"] for i in g["idx"])
-            contents = [f"+ plan/{p}{c}" for c in g["cols"] for p in ("", "past/", "ref/")]
-            plan_views.append(_plan_view(f"Plan: {names} ({ahead}{unit})",
-                                         contents + [f"+ {g['guides']}"], window, g["range"]))
-        right += _stack(plan_views, "Plans of the states")
-        if "plan_u" in plan:
-            for j, (col, var) in enumerate(zip(units.input_columns(proc["m"]), proc["inputs"],
-                                               strict=True)):
-                unit = f", {var['unit']}" if var["unit"] else ""
-                right.append(_plan_view(
-                    f"Plan: {var['name']} ({ahead}{unit})",
-                    [f"+ plan/{col}", f"+ plan/{col}_guides", f"+ plan/past/{col}"],
-                    window, (float(u_bounds[j, 0]), float(u_bounds[j, 1])),
-                ))
+    left = _series_views(d, proc, groups, u_bounds)
+    right = _plan_views(plan, proc, groups, u_bounds) if plan else []
     right.append(
         rrb.Tabs(
             rrb.TextLogView(origin="solver/status", name="Solver status"),
@@ -744,6 +705,75 @@ def _blueprint(
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )
+
+
+def _series_views(d: dict[str, np.ndarray], proc: Mapping[str, Any],
+                  groups: list[dict[str, Any]], u_bounds: np.ndarray,
+                  ) -> list[rrb.Container | rrb.View]:
+    """The left column: states against targets, inputs within ``U``, the distance (when
+    logged) and the solver's series."""
+    left: list[rrb.Container | rrb.View] = _stack([
+        rrb.TimeSeriesView(
+            origin="states",
+            name=_with_unit(f"{g['title']} vs targets", g["unit"]),
+            contents=[f"$origin/{c}" for c in g["cols"]]
+            + [f"$origin/ref_{c}" for c in g["cols"]],
+            axis_y=rrb.ScalarAxis(range=_padded(*g["range"])),
+        )
+        for g in groups
+    ], "States")
+    for j, (col, var) in enumerate(zip(units.input_columns(proc["m"]), proc["inputs"],
+                                       strict=True)):
+        left.append(rrb.TimeSeriesView(
+            origin="input",
+            name=_with_unit(_title(var), var["unit"]),
+            contents=[f"$origin/{col}", f"$origin/{col}_min", f"$origin/{col}_max"],
+            axis_y=rrb.ScalarAxis(range=_padded(float(u_bounds[j, 0]), float(u_bounds[j, 1]))),
+        ))
+    if np.isfinite(d["distance"]).any() or np.isfinite(d["envelope"]).any():
+        left.append(rrb.Tabs(
+            rrb.TimeSeriesView(origin="distance", name="log10 distance",
+                               contents=["$origin/log10_d", "$origin/log10_envelope"]),
+            rrb.TimeSeriesView(origin="distance", name="distance (linear)",
+                               contents=["$origin/d", "$origin/envelope"]),
+            name="Distance",
+        ))
+    left.append(rrb.Tabs(
+        rrb.TimeSeriesView(origin="solver/solve_time_ms", name="Solve time [ms]"),
+        rrb.TimeSeriesView(origin="solver/iterations", name="Iterations"),
+        rrb.TimeSeriesView(origin="solver/slack", name="Slack"),
+        rrb.TimeSeriesView(origin="solver/fallback", name="Fallback"),
+        name="Solver",
+    ))
+    return left
+
+
+def _plan_views(plan: dict[str, np.ndarray], proc: Mapping[str, Any],
+                groups: list[dict[str, Any]], u_bounds: np.ndarray,
+                ) -> list[rrb.Container | rrb.View]:
+    """The plan views of the right column: the state groups' (a grid of more than two), then
+    the inputs' (when planned)."""
+    tu = proc.get("time_unit", "")
+    window = _plan_window(plan["plan_t"])
+    ahead = f"time ahead{' [' + tu + ']' if tu else ''}"
+    plan_views = []
+    for g in groups:
+        unit = f", {g['unit']}" if g["unit"] else ""
+        names = ", ".join(proc["states"][i]["name"] for i in g["idx"])
+        contents = [f"+ plan/{p}{c}" for c in g["cols"] for p in ("", "past/", "ref/")]
+        plan_views.append(_plan_view(f"Plan: {names} ({ahead}{unit})",
+                                     contents + [f"+ {g['guides']}"], window, g["range"]))
+    right = _stack(plan_views, "Plans of the states")
+    if "plan_u" in plan:
+        for j, (col, var) in enumerate(zip(units.input_columns(proc["m"]), proc["inputs"],
+                                           strict=True)):
+            unit = f", {var['unit']}" if var["unit"] else ""
+            right.append(_plan_view(
+                f"Plan: {var['name']} ({ahead}{unit})",
+                [f"+ plan/{col}", f"+ plan/{col}_guides", f"+ plan/past/{col}"],
+                window, (float(u_bounds[j, 0]), float(u_bounds[j, 1])),
+            ))
+    return right
 
 
 def _stack(views: list[rrb.View], name: str) -> list[rrb.Container | rrb.View]:
