@@ -196,7 +196,6 @@ def simulation_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
     proc = units.process_of(context)
     xs_cols, us_cols = units.state_columns(proc), units.input_columns(proc)
     n, m = len(xs_cols), len(us_cols)
-    t_end = float(scen["t_end"])
     x_bounds = [(float(a), float(b)) for a, b in context["bounds"]["x"]]
     u_bounds = [(float(a), float(b)) for a, b in context["bounds"]["u"]]
     fig = new_figure(min(6.2 / 3 * (n + m), 9.5))
@@ -204,50 +203,11 @@ def simulation_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
     with mpl.rc_context(RC):
         axes = fig.subplots(n + m, 1, sharex=True)
         axes = np.atleast_1d(axes)
-        tt, xs = _targets_step(scen)
-        x0 = np.asarray(scen.get("x0", []), float)
-        for i, (ax, st) in enumerate(zip(axes[:n], proc["states"], strict=True)):
-            sym = symbol(st["name"])
-            ax.step(tt, xs[:, i], where="post", label="target x*", **TARGET_STYLE)
-            ax.set_ylabel(f"{sym}{units.brackets(st['unit'])}")
-            ax.set_title(f"{st['label']} {sym}")
-            data = [xs[:, i]] + ([x0[i:i + 1]] if x0.size == n else [])
-            data += [traj[xs_cols[i]].to_numpy(float) for traj in done]
-            ax.set_ylim(*_state_limits(*x_bounds[i], data))
-        for j, (ax, var) in enumerate(zip(axes[n:], proc["inputs"], strict=True)):
-            sym = symbol(var["name"])
-            ax.set_title(f"{var['label']} {sym}")
-            ax.set_ylabel(f"{sym}{units.brackets(var['unit'])}")
-            u_lo, u_hi = u_bounds[j]
-            for v in (u_lo, u_hi):
-                ax.axhline(v, **BOUND_STYLE)
-            pad = 0.06 * (u_hi - u_lo)
-            ax.set_ylim(u_lo - pad, u_hi + pad)
-        axes[n].plot([], [], label="input bounds U", **BOUND_STYLE)
-        for k, (rid, label, traj) in enumerate(runs):
-            st = _style(rid, k)
-            if not _completed(traj):
-                axes[0].plot([], [], label=f"{label} (not run)", **st)
-                continue
-            for i, col in enumerate(xs_cols):
-                axes[i].plot(traj["t"], traj[col], label=label if i == 0 else "_nolegend_",
-                             **st)
-            applied = traj.iloc[:-1]
-            for j, col in enumerate(us_cols):
-                axes[n + j].step(applied["t"], applied[col], where="post", **st)
-        note = "grey lines: target changes"
-        peaks = _price_peaks(scen)
-        if peaks:
-            note += "; shaded: price above its least value"
-            axes[n].fill_between([], [], label="price peak (p above its least value)",
-                                 color=PRICE_STYLE["color"], alpha=PRICE_STYLE["alpha"])
-        axes[-1].set_xlabel(_time_label(proc, note))
-        for ax in axes:
-            ax.set_xlim(0.0, t_end)
-            for ts in _target_switches(scen):
-                ax.axvline(ts, color="0.7", lw=0.6, zorder=0)
-            for a, b, _ in peaks:
-                ax.axvspan(a, b, **PRICE_STYLE)
+        _state_panels(axes[:n], proc, scen, x_bounds,
+                      [[traj[c].to_numpy(float) for traj in done] for c in xs_cols])
+        _input_panels(axes[n:], proc, u_bounds)
+        _run_lines(axes, runs, xs_cols, us_cols)
+        _time_axis(axes, axes[n], proc, scen)
         handles, labels = [], []
         for ax in (axes[0], axes[n]):
             h, lab = ax.get_legend_handles_labels()
@@ -256,6 +216,73 @@ def simulation_figure(runs: Sequence[tuple[str, str, pd.DataFrame | None]],
         fig.legend(handles, labels, loc="outside upper center", ncol=3, frameon=False,
                    title=title or None, title_fontproperties={"weight": "bold", "size": 9})
     return fig
+
+
+def _state_panels(axes: Sequence, proc: Mapping, scen: Mapping,
+                  x_bounds: Sequence[tuple[float, float]], runs: list[list[np.ndarray]]) -> None:
+    """Each state's panel: its target steps, labels and limits (``runs``: per state, the
+    completed runs' values)."""
+    tt, xs = _targets_step(scen)
+    x0 = np.asarray(scen.get("x0", []), float)
+    n = len(proc["states"])
+    for i, (ax, st) in enumerate(zip(axes, proc["states"], strict=True)):
+        sym = symbol(st["name"])
+        ax.step(tt, xs[:, i], where="post", label="target x*", **TARGET_STYLE)
+        ax.set_ylabel(f"{sym}{units.brackets(st['unit'])}")
+        ax.set_title(f"{st['label']} {sym}")
+        data = [xs[:, i]] + ([x0[i:i + 1]] if x0.size == n else [])
+        data += runs[i]
+        ax.set_ylim(*_state_limits(*x_bounds[i], data))
+
+
+def _input_panels(axes: Sequence, proc: Mapping,
+                  u_bounds: Sequence[tuple[float, float]]) -> None:
+    """Each input's panel: labels, the bounds of ``U`` and limits just outside them."""
+    for j, (ax, var) in enumerate(zip(axes, proc["inputs"], strict=True)):
+        sym = symbol(var["name"])
+        ax.set_title(f"{var['label']} {sym}")
+        ax.set_ylabel(f"{sym}{units.brackets(var['unit'])}")
+        u_lo, u_hi = u_bounds[j]
+        for v in (u_lo, u_hi):
+            ax.axhline(v, **BOUND_STYLE)
+        pad = 0.06 * (u_hi - u_lo)
+        ax.set_ylim(u_lo - pad, u_hi + pad)
+    axes[0].plot([], [], label="input bounds U", **BOUND_STYLE)
+
+
+def _run_lines(axes: Sequence, runs: Sequence[tuple[str, str, pd.DataFrame | None]],
+               xs_cols: Sequence[str], us_cols: Sequence[str]) -> None:
+    """Every run's states and applied inputs (zero-order hold) in its style; a run that did
+    not happen only in the legend."""
+    n = len(xs_cols)
+    for k, (rid, label, traj) in enumerate(runs):
+        st = _style(rid, k)
+        if not _completed(traj):
+            axes[0].plot([], [], label=f"{label} (not run)", **st)
+            continue
+        for i, col in enumerate(xs_cols):
+            axes[i].plot(traj["t"], traj[col], label=label if i == 0 else "_nolegend_", **st)
+        applied = traj.iloc[:-1]
+        for j, col in enumerate(us_cols):
+            axes[n + j].step(applied["t"], applied[col], where="post", **st)
+
+
+def _time_axis(axes: Sequence, first_input: Any, proc: Mapping, scen: Mapping) -> None:
+    """``[0, t_end]`` on every panel with the target changes and the price peaks marked, and
+    the time label with its note (the peaks' legend entry on the first input's panel)."""
+    note = "grey lines: target changes"
+    peaks = _price_peaks(scen)
+    if peaks:
+        note += "; shaded: price above its least value"
+        first_input.fill_between([], [], label="price peak (p above its least value)",
+                                 color=PRICE_STYLE["color"], alpha=PRICE_STYLE["alpha"])
+    axes[-1].set_xlabel(_time_label(proc, note))
+    for ax in axes:
+        ax.set_xlim(0.0, float(scen["t_end"]))
+        for ts in _target_switches(scen):
+            ax.axvline(ts, color="0.7", lw=0.6, zorder=0)
+        for a, b, _ in peaks:
+            ax.axvspan(a, b, **PRICE_STYLE)
 
 
 def _price_peaks(scen: Mapping) -> list[tuple[float, float, float]]:
