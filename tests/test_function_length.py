@@ -15,12 +15,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "ccmpc"
 MAX_LINES = 60
 
-PENDING = {
-    "ccmpc/report/recording.py:_log_plan",
-    "ccmpc/report/recording.py:_blueprint",
-    "ccmpc/report/recording.py:write_recording",
-    "ccmpc/report/figures.py:simulation_figure",
-}
+PENDING: set[str] = set()
 """Functions over the limit that are still to be split; the set only shrinks (a function that
 fits is an error here until it is taken off)."""
 
