@@ -262,8 +262,8 @@ def _time_parts(applied: pd.DataFrame) -> dict:
     ``cold_steps``: each cold step as ``[t, reason]`` (:class:`ccmpc.control.result.ColdReason`),
     in time order."""
     cols = [f"time_{part}_s" for part in PARTS]
-    cold = (applied["cold"].fillna("").astype(str) != "" if "cold" in applied
-            else pd.Series(False, index=applied.index))
+    cold = (applied["cold"].map(lambda v: isinstance(v, str) and v != "").astype(bool)
+            if "cold" in applied else pd.Series(False, index=applied.index))
     parts = None
     if set(cols) <= set(applied) and np.isfinite(applied[cols].to_numpy(float)).all():
         def means(rows: pd.DataFrame) -> dict:
