@@ -247,7 +247,7 @@ DESCRIPTIONS = {
     "solved_fraction": "fraction of steps whose NLP ended solved/acceptable (empty for a "
                        "controller without an NLP)",
     "newton_fraction": "fraction of steps solved by the verified Newton step on the KKT "
-                       "system with the previous active set (ccmpc.kkt), the rest by IPOPT",
+                       "system with the previous active set (ccmpc.control.kkt), the rest by IPOPT",
     "mean_ratio": "mean_s divided by the mean_s of MPC(tau_1,tau_2)",
     "status": "completed | not_run (the run did not happen; see reason)",
     "reason": "why the run did not happen (empty when completed)",

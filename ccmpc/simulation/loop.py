@@ -53,7 +53,7 @@ class Action:
     plan_excess: float = float("nan")  # largest E(c)/d^2 - 1 of the right-hand-side paths
     plan_violations: float = float("nan")  # planned pairs violating (shrinking_Rdist), checked
     plan_ratio: float = float("nan")  # worst d(x_{j+1}) / (sqrt(1 - beta) d(x_j)) of the plan
-    newton: bool = False  # solved by the verified Newton step (ccmpc.kkt) rather than IPOPT
+    newton: bool = False  # solved by the verified Newton step (ccmpc.control.kkt) rather than IPOPT
     resolved: bool = False  # solved again after the plan check found a longer local geodesic
     fallback: bool = False
     cold: str = ""  # why the step was cold (ccmpc.control.result.ColdReason), "" if warm
@@ -76,7 +76,8 @@ class Policy(Protocol):
 
 @dataclass
 class MPCPolicy:
-    """The MPC of :mod:`ccmpc.mpc` applied in receding horizon, with a contraction fallback."""
+    """The MPC of :mod:`ccmpc.control.mpc` applied in receding horizon, with a contraction
+    fallback."""
 
     mpc: Any
     fallback: Any | None = None  # ContractionController; None -> hold the last applied input
@@ -270,7 +271,7 @@ def simulate(
     the last target change ``k0``. With a ``disturbance`` the plant changes at its time; with
     ``noise`` the policy sees the noisy measurement (columns ``meas_x1..``) while the state
     columns, the distance and the audit are the true plant state's. The policy is told the time
-    ``t_k`` (a price forecast, :mod:`ccmpc.economics`).
+    ``t_k`` (a price forecast, :mod:`ccmpc.control.economics`).
     """
     u_bounds = np.asarray(u_bounds, float).reshape(plant.m, 2)
     steps = int(math.floor(scenario.t_end / dt + 1e-9))
