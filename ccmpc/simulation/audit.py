@@ -197,7 +197,8 @@ def summarise(trajectory: pd.DataFrame, dt: float, cost: Any = None,
     ``sum l(x, u, dt) dt`` with ``cost`` the MPC's economic cost (equal to ``control_energy``
     for the paper's ``||u||^2``). With a ``price``
     (:class:`ccmpc.control.economics.PriceProfile`) each step's term is weighted by its mean
-    price ``pbar_k`` over ``[t_k, t_k + dt]``: ``energy_cost = sum pbar_k |u_k|^2 dt`` (without a price ``energy_cost = control_energy``).
+    price ``pbar_k`` over ``[t_k, t_k + dt]``: ``energy_cost = sum pbar_k |u_k|^2 dt``
+    (without a price ``energy_cost = control_energy``).
     "Within 1 %" is ``|x_i - x_i*| <= 0.01 s_i`` with the scale ``s`` of :func:`target_scale`
     (``region``: the contraction region's intervals, the scale of a zero target component).
     """
