@@ -104,11 +104,34 @@ def main() -> None:
     print(f"Opti + IPOPT / MPC(tau_1,tau_2): mean {opti['mean'] / m0['mean']:.1f}x "
           f"(target >= 50), p95 {opti['p95'] / m0['p95']:.1f}x (target >= 20), median "
           f"{opti['median'] / m0['median']:.1f}x; repeats {repeats}")
-    print(f"targets: MPC(1,10) median <= 1 ms: {1e3 * m0['median']:.2f}, mean <= 1.5 ms: "
-          f"{1e3 * m0['mean']:.2f}, p95 <= 5 ms: {1e3 * m0['p95']:.2f}, max <= 20 ms: "
-          f"{1e3 * m0['max']:.2f}; MPC(1) k_hat=31 mean <= 15 ms: {1e3 * s1['mean']:.2f}; "
-          f"main IAE within 0.5 % of 84.35: {main[3]['iae']:.2f}, economic cost of 987.15: "
-          f"{main[3]['economic_cost']:.2f}")
+    print(f"targets: MPC(1,10) median <= 0.5 ms: {1e3 * m0['median']:.2f}, max <= 10 ms: "
+          f"{1e3 * m0['max']:.2f} (mean {1e3 * m0['mean']:.2f}, p95 {1e3 * m0['p95']:.2f}); "
+          f"MPC(1) k_hat=31 mean <= 10 ms: {1e3 * s1['mean']:.2f}; main IAE "
+          f"{main[3]['iae']:.2f}, economic cost {main[3]['economic_cost']:.2f} (unchanged)")
+    for suffix in ("", " ipopt"):
+        for run_id in both:
+            name, _, _, summary, _ = rows[(suffix, run_id)]
+            print(_parts_line(name, summary))
+
+
+def _parts_line(name: str, summary: dict) -> str:
+    """A run's mean time per step by part (the MPC's own counters, summary ``time_parts_s``)
+    and its cold steps by reason."""
+    parts = summary.get("time_parts_s")
+    if not parts:
+        return f"{name}: no counters"
+    out = []
+    for kind in ("all", "warm", "cold"):
+        p = parts[kind]
+        if p["steps"]:
+            split = ", ".join(f"{part} {1e3 * p[part]:.2f}" for part in
+                              ("distance", "linalg", "nlp", "rest"))
+            out.append(f"{kind} {p['steps']} steps {1e3 * p['total']:.2f} ms ({split})")
+    reasons: dict[str, int] = {}
+    for _, reason in summary.get("cold_steps") or []:
+        reasons[reason] = reasons.get(reason, 0) + 1
+    cold = ", ".join(f"{r} {k}" for r, k in reasons.items()) or "none"
+    return f"{name} per step: {'; '.join(out)}; cold: {cold}"
 
 if __name__ == "__main__":
     main()

@@ -111,6 +111,11 @@ def test_each_cold_step_says_why(mpc):
     assert warm.newton and warm.cold == "" and warm.time_parts["nlp"] == 0.0
     moved = mpc.solve(x, np.array([5.0, 5.0]))
     assert moved.cold == ColdReason.NEW_TARGET
+    # at the target no plan is solved, so the next step away from it has no warm start
+    mpc.reset()
+    at = mpc.solve(np.array([5.0, 5.0]), np.array([5.0, 5.0]))
+    assert at.cold == "" and at.time_parts["nlp"] == 0.0 and not at.newton
+    assert mpc.solve(np.array([4.9, 5.0]), np.array([5.0, 5.0])).cold == ColdReason.AT_TARGET
 
     mpc.reset()
     scen = Scenario(x0=np.array([1.0, 1.0]), t_end=12.0, target_times=np.array([0.0, 6.0]),

@@ -391,6 +391,7 @@ class ImplicitContractionMPC:
         self._relaxed = False
         self._d_prev: float | None = None
         self._cold_reason = ""
+        self._no_warm = ColdReason.NO_SOLUTION  # why there is no warm start (_why_cold)
         self.margin_log: list[dict] = []  # each solved step's margin (MPCResult.margin)
         for a in self._accurate + self._minimal:
             a.reset()
@@ -504,13 +505,13 @@ class ImplicitContractionMPC:
         """Why a step is not the verified Newton step from the last solution (its
         ``MPCResult.cold``)."""
         if self._last_target is None:
-            return ColdReason.NO_SOLUTION  # the first step, or after one without a clean one
+            return ColdReason.NO_SOLUTION  # the first step, or after a failed one
         if target_changed:
             return ColdReason.NEW_TARGET
         if self._relaxed:
             return ColdReason.AFTER_RELAXED
         if self._warm is None:
-            return ColdReason.NO_SOLUTION
+            return self._no_warm  # at the target, or a plan with slack
         return ColdReason.NOT_VERIFIED
 
     def _newton_from_warm(self, x, x_star, E0, d0, p, t0, relaxed, E1_rhs) -> MPCResult | None:
@@ -572,6 +573,7 @@ class ImplicitContractionMPC:
         so its input ``u*`` is the NLP's solution (no solver is called)."""
         u = np.clip(u_star, self.u_bounds[:, 0], self.u_bounds[:, 1])
         self._warm, self._last_sol, self._last_lam = None, None, None
+        self._no_warm = ColdReason.AT_TARGET
         self._last_target = x_star.copy()
         self._last_u = u.copy()
         self._values = [np.zeros(len(s)) for s in self._slots]
@@ -846,7 +848,7 @@ class ImplicitContractionMPC:
                           "lam_g": np.asarray(sol["lam_g"]).ravel()}
             self._last_target = x_star.copy()
         else:
-            self._warm = None
+            self._warm, self._no_warm = None, ColdReason.SLACK
             self._last_target = x_star.copy() if ok else None
         u_plan = np.array([wopt[sl] for sl in self._idx["u"]]).reshape(self.N, self.m)
         x_plan = np.vstack([x] + [wopt[sl] for sl in self._idx["x"]])

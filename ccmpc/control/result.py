@@ -17,7 +17,9 @@ class ColdReason(StrEnum):
     """Why a step of the implicit MPC is cold: not the verified Newton step from the last
     solution but phase 1 and the NLP solver (``MPCResult.cold``; a warm step has ``""``)."""
 
-    NO_SOLUTION = "no last solution"  # the first step, or after one without a clean solution
+    NO_SOLUTION = "no last solution"  # the first step, or after a failed one
+    SLACK = "the last plan used slack"  # solved with a planned constraint's slack: no warm start
+    AT_TARGET = "after a step at the target"  # no plan was solved there
     NEW_TARGET = "new target"
     AFTER_RELAXED = "after a relaxed step"  # phase 1 first: the next is most often relaxed too
     NOT_VERIFIED = "warm Newton step not verified"
