@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import collections
 import re
 import shutil
 import subprocess
@@ -64,10 +65,12 @@ def planned_jobs(work: Path, *args: str) -> dict[str, int]:
     """``{rule: jobs}`` that ``snakemake -n`` plans in ``work`` (the ``all`` job included)."""
     proc = run_snakemake(work, "-n", "--cores", "2", *args, timeout=300)
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
-    counts: dict[str, int] = {}
-    for rule, _, _ in dry_run_jobs(proc.stdout):
-        counts[rule] = counts.get(rule, 0) + 1
-    return counts
+    return job_counts(dry_run_jobs(proc.stdout))
+
+
+def job_counts(jobs: list[tuple[str, str, str]]) -> dict[str, int]:
+    """``{rule: jobs}`` of a :func:`dry_run_jobs` list."""
+    return dict(collections.Counter(rule for rule, _, _ in jobs))
 
 
 def dry_run_jobs(stdout: str) -> list[tuple[str, str, str]]:

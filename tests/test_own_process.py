@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from study_copy import copy_workflow, dry_run_jobs, run_snakemake
+from study_copy import copy_workflow, dry_run_jobs, job_counts, run_snakemake
 
 from ccmpc.study import provenance
 
@@ -59,13 +59,6 @@ def _params_changed(work: Path) -> set[str]:
     prefix = f"{STUDY}/"
     return {line.strip().removeprefix(prefix) for line in proc.stdout.splitlines()
             if line.strip() and not line.startswith(("Building", "Assuming", "Using"))}
-
-
-def _counts(jobs) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for rule, _, _ in jobs:
-        out[rule] = out.get(rule, 0) + 1
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -154,7 +147,7 @@ def test_editing_the_module_reruns_exactly_the_jobs_that_use_it(study):
             changed = _params_changed(study) - before
         finally:
             module.write_text(original)
-        assert _counts(jobs) == {**PROCESS_JOBS, "tabulate": 1}, old
+        assert job_counts(jobs) == {**PROCESS_JOBS, "tabulate": 1}, old
         # Snakemake gives one reason per job (an updated input hides changed params): the
         # params are also asked for by themselves; each process job's changed by one or the other
         assert all(f.startswith(PROCESS_OUTPUTS) for f in changed), (

@@ -603,8 +603,9 @@ class ImplicitContractionMPC:
             paths = np.array(self._paths[i], float)
             fixed = np.array(self._fixed[i], float)
             # the independent check's paths where they are shorter (same discretisation)
+            fresh = self.clock.timed("distance", self._minimal[i].fresh)
             for b, xb in enumerate(X):
-                alt = self.clock.timed("distance", self._minimal[i].fresh)(xb, x_star)
+                alt = fresh(xb, x_star)
                 if alt.converged and alt.energy < self._values[i][b] * (1 - 1e-12):
                     paths[b], fixed[b] = alt.path, 0.0
             r = sd.solve(X, x_star, warm=paths, warm_fixed=fixed, starts=self.n + 2)
