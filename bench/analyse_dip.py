@@ -98,8 +98,8 @@ def record(mpc: ContractionMPC) -> list[dict]:
     log: list[dict] = []
     solve = mpc.solve
 
-    def wrapped(x, x_star, u_star=None):
-        res = solve(x, x_star, u_star)
+    def wrapped(x, x_star, u_star=None, t=0.0):
+        res = solve(x, x_star, u_star, t=t)
         w, p = mpc._last_sol
         warm = mpc._warm or {}
         log.append({"x": np.array(x), "w": np.array(w), "p": np.array(p), "res": res,
@@ -152,6 +152,8 @@ def main() -> None:
     for k in STEPS:
         e = log[k]
         w, lam = e["w"], e["lam_g"]
+        if lam is None:  # a step whose NLP failed (the contraction controller acted)
+            lam = np.full(3 + 2 * (D - 1), np.nan)
         X = np.vstack([e["x"]] + [w[s] for s in idx_x])
         U = np.array([w[s][0] for s in idx_u])
         E, _, H = (np.array(v) for v in e2(w[idx_p[1]], X[1]))

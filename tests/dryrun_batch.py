@@ -23,6 +23,8 @@ import sys
 import tempfile
 import time
 
+from snakemake_server import warm_provenance
+
 
 def _child(path: str, out: str, err: str) -> None:  # pragma: no cover - runs in the child
     for fd_target, name in ((1, out), (2, err)):
@@ -65,6 +67,7 @@ def main() -> None:
     import ccmpc.study.provenance  # noqa: F401
 
     snakemake.cli.get_argument_parser()  # loads the plugin registries
+    warm_provenance()
     os.chdir(workdir)
     scratch = tempfile.mkdtemp(prefix="dryrun-")
     results: list[dict | None] = [None] * len(paths)

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pandas as pd
+import snakemake_server
 
 ROOT = Path(__file__).resolve().parent.parent
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -86,6 +87,12 @@ def dry_run_jobs(stdout: str) -> list[tuple[str, str, str]]:
 
 def run_snakemake(work: Path, *args: str, timeout: float = 1500,
                   env: dict | None = None) -> subprocess.CompletedProcess:
+    """``snakemake *args`` in ``work``: Snakemake's entry point forked from a process that has
+    imported it already (:mod:`snakemake_server`), or a ``snakemake`` process of its own where
+    a fork could differ from one (another ``PYTHONPATH``, an edited ``ccmpc``)."""
+    proc = snakemake_server.run(work, list(args), env, timeout)
+    if proc is not None:
+        return proc
     return subprocess.run([SNAKEMAKE, *args], cwd=work, capture_output=True, text=True,
                           timeout=timeout, env=env, stdin=subprocess.DEVNULL)
 

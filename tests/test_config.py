@@ -1,12 +1,11 @@
 """Config validation: the shipped configs pass; every bad case fails naming its field."""
 
 import copy
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
+from study_copy import run_snakemake
 
 from ccmpc import processes
 from ccmpc.study import config as cc
@@ -362,9 +361,7 @@ def test_N_last_needs_a_multi_timescale_main_mpc():
 def _dry_run_errors(path: Path) -> list[str]:
     """``snakemake -n --configfile path`` from the repository: it must fail without a traceback;
     its lines that say "config error"."""
-    snakemake = Path(sys.executable).parent / "snakemake"
-    proc = subprocess.run([str(snakemake), "-n", "--cores", "1", "--configfile", str(path)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    proc = run_snakemake(ROOT, "-n", "--cores", "1", "--configfile", str(path), timeout=120)
     assert proc.returncode != 0
     assert "Traceback" not in proc.stdout + proc.stderr
     return [ln for ln in (proc.stdout + proc.stderr).splitlines() if "config error" in ln]

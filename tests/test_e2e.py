@@ -6,16 +6,14 @@ report (its rendering in a browser: tests/test_report_browser.py).
 
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from study_copy import run_snakemake
 
 ROOT = Path(__file__).resolve().parent.parent
-SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 
 pytestmark = pytest.mark.e2e
 
@@ -154,8 +152,8 @@ def test_the_margin_makes_the_plant_contract(study):
 
 
 def test_second_run_does_nothing(study):
-    proc = subprocess.run([SNAKEMAKE, "-n", "--cores", "2", "--configfile", "config/quick.yaml"],
-                          cwd=study, capture_output=True, text=True, timeout=300)
+    proc = run_snakemake(study, "-n", "--cores", "2", "--configfile", "config/quick.yaml",
+                         timeout=300)
     assert proc.returncode == 0
     assert "Nothing to be done" in proc.stdout + proc.stderr
 
@@ -177,9 +175,9 @@ def test_malformed_artifact_fails_with_one_line_naming_the_file(tmp_path):
     bad = work / "results/metrics/tau1_beta0.3.json"
     bad.parent.mkdir(parents=True)
     bad.write_text('{"schema_version": 1, "status": "optimal", "tau": "one"}')
-    proc = subprocess.run([SNAKEMAKE, "results/verification/tau1_beta0.3.json", "--cores", "1",
-                           "--configfile", "config/quick.yaml", "--allowed-rules", "verify_metric"],
-                          cwd=work, capture_output=True, text=True, timeout=300)
+    proc = run_snakemake(work, "results/verification/tau1_beta0.3.json", "--cores", "1",
+                         "--configfile", "config/quick.yaml", "--allowed-rules", "verify_metric",
+                         timeout=300)
     out = proc.stdout + proc.stderr
     assert proc.returncode != 0
     lines = [ln for ln in out.splitlines() if ln.startswith("verify_metric: ")]
@@ -200,9 +198,7 @@ def quadtank_study(study) -> Path:
     """config/quadtank_quick.yaml (4 states, 2 pumps) run in the tank study's own checkout: it
     writes under studies/quadtank_quick/ and leaves the tank study's artifacts untouched."""
     before = _digests(study / "results")
-    proc = subprocess.run([SNAKEMAKE, "--cores", "2", "--configfile",
-                           "config/quadtank_quick.yaml"],
-                          cwd=study, capture_output=True, text=True, timeout=1500)
+    proc = run_snakemake(study, "--cores", "2", "--configfile", "config/quadtank_quick.yaml")
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert _digests(study / "results") == before
     return study / "studies" / "quadtank_quick"

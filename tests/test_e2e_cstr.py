@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from study_copy import SNAKEMAKE, copy_workflow
+from study_copy import SNAKEMAKE, copy_workflow, run_snakemake
 
 pytestmark = pytest.mark.e2e
 
@@ -65,7 +65,6 @@ def test_cstr_study_end_to_end(cstr_study):
     assert a["eligible_fraction"] >= 0.8
     ver = _json(res / "verification/tau0.025_beta0.05.json")["model_error"]
     assert ver["form"] == "path" and ver["exceeded"] == 0 and ver["cells_exceeded"] == 0
-    proc = subprocess.run([SNAKEMAKE, "-n", "--cores", "2", "--configfile",
-                           "config/cstr_quick.yaml"], cwd=cstr_study.parent.parent,
-                          capture_output=True, text=True, timeout=300)
+    proc = run_snakemake(cstr_study.parent.parent, "-n", "--cores", "2", "--configfile",
+                         "config/cstr_quick.yaml", timeout=300)
     assert proc.returncode == 0 and "Nothing to be done" in proc.stdout + proc.stderr

@@ -44,7 +44,7 @@ def repo(tmp_path_factory) -> Path:
     """A checkout's shape: the conftest and its helpers under ``tests/``, one sample test."""
     root = tmp_path_factory.mktemp("checkout")
     (root / "tests").mkdir()
-    for name in ("conftest.py", "prerequisites.py", "study_copy.py"):
+    for name in ("conftest.py", "prerequisites.py", "study_copy.py", "snakemake_server.py"):
         shutil.copy(HERE / name, root / "tests" / name)
     (root / "tests" / "test_sample.py").write_text(SAMPLE)
     return root

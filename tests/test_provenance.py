@@ -91,6 +91,48 @@ def test_closure_follows_every_kind_of_import(tmp_path):
         provenance.code_hash(["ccmpc.nope"], root=pkg)
 
 
+def _fresh_parse(monkeypatch) -> None:
+    """This process's parse results forgotten, so that each block below parses or reads."""
+    monkeypatch.setattr(provenance, "_PARSED", {})
+
+
+def test_a_parse_cache_changes_no_closure_and_follows_edits(tmp_path, monkeypatch):
+    """Every script's closure with a cold, a warm and a corrupt cache file equals the one
+    parsed without; an edited file is parsed again (its new import followed); the file keeps
+    only the entries in use."""
+    cache = tmp_path / ".snakemake/ccmpc/imports.json"
+    scripts = sorted(SCRIPTS.glob("*.py"))
+    _fresh_parse(monkeypatch)
+    plain = {s: provenance.modules_of(s) for s in scripts}
+    for content in (None, "warm", "{not json", '{"imports": {"x": [1]}}', '[1, 2]'):
+        if content not in (None, "warm"):
+            cache.write_text(content)
+        _fresh_parse(monkeypatch)
+        with provenance.parse_cache(cache):
+            assert {s: provenance.modules_of(s) for s in scripts} == plain, content
+        entries = json.loads(cache.read_text())["imports"]
+        assert len(entries) == len({m for mods in plain.values() for m in mods}) + len(scripts)
+    # with every entry read from the file, nothing is parsed
+    _fresh_parse(monkeypatch)
+    monkeypatch.setattr(provenance.ast, "parse", lambda *a, **k: pytest.fail("parsed"))
+    with provenance.parse_cache(cache):
+        assert {s: provenance.modules_of(s) for s in scripts} == plain
+    monkeypatch.undo()
+
+    pkg = _package(tmp_path / "src", {
+        "ccmpc/__init__.py": "", "ccmpc/a.py": "", "ccmpc/b.py": "",
+        "script.py": "from ccmpc import a\n"})
+    small = tmp_path / "small.json"
+    with provenance.parse_cache(small):
+        assert provenance.modules_of(tmp_path / "src/script.py", root=pkg) == ["ccmpc",
+                                                                              "ccmpc.a"]
+    (pkg / "a.py").write_text("from ccmpc import b\n")
+    with provenance.parse_cache(small):
+        assert provenance.modules_of(tmp_path / "src/script.py", root=pkg) == [
+            "ccmpc", "ccmpc.a", "ccmpc.b"]
+    assert len(json.loads(small.read_text())["imports"]) == 4  # script, ccmpc, a (new), b
+
+
 # ------------------------------------------------------------------------- through Snakemake
 def _scratch(work: Path, tmp_path: Path, study: Path | None = None) -> tuple[Path, dict]:
     """A scratch workflow (``study``'s copy, or a fresh one) importing a copy of ccmpc."""

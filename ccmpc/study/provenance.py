@@ -10,6 +10,11 @@ A study's own process lives outside ``ccmpc`` (``plant.module``, an installed pa
 point): :func:`process_sources` names its source files and :func:`with_sources` adds their bytes
 to the hash of the stages that build the process, so any edit of them reruns exactly those jobs.
 Only the files that define the module and the process class are hashed, not what they import.
+
+Parsing is the slow part (a few hundred ms per Snakemake start): :func:`parse_cache` keeps each
+file's imports, keyed by a SHA-256 of its name and bytes, in a JSON file (the workflow's is in
+``.snakemake/``), so only new or edited files are parsed again. The cache holds parse results,
+never hashes: a hash is always of the files' bytes as they are now.
 """
 
 from __future__ import annotations
@@ -17,14 +22,18 @@ from __future__ import annotations
 import ast
 import hashlib
 import inspect
+import json
+import os
 import sys
-from collections.abc import Iterable, Mapping
+import tempfile
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 
 from ccmpc.processes import load_module, process_class
 
-__all__ = ["PACKAGE", "code_hash", "module_file", "modules_of", "process_sources", "script_hash",
-           "with_sources"]
+__all__ = ["PACKAGE", "code_hash", "module_file", "modules_of", "parse_cache", "process_sources",
+           "script_hash", "with_sources"]
 
 PACKAGE = "ccmpc"
 _ROOT = Path(__file__).resolve().parents[1]  # the ccmpc package directory in use
@@ -74,20 +83,80 @@ def _imported(tree: ast.AST, module: str, is_package: bool) -> set[str]:
     return out
 
 
-_PARSED: dict[tuple[str, bool, bytes], frozenset[str]] = {}
-"""The ``ccmpc`` imports of each file's content, parsed once per process (a Snakefile hashes
-several scripts that share most of their modules)."""
+_PARSED: dict[str, frozenset[str]] = {}
+"""The ``ccmpc`` imports of each file's content (keyed by :func:`_parse_key`), parsed once per
+process (a Snakefile hashes several scripts that share most of their modules) or read from a
+:func:`parse_cache`."""
+_USED: set[str] = set()  # the keys this process asked for (what a parse cache keeps)
+
+
+def _parse_key(module: str, is_package: bool, source: bytes) -> str:
+    """SHA-256 of what the parse result depends on: the module's name, kind and bytes."""
+    head = f"{module}\0{int(is_package)}\0".encode()
+    return hashlib.sha256(head + source).hexdigest()
 
 
 def _imports_of(path: Path, module: str) -> frozenset[str]:
     is_package = path.name == "__init__.py"
     source = path.read_bytes()
-    key = (module, is_package, source)
+    key = _parse_key(module, is_package, source)
+    _USED.add(key)
     if key not in _PARSED:
         tree = ast.parse(source, filename=str(path))
         _PARSED[key] = frozenset(m for m in _imported(tree, module, is_package)
                                  if m.split(".")[0] == PACKAGE)
     return _PARSED[key]
+
+
+def _read_cache(path: Path) -> dict[str, frozenset[str]]:
+    """The entries of a parse cache file; none for a missing, unreadable or malformed one
+    (a cache: it is rebuilt, never trusted beyond its form)."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    entries = doc.get("imports") if isinstance(doc, dict) else None
+    if not isinstance(entries, dict):
+        return {}
+    return {k: frozenset(v) for k, v in entries.items()
+            if isinstance(k, str) and len(k) == 64 and isinstance(v, list)
+            and all(isinstance(m, str) and m.split(".")[0] == PACKAGE for m in v)}
+
+
+def _write_cache(path: Path, entries: dict[str, frozenset[str]]) -> None:
+    """``entries`` to ``path`` atomically (temp file, rename); a failure leaves no file."""
+    doc = {"imports": {k: sorted(v) for k, v in sorted(entries.items())}}
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+        with os.fdopen(fd, "w") as out:
+            json.dump(doc, out)
+        os.replace(tmp, path)
+    except OSError:  # a read-only checkout: no cache, the same hashes
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+@contextmanager
+def parse_cache(path: str | Path) -> Iterator[None]:
+    """Within the block, files whose imports ``path`` (JSON) holds are not parsed again; at its
+    end ``path`` keeps the entries the block used (a stale file's entry drops out).
+
+    Keyed by content, so an edited file is parsed again: every :func:`modules_of` and
+    :func:`script_hash` is what it would be without the cache.
+    """
+    path = Path(path)
+    cached = _read_cache(path)
+    for key, imports in cached.items():
+        _PARSED.setdefault(key, imports)
+    _USED.clear()
+    try:
+        yield
+    finally:
+        used = {k: _PARSED[k] for k in _USED if k in _PARSED}
+        if used != cached:
+            _write_cache(path, used)
 
 
 def _parents(module: str) -> list[str]:
@@ -126,10 +195,7 @@ def modules_of(script_path: str | Path, root: Path = _ROOT) -> list[str]:
         Sorted dotted module names, packages' ``__init__`` included (``ccmpc``,
         ``ccmpc.control``, ``ccmpc.control.mpc``, ...).
     """
-    path = Path(script_path)
-    tree = ast.parse(path.read_bytes(), filename=str(path))
-    start = tuple(sorted(m for m in _imported(tree, "__main__", False)
-                         if m.split(".")[0] == PACKAGE))
+    start = tuple(sorted(_imports_of(Path(script_path), "__main__")))
     return list(_closure(start, Path(root)))
 
 

@@ -548,7 +548,7 @@ def metric_pairs(cfg: Mapping) -> list[tuple[float, float]]:
     return sorted(pairs)
 
 
-def case_config(cfg: Mapping, run_id: str) -> dict:
+def case_config(cfg: Mapping, run: str | RunSpec) -> dict:
     """The config slice a closed-loop run depends on (its Snakemake ``params``): changing
     another part of the config (e.g. the sweep lists) does not invalidate it.
 
@@ -556,10 +556,11 @@ def case_config(cfg: Mapping, run_id: str) -> dict:
     named scenario ``scenarios.<id>`` (:func:`named_scenario`); the other named scenarios are
     not part of the slice. A robustness run's slice has the case's plant discretisation in
     ``plant`` and its disturbance, noise and seed in ``perturbation``. ``run`` is
-    :meth:`RunSpec.as_dict`."""
+    :meth:`RunSpec.as_dict`. ``run`` is the run's id or its :class:`RunSpec` of
+    :func:`runs` ``(cfg)`` (what a workflow holds already)."""
     keys = ("plant", "bounds", "region", "scenario", "audit")
     mpc = {k: v for k, v in cfg["mpc"].items() if k not in ("segments", "beta")}
-    spec = run_spec(cfg, run_id)
+    spec = run if isinstance(run, RunSpec) else run_spec(cfg, run)
     case = {**{k: copy.deepcopy(cfg[k]) for k in keys}, "mpc": mpc, "run": spec.as_dict()}
     if spec.scenario is not None:
         case["scenario"] = named_scenario(cfg, spec.scenario)

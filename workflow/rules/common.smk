@@ -17,9 +17,12 @@ from ccmpc.study import runs as ccmpc_runs
 # The stages that build the process from its code (PROCESS_STAGES) also hash the source files of
 # a process outside ccmpc (plant.module, an entry point's package): editing the user's module
 # reruns its synthesis, verification and simulation jobs; stage 4 follows from their outputs.
+# Each file's imports are parsed once and kept in .snakemake/ccmpc/imports.json, keyed by its
+# bytes: a later start parses only what changed (the hashes are always of the files as they are).
 SCRIPTS_DIR = os.path.join(workflow.basedir, "workflow", "scripts")
-CODE = {name[:-3]: ccmpc_provenance.script_hash(os.path.join(SCRIPTS_DIR, name))
-        for name in sorted(os.listdir(SCRIPTS_DIR)) if name.endswith(".py")}
+with ccmpc_provenance.parse_cache(os.path.join(".snakemake", "ccmpc", "imports.json")):
+    CODE = {name[:-3]: ccmpc_provenance.script_hash(os.path.join(SCRIPTS_DIR, name))
+            for name in sorted(os.listdir(SCRIPTS_DIR)) if name.endswith(".py")}
 PROCESS_STAGES = ("synthesise_metric", "verify_metric", "simulate_closed_loop")
 PROCESS_SOURCES = ccmpc_provenance.process_sources(config)
 CODE.update({name: ccmpc_provenance.with_sources(CODE[name], PROCESS_SOURCES)
@@ -57,7 +60,7 @@ def run_metric_files(wildcards):
 
 def run_case(wildcards):
     """The config slice of the run (its params)."""
-    return ccmpc_runs.case_config(config, wildcards.run)
+    return ccmpc_runs.case_config(config, run_of(wildcards))
 
 
 def scenario_runs(wildcards):

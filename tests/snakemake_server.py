@@ -1,0 +1,212 @@
+"""Snakemake command lines for the tests without paying Snakemake's imports each time.
+
+A test's ``snakemake ...`` (:func:`study_copy.run_snakemake`) is a child process forked from a
+server that has imported Snakemake and the Snakefile's ``ccmpc`` modules once (about 1.5 s of a
+3 s dry run). The child runs Snakemake's own entry point, ``snakemake.cli.main(args)``, in the
+given directory with the given environment, stdin from ``/dev/null``, stdout and stderr in
+files, in a process group of its own (a timeout kills it and the jobs it started); it ends as
+the interpreter would (atexit handlers, logging flushed) with Snakemake's exit status. That is
+the ``snakemake`` console script's path, exactly; the jobs it starts are ordinary processes.
+
+What a fork shares with the server is only what the server imported before forking: so
+:func:`run` uses a server only when that cannot differ from a fresh start, and the caller runs
+a real ``snakemake`` process otherwise: the environment must not change where Python finds
+modules (``PYTHONPATH``, ``PYTHONHOME``, ...), and no ``ccmpc`` module the server imported may
+have changed on disk since (a test that edits the package). The server's ``sys.path`` is the
+console script's (its directory first, not ``tests/``).
+
+Protocol: one JSON line per request on stdin ``{"cwd", "args", "env", "timeout"}``, one JSON line
+per reply on stdout ``{"returncode", "stdout", "stderr", "timed_out"}``.
+"""
+
+from __future__ import annotations
+
+import atexit
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
+PYTHON_ENV = ("PYTHONPATH", "PYTHONHOME", "PYTHONSAFEPATH", "PYTHONNOUSERSITE", "PYTHONUSERBASE",
+              "PYTHONSTARTUP", "PYTHONEXECUTABLE", "VIRTUAL_ENV")
+"""Variables that change which modules a fresh interpreter would import."""
+
+
+def warm_provenance() -> None:
+    """Each stage script's imports parsed once here (``ccmpc.study.provenance`` keys them by
+    content, so a child parses again only a file changed since)."""
+    from ccmpc.study import provenance
+
+    for script in sorted((Path(__file__).resolve().parent.parent / "workflow/scripts")
+                         .glob("*.py")):
+        provenance.modules_of(script)
+
+
+def _sources() -> dict[str, str]:
+    """SHA-256 of every imported ``ccmpc`` module's file, by path."""
+    out = {}
+    for module in list(sys.modules.values()):
+        name, path = getattr(module, "__name__", ""), getattr(module, "__file__", None)
+        if name.split(".")[0] == "ccmpc" and path and path.endswith(".py"):
+            try:
+                out[path] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+            except OSError:
+                out[path] = ""
+    return out
+
+
+def _child(req: dict, out: str, err: str) -> None:  # pragma: no cover - runs in the child
+    os.setpgid(0, 0)
+    os.chdir(req["cwd"])
+    os.environ.clear()
+    os.environ.update(req["env"])
+    null = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(null, 0)
+    for fd_target, name in ((1, out), (2, err)):
+        fd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        os.dup2(fd, fd_target)
+        os.close(fd)
+    sys.stdin = open(0, closefd=False)  # noqa: SIM115
+    sys.stdout = os.fdopen(1, "w", closefd=False)
+    sys.stderr = os.fdopen(2, "w", closefd=False)
+    sys.argv = [SNAKEMAKE, *req["args"]]
+    import snakemake.workflow
+    from snakemake.cli import main
+
+    # the one value Snakemake takes from the directory it was imported in (a class attribute)
+    snakemake.workflow.Workflow._rundir = str(Path.cwd().absolute())
+
+    code = 0
+    try:
+        main(req["args"])
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except BaseException:  # not handled by Snakemake: shown as Python would show it
+        import traceback
+
+        traceback.print_exc()
+        code = 1
+    try:  # the interpreter's own exit: atexit handlers, then logging
+        atexit._run_exitfuncs()
+        import logging
+
+        logging.shutdown()
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+
+
+def _serve() -> None:
+    sys.path[0] = str(Path(SNAKEMAKE).parent)  # as the console script has it, not tests/
+    # what a snakemake command line imports, once (the children inherit it)
+    import smart_open  # noqa: F401  (imported when Snakemake opens the Snakefile)
+    import snakemake.api  # noqa: F401
+    import snakemake.cli
+    import snakemake.dag  # noqa: F401
+    import snakemake.report  # noqa: F401
+    import snakemake.workflow  # noqa: F401
+
+    import ccmpc.report.specs  # noqa: F401  (the Snakefile's imports)
+    import ccmpc.study.config  # noqa: F401
+    import ccmpc.study.overlay  # noqa: F401
+    import ccmpc.study.provenance  # noqa: F401
+    import ccmpc.study.runs  # noqa: F401
+
+    snakemake.cli.get_argument_parser()  # loads the plugin registries
+    warm_provenance()
+    sources = _sources()
+    reply = sys.stdout
+    sys.stdout = sys.stderr  # nothing but replies on the pipe
+    scratch = tempfile.mkdtemp(prefix="snakemake-server-")
+    for line in sys.stdin:
+        req = json.loads(line)
+        if _sources() != sources:
+            reply.write(json.dumps({"stale": True}) + "\n")
+            reply.flush()
+            continue
+        out, err = os.path.join(scratch, "out"), os.path.join(scratch, "err")
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:
+            _child(req, out, err)
+        deadline = time.monotonic() + req["timeout"]
+        timed_out = False
+        while True:
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                break
+            if time.monotonic() > deadline:
+                timed_out = True
+                os.killpg(pid, signal.SIGKILL)
+                _, status = os.waitpid(pid, 0)
+                break
+            time.sleep(0.01)
+        with open(out, errors="replace") as fo, open(err, errors="replace") as fe:
+            doc = {"returncode": os.waitstatus_to_exitcode(status), "stdout": fo.read(),
+                   "stderr": fe.read(), "timed_out": timed_out}
+        reply.write(json.dumps(doc) + "\n")
+        reply.flush()
+
+
+class Server:
+    """A running server (one per test process, started on first use, see :func:`run`)."""
+
+    def __init__(self, env: dict[str, str] | None = None) -> None:
+        self.env = dict(os.environ if env is None else env)
+        self.proc = subprocess.Popen([sys.executable, __file__], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True, bufsize=1, env=self.env)
+        self.lock = threading.Lock()
+        atexit.register(self.close)
+
+    def request(self, cwd: Path, args: list[str], env: dict[str, str],
+                timeout: float) -> dict | None:
+        """The reply to one command line; ``None`` if an imported ``ccmpc`` file changed."""
+        with self.lock:
+            self.proc.stdin.write(json.dumps({"cwd": str(cwd), "args": args, "env": env,
+                                              "timeout": timeout}) + "\n")
+            self.proc.stdin.flush()
+            line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError("the Snakemake server ended")
+        doc = json.loads(line)
+        return None if doc.get("stale") else doc
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=30)
+
+
+_SERVER: Server | None = None
+
+
+def run(cwd: Path, args: list[str], env: dict | None, timeout: float
+        ) -> subprocess.CompletedProcess | None:
+    """``snakemake *args`` in ``cwd`` forked from the server, as a ``CompletedProcess``
+    (``subprocess.TimeoutExpired`` after ``timeout`` s); ``None`` when a fork could differ from
+    a fresh process (see the module's docstring): the caller then starts ``snakemake`` itself."""
+    global _SERVER
+    env = dict(os.environ if env is None else env)
+    if _SERVER is None or _SERVER.proc.poll() is not None:
+        _SERVER = Server()
+    if any(env.get(k) != _SERVER.env.get(k) for k in PYTHON_ENV):
+        return None
+    doc = _SERVER.request(Path(cwd).resolve(), list(args), env, timeout)
+    if doc is None:
+        return None
+    cmd = [SNAKEMAKE, *args]
+    if doc["timed_out"]:
+        raise subprocess.TimeoutExpired(cmd, timeout, doc["stdout"], doc["stderr"])
+    return subprocess.CompletedProcess(cmd, doc["returncode"], doc["stdout"], doc["stderr"])
+
+
+if __name__ == "__main__":
+    _serve()
