@@ -37,8 +37,8 @@ from scipy.optimize import least_squares
 from ccmpc import processes
 from ccmpc.geodesic import MultiStartDistance, assemble_path, cgl_nodes, energy
 from ccmpc.processes import make_process
-from ccmpc.simulation import MPCPolicy, Scenario, simulate
 from ccmpc.simulation.case import CaseSettings
+from ccmpc.simulation.loop import MPCPolicy, Scenario, simulate
 from ccmpc.study import config as cc
 from ccmpc.study import runs as cr
 from ccmpc.synthesis import metric as cm

@@ -22,8 +22,8 @@ import numpy as np
 import ccmpc.control.kkt as kkt
 import ccmpc.geodesic as geo
 from ccmpc import codegen, processes
-from ccmpc.simulation import Scenario
 from ccmpc.simulation.case import CaseSettings, build_policy
+from ccmpc.simulation.loop import Scenario
 from ccmpc.study import config as cc
 from ccmpc.study import runs as cr
 from ccmpc.synthesis import dccm as cm

@@ -22,10 +22,9 @@ import numpy as np
 
 from ccmpc.control.contraction import ContractionController
 from ccmpc.geodesic import DEFAULT_DEGREE, BoxGeodesicSolver
-from ccmpc.simulation import simulate
 from ccmpc.simulation.audit import summarise
 from ccmpc.simulation.case import CaseSettings
-from ccmpc.simulation.loop import Action
+from ccmpc.simulation.loop import Action, simulate
 
 PIECES = 8
 """Straight pieces of each geodesic path."""

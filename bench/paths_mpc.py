@@ -606,7 +606,7 @@ def paths_policy(spec: dict, case: Any, metrics: list[Any], cls: type = Contract
     former core ``cls`` under the case's ``mpc:`` options
     (:class:`ccmpc.simulation.case.CaseSettings`), the contraction fallback."""
     from ccmpc.control.contraction import ContractionController
-    from ccmpc.simulation import MPCPolicy
+    from ccmpc.simulation.loop import MPCPolicy
 
     fallback = ContractionController(metrics[0], case.plant.equilibrium_input, case.u_bounds,
                                      n=case.plant.n, box=case.region)

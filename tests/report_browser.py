@@ -411,7 +411,7 @@ def _summary(run_id: str, spec: dict, case: dict, traj: pd.DataFrame) -> dict:
     st = applied["solve_time_s"].to_numpy()
     err = np.abs(applied[["x1", "x2"]].to_numpy() - applied[["ref_x1", "ref_x2"]].to_numpy())
     dt = float(case["plant"]["dt"])
-    no_nlp = spec["controller"] == "contraction_controller"  # like ccmpc.simulation.summarise
+    no_nlp = spec["controller"] == "contraction_controller"  # like ccmpc.simulation.audit.summarise
     return {"run_id": run_id, "controller": spec["controller"], "status": "completed",
             "config": case, "steps": len(applied),
             "solve_time_s": {"mean": float(st.mean()), "median": float(np.median(st)),

@@ -242,7 +242,7 @@ class _Euclid:
 def test_audit_counts_unsaturated_steps_of_an_unconstrained_controller():
     import pandas as pd
 
-    from ccmpc.simulation import audit
+    from ccmpc.simulation.audit import audit
 
     # x2 = 0 throughout; distance to the target (0, 0) is |x1|; the input is 0..10
     x1 = [1.0, 0.8, 0.7, 0.6, 0.3, 0.2, 0.1]

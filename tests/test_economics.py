@@ -19,13 +19,13 @@ from ccmpc.control.economics import CostSettings, PriceProfile, stage_weights
 from ccmpc.control.mpc import ImplicitContractionMPC
 from ccmpc.control.result import Segment
 from ccmpc.report import specs, tables
-from ccmpc.simulation import (
+from ccmpc.simulation.audit import summarise
+from ccmpc.simulation.loop import (
     ContractionPolicy,
     Disturbance,
     MeasurementNoise,
     Scenario,
     simulate,
-    summarise,
 )
 from ccmpc.study import config as cc
 from ccmpc.study import runs as cr

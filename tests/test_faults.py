@@ -3,7 +3,7 @@
 Each fault (an MPC solver failure, an infeasible NLP, a geodesic failure, NaN from the
 prediction model) must be recorded with its status in the trajectory, answered by the
 fallback (the saturated contraction controller), keep the applied input in ``U``, raise
-nothing, and be counted as a failed step by :func:`ccmpc.simulation.summarise`. A first-step
+nothing, and be counted as a failed step by :func:`ccmpc.simulation.audit.summarise`. A first-step
 contraction constraint that no ``u`` in ``U`` meets is not a failure: the MPC relaxes it
 (phase 1) and records the step as ``relaxed``.
 """
@@ -19,11 +19,13 @@ import numpy as np
 import pytest
 
 from ccmpc import processes
-from ccmpc import simulation as sim
 from ccmpc.processes.base import is_casadi
 from ccmpc.processes.coupled_tanks import CoupledTanks
 from ccmpc.report import specs, tables
 from ccmpc.simulation import case
+from ccmpc.simulation.audit import summarise
+from ccmpc.simulation.columns import SUCCESS
+from ccmpc.simulation.loop import Scenario, simulate
 from ccmpc.study import runs as cr
 
 FAULT_STEPS = (3, 6)
@@ -64,7 +66,7 @@ def _run(cfg, policy, t_end=9.0, x0=None):
     if x0 is not None:
         scen["x0"] = list(x0)
     plant = processes.process_from(cfg, "plant")
-    return sim.simulate(plant, policy, sim.Scenario.from_config(scen), float(cfg["plant"]["dt"]),
+    return simulate(plant, policy, Scenario.from_config(scen), float(cfg["plant"]["dt"]),
                         cfg["bounds"]["u"]).trajectory
 
 
@@ -76,12 +78,12 @@ def _check_failures(traj, cfg, steps, status):
     u = applied["u"].to_numpy(float)
     assert np.all(np.isfinite(u)) and np.all((u >= lo) & (u <= hi))
     assert np.all(np.isfinite(traj[["x1", "x2"]].to_numpy(float)))
-    failed = applied.index[~applied["status"].isin(sim.SUCCESS)].tolist()
+    failed = applied.index[~applied["status"].isin(SUCCESS)].tolist()
     assert failed == list(steps), applied[["t", "status", "fallback"]]
     assert (applied.loc[failed, "status"] == status).all(), applied.loc[failed, "status"]
     assert applied.loc[failed, "fallback"].all()
     assert not applied.drop(index=failed)["fallback"].any()
-    summary = sim.summarise(traj, float(cfg["plant"]["dt"]))
+    summary = summarise(traj, float(cfg["plant"]["dt"]))
     assert summary["failed_steps"] == len(steps) == summary["fallback_steps"]
     assert summary["failures"] == ({status: len(steps)} if steps else {})
     assert summary["solved_fraction"] == pytest.approx(1 - len(steps) / len(applied))
@@ -161,7 +163,7 @@ def test_unmeetable_contraction_constraint_is_relaxed_not_failed(paper_config, p
                                _metrics(paper_metrics, spec))
     traj = _run(cfg, policy, t_end=4.0)
     applied = traj.iloc[:-1]
-    assert applied["relaxed"].all() and applied["status"].isin(sim.SUCCESS).all()
+    assert applied["relaxed"].all() and applied["status"].isin(SUCCESS).all()
     assert (applied["status"] == "relaxed").all()  # its own status, not IPOPT's acceptable
     assert not applied["fallback"].any()
     summary = _check_failures(traj, cfg, (), "")
@@ -221,10 +223,10 @@ def test_nan_from_the_prediction_model_falls_back(paper_config, paper_metrics):
     policy = case.build_policy(spec, settings, _metrics(paper_metrics, spec))
     traj = _run(cfg, policy, t_end=9.0)
     applied = traj.iloc[:-1]
-    failed = tuple(applied.index[~applied["status"].isin(sim.SUCCESS)])
+    failed = tuple(applied.index[~applied["status"].isin(SUCCESS)])
     in_band = tuple(applied.index[(applied["x2"] > 1.45) & (applied["x2"] < 1.55)])
     assert in_band and set(in_band) <= set(failed), (in_band, failed)
-    assert applied["status"].isin(sim.SUCCESS).iloc[max(failed) + 1:].any()  # recovers
+    assert applied["status"].isin(SUCCESS).iloc[max(failed) + 1:].any()  # recovers
     _check_failures(traj, cfg, failed, "solver_failed")
 
 
@@ -236,9 +238,9 @@ def test_nan_from_the_plant_stops_with_one_clear_error(paper_config, paper_metri
     policy = case.build_policy(spec, case.CaseSettings.from_config(cfg),
                                _metrics(paper_metrics, spec))
     plant = _NaNTanks(**cfg["plant"]["params"])
-    scen = sim.Scenario.from_config(dict(cfg["scenario"], t_end=9.0))
+    scen = Scenario.from_config(dict(cfg["scenario"], t_end=9.0))
     with pytest.raises(RuntimeError, match=r"plant: non-finite state .* at t = \d"):
-        sim.simulate(plant, policy, scen, 1.0, cfg["bounds"]["u"])
+        simulate(plant, policy, scen, 1.0, cfg["bounds"]["u"])
 
 
 def test_summary_counts_failures_by_status():
@@ -253,7 +255,7 @@ def test_summary_counts_failures_by_status():
     import pandas as pd
 
     traj = pd.concat([traj, pd.DataFrame(rows)], ignore_index=True)
-    summary = sim.summarise(traj, 1.0)
+    summary = summarise(traj, 1.0)
     # the last row is the final state (no input): 5 applied steps, "n/a" never fails
     assert summary["failed_steps"] == 3
     assert summary["failures"] == {"infeasible": 1, "max_iter": 2}

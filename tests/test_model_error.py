@@ -20,7 +20,7 @@ from ccmpc.control.result import Segment
 from ccmpc.control.settings import MarginSettings, MPCSettings
 from ccmpc.geodesic import MultiStartDistance
 from ccmpc.processes.base import Process, Variable
-from ccmpc.simulation import MPCPolicy, Scenario, simulate
+from ccmpc.simulation.loop import MPCPolicy, Scenario, simulate
 from ccmpc.synthesis.model_error import ModelErrorBound, model_error_bound
 from ccmpc.verify.model_error import recheck
 

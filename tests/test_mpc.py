@@ -119,7 +119,7 @@ def test_plan_constraints_option(setup, paper_metrics):
 def test_plan_check_only_for_constrained_mpcs(setup, paper_metrics):
     """The economic MPC without contraction constraints has no plan to check: its steps are
     not counted as checked (NaN), while a constrained MPC's clean step is."""
-    from ccmpc.simulation import MPCPolicy
+    from ccmpc.simulation.loop import MPCPolicy
 
     plant, mpc, _ = setup
     segs = [Segment(1.0, 1, BETA, paper_metrics[(1.0, BETA)])]

@@ -13,7 +13,8 @@ i.e. the paper's ``ell(x, u, tau_i)`` of (multi_cost) weighted by what the step'
 ``tau_Delta`` step at ``p = 1`` is the paper's ``l`` itself. Summed over the horizon this is the
 predicted bill ``int p ||u||^2 dt / tau_Delta`` of the plan (``l = ||u||^2``); the closed loop is
 charged the same, ``energy_cost = sum_k pbar_k ||u_k||^2 tau_Delta``
-(:func:`ccmpc.simulation.summarise`). Without a price every weight is 1: (multi_cost) unchanged.
+(:func:`ccmpc.simulation.audit.summarise`). Without a price every weight is 1: (multi_cost)
+unchanged.
 """
 
 from __future__ import annotations

@@ -11,7 +11,6 @@ import copy
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from ccmpc.processes import make_process
 from ccmpc.report.units import (
     brackets,
     economic_cost_text,
@@ -411,6 +410,8 @@ def study_context(cfg: Mapping) -> dict:
     (:func:`wording`), ``scenarios`` the named scenarios and ``scenario_runs`` their runs
     (``{run_id, scenario, base}``, :func:`ccmpc.study.runs.scenario_runs`).
     """
+    from ccmpc.processes import make_process  # here only: a figure job loads no process
+
     plant = cfg["plant"]
     process = make_process(plant["model"], plant.get("params"),
                            plant.get("discretisation", "euler")).describe()

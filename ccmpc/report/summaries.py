@@ -95,9 +95,9 @@ def solved_fraction(summary: Mapping) -> float:
 
 
 def failed_steps(summary: Mapping) -> int | None:
-    """The summary's ``failed_steps`` (steps whose NLP failed, :func:`ccmpc.simulation.summarise`),
-    or the same count from its ``status_counts`` for a summary written before that key; None
-    for a run without a summary."""
+    """The summary's ``failed_steps`` (steps whose NLP failed,
+    :func:`ccmpc.simulation.audit.summarise`), or the same count from its ``status_counts``
+    for a summary written before that key; None for a run without a summary."""
     if "failed_steps" in summary:
         return int(summary["failed_steps"])
     counts = summary.get("status_counts")
@@ -323,7 +323,7 @@ def iae_per_state(summary: Mapping, proc: Mapping) -> dict[str, float]:
 
 def priced_cost(s: Mapping) -> float:
     """The ``energy_cost`` column: the closed loop's economic cost ``sum_k pbar_k l(x_k, u_k)
-    tau_Delta`` at the scenario's price (:func:`ccmpc.simulation.summarise`'s
+    tau_Delta`` at the scenario's price (:func:`ccmpc.simulation.audit.summarise`'s
     ``economic_cost``; for the paper's ``l = ||u||^2`` the priced input energy
     ``sum pbar_k |u_k|^2 tau_Delta``)."""
     return as_number(s.get("economic_cost", s.get("energy_cost", s.get("control_energy"))))

@@ -60,7 +60,6 @@ from ccmpc.report.units import (
     segments_label,
     time_unit,
 )
-from ccmpc.simulation import disturbance_text
 from ccmpc.status import ArtifactStatus
 from ccmpc.study import runs as cr
 
@@ -482,6 +481,8 @@ def robustness_table(ctx: Mapping, summaries: Mapping[str, Mapping]) -> pd.DataF
         audit = s.get("audit") or {}
         nominal = summaries.get(entry["base"]) or {}
         dist = case.get("disturbance")
+        from ccmpc.simulation.loop import disturbance_text  # the loop's own wording
+
         rows.append({
             "run": rid,
             "plant": case.get("plant", "exact"),
