@@ -517,3 +517,36 @@ def test_box_solver_stops_at_rounding_level_on_a_stiff_metric():
         best = multistart_solve(solver, x, x_star)
         assert best.distance == pytest.approx(fine.distance(x, x_star), rel=1e-5)
     assert max(iters) <= 20 and np.mean(iters) <= 6
+
+
+@pytest.mark.parametrize("boxed", [False, True])
+def test_the_compiled_newton_run_calls_its_iteration_with_the_inlined_results(boxed):
+    """The batched Newton run calls the Newton iteration twice as a function (the generated C
+    holds it once); inlined into one SX expression (as the run was built before) it gives the
+    same outputs, bit for bit, on random warm starts, fixed nodes and endpoints."""
+    from ccmpc.geodesic import implicit as im
+    from ccmpc.geodesic.discretisation import cgl_nodes
+
+    n, D, tol = 2, 6, 1e-10
+    box = np.array([[-2.0, 3.0], [-1.0, 2.5]]) if boxed else None
+    it, _ = im._newton_iteration(metric_shear, n, D)
+    run = im._newton_run(it, n, D, box, tol)
+    N = (D - 1) * n
+    X = [ca.SX.sym(f"a{i}", k) for i, k in enumerate((n, N, n, N, n, n))]
+    start = im._run_start(n, D, box).call(X)
+    first = it.call([X[0], start[0], X[2], X[3]])
+    z1 = start[0] + first[2]
+    out = it.call([X[0], z1, X[2], X[3]])
+    test = im._run_test(N, boxed, tol).call(
+        [z1, first[0], first[3], out[0], out[1], out[3], X[3], *start[1:]])
+    inlined = ca.Function("inlined", X, [z1, out[0], out[1], *test[:2], out[4], out[5],
+                                         test[2]])
+    rng = np.random.default_rng(3)
+    s = np.repeat(cgl_nodes(D)[1:-1], n)
+    for _ in range(50):
+        x, y = rng.uniform(-1.5, 2.0, n), rng.uniform(-0.5, 2.0, n)
+        z = np.tile(x, D - 1) * (1 - s) + np.tile(y, D - 1) * s + rng.normal(0, 0.3, N)
+        args = [x, z, y, (rng.uniform(size=N) < 0.2).astype(float),
+                x + rng.normal(0, 0.1, n), y + rng.normal(0, 0.1, n)]
+        for a, b in zip(run.call(args), inlined.call(args), strict=True):
+            assert np.array_equal(np.array(a), np.array(b), equal_nan=True)

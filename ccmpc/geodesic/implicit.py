@@ -576,8 +576,29 @@ def _newton_iteration(M: MetricFn, n: int, D: int) -> tuple:
 
 
 def _newton_run(it: Any, n: int, D: int, box: np.ndarray | None, tol: float) -> Any:
-    """``run`` of :func:`_newton_functions`: the warm path shifted, snapped and clipped, one
-    Newton step of ``it``, and the acceptance test at the new path."""
+    """``run`` of :func:`_newton_functions`: the warm path shifted, snapped and clipped
+    (:func:`_run_start`), one Newton step of ``it``, and the acceptance test at the new path
+    (:func:`_run_test`). ``it`` is called twice, not inlined: the generated C holds the Newton
+    iteration once (half the code to compile), with the same operations and results."""
+    N = (D - 1) * n
+    X = [ca.MX.sym(name, k) for name, k in (("x", n), ("z", N), ("y", n), ("f", N),
+                                            ("x_prev", n), ("y_prev", n))]
+    xm, ym, fm = X[0], X[2], X[3]
+    start = _run_start(n, D, box).call(X)  # [z_0] or [z_0, lo, hi]
+    zi = start[0]
+    first = it(xm, zi, ym, fm)
+    zi = zi + first[2]
+    out = it(xm, zi, ym, fm)
+    least, rise, good = _run_test(N, box is not None, tol).call(
+        [zi, first[0], first[3], out[0], out[1], out[3], fm, *start[1:]])
+    return ca.Function("ccmpc_geodesic_run", X,
+                       [zi, out[0], out[1], least, rise, out[4], out[5], good])
+
+
+def _run_start(n: int, D: int, box: np.ndarray | None) -> Any:
+    """``(x, z, y, fixed, x_prev, y_prev) -> (z_0[, lo, hi])``: the path ``z`` moved from the
+    endpoints ``(x_prev, y_prev)`` to ``(x, y)``, its fixed nodes on their bound and every node
+    in the box widened to the endpoints (``lo``, ``hi``)."""
     N = (D - 1) * n
     xm, zm, ym, fm = ca.SX.sym("x", n), ca.SX.sym("z", N), ca.SX.sym("y", n), ca.SX.sym("f", N)
     xp, yp = ca.SX.sym("x_prev", n), ca.SX.sym("y_prev", n)
@@ -585,29 +606,37 @@ def _newton_run(it: Any, n: int, D: int, box: np.ndarray | None, tol: float) -> 
     rep = np.tile(np.eye(n), (D - 1, 1))  # (N, n): x -> x repeated per node
     zi = zm + ca.mtimes(ca.DM(rep * (1 - s_int)[:, None]), xm - xp) + ca.mtimes(
         ca.DM(rep * s_int[:, None]), ym - yp)
+    out = [zi]
     if box is not None:
         lo = ca.fmin(ca.mtimes(ca.DM(rep), ca.fmin(xm, ym)), ca.DM(np.tile(box[:, 0], D - 1)))
         hi = ca.fmax(ca.mtimes(ca.DM(rep), ca.fmax(xm, ym)), ca.DM(np.tile(box[:, 1], D - 1)))
         near_lo = ca.fabs(zi - lo) < ca.fabs(zi - hi)
         zi = fm * (near_lo * lo + (1 - near_lo) * hi) + (1 - fm) * zi
-        zi = ca.fmin(ca.fmax(zi, lo), hi)
-    first = it(xm, zi, ym, fm)
-    zi = zi + first[2]
-    out = it(xm, zi, ym, fm)
-    least = ca.fmin(first[3], out[3])
-    rise = out[0] - first[0]
-    Ek, gk = out[0], out[1]
+        out = [ca.fmin(ca.fmax(zi, lo), hi), lo, hi]
+    return ca.Function("ccmpc_geodesic_start", [xm, zm, ym, fm, xp, yp], out)
+
+
+def _run_test(N: int, boxed: bool, tol: float) -> Any:
+    """``(z_1, E_0, pivot_0, E_1, grad E_1, pivot_1, fixed[, lo, hi]) -> (least pivot, energy
+    rise, good)``: the acceptance test of :class:`SquaredDistance` at the new path ``z_1``
+    (projected gradient within ``tol``, positive pivots, no energy rise; with a box: inside it,
+    fixed nodes' gradients pointing outwards, no free node that should be fixed)."""
+    z1, gk, fm = ca.SX.sym("z1", N), ca.SX.sym("g1", N), ca.SX.sym("f", N)
+    E0, p0, Ek, p1 = (ca.SX.sym(name) for name in ("E0", "p0", "E1", "p1"))
+    least = ca.fmin(p0, p1)
+    rise = Ek - E0
     free = 1 - fm
     pg = ca.mmax(ca.fabs(gk * free))
     good = (pg <= tol * ca.fmax(1, ca.sqrt(ca.fmax(Ek, 0)))) * (least > 0) * (
         rise <= 1e-12 * ca.fabs(Ek) + 1e-300)
-    if box is not None:
+    args = [z1, E0, p0, Ek, gk, p1, fm]
+    if boxed:
+        lo, hi = ca.SX.sym("lo", N), ca.SX.sym("hi", N)
         eps_lo, eps_hi = 1e-12 * ca.fabs(lo), 1e-12 * ca.fabs(hi)
-        at_lo, at_hi = zi <= lo + eps_lo, zi >= hi - eps_hi
-        inside = ca.mmin((zi >= lo - eps_lo) * (zi <= hi + eps_hi))
+        at_lo, at_hi = z1 <= lo + eps_lo, z1 >= hi - eps_hi
+        inside = ca.mmin((z1 >= lo - eps_lo) * (z1 <= hi + eps_hi))
         out_ok = ca.mmin(free + fm * (at_lo * (gk >= 0) + at_hi * (gk <= 0) > 0))
         free_ok = ca.mmin(fm + free * (1 - (at_lo * (gk > 0) + at_hi * (gk < 0) > 0)))
         good = good * inside * out_ok * free_ok
-    run = ca.Function("ccmpc_geodesic_run", [xm, zm, ym, fm, xp, yp],
-                      [zi, Ek, gk, least, rise, out[4], out[5], good])
-    return run
+        args += [lo, hi]
+    return ca.Function("ccmpc_geodesic_test", args, [least, rise, good])
