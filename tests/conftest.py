@@ -59,8 +59,9 @@ def pytest_runtest_makereport(item, call):
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     """With ``CCMPC_TEST_CPU=<file>``, one JSON line per test: its wall time and the CPU time of
-    this process and its waited-for children (Snakemake runs, their jobs; SLURM jobs run under
-    slurmd and are not counted), set-up and tear-down included: what the suite spends where."""
+    this process and its waited-for children (Snakemake runs, forked or not, their jobs; SLURM
+    jobs run under slurmd and are not counted), set-up and tear-down included: what the suite
+    spends where."""
     log = os.environ.get("CCMPC_TEST_CPU")
     if not log:
         return (yield)
@@ -68,8 +69,10 @@ def pytest_runtest_protocol(item, nextitem):
     import resource
     import time
 
-    def cpu() -> float:
-        return sum(r.ru_utime + r.ru_stime for r in (
+    def cpu() -> float:  # the forked Snakemake runs (tests/snakemake_server.py) included
+        import snakemake_server
+
+        return snakemake_server.cpu_seconds + sum(r.ru_utime + r.ru_stime for r in (
             resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)))
 
     t0, c0 = time.monotonic(), cpu()

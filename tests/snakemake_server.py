@@ -16,7 +16,7 @@ have changed on disk since (a test that edits the package). The server's ``sys.p
 console script's (its directory first, not ``tests/``).
 
 Protocol: one JSON line per request on stdin ``{"cwd", "args", "env", "timeout"}``, one JSON line
-per reply on stdout ``{"returncode", "stdout", "stderr", "timed_out"}``.
+per reply on stdout ``{"returncode", "stdout", "stderr", "timed_out", "cpu"}``.
 """
 
 from __future__ import annotations
@@ -140,18 +140,19 @@ def _serve() -> None:
         deadline = time.monotonic() + req["timeout"]
         timed_out = False
         while True:
-            done, status = os.waitpid(pid, os.WNOHANG)
+            done, status, usage = os.wait4(pid, os.WNOHANG)
             if done:
                 break
             if time.monotonic() > deadline:
                 timed_out = True
                 os.killpg(pid, signal.SIGKILL)
-                _, status = os.waitpid(pid, 0)
+                _, status, usage = os.wait4(pid, 0)
                 break
             time.sleep(0.01)
         with open(out, errors="replace") as fo, open(err, errors="replace") as fe:
             doc = {"returncode": os.waitstatus_to_exitcode(status), "stdout": fo.read(),
-                   "stderr": fe.read(), "timed_out": timed_out}
+                   "stderr": fe.read(), "timed_out": timed_out,
+                   "cpu": usage.ru_utime + usage.ru_stime}
         reply.write(json.dumps(doc) + "\n")
         reply.flush()
 
@@ -186,6 +187,10 @@ class Server:
 
 
 _SERVER: Server | None = None
+cpu_seconds = 0.0
+"""CPU seconds of the command lines :func:`run` forked so far (each child with the jobs it
+waited for, as ``os.wait4`` counts them): what a fresh process would add to this process's
+children's time."""
 
 
 def run(cwd: Path, args: list[str], env: dict | None, timeout: float
@@ -202,6 +207,8 @@ def run(cwd: Path, args: list[str], env: dict | None, timeout: float
     doc = _SERVER.request(Path(cwd).resolve(), list(args), env, timeout)
     if doc is None:
         return None
+    global cpu_seconds
+    cpu_seconds += doc["cpu"]
     cmd = [SNAKEMAKE, *args]
     if doc["timed_out"]:
         raise subprocess.TimeoutExpired(cmd, timeout, doc["stdout"], doc["stderr"])
