@@ -158,6 +158,18 @@ def test_second_run_does_nothing(study):
     assert "Nothing to be done" in proc.stdout + proc.stderr
 
 
+def test_the_jobs_ran_in_children_of_the_job_server(study):
+    """The study's run started a job server (ccmpc.jobserver) that served its jobs: none
+    was refused (each job's environment the server's), and only jobs started before it was
+    ready ran as fresh processes (tests/test_jobserver.py: a served job is the fresh process it
+    replaces)."""
+    log = (study / ".snakemake/ccmpc/jobserver.log").read_text().splitlines()
+    jobs = len(list((study / "benchmarks").rglob("*.tsv")))  # every job has a benchmark
+    served = [line for line in log if ".py in " in line]
+    assert "ready" in log[0] and not [line for line in log if line.startswith("refused")], log
+    assert jobs // 2 <= len(served) <= jobs, (len(served), jobs)
+
+
 def test_report_is_built(study):
     """``snakemake --report`` ran after the study (tests/conftest.py's ``quick_study``); its
     rendering in a browser is tests/test_report_browser.py's ``test_report_from_env``."""

@@ -2,8 +2,8 @@
 modules.
 
 Layers, top to bottom (``ccmpc/<package>``): report > study > simulation > verify > control >
-geodesic > synthesis > processes > the utilities ``io``, ``codegen``, ``polynomial``,
-``interval`` and ``status``.
+geodesic > synthesis > processes > the utilities ``io``, ``codegen``, ``jobserver``,
+``polynomial``, ``interval`` and ``status``.
 ``verify`` sits above ``control``: it checks the contraction controller's law (ctl int taus)
 on sampled pairs.
 Checked statically (``ast``), lazy imports inside functions included.
@@ -18,7 +18,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "ccmpc"
-UTILITIES = ("io", "codegen", "polynomial", "interval", "status")
+UTILITIES = ("io", "codegen", "jobserver", "polynomial", "interval", "status")
 LAYERS = [*UTILITIES, "processes", "synthesis", "geodesic", "control", "verify", "simulation",
           "study", "report"]
 RANK = {name: (0 if name in UTILITIES else LAYERS.index(name)) for name in LAYERS}

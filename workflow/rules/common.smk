@@ -7,6 +7,7 @@
 import os
 
 from ccmpc.report import specs as ccmpc_specs
+from ccmpc import jobserver as ccmpc_jobserver
 from ccmpc.study import provenance as ccmpc_provenance
 from ccmpc.study import runs as ccmpc_runs
 
@@ -27,6 +28,16 @@ PROCESS_STAGES = ("synthesise_metric", "verify_metric", "simulate_closed_loop")
 PROCESS_SOURCES = ccmpc_provenance.process_sources(config)
 CODE.update({name: ccmpc_provenance.with_sources(CODE[name], PROCESS_SOURCES)
              for name in PROCESS_STAGES if name in CODE})  # a workflow of stage 4 alone too
+
+# Each job script's first statement hands the job to a server that imported what the scripts
+# import once per run (ccmpc.jobserver): the job is a child forked from it instead of a
+# fresh interpreter, about a second less per job; without the server (another node, a changed
+# module, CCMPC_JOBSERVER=off) the job runs as a fresh process.
+onstart:
+    if workflow.is_main_process:
+        ccmpc_jobserver.start([os.path.join(SCRIPTS_DIR, f"{name}.py") for name in CODE],
+                              os.path.join(".snakemake", "ccmpc", "jobserver.log"))
+
 
 RUNS = {spec.id: spec for spec in ccmpc_runs.runs(config)}
 RUN_IDS = list(RUNS)

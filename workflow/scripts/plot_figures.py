@@ -9,13 +9,17 @@ atomically, with the config slice in the figure metadata. Names, labels and unit
 process description in the context (``context["process"]``).
 """
 
-import logging
-import sys
+from ccmpc import jobserver
 
-from ccmpc import io
-from ccmpc.report import canvas, specs, summaries, tables, units
-from ccmpc.report import figures as plots
-from ccmpc.status import ArtifactStatus
+jobserver.delegate()  # run in a child of the run's job server, when there is one
+
+import logging  # noqa: E402
+import sys  # noqa: E402
+
+from ccmpc import io  # noqa: E402
+from ccmpc.report import canvas, specs, summaries, tables, units  # noqa: E402
+from ccmpc.report import figures as plots  # noqa: E402
+from ccmpc.status import ArtifactStatus  # noqa: E402
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 io.remove_parts(smk.output)  # a killed run's temporary files of these outputs

@@ -6,20 +6,24 @@ model-error bound stops the job with one line naming it (:func:`ccmpc.io.one_lin
 before any output is written.
 """
 
-import json
-import logging
-import sys
-import time
-from pathlib import Path
+from ccmpc import jobserver
 
-import numpy as np
+jobserver.delegate()  # run in a child of the run's job server, when there is one
 
-from ccmpc import io, processes
-from ccmpc.report import recording as record
-from ccmpc.simulation import case as simulation
-from ccmpc.status import ArtifactStatus
-from ccmpc.synthesis import metric
-from ccmpc.synthesis.model_error import bound_of
+import json  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from ccmpc import io, processes  # noqa: E402
+from ccmpc.report import recording as record  # noqa: E402
+from ccmpc.simulation import case as simulation  # noqa: E402
+from ccmpc.status import ArtifactStatus  # noqa: E402
+from ccmpc.synthesis import metric  # noqa: E402
+from ccmpc.synthesis.model_error import bound_of  # noqa: E402
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 io.remove_parts(smk.output)  # a killed run's temporary files of these outputs

@@ -8,16 +8,20 @@ syntheses are artifacts with that status (the job succeeds); an invalid config (
 plant model, which the SOS route cannot use) fails the job with a one-line error in the log.
 """
 
-import logging
-import sys
-import time
+from ccmpc import jobserver
 
-from ccmpc import io
-from ccmpc.processes import make_process
-from ccmpc.status import ArtifactStatus
-from ccmpc.synthesis import dccm as metrics
-from ccmpc.synthesis import metric as metric_io
-from ccmpc.synthesis.model_error import model_error_bound
+jobserver.delegate()  # run in a child of the run's job server, when there is one
+
+import logging  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+from ccmpc import io  # noqa: E402
+from ccmpc.processes import make_process  # noqa: E402
+from ccmpc.status import ArtifactStatus  # noqa: E402
+from ccmpc.synthesis import dccm as metrics  # noqa: E402
+from ccmpc.synthesis import metric as metric_io  # noqa: E402
+from ccmpc.synthesis.model_error import model_error_bound  # noqa: E402
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 io.remove_parts(smk.output)  # a killed run's temporary files of these outputs

@@ -6,12 +6,16 @@ the field (:func:`ccmpc.io.one_line_errors`) before any table is written.
 Column descriptions, headers and units come from the process in the context (``ctx["process"]``).
 """
 
-import logging
-import sys
+from ccmpc import jobserver
 
-from ccmpc import io
-from ccmpc.report import html, tables
-from ccmpc.status import ArtifactStatus
+jobserver.delegate()  # run in a child of the run's job server, when there is one
+
+import logging  # noqa: E402
+import sys  # noqa: E402
+
+from ccmpc import io  # noqa: E402
+from ccmpc.report import html, tables  # noqa: E402
+from ccmpc.status import ArtifactStatus  # noqa: E402
 
 smk = snakemake  # noqa: F821 - injected by Snakemake
 io.remove_parts(smk.output)  # a killed run's temporary files of these outputs

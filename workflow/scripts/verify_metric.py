@@ -8,7 +8,11 @@ synthesis status, the CSV has only its header, the PNG says so in text; the job 
 A malformed artifact or config fails with one line naming it (:func:`ccmpc.io.one_line_errors`).
 """
 
-import os
+from ccmpc import jobserver
+
+jobserver.delegate()  # run in a child of the run's job server, when there is one
+
+import os  # noqa: E402
 
 # One job, one core (threads: 1): the linear algebra is on tiny matrices, where a threaded BLAS
 # only adds overhead (3-5x slower eigh on a loaded machine). Snakemake's own setting wins.
