@@ -156,7 +156,8 @@ def delegate() -> None:
                    "env": dict(os.environ), "argv": sys.argv, "path": sys.path,
                    "umask": umask, "executable": sys.executable, "version": sys.version,
                    "ccmpc": ccmpc.__file__,
-                   "sigint_ignored": signal.getsignal(signal.SIGINT) is signal.SIG_IGN}
+                   "ignored": [int(s) for s in _FORWARDED
+                               if signal.getsignal(s) is signal.SIG_IGN]}
         _send(conn, request, fds=[0, 1, 2])
         reply = _receive(conn)
     except (OSError, ValueError):
@@ -166,8 +167,9 @@ def delegate() -> None:
         conn.close()
         return  # refused: reply["refused"] says why (the server's log too)
     pid = reply["pid"]
-    for sig in _FORWARDED:
-        signal.signal(sig, lambda s, _f: _kill(pid, s))
+    for sig in _FORWARDED:  # an ignored one stays ignored, here and in the child
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, lambda s, _f: _kill(pid, s))
     conn.settimeout(None)
     try:
         done = _receive(conn)
@@ -351,10 +353,11 @@ class _Server:
         global _served
         _served = True
         signal.set_wakeup_fd(-1)
-        for sig in (signal.SIGCHLD, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT):
-            signal.signal(sig, signal.SIG_DFL)
-        signal.signal(signal.SIGINT, signal.SIG_IGN if request["sigint_ignored"]
-                      else signal.default_int_handler)
+        signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+        for sig in _FORWARDED:  # the client's dispositions, as a fresh process inherits them
+            signal.signal(sig, signal.SIG_IGN if int(sig) in request["ignored"]
+                          else signal.default_int_handler if sig == signal.SIGINT
+                          else signal.SIG_DFL)
         _die_with_parent()
         self.sel.close()
         for fd in (self.wake_r, self.wake_w, self.parent_fd):

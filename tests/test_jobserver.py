@@ -130,18 +130,50 @@ def _gone(pid: int, timeout: float = 20) -> bool:
     return False
 
 
+def _dispositions(ignored: tuple):
+    """In the client before it starts: SIGINT to its default (a test worker may ignore it,
+    and so would the client), the given signals ignored (as ``nohup`` does SIGHUP)."""
+    def preexec():
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        for sig in ignored:
+            signal.signal(sig, signal.SIG_IGN)
+    return preexec
+
+
+def _sleeping_client(script: Path, ignored: tuple = ()) -> tuple[subprocess.Popen, int]:
+    client = subprocess.Popen([sys.executable, str(script), "sleep"], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, cwd=script.parent, env=ENV,
+                              preexec_fn=_dispositions(ignored))
+    child = json.loads(client.stdout.readline())["pid"]
+    assert child != client.pid
+    return client, child
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL])
 def test_a_signal_to_the_job_reaches_its_child_and_a_dead_job_takes_its_child(server, sig):
     """Snakemake signals or kills the process it started; the forked child goes with it."""
-    script, _, _ = server
-    client = subprocess.Popen([sys.executable, str(script), "sleep"], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True, cwd=script.parent, env=ENV)
+    client, child = _sleeping_client(server[0])
     try:
-        child = json.loads(client.stdout.readline())["pid"]
-        assert child != client.pid
         client.send_signal(sig)
         assert client.wait(timeout=30) == -sig
         assert _gone(child), f"the job's child {child} outlived its process"
+    finally:
+        client.kill()
+        client.wait()
+
+
+def test_a_signal_the_job_ignores_its_child_ignores(server):
+    """A job started with SIGHUP and SIGINT ignored (``nohup``, a background job of a
+    non-interactive shell) keeps running through them, as a fresh process would."""
+    client, child = _sleeping_client(server[0], ignored=(signal.SIGHUP, signal.SIGINT))
+    try:
+        client.send_signal(signal.SIGHUP)
+        os.kill(child, signal.SIGINT)  # sent to the child itself too (a terminal's Ctrl-C)
+        time.sleep(1.0)
+        assert client.poll() is None and not _gone(child, timeout=0.1)
+        client.send_signal(signal.SIGTERM)
+        assert client.wait(timeout=30) == -signal.SIGTERM
+        assert _gone(child)
     finally:
         client.kill()
         client.wait()
