@@ -80,7 +80,12 @@ def start(scripts: list[str], log: str | os.PathLike) -> bool:
     global _started
     if _started is not None or not enabled():
         return _started is not None
+    import ccmpc
+
     name = f"ccmpc-jobserver-{os.getpid()}-{secrets.token_hex(16)}"
+    # the server imports the ccmpc this process imported (the jobs do too: Snakemake puts the
+    # workflow's directory on their path), not whatever its working directory would give
+    root = Path(ccmpc.__file__).resolve().parent.parent
     read_end, write_end = os.pipe()
     try:
         Path(log).parent.mkdir(parents=True, exist_ok=True)
@@ -88,8 +93,8 @@ def start(scripts: list[str], log: str | os.PathLike) -> bool:
             os.environ[SOCKET_ENV] = name
             proc = subprocess.Popen(
                 [sys.executable, "-m", "ccmpc.jobserver", name, str(read_end),
-                 *map(str, scripts)],
-                stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                 *(str(Path(p).resolve()) for p in scripts)],
+                stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, cwd=root,
                 pass_fds=(read_end,), env=_server_env(os.environ))
     except OSError:
         os.environ.pop(SOCKET_ENV, None)
@@ -297,7 +302,7 @@ class _Server:
         if (request.get("executable"), request.get("version")) != (sys.executable,
                                                                    sys.version):
             return "another interpreter"
-        if request.get("ccmpc") != self.ccmpc:
+        if os.path.realpath(request.get("ccmpc") or "") != os.path.realpath(self.ccmpc):
             return f"another ccmpc ({request.get('ccmpc')})"
         env = request.get("env", {})
         differ = sorted(k for k in set(env) | set(self.env)

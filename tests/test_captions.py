@@ -93,3 +93,12 @@ def test_the_rendered_check_names_a_number_of_no_run(tmp_path):
         "81": "results/tables/baselines.csv", "1183.56": "results/tables/baselines.csv"}
     assert captions.unexplained_numbers(prose, {80.0, 81.0, 1183.56}) == {}
     assert captions.unexplained_numbers({"viewer 0.41.0, 1.2.3": "x"}, set()) == {"1.2.3": "x"}
+
+
+def test_the_control_period_in_seconds_is_a_study_value(tmp_path):
+    """A process timed in minutes (the CSTR): the captions write ``plant.dt`` in minutes and in
+    seconds, both values of the study; a process timed in seconds adds nothing."""
+    cstr = cc.load(ROOT / "config" / "cstr_quick.yaml")
+    assert {cstr["plant"]["dt"], cstr["plant"]["dt"] * 60} <= captions.study_values(cstr, tmp_path)
+    tanks = cc.load(ROOT / "config" / "quick.yaml")
+    assert captions._control_period_seconds(tanks) == {tanks["plant"]["dt"]}

@@ -6,6 +6,8 @@ report (its rendering in a browser: tests/test_report_browser.py).
 
 import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -258,3 +260,18 @@ def test_quadtank_study_end_to_end(quadtank_study):
     for name in ("simulation", "distance", "sweep_heatmaps", "solve_time_scaling"):
         assert (res / f"figures/{name}.png").read_bytes()[:4] == b"\x89PNG"
     assert (res / "sims/main/trajectory.rrd").stat().st_size > 10_000
+
+
+def test_the_quadtank_report_and_every_number_of_its_captions(quadtank_study):
+    """``snakemake --report`` of the quadruple tank's study, then the check ``make study`` runs
+    after it: every number of every caption's prose is a value of the study's config, tables or
+    summaries."""
+    checkout = quadtank_study.parent.parent
+    proc = run_snakemake(checkout, "--cores", "2", "--configfile", "config/quadtank_quick.yaml",
+                         "--report", "reports/report.html")
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert (quadtank_study / "reports/report.html").stat().st_size > 100_000
+    check = subprocess.run([sys.executable, "-m", "ccmpc.report.captions", "--configfile",
+                            "config/quadtank_quick.yaml"], cwd=checkout, capture_output=True,
+                           text=True, timeout=300)
+    assert check.returncode == 0 and "is the study's" in check.stdout, check.stderr

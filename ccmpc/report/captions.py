@@ -71,6 +71,7 @@ def study_values(config: Mapping, study: str | Path) -> set[float]:
     """Every number of a study's validated config (schema defaults included), its
     ``results/tables/*.csv`` and its runs' ``summary.json``."""
     values = _leaves(dict(config), set())
+    values |= _control_period_seconds(config)
     study = Path(study)
     for path in sorted(study.glob(cr.table_file("*"))):
         with path.open(newline="", encoding="utf-8") as handle:
@@ -83,6 +84,16 @@ def study_values(config: Mapping, study: str | Path) -> set[float]:
     for path in sorted(study.glob(cr.sim_file("**"))):  # every run, ids with slashes too
         _leaves(json.loads(path.read_text(encoding="utf-8")), values)
     return values
+
+
+def _control_period_seconds(config: Mapping) -> set[float]:
+    """The control period ``plant.dt`` in seconds when the process's time unit is another
+    (the captions write both: ``0.025 min = 1.5 s``)."""
+    from ccmpc.report import specs, units
+
+    ctx = specs.study_context(dict(config))
+    per = units.seconds_per_time_unit(units.process_of(ctx))
+    return {float(ctx["dt"]) * per} if per is not None else set()
 
 
 def rendered_captions(report: str | Path) -> dict[str, str]:
