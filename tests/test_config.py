@@ -470,3 +470,21 @@ def test_snakemake_dry_run_rejects_an_escaping_workdir_in_one_line(tmp_path):
     assert _dry_run_errors(path) == [
         "config error: workdir: '../elsewhere' leads out of the checkout ('..'; set "
         "allow_external_workdir: true for a directory elsewhere)"]
+
+
+def test_the_fast_yaml_reader_reads_what_safe_load_reads():
+    """``parse_yaml`` (libyaml's loader) against PyYAML's pure-Python ``safe_load`` on every
+    shipped config, the schema and YAML's corner cases; a syntax error is an error of both."""
+    texts = [p.read_text() for p in sorted((ROOT / "config").rglob("*.yaml"))]
+    texts.append(cc.SCHEMA_PATH.read_text())
+    texts += ["a: 1e3\nb: 1.0e+3\nc: .inf\nd: -.nan\ne: ~\nf: yes\ng: 0x1f\nh: 2001-12-14\n",
+              "- [1, 2, {x: 'y'}]\n- !!str 3\n- &a {k: v}\n- *a\n", ""]
+    assert len(texts) > 10
+    for text in texts:
+        fast, slow = cc.parse_yaml(text), yaml.safe_load(text)
+        assert repr(fast) == repr(slow)  # repr: NaN equal to NaN, types and order compared
+    for bad in ("mpc: {beta: [", "a: b: c", "\tx: 1"):
+        with pytest.raises(yaml.YAMLError):
+            cc.parse_yaml(bad)
+        with pytest.raises(yaml.YAMLError):
+            yaml.safe_load(bad)

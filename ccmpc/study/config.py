@@ -36,7 +36,7 @@ from ccmpc.study.errors import ConfigError
 from ccmpc.study.runs import base_run_ids, fmt, is_close, predicted_steps
 
 __all__ = ["SCHEMA_PATH", "ConfigError", "anchor_paths", "copy_tree", "load", "load_schema",
-           "validate", "validate_schema", "workdir_path"]
+           "parse_yaml", "validate", "validate_schema", "workdir_path"]
 
 SCHEMA_PATH = resources.files("ccmpc.study") / "config.schema.yaml"  # package data
 
@@ -50,10 +50,15 @@ def copy_tree(obj: Any) -> Any:
     return obj
 
 
-def load_schema(path: str | Path | None = None) -> dict:
-    """The study's JSON schema (default: the package's; libyaml's loader, ten times faster)."""
-    text = (SCHEMA_PATH if path is None else Path(path)).read_text(encoding="utf-8")
+def parse_yaml(text: str) -> Any:
+    """YAML as ``yaml.safe_load`` reads it, by libyaml's loader where PyYAML has it (the same
+    objects, five to ten times faster)."""
     return yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+
+
+def load_schema(path: str | Path | None = None) -> dict:
+    """The study's JSON schema (default: the package's)."""
+    return parse_yaml((SCHEMA_PATH if path is None else Path(path)).read_text(encoding="utf-8"))
 
 
 def anchor_paths(doc: Any, directory: str | Path) -> Any:
@@ -71,7 +76,7 @@ def load(path: str | Path) -> dict:
     and :func:`validate` it."""
     path = Path(path)
     try:
-        raw = yaml.safe_load(path.read_text())
+        raw = parse_yaml(path.read_text())
     except FileNotFoundError:
         raise ConfigError(str(path), "file not found") from None
     except yaml.YAMLError as exc:

@@ -18,7 +18,7 @@ from typing import Any
 
 import yaml
 
-from ccmpc.study.config import ConfigError, anchor_paths, copy_tree
+from ccmpc.study.config import ConfigError, anchor_paths, copy_tree, parse_yaml
 
 __all__ = ["compose", "is_study", "layer", "merge", "read"]
 
@@ -93,7 +93,7 @@ def read(path: str | Path) -> dict:
     made absolute from its directory."""
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+        doc = parse_yaml(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(str(path), "file not found") from None
     except yaml.YAMLError as exc:
