@@ -39,7 +39,7 @@ scenarios:
             {t: 3.5, p: 1.0}, {t: 4.5, p: 5.0}, {t: 5.5, p: 1.0}]
     runs: [main, baseline-short_horizon, baseline-single_timescale,
            baseline-contraction_controller, sweep]
-# Model mismatch (the exact plant), a feed 5 K warmer from t = 3 min (unmeasured: more heat
+# Model mismatch (the exact plant), a feed 5 K warmer from t = 6 min (unmeasured: more heat
 # released, the unstable middle equilibrium harder to hold) and measurement noise (0.005 mol/L,
 # 0.5 K), each against the Euler models the MPC predicts with.
 robustness:
