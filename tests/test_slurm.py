@@ -1,8 +1,9 @@
 """The quick study on a real one-node SLURM cluster (tests/slurm_cluster.py) through
 snakemake-executor-plugin-slurm and profiles/slurm, unchanged but for a 1 s polling interval:
 every job of a non-local rule is a SLURM job (its id in Snakemake's log, and ``squeue -t all``
-lists it as COMPLETED), the local rules ran in Snakemake's own process, and the tables equal the
-local run's (tests/conftest.py's ``quick_study``), timing columns excepted. The run starts from
+lists it as COMPLETED), the local rules' jobs ran beside Snakemake, not through ``sbatch``
+(children of its job server), and the tables equal the local run's (tests/conftest.py's
+``quick_study``), timing columns excepted. The run starts from
 a copy of that study less one metric and its verification, its tables and figures
 (tests/study_copy.py ``seeded_copy``): one job of each non-local rule's kind (the synthesis and
 verification of that metric, the closed loop that uses it with the model-error margin, the
