@@ -112,3 +112,34 @@ def assert_same_tables(got: Path, reference: Path) -> None:
     assert ref and sorted(mine) == sorted(ref)
     for name, frame in ref.items():
         pd.testing.assert_frame_equal(mine[name], frame, check_exact=True, obj=name)
+
+
+def assert_captions_are_the_studys(checkout: Path, configfile: str) -> None:
+    """The check ``make study`` runs after a report (``python -m ccmpc.report.captions``):
+    every number of every caption's prose is a value of the study's config, tables or
+    summaries."""
+    check = subprocess.run([sys.executable, "-m", "ccmpc.report.captions", "--configfile",
+                            configfile], cwd=checkout, capture_output=True, text=True,
+                           timeout=300)
+    assert check.returncode == 0 and "is the study's" in check.stdout, check.stderr
+
+
+def assert_report_and_captions(checkout: Path, configfile: str, study: Path) -> None:
+    """``snakemake --report`` of the study (workdir ``study``), then its captions' check."""
+    proc = run_snakemake(checkout, "--cores", "2", "--configfile", configfile,
+                         "--report", "reports/report.html")
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert (study / "reports/report.html").stat().st_size > 100_000
+    assert_captions_are_the_studys(checkout, configfile)
+
+
+def assert_jobs_served(study: Path) -> None:
+    """The study's last run started a job server (ccmpc.jobserver) that served its jobs:
+    none refused (each job's environment the server's); only jobs started before it was ready
+    ran as fresh processes (tests/test_jobserver.py: a served job is the fresh process it
+    replaces)."""
+    log = (study / ".snakemake/ccmpc/jobserver.log").read_text().splitlines()
+    jobs = len(list((study / "benchmarks").rglob("*.tsv")))  # every job has a benchmark
+    served = [line for line in log if ".py in " in line]
+    assert "ready" in log[0] and not [line for line in log if line.startswith("refused")], log
+    assert jobs // 2 <= len(served) <= jobs, (len(served), jobs)

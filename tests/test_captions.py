@@ -13,11 +13,10 @@ config, tables or run summaries.
 from __future__ import annotations
 
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from study_copy import assert_captions_are_the_studys
 
 from ccmpc.report import captions
 from ccmpc.report.captions import ALLOWED
@@ -79,9 +78,7 @@ def test_every_number_of_the_rendered_captions_is_the_studys(quick_study):
     assert len(found) >= 15
     cfg = cc.load(quick_study / "config/quick.yaml")
     assert captions.unexplained_numbers(found, captions.study_values(cfg, quick_study)) == {}
-    proc = subprocess.run([sys.executable, "-m", "ccmpc.report.captions", "--configfile",
-                           "config/quick.yaml"], cwd=quick_study, capture_output=True, text=True)
-    assert proc.returncode == 0 and "is the study's" in proc.stdout, proc.stderr
+    assert_captions_are_the_studys(quick_study, "config/quick.yaml")
 
 
 def test_the_rendered_check_names_a_number_of_no_run(tmp_path):

@@ -6,14 +6,12 @@ report (its rendering in a browser: tests/test_report_browser.py).
 
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from study_copy import run_snakemake
+from study_copy import assert_jobs_served, assert_report_and_captions, run_snakemake
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -161,15 +159,7 @@ def test_second_run_does_nothing(study):
 
 
 def test_the_jobs_ran_in_children_of_the_job_server(study):
-    """The study's run started a job server (ccmpc.jobserver) that served its jobs: none
-    was refused (each job's environment the server's), and only jobs started before it was
-    ready ran as fresh processes (tests/test_jobserver.py: a served job is the fresh process it
-    replaces)."""
-    log = (study / ".snakemake/ccmpc/jobserver.log").read_text().splitlines()
-    jobs = len(list((study / "benchmarks").rglob("*.tsv")))  # every job has a benchmark
-    served = [line for line in log if ".py in " in line]
-    assert "ready" in log[0] and not [line for line in log if line.startswith("refused")], log
-    assert jobs // 2 <= len(served) <= jobs, (len(served), jobs)
+    assert_jobs_served(study)
 
 
 def test_report_is_built(study):
@@ -263,15 +253,5 @@ def test_quadtank_study_end_to_end(quadtank_study):
 
 
 def test_the_quadtank_report_and_every_number_of_its_captions(quadtank_study):
-    """``snakemake --report`` of the quadruple tank's study, then the check ``make study`` runs
-    after it: every number of every caption's prose is a value of the study's config, tables or
-    summaries."""
-    checkout = quadtank_study.parent.parent
-    proc = run_snakemake(checkout, "--cores", "2", "--configfile", "config/quadtank_quick.yaml",
-                         "--report", "reports/report.html")
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    assert (quadtank_study / "reports/report.html").stat().st_size > 100_000
-    check = subprocess.run([sys.executable, "-m", "ccmpc.report.captions", "--configfile",
-                            "config/quadtank_quick.yaml"], cwd=checkout, capture_output=True,
-                           text=True, timeout=300)
-    assert check.returncode == 0 and "is the study's" in check.stdout, check.stderr
+    assert_report_and_captions(quadtank_study.parent.parent, "config/quadtank_quick.yaml",
+                               quadtank_study)

@@ -5,13 +5,18 @@ own file, so that it runs while the other worker builds the tank study."""
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from study_copy import SNAKEMAKE, copy_workflow, run_snakemake
+from study_copy import (
+    SNAKEMAKE,
+    assert_jobs_served,
+    assert_report_and_captions,
+    copy_workflow,
+    run_snakemake,
+)
 
 pytestmark = pytest.mark.e2e
 
@@ -72,24 +77,10 @@ def test_cstr_study_end_to_end(cstr_study):
 
 
 def test_the_report_and_every_number_of_its_captions(cstr_study):
-    """``snakemake --report`` of the study, then the check ``make study`` runs after it: every
-    number of every caption's prose is a value of the study's config, tables or summaries."""
-    checkout = cstr_study.parent.parent
-    proc = run_snakemake(checkout, "--cores", "2", "--configfile", "config/cstr_quick.yaml",
-                         "--report", "reports/report.html")
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    assert (cstr_study / "reports/report.html").stat().st_size > 100_000
-    check = subprocess.run([sys.executable, "-m", "ccmpc.report.captions", "--configfile",
-                            "config/cstr_quick.yaml"], cwd=checkout, capture_output=True,
-                           text=True, timeout=300)
-    assert check.returncode == 0 and "is the study's" in check.stdout, check.stderr
+    assert_report_and_captions(cstr_study.parent.parent, "config/cstr_quick.yaml", cstr_study)
 
 
 def test_its_jobs_ran_in_children_of_the_job_server(cstr_study):
     """A study whose workdir is not the checkout (``studies/cstr_quick``): its job server
-    imports the checkout's ``ccmpc`` as its jobs do, and serves them (none refused)."""
-    log = (cstr_study / ".snakemake/ccmpc/jobserver.log").read_text().splitlines()
-    jobs = len(list((cstr_study / "benchmarks").rglob("*.tsv")))
-    served = [line for line in log if ".py in " in line]
-    assert "ready" in log[0] and not [line for line in log if line.startswith("refused")], log
-    assert jobs // 2 <= len(served) <= jobs, (len(served), jobs)
+    imports the checkout's ``ccmpc`` as its jobs do, and serves them."""
+    assert_jobs_served(cstr_study)
