@@ -58,10 +58,10 @@ def pytest_runtest_makereport(item, call):
 
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_protocol(item, nextitem):
-    """With ``CCMPC_TEST_CPU=<file>``, one JSON line per test: its wall time and the CPU time of
-    this process and its waited-for children (Snakemake runs, forked or not, their jobs; SLURM
-    jobs run under slurmd and are not counted), set-up and tear-down included: what the suite
-    spends where."""
+    """With ``CCMPC_TEST_CPU=<file>``, one JSON line per test: its worker, start (seconds since
+    the epoch), wall time and the CPU time of this process and its waited-for children
+    (Snakemake runs, forked or not, their jobs; SLURM jobs run under slurmd and are not
+    counted), set-up and tear-down included: what the suite spends where, and when."""
     log = os.environ.get("CCMPC_TEST_CPU")
     if not log:
         return (yield)
@@ -75,12 +75,14 @@ def pytest_runtest_protocol(item, nextitem):
         return snakemake_server.cpu_seconds + sum(r.ru_utime + r.ru_stime for r in (
             resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)))
 
-    t0, c0 = time.monotonic(), cpu()
+    t0, c0, start = time.monotonic(), cpu(), time.time()
     try:
         return (yield)
     finally:
         with open(log, "a") as out:
-            out.write(json.dumps({"test": item.nodeid, "wall": time.monotonic() - t0,
+            out.write(json.dumps({"test": item.nodeid,
+                                  "worker": os.environ.get("PYTEST_XDIST_WORKER", ""),
+                                  "start": start, "wall": time.monotonic() - t0,
                                   "cpu": cpu() - c0}) + "\n")
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from types import SimpleNamespace
 
 import casadi as ca
@@ -550,3 +551,53 @@ def test_the_compiled_newton_run_calls_its_iteration_with_the_inlined_results(bo
                 x + rng.normal(0, 0.1, n), y + rng.normal(0, 0.1, n)]
         for a, b in zip(run.call(args), inlined.call(args), strict=True):
             assert np.array_equal(np.array(a), np.array(b), equal_nan=True)
+
+
+def test_metrics_of_one_shape_share_one_compiled_distance(paper_metrics, tmp_path,
+                                                          monkeypatch) -> None:
+    """The tanks' tau = 1 and tau = 10 metrics (one shape of ``W``, other numbers): with their
+    numbers an input (``Metric.W_coefficients``), both distances load the same three compiled
+    libraries, and each gives the distance of CasADi's virtual machine with the numbers built
+    in (the same operations; the tolerances of the compiled-versus-VM test above)."""
+    from ccmpc import codegen
+    from ccmpc.geodesic import SquaredDistance
+
+    monkeypatch.setenv("CCMPC_CACHE_DIR", str(tmp_path / "cache"))
+    a, b = paper_metrics[(1.0, 0.3)], paper_metrics[(10.0, 0.3)]
+    (shape_a, ca_), (shape_b, cb) = a.W_coefficients(), b.W_coefficients()
+    assert shape_a == shape_b and not np.array_equal(ca_, cb)
+    # the vector is W's numbers: W(x) from it (CasADi) is the artifact's W(x) (NumPy)
+    x = ca.SX.sym("x", 2)
+    for met, coef in ((a, ca_), (b, cb)):
+        W = ca.Function("W", [x], [met.W_casadi(x, ca.DM(coef))])
+        for pt in ([12.0, 9.0], [3.0, 17.0]):
+            np.testing.assert_allclose(np.array(W(pt)), met.W(np.array(pt)), rtol=1e-15)
+    box = np.array([[0.5, 25.0], [0.5, 25.0]])
+    rng = np.random.default_rng(11)
+    X, y = rng.uniform(2.0, 20.0, (4, 2)), np.array([7.5, 7.5])
+    with codegen.recording() as record:
+        shared = [SquaredDistance(m.M_casadi, 2, 4, box, coefficients=m.W_coefficients())
+                  for m in (a, b)]
+    assert sorted(p.name.split("-")[0] for p in (tmp_path / "cache").glob("*.so")) == [
+        "ccmpc_energy_point", "ccmpc_geodesic_energy", "ccmpc_geodesic_run"]
+    assert len(record) == 6 and all(r["compiled"] for r in record)  # recorded for each metric
+    for met, sd in zip((a, b), shared, strict=True):
+        vm = SquaredDistance(met.M_casadi, 2, 4, box, compile=False)
+        r, ref = sd.solve(X, y, starts=2), vm.solve(X, y, starts=2)
+        assert r.converged.all() and ref.converged.all()
+        np.testing.assert_allclose(r.value, ref.value, rtol=1e-12)
+        np.testing.assert_allclose(r.grad, ref.grad, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(r.hess, ref.hess, rtol=1e-8, atol=1e-10)
+
+
+def test_a_constant_metric_keeps_its_numbers_built_in(paper_metrics) -> None:
+    """``W`` without a state (as the quadruple tank's): no shape to share, its numbers folded
+    into the compiled code (an inverse computed once, not at every quadrature node)."""
+    import json
+
+    from ccmpc.synthesis.metric import Metric
+
+    doc = json.loads(Path(paper_metrics[(1.0, 0.3)].source).read_text())
+    doc["W"] = {"variables": [], "terms": [{"exponent": [],
+                                            "coefficient": [[2.0, 0.5], [0.5, 1.0]]}]}
+    assert Metric.from_dict(doc).W_coefficients() is None

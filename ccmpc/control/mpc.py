@@ -92,6 +92,13 @@ UNROLL = 5
 (:class:`ccmpc.geodesic.SquaredDistance`)."""
 
 
+def _coefficients(metric: Any) -> Any:
+    """The metric's ``W_coefficients()`` (:class:`ccmpc.synthesis.metric.Metric`); None for a
+    metric without them (its numbers built into the compiled code)."""
+    get = getattr(metric, "W_coefficients", None)
+    return None if get is None else get()
+
+
 class _Rows:
     """The NLP's variables ``w`` with their bounds and index blocks (``u``, ``x``, ``slack``)
     and its constraints ``g`` with theirs, in the order they are added."""
@@ -188,9 +195,12 @@ class ImplicitContractionMPC:
         self.use_newton = bool(s.newton)
         self.rounds = int(s.rounds)
         self.price = price
-        # one distance per segment metric: region-boxed, degree D, compiled
+        # one distance per segment metric: region-boxed, degree D, compiled (one library for
+        # every metric of one shape, its numbers an input, when it offers them)
         self._sd = [SquaredDistance(sg.metric.M_casadi, self.n, self.D, self.path_bounds,
-                                    compile=s.compile, unroll=UNROLL) for sg in self.segments]
+                                    compile=s.compile, unroll=UNROLL,
+                                    coefficients=_coefficients(sg.metric))
+                    for sg in self.segments]
         self.clock = StepClock()  # each solve's time by part (MPCResult.time_parts)
         for sd in self._sd:
             sd.solve = self.clock.timed("distance", sd.solve)

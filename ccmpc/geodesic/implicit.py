@@ -87,7 +87,7 @@ class SquaredDistance:
     Parameters
     ----------
     M : callable
-        The metric, ``M(x) -> n x n`` CasADi matrix.
+        The metric, ``M(x) -> n x n`` CasADi matrix (``M(x, c)`` with ``coefficients``).
     n, degree : int
         State dimension and path degree ``D``.
     box : (n, 2) array or None
@@ -99,13 +99,15 @@ class SquaredDistance:
         Compile the Newton iteration to C (:func:`ccmpc.codegen.compiled`, cached).
     unroll : int
         Newton steps of the fast call.
+    coefficients : (shape, numbers), optional
+        The metric's numbers ``c`` as an input of the compiled functions instead of built into
+        them (``Metric.W_coefficients``): every metric of one ``shape`` shares one compiled
+        library, and one set of CasADi functions per process.
     """
 
     def __init__(self, M: MetricFn, n: int, degree: int, box: Any | None,
                  tol: float = DEFAULT_TOL, max_iter: int = 50, compile: bool = True,
-                 unroll: int = 3) -> None:
-        from ccmpc.codegen import compiled
-
+                 unroll: int = 3, coefficients: tuple[Any, np.ndarray] | None = None) -> None:
         self.n = n = int(n)
         self.degree = D = check_degree(degree, minimum=2)
         self.N = (D - 1) * n
@@ -121,14 +123,12 @@ class SquaredDistance:
         self.K1 = K1 = w.size
         self.unroll = int(unroll)
         self.check_starts = True  # starts=1 with a warm start: compare with the line, L-paths
-        self._run, self._value = _newton_functions(M, n, D, compiled if compile else None,
-                                                   self.box, self.tol)
-        # pointwise integrand with derivatives, for the careful method
-        c, v = ca.SX.sym("c", n), ca.SX.sym("v", n)
-        f = ca.bilin(ca.SX(M(c)), v, v)
-        Hf, gf = ca.hessian(f, ca.vertcat(v, c))
-        point = ca.Function("ccmpc_energy_point", [c, v], [f, ca.densify(gf), ca.densify(Hf)])
-        self._point = compiled(point) if compile else point
+        # (shape, numbers): the metric's numbers are an input of the functions, which every
+        # metric of that shape shares (one compile; the same operations as numbers built in)
+        self._coef = None if coefficients is None else np.array(coefficients[1], float)
+        self._run, self._value, self._point = _distance_functions(
+            M, n, D, self.box, self.tol, compile,
+            None if coefficients is None else (coefficients[0], self._coef.size))
         self._maps: dict[int, tuple] = {}
         self._run_maps: dict[int, tuple] = {}
         self._val_maps: dict[int, tuple] = {}
@@ -162,15 +162,23 @@ class SquaredDistance:
                     np.zeros((B, n)), np.zeros((B, n))]
             res = [np.zeros((B, N)), np.zeros(B), np.zeros((B, N)), np.zeros(B), np.zeros(B),
                    np.zeros((B, n)), np.zeros((B, n, n)), np.zeros(B)]
-            self._run_maps[key] = (args, res, Evaluator(self._run.map(B), args, res))
+            self._run_maps[key] = (args, res, self._mapped(self._run, B, args, res))
         return self._run_maps[key]
+
+    def _mapped(self, f: Any, B: int, args: list, res: list) -> Evaluator:
+        """``f`` mapped over ``B`` members, the metric's numbers (if an input) shared by all."""
+        if self._coef is None:
+            return Evaluator(f.map(B), args, res)
+        k = len(args)
+        return Evaluator(f.map(f"{f.name()}_{B}", "serial", B, [k], []), [*args, self._coef],
+                         res)
 
     def _val_buffers(self, B: int) -> tuple:
         if B not in self._val_maps:
             n, N = self.n, self.N
             args = [np.zeros((B, n)), np.zeros((B, N)), np.zeros((B, n))]
             res = [np.zeros(B)]
-            self._val_maps[B] = (args, res, Evaluator(self._value.map(B), args, res))
+            self._val_maps[B] = (args, res, self._mapped(self._value, B, args, res))
         return self._val_maps[B]
 
     def path_energies(self, X: np.ndarray, Z: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -369,7 +377,7 @@ class SquaredDistance:
             n, K1 = self.n, self.K1
             cq, vq = np.zeros((B * K1, n)), np.zeros((B * K1, n))
             res = [np.zeros(B * K1), np.zeros((B * K1, 2 * n)), np.zeros((B * K1, 2 * n, 2 * n))]
-            self._maps[B] = (cq, vq, Evaluator(self._point.map(B * K1), [cq, vq], res))
+            self._maps[B] = (cq, vq, self._mapped(self._point, B * K1, [cq, vq], res))
         return self._maps[B]
 
     def _derivatives(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -529,9 +537,45 @@ def _ldl_solve(L: list, d: list, b: list) -> Any:
     return ca.vertcat(*xv)
 
 
-def _newton_functions(M: MetricFn, n: int, D: int, compile_fn: Any,
-                      box: np.ndarray | None, tol: float) -> tuple:
-    """Compiled CasADi functions of one path ``(x, z, y)``, nodes ``fixed`` (1) or free (0).
+_SHARED: dict[tuple, tuple] = {}
+"""The functions of every metric shape met in this process (:func:`_distance_functions`)."""
+
+
+def _distance_functions(M: Any, n: int, D: int, box: np.ndarray | None, tol: float,
+                        compile: bool, shape: tuple[Any, int] | None) -> tuple:
+    """``(run, value, point)`` of :class:`SquaredDistance` (:func:`_newton_functions`, and the
+    pointwise integrand with derivatives for the careful method), compiled if asked. With
+    ``shape = (key, k)``, ``M(x, c)`` takes the metric's ``k`` numbers ``c``, each function
+    takes them as its last input, and the functions of one ``key`` are built once per process
+    (and compiled once: the same C for every metric of that shape)."""
+    from ccmpc.codegen import compiled
+
+    memo = None if shape is None else (shape, n, D, None if box is None else box.tobytes(),
+                                       tol)
+    if memo in _SHARED:
+        funs = _SHARED[memo]
+    else:
+        if shape is None:
+            metric, extra = M, []
+        else:
+            coef = ca.SX.sym("metric", shape[1])
+            metric, extra = (lambda x: M(x, coef)), [coef]
+        run, value = _newton_functions(metric, n, D, box, tol, extra)
+        c, v = ca.SX.sym("c", n), ca.SX.sym("v", n)
+        f = ca.bilin(ca.SX(metric(c)), v, v)
+        Hf, gf = ca.hessian(f, ca.vertcat(v, c))
+        point = ca.Function("ccmpc_energy_point", [c, v, *extra],
+                            [f, ca.densify(gf), ca.densify(Hf)])
+        funs = (run, value, point)
+        if memo is not None:
+            _SHARED[memo] = funs
+    return tuple(compiled(f) for f in funs) if compile else funs
+
+
+def _newton_functions(M: MetricFn, n: int, D: int, box: np.ndarray | None, tol: float,
+                      extra: list) -> tuple:
+    """CasADi functions of one path ``(x, z, y)``, nodes ``fixed`` (1) or free (0), each
+    with the inputs ``extra`` (SX symbols ``M`` uses) last.
 
     ``run``: ``(x, z, y, fixed, x_prev, y_prev)`` shifts the path ``z`` from the endpoints
     ``(x_prev, y_prev)`` to ``(x, y)``, puts the fixed nodes on their bound and clips to the box
@@ -541,17 +585,14 @@ def _newton_functions(M: MetricFn, n: int, D: int, compile_fn: Any,
     path ``z_1``, with ``good`` the acceptance test of :class:`SquaredDistance` (1 or 0):
     projected gradient within ``tol``, positive pivots at both paths, no energy rise, inside
     the box, fixed nodes' gradients pointing outwards and no free node that should be fixed.
-    ``value``: ``(x, z, y) -> E``. One SX expression each (the step inlined), compiled by
-    ``compile_fn`` if given.
+    ``value``: ``(x, z, y) -> E``. One SX expression each (the step inlined).
     """
-    it, fe = _newton_iteration(M, n, D)
-    run = _newton_run(it, n, D, box, tol)
-    if compile_fn is not None:
-        run, fe = compile_fn(run), compile_fn(fe)
+    it, fe = _newton_iteration(M, n, D, extra)
+    run = _newton_run(it, n, D, box, tol, [ca.MX.sym("metric", a.numel()) for a in extra])
     return run, fe
 
 
-def _newton_iteration(M: MetricFn, n: int, D: int) -> tuple:
+def _newton_iteration(M: MetricFn, n: int, D: int, extra: tuple = ()) -> tuple:
     """``it``: ``(x, z, y, fixed) -> (E, grad_z E, Newton step on the free nodes, least LDL
     pivot of E_FF, E_x, E_xx - E_xF E_FF^{-1} E_Fx)``, and ``(x, z, y) -> E``."""
     N = (D - 1) * n
@@ -570,12 +611,14 @@ def _newton_iteration(M: MetricFn, n: int, D: int) -> tuple:
     piv = d[0]
     for k in range(1, N):
         piv = ca.fmin(piv, d[k])
-    it = ca.Function("it", [x, z, y, fixed], [E, g[n:], step, piv, g[:n], 0.5 * (hD + hD.T)])
-    fe = ca.Function("ccmpc_geodesic_energy", [x, z, y], [E])
+    it = ca.Function("it", [x, z, y, fixed, *extra],
+                     [E, g[n:], step, piv, g[:n], 0.5 * (hD + hD.T)])
+    fe = ca.Function("ccmpc_geodesic_energy", [x, z, y, *extra], [E])
     return it, fe
 
 
-def _newton_run(it: Any, n: int, D: int, box: np.ndarray | None, tol: float) -> Any:
+def _newton_run(it: Any, n: int, D: int, box: np.ndarray | None, tol: float,
+                extra: tuple = ()) -> Any:
     """``run`` of :func:`_newton_functions`: the warm path shifted, snapped and clipped
     (:func:`_run_start`), one Newton step of ``it``, and the acceptance test at the new path
     (:func:`_run_test`). ``it`` is called twice, not inlined: the generated C holds the Newton
@@ -586,12 +629,12 @@ def _newton_run(it: Any, n: int, D: int, box: np.ndarray | None, tol: float) -> 
     xm, ym, fm = X[0], X[2], X[3]
     start = _run_start(n, D, box).call(X)  # [z_0] or [z_0, lo, hi]
     zi = start[0]
-    first = it(xm, zi, ym, fm)
+    first = it(xm, zi, ym, fm, *extra)
     zi = zi + first[2]
-    out = it(xm, zi, ym, fm)
+    out = it(xm, zi, ym, fm, *extra)
     least, rise, good = _run_test(N, box is not None, tol).call(
         [zi, first[0], first[3], out[0], out[1], out[3], fm, *start[1:]])
-    return ca.Function("ccmpc_geodesic_run", X,
+    return ca.Function("ccmpc_geodesic_run", [*X, *extra],
                        [zi, out[0], out[1], least, rise, out[4], out[5], good])
 
 

@@ -119,6 +119,11 @@ def _coordinates(L: Mapping, src: str, n: int) -> list[tuple[int, str, float, fl
     return out
 
 
+def _upper(n: int) -> list[tuple[int, int]]:
+    """The upper triangle's positions ``(i, j)``, ``i <= j``, row by row."""
+    return [(i, j) for i in range(n) for j in range(i, n)]
+
+
 class Metric:
     """A stage-1 metric: ``W``, ``L``, ``M = W^-1``, ``K = L W^-1``, plus its claims.
 
@@ -270,27 +275,47 @@ class Metric:
         L = self.L(x)
         return np.swapaxes(np.linalg.solve(W, np.swapaxes(L, -1, -2)), -1, -2)  # W symmetric
 
-    def W_casadi(self, x: Any) -> Any:
-        """``W`` as a CasADi ``n x n`` expression of the column ``x`` (SX or MX)."""
+    def W_casadi(self, x: Any, coefficients: Any = None) -> Any:
+        """``W`` as a CasADi ``n x n`` expression of the column ``x`` (SX or MX); with
+        ``coefficients`` (a CasADi column laid out as :meth:`W_coefficients`'s vector) they
+        replace the artifact's numbers, the same expression otherwise."""
         self._need()
         n = self.n
         v = [x[j] for j in self.w_states]
         exps, coefs = self._W
+        upper = _upper(n)
         zero = 0 * x[0]  # an expression of x's CasADi type
         ent = [[zero] * n for _ in range(n)]
-        for e, c in zip(exps, coefs, strict=True):
+        for k, (e, c) in enumerate(zip(exps, coefs, strict=True)):
             p = 1
             for vj, ej in zip(v, e, strict=True):
                 if ej:
                     p = p * vj ** int(ej)
             for i in range(n):
                 for j in range(n):
-                    ent[i][j] = ent[i][j] + float(c[i, j]) * p
+                    cij = (float(c[i, j]) if coefficients is None else
+                           coefficients[k * len(upper) + upper.index((min(i, j), max(i, j)))])
+                    ent[i][j] = ent[i][j] + cij * p
         return ca.vertcat(*[ca.horzcat(*row) for row in ent])
 
-    def M_casadi(self, x: Any) -> Any:
-        """``M = W^-1`` (the explicit inverse for ``n = 2``, else a symbolic solve)."""
-        W = self.W_casadi(x)
+    def W_coefficients(self) -> tuple[tuple, np.ndarray] | None:
+        """``(shape, coefficients)`` of ``W``: its shape (``n``, its states, its monomials'
+        exponents) and its numbers as one vector (each monomial's upper triangle, row by row),
+        so that every metric of one shape shares one compiled function
+        (:class:`ccmpc.geodesic.SquaredDistance`); None for a constant ``W``, which compiled
+        code folds in."""
+        self._need()
+        exps, coefs = self._W
+        if not np.any(exps):
+            return None
+        rows, cols = np.array(_upper(self.n)).T
+        shape = ("W", self.n, self.w_states, exps.shape, exps.astype(int).tobytes())
+        return shape, np.ascontiguousarray(coefs[:, rows, cols].ravel(), dtype=float)
+
+    def M_casadi(self, x: Any, coefficients: Any = None) -> Any:
+        """``M = W^-1`` (the explicit inverse for ``n = 2``, else a symbolic solve);
+        ``coefficients`` as for :meth:`W_casadi`."""
+        W = self.W_casadi(x, coefficients)
         if self.n == 2:
             det = W[0, 0] * W[1, 1] - W[0, 1] * W[1, 0]
             return ca.vertcat(ca.horzcat(W[1, 1], -W[0, 1]), ca.horzcat(-W[1, 0], W[0, 0])) / det
