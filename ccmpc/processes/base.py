@@ -107,6 +107,15 @@ class Variable:
     unit: str
 
 
+def _stacked_product(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``C[:, :, k] = A[:, :, k] @ B[:, :, k]`` for component-major stacks ``(n, p, N)`` and
+    ``(p, q, N)``: the sum over ``j`` in order, each term a product of two rows of ``N``."""
+    out = A[:, 0, None, :] * B[None, 0, :, :]
+    for j in range(1, A.shape[1]):
+        out = out + A[:, j, None, :] * B[None, j, :, :]
+    return out
+
+
 @dataclass
 class Process:
     """A continuous-time process ``x' = f_c(x) + B_c u`` with a chosen discretisation.
@@ -238,18 +247,18 @@ class Process:
             parts = [self.batch_step(X[i:i + BATCH_CHUNK], U[i:i + BATCH_CHUNK], tau)
                      for i in range(0, N, BATCH_CHUNK)]
             return tuple(np.concatenate(z) for z in zip(*parts, strict=True))
-        Bc = np.broadcast_to(self.B_c, (N, n, m))
-
-        def field_(Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            f, J = self.rhs_batch(Xs)
-            return f + U @ self.B_c.T, J
-
+        UB = U @ self.B_c.T
         if self.discretisation == "euler":
-            f, J = field_(X)
-            return X + tau * f, np.eye(n) + tau * J, tau * np.array(Bc)
+            f, J = self.rhs_batch(X)
+            return (X + tau * (f + UB), np.eye(n) + tau * J,
+                    tau * np.array(np.broadcast_to(self.B_c, (N, n, m))))
         steps = self.substeps(tau)
         h = tau / steps
-        x, Phi, Psi = X.copy(), np.broadcast_to(np.eye(n), (N, n, n)).copy(), np.zeros((N, n, m))
+        # Phi, Psi and the Jacobians component-major, (n, n, N): each entry one contiguous row
+        # of the N points, the products (_stacked_product) a few vector operations per entry
+        x, Phi, Psi = X.copy(), np.zeros((n, n, N)), np.zeros((n, m, N))
+        Phi[np.arange(n), np.arange(n)] = 1.0
+        Bc = self.B_c[:, :, None]
         for _ in range(steps):
             k = []
             xs, Ps, Qs = x, Phi, Psi
@@ -257,12 +266,14 @@ class Process:
                 if k:
                     kx, kP, kQ = k[-1]
                     xs, Ps, Qs = x + c * h * kx, Phi + c * h * kP, Psi + c * h * kQ
-                f, J = field_(xs)
-                k.append((f, J @ Ps, J @ Qs + Bc))
+                f, J = self.rhs_batch(xs)
+                Jt = np.ascontiguousarray(np.moveaxis(J, 0, -1))
+                k.append((f + UB, _stacked_product(Jt, Ps), _stacked_product(Jt, Qs) + Bc))
             x = x + (h / 6) * (k[0][0] + 2 * k[1][0] + 2 * k[2][0] + k[3][0])
             Phi = Phi + (h / 6) * (k[0][1] + 2 * k[1][1] + 2 * k[2][1] + k[3][1])
             Psi = Psi + (h / 6) * (k[0][2] + 2 * k[1][2] + 2 * k[2][2] + k[3][2])
-        return x, Phi, Psi
+        return (x, np.ascontiguousarray(np.moveaxis(Phi, -1, 0)),
+                np.ascontiguousarray(np.moveaxis(Psi, -1, 0)))
 
     def mapped_jacobians(self, X: Any, U: Any,
                          tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
