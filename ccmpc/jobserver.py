@@ -5,7 +5,8 @@ Every job of the workflow is a ``script:`` that Snakemake runs as a fresh ``pyth
 first line of work such a process spends about a second importing NumPy, CasADi, pandas, the
 Rerun SDK and ``ccmpc``. The Snakefile's ``onstart`` calls :func:`start`: a server process
 imports the stage scripts' imports once (:func:`preload`) and listens on a Unix socket of its
-own. Each script's first statement, :func:`delegate`, hands the job to it: the script's process
+own (from before its imports: a job that connects meanwhile waits for them). Each script's
+first statement, :func:`delegate`, hands the job to it: the script's process
 (the *client*, the one Snakemake started, waits for and may kill) passes its standard streams,
 working directory, environment, ``sys.argv``, ``sys.path`` and umask; the server forks a child
 that takes them over and runs the same script file (Snakemake's preamble included) as
@@ -14,8 +15,8 @@ that takes them over and runs the same script file (Snakemake's preamble include
 server dies its children are (``PR_SET_PDEATHSIG``).
 
 A job runs in a fresh process instead, the same script from its first line, whenever a fork
-could differ from one: no server (another node, another platform, ``CCMPC_JOBSERVER=off``, the
-server still importing), another interpreter or ``ccmpc``, an environment that differs in any
+could differ from one: no server (another node, another platform, ``CCMPC_JOBSERVER=off``, a
+server not yet listening), another interpreter or ``ccmpc``, an environment that differs in any
 variable but the temporary directory Snakemake sets per job (``OMP_NUM_THREADS`` of a rule with
 other ``threads``, ``PYTHONPATH``), or a module the server imported changed on disk since. The
 server ends when the Snakemake process that started it does (its end of a pipe closes) and its
@@ -244,6 +245,11 @@ def _module_files() -> dict[str, tuple]:
 class _Server:
     def __init__(self, name: str, parent_fd: int, scripts: list[str]):
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the jobs themselves
+        # listening before the imports: a run's first jobs wait for them in the backlog (their
+        # requests answered once they are done) instead of making the same imports beside them
+        self.listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.listener.bind("\0" + name)
+        self.listener.listen(64)
         self.failed = preload(scripts)
         self.env = dict(os.environ)
         self.files = _module_files()
@@ -251,9 +257,6 @@ class _Server:
 
         self.ccmpc = ccmpc.__file__
         self.children: dict[int, socket.socket] = {}
-        self.listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self.listener.bind("\0" + name)
-        self.listener.listen(64)
         self.wake_r, self.wake_w = os.pipe()
         os.set_blocking(self.wake_w, False)
         signal.set_wakeup_fd(self.wake_w)

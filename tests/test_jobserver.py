@@ -70,7 +70,7 @@ def server(tmp_path, monkeypatch):
     global ENV  # the jobs' environment: the server's (as Snakemake's jobs have it)
     ENV = jobserver._server_env(os.environ)
     deadline = time.monotonic() + 60
-    while "ready" not in log.read_text():  # a job before that runs as a fresh process
+    while "ready" not in log.read_text():  # a job before that waits for the imports
         assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
         time.sleep(0.05)
     try:
@@ -207,6 +207,34 @@ def test_no_server_no_delegation_and_the_server_ends_with_its_starter(server):
     # a job that still names the socket runs here
     alone = _run(script, "ok", env={**ENV, jobserver.SOCKET_ENV: name})
     assert alone.returncode == 0 and _facts(alone)["ppid"] == os.getpid()
+
+
+def test_a_job_sent_while_the_server_imports_waits_and_is_served(tmp_path, monkeypatch):
+    """The server listens before its imports: a job that connects meanwhile (a run's first
+    jobs) is answered once they are done, in a child of the server, not run beside it."""
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    (lib / "preloaded.py").write_text("import time\ntime.sleep(3)\nVALUE = 1\n")  # slow
+    script = tmp_path / "job.py"
+    script.write_text(SCRIPT)
+    monkeypatch.setenv("PYTHONPATH", str(lib))
+    monkeypatch.delenv(jobserver.SWITCH_ENV, raising=False)
+    log = tmp_path / "server.log"
+    assert jobserver.start([script], log)
+    proc = jobserver._started[0]
+    try:
+        deadline = time.monotonic() + 60
+        while not any(os.environ[jobserver.SOCKET_ENV] in line
+                      for line in Path("/proc/net/unix").read_text().splitlines()):
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.01)
+        assert "ready" not in log.read_text()  # still importing
+        job = _run(script, "ok", env=jobserver._server_env(os.environ))
+        assert job.returncode == 0 and _facts(job)["ppid"] == proc.pid, job.stderr
+        assert "ready" in log.read_text()
+    finally:
+        jobserver.stop()
+    assert proc.returncode == 0, log.read_text()
 
 
 def test_preload_imports_each_scripts_imports(tmp_path):
