@@ -21,10 +21,9 @@ from ccmpc.study import overlay as ccmpc_overlay
 
 DEFAULT_CONFIG = os.path.join(workflow.basedir, "config", "config.yaml")  # absolute: see workdir
 
-
-configfile: DEFAULT_CONFIG
-
-
+# No `configfile:` directive: the study's config is composed below from the same files (read by
+# libyaml, once; the directive would have Snakemake parse config/config.yaml once more on every
+# start, only for the result to be replaced).
 try:  # composed here even without --configfile: every file's relative paths from its directory
     composed, used = ccmpc_overlay.compose(
         DEFAULT_CONFIG, workflow.overwrite_configfiles or [], workflow.config_settings.config,
