@@ -10,9 +10,9 @@ entry point, ``snakemake.cli.main(["-n", "--cores", "1", "--replace-workflow-con
 "--configfile", path])``, in ``WORKDIR``, with its stdout and stderr in files of their own and
 its exit status as the return code. It parses the Snakefile, validates the config and, if that
 passes, builds the dry-run DAG, exactly as the ``snakemake`` console script does. What is shared
-is only the interpreter start and the module imports (done once here, before forking, about
-2.5 s), which is what makes several hundred dry runs affordable in the test suite. ``JOBS``
-children run at once.
+is only the interpreter start, the module imports and the package's parsed schema (done once
+here, before forking, about 2.5 s), which is what makes several hundred dry runs affordable in
+the test suite. ``JOBS`` children run at once.
 """
 
 from __future__ import annotations
@@ -68,6 +68,7 @@ def main() -> None:
 
     snakemake.cli.get_argument_parser()  # loads the plugin registries
     warm_provenance()
+    ccmpc.study.config.default_schema()  # read once, as by a process that validated before
     os.chdir(workdir)
     scratch = tempfile.mkdtemp(prefix="dryrun-")
     results: list[dict | None] = [None] * len(paths)

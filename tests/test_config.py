@@ -488,3 +488,11 @@ def test_the_fast_yaml_reader_reads_what_safe_load_reads():
             cc.parse_yaml(bad)
         with pytest.raises(yaml.YAMLError):
             yaml.safe_load(bad)
+
+
+def test_the_default_schema_is_read_once_and_is_the_packages():
+    """``validate_schema`` without a schema uses the package's, parsed once per process (and
+    again if the file changes): the same document as a fresh read."""
+    schema, validator = cc.default_schema()
+    assert schema == cc.load_schema()
+    assert cc.default_schema()[0] is schema and cc.default_schema()[1] is validator

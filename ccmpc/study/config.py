@@ -35,8 +35,8 @@ from ccmpc.processes.base import Process
 from ccmpc.study.errors import ConfigError
 from ccmpc.study.runs import base_run_ids, fmt, is_close, predicted_steps
 
-__all__ = ["SCHEMA_PATH", "ConfigError", "anchor_paths", "copy_tree", "load", "load_schema",
-           "parse_yaml", "validate", "validate_schema", "workdir_path"]
+__all__ = ["SCHEMA_PATH", "ConfigError", "anchor_paths", "copy_tree", "default_schema", "load",
+           "load_schema", "parse_yaml", "validate", "validate_schema", "workdir_path"]
 
 SCHEMA_PATH = resources.files("ccmpc.study") / "config.schema.yaml"  # package data
 
@@ -131,12 +131,33 @@ _Validator = jsonschema.validators.extend(jsonschema.Draft202012Validator,
                                           {"pattern": _full_pattern})
 
 
+_DEFAULT: dict[str, Any] = {}
+"""The package's schema and its validator, read once per process and again when the file
+changes (its ``stat``): :func:`validate_schema` runs at every Snakemake start."""
+
+
+def default_schema() -> tuple[dict, Any]:
+    """``(schema, validator)`` of the package's schema, cached (do not modify the schema)."""
+    try:
+        st = os.stat(os.fspath(SCHEMA_PATH))
+        key = (st.st_mtime_ns, st.st_size, st.st_ino)
+    except (TypeError, OSError):  # not a plain file (a zipped package): read every time
+        key = None
+    if key is None or _DEFAULT.get("key") != key:
+        schema = load_schema()
+        _DEFAULT.update(key=key, schema=schema, validator=_Validator(schema))
+    return _DEFAULT["schema"], _DEFAULT["validator"]
+
+
 def validate_schema(cfg: Any, schema: dict | None = None) -> dict:
-    """Check ``cfg`` against the JSON schema and fill defaults; raise :class:`ConfigError`."""
-    schema = load_schema() if schema is None else schema
+    """Check ``cfg`` against the JSON schema (default: the package's) and fill defaults; raise
+    :class:`ConfigError`."""
+    if schema is None:
+        schema, validator = default_schema()
+    else:
+        validator = _Validator(schema)
     if not isinstance(cfg, dict):
         raise ConfigError("<root>", "the config must be a mapping")
-    validator = _Validator(schema)
     errors = list(validator.iter_errors(cfg))
     if errors:
         err = min(errors, key=lambda e: (len(e.absolute_path), str(e.absolute_path)))
