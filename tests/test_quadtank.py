@@ -314,6 +314,38 @@ def test_batch_step_in_blocks_gives_the_same_numbers(monkeypatch):
         assert a.shape == b.shape and np.array_equal(a, b)
 
 
+def test_batch_step_multiplies_only_the_jacobians_structural_nonzeros():
+    """The exact step's variational equations use the entries of ``df_c/dx`` that CasADi finds
+    in ``rhs_drift`` (6 of the quadruple tank's 16): the same numbers, bit for bit, as every
+    entry; and a ``rhs_batch`` with a nonzero outside that pattern (a module whose closed form
+    disagrees with its ``rhs_drift``) gets every entry, not a silently dropped one."""
+
+    class Leaky(QuadTank):
+        def rhs_batch(self, X):
+            f, J = super().rhs_batch(X)
+            J = J.copy()
+            J[:, 3, 0] = 1e-3  # structurally zero in rhs_drift
+            return f, J
+
+    def every_entry(p):
+        p._fn_cache[("jacobian_entries", False)] = p._jacobian_entries(dense=True)
+        return p
+
+    rng = np.random.default_rng(8)
+    X = rng.uniform([5, 5, 0.5, 0.5], [20, 20, 12, 12], size=(300, 4))
+    U = rng.uniform(0.0, 10.0, size=(300, 2))
+    p = QuadTank(discretisation="exact")
+    assert len(p._jacobian_entries()[0]) == 6
+    for a, b in zip(p.batch_step(X, U, 20.0),
+                    every_entry(QuadTank(discretisation="exact")).batch_step(X, U, 20.0),
+                    strict=True):
+        assert np.array_equal(a, b)
+    leaky, ref = Leaky(discretisation="exact"), every_entry(Leaky(discretisation="exact"))
+    for a, b in zip(leaky.batch_step(X, U, 20.0), ref.batch_step(X, U, 20.0), strict=True):
+        assert np.array_equal(a, b)
+    assert not np.array_equal(leaky.batch_step(X, U, 20.0)[1], p.batch_step(X, U, 20.0)[1])
+
+
 def _ode_step(p, x: np.ndarray, u: np.ndarray, tau: float) -> np.ndarray:
     """The plant's step by scipy's DOP853 (independent of the process's own RK4)."""
     sol = solve_ivp(lambda t, h: np.asarray(p.rhs(h, u), float).ravel(), (0.0, tau), x,

@@ -107,12 +107,16 @@ class Variable:
     unit: str
 
 
-def _stacked_product(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """``C[:, :, k] = A[:, :, k] @ B[:, :, k]`` for component-major stacks ``(n, p, N)`` and
-    ``(p, q, N)``: the sum over ``j`` in order, each term a product of two rows of ``N``."""
-    out = A[:, 0, None, :] * B[None, 0, :, :]
-    for j in range(1, A.shape[1]):
-        out = out + A[:, j, None, :] * B[None, j, :, :]
+def _stacked_product(vals: np.ndarray, entries: list[list[tuple[int, int]]],
+                     B: np.ndarray) -> np.ndarray:
+    """``C[:, :, k] = A[:, :, k] @ B[:, :, k]`` for a stack ``A`` given by its entries that may
+    be nonzero (``entries[i]``: ``(j, row of vals)`` of row ``i``, ``j`` ascending; ``vals``
+    ``(nnz, N)``) and a component-major stack ``B`` ``(p, q, N)``: the sum over ``j`` in order,
+    each term a product of two rows of the ``N`` points (a zero entry adds nothing)."""
+    out = np.zeros((len(entries), B.shape[1], B.shape[2]))
+    for i, row in enumerate(entries):
+        for j, k in row:
+            out[i] += vals[k] * B[j]
     return out
 
 
@@ -259,6 +263,7 @@ class Process:
         x, Phi, Psi = X.copy(), np.zeros((n, n, N)), np.zeros((n, m, N))
         Phi[np.arange(n), np.arange(n)] = 1.0
         Bc = self.B_c[:, :, None]
+        sparse, dense = self._jacobian_entries(), self._jacobian_entries(dense=True)
         for _ in range(steps):
             k = []
             xs, Ps, Qs = x, Phi, Psi
@@ -267,13 +272,38 @@ class Process:
                     kx, kP, kQ = k[-1]
                     xs, Ps, Qs = x + c * h * kx, Phi + c * h * kP, Psi + c * h * kQ
                 f, J = self.rhs_batch(xs)
-                Jt = np.ascontiguousarray(np.moveaxis(J, 0, -1))
-                k.append((f + UB, _stacked_product(Jt, Ps), _stacked_product(Jt, Qs) + Bc))
+                # only the Jacobian's structural nonzeros (of rhs_drift), unless rhs_batch
+                # gives a nonzero elsewhere
+                ent = sparse if not np.any(J[:, sparse[2], sparse[3]]) else dense
+                vals = np.ascontiguousarray(J[:, ent[0], ent[1]].T)
+                k.append((f + UB, _stacked_product(vals, ent[4], Ps),
+                          _stacked_product(vals, ent[4], Qs) + Bc))
             x = x + (h / 6) * (k[0][0] + 2 * k[1][0] + 2 * k[2][0] + k[3][0])
             Phi = Phi + (h / 6) * (k[0][1] + 2 * k[1][1] + 2 * k[2][1] + k[3][1])
             Psi = Psi + (h / 6) * (k[0][2] + 2 * k[1][2] + 2 * k[2][2] + k[3][2])
         return (x, np.ascontiguousarray(np.moveaxis(Phi, -1, 0)),
                 np.ascontiguousarray(np.moveaxis(Psi, -1, 0)))
+
+    def _jacobian_entries(self, dense: bool = False) -> tuple:
+        """The entries of ``df_c/dx`` that may be nonzero, from the CasADi Jacobian of
+        :meth:`rhs_drift` (structural; every entry with ``dense``): ``(rows, cols, zero rows,
+        zero cols, per row [(col, position)])``, row-major."""
+        key = ("jacobian_entries", dense)
+        if key not in self._fn_cache:
+            n = self.n
+            pattern = np.ones((n, n), bool)
+            if not dense:
+                x = ca.SX.sym("x", n)
+                sp = ca.jacobian(self.rhs_drift(x), x).sparsity()
+                pattern[:] = False
+                pattern[np.array(sp.row(), int), np.array(sp.get_col(), int)] = True
+            rows, cols = np.nonzero(pattern)
+            zr, zc = np.nonzero(~pattern)
+            per_row: list[list[tuple[int, int]]] = [[] for _ in range(n)]
+            for pos, (i, j) in enumerate(zip(rows.tolist(), cols.tolist(), strict=True)):
+                per_row[i].append((j, pos))
+            self._fn_cache[key] = (rows, cols, zr, zc, per_row)
+        return self._fn_cache[key]
 
     def mapped_jacobians(self, X: Any, U: Any,
                          tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
