@@ -28,6 +28,8 @@ from ccmpc.simulation.case import run_case
 from ccmpc.study import config as cc
 from ccmpc.study import runs as cr
 from ccmpc.synthesis import dccm as cm
+from ccmpc.synthesis.metric import Metric
+from ccmpc.synthesis.model_error import model_error_bound
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -41,6 +43,13 @@ def load_or_synthesise(cfg: dict, tau: float, beta: float):
     process = processes.process_from(cfg, "mpc")
     doc = cm.synthesise(process, tau, beta, cfg["region"], cfg["synthesis"],
                         bounds=cfg["bounds"], plant=cfg["plant"])
+    if doc["status"] == "optimal":  # its model-error bound, as stage 1 adds it (the margin's)
+        plant = cfg["plant"]
+        exact = processes.make_process(plant["model"], plant["params"], "exact",
+                                       plant.get("module"))
+        me = {k: v for k, v in cfg["model_error"].items() if k != "recheck_samples"}
+        doc["model_error"] = model_error_bound(Metric(doc, "<bench>"), process, exact,
+                                               cfg["region"]["x"], cfg["bounds"]["u"], **me)
     # through the artifact and its checked loader, in a private file (mkstemp: 0600, a fresh
     # name nobody can plant or race), removed after
     fd, out = tempfile.mkstemp(prefix=f"ccmpc_bench_tau{cr.fmt(tau)}_beta{cr.fmt(beta)}_",
@@ -112,6 +121,29 @@ def main() -> None:
         for run_id in both:
             name, _, _, summary, _ = rows[(suffix, run_id)]
             print(_parts_line(name, summary))
+    margin_ratio(cfg, repeats)
+
+
+def margin_ratio(cfg: dict, repeats: int) -> None:
+    """The main MPC on the exact plant with and without the model-error margin (the study's
+    ``robust-exact`` and ``robust-exact_margin`` cases, when the config has both): the median
+    step of each (median over the repeats) and their ratio."""
+    cases = cfg.get("robustness", {}).get("cases", {})
+    if not {"exact", "exact_margin"} <= set(cases):
+        return
+    med = {}
+    for case in ("exact", "exact_margin"):
+        run_id = f"robust-{case}/main"
+        spec = cr.run_spec(cfg, run_id).as_dict()
+        metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
+        runs = [run_case(spec, cr.case_config(cfg, run_id), metrics)[1]
+                for _ in range(repeats)]
+        med[case] = statistics.median(r["solve_time_s"]["median"] for r in runs)
+        print(f"{run_id}: median {1e3 * med[case]:.2f} ms, mean "
+              f"{1e3 * statistics.median(r['solve_time_s']['mean'] for r in runs):.2f} ms, "
+              f"IAE {runs[-1]['iae']:.2f}")
+    print(f"margin run / the same run without it, medians: "
+          f"{med['exact_margin'] / med['exact']:.2f} (target <= 1.5)")
 
 
 def _parts_line(name: str, summary: dict) -> str:
