@@ -25,6 +25,7 @@ from paths_mpc import PATHS_CHANGE, run_paths_case
 
 from ccmpc import processes
 from ccmpc.simulation.case import run_case
+from ccmpc.status import ArtifactStatus
 from ccmpc.study import config as cc
 from ccmpc.study import runs as cr
 from ccmpc.synthesis import dccm as cm
@@ -43,7 +44,7 @@ def load_or_synthesise(cfg: dict, tau: float, beta: float):
     process = processes.process_from(cfg, "mpc")
     doc = cm.synthesise(process, tau, beta, cfg["region"], cfg["synthesis"],
                         bounds=cfg["bounds"], plant=cfg["plant"])
-    if doc["status"] == "optimal":  # its model-error bound, as stage 1 adds it (the margin's)
+    if doc["status"] == ArtifactStatus.OPTIMAL:  # its model-error bound, as stage 1 adds it
         plant = cfg["plant"]
         exact = processes.make_process(plant["model"], plant["params"], "exact",
                                        plant.get("module"))
