@@ -154,6 +154,26 @@ def test_the_linear_bound_is_never_exceeded_and_nearly_attained():
     assert 0.3 < out["worst_ratio"] <= 1.0
 
 
+def test_the_padded_cells_are_each_segments_cells_in_order():
+    """The path form's cells, counted per segment in a mixed radix (``_padded_cells``), against
+    :meth:`ModelErrorBound.segment_cells` (itertools' product of each state's range): the same
+    cells in the same order, each list padded with its first cell, on random paths."""
+    P = np.array([[2.0, 0.3], [0.3, 1.0]])
+    met = ConstantMetric(P, 1.0, 0.2)
+    model, plant = Linear(discretisation="euler"), Linear(discretisation="exact")
+    bound = ModelErrorBound(model_error_bound(met, model, plant, REGION, U_BOX, cells=4))
+    rng = np.random.default_rng(21)
+    lo, hi = np.asarray(REGION, float).T
+    for _ in range(100):
+        S = int(rng.integers(1, 60))
+        path = np.clip(lo + (hi - lo) * rng.random(2)
+                       + np.cumsum(rng.normal(0, 0.2 * (hi - lo), (S, 2)), axis=0), lo, hi)
+        cells, padded = bound.segment_cells(path), bound._padded_cells(path)
+        assert padded.shape == (len(cells), max(len(c) for c in cells), 2)
+        for c, row in zip(cells, padded, strict=True):
+            assert np.array_equal(row[:len(c)], c) and (row[len(c):] == c[0]).all()
+
+
 def test_the_tanks_bound_holds_on_fresh_plant_samples(paper_config, paper_metrics):
     """The tank metric (tau = 1 s, beta = 0.3): the bound against 200 fresh samples of the
     exact plant (the ODE by RK4), with an independent distance of another degree."""

@@ -526,10 +526,21 @@ class ModelErrorBound:
 
     def _padded_cells(self, path: np.ndarray) -> np.ndarray:
         """:meth:`segment_cells` as one array ``(segments, K, n)``, each segment's list padded
-        with repeats of its first cell (maxima over ``K`` are unchanged)."""
-        cells = self.segment_cells(path)
-        K = max(len(c) for c in cells)
-        return np.stack([np.vstack([c, np.repeat(c[:1], K - len(c), axis=0)]) for c in cells])
+        with repeats of its first cell (maxima over ``K`` are unchanged); the same cells in the
+        same order, counted in each segment's mixed radix (the last state fastest)."""
+        path = np.atleast_2d(np.asarray(path, float))
+        if len(path) == 1:
+            return self._index(path)[None]
+        a = self._index(np.minimum(path[:-1], path[1:]))
+        span = self._index(np.maximum(path[:-1], path[1:])) - a + 1      # (S - 1, n)
+        count = np.prod(span, axis=1)
+        k = np.arange(int(count.max()))[None, :]
+        rest = np.where(k < count[:, None], k, 0)                          # padding: cell 0
+        digits = np.empty((*rest.shape, self.n), int)
+        for d in reversed(range(self.n)):
+            digits[..., d] = rest % span[:, d, None]
+            rest = rest // span[:, d, None]
+        return a[:, None, :] + digits
 
     def next_box(self, x: Any, model: Process, tau: float, u_bounds: Any) -> np.ndarray:
         """A box holding the plant's and the model's next states from ``x`` for every ``u`` in
