@@ -601,3 +601,25 @@ def test_a_constant_metric_keeps_its_numbers_built_in(paper_metrics) -> None:
     doc["W"] = {"variables": [], "terms": [{"exponent": [],
                                             "coefficient": [[2.0, 0.5], [0.5, 1.0]]}]}
     assert Metric.from_dict(doc).W_coefficients() is None
+
+
+def test_only_a_plain_metric_shares_its_compiled_distance(paper_metrics) -> None:
+    """A wrapper that forwards ``W_coefficients`` to the metric it wraps (tests/broken_metric:
+    ``M' = S^-T M S^-1``) must not be given the wrapped metric's shared functions: the MPC asks
+    only a :class:`Metric` whose ``M`` is ``W^-1`` for its numbers, and the functions of one
+    shape are kept per metric function, so another ``M`` of the same shape gets its own."""
+    from broken_metric import ScaledMetric
+
+    from ccmpc.control import mpc as cmpc
+    from ccmpc.geodesic import SquaredDistance
+
+    met = paper_metrics[(1.0, 0.3)]
+    wrapped = ScaledMetric(met, np.diag([1.0, 2.0]))
+    assert cmpc._coefficients(met) is not None and cmpc._coefficients(wrapped) is None
+    shape = met.W_coefficients()
+    box = np.array([[0.5, 25.0], [0.5, 25.0]])
+    X, y = np.array([[3.0, 4.0], [12.0, 9.0]]), np.array([7.5, 7.5])
+    a = SquaredDistance(met.M_casadi, 2, 4, box, coefficients=shape).solve(X, y, starts=2)
+    b = SquaredDistance(lambda x, c: 2 * met.M_casadi(x, c), 2, 4, box,
+                        coefficients=shape).solve(X, y, starts=2)
+    np.testing.assert_allclose(b.value, 2 * a.value, rtol=1e-12)  # twice M: twice the energy

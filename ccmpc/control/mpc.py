@@ -64,6 +64,7 @@ from ccmpc.geodesic import (
 )
 from ccmpc.processes.base import Process
 from ccmpc.status import SUCCESS, Status
+from ccmpc.synthesis.metric import Metric
 from ccmpc.synthesis.model_error import ModelErrorBound
 
 __all__ = ["NEWTON_MAX_ITER", "PLAN_TOL", "UNROLL", "ImplicitContractionMPC"]
@@ -93,10 +94,12 @@ UNROLL = 5
 
 
 def _coefficients(metric: Any) -> Any:
-    """The metric's ``W_coefficients()`` (:class:`ccmpc.synthesis.metric.Metric`); None for a
-    metric without them (its numbers built into the compiled code)."""
-    get = getattr(metric, "W_coefficients", None)
-    return None if get is None else get()
+    """The metric's ``W_coefficients()`` when it is a :class:`ccmpc.synthesis.metric.Metric`
+    whose ``M`` is ``W^-1`` of those numbers; None for any other metric (a wrapper, a subclass
+    with its own ``M_casadi``): its numbers built into its own compiled code."""
+    if not (isinstance(metric, Metric) and type(metric).M_casadi is Metric.M_casadi):
+        return None
+    return metric.W_coefficients()
 
 
 class _Rows:

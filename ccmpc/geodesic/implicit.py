@@ -550,8 +550,8 @@ def _distance_functions(M: Any, n: int, D: int, box: np.ndarray | None, tol: flo
     (and compiled once: the same C for every metric of that shape)."""
     from ccmpc.codegen import compiled
 
-    memo = None if shape is None else (shape, n, D, None if box is None else box.tobytes(),
-                                       tol)
+    memo = None if shape is None else (getattr(M, "__func__", M), shape, n, D,
+                                       None if box is None else box.tobytes(), tol)
     if memo in _SHARED:
         funs = _SHARED[memo]
     else:

@@ -63,12 +63,6 @@ __all__ = [
 
 DISCRETISATIONS = ("euler", "exact")
 SQRT_FLOOR = 1e-10
-COMPILE_MAX_INSTRUCTIONS = 20_000
-""":meth:`Process.mapped_jacobians` compiles the step's Jacobians to C up to this many CasADi
-instructions (the tanks' exact step over 1 s, 20 RK4 substeps: 5 359, 0.6 s of ``cc``; 0.34 ms
-against 0.92 ms for 72 points); longer steps (hundreds of substeps) run in CasADi's virtual
-machine rather than compile for minutes."""
-
 BATCH_CHUNK = 8192
 """Rows per block of :meth:`Process.batch_step`'s RK4 with its variational equations (blocks
 that stay in cache)."""
@@ -323,12 +317,7 @@ class Process:
         U = np.asarray(U, dtype=float).reshape(N, m)
         key = ("jac_map", float(tau), N)
         if key not in self._fn_cache:
-            fn = self.casadi_jacobians(tau)
-            if fn.n_instructions() <= COMPILE_MAX_INSTRUCTIONS:
-                from ccmpc.codegen import compiled
-
-                fn = compiled(fn)
-            self._fn_cache[key] = fn.map(N)
+            self._fn_cache[key] = self.casadi_jacobians(tau).map(N)
         xn, A, B = self._fn_cache[key](X.T, U.T)
         return (np.array(xn).T, np.array(A).reshape(n, N, n).transpose(1, 0, 2),
                 np.array(B).reshape(n, N, m).transpose(1, 0, 2))

@@ -532,7 +532,9 @@ class ModelErrorBound:
         if len(path) == 1:
             return self._index(path)[None]
         a = self._index(np.minimum(path[:-1], path[1:]))
-        span = self._index(np.maximum(path[:-1], path[1:])) - a + 1      # (S - 1, n)
+        # (S - 1, n); at least 1: a non-finite point is clipped to some cell (its path's
+        # Jacobians are not finite either, so its bound is infinite all the same)
+        span = np.maximum(self._index(np.maximum(path[:-1], path[1:])) - a + 1, 1)
         count = np.prod(span, axis=1)
         k = np.arange(int(count.max()))[None, :]
         rest = np.where(k < count[:, None], k, 0)                          # padding: cell 0
