@@ -149,7 +149,7 @@ def delegate() -> None:
         return
     conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
-        conn.settimeout(120)  # for the reply: the server answers at once, even when loaded
+        conn.settimeout(120)  # for the reply: at once, or when the server's imports are done
         conn.connect("\0" + name)
         if _peer_uid(conn) != os.getuid():
             conn.close()
@@ -191,6 +191,20 @@ def delegate() -> None:
         signal.signal(-status, signal.SIG_DFL)
         os.kill(os.getpid(), -status)
     os._exit(status)
+
+
+def _gone(conn: socket.socket) -> bool:
+    """The client closed its end (a job that timed out waiting for the server's imports)."""
+    timeout = conn.gettimeout()
+    conn.setblocking(False)  # look, do not wait (a timeout socket would wait for data first)
+    try:
+        return conn.recv(1, socket.MSG_PEEK) == b""
+    except BlockingIOError:
+        return False  # nothing to read: the client is waiting for its reply
+    except OSError:
+        return True
+    finally:
+        conn.settimeout(timeout)
 
 
 def _kill(pid: int, sig: int) -> None:
@@ -329,7 +343,8 @@ class _Server:
             request, fds = _receive(conn, with_fds=True)
             why = ("no request" if request is None or len(fds) != 3
                    else "threads in the server" if threading.active_count() > 1
-                   else self.refusal(request))
+                   else "the job left (it waited too long and runs as a fresh process)"
+                   if _gone(conn) else self.refusal(request))
             if why:
                 print(f"refused {request and request.get('script')}: {why}", flush=True)
                 _send(conn, {"refused": why})

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+import ccmpc
 from ccmpc import jobserver
 
 ENV: dict = {}
@@ -229,9 +231,19 @@ def test_a_job_sent_while_the_server_imports_waits_and_is_served(tmp_path, monke
             assert proc.poll() is None and time.monotonic() < deadline
             time.sleep(0.01)
         assert "ready" not in log.read_text()  # still importing
+        # a job that gave up waiting (its request sent, its end closed) is not run as well
+        left = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        left.connect("\0" + os.environ[jobserver.SOCKET_ENV])
+        jobserver._send(left, {"script": str(script), "cwd": str(tmp_path),
+                               "env": jobserver._server_env(os.environ),
+                               "argv": [str(script), "ok"], "path": sys.path, "umask": 0o022,
+                               "executable": sys.executable, "version": sys.version,
+                               "ccmpc": ccmpc.__file__, "ignored": []}, fds=[0, 1, 2])
+        left.close()
         job = _run(script, "ok", env=jobserver._server_env(os.environ))
         assert job.returncode == 0 and _facts(job)["ppid"] == proc.pid, job.stderr
-        assert "ready" in log.read_text()
+        text = log.read_text()
+        assert "ready" in text and "the job left" in text and text.count("job.py in") == 1
     finally:
         jobserver.stop()
     assert proc.returncode == 0, log.read_text()
