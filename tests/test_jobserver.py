@@ -55,20 +55,26 @@ SCRIPT = textwrap.dedent('''\
     ''')
 
 
-@pytest.fixture
-def server(tmp_path, monkeypatch):
+def _start(tmp_path: Path, monkeypatch, preloaded: str) -> tuple:
     """A job server started as the Snakefile starts one, preloading a module of this test's
-    (``preloaded``, on ``PYTHONPATH`` for the server and its clients alike)."""
+    (``preloaded``, with the source given, on ``PYTHONPATH`` for the server and its clients
+    alike): ``(script, server process, log)``."""
     lib = tmp_path / "lib"
     lib.mkdir()
-    (lib / "preloaded.py").write_text("VALUE = 1\n")
+    (lib / "preloaded.py").write_text(preloaded)
     script = tmp_path / "job.py"
     script.write_text(SCRIPT)
     monkeypatch.setenv("PYTHONPATH", str(lib))
     monkeypatch.delenv(jobserver.SWITCH_ENV, raising=False)
     log = tmp_path / "server.log"
     assert jobserver.start([script], log)
-    proc = jobserver._started[0]
+    return script, jobserver._started[0], log
+
+
+@pytest.fixture
+def server(tmp_path, monkeypatch):
+    """A started job server (:func:`_start`), ready."""
+    script, proc, log = _start(tmp_path, monkeypatch, "VALUE = 1\n")
     global ENV  # the jobs' environment: the server's (as Snakemake's jobs have it)
     ENV = jobserver._server_env(os.environ)
     deadline = time.monotonic() + 60
@@ -214,16 +220,8 @@ def test_no_server_no_delegation_and_the_server_ends_with_its_starter(server):
 def test_a_job_sent_while_the_server_imports_waits_and_is_served(tmp_path, monkeypatch):
     """The server listens before its imports: a job that connects meanwhile (a run's first
     jobs) is answered once they are done, in a child of the server, not run beside it."""
-    lib = tmp_path / "lib"
-    lib.mkdir()
-    (lib / "preloaded.py").write_text("import time\ntime.sleep(3)\nVALUE = 1\n")  # slow
-    script = tmp_path / "job.py"
-    script.write_text(SCRIPT)
-    monkeypatch.setenv("PYTHONPATH", str(lib))
-    monkeypatch.delenv(jobserver.SWITCH_ENV, raising=False)
-    log = tmp_path / "server.log"
-    assert jobserver.start([script], log)
-    proc = jobserver._started[0]
+    script, proc, log = _start(tmp_path, monkeypatch,
+                               "import time\ntime.sleep(3)\nVALUE = 1\n")  # slow imports
     try:
         deadline = time.monotonic() + 60
         while not any(os.environ[jobserver.SOCKET_ENV] in line
