@@ -31,11 +31,13 @@ static parse is not enough. The check
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import re
 import shutil
+import signal
 import subprocess
 import tempfile
 from collections.abc import Iterable, Sequence
@@ -223,11 +225,32 @@ def _inject(page: str, snippet: str, head: bool = False) -> str:
     return page[:i] + snippet + page[i:] if i >= 0 else page + snippet
 
 
-def _run_chromium(exe: str, args: Sequence[str], timeout: float) -> subprocess.CompletedProcess:
-    with tempfile.TemporaryDirectory(prefix="ccmpc-chromium-") as profile:
-        cmd = [exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", *args]
-        return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                              check=False)
+def _run_chromium(exe: str, args: Sequence[str], timeout: float,
+                  attempts: int = 2) -> subprocess.CompletedProcess:
+    """``chromium --headless <args>`` with a fresh profile, at most ``timeout`` seconds in all.
+
+    A run normally ends in 3-10 s (the virtual-time budget is virtual). Rarely, on a loaded
+    machine, Chromium's virtual clock stalls and the process never ends (seen once in a full
+    suite: 120 s and no output, where the same page took 4 s before and after). So a run that
+    outlives its share of ``timeout`` is killed and started again, at most ``attempts`` times
+    in all; what is checked is only the output of a run that ended. Every attempt timing out is
+    an ``AssertionError`` naming them, not a ``TimeoutExpired`` traceback."""
+    per_attempt = timeout / attempts
+    for _ in range(attempts):
+        with tempfile.TemporaryDirectory(prefix="ccmpc-chromium-") as profile:
+            cmd = [exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", *args]
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    stdin=subprocess.DEVNULL, text=True, start_new_session=True)
+            try:
+                out, err = proc.communicate(timeout=per_attempt)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)  # Chromium and its helpers
+                proc.communicate()
+                continue
+            return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+    raise AssertionError(f"chromium: {attempts} runs, each killed after {per_attempt:.0f} s "
+                         f"without ending: {' '.join(args)}")
 
 
 def _expected_names(text_results: dict, patterns: Iterable[str]) -> list[str]:

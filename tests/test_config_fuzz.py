@@ -1,7 +1,7 @@
 """Bad input, generated: hypothesis mutates three shipped study configs (the coupled tanks,
 ``config/config.yaml``, the CSTR, ``config/cstr.yaml``, and the quadruple tank,
 ``config/quadtank.yaml``) and every mutated config goes
-through a real ``snakemake -n``.
+through a real ``snakemake -n``, its file JSON or YAML (:func:`_write_config`).
 
 Each invalid config (wrong types, missing and unknown keys, out-of-range values, reversed
 bounds, a region outside the bounds, ``x0`` or a target outside the bounds or not an
@@ -26,6 +26,7 @@ from __future__ import annotations
 import collections
 import copy
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -45,6 +46,36 @@ MIN_INVALID = 500
 VALID_EXAMPLES = 60  # all validated in-process; VALID_DRY_RUNS of them also by snakemake -n
 VALID_DRY_RUNS = 10  # a valid config's dry run builds the whole DAG: about 2-6 s each
 DRY_RUN_JOBS = 2
+YAML_EVERY = 4  # every 4th invalid config (and every valid one) as YAML, the others as JSON
+
+
+def _write_config(stem: Path, config: dict, yaml_file: bool) -> Path:
+    """``config`` as ``<stem>.json`` or, with ``yaml_file`` or when JSON would not give back
+    the same config (a key that is no string), ``<stem>.yaml``: Snakemake reads either kind
+    of ``--configfile`` (JSON with Python's C parser, NaN and infinity included; YAML with
+    its pure-Python one, about 30 ms more per dry run)."""
+    if not yaml_file:
+        text = json.dumps(config)
+        if _same(json.loads(text), config):
+            path = stem.with_suffix(".json")
+            path.write_text(text)
+            return path
+    path = stem.with_suffix(".yaml")
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    return path
+
+
+def _same(a, b) -> bool:
+    """Equal as configs: the same types, keys and values, NaN equal to NaN."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, dict):
+        return list(a) == list(b) and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) and math.isnan(a):
+        return math.isnan(b)
+    return a == b
 
 
 def _validate_in_process(mut: cm.Mutation) -> None:
@@ -103,11 +134,9 @@ def dry_runs(tmp_path_factory):
     muts = _draw(cm.invalid(), INVALID_EXAMPLES, mp) + spread
     files = work / "configs"
     files.mkdir()
-    paths = []
-    for i, mut in enumerate(muts):
-        path = files / f"{i:04d}-{mut.kind}-{mut.process}.yaml"
-        path.write_text(yaml.safe_dump(mut.config, sort_keys=False))
-        paths.append(str(path))
+    paths = [str(_write_config(files / f"{i:04d}-{mut.kind}-{mut.process}", mut.config,
+                               yaml_file=i % YAML_EVERY == 0 or mut.field is None))
+             for i, mut in enumerate(muts)]
     proc = subprocess.run([sys.executable, str(ROOT / "tests" / "dryrun_batch.py"), str(work),
                            str(DRY_RUN_JOBS)], input=json.dumps(paths), capture_output=True,
                           text=True, timeout=1500)
@@ -159,6 +188,8 @@ def test_generated_configs_cover_every_kind_for_every_process(dry_runs):
     print("invalid by kind:", dict(sorted(kinds.items())))
     print("valid by kind:", dict(sorted(kinds_valid.items())))
     assert len(invalid) >= MIN_INVALID
+    kinds_of_file = collections.Counter(Path(r["path"]).suffix for r in results)
+    assert kinds_of_file[".yaml"] >= len(results) // YAML_EVERY and kinds_of_file[".json"] > 0
     for kind in cm.INVALID_KINDS:
         for proc in cm.PROCESSES:
             assert kinds[(kind, proc)] >= 3, (kind, proc, kinds[(kind, proc)])

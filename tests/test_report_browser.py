@@ -26,6 +26,7 @@ from prerequisites import BROWSER_HINT, require
 from report_browser import (
     ROOT,
     SYNTHETIC_INFEASIBLE,
+    _run_chromium,
     check_report_in_browser,
     find_chromium,
     synthetic_config,
@@ -138,6 +139,30 @@ def test_check_fails_when_a_result_list_does_not_render(stage4_report, tmp_path)
     broken = _broken(report, tmp_path, empty_lists)
     with pytest.raises(AssertionError, match="does not list"):
         check_report_in_browser(broken, patterns=())
+
+
+def test_a_chromium_run_that_never_ends_is_killed_and_run_again(tmp_path):
+    """A stand-in for Chromium whose first run never ends, with a helper holding its output
+    pipe (as Chromium's renderer would): that run and its helper are killed, the second run's
+    output is returned; a stand-in that never ends is an AssertionError naming both runs."""
+    flag, pids = tmp_path / "ran", tmp_path / "pids"
+    exe = tmp_path / "chromium"
+    exe.write_text(f"""#!/bin/sh
+if [ -e {flag} ]; then echo rendered; exit 0; fi
+touch {flag}
+sleep 300 & echo $! >> {pids}
+echo $$ >> {pids}
+sleep 300
+""")
+    exe.chmod(0o755)
+    res = _run_chromium(str(exe), ["--dump-dom", "x"], timeout=4.0)
+    assert res.returncode == 0 and res.stdout == "rendered\n"
+    for pid in map(int, pids.read_text().split()):  # both killed (and reaped or init's)
+        stat = Path(f"/proc/{pid}/stat")
+        assert not stat.exists() or stat.read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    exe.write_text("#!/bin/sh\nexec sleep 300\n")
+    with pytest.raises(AssertionError, match=r"chromium: 2 runs, each killed after 2 s"):
+        _run_chromium(str(exe), ["--dump-dom", "x"], timeout=4.0)
 
 
 @pytest.mark.e2e
