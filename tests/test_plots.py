@@ -400,3 +400,33 @@ def test_quadtank_figures_have_a_panel_per_state_and_per_input(study):
     fig = plots.simulation_figure([("main", "MPC(5,20) (main)", traj)], ctx)
     assert [ax.get_ylabel() for ax in fig.axes] == [
         "h₁ [cm]", "h₂ [cm]", "h₃ [cm]", "h₄ [cm]", "v₁ [V]", "v₂ [V]"]
+
+
+def test_save_all_lays_out_once_and_keeps_the_layout_engine(tmp_path):
+    """The constrained layout is solved once, by the PNG's save; the SVG gets the axes where
+    it put them (those of a second, equal figure laid out by one save of its own), and the
+    figure keeps its layout engine afterwards."""
+
+    def draw():
+        fig = canvas.new_figure(3.0)
+        axs = fig.subplots(1, 2)
+        for ax in axs:
+            ax.plot([0, 1], [0, 2], label="x1")
+            ax.set_ylabel("level of tank [cm]")
+            ax.legend()
+        return fig, axs
+
+    fig, axs = draw()
+    engine = fig.get_layout_engine()
+    solved = []
+    execute = engine.execute
+    engine.execute = lambda f: solved.append(1) or execute(f)
+    meta = canvas.figure_metadata("layout", {})
+    canvas.save_all(fig, [tmp_path / "a.png", tmp_path / "a.svg"], meta)
+    assert fig.get_layout_engine() is engine and len(solved) == 1
+    ref, ref_axs = draw()
+    canvas.save_figure(ref, tmp_path / "b.png", meta)
+    for ax, want in zip(axs, ref_axs, strict=True):
+        assert ax.get_position().bounds == pytest.approx(want.get_position().bounds, abs=1e-12)
+    svg = (tmp_path / "a.svg").read_text()
+    assert svg.count('id="axes_') == 2

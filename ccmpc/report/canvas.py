@@ -59,6 +59,15 @@ def save_figure(fig: Figure, path: str | Path, metadata: Mapping[str, str]) -> N
 
 
 def save_all(fig: Figure, paths: Sequence[str | Path], metadata: Mapping[str, str]) -> None:
-    """:func:`save_figure` to every path (e.g. the PNG and the SVG)."""
-    for p in paths:
-        save_figure(fig, p, metadata)
+    """:func:`save_figure` to every path (e.g. the PNG and the SVG), laid out once: the layout
+    engine's positions of the first save are kept for the others (the same picture in every
+    format, and the constrained layout, a third of a save, is not solved again)."""
+    engine = fig.get_layout_engine()
+    try:
+        for i, p in enumerate(paths):
+            save_figure(fig, p, metadata)
+            if i == 0 and engine is not None:
+                fig.set_layout_engine("none")  # keeps the axes where the first save put them
+    finally:
+        if engine is not None:
+            fig.set_layout_engine(engine)
