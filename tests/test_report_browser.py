@@ -155,14 +155,14 @@ echo $$ >> {pids}
 sleep 300
 """)
     exe.chmod(0o755)
-    res = _run_chromium(str(exe), ["--dump-dom", "x"], timeout=4.0)
+    res = _run_chromium(str(exe), ["--dump-dom", "x"], timeout=2.0)
     assert res.returncode == 0 and res.stdout == "rendered\n"
     for pid in map(int, pids.read_text().split()):  # both killed (and reaped or init's)
         stat = Path(f"/proc/{pid}/stat")
         assert not stat.exists() or stat.read_text().rsplit(")", 1)[1].split()[0] == "Z"
     exe.write_text("#!/bin/sh\nexec sleep 300\n")
-    with pytest.raises(AssertionError, match=r"chromium: 2 runs, each killed after 2 s"):
-        _run_chromium(str(exe), ["--dump-dom", "x"], timeout=4.0)
+    with pytest.raises(AssertionError, match=r"chromium: 2 runs, each killed after 1 s"):
+        _run_chromium(str(exe), ["--dump-dom", "x"], timeout=2.0)
 
 
 @pytest.mark.e2e
