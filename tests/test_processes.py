@@ -138,3 +138,35 @@ def test_mapped_jacobians_equal_the_vectorised_closed_form(study, tau, disc):
             err = np.abs(g - w).reshape(len(w), -1).max(axis=1) / scale
             assert np.all(err <= (1e-11 if disc == "euler" else 1e-6)), err.max()
             assert np.median(err) <= 1e-13
+
+
+@pytest.mark.parametrize("study, tau", [("config.yaml", 10.0), ("cstr.yaml", 0.25),
+                                        ("quadtank.yaml", 20.0)])
+@pytest.mark.parametrize("compile", [True, False])
+def test_path_jacobians_equal_the_unrolled_jacobians_and_the_closed_form(study, tau, compile):
+    """``Process.path_jacobians`` (one RK4 substep with its variational equations, folded over
+    the substeps in CasADi, compiled or not; the margin's path form) against two other
+    derivations of the exact step's derivative: ``mapped_jacobians`` (the unrolled step
+    differentiated symbolically) and ``batch_step`` (the variational equations in NumPy from
+    the process's closed-form Jacobian). Normwise per point, as above: the same operations in
+    another order, so agreement to rounding except at the CSTR's stiff runaway corner."""
+    from pathlib import Path
+
+    from ccmpc.study import config as cc
+
+    cfg = cc.load(Path(__file__).resolve().parent.parent / "config" / study)
+    p = make_process(cfg["plant"]["model"], cfg["plant"]["params"], "exact")
+    region, ub = np.asarray(cfg["region"]["x"], float), np.asarray(cfg["bounds"]["u"], float)
+    rng = np.random.default_rng(6)
+    X = rng.uniform(region[:, 0], region[:, 1], size=(29, p.n))
+    U = rng.uniform(ub[:, 0], ub[:, 1], size=(29, p.m))
+    got = p.path_jacobians(X, U, tau, compile=compile)
+    for want in (p.mapped_jacobians(X, U, tau), p.batch_step(X, U, tau)):
+        for g, w in zip(got, want, strict=True):
+            assert g.shape == w.shape
+            scale = np.maximum(np.abs(w).reshape(len(w), -1).max(axis=1), 1.0)
+            err = np.abs(g - w).reshape(len(w), -1).max(axis=1) / scale
+            assert np.all(err <= 1e-6) and np.median(err) <= 1e-13, err.max()
+    euler = make_process(cfg["plant"]["model"], cfg["plant"]["params"], "euler")
+    for g, w in zip(euler.path_jacobians(X, U, tau), euler.batch_step(X, U, tau), strict=True):
+        np.testing.assert_array_equal(g, w)  # the Euler step: batch_step itself

@@ -173,10 +173,12 @@ class ImplicitContractionMPC:
     ) -> None:
         self.settings = s = settings or MPCSettings()
         self.margin = s.margin.enabled
-        self.model_error = model_error
         if self.margin and model_error is None:
             raise ValueError("mpc.margin: the first segment's metric carries no model-error "
                              "bound (model_error) to tighten its constraint with")
+        # the margin's path (_set_margin): 8 (D + 1) points, its Jacobians built (compiled) now
+        self.model_error = (model_error.prepared(8 * (int(s.geodesic_degree) + 1), s.compile)
+                            if self.margin else model_error)
         beta_c = s.margin.constraint_beta
         self.rate_c = math.sqrt(1.0 - (segments[0].beta if beta_c is None else float(beta_c)))
         self.process = process

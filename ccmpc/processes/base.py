@@ -322,6 +322,69 @@ class Process:
         return (np.array(xn).T, np.array(A).reshape(n, N, n).transpose(1, 0, 2),
                 np.array(B).reshape(n, N, m).transpose(1, 0, 2))
 
+    def path_jacobians(self, X: Any, U: Any, tau: float,
+                       compile: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`mapped_jacobians`' ``(x+ (N, n), A (N, n, n), B (N, n, m))`` by the variational
+        equations instead: one RK4 substep of ``(x, Phi, Psi)`` (:meth:`variational_step`),
+        folded over the substeps and mapped over the rows, compiled to C when ``compile``
+        (:func:`ccmpc.codegen.compiled`, one small library per ``tau``). For the points of one
+        path at every MPC step (the model-error margin's path form), where the unrolled
+        Jacobians of :meth:`casadi_jacobians` are slow to evaluate and to compile (minutes for
+        a stiff process). Euler: :meth:`batch_step`."""
+        if self.control_affine:
+            return self.batch_step(X, U, tau)
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        N, n, m = X.shape[0], self.n, self.m
+        U = np.asarray(U, dtype=float).reshape(N, m)
+        key = ("path_jac", float(tau), N, bool(compile))
+        if key not in self._fn_cache:
+            fold_key = ("variational_fold", float(tau), bool(compile))
+            if fold_key not in self._fn_cache:
+                fold = self.variational_step(tau, folded=True)
+                if compile:
+                    from ccmpc.codegen import compiled
+
+                    fold = compiled(fold)
+                self._fn_cache[fold_key] = fold
+            self._fn_cache[key] = self._fn_cache[fold_key].map(N)
+        S0 = np.vstack([X.T, np.tile(np.eye(n).reshape(-1, 1), (1, N)), np.zeros((n * m, N))])
+        out = np.array(self._fn_cache[key](S0, U.T))
+        A = out[n:n + n * n].T.reshape(N, n, n).transpose(0, 2, 1)   # vec(Phi) column-major
+        B = out[n + n * n:].T.reshape(N, m, n).transpose(0, 2, 1)
+        return np.ascontiguousarray(out[:n].T), np.ascontiguousarray(A), np.ascontiguousarray(B)
+
+    def variational_step(self, tau: float, folded: bool = False) -> ca.Function:
+        """One RK4 substep of the ``exact`` discretisation with its variational equations,
+        ``(s, u) -> s+`` on ``s = (x, vec(Phi), vec(Psi))`` (``Phi = dx/dx0``,
+        ``Psi = dx/du``, column-major), the same stages as :meth:`batch_step`; ``folded``: the
+        whole step over ``tau``, ``(s0, u) -> s`` after :meth:`substeps` substeps."""
+        n, m = self.n, self.m
+        steps = self.substeps(tau)
+        h = tau / steps
+        x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
+        P, Q = ca.SX.sym("Phi", n, n), ca.SX.sym("Psi", n, m)
+        f = self.rhs_drift(x)
+        rhs_jac = ca.Function("rhs_jac", [x], [f, ca.jacobian(f, x)])
+        Bc = ca.DM(self.B_c)
+        k: list = []
+        xs, Ps, Qs = x, P, Q
+        for c in (0.0, 0.5, 0.5, 1.0):
+            if k:
+                kx, kP, kQ = k[-1]
+                xs, Ps, Qs = x + c * h * kx, P + c * h * kP, Q + c * h * kQ
+            fx, J = rhs_jac(xs)
+            k.append((fx + ca.mtimes(Bc, u), ca.mtimes(J, Ps), ca.mtimes(J, Qs) + Bc))
+        new = [z + (h / 6) * (k[0][i] + 2 * k[1][i] + 2 * k[2][i] + k[3][i])
+               for i, z in enumerate((x, P, Q))]
+        s = ca.vertcat(x, ca.vec(P), ca.vec(Q))
+        sub = ca.Function("ccmpc_rk4_variational", [s, u],
+                          [ca.vertcat(new[0], ca.vec(new[1]), ca.vec(new[2]))])
+        if not folded:
+            return sub
+        s0, um = ca.MX.sym("s0", s.numel()), ca.MX.sym("u", m)
+        out = sub.fold(steps)(s0, ca.repmat(um, 1, steps))
+        return ca.Function("ccmpc_rk4_flow", [s0, um], [out])
+
     def casadi_step(self, tau: float) -> ca.Function:
         """A cached CasADi Function ``(x, u) -> x+`` built from :meth:`step` on SX symbols."""
         key = ("step", float(tau))

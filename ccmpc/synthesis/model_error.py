@@ -49,10 +49,13 @@ DEFAULT_CELLS = 24
 """Cells per state of the grid of the region."""
 
 
-def _jacobians(process: Process) -> Any:
+def _jacobians(process: Process, compile: bool = True) -> Any:
     """``(X, U, tau) -> (x+, A, B)`` at a path's points: :meth:`Process.batch_step` for the
-    affine (Euler) models, the mapped CasADi Jacobians for the others."""
-    return process.batch_step if process.control_affine else process.mapped_jacobians
+    affine (Euler) models, the variational equations folded over the substeps for the others
+    (:meth:`Process.path_jacobians`, compiled when ``compile``)."""
+    if process.control_affine:
+        return process.batch_step
+    return lambda X, U, tau: process.path_jacobians(X, U, tau, compile=compile)
 
 
 def _sqrtm(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -397,7 +400,7 @@ class ModelErrorBound:
 
     def __init__(self, doc: Mapping, source: str = "<model_error>", *,
                  model: Process | None = None, plant: Process | None = None) -> None:
-        self.model, self.plant = model, plant
+        self.model, self.plant, self.compile = model, plant, True  # compile: see prepared()
         if not isinstance(doc, Mapping):
             raise ValueError(f"{source}: model_error: must be an object, got "
                              f"{type(doc).__name__}")
@@ -606,6 +609,20 @@ class ModelErrorBound:
         other.model, other.plant = model, plant
         return other
 
+    def prepared(self, points: int, compile: bool) -> ModelErrorBound:
+        """A copy whose path form evaluates the flow's Jacobians compiled or not (``compile``,
+        an MPC's ``compile`` setting), the functions for a path of ``points`` points built now
+        (and compiled: not inside a controller's first step)."""
+        other = copy.copy(self)
+        other.compile = bool(compile)
+        if other.path_form:
+            x = np.tile(0.5 * (self.region[:, 0] + self.region[:, 1]), (int(points), 1))
+            u = np.zeros((int(points), self.m))
+            with np.errstate(all="ignore"):
+                for process in (other.plant, other.model):
+                    _jacobians(process, other.compile)(x, u, self.tau)
+        return other
+
     @property
     def path_form(self) -> bool:
         """True when the bound can be evaluated along a path at ``u*`` (:meth:`gammas` with
@@ -677,10 +694,10 @@ class ModelErrorBound:
         S = len(path)
         U = np.tile(u_star, (S, 1))
         with np.errstate(all="ignore"):
-            # the exact plant's RK4 (hundreds of substeps) on a path's few points: the mapped
-            # CasADi Jacobians, several times faster than batch_step's NumPy stages there
-            _, Ap, _ = _jacobians(self.plant)(path, U, self.tau)
-            _, Am, _ = _jacobians(self.model)(path, U, self.tau)
+            # the exact plant's RK4 (tens to hundreds of substeps) on a path's few points: one
+            # compiled call, several times faster than batch_step's NumPy stages there
+            _, Ap, _ = _jacobians(self.plant, self.compile)(path, U, self.tau)
+            _, Am, _ = _jacobians(self.model, self.compile)(path, U, self.tau)
             half, inv = _sqrtm(np.asarray(M(path), float))
             G = half @ (Ap - Am) @ inv
             t = np.einsum("sij,sj->si", half, np.gradient(path, axis=0))
