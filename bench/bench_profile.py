@@ -18,6 +18,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+from bench_mpc import load_or_synthesise
 
 import ccmpc.control.kkt as kkt
 import ccmpc.geodesic as geo
@@ -26,7 +27,6 @@ from ccmpc.simulation.case import CaseSettings, build_policy
 from ccmpc.simulation.loop import Scenario
 from ccmpc.study import config as cc
 from ccmpc.study import runs as cr
-from ccmpc.synthesis import dccm as cm
 
 ROOT = Path(__file__).resolve().parent.parent
 TIMES: dict[str, float] = defaultdict(float)
@@ -90,12 +90,8 @@ def main() -> None:
     run_id = sys.argv[2] if len(sys.argv) > 2 else "main"
     spec = cr.run_spec(cfg, run_id).as_dict()
     case = cr.case_config(cfg, run_id)
-    metrics = []
-    for s in spec["segments"]:
-        path = ROOT / cfg.get("workdir", ".") / cr.metric_file(s["tau"], s["beta"])
-        if not path.exists():
-            sys.exit(f"{path}: missing; run the pipeline first (make study)")
-        metrics.append(cm.load(path))
+    # the study's stage-1 artifacts, or synthesised here as stage 1 would (a fresh checkout)
+    metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
     mpc = build_policy(spec, CaseSettings.from_config(case), metrics).mpc
     plant = processes.process_from(case, "plant")
     scen = Scenario.from_config(case["scenario"])
