@@ -55,7 +55,10 @@ def _write_config(stem: Path, config: dict, yaml_file: bool) -> Path:
     of ``--configfile`` (JSON with Python's C parser, NaN and infinity included; YAML with
     its pure-Python one, about 30 ms more per dry run)."""
     if not yaml_file:
-        text = json.dumps(config)
+        try:
+            text = json.dumps(config)
+        except (TypeError, ValueError):  # a value JSON has no form for
+            text = "null"
         if _same(json.loads(text), config):
             path = stem.with_suffix(".json")
             path.write_text(text)
