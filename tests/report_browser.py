@@ -31,7 +31,6 @@ static parse is not enough. The check
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
@@ -225,6 +224,14 @@ def _inject(page: str, snippet: str, head: bool = False) -> str:
     return page[:i] + snippet + page[i:] if i >= 0 else page + snippet
 
 
+def _kill_group(proc_pid: int) -> None:
+    """SIGKILL the process group led by ``proc_pid`` (a process started in its own session)."""
+    try:
+        os.killpg(proc_pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
 def _run_chromium(exe: str, args: Sequence[str], timeout: float,
                   attempts: int = 2) -> subprocess.CompletedProcess:
     """``chromium --headless <args>`` with a fresh profile, at most ``timeout`` seconds in all.
@@ -244,8 +251,7 @@ def _run_chromium(exe: str, args: Sequence[str], timeout: float,
             try:
                 out, err = proc.communicate(timeout=per_attempt)
             except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(proc.pid, signal.SIGKILL)  # Chromium and its helpers
+                _kill_group(proc.pid)  # Chromium and its helpers
                 proc.communicate()
                 continue
             return subprocess.CompletedProcess(cmd, proc.returncode, out, err)

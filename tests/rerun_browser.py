@@ -58,7 +58,6 @@ import os
 import re
 import select
 import shutil
-import signal
 import subprocess
 import tempfile
 import threading
@@ -72,7 +71,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from report_browser import find_chromium
+from report_browser import _kill_group, find_chromium
 
 # ----------------------------------------------------------------------------- synthetic run
 
@@ -336,14 +335,6 @@ def decode_viewer_logs(buf: bytes) -> list[str]:
 
 
 # ----------------------------------------------------------------------------- processes
-
-def _kill_group(proc_pid: int) -> None:
-    """SIGKILL the process group led by ``proc_pid`` (a process started in its own session)."""
-    try:
-        os.killpg(proc_pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
-
 
 def rerun_cli() -> Path:
     """The ``rerun`` binary of the installed rerun-sdk (``rerun_cli`` package)."""

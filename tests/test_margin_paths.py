@@ -433,8 +433,8 @@ def test_the_mpc_hands_a_step_over_its_newton_budget_to_ipopt(monkeypatch, linea
 @pytest.mark.parametrize("compile", [True, False])
 def test_the_margins_path_jacobians_are_built_with_the_mpc_not_in_its_steps(compile):
     """With the path form, the MPC builds the plant's flow Jacobians for its margin's path
-    (8 (D + 1) points) when it is constructed, compiled as its ``compile`` setting says; its
-    steps add none (nothing compiled inside a timed step)."""
+    (``MARGIN_SAMPLES (D + 1)`` points) when it is constructed, compiled as its ``compile``
+    setting says; its steps add none (nothing compiled inside a timed step)."""
     plant = Linear(discretisation="exact")
     bound = ModelErrorBound(_hand_doc(path_form=True), model=Linear(discretisation="euler"),
                             plant=plant)
@@ -446,7 +446,7 @@ def test_the_margins_path_jacobians_are_built_with_the_mpc_not_in_its_steps(comp
                                  REGION, U_BOX, path_bounds=REGION, settings=settings,
                                  model_error=bound)
     built = {k for k in plant._fn_cache if k[0] == "path_jac"}
-    assert built == {("path_jac", TAU, 8 * (mpc.D + 1), compile)}
+    assert built == {("path_jac", TAU, mpc_module.MARGIN_SAMPLES * (mpc.D + 1), compile)}
     assert mpc.model_error.compile is compile and bound.compile is True  # a copy
     mpc.solve(FEASIBLE_X, X_STAR)
     assert {k for k in plant._fn_cache if k[0] == "path_jac"} == built

@@ -91,6 +91,9 @@ budget of 10 cut them off and handed them to IPOPT (slower: docs/performance.md)
 UNROLL = 5
 """Newton steps (compiled calls) of a fast geodesic solve before the careful method
 (:class:`ccmpc.geodesic.SquaredDistance`)."""
+MARGIN_SAMPLES = 8
+"""Samples per node of the geodesic where the margin evaluates its model-error bound along
+the path (:meth:`ImplicitContractionMPC._set_margin`)."""
 
 
 def _coefficients(metric: Any) -> Any:
@@ -176,9 +179,9 @@ class ImplicitContractionMPC:
         if self.margin and model_error is None:
             raise ValueError("mpc.margin: the first segment's metric carries no model-error "
                              "bound (model_error) to tighten its constraint with")
-        # the margin's path (_set_margin): 8 (D + 1) points, its Jacobians built (compiled) now
-        self.model_error = (model_error.prepared(8 * (int(s.geodesic_degree) + 1), s.compile)
-                            if self.margin else model_error)
+        # the margin's path (_set_margin): its Jacobians built (compiled) now, not in a step
+        self.model_error = (model_error.prepared(MARGIN_SAMPLES * (int(s.geodesic_degree) + 1),
+                                                 s.compile) if self.margin else model_error)
         beta_c = s.margin.constraint_beta
         self.rate_c = math.sqrt(1.0 - (segments[0].beta if beta_c is None else float(beta_c)))
         self.process = process
@@ -901,7 +904,7 @@ class ImplicitContractionMPC:
         ``u*`` when the plant's flow is attached, else its cells), the metric compared with the
         box of the next states for every ``u`` in ``U``."""
         path = np.asarray(self._path0, float)[0]
-        S = uniform_matrix(path.shape[0] - 1, 8 * path.shape[0])
+        S = uniform_matrix(path.shape[0] - 1, MARGIN_SAMPLES * path.shape[0])
         w_box = self.model_error.next_box(x, self.process, self.segments[0].tau, self.u_bounds)
         gx, gu = self.model_error.gammas(S @ path, self.segments[0].metric.M, w_box,
                                          u_star=u_star, length=d0)

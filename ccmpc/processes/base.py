@@ -325,8 +325,8 @@ class Process:
     def path_jacobians(self, X: Any, U: Any, tau: float,
                        compile: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`mapped_jacobians`' ``(x+ (N, n), A (N, n, n), B (N, n, m))`` by the variational
-        equations instead: one RK4 substep of ``(x, Phi, Psi)`` (:meth:`variational_step`),
-        folded over the substeps and mapped over the rows, compiled to C when ``compile``
+        equations instead: one RK4 substep of ``(x, Phi, Psi)`` folded over the substeps
+        (:meth:`variational_flow`) and mapped over the rows, compiled to C when ``compile``
         (:func:`ccmpc.codegen.compiled`, one small library per ``tau``). For the points of one
         path at every MPC step (the model-error margin's path form), where the unrolled
         Jacobians of :meth:`casadi_jacobians` are slow to evaluate and to compile (minutes for
@@ -340,7 +340,7 @@ class Process:
         if key not in self._fn_cache:
             fold_key = ("variational_fold", float(tau), bool(compile))
             if fold_key not in self._fn_cache:
-                fold = self.variational_step(tau, folded=True)
+                fold = self.variational_flow(tau)
                 if compile:
                     from ccmpc.codegen import compiled
 
@@ -353,11 +353,10 @@ class Process:
         B = out[n + n * n:].T.reshape(N, m, n).transpose(0, 2, 1)
         return np.ascontiguousarray(out[:n].T), np.ascontiguousarray(A), np.ascontiguousarray(B)
 
-    def variational_step(self, tau: float, folded: bool = False) -> ca.Function:
-        """One RK4 substep of the ``exact`` discretisation with its variational equations,
-        ``(s, u) -> s+`` on ``s = (x, vec(Phi), vec(Psi))`` (``Phi = dx/dx0``,
-        ``Psi = dx/du``, column-major), the same stages as :meth:`batch_step`; ``folded``: the
-        whole step over ``tau``, ``(s0, u) -> s`` after :meth:`substeps` substeps."""
+    def variational_flow(self, tau: float) -> ca.Function:
+        """The ``exact`` step over ``tau`` with its variational equations, ``(s0, u) -> s`` on
+        ``s = (x, vec(Phi), vec(Psi))`` (``Phi = dx/dx0``, ``Psi = dx/du``, column-major): one
+        RK4 substep, the same stages as :meth:`batch_step`, folded over :meth:`substeps`."""
         n, m = self.n, self.m
         steps = self.substeps(tau)
         h = tau / steps
@@ -379,8 +378,6 @@ class Process:
         s = ca.vertcat(x, ca.vec(P), ca.vec(Q))
         sub = ca.Function("ccmpc_rk4_variational", [s, u],
                           [ca.vertcat(new[0], ca.vec(new[1]), ca.vec(new[2]))])
-        if not folded:
-            return sub
         s0, um = ca.MX.sym("s0", s.numel()), ca.MX.sym("u", m)
         out = sub.fold(steps)(s0, ca.repmat(um, 1, steps))
         return ca.Function("ccmpc_rk4_flow", [s0, um], [out])
