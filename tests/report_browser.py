@@ -350,7 +350,9 @@ def check_report_in_browser(report_html: Path, *, tables: Sequence[str] = EXPECT
             import matplotlib.image as mpimg
 
             pix = mpimg.imread(shot)[..., :3]
-            colours = len(np.unique((pix.reshape(-1, 3) * 255).astype(np.uint8), axis=0))
+            rgb = (pix.reshape(-1, 3) * 255).astype(np.uint32)
+            # the colours as one integer each: a 1-d unique (0.05 s, not 2 s for the rows)
+            colours = len(np.unique(rgb[:, 0] << 16 | rgb[:, 1] << 8 | rgb[:, 2]))
             assert pix.std() > 0.05 and colours > 50, \
                 f"report: the figure view looks blank (std {pix.std():.3f}, {colours} colours)"
 

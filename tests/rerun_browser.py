@@ -459,8 +459,13 @@ class ViewerServer(_Started):
             self.proc = None
 
 
-# SwiftShader WebGL2 in headless Chromium; no network beyond this machine
+# SwiftShader WebGL2 in headless Chromium; no network beyond this machine. The viewer redraws
+# continuously while a recording plays, and SwiftShader draws a 1600 x 1000 frame in about a
+# core-second; compositing the page in software and running the Wasm without V8's optimising
+# tier (no background recompiles of the viewer's module) take about a fifth off each check's CPU
+# (3 checks side by side, twice: 47-50 -> 37-45 busy core-seconds; the pictures are unchanged).
 CHROMIUM_FLAGS = ["--headless=new", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                  "--disable-gpu-compositing", "--js-flags=--liftoff-only",
                   "--enable-webgl", "--ignore-gpu-blocklist", "--no-sandbox", "--no-first-run",
                   "--no-default-browser-check", "--disable-dev-shm-usage", "--hide-scrollbars",
                   "--mute-audio", "--disable-background-networking", "--disable-extensions",
