@@ -10,10 +10,11 @@ the ``snakemake`` console script's path, exactly; the jobs it starts are ordinar
 
 What a fork shares with the server is only what the server imported before forking: so
 :func:`run` uses a server only when that cannot differ from a fresh start, and the caller runs
-a real ``snakemake`` process otherwise: the environment must not change where Python finds
-modules (``PYTHONPATH``, ``PYTHONHOME``, ...), and no ``ccmpc`` module the server imported may
-have changed on disk since (a test that edits the package). The server's ``sys.path`` is the
-console script's (its directory first, not ``tests/``).
+a real ``snakemake`` process otherwise. Each environment that changes where Python finds
+modules (``PYTHONPATH``, ``PYTHONHOME``, ...: a test's copy of ccmpc) has a server of its own,
+started with that environment; and no ``ccmpc`` module a server imported may have changed on
+disk since (a test that edits the package; restored, the server serves again). The server's
+``sys.path`` is the console script's (its directory first, not ``tests/``).
 
 Protocol: one JSON line per request on stdin ``{"cwd", "args", "env", "timeout"}``, one JSON line
 per reply on stdout ``{"returncode", "stdout", "stderr", "timed_out", "cpu"}``.
@@ -158,7 +159,8 @@ def _serve() -> None:
 
 
 class Server:
-    """A running server (one per test process, started on first use, see :func:`run`)."""
+    """A running server (one per Python environment of a test process, started on first use,
+    see :func:`server_for`)."""
 
     def __init__(self, env: dict[str, str] | None = None) -> None:
         self.env = dict(os.environ if env is None else env)
@@ -186,25 +188,42 @@ class Server:
             self.proc.wait(timeout=30)
 
 
-_SERVER: Server | None = None
+_SERVERS: dict[tuple, Server] = {}
+"""The running servers, one per Python environment (the :data:`PYTHON_ENV` values): a scratch
+``PYTHONPATH`` (a test's copy of ccmpc) gets a server that imported that copy."""
+MAX_SERVERS = 3
+"""Servers kept running at once; starting another closes the least recently used."""
 cpu_seconds = 0.0
 """CPU seconds of the command lines :func:`run` forked so far (each child with the jobs it
 waited for, as ``os.wait4`` counts them): what a fresh process would add to this process's
 children's time."""
 
 
+def _python_env(env: dict[str, str]) -> tuple:
+    return tuple(env.get(k) for k in PYTHON_ENV)
+
+
+def server_for(env: dict[str, str]) -> Server:
+    """The server of ``env``'s Python environment, started (with ``env``) if none runs."""
+    key = _python_env(env)
+    server = _SERVERS.pop(key, None)
+    if server is None or server.proc.poll() is not None:
+        while len(_SERVERS) >= MAX_SERVERS:
+            _SERVERS.pop(next(iter(_SERVERS))).close()
+        server = Server(env)
+    _SERVERS[key] = server  # the most recently used last
+    return server
+
+
 def run(cwd: Path, args: list[str], env: dict | None, timeout: float
         ) -> subprocess.CompletedProcess | None:
-    """``snakemake *args`` in ``cwd`` forked from the server, as a ``CompletedProcess``
-    (``subprocess.TimeoutExpired`` after ``timeout`` s); ``None`` when a fork could differ from
-    a fresh process (see the module's docstring): the caller then starts ``snakemake`` itself."""
-    global _SERVER
+    """``snakemake *args`` in ``cwd`` forked from the server of ``env``'s Python environment
+    (:func:`server_for`), as a ``CompletedProcess`` (``subprocess.TimeoutExpired`` after
+    ``timeout`` s); ``None`` when a fork could differ from a fresh process (a ``ccmpc`` file
+    the server imported has changed, see the module's docstring): the caller then starts
+    ``snakemake`` itself."""
     env = dict(os.environ if env is None else env)
-    if _SERVER is None or _SERVER.proc.poll() is not None:
-        _SERVER = Server()
-    if any(env.get(k) != _SERVER.env.get(k) for k in PYTHON_ENV):
-        return None
-    doc = _SERVER.request(Path(cwd).resolve(), list(args), env, timeout)
+    doc = server_for(env).request(Path(cwd).resolve(), list(args), env, timeout)
     if doc is None:
         return None
     global cpu_seconds

@@ -65,9 +65,26 @@ def test_a_timeout_kills_the_run(work):
     assert snakemake_server.run(work, ["--version"], None, timeout=60).returncode == 0
 
 
-def test_another_pythonpath_is_a_fresh_process(work, tmp_path):
-    env = {**snakemake_server._SERVER.env, "PYTHONPATH": str(tmp_path)}
+def test_another_pythonpath_has_a_server_of_its_own(work, tmp_path):
+    """A ``PYTHONPATH`` with a copy of ccmpc is served by a server that imported that copy:
+    an edit of the copy makes that server refuse (the caller starts a fresh process), the
+    default server still serves, and the restored copy is served again."""
+    shutil.copytree(ROOT / "ccmpc", tmp_path / "ccmpc",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    assert snakemake_server.run(work, ["--version"], None, timeout=60).returncode == 0
+    assert snakemake_server.run(work, ["--version"], env, timeout=60).returncode == 0
+    ours = snakemake_server.server_for(env)
+    assert ours is not snakemake_server.server_for(dict(os.environ))
+    assert ours.proc.poll() is None and ours.env["PYTHONPATH"] == str(tmp_path)
+    runs = tmp_path / "ccmpc/study/runs.py"
+    original = runs.read_text()
+    runs.write_text(original + "\n# edited\n")
     assert snakemake_server.run(work, ["--version"], env, timeout=60) is None
+    assert snakemake_server.run(work, ["--version"], None, timeout=60).returncode == 0
+    runs.write_text(original)
+    assert snakemake_server.run(work, ["--version"], env, timeout=60).returncode == 0
+    assert snakemake_server.server_for(env) is ours
 
 
 def test_an_edited_package_is_refused(work, tmp_path):
