@@ -16,8 +16,6 @@ import json
 import os
 import re
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -33,6 +31,7 @@ from report_browser import (
     synthetic_raw_config,
     write_synthetic_study,
 )
+from study_copy import run_snakemake
 
 pytestmark = pytest.mark.browser
 
@@ -56,10 +55,9 @@ rule all:
 
 
 def _snakemake(repo: Path, *args: str) -> None:
-    cmd = [sys.executable, "-m", "snakemake", "--cores", "2", "all", *args]
-    res = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, timeout=600,
-                         check=False)
-    assert res.returncode == 0, f"{' '.join(cmd)} failed:\n{res.stdout[-3000:]}\n" \
+    args = ("--cores", "2", "all", *args)
+    res = run_snakemake(repo, *args, timeout=600)
+    assert res.returncode == 0, f"snakemake {' '.join(args)} failed:\n{res.stdout[-3000:]}\n" \
                                 f"{res.stderr[-5000:]}"
 
 
