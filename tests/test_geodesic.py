@@ -523,25 +523,29 @@ def test_box_solver_stops_at_rounding_level_on_a_stiff_metric():
 @pytest.mark.parametrize("boxed", [False, True])
 def test_the_compiled_newton_run_calls_its_iteration_with_the_inlined_results(boxed):
     """The batched Newton run calls the Newton iteration twice as a function (the generated C
-    holds it once); inlined into one SX expression (as the run was built before) it gives the
-    same outputs, bit for bit, on random warm starts, fixed nodes and endpoints."""
+    holds it once) and takes the box and ``tol`` as an input (one library for every box);
+    inlined into one SX expression with the box and ``tol`` built in as numbers (as the run
+    was built before) it gives the same outputs, bit for bit, on random warm starts, fixed
+    nodes and endpoints."""
     from ccmpc.geodesic import implicit as im
     from ccmpc.geodesic.discretisation import cgl_nodes
 
     n, D, tol = 2, 6, 1e-10
-    box = np.array([[-2.0, 3.0], [-1.0, 2.5]]) if boxed else None
+    box = np.array([[-2.0, 3.0], [-1.0, 2.5]])
     it, _ = im._newton_iteration(metric_shear, n, D)
-    run = im._newton_run(it, n, D, box, tol)
+    run = im._newton_run(it, n, D, boxed)
     N = (D - 1) * n
     X = [ca.SX.sym(f"a{i}", k) for i, k in enumerate((n, N, n, N, n, n))]
-    start = im._run_start(n, D, box).call(X)
+    lo, hi = np.tile(box[:, 0], D - 1), np.tile(box[:, 1], D - 1)
+    start = im._run_start(n, D, boxed).call([*X, *([ca.SX(lo), ca.SX(hi)] if boxed else [])])
     first = it.call([X[0], start[0], X[2], X[3]])
     z1 = start[0] + first[2]
     out = it.call([X[0], z1, X[2], X[3]])
-    test = im._run_test(N, boxed, tol).call(
-        [z1, first[0], first[3], out[0], out[1], out[3], X[3], *start[1:]])
+    test = im._run_test(N, boxed).call(
+        [z1, first[0], first[3], out[0], out[1], out[3], X[3], ca.SX(tol), *start[1:]])
     inlined = ca.Function("inlined", X, [z1, out[0], out[1], *test[:2], out[4], out[5],
                                          test[2]])
+    settings = np.concatenate([lo, hi, [tol]] if boxed else [[tol]])
     rng = np.random.default_rng(3)
     s = np.repeat(cgl_nodes(D)[1:-1], n)
     for _ in range(50):
@@ -549,8 +553,28 @@ def test_the_compiled_newton_run_calls_its_iteration_with_the_inlined_results(bo
         z = np.tile(x, D - 1) * (1 - s) + np.tile(y, D - 1) * s + rng.normal(0, 0.3, N)
         args = [x, z, y, (rng.uniform(size=N) < 0.2).astype(float),
                 x + rng.normal(0, 0.1, n), y + rng.normal(0, 0.1, n)]
-        for a, b in zip(run.call(args), inlined.call(args), strict=True):
+        for a, b in zip(run.call([*args, settings]), inlined.call(args), strict=True):
             assert np.array_equal(np.array(a), np.array(b), equal_nan=True)
+
+
+def test_one_compiled_newton_run_for_every_box_and_tolerance(tmp_path, monkeypatch):
+    """Distances of one metric in two boxes with two tolerances load one compiled Newton run
+    (the box and ``tol`` are its inputs), and each gives the distance of CasADi's virtual
+    machine in its own box (the tolerances of the compiled-versus-VM tests)."""
+    from ccmpc.geodesic import SquaredDistance
+
+    monkeypatch.setenv("CCMPC_CACHE_DIR", str(tmp_path / "cache"))
+    boxes = [np.array([[-2.0, 3.0], [-1.0, 2.5]]), np.array([[-0.5, 1.5], [0.2, 1.0]])]
+    X, y = np.array([[0.4, 0.9], [1.2, 0.25], [-0.3, 0.6]]), np.array([1.1, 0.3])
+    for box, tol in zip(boxes, (1e-10, 1e-8), strict=True):
+        fast = SquaredDistance(metric_shear, 2, 6, box, tol=tol, compile=True)
+        vm = SquaredDistance(metric_shear, 2, 6, box, tol=tol, compile=False)
+        r, ref = fast.solve(X, y, starts=2), vm.solve(X, y, starts=2)
+        assert r.converged.all() and ref.converged.all()
+        np.testing.assert_allclose(r.value, ref.value, rtol=1e-12)
+        np.testing.assert_allclose(r.paths, ref.paths, rtol=1e-9, atol=1e-12)
+    runs = list((tmp_path / "cache").glob("ccmpc_geodesic_run*.so"))
+    assert len(runs) == 1, runs
 
 
 def test_metrics_of_one_shape_share_one_compiled_distance(paper_metrics, tmp_path,

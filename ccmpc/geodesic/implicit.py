@@ -127,7 +127,7 @@ class SquaredDistance:
         # metric of that shape shares (one compile; the same operations as numbers built in)
         self._coef = None if coefficients is None else np.array(coefficients[1], float)
         self._run, self._value, self._point = _distance_functions(
-            M, n, D, self.box, self.tol, compile,
+            M, n, D, self.box is not None, compile,
             None if coefficients is None else (coefficients[0], self._coef.size))
         self._maps: dict[int, tuple] = {}
         self._run_maps: dict[int, tuple] = {}
@@ -142,6 +142,9 @@ class SquaredDistance:
         if self.box is not None:
             self._blo = np.tile(self.box[:, 0], D - 1)
             self._bhi = np.tile(self.box[:, 1], D - 1)
+        # the run's settings, an input of its (shared) compiled code: the box per node, tol
+        self._settings = np.concatenate([self._blo, self._bhi, [self.tol]]
+                                        if self.box is not None else [[self.tol]])
         # the starting paths are linear in (x, y): cands = x @ Ax + y @ Ay, (B, (n + 1) N)
         eye_n = np.eye(n)
         self._Ax = np.stack([self._starts_loop(eye_n[i:i + 1], np.zeros(n)).reshape(-1)
@@ -162,16 +165,20 @@ class SquaredDistance:
                     np.zeros((B, n)), np.zeros((B, n))]
             res = [np.zeros((B, N)), np.zeros(B), np.zeros((B, N)), np.zeros(B), np.zeros(B),
                    np.zeros((B, n)), np.zeros((B, n, n)), np.zeros(B)]
-            self._run_maps[key] = (args, res, self._mapped(self._run, B, args, res))
+            self._run_maps[key] = (args, res, self._mapped(self._run, B, args, res,
+                                                           [self._settings]))
         return self._run_maps[key]
 
-    def _mapped(self, f: Any, B: int, args: list, res: list) -> Evaluator:
-        """``f`` mapped over ``B`` members, the metric's numbers (if an input) shared by all."""
-        if self._coef is None:
+    def _mapped(self, f: Any, B: int, args: list, res: list,
+                shared: list[np.ndarray] | None = None) -> Evaluator:
+        """``f`` mapped over ``B`` members; the metric's numbers (if an input) and ``shared``,
+        its last inputs, the same for all."""
+        common = ([] if self._coef is None else [self._coef]) + list(shared or [])
+        if not common:
             return Evaluator(f.map(B), args, res)
         k = len(args)
-        return Evaluator(f.map(f"{f.name()}_{B}", "serial", B, [k], []), [*args, self._coef],
-                         res)
+        return Evaluator(f.map(f"{f.name()}_{B}", "serial", B, list(range(k, k + len(common))),
+                               []), [*args, *common], res)
 
     def _val_buffers(self, B: int) -> tuple:
         if B not in self._val_maps:
@@ -541,17 +548,17 @@ _SHARED: dict[tuple, tuple] = {}
 """The functions of every metric shape met in this process (:func:`_distance_functions`)."""
 
 
-def _distance_functions(M: Any, n: int, D: int, box: np.ndarray | None, tol: float,
-                        compile: bool, shape: tuple[Any, int] | None) -> tuple:
+def _distance_functions(M: Any, n: int, D: int, boxed: bool, compile: bool,
+                        shape: tuple[Any, int] | None) -> tuple:
     """``(run, value, point)`` of :class:`SquaredDistance` (:func:`_newton_functions`, and the
     pointwise integrand with derivatives for the careful method), compiled if asked. With
     ``shape = (key, k)``, ``M(x, c)`` takes the metric's ``k`` numbers ``c``, each function
-    takes them as its last input, and the functions of one ``key`` are built once per process
-    (and compiled once: the same C for every metric of that shape)."""
+    takes them as its last input (before the run's settings), and the functions of one
+    ``key`` are built once per process (and compiled once: the same C for every metric of that
+    shape, whatever its box and tolerance)."""
     from ccmpc.codegen import compiled
 
-    memo = None if shape is None else (getattr(M, "__func__", M), shape, n, D,
-                                       None if box is None else box.tobytes(), tol)
+    memo = None if shape is None else (getattr(M, "__func__", M), shape, n, D, boxed)
     if memo in _SHARED:
         funs = _SHARED[memo]
     else:
@@ -560,7 +567,7 @@ def _distance_functions(M: Any, n: int, D: int, box: np.ndarray | None, tol: flo
         else:
             coef = ca.SX.sym("metric", shape[1])
             metric, extra = (lambda x: M(x, coef)), [coef]
-        run, value = _newton_functions(metric, n, D, box, tol, extra)
+        run, value = _newton_functions(metric, n, D, boxed, extra)
         c, v = ca.SX.sym("c", n), ca.SX.sym("v", n)
         f = ca.bilin(ca.SX(metric(c)), v, v)
         Hf, gf = ca.hessian(f, ca.vertcat(v, c))
@@ -572,23 +579,25 @@ def _distance_functions(M: Any, n: int, D: int, box: np.ndarray | None, tol: flo
     return tuple(compiled(f) for f in funs) if compile else funs
 
 
-def _newton_functions(M: MetricFn, n: int, D: int, box: np.ndarray | None, tol: float,
-                      extra: list) -> tuple:
+def _newton_functions(M: MetricFn, n: int, D: int, boxed: bool, extra: list) -> tuple:
     """CasADi functions of one path ``(x, z, y)``, nodes ``fixed`` (1) or free (0), each
-    with the inputs ``extra`` (SX symbols ``M`` uses) last.
+    with the inputs ``extra`` (SX symbols ``M`` uses) after these.
 
-    ``run``: ``(x, z, y, fixed, x_prev, y_prev)`` shifts the path ``z`` from the endpoints
-    ``(x_prev, y_prev)`` to ``(x, y)``, puts the fixed nodes on their bound and clips to the box
-    (widened to the endpoints), takes one full Newton step on the free nodes ``F``
-    (``-E_FF^{-1} grad_F E`` by a symbolic LDL factorisation) and returns ``(z_1, E, grad_z E,
-    least LDL pivot of E_FF, energy rise, E_x, E_xx - E_xF E_FF^{-1} E_Fx, good)`` at the new
-    path ``z_1``, with ``good`` the acceptance test of :class:`SquaredDistance` (1 or 0):
-    projected gradient within ``tol``, positive pivots at both paths, no energy rise, inside
-    the box, fixed nodes' gradients pointing outwards and no free node that should be fixed.
+    ``run``: ``(x, z, y, fixed, x_prev, y_prev, *extra, settings)``, ``settings`` the box's
+    bounds per interior node (``(lo, hi)``, ``2 N`` numbers, when ``boxed``) and ``tol``
+    (inputs, not constants: one compiled library for every box and tolerance). It shifts the
+    path ``z`` from the endpoints ``(x_prev, y_prev)`` to ``(x, y)``, puts the fixed nodes on
+    their bound and clips to the box (widened to the endpoints), takes one full Newton step on
+    the free nodes ``F`` (``-E_FF^{-1} grad_F E`` by a symbolic LDL factorisation) and returns
+    ``(z_1, E, grad_z E, least LDL pivot of E_FF, energy rise, E_x, E_xx - E_xF E_FF^{-1}
+    E_Fx, good)`` at the new path ``z_1``, with ``good`` the acceptance test of
+    :class:`SquaredDistance` (1 or 0): projected gradient within ``tol``, positive pivots at
+    both paths, no energy rise, inside the box, fixed nodes' gradients pointing outwards and no
+    free node that should be fixed.
     ``value``: ``(x, z, y) -> E``. One SX expression each (the step inlined).
     """
     it, fe = _newton_iteration(M, n, D, extra)
-    run = _newton_run(it, n, D, box, tol, [ca.MX.sym("metric", a.numel()) for a in extra])
+    run = _newton_run(it, n, D, boxed, [ca.MX.sym("metric", a.numel()) for a in extra])
     return run, fe
 
 
@@ -617,8 +626,7 @@ def _newton_iteration(M: MetricFn, n: int, D: int, extra: tuple = ()) -> tuple:
     return it, fe
 
 
-def _newton_run(it: Any, n: int, D: int, box: np.ndarray | None, tol: float,
-                extra: tuple = ()) -> Any:
+def _newton_run(it: Any, n: int, D: int, boxed: bool, extra: tuple = ()) -> Any:
     """``run`` of :func:`_newton_functions`: the warm path shifted, snapped and clipped
     (:func:`_run_start`), one Newton step of ``it``, and the acceptance test at the new path
     (:func:`_run_test`). ``it`` is called twice, not inlined: the generated C holds the Newton
@@ -626,22 +634,25 @@ def _newton_run(it: Any, n: int, D: int, box: np.ndarray | None, tol: float,
     N = (D - 1) * n
     X = [ca.MX.sym(name, k) for name, k in (("x", n), ("z", N), ("y", n), ("f", N),
                                             ("x_prev", n), ("y_prev", n))]
+    settings = ca.MX.sym("settings", 2 * N + 1 if boxed else 1)
     xm, ym, fm = X[0], X[2], X[3]
-    start = _run_start(n, D, box).call(X)  # [z_0] or [z_0, lo, hi]
+    bounds = [settings[:N], settings[N:2 * N]] if boxed else []
+    start = _run_start(n, D, boxed).call([*X, *bounds])  # [z_0] or [z_0, lo, hi]
     zi = start[0]
     first = it(xm, zi, ym, fm, *extra)
     zi = zi + first[2]
     out = it(xm, zi, ym, fm, *extra)
-    least, rise, good = _run_test(N, box is not None, tol).call(
-        [zi, first[0], first[3], out[0], out[1], out[3], fm, *start[1:]])
-    return ca.Function("ccmpc_geodesic_run", [*X, *extra],
+    least, rise, good = _run_test(N, boxed).call(
+        [zi, first[0], first[3], out[0], out[1], out[3], fm, settings[-1], *start[1:]])
+    return ca.Function("ccmpc_geodesic_run", [*X, *extra, settings],
                        [zi, out[0], out[1], least, rise, out[4], out[5], good])
 
 
-def _run_start(n: int, D: int, box: np.ndarray | None) -> Any:
-    """``(x, z, y, fixed, x_prev, y_prev) -> (z_0[, lo, hi])``: the path ``z`` moved from the
-    endpoints ``(x_prev, y_prev)`` to ``(x, y)``, its fixed nodes on their bound and every node
-    in the box widened to the endpoints (``lo``, ``hi``)."""
+def _run_start(n: int, D: int, boxed: bool) -> Any:
+    """``(x, z, y, fixed, x_prev, y_prev[, box_lo, box_hi]) -> (z_0[, lo, hi])``: the path ``z``
+    moved from the endpoints ``(x_prev, y_prev)`` to ``(x, y)``, its fixed nodes on their bound
+    and every node in the box (``box_lo``, ``box_hi`` per interior node) widened to the
+    endpoints (``lo``, ``hi``)."""
     N = (D - 1) * n
     xm, zm, ym, fm = ca.SX.sym("x", n), ca.SX.sym("z", N), ca.SX.sym("y", n), ca.SX.sym("f", N)
     xp, yp = ca.SX.sym("x_prev", n), ca.SX.sym("y_prev", n)
@@ -649,30 +660,31 @@ def _run_start(n: int, D: int, box: np.ndarray | None) -> Any:
     rep = np.tile(np.eye(n), (D - 1, 1))  # (N, n): x -> x repeated per node
     zi = zm + ca.mtimes(ca.DM(rep * (1 - s_int)[:, None]), xm - xp) + ca.mtimes(
         ca.DM(rep * s_int[:, None]), ym - yp)
-    out = [zi]
-    if box is not None:
-        lo = ca.fmin(ca.mtimes(ca.DM(rep), ca.fmin(xm, ym)), ca.DM(np.tile(box[:, 0], D - 1)))
-        hi = ca.fmax(ca.mtimes(ca.DM(rep), ca.fmax(xm, ym)), ca.DM(np.tile(box[:, 1], D - 1)))
+    out, args = [zi], [xm, zm, ym, fm, xp, yp]
+    if boxed:
+        blo, bhi = ca.SX.sym("box_lo", N), ca.SX.sym("box_hi", N)
+        lo = ca.fmin(ca.mtimes(ca.DM(rep), ca.fmin(xm, ym)), blo)
+        hi = ca.fmax(ca.mtimes(ca.DM(rep), ca.fmax(xm, ym)), bhi)
         near_lo = ca.fabs(zi - lo) < ca.fabs(zi - hi)
         zi = fm * (near_lo * lo + (1 - near_lo) * hi) + (1 - fm) * zi
-        out = [ca.fmin(ca.fmax(zi, lo), hi), lo, hi]
-    return ca.Function("ccmpc_geodesic_start", [xm, zm, ym, fm, xp, yp], out)
+        out, args = [ca.fmin(ca.fmax(zi, lo), hi), lo, hi], [*args, blo, bhi]
+    return ca.Function("ccmpc_geodesic_start", args, out)
 
 
-def _run_test(N: int, boxed: bool, tol: float) -> Any:
-    """``(z_1, E_0, pivot_0, E_1, grad E_1, pivot_1, fixed[, lo, hi]) -> (least pivot, energy
-    rise, good)``: the acceptance test of :class:`SquaredDistance` at the new path ``z_1``
+def _run_test(N: int, boxed: bool) -> Any:
+    """``(z_1, E_0, pivot_0, E_1, grad E_1, pivot_1, fixed, tol[, lo, hi]) -> (least pivot,
+    energy rise, good)``: the acceptance test of :class:`SquaredDistance` at the new path ``z_1``
     (projected gradient within ``tol``, positive pivots, no energy rise; with a box: inside it,
     fixed nodes' gradients pointing outwards, no free node that should be fixed)."""
     z1, gk, fm = ca.SX.sym("z1", N), ca.SX.sym("g1", N), ca.SX.sym("f", N)
-    E0, p0, Ek, p1 = (ca.SX.sym(name) for name in ("E0", "p0", "E1", "p1"))
+    E0, p0, Ek, p1, tol = (ca.SX.sym(name) for name in ("E0", "p0", "E1", "p1", "tol"))
     least = ca.fmin(p0, p1)
     rise = Ek - E0
     free = 1 - fm
     pg = ca.mmax(ca.fabs(gk * free))
     good = (pg <= tol * ca.fmax(1, ca.sqrt(ca.fmax(Ek, 0)))) * (least > 0) * (
         rise <= 1e-12 * ca.fabs(Ek) + 1e-300)
-    args = [z1, E0, p0, Ek, gk, p1, fm]
+    args = [z1, E0, p0, Ek, gk, p1, fm, tol]
     if boxed:
         lo, hi = ca.SX.sym("lo", N), ca.SX.sym("hi", N)
         eps_lo, eps_hi = 1e-12 * ca.fabs(lo), 1e-12 * ca.fabs(hi)
