@@ -614,6 +614,33 @@ def test_metrics_of_one_shape_share_one_compiled_distance(paper_metrics, tmp_pat
         np.testing.assert_allclose(r.hess, ref.hess, rtol=1e-8, atol=1e-10)
 
 
+def test_the_independent_distance_compiled_with_the_metrics_numbers_an_input(
+        paper_metrics, tmp_path, monkeypatch) -> None:
+    """The plan check's multi-start distance (``MultiStartDistance``, the box solver's
+    pointwise integrand mapped over the quadrature nodes) compiled with the metric's numbers an
+    input: the tanks' tau = 1 and tau = 10 metrics load the same two libraries, and each gives
+    the virtual machine's distance with the numbers built in (the same operations: to rounding,
+    the tolerance of the compiled-versus-VM tests) and the same path."""
+    from ccmpc.geodesic import MultiStartDistance
+
+    monkeypatch.setenv("CCMPC_CACHE_DIR", str(tmp_path / "cache"))
+    box = np.array([[0.5, 25.0], [0.5, 25.0]])
+    rng = np.random.default_rng(12)
+    pairs = [(rng.uniform(2.0, 20.0, 2), rng.uniform(2.0, 20.0, 2)) for _ in range(6)]
+    for met in (paper_metrics[(1.0, 0.3)], paper_metrics[(10.0, 0.3)]):
+        fast = MultiStartDistance(met, 2, 10, box, compile=True,
+                                  coefficients=met.W_coefficients())
+        vm = MultiStartDistance(met, 2, 10, box)
+        for x, y in pairs:
+            a, b = fast.fresh(x, y), vm.fresh(x, y)
+            assert a.converged and b.converged
+            assert a.distance == pytest.approx(b.distance, rel=1e-12)
+            np.testing.assert_allclose(a.path, b.path, rtol=1e-9, atol=1e-12)
+    K1 = fast._follow.quadrature_degree + 1
+    libs = sorted(p.name.split("-")[0] for p in (tmp_path / "cache").glob("*.so"))
+    assert libs == [f"ccmpc_geodesic_point_{K1}", f"ccmpc_geodesic_point_energy_{K1}"], libs
+
+
 def test_a_constant_metric_keeps_its_numbers_built_in(paper_metrics) -> None:
     """``W`` without a state (as the quadruple tank's): no shape to share, its numbers folded
     into the compiled code (an inverse computed once, not at every quadrature node)."""
@@ -629,17 +656,18 @@ def test_a_constant_metric_keeps_its_numbers_built_in(paper_metrics) -> None:
 
 def test_only_a_plain_metric_shares_its_compiled_distance(paper_metrics) -> None:
     """A wrapper that forwards ``W_coefficients`` to the metric it wraps (tests/broken_metric:
-    ``M' = S^-T M S^-1``) must not be given the wrapped metric's shared functions: the MPC asks
-    only a :class:`Metric` whose ``M`` is ``W^-1`` for its numbers, and the functions of one
+    ``M' = S^-T M S^-1``) must not be given the wrapped metric's shared functions: the MPC and the
+    verification ask only a :class:`Metric` whose ``M`` is ``W^-1`` for its numbers
+    (``shared_coefficients``), and the functions of one
     shape are kept per metric function, so another ``M`` of the same shape gets its own."""
     from broken_metric import ScaledMetric
 
-    from ccmpc.control import mpc as cmpc
     from ccmpc.geodesic import SquaredDistance
+    from ccmpc.synthesis.metric import shared_coefficients
 
     met = paper_metrics[(1.0, 0.3)]
     wrapped = ScaledMetric(met, np.diag([1.0, 2.0]))
-    assert cmpc._coefficients(met) is not None and cmpc._coefficients(wrapped) is None
+    assert shared_coefficients(met) is not None and shared_coefficients(wrapped) is None
     shape = met.W_coefficients()
     box = np.array([[0.5, 25.0], [0.5, 25.0]])
     X, y = np.array([[3.0, 4.0], [12.0, 9.0]]), np.array([7.5, 7.5])

@@ -64,7 +64,7 @@ from ccmpc.geodesic import (
 )
 from ccmpc.processes.base import Process
 from ccmpc.status import SUCCESS, Status
-from ccmpc.synthesis.metric import Metric
+from ccmpc.synthesis.metric import shared_coefficients
 from ccmpc.synthesis.model_error import ModelErrorBound
 
 __all__ = ["NEWTON_MAX_ITER", "PLAN_TOL", "UNROLL", "ImplicitContractionMPC"]
@@ -94,15 +94,6 @@ UNROLL = 5
 MARGIN_SAMPLES = 8
 """Samples per node of the geodesic where the margin evaluates its model-error bound along
 the path (:meth:`ImplicitContractionMPC._set_margin`)."""
-
-
-def _coefficients(metric: Any) -> Any:
-    """The metric's ``W_coefficients()`` when it is a :class:`ccmpc.synthesis.metric.Metric`
-    whose ``M`` is ``W^-1`` of those numbers; None for any other metric (a wrapper, a subclass
-    with its own ``M_casadi``): its numbers built into its own compiled code."""
-    if not (isinstance(metric, Metric) and type(metric).M_casadi is Metric.M_casadi):
-        return None
-    return metric.W_coefficients()
 
 
 class _Rows:
@@ -207,17 +198,23 @@ class ImplicitContractionMPC:
         # every metric of one shape, its numbers an input, when it offers them)
         self._sd = [SquaredDistance(sg.metric.M_casadi, self.n, self.D, self.path_bounds,
                                     compile=s.compile, unroll=UNROLL,
-                                    coefficients=_coefficients(sg.metric))
+                                    coefficients=shared_coefficients(sg.metric))
                     for sg in self.segments]
         self.clock = StepClock()  # each solve's time by part (MPCResult.time_parts)
         for sd in self._sd:
             sd.solve = self.clock.timed("distance", sd.solve)
         self._slots = self._make_slots()
         self._build(cost, s.compile)
-        self._accurate = [MultiStartDistance(sg.metric, self.n, s.distance, self.path_bounds)
+        # the independent distances of the plan check (compiled as the MPC is; one library per
+        # metric shape and degree)
+        self._accurate = [MultiStartDistance(sg.metric, self.n, s.distance, self.path_bounds,
+                                             compile=s.compile,
+                                             coefficients=shared_coefficients(sg.metric))
                           for sg in self.segments]
         # minimality at the NLP's own discretisation: a multi-start of the same distance
-        self._minimal = [MultiStartDistance(sg.metric, self.n, self.D, self.path_bounds)
+        self._minimal = [MultiStartDistance(sg.metric, self.n, self.D, self.path_bounds,
+                                            compile=s.compile,
+                                            coefficients=shared_coefficients(sg.metric))
                          for sg in self.segments]
         self.reset()
 

@@ -89,6 +89,13 @@ class GeodesicSolver:
         Maximum number of Newton iterations.
     quadrature_degree : int, optional
         Clenshaw-Curtis degree ``K >= D``; default :func:`default_quadrature_degree`.
+    compile : bool
+        Compile the pointwise integrand, mapped over the quadrature nodes, to C
+        (:func:`ccmpc.codegen.compiled`; the same operations as CasADi's virtual machine).
+    coefficients : (shape, numbers), optional
+        ``M(x, c)`` takes the metric's numbers ``c`` (``Metric.W_coefficients``), an input of
+        the pointwise functions instead of built into them: every metric of one shape shares
+        one compiled library.
 
     Notes
     -----
@@ -112,6 +119,8 @@ class GeodesicSolver:
         tol: float = DEFAULT_TOL,
         max_iter: int = 50,
         quadrature_degree: int | None = None,
+        compile: bool = False,
+        coefficients: tuple[Any, np.ndarray] | None = None,
     ) -> None:
         if not _is_posint(n):
             raise ValueError(f"n must be a positive integer, got {n!r}")
@@ -120,7 +129,6 @@ class GeodesicSolver:
             raise ValueError(f"tol must be a positive finite number, got {tol!r}")
         if not _is_posint(max_iter):
             raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
-        self.M = M
         self.n = n = int(n)
         self.degree = D
         self.tol = float(tol)
@@ -130,7 +138,11 @@ class GeodesicSolver:
             D, quadrature_degree
         )
         self.quadrature_degree = self.quad_s.size - 1
-        self._point_evaluators(M)
+        self._point_evaluators(M, compile, coefficients)
+        if coefficients is not None:  # the energy below with the numbers built in
+            numbers = ca.DM(np.asarray(coefficients[1], float))
+            M = (lambda x, f=M: f(x, numbers))  # noqa: E731
+        self.M = M
         self._chain_rule()
         z = ca.SX.sym("z", (D - 1) * n)
         x = ca.SX.sym("x", n)
@@ -143,30 +155,48 @@ class GeodesicSolver:
         self._s_int = self.s[1:-1, None]
         self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
-    def _point_evaluators(self, M: MetricFn) -> None:
+    def _point_evaluators(self, M: MetricFn, compile: bool = False,
+                          coefficients: tuple[Any, np.ndarray] | None = None) -> None:
         """The pointwise integrand ``f(c, v) = v^T M(c) v`` with its gradient and Hessian in
-        ``w = (v, c)``, mapped over the quadrature nodes (compiled evaluators)."""
+        ``w = (v, c)``, mapped over the quadrature nodes (evaluators; compiled to C when
+        ``compile``, with the metric's numbers an input when ``coefficients`` are given)."""
         n, K = self.n, self.quadrature_degree
         c = ca.SX.sym("c", n)
         v = ca.SX.sym("v", n)
+        extra = [] if coefficients is None else [ca.SX.sym("metric",
+                                                           np.asarray(coefficients[1]).size)]
         try:
-            Mc = ca.SX(M(c))
+            Mc = ca.SX(M(c, *extra))
         except Exception as exc:  # re-raised with context
             raise ValueError(f"metric M failed on a CasADi SX column of size {n}: {exc}") from exc
         if Mc.shape != (n, n):
             raise ValueError(f"metric M must return an {n} x {n} matrix, got shape {Mc.shape}")
         f = ca.bilin(Mc, v, v)
         Hf, gf = ca.hessian(f, ca.vertcat(v, c))
-        point = ca.Function("geodesic_point", [c, v], [f, ca.densify(gf), ca.densify(Hf)])
-        point_e = ca.Function("geodesic_point_energy", [c, v], [f])
+        point = ca.Function("geodesic_point", [c, v, *extra], [f, ca.densify(gf),
+                                                                ca.densify(Hf)])
+        point_e = ca.Function("geodesic_point_energy", [c, v, *extra], [f])
         # Inputs (n, K+1) column-major are the (K+1, n) row-major arrays c_q, v_q; outputs
         # likewise f (K+1,), grad f (K+1, 2n), hess f (K+1, 2n, 2n) (transposed: symmetric).
         self._PQ = np.vstack([self.quad_interp, self.quad_diff])
         self._cv = np.zeros((2 * (K + 1), n))  # [c_q; v_q], filled by one matmul
         args = [self._cv[: K + 1], self._cv[K + 1 :]]
+        if extra:
+            args.append(np.array(coefficients[1], float))
         res = [np.zeros(K + 1), np.zeros((K + 1, 2 * n)), np.zeros((K + 1, 2 * n, 2 * n))]
-        self._eval_full = Evaluator(point.map(K + 1), args, res)
-        self._eval_e = Evaluator(point_e.map(K + 1), args, [np.zeros(K + 1)])
+
+        def mapped(fun: Any) -> Any:
+            # over the K + 1 nodes, the metric's numbers (if an input) the same for all
+            out = fun.map(f"ccmpc_{fun.name()}_{K + 1}", "serial", K + 1,
+                          [2] if extra else [], [])
+            if compile:
+                from ccmpc.codegen import compiled
+
+                out = compiled(out)
+            return out
+
+        self._eval_full = Evaluator(mapped(point), args, res)
+        self._eval_e = Evaluator(mapped(point_e), args, [np.zeros(K + 1)])
 
     def _chain_rule(self) -> None:
         """``(v_j, c_j) = L_j z + (endpoint terms)``, affine in ``z`` (rows ``a`` of ``L_j``:
@@ -423,8 +453,10 @@ class BoxGeodesicSolver(GeodesicSolver):
     """
 
     def __init__(self, M: MetricFn, n: int, degree: int, box: Any, tol: float = DEFAULT_TOL,
-                 max_iter: int = 60) -> None:
-        super().__init__(M, n, degree=degree, tol=tol, max_iter=max_iter)
+                 max_iter: int = 60, compile: bool = False,
+                 coefficients: tuple[Any, np.ndarray] | None = None) -> None:
+        super().__init__(M, n, degree=degree, tol=tol, max_iter=max_iter, compile=compile,
+                         coefficients=coefficients)
         self.box = check_box(box, self.n)
         self._rep = np.tile(np.arange(self.n), self.degree - 1)  # a state per interior entry
         self.lo = self.box[self._rep, 0]
@@ -545,12 +577,17 @@ class BoxGeodesicSolver(GeodesicSolver):
         return None
 
 
-def make_geodesic_solver(metric: Any, n: int, degree: int, box: Any | None) -> GeodesicSolver:
+def make_geodesic_solver(metric: Any, n: int, degree: int, box: Any | None,
+                         compile: bool = False,
+                         coefficients: tuple[Any, np.ndarray] | None = None) -> GeodesicSolver:
     """:class:`BoxGeodesicSolver` of ``metric.M_casadi`` on ``box``, or the free
-    :class:`GeodesicSolver` if ``box`` is None."""
+    :class:`GeodesicSolver` if ``box`` is None (``compile``, ``coefficients``: see
+    :class:`GeodesicSolver`)."""
     if box is None:
-        return GeodesicSolver(metric.M_casadi, n, degree=degree)
-    return BoxGeodesicSolver(metric.M_casadi, n, degree, box)
+        return GeodesicSolver(metric.M_casadi, n, degree=degree, compile=compile,
+                              coefficients=coefficients)
+    return BoxGeodesicSolver(metric.M_casadi, n, degree, box, compile=compile,
+                             coefficients=coefficients)
 
 
 def multistart_solve(solver: BoxGeodesicSolver, x: np.ndarray, y: np.ndarray,
@@ -592,7 +629,8 @@ class MultiStartDistance:
     path shifted to the new endpoints, the straight line and the ``n`` L-shaped paths
     (:func:`multistart_solve`); on 300 pairs of that metric no other combination tried found a
     shorter path. Without a box (the free :class:`GeodesicSolver`) they are the warm start and
-    the straight line, one solver each, whose roles swap when the line wins.
+    the straight line, one solver each, whose roles swap when the line wins. ``compile`` and
+    ``coefficients`` are the solvers' (:class:`GeodesicSolver`).
 
     Attributes
     ----------
@@ -600,10 +638,12 @@ class MultiStartDistance:
         Newton runs so far (one per starting path).
     """
 
-    def __init__(self, metric: Any, n: int, degree: int, box: Any | None):
+    def __init__(self, metric: Any, n: int, degree: int, box: Any | None,
+                 compile: bool = False, coefficients: tuple[Any, np.ndarray] | None = None):
         self.box = box
-        self._follow = make_geodesic_solver(metric, n, degree, box)
-        self._spare = make_geodesic_solver(metric, n, degree, box) if box is None else None
+        self._follow = make_geodesic_solver(metric, n, degree, box, compile, coefficients)
+        self._spare = (make_geodesic_solver(metric, n, degree, box, compile, coefficients)
+                       if box is None else None)
         self.degree = self._follow.degree
         self.energy_function = self._follow.energy_function
         self.n_solves = 0

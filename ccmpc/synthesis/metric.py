@@ -29,7 +29,8 @@ import numpy as np
 from ccmpc.status import ArtifactStatus
 
 __all__ = [
-    "COORDINATE_MAPS", "Metric", "SCHEMA_VERSION", "SQRT_FLOOR", "load", "write",
+    "COORDINATE_MAPS", "Metric", "SCHEMA_VERSION", "SQRT_FLOOR", "load", "shared_coefficients",
+    "write",
 ]
 
 
@@ -392,3 +393,13 @@ def write(path: str | Path, doc: Mapping) -> None:
     from ccmpc import io
 
     io.write_json_atomic(path, doc)
+
+
+def shared_coefficients(metric: Any) -> tuple[tuple, np.ndarray] | None:
+    """``metric.W_coefficients()`` when ``metric`` is a :class:`Metric` whose ``M`` is ``W^-1``
+    of those numbers (a compiled function of that shape can take them as an input: one library
+    for every metric of the shape); None for any other metric (a wrapper, a subclass with its
+    own ``M_casadi``), whose numbers are built into its own compiled code."""
+    if not (isinstance(metric, Metric) and type(metric).M_casadi is Metric.M_casadi):
+        return None
+    return metric.W_coefficients()
