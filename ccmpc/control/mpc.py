@@ -205,18 +205,18 @@ class ImplicitContractionMPC:
             sd.solve = self.clock.timed("distance", sd.solve)
         self._slots = self._make_slots()
         self._build(cost, s.compile)
-        # the independent distances of the plan check (compiled as the MPC is; one library per
-        # metric shape and degree)
-        self._accurate = [MultiStartDistance(sg.metric, self.n, s.distance, self.path_bounds,
-                                             compile=s.compile,
-                                             coefficients=shared_coefficients(sg.metric))
-                          for sg in self.segments]
-        # minimality at the NLP's own discretisation: a multi-start of the same distance
-        self._minimal = [MultiStartDistance(sg.metric, self.n, self.D, self.path_bounds,
-                                            compile=s.compile,
-                                            coefficients=shared_coefficients(sg.metric))
-                         for sg in self.segments]
+        # the plan check's distances at the accurate degree; minimality at the NLP's own
+        self._accurate = self._independent_distances(s.distance, s.compile)
+        self._minimal = self._independent_distances(self.D, s.compile)
         self.reset()
+
+    def _independent_distances(self, degree: int, compile: bool) -> list[MultiStartDistance]:
+        """Per segment, a multi-start distance of its own (the plan check's, independent of the
+        NLP's) at ``degree`` in the region, compiled as the MPC is (one library per metric
+        shape and degree)."""
+        return [MultiStartDistance(sg.metric, self.n, degree, self.path_bounds, compile=compile,
+                                   coefficients=shared_coefficients(sg.metric))
+                for sg in self.segments]
 
     @property
     def plan_t(self) -> np.ndarray:
