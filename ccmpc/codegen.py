@@ -69,7 +69,7 @@ import numpy as np
 
 __all__ = [
     "FLAGS", "MODES", "TIMEOUT", "CodegenError", "Evaluator", "cache_dir", "compiled", "enabled",
-    "fallbacks", "mode", "record_summary", "recording",
+    "fallbacks", "map_shared", "mode", "record_summary", "recording",
 ]
 
 
@@ -512,6 +512,12 @@ def _locked(dfd: int, lib_name: str) -> Iterator[None]:
         yield
     finally:
         os.close(fd)  # releases the lock
+
+
+def map_shared(fun: ca.Function, count: int, shared_from: int, name: str) -> ca.Function:
+    """``fun`` mapped over ``count`` members (serial), its inputs from ``shared_from`` on the same
+    for all (not repeated per member: e.g. a metric's numbers, a box)."""
+    return fun.map(name, "serial", count, list(range(shared_from, fun.n_in())), [])
 
 
 class Evaluator:

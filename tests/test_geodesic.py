@@ -628,8 +628,7 @@ def test_the_independent_distance_compiled_with_the_metrics_numbers_an_input(
     rng = np.random.default_rng(12)
     pairs = [(rng.uniform(2.0, 20.0, 2), rng.uniform(2.0, 20.0, 2)) for _ in range(6)]
     for met in (paper_metrics[(1.0, 0.3)], paper_metrics[(10.0, 0.3)]):
-        fast = MultiStartDistance(met, 2, 10, box, compile=True,
-                                  coefficients=met.W_coefficients())
+        fast = MultiStartDistance(met, 2, 10, box, compile=True)
         vm = MultiStartDistance(met, 2, 10, box)
         for x, y in pairs:
             a, b = fast.fresh(x, y), vm.fresh(x, y)

@@ -214,8 +214,7 @@ class ImplicitContractionMPC:
         """Per segment, a multi-start distance of its own (the plan check's, independent of the
         NLP's) at ``degree`` in the region, compiled as the MPC is (one library per metric
         shape and degree)."""
-        return [MultiStartDistance(sg.metric, self.n, degree, self.path_bounds, compile=compile,
-                                   coefficients=shared_coefficients(sg.metric))
+        return [MultiStartDistance(sg.metric, self.n, degree, self.path_bounds, compile=compile)
                 for sg in self.segments]
 
     @property

@@ -12,7 +12,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ccmpc.codegen import Evaluator
+from ccmpc.codegen import Evaluator, map_shared
 from ccmpc.geodesic.discretisation import (
     DEFAULT_TOL,
     MetricFn,
@@ -174,11 +174,7 @@ class SquaredDistance:
         """``f`` mapped over ``B`` members; the metric's numbers (if an input) and ``shared``,
         its last inputs, the same for all."""
         common = ([] if self._coef is None else [self._coef]) + list(shared or [])
-        if not common:
-            return Evaluator(f.map(B), args, res)
-        k = len(args)
-        return Evaluator(f.map(f"{f.name()}_{B}", "serial", B, list(range(k, k + len(common))),
-                               []), [*args, *common], res)
+        return Evaluator(map_shared(f, B, len(args), f"{f.name()}_{B}"), [*args, *common], res)
 
     def _val_buffers(self, B: int) -> tuple:
         if B not in self._val_maps:

@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
-from ccmpc.codegen import Evaluator
+from ccmpc.codegen import Evaluator, map_shared
 from ccmpc.geodesic.discretisation import (
     DEFAULT_DEGREE,
     DEFAULT_TOL,
@@ -25,6 +25,7 @@ from ccmpc.geodesic.discretisation import (
     energy,
     quadrature_rule,
 )
+from ccmpc.synthesis.metric import shared_coefficients
 
 __all__ = [
     "BoxGeodesicSolver", "GeodesicResult", "GeodesicSolver", "MultiStartDistance", "check_box",
@@ -187,8 +188,7 @@ class GeodesicSolver:
 
         def mapped(fun: Any) -> Any:
             # over the K + 1 nodes, the metric's numbers (if an input) the same for all
-            out = fun.map(f"ccmpc_{fun.name()}_{K + 1}", "serial", K + 1,
-                          [2] if extra else [], [])
+            out = map_shared(fun, K + 1, 2, f"ccmpc_{fun.name()}_{K + 1}")
             if compile:
                 from ccmpc.codegen import compiled
 
@@ -578,11 +578,12 @@ class BoxGeodesicSolver(GeodesicSolver):
 
 
 def make_geodesic_solver(metric: Any, n: int, degree: int, box: Any | None,
-                         compile: bool = False,
-                         coefficients: tuple[Any, np.ndarray] | None = None) -> GeodesicSolver:
+                         compile: bool = False) -> GeodesicSolver:
     """:class:`BoxGeodesicSolver` of ``metric.M_casadi`` on ``box``, or the free
-    :class:`GeodesicSolver` if ``box`` is None (``compile``, ``coefficients``: see
-    :class:`GeodesicSolver`)."""
+    :class:`GeodesicSolver` if ``box`` is None; ``compile``: see :class:`GeodesicSolver`, with
+    the metric's numbers an input where it offers them
+    (:func:`ccmpc.synthesis.metric.shared_coefficients`)."""
+    coefficients = shared_coefficients(metric)
     if box is None:
         return GeodesicSolver(metric.M_casadi, n, degree=degree, compile=compile,
                               coefficients=coefficients)
@@ -629,8 +630,8 @@ class MultiStartDistance:
     path shifted to the new endpoints, the straight line and the ``n`` L-shaped paths
     (:func:`multistart_solve`); on 300 pairs of that metric no other combination tried found a
     shorter path. Without a box (the free :class:`GeodesicSolver`) they are the warm start and
-    the straight line, one solver each, whose roles swap when the line wins. ``compile`` and
-    ``coefficients`` are the solvers' (:class:`GeodesicSolver`).
+    the straight line, one solver each, whose roles swap when the line wins. ``compile``: the
+    solvers' (:func:`make_geodesic_solver`).
 
     Attributes
     ----------
@@ -639,11 +640,10 @@ class MultiStartDistance:
     """
 
     def __init__(self, metric: Any, n: int, degree: int, box: Any | None,
-                 compile: bool = False, coefficients: tuple[Any, np.ndarray] | None = None):
+                 compile: bool = False):
         self.box = box
-        self._follow = make_geodesic_solver(metric, n, degree, box, compile, coefficients)
-        self._spare = (make_geodesic_solver(metric, n, degree, box, compile, coefficients)
-                       if box is None else None)
+        self._follow = make_geodesic_solver(metric, n, degree, box, compile)
+        self._spare = make_geodesic_solver(metric, n, degree, box, compile) if box is None else None
         self.degree = self._follow.degree
         self.energy_function = self._follow.energy_function
         self.n_solves = 0

@@ -36,7 +36,6 @@ import numpy as np
 
 from ccmpc.geodesic import DEFAULT_DEGREE, GeodesicResult, MultiStartDistance
 from ccmpc.processes.base import Process
-from ccmpc.synthesis.metric import shared_coefficients
 from ccmpc.verify.common import as_box, batch_dynamics, inside, nanmean
 from ccmpc.verify.input_search import (
     admissible_polytope,
@@ -151,14 +150,6 @@ def visiting_order(X: np.ndarray, Xs: np.ndarray, region: np.ndarray) -> np.ndar
     return np.lexsort((*keys, np.round(Xs[:, 0] / unit[0])))
 
 
-def _distance(metric: Any, n: int, degree: int, box: Any | None) -> MultiStartDistance:
-    """The verification's multi-start distance, compiled (one library per metric shape and
-    degree, the metric's numbers an input where it offers them; the same operations as
-    CasADi's virtual machine)."""
-    return MultiStartDistance(metric, n, degree, box, compile=True,
-                              coefficients=shared_coefficients(metric))
-
-
 class NextDistance:
     """``phi(u) = d(F(x, u), x*)^2`` and ``dphi/du`` through
     :class:`~ccmpc.geodesic.MultiStartDistance` (the envelope theorem, see the module
@@ -167,7 +158,7 @@ class NextDistance:
     def __init__(self, metric: Any, process: Process, tau: float, degree: int,
                  box: Any | None = None):
         self.process, self.tau, self.metric = process, tau, metric
-        self.geo = _distance(metric, process.n, degree, box)
+        self.geo = MultiStartDistance(metric, process.n, degree, box, compile=True)
         z = ca.SX.sym("z", (self.geo.degree - 1) * process.n)
         x = ca.SX.sym("x", process.n)
         y = ca.SX.sym("y", process.n)
@@ -493,7 +484,7 @@ def check_feasibility(metric: Any, process: Process, region: Any, u_bounds: Any,
     rng = np.random.default_rng(settings.seed + 1)
     X, Xs, Us = sample_pairs(process, ck.region, ck.u_box, settings.pairs, rng)
     cols = _sampled_columns(X, Xs, Us, ck.m)
-    dist = _distance(metric, ck.n, settings.geodesic_degree, ck.box)
+    dist = MultiStartDistance(metric, ck.n, settings.geodesic_degree, ck.box, compile=True)
     phi = NextDistance(metric, process, tau, settings.geodesic_degree, ck.box)
     search, t_ctrl = _search_pairs(ck, controller, phi, dist, (X, Xs, Us), cols)
     tol = _judge(cols, ck, controller is not None)
@@ -692,7 +683,7 @@ def _geodesic_check(ck: _Check, metric: Any, X: np.ndarray, Xs: np.ndarray, cols
     t2 = time.perf_counter()
     n_geo = min(s.check_geodesic_pairs, P)
     geo_idx = list(dict.fromkeys(worst_idx + list(rng.choice(P, size=n_geo, replace=False))))
-    fine = _distance(metric, n, s.check_degree, ck.box)
+    fine = MultiStartDistance(metric, n, s.check_degree, ck.box, compile=True)
     X_next = _stack(cols, "x_next", n)
     margin_diff, flips, d_drop = [], 0, []
     for i in geo_idx:
