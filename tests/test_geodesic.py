@@ -674,3 +674,26 @@ def test_only_a_plain_metric_shares_its_compiled_distance(paper_metrics) -> None
     b = SquaredDistance(lambda x, c: 2 * met.M_casadi(x, c), 2, 4, box,
                         coefficients=shape).solve(X, y, starts=2)
     np.testing.assert_allclose(b.value, 2 * a.value, rtol=1e-12)  # twice M: twice the energy
+
+
+def test_a_batch_member_settled_first_keeps_its_path_while_others_go_on() -> None:
+    """The fast call's further Newton steps are for the members not yet settled alone: each
+    member of a mixed batch (one a small move from its warm path, one far) gets exactly the
+    result it gets solved on its own, and the far one needed more than one step (further
+    steps for all had moved the settled paths by up to 4e-12 here)."""
+    from ccmpc.geodesic import SquaredDistance
+
+    box = np.array([[-3.5, 3.5], [-0.06, 0.35]])
+    sd = SquaredDistance(metric_shear, 2, 6, box)
+    y = np.array([3.0, 0.0])
+    X = np.array([[-1.0, 0.0], [0.5, 0.2], [-2.0, 0.1]])
+    r = sd.solve(X, y, starts=3)
+    assert r.converged.all()
+    sd.check_starts = False
+    X1 = X + np.array([[1e-4, 0.0], [0.6, 0.1], [2e-4, -1e-4]])
+    both = sd.solve(X1, y, warm=r.paths, warm_fixed=r.fixed)
+    assert both.converged.all() and both.iterations > 1
+    for b in range(len(X)):
+        one = sd.solve(X1[b:b + 1], y, warm=r.paths[b:b + 1], warm_fixed=r.fixed[b:b + 1])
+        for field in ("value", "grad", "hess", "paths", "fixed"):
+            np.testing.assert_array_equal(getattr(both, field)[b], getattr(one, field)[0])

@@ -344,17 +344,26 @@ class SquaredDistance:
         value, grad, hess = np.maximum(E, 0.0), gx.copy(), hx.copy()
         ok = good > 0.5
         calls = 1
-        while not ok.all() and calls < self.unroll and (piv > 0).all() and np.isfinite(E).all():
-            # not settled but on its way (no negative pivot): one more Newton step
-            args[1][...] = zk
-            args[4][...] = X
-            args[5][...] = y
-            ev()
+        todo = np.flatnonzero(~ok)
+        piv, E = piv[todo], E[todo]  # those of the members not settled
+        while todo.size and calls < self.unroll and (piv > 0).all() and np.isfinite(E).all():
+            # members not settled but on their way (no negative pivot): one more Newton step
+            # for them alone (a settled member keeps its accepted path)
+            sub, out, ev_sub = self._run_buffers(todo.size)
+            sub[0][...] = X[todo]
+            sub[1][...] = C[todo, 1:-1].reshape(todo.size, -1)
+            sub[2][...] = y
+            sub[3][...] = fixed[todo]
+            sub[4][...] = X[todo]
+            sub[5][...] = y
+            ev_sub()
             calls += 1
-            zk, E, g, piv, rise, gx, hx, good = res
-            C[:, 1:-1] = zk.reshape(B, D - 1, n)
-            value, grad, hess = np.maximum(E, 0.0), gx.copy(), hx.copy()
-            ok = good > 0.5
+            zk, E, g, piv, rise, gx, hx, good = out
+            C[todo, 1:-1] = zk.reshape(todo.size, D - 1, n)
+            value[todo], grad[todo], hess[todo] = np.maximum(E, 0.0), gx, hx
+            settled = good > 0.5
+            ok[todo] = settled
+            todo, piv, E = todo[~settled], piv[~settled], E[~settled]
         if ok.all():
             return DistanceBatch(value, grad, hess, C, ok, calls, fixed.copy())
         if lo is None:
