@@ -343,27 +343,7 @@ class SquaredDistance:
         C[:, 1:-1] = zk.reshape(B, D - 1, n)
         value, grad, hess = np.maximum(E, 0.0), gx.copy(), hx.copy()
         ok = good > 0.5
-        calls = 1
-        todo = np.flatnonzero(~ok)
-        piv, E = piv[todo], E[todo]  # those of the members not settled
-        while todo.size and calls < self.unroll and (piv > 0).all() and np.isfinite(E).all():
-            # members not settled but on their way (no negative pivot): one more Newton step
-            # for them alone (a settled member keeps its accepted path)
-            sub, out, ev_sub = self._run_buffers(todo.size)
-            sub[0][...] = X[todo]
-            sub[1][...] = C[todo, 1:-1].reshape(todo.size, -1)
-            sub[2][...] = y
-            sub[3][...] = fixed[todo]
-            sub[4][...] = X[todo]
-            sub[5][...] = y
-            ev_sub()
-            calls += 1
-            zk, E, g, piv, rise, gx, hx, good = out
-            C[todo, 1:-1] = zk.reshape(todo.size, D - 1, n)
-            value[todo], grad[todo], hess[todo] = np.maximum(E, 0.0), gx, hx
-            settled = good > 0.5
-            ok[todo] = settled
-            todo, piv, E = todo[~settled], piv[~settled], E[~settled]
+        calls = self._settle(X, y, fixed, C, (value, grad, hess, ok), (piv, E))
         if ok.all():
             return DistanceBatch(value, grad, hess, C, ok, calls, fixed.copy())
         if lo is None:
@@ -382,6 +362,34 @@ class SquaredDistance:
         conv[redo] = r.converged
         fixed_out[redo] = r.fixed
         return DistanceBatch(value, grad, hess, C, conv, calls + r.iterations, fixed_out)
+
+    def _settle(self, X, y, fixed, C, out: tuple, piv_E: tuple) -> int:
+        """Further fast calls (at most ``unroll`` in all) for the members not settled by the
+        first, while they are on their way (no negative pivot, finite energy), each call for
+        them alone: a settled member keeps its accepted path. Updates the paths ``C`` and
+        ``out = (value, grad, hess, ok)`` in place; returns the number of calls."""
+        value, grad, hess, ok = out
+        n, D = self.n, self.degree
+        todo = np.flatnonzero(~ok)
+        piv, E = piv_E[0][todo], piv_E[1][todo]
+        calls = 1
+        while todo.size and calls < self.unroll and (piv > 0).all() and np.isfinite(E).all():
+            sub, res, ev = self._run_buffers(todo.size)
+            sub[0][...] = X[todo]
+            sub[1][...] = C[todo, 1:-1].reshape(todo.size, -1)
+            sub[2][...] = y
+            sub[3][...] = fixed[todo]
+            sub[4][...] = X[todo]
+            sub[5][...] = y
+            ev()
+            calls += 1
+            zk, E, _, piv, _, gx, hx, good = res
+            C[todo, 1:-1] = zk.reshape(todo.size, D - 1, n)
+            value[todo], grad[todo], hess[todo] = np.maximum(E, 0.0), gx, hx
+            settled = good > 0.5
+            ok[todo] = settled
+            todo, piv, E = todo[~settled], piv[~settled], E[~settled]
+        return calls
 
     def _buffers(self, B: int) -> tuple:
         """Mapped pointwise evaluators for ``B`` paths (the careful method)."""
