@@ -677,10 +677,11 @@ def test_only_a_plain_metric_shares_its_compiled_distance(paper_metrics) -> None
 
 
 def test_a_batch_member_settled_first_keeps_its_path_while_others_go_on() -> None:
-    """The fast call's further Newton steps are for the members not yet settled alone: each
-    member of a mixed batch (one a small move from its warm path, one far) gets exactly the
-    result it gets solved on its own, and the far one needed more than one step (further
-    steps for all had moved the settled paths by up to 4e-12 here)."""
+    """The fast call's further Newton steps are for the members not yet settled: a member
+    settled to the rounding level (a tiny move from its warm path) gets exactly the result it
+    gets solved on its own (further steps for all had moved it by 8e-16), while one settled
+    only within ``tol`` is polished along (closer to the converged path than alone), and the
+    far member needed more than one step."""
     from ccmpc.geodesic import SquaredDistance
 
     box = np.array([[-3.5, 3.5], [-0.06, 0.35]])
@@ -690,10 +691,20 @@ def test_a_batch_member_settled_first_keeps_its_path_while_others_go_on() -> Non
     r = sd.solve(X, y, starts=3)
     assert r.converged.all()
     sd.check_starts = False
-    X1 = X + np.array([[1e-4, 0.0], [0.6, 0.1], [2e-4, -1e-4]])
-    both = sd.solve(X1, y, warm=r.paths, warm_fixed=r.fixed)
-    assert both.converged.all() and both.iterations > 1
-    for b in range(len(X)):
-        one = sd.solve(X1[b:b + 1], y, warm=r.paths[b:b + 1], warm_fixed=r.fixed[b:b + 1])
-        for field in ("value", "grad", "hess", "paths", "fixed"):
-            np.testing.assert_array_equal(getattr(both, field)[b], getattr(one, field)[0])
+    for eps in (1e-7, 1e-4):
+        X1 = X + np.array([[eps, 0.0], [0.6, 0.1], [2 * eps, -eps]])
+        both = sd.solve(X1, y, warm=r.paths, warm_fixed=r.fixed)
+        assert both.converged.all() and both.iterations > 1
+        for b in (0, 2):
+            one = sd.solve(X1[b:b + 1], y, warm=r.paths[b:b + 1], warm_fixed=r.fixed[b:b + 1])
+            assert one.iterations == 1
+            if eps < 1e-6:
+                for field in ("value", "grad", "hess", "paths", "fixed"):
+                    np.testing.assert_array_equal(getattr(both, field)[b], getattr(one, field)[0])
+            else:
+                ref = one  # Newton polished further from its own path: the converged one
+                for _ in range(2):
+                    ref = sd.solve(X1[b:b + 1], y, warm=ref.paths, warm_fixed=ref.fixed)
+                ref = ref.paths[0]
+                err_both = np.abs(both.paths[b] - ref).max()
+                assert err_both < np.abs(one.paths[0] - ref).max()

@@ -343,7 +343,7 @@ class SquaredDistance:
         C[:, 1:-1] = zk.reshape(B, D - 1, n)
         value, grad, hess = np.maximum(E, 0.0), gx.copy(), hx.copy()
         ok = good > 0.5
-        calls = self._settle(X, y, fixed, C, (value, grad, hess, ok), (piv, E))
+        calls = self._settle(X, y, fixed, C, (value, grad, hess, ok), (piv, E, g))
         if ok.all():
             return DistanceBatch(value, grad, hess, C, ok, calls, fixed.copy())
         if lo is None:
@@ -363,15 +363,22 @@ class SquaredDistance:
         fixed_out[redo] = r.fixed
         return DistanceBatch(value, grad, hess, C, conv, calls + r.iterations, fixed_out)
 
-    def _settle(self, X, y, fixed, C, out: tuple, piv_E: tuple) -> int:
-        """Further fast calls (at most ``unroll`` in all) for the members not settled by the
-        first, while they are on their way (no negative pivot, finite energy), each call for
-        them alone: a settled member keeps its accepted path. Updates the paths ``C`` and
-        ``out = (value, grad, hess, ok)`` in place; returns the number of calls."""
+    def _settle(self, X, y, fixed, C, out: tuple, first: tuple) -> int:
+        """Further fast calls (at most ``unroll`` in all) while members are not settled by the
+        first and on their way (no negative pivot, finite energy): each call for them and the
+        members settled only within ``tol`` (a projected gradient above ``POLISH tol``, as
+        the stopping test scales it), which it polishes; a member settled to that level keeps
+        its accepted path. ``first = (pivots, energies, gradients)`` of the first call.
+        Updates the paths ``C`` and ``out = (value, grad, hess, ok)`` in place; returns the
+        number of calls."""
         value, grad, hess, ok = out
         n, D = self.n, self.degree
         todo = np.flatnonzero(~ok)
-        piv, E = piv_E[0][todo], piv_E[1][todo]
+        if todo.size:
+            pg = np.abs(first[2] * (1.0 - np.asarray(fixed, float))).max(axis=1)
+            scale = np.maximum(1.0, np.sqrt(np.maximum(first[1], 0.0)))
+            todo = np.flatnonzero(~ok | (pg > POLISH * self.tol * scale))
+        piv, E = first[0][todo], first[1][todo]
         calls = 1
         while todo.size and calls < self.unroll and (piv > 0).all() and np.isfinite(E).all():
             sub, res, ev = self._run_buffers(todo.size)
@@ -556,6 +563,12 @@ def _ldl_solve(L: list, d: list, b: list) -> Any:
         xv[i] = s
     return ca.vertcat(*xv)
 
+
+POLISH = 1e-3
+"""A member the fast call settled with a projected gradient above ``POLISH tol`` (scaled as
+the stopping test) takes the batch's further Newton steps when others need them: the implicit
+MPC's Newton iteration converges on derivatives of ``D`` that agree to that level (with
+``k_hat = 101`` near the target, members left at ``tol`` stalled it at a residual of 1e-4)."""
 
 _SHARED: dict[tuple, tuple] = {}
 """The functions of every metric shape met in this process (:func:`_distance_functions`)."""
