@@ -526,26 +526,31 @@ class BoxGeodesicSolver(GeodesicSolver):
         converged, it, pgn = False, 0, np.inf
         eps = 1e-12 * (hi - lo)
         lo_e, hi_e = lo + eps, hi - eps
+        tol, max_iter = self.tol, self.max_iter
+        evaluate, newton_step, search = self._evaluate, self._newton_step, self._projected_search
         while True:
-            E, g, H = self._evaluate(z)
-            bound = ((z <= lo_e) & (g > 0)) | ((z >= hi_e) & (g < 0))
-            all_free = not bound.any()
+            E, g, H = evaluate(z)
+            scale = max(1.0, math.sqrt(max(E, 0.0)))
+            at_lo, at_hi = z <= lo_e, z >= hi_e
+            # a variable is bound when it sits at a bound with the gradient pushing outwards
+            # (tested only where some variable sits at a bound: most paths are inside)
+            bound = ((at_lo & (g > 0)) | (at_hi & (g < 0))) if (at_lo | at_hi).any() else None
+            all_free = bound is None or not bound.any()
             if all_free:
                 pgn = float(np.abs(g).max())
             else:
-                free = ~bound
-                pgn = float(np.abs(g[free]).max()) if free.any() else 0.0
-            if pgn <= self.tol * max(1.0, math.sqrt(max(E, 0.0))):
+                fi = np.flatnonzero(~bound)
+                pgn = float(np.abs(g[fi]).max()) if fi.size else 0.0
+            if pgn <= tol * scale:
                 converged = True
                 break
-            if it >= self.max_iter or not math.isfinite(E):
+            if it >= max_iter or not math.isfinite(E):
                 break
             it += 1
-            Hf = H if all_free else H[np.ix_(free, free)]
-            gf = g if all_free else g[free]
-            step_f = self._newton_step(Hf, gf)
-            if (-float(gf @ step_f) <= 1e-14 * max(abs(E), 1e-300)
-                    and pgn <= 1e-6 * max(1.0, math.sqrt(max(E, 0.0)))):
+            Hf = H if all_free else H.take(fi, 0).take(fi, 1)
+            gf = g if all_free else g[fi]
+            step_f = newton_step(Hf, gf)
+            if -float(gf @ step_f) <= 1e-14 * max(abs(E), 1e-300) and pgn <= 1e-6 * scale:
                 # the Newton decrement is at rounding level: the energy is minimal to working
                 # precision (a stiff metric's gradient can stall just above ``tol``)
                 converged = True
@@ -554,10 +559,10 @@ class BoxGeodesicSolver(GeodesicSolver):
                 step = step_f
             else:
                 step = np.zeros_like(z)
-                step[free] = step_f
-            z_t = self._projected_search(z, step, E, g)
+                step[fi] = step_f
+            z_t = search(z, step, E, g)
             if z_t is None:
-                converged = pgn <= 1e-6 * max(1.0, math.sqrt(max(E, 0.0)))
+                converged = pgn <= 1e-6 * scale
                 break
             z = z_t
         return z, E, it, converged, pgn
@@ -567,11 +572,13 @@ class BoxGeodesicSolver(GeodesicSolver):
         """Projected Armijo backtracking along ``step`` from ``z`` (at most 40 halvings): the
         accepted point, or None."""
         lo, hi = self.lo, self.hi
+        minimum, maximum, energy = np.minimum, np.maximum, self._energy
+        slack = 1e-14 * abs(E)
         t = 1.0
         for _ in range(40):
-            z_t = np.minimum(np.maximum(z + t * step, lo), hi)
-            E_t = self._energy(z_t)
-            if math.isfinite(E_t) and E_t <= E + 1e-4 * float(g @ (z_t - z)) + 1e-14 * abs(E):
+            z_t = minimum(maximum(z + t * step, lo), hi)
+            E_t = energy(z_t)
+            if math.isfinite(E_t) and E_t <= E + 1e-4 * float(g @ (z_t - z)) + slack:
                 return z_t
             t *= 0.5
         return None
