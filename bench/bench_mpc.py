@@ -14,23 +14,29 @@ Run: python bench/bench_mpc.py [config.yaml]
 from __future__ import annotations
 
 import os
-import statistics
-import sys
-import tempfile
-import time
-from pathlib import Path
 
-from opti_mpc import run_opti_case
-from paths_mpc import PATHS_CHANGE, run_paths_case
+# One core per closed loop, as the pipeline's jobs run (ccmpc.jobserver): a threaded BLAS only
+# spins beside the tiny matrices of a step. Set before NumPy loads; the caller's setting wins.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from ccmpc import processes
-from ccmpc.simulation.case import run_case
-from ccmpc.status import ArtifactStatus
-from ccmpc.study import config as cc
-from ccmpc.study import runs as cr
-from ccmpc.synthesis import dccm as cm
-from ccmpc.synthesis.metric import Metric
-from ccmpc.synthesis.model_error import model_error_bound
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from opti_mpc import run_opti_case  # noqa: E402
+from paths_mpc import PATHS_CHANGE, run_paths_case  # noqa: E402
+
+from ccmpc import processes  # noqa: E402
+from ccmpc.simulation.case import run_case  # noqa: E402
+from ccmpc.status import ArtifactStatus  # noqa: E402
+from ccmpc.study import config as cc  # noqa: E402
+from ccmpc.study import runs as cr  # noqa: E402
+from ccmpc.synthesis import dccm as cm  # noqa: E402
+from ccmpc.synthesis.metric import Metric  # noqa: E402
+from ccmpc.synthesis.model_error import model_error_bound  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
