@@ -9,7 +9,7 @@ import pytest
 from broken_metric import broken_metric
 from constant_metric import ConstantMetric
 
-from ccmpc import verify
+from ccmpc import codegen, verify
 from ccmpc.geodesic import MultiStartDistance
 from ccmpc.processes import CSTR, CoupledTanks
 from ccmpc.verify.feasibility import NextDistance
@@ -391,6 +391,10 @@ def test_cstr_verify_runs_with_generic_columns_units_and_figure():
     assert set(out["verdict"]) >= {"lmi_holds", "constraint_always_feasible",
                                    "paper_claim_holds"}
     assert "true euler model" in out["findings"][0]
+    # whether its distances ran compiled is part of the result (the artifact's JSON)
+    assert set(out["compiled"]) == {"compiled", "compiled_reason"}
+    assert out["compiled"]["compiled"] == (codegen.enabled()
+                                           and not out["compiled"]["compiled_reason"])
     if feas.infeasible_nearest["n_infeasible"]:  # mixed units: per state, never "cm"
         assert "mol/L" in out["findings"][2] and "cm" not in out["findings"][2]
     frame = verify.pairs_frame(feas, 2)
@@ -402,6 +406,21 @@ def test_cstr_verify_runs_with_generic_columns_units_and_figure():
     ax = fig.axes[0]
     assert ax.get_xlabel() == "$c_A$ [mol/L]" and ax.get_ylabel() == "$T$ [K]"
     assert "min" in fig.get_suptitle()
+
+
+def test_verification_records_distances_run_uncompiled(monkeypatch):
+    """With compilation off (``CCMPC_CODEGEN=0``) the verification's result says so, with the
+    functions and the reason: its artifact never passes a slow run off as a compiled one."""
+    monkeypatch.setenv("CCMPC_CODEGEN", "0")
+    p = CSTR()
+    K = np.array([[-20.0, -1.0]])
+    metric = ConstantMetric(np.diag([1e-2, 1.0]), K @ np.diag([1e-2, 1.0]), tau=0.05, beta=0.1)
+    small = verify.Settings(grid=4, random=10, pairs=4, u_grid=11, seed=1, check_pairs=1,
+                            check_geodesic_pairs=1)
+    out = verify.verify(metric, p, CSTR_REGION, CSTR_X_BOUNDS, CSTR_U_BOUNDS, small)
+    assert out["compiled"]["compiled"] is False
+    reasons = out["compiled"]["compiled_reason"]
+    assert reasons and all("CCMPC_CODEGEN=0" in r["reason"] for r in reasons)
 
 
 def test_pair_columns_are_generic_in_n_and_m():

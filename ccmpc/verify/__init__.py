@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from ccmpc import codegen
 from ccmpc.geodesic import (
     DEFAULT_DEGREE,
     BoxGeodesicSolver,
@@ -198,17 +199,22 @@ def verify(metric: Any, process: Process, region: Any, x_bounds: Any, u_bounds: 
     """Run :func:`check_lmi` and :func:`check_feasibility` on ``process``.
 
     Returns ``{lmi: LMIResult, feasibility: FeasibilityResult, verdict: dict, findings: list,
-    time_s: {lmi, feasibility, total}}``. Raises ``ValueError`` (one line) when the metric's
-    dimensions are not the process's.
+    time_s: {lmi, feasibility, total}, compiled: {compiled, compiled_reason}}``, the last
+    whether the distances' CasADi functions ran compiled to C, and why not
+    (:func:`ccmpc.codegen.record_summary`: the same numbers in CasADi's virtual machine, only
+    slower). Raises ``ValueError`` (one line) when the metric's dimensions are not the
+    process's.
     """
     check_dimensions(metric, process)
     t0 = time.perf_counter()
-    lmi = check_lmi(metric, process, region, u_bounds, settings)
-    t1 = time.perf_counter()
-    feas = check_feasibility(metric, process, region, u_bounds, settings, x_bounds=x_bounds,
-                             controller=controller)
+    with codegen.recording() as record:
+        lmi = check_lmi(metric, process, region, u_bounds, settings)
+        t1 = time.perf_counter()
+        feas = check_feasibility(metric, process, region, u_bounds, settings,
+                                 x_bounds=x_bounds, controller=controller)
     t2 = time.perf_counter()
     return {"lmi": lmi, "feasibility": feas, "verdict": verdict(lmi, feas),
             "findings": findings(lmi, feas, process),
-            "time_s": {"lmi": t1 - t0, "feasibility": t2 - t1, "total": t2 - t0}}
+            "time_s": {"lmi": t1 - t0, "feasibility": t2 - t1, "total": t2 - t0},
+            "compiled": codegen.record_summary(record)}
 

@@ -117,8 +117,8 @@ def main() -> None:
     summary = {"status": ArtifactStatus.COMPLETED, "tau": tau, "beta": beta, "metric": meta_metric,
                "discretisation": process.discretisation, "verdict": result["verdict"],
                "findings": result["findings"], "lmi": lmi.summary(),
-               "feasibility": feas.summary(), "time_s": result["time_s"], "config": config_used,
-               "code": code}
+               "feasibility": feas.summary(), "time_s": result["time_s"],
+               **result["compiled"], "config": config_used, "code": code}
     log.info("tau=%g beta=%g: LMI min eig %.3g (fraction > 0: %.4f), feasible %.4f, worst "
              "margin %.3g, controller feasible %s, %.1f s", tau, beta, lmi.min_eig,
              lmi.fraction_pd, feas.fraction_feasible, feas.worst_margin,
