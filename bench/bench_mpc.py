@@ -6,7 +6,9 @@ closed-loop scenario, with their ratio, for the study's core (cold steps by the 
 core before the SQP); the same MPC(tau_1, tau_2) as a straightforward CasADi ``Opti`` + IPOPT
 formulation (bench/opti_mpc.py) runs beside them. ``BENCH_PATHS=1`` adds the former
 path-variable core (bench/paths_mpc.py). ``BENCH_REPEATS=k`` runs every closed loop ``k`` times:
-each figure is the median over the runs. Uses the stage-1 metrics in results/metrics/ when they
+each figure is the median over the runs. Last, the model-error margin's cost (the main MPC on
+the exact plant with and without it) and the single-timescale MPC at the config's largest
+``scaling.k_hat``. Uses the stage-1 metrics in results/metrics/ when they
 exist (run the pipeline first for the exact artifacts), otherwise synthesises them here.
 Run: python bench/bench_mpc.py [config.yaml]
 """
@@ -129,6 +131,28 @@ def main() -> None:
             name, _, _, summary, _ = rows[(suffix, run_id)]
             print(_parts_line(name, summary))
     margin_ratio(cfg, repeats)
+    longest_single(cfg, repeats)
+
+
+def longest_single(cfg: dict, repeats: int) -> None:
+    """The single-timescale MPC at the config's largest ``scaling.k_hat`` (the study's
+    ``scaling/single-k<k_hat>`` run, when the config has one): its per-step times, medians over
+    the repeats (issue 29's target at ``k_hat = 101``: a mean of at most 100 ms)."""
+    singles = [r.id for r in cr.runs(cfg) if r.kind == "scaling" and r.id.startswith(
+        "scaling/single-k")]
+    if not singles:
+        return
+    run_id = max(singles, key=lambda r: int(r.rsplit("k", 1)[1]))
+    spec = cr.run_spec(cfg, run_id).as_dict()
+    metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
+    runs = [run_case(spec, cr.case_config(cfg, run_id), metrics)[1] for _ in range(repeats)]
+    st = {k: statistics.median(r["solve_time_s"][k] for r in runs)
+          for k in runs[0]["solve_time_s"]}
+    k_hat = cr.predicted_steps(spec["segments"], cfg["plant"]["dt"])
+    print(f"{run_id} (MPC(1), k_hat={k_hat}): mean {1e3 * st['mean']:.1f} ms (target <= 100 at "
+          f"k_hat = 101), median {1e3 * st['median']:.1f}, p95 {1e3 * st['p95']:.1f}, max "
+          f"{1e3 * st['max']:.1f}; solved {runs[-1]['solved_fraction']:.3f}, IAE "
+          f"{runs[-1]['iae']:.4f}")
 
 
 def margin_ratio(cfg: dict, repeats: int) -> None:
