@@ -28,6 +28,12 @@ __all__ = [
     "DistanceBatch", "SquaredDistance",
 ]
 
+POLISH = 1e-3
+"""A member the fast call settled with a projected gradient above ``POLISH tol`` (scaled as
+the stopping test) takes the batch's further Newton steps when others need them: the implicit
+MPC's Newton iteration converges on derivatives of ``D`` that agree to that level (with
+``k_hat = 101`` near the target, members left at ``tol`` stalled it at a residual of 1e-4)."""
+
 
 
 # --------------------------------------------------------------------------------------------
@@ -325,19 +331,8 @@ class SquaredDistance:
         the warm paths ``z``, shifted, snapped and clipped inside the call), the careful method
         (:meth:`_projected`) for the members it does not settle."""
         B, n, D = X.shape[0], self.n, self.degree
-        args, res, ev = self._run_buffers(B)
-        args[0][...] = X
-        args[1][...] = z
-        args[2][...] = y
-        args[3][...] = fixed
-        if shift_from is None:
-            args[4][...] = X
-            args[5][...] = y
-        else:
-            args[4][...] = shift_from[0]
-            args[5][...] = shift_from[1]
-        ev()
-        zk, E, g, piv, rise, gx, hx, good = res
+        zk, E, g, piv, rise, gx, hx, good = self._run_call(
+            X, z, y, fixed, (X, y) if shift_from is None else shift_from)
         C = np.empty((B, D + 1, n))
         C[:, 0], C[:, -1] = X, y
         C[:, 1:-1] = zk.reshape(B, D - 1, n)
@@ -363,6 +358,17 @@ class SquaredDistance:
         fixed_out[redo] = r.fixed
         return DistanceBatch(value, grad, hess, C, conv, calls + r.iterations, fixed_out)
 
+    def _run_call(self, X, z, y, fixed, prev: tuple) -> list[np.ndarray]:
+        """One fast compiled call for the batch ``X`` (its buffers for that size): paths ``z``
+        with their ``fixed`` nodes, moved from the endpoints ``prev = (x_prev, y_prev)`` to
+        ``(X, y)``; the run's outputs (views of its buffers, valid until the next call of that
+        size)."""
+        args, res, ev = self._run_buffers(X.shape[0])
+        for buf, value in zip(args, (X, z, y, fixed, *prev), strict=True):
+            buf[...] = value
+        ev()
+        return res
+
     def _settle(self, X, y, fixed, C, out: tuple, first: tuple) -> int:
         """Further fast calls (at most ``unroll`` in all) while members are not settled by the
         first and on their way (no negative pivot, finite energy): each call for them and the
@@ -381,16 +387,10 @@ class SquaredDistance:
         piv, E = first[0][todo], first[1][todo]
         calls = 1
         while todo.size and calls < self.unroll and (piv > 0).all() and np.isfinite(E).all():
-            sub, res, ev = self._run_buffers(todo.size)
-            sub[0][...] = X[todo]
-            sub[1][...] = C[todo, 1:-1].reshape(todo.size, -1)
-            sub[2][...] = y
-            sub[3][...] = fixed[todo]
-            sub[4][...] = X[todo]
-            sub[5][...] = y
-            ev()
+            Xt = X[todo]
+            zk, E, _, piv, _, gx, hx, good = self._run_call(
+                Xt, C[todo, 1:-1].reshape(todo.size, -1), y, fixed[todo], (Xt, y))
             calls += 1
-            zk, E, _, piv, _, gx, hx, good = res
             C[todo, 1:-1] = zk.reshape(todo.size, D - 1, n)
             value[todo], grad[todo], hess[todo] = np.maximum(E, 0.0), gx, hx
             settled = good > 0.5
@@ -563,12 +563,6 @@ def _ldl_solve(L: list, d: list, b: list) -> Any:
         xv[i] = s
     return ca.vertcat(*xv)
 
-
-POLISH = 1e-3
-"""A member the fast call settled with a projected gradient above ``POLISH tol`` (scaled as
-the stopping test) takes the batch's further Newton steps when others need them: the implicit
-MPC's Newton iteration converges on derivatives of ``D`` that agree to that level (with
-``k_hat = 101`` near the target, members left at ``tol`` stalled it at a residual of 1e-4)."""
 
 _SHARED: dict[tuple, tuple] = {}
 """The functions of every metric shape met in this process (:func:`_distance_functions`)."""
