@@ -138,17 +138,15 @@ def longest_single(cfg: dict, repeats: int) -> None:
     """The single-timescale MPC at the config's largest ``scaling.k_hat`` (the study's
     ``scaling/single-k<k_hat>`` run, when the config has one): its per-step times, medians over
     the repeats (issue 29's target at ``k_hat = 101``: a mean of at most 100 ms)."""
-    singles = [r.id for r in cr.runs(cfg) if r.kind == "scaling" and r.id.startswith(
-        "scaling/single-k")]
+    singles = [r for r in cr.runs(cfg) if r.kind == "scaling" and len(r.segments) == 1]
     if not singles:
         return
-    run_id = max(singles, key=lambda r: int(r.rsplit("k", 1)[1]))
-    spec = cr.run_spec(cfg, run_id).as_dict()
-    metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
-    runs = [run_case(spec, cr.case_config(cfg, run_id), metrics)[1] for _ in range(repeats)]
+    longest = max(singles, key=lambda r: cr.predicted_steps(r.segments, cfg["plant"]["dt"]))
+    run_id = longest.id
+    runs = _summaries(cfg, run_id, repeats)
     st = {k: statistics.median(r["solve_time_s"][k] for r in runs)
           for k in runs[0]["solve_time_s"]}
-    k_hat = cr.predicted_steps(spec["segments"], cfg["plant"]["dt"])
+    k_hat = cr.predicted_steps(longest.segments, cfg["plant"]["dt"])
     print(f"{run_id} (MPC(1), k_hat={k_hat}): mean {1e3 * st['mean']:.1f} ms (target <= 100 at "
           f"k_hat = 101), median {1e3 * st['median']:.1f}, p95 {1e3 * st['p95']:.1f}, max "
           f"{1e3 * st['max']:.1f}; solved {runs[-1]['solved_fraction']:.3f}, IAE "
@@ -165,16 +163,20 @@ def margin_ratio(cfg: dict, repeats: int) -> None:
     med = {}
     for case in ("exact", "exact_margin"):
         run_id = f"robust-{case}/main"
-        spec = cr.run_spec(cfg, run_id).as_dict()
-        metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
-        runs = [run_case(spec, cr.case_config(cfg, run_id), metrics)[1]
-                for _ in range(repeats)]
+        runs = _summaries(cfg, run_id, repeats)
         med[case] = statistics.median(r["solve_time_s"]["median"] for r in runs)
         print(f"{run_id}: median {1e3 * med[case]:.2f} ms, mean "
               f"{1e3 * statistics.median(r['solve_time_s']['mean'] for r in runs):.2f} ms, "
               f"IAE {runs[-1]['iae']:.2f}")
     print(f"margin run / the same run without it, medians: "
           f"{med['exact_margin'] / med['exact']:.2f} (target <= 1.5)")
+
+
+def _summaries(cfg: dict, run_id: str, repeats: int) -> list[dict]:
+    """The summaries of ``repeats`` closed loops of the config's run ``run_id``."""
+    spec = cr.run_spec(cfg, run_id).as_dict()
+    metrics = [load_or_synthesise(cfg, s["tau"], s["beta"]) for s in spec["segments"]]
+    return [run_case(spec, cr.case_config(cfg, run_id), metrics)[1] for _ in range(repeats)]
 
 
 def _parts_line(name: str, summary: dict) -> str:
